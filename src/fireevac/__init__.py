@@ -1,0 +1,19 @@
+"""fireevac: UAV-assisted fire evacuation in a partially observable city."""
+
+from fireevac.config import ConfigError, SimConfig
+from fireevac.world.maps import CityMap, MapError, load_map
+from fireevac.world.scenario import Scenario, derive_scenario, load_scenario
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CityMap",
+    "ConfigError",
+    "MapError",
+    "Scenario",
+    "SimConfig",
+    "__version__",
+    "derive_scenario",
+    "load_map",
+    "load_scenario",
+]

@@ -1,0 +1,237 @@
+"""Configuration dataclasses: every number a user can change lives here.
+
+Each field's docstring names the section of ``model-spec.md`` (and of the
+paper) it comes from.  ``SimConfig.from_kwargs`` turns the ``**config``
+keyword arguments of the environment constructors into a validated config and
+refuses unknown keys with a message that suggests the closest valid one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+from fireevac.world.terrain import TerrainTable
+
+
+class ConfigError(ValueError):
+    """A configuration key or value is invalid."""
+
+
+@dataclass(frozen=True)
+class FireConfig:
+    """Stochastic fire spread (spec section 2, paper equation 1)."""
+
+    p_fire: float = 0.10
+    """Probability that one burning neighbour ignites a cell in one step."""
+    neighbourhood: int = 4
+    """Neighbourhood N(c) of equation 1: 4 (von Neumann) or 8 (Moore)."""
+    flammability: tuple[float, float, float, float, float] = (1.0, 1.0, 1.0, 1.0, 1.0)
+    """Per-terrain multiplier of p_fire, in the order open, I, II, III, IV."""
+    wind_strength: float = 0.0
+    """Wind bias in [0, 1]: spread along the wind is multiplied by (1 + w cos a).
+    0 gives the paper's isotropic model exactly."""
+    wind_direction: float = 0.0
+    """Direction the wind blows towards, radians (0 = east, pi/2 = north)."""
+    hazard_radius: float = 2.0
+    """A cell within this distance of a burning cell is a hazard zone."""
+
+
+@dataclass(frozen=True)
+class EvacueeConfig:
+    """The panicking evacuee (spec section 3, after Trivedi & Rao 2018)."""
+
+    view_radius: float = 6.0
+    """Radius of the evacuee's all-around field of view, cells."""
+    panic_init: float = 0.5
+    """gamma(0): the evacuee starts in panic."""
+    panic_enabled: bool = True
+    """False holds gamma at 0: the rational baseline of Q1."""
+    d2_mean: float = 0.2
+    """Mean of the misalignment factor d2 (one evacuee)."""
+    d2_std: float = 0.1
+    """Standard deviation of d2 (one evacuee)."""
+    d4_mean: float = 0.2
+    """Mean of the discomfort factor d4 (one evacuee)."""
+    d4_std: float = 0.1
+    """Standard deviation of d4 (one evacuee)."""
+    herd_turn_std: float = math.pi / 4
+    """Standard deviation of the per-step turn of the exogenous herd heading, radians."""
+    freeze_speed: float = 0.3
+    """If |v| is below this the evacuee freezes for the step."""
+    max_turn: float = math.pi / 2
+    """The evacuee only steps to a neighbour within this angle of v."""
+    herd_radius: float = 4.0
+    """With several evacuees: neighbours within this distance form the herd (section 7)."""
+    discomfort_threshold: float = 0.5
+    """With several evacuees: a neighbour with panic above this is in discomfort."""
+
+
+@dataclass(frozen=True)
+class HLRConfig:
+    """High-level rescuer (spec section 4)."""
+
+    speed: int = 3
+    """Cells moved per step along the A* path."""
+    fov_radius: int = 4
+    """Chebyshev radius of the downward square field of view (4 gives 9x9)."""
+    action_radius: float = 6.0
+    """R, the largest r of the polar action."""
+
+
+@dataclass(frozen=True)
+class LLRConfig:
+    """Low-level rescuer (spec section 4)."""
+
+    speed: int = 2
+    """Cells moved per step along the A* path."""
+    fov_radius: float = 6.0
+    """Range of the front camera, cells."""
+    fov_half_angle: float = math.pi / 4
+    """Half-angle of the camera cone (pi/4 gives a 90 degree cone)."""
+    action_radius: float = 6.0
+    """R, the largest r of the polar action."""
+    capture_radius: float = 0.5
+    """r_capture: the LLR intercepts when its path passes within this distance."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Team reward (spec section 5, paper Section IV-B)."""
+
+    c0: float = 1.0
+    """Weight of l0, evacuee in the HLR's field of view."""
+    c1: float = 1.0
+    """Weight of l1, evacuee in the LLR's field of view."""
+    c2: float = 1.0
+    """Weight of l2, decrease of the LLR-evacuee distance."""
+    c3: float = 0.05
+    """Weight of the time penalty l3 = t."""
+    c_capture: float = 10.0
+    """Reward for an interception."""
+    alpha: float | None = None
+    """Scale of the shaped terms; None means 1 / LLR speed."""
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything the simulation core needs besides the map and scenario."""
+
+    max_steps: int = 100
+    """T_max: episodes are truncated after this many steps (spec section 5)."""
+    stop_on_capture: bool = True
+    """End the episode at interception (training). False continues in guided
+    mode until every evacuee is safe or a casualty (evaluation, Q1)."""
+    n_evacuees: int = 1
+    """N, number of evacuees (spec section 7)."""
+    rescuers: tuple[str, ...] = ("hlr", "llr")
+    """Kinds of the M rescuers, in observation and action order."""
+    pair_radius: float = 0.0
+    """Env-II/IV: start and safe zone drawn within this radius of a scenario pair (spec section 6)."""
+    fire_radius: float = 0.0
+    """Env-III/IV: fire origin drawn within this radius of a scenario origin (spec section 6)."""
+    fire: FireConfig = field(default_factory=FireConfig)
+    """Fire model."""
+    evacuee: EvacueeConfig = field(default_factory=EvacueeConfig)
+    """Evacuee model."""
+    hlr: HLRConfig = field(default_factory=HLRConfig)
+    """High-level rescuer."""
+    llr: LLRConfig = field(default_factory=LLRConfig)
+    """Low-level rescuer."""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Team reward."""
+    terrain: TerrainTable = field(default_factory=TerrainTable)
+    """Accessibility and viewability per terrain and agent kind (spec section 1)."""
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    @property
+    def alpha(self) -> float:
+        """alpha of the reward: configured value or 1 / LLR speed."""
+        return self.reward.alpha if self.reward.alpha is not None else 1.0 / self.llr.speed
+
+    @classmethod
+    def from_kwargs(cls, base: SimConfig | None = None, **kwargs: Any) -> SimConfig:
+        """Build a config from keyword arguments.
+
+        Accepted keys: a top-level field (``max_steps=50``), a section given as
+        a dict or dataclass (``fire={"p_fire": 0.2}``), or ``section__field``
+        (``fire__p_fire=0.2``).  Unknown keys raise :class:`ConfigError`.
+        """
+        cfg = base if base is not None else cls()
+        top: dict[str, Any] = {}
+        nested: dict[str, dict[str, Any]] = {}
+        sections = _sections()
+        for key, value in kwargs.items():
+            if "__" in key:
+                sec, sub = key.split("__", 1)
+                if sec not in sections:
+                    raise ConfigError(_unknown(key, _all_keys()))
+                nested.setdefault(sec, {})[sub] = value
+            elif key in sections and isinstance(value, dict):
+                nested.setdefault(key, {}).update(value)
+            elif key in {f.name for f in fields(cls)}:
+                top[key] = value
+            else:
+                raise ConfigError(_unknown(key, _all_keys()))
+        for sec, values in nested.items():
+            current = getattr(cfg, sec)
+            valid = {f.name for f in fields(current)}
+            for sub in values:
+                if sub not in valid:
+                    raise ConfigError(_unknown(f"{sec}__{sub}", _all_keys()))
+            top[sec] = replace(current, **values)
+        if "rescuers" in top:
+            top["rescuers"] = tuple(top["rescuers"])
+        return replace(cfg, **top)
+
+
+def _sections() -> set[str]:
+    return {"fire", "evacuee", "hlr", "llr", "reward", "terrain"}
+
+
+def _all_keys() -> list[str]:
+    keys = [f.name for f in fields(SimConfig)]
+    defaults = SimConfig.__dataclass_fields__
+    for sec in _sections() - {"terrain"}:
+        sub = defaults[sec].default_factory()
+        keys += [f"{sec}__{f.name}" for f in fields(sub)]
+    return keys
+
+
+def _unknown(key: str, valid: list[str]) -> str:
+    close = difflib.get_close_matches(key, valid, n=3)
+    hint = f"; did you mean {', '.join(close)}?" if close else ""
+    return f"unknown configuration key {key!r}{hint} (valid keys: {', '.join(sorted(valid))})"
+
+
+def _validate(cfg: SimConfig) -> None:
+    def need(cond: bool, msg: str) -> None:
+        if not cond:
+            raise ConfigError(msg)
+
+    need(isinstance(cfg.max_steps, int) and cfg.max_steps >= 1, "max_steps must be an integer >= 1")
+    need(isinstance(cfg.n_evacuees, int) and 1 <= cfg.n_evacuees <= 64, "n_evacuees must be in 1..64")
+    need(all(k in ("hlr", "llr") for k in cfg.rescuers), f"rescuers must be 'hlr' or 'llr', got {cfg.rescuers}")
+    need(len(cfg.rescuers) <= 16, "at most 16 rescuers")
+    need(cfg.pair_radius >= 0 and cfg.fire_radius >= 0, "randomisation radii must be >= 0")
+    need(0.0 <= cfg.fire.p_fire <= 1.0, "fire p_fire must lie in [0, 1]")
+    need(cfg.fire.neighbourhood in (4, 8), "fire neighbourhood must be 4 or 8")
+    need(len(cfg.fire.flammability) == 5, "fire flammability needs 5 values (open, I, II, III, IV)")
+    need(all(f >= 0.0 for f in cfg.fire.flammability), "fire flammability must be >= 0")
+    need(0.0 <= cfg.fire.wind_strength <= 1.0, "fire wind_strength must lie in [0, 1]")
+    need(0.0 <= cfg.evacuee.panic_init <= 1.0, "evacuee panic_init must lie in [0, 1]")
+    need(cfg.evacuee.view_radius > 0, "evacuee view_radius must be > 0")
+    need(cfg.hlr.speed >= 0 and cfg.llr.speed >= 1, "speeds must be >= 0 (HLR) and >= 1 (LLR)")
+    need(cfg.hlr.fov_radius >= 0 and cfg.llr.fov_radius > 0, "fields of view must be non-negative")
+    need(cfg.hlr.action_radius > 0 and cfg.llr.action_radius > 0, "action radii must be > 0")
+    need(cfg.llr.capture_radius >= 0, "capture_radius must be >= 0")
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain-dict view of a config (for YAML, JSON, logging)."""
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,269 @@
+"""Scenarios: fire origins, evacuee start/safe-zone pairs, rescuer starts (spec section 6).
+
+A scenario lives in a JSON file next to its map (``<map>.scenario.json``)::
+
+    {"fire_origins": [[6, 6], ...],
+     "pairs": [{"start": [0, 3], "safe": [24, 20]}, ...],
+     "rescuer_starts": {"hlr": [12, 12], "llr": [12, 12]}}
+
+Given a map without one, :func:`derive_scenario` builds a scenario of the
+same kind.  :func:`validate_scenario` refuses cells off the map, cells the
+evacuee may not occupy, and pairs whose start cannot reach the safe zone at
+t = 0.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fireevac.world.maps import CityMap, MapError, load_map
+from fireevac.world.terrain import EVACUEE, HLR, LLR, OPEN, TerrainTable
+
+N_ORIGINS = 4
+"""Fire origins of a derived scenario (spec section 6)."""
+N_PAIRS = 40
+"""Start/safe-zone pairs of a derived scenario (spec section 6)."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Fire origins ``(K, 2)``, start/safe pairs ``(P, 4)`` as (sr, sc, gr, gc),
+    and optional rescuer start cells by kind."""
+
+    fire_origins: np.ndarray
+    pairs: np.ndarray
+    rescuer_starts: dict[str, tuple[int, int]]
+    name: str = "derived"
+    path: Path | None = None
+
+    def to_json(self) -> str:
+        data = {
+            "fire_origins": self.fire_origins.tolist(),
+            "pairs": [{"start": p[:2].tolist(), "safe": p[2:].tolist()} for p in self.pairs],
+            "rescuer_starts": {k: list(v) for k, v in self.rescuer_starts.items()},
+        }
+        return json.dumps(data, indent=1) + "\n"
+
+
+def access_mask(city: CityMap, table: TerrainTable, kind: int) -> np.ndarray:
+    """(H, W) mask of the cells agent ``kind`` may occupy (static terrain)."""
+    return table.access_array()[kind][city.terrain]
+
+
+def components(passable: np.ndarray) -> np.ndarray:
+    """Connected-component label of each passable cell (-1 elsewhere), under
+    the movement rule of the core (8-connected, no corner cutting)."""
+    from fireevac.core.kernels import distance_field
+
+    H, W = passable.shape
+    flat = np.ascontiguousarray(passable.ravel())
+    labels = np.full(H * W, -1, dtype=np.int32)
+    dist = np.empty(H * W, dtype=np.float64)
+    hk = np.empty(8 * H * W + 8, dtype=np.float64)
+    hv = np.empty(8 * H * W + 8, dtype=np.int64)
+    label = 0
+    for i in np.flatnonzero(flat):
+        if labels[i] >= 0:
+            continue
+        distance_field(flat, H, W, i // W, i % W, dist, hk, hv)
+        labels[np.isfinite(dist)] = label
+        label += 1
+    return labels.reshape(H, W)
+
+
+def _nearest(mask: np.ndarray, r: float, c: float) -> tuple[int, int]:
+    cells = np.argwhere(mask)
+    d = (cells[:, 0] - r) ** 2 + (cells[:, 1] - c) ** 2
+    k = int(np.argmin(d))
+    return int(cells[k, 0]), int(cells[k, 1])
+
+
+def default_rescuer_starts(city: CityMap, table: TerrainTable) -> dict[str, tuple[int, int]]:
+    """Rescuers start at the map centre, each on the nearest cell it may occupy."""
+    H, W = city.shape
+    cr, cc = (H - 1) / 2, (W - 1) / 2
+    return {
+        "hlr": _nearest(access_mask(city, table, HLR), cr, cc),
+        "llr": _nearest(access_mask(city, table, LLR), cr, cc),
+    }
+
+
+def perimeter_cells(H: int, W: int) -> list[tuple[int, int]]:
+    """Perimeter cells in clockwise order from the top-left corner."""
+    top = [(0, c) for c in range(W)]
+    right = [(r, W - 1) for r in range(1, H)]
+    bottom = [(H - 1, c) for c in range(W - 2, -1, -1)]
+    left = [(r, 0) for r in range(H - 2, 0, -1)]
+    return top + right + bottom + left
+
+
+def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: int = N_PAIRS) -> Scenario:
+    """A training scenario for any valid map (spec section 6).
+
+    Fire origins: 4 points symmetric about the centre at a quarter of the map
+    size, snapped to the nearest open cell.  Pairs: open perimeter cells of
+    the largest evacuee-connected region, starts evenly spaced around the
+    perimeter, each safe zone near the opposite side (with a small varying
+    offset), so that episodes cross every region of the map."""
+    table = table or TerrainTable()
+    H, W = city.shape
+    opened = city.terrain == OPEN
+    cr, cc = (H - 1) / 2, (W - 1) / 2
+    origins = [_nearest(opened, cr + sr * H / 4, cc + sc * W / 4) for sr, sc in ((-1, -1), (-1, 1), (1, -1), (1, 1))]
+    labels = components(access_mask(city, table, EVACUEE))
+    ring = [p for p in perimeter_cells(H, W) if opened[p]]
+    if ring:
+        counts = np.bincount([labels[p] for p in ring])
+        best = int(np.argmax(counts))
+        ring = [p for p in ring if labels[p] == best]
+    if len(ring) < 2:
+        where = city.path if city.path else city.name
+        raise MapError("a derived scenario needs two open perimeter cells the evacuee can travel between", where)
+    n = len(ring)
+    pairs = []
+    for i in range(n_pairs):
+        s = (i * n) // n_pairs
+        offset = ((i % 5) - 2) * max(1, n // 20)
+        g = (s + n // 2 + offset) % n
+        if g == s:
+            g = (s + 1) % n
+        pairs.append((*ring[s], *ring[g]))
+    return Scenario(
+        fire_origins=np.array(origins, dtype=np.int64),
+        pairs=np.array(pairs, dtype=np.int64),
+        rescuer_starts=default_rescuer_starts(city, table),
+        name=f"{city.name} (derived)",
+    )
+
+
+def _cell(value, where: str, path) -> tuple[int, int]:
+    if (
+        not isinstance(value, list | tuple)
+        or len(value) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
+    ):
+        raise MapError(f"{where} must be a [row, col] pair of integers, got {value!r}", path)
+    return int(value[0]), int(value[1])
+
+
+def parse_scenario(text: str, path: str | Path = "<string>") -> Scenario:
+    """Parse scenario JSON; structural problems raise :class:`MapError`."""
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise MapError(f"invalid JSON: {exc.msg}", path, exc.lineno, exc.colno) from None
+    if not isinstance(data, dict):
+        raise MapError("a scenario file holds a JSON object", path)
+    unknown = set(data) - {"fire_origins", "pairs", "rescuer_starts", "map"}
+    if unknown:
+        raise MapError(f"unknown scenario keys {sorted(unknown)}", path)
+    origins = data.get("fire_origins")
+    pairs = data.get("pairs")
+    if not isinstance(origins, list) or not origins:
+        raise MapError("'fire_origins' must be a non-empty list of [row, col]", path)
+    if not isinstance(pairs, list) or not pairs:
+        raise MapError("'pairs' must be a non-empty list of {'start': [r, c], 'safe': [r, c]}", path)
+    o = [_cell(v, f"fire_origins[{i}]", path) for i, v in enumerate(origins)]
+    p = []
+    for i, v in enumerate(pairs):
+        if not isinstance(v, dict) or set(v) != {"start", "safe"}:
+            raise MapError(f"pairs[{i}] must be an object with keys 'start' and 'safe'", path)
+        p.append((*_cell(v["start"], f"pairs[{i}].start", path), *_cell(v["safe"], f"pairs[{i}].safe", path)))
+    starts = {}
+    for kind, v in (data.get("rescuer_starts") or {}).items():
+        if kind not in ("hlr", "llr"):
+            raise MapError(f"rescuer_starts has unknown kind {kind!r} (use 'hlr' or 'llr')", path)
+        starts[kind] = _cell(v, f"rescuer_starts.{kind}", path)
+    return Scenario(
+        fire_origins=np.array(o, dtype=np.int64),
+        pairs=np.array(p, dtype=np.int64),
+        rescuer_starts=starts,
+        name=Path(str(path)).name,
+        path=Path(str(path)),
+    )
+
+
+def validate_scenario(scn: Scenario, city: CityMap, table: TerrainTable | None = None) -> Scenario:
+    """Refuse off-map cells, inaccessible cells and unreachable pairs."""
+    table = table or TerrainTable()
+    H, W = city.shape
+    where = scn.path if scn.path is not None else scn.name
+    acc = access_mask(city, table, EVACUEE)
+
+    def on_map(r: int, c: int, what: str) -> None:
+        if not (0 <= r < H and 0 <= c < W):
+            raise MapError(f"{what} = ({r}, {c}) is off the {H}x{W} map", where)
+
+    for i, (r, c) in enumerate(scn.fire_origins):
+        on_map(r, c, f"fire_origins[{i}]")
+    for kind, (r, c) in scn.rescuer_starts.items():
+        on_map(r, c, f"rescuer_starts.{kind}")
+        k = HLR if kind == "hlr" else LLR
+        if not access_mask(city, table, k)[r, c]:
+            raise MapError(f"rescuer_starts.{kind} = ({r}, {c}) is a cell the {kind.upper()} may not occupy", where)
+    for i, (sr, sc, gr, gc) in enumerate(scn.pairs):
+        on_map(sr, sc, f"pairs[{i}].start")
+        on_map(gr, gc, f"pairs[{i}].safe")
+        for what, (r, c) in (("start", (sr, sc)), ("safe", (gr, gc))):
+            if not acc[r, c]:
+                raise MapError(f"pairs[{i}].{what} = ({r}, {c}) is a cell the evacuee may not occupy", where)
+        if (sr, sc) == (gr, gc):
+            raise MapError(f"pairs[{i}]: start and safe zone are the same cell ({sr}, {sc})", where)
+    for k, (orr, occ) in enumerate(scn.fire_origins):
+        blocked = acc.copy()
+        blocked[orr, occ] = False
+        labels = components(blocked)
+        for i, (sr, sc, gr, gc) in enumerate(scn.pairs):
+            if (orr, occ) in ((sr, sc), (gr, gc)):
+                raise MapError(f"pairs[{i}] has a cell on fire_origins[{k}] = ({orr}, {occ})", where)
+            if labels[sr, sc] != labels[gr, gc]:
+                raise MapError(
+                    f"pairs[{i}]: the start ({sr}, {sc}) cannot reach the safe zone ({gr}, {gc}) "
+                    f"at t=0 (with fire_origins[{k}] burning)",
+                    where,
+                )
+    return scn
+
+
+def scenario_path_for(city: CityMap) -> Path | None:
+    """The scenario file next to a map file, if there is one."""
+    if city.path is None:
+        return None
+    p = city.path.with_suffix(".scenario.json")
+    return p if p.exists() else None
+
+
+def load_scenario(path: str | Path, city: CityMap, table: TerrainTable | None = None) -> Scenario:
+    """Read and validate a scenario file for ``city``."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise MapError(f"cannot read scenario: {exc.strerror}", p) from None
+    return validate_scenario(parse_scenario(text, p), city, table)
+
+
+def resolve(
+    map: str | Path | CityMap = "default",
+    scenario: str | Path | Scenario = "default",
+    table: TerrainTable | None = None,
+) -> tuple[CityMap, Scenario]:
+    """Map and scenario from names or paths.  ``scenario="default"`` takes the
+    file next to the map if there is one, else derives one from the map."""
+    city = map if isinstance(map, CityMap) else load_map(map)
+    if isinstance(scenario, Scenario):
+        scn = validate_scenario(scenario, city, table)
+    elif str(scenario) == "default":
+        p = scenario_path_for(city)
+        scn = load_scenario(p, city, table) if p else validate_scenario(derive_scenario(city, table), city, table)
+    elif str(scenario) == "derived":
+        scn = validate_scenario(derive_scenario(city, table), city, table)
+    else:
+        scn = load_scenario(scenario, city, table)
+    starts = default_rescuer_starts(city, table or TerrainTable())
+    starts.update(scn.rescuer_starts)
+    return city, Scenario(scn.fire_origins, scn.pairs, starts, scn.name, scn.path)
