@@ -371,10 +371,7 @@ class Sim:
         stay frozen.  With ``auto_reset``, finished envs start their next
         episode (seeded from the finished one's seed) before returning."""
         a = np.asarray(actions)
-        if a.ndim == 2:
-            a = self.split_joint(a)
-        else:
-            a = self._check_actions(a)
+        a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         p, s = self.params, self.state
         running = ~s.done
         K.step_kernel(
