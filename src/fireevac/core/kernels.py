@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 # ----------------------------------------------------------------------------
 # constants shared with sim.py
@@ -410,7 +410,9 @@ def _update_field(b, e, mode, passable, H, W, evac_pos, goal, evac_dist, field_m
 
 
 @njit(cache=True)
-def step_kernel(
+def _step_range(
+    lo,
+    hi,
     actions,
     terrain,
     kinds,
@@ -459,30 +461,28 @@ def step_kernel(
     prev_dist,
     hazard_time,
     fov_steps,
-    ws_f,
-    ws_b,
-    ws_g,
-    ws_parent,
-    ws_stamp,
-    ws_closed,
-    ws_gen,
-    hk,
-    hv,
-    path,
 ):
-    """Advance every environment with ``done[b] == False`` by one step.
+    """Advance environments lo..hi-1 that are not done by one step.
 
     Order within a step: rescuers move (interception along the LLR's path),
     evacuees perceive, update panic and move (interception if one steps onto
     an LLR), fire spreads (casualty if an evacuee's cell ignites), then
     fields of view, sightings, reward and termination."""
-    B = t.shape[0]
     H, W = terrain.shape
     n = H * W
     M = kinds.shape[0]
     N = evac_pos.shape[1]
     terr = terrain.ravel()
     diag = fp[F_DIAG]
+    ws_b = np.zeros((6, n), dtype=np.bool_)
+    ws_g = np.zeros(n, dtype=np.float64)
+    ws_parent = np.zeros(n, dtype=np.int64)
+    ws_stamp = np.zeros(n, dtype=np.int64)
+    ws_closed = np.zeros(n, dtype=np.int64)
+    ws_gen = np.zeros(1, dtype=np.int64)
+    hk = np.zeros(8 * n + 8, dtype=np.float64)
+    hv = np.zeros(8 * n + 8, dtype=np.int64)
+    path = np.zeros((n + 1, 2), dtype=np.int64)
     stop_on_capture = ip[I_STOP_CAPTURE] != 0
     pass_hlr = np.ones(n, dtype=np.bool_)
     acc_llr = static[S_ACC_LLR]
@@ -495,7 +495,7 @@ def step_kernel(
     joint = ws_b[4]
     newfire = ws_b[5]
     captured_now = np.zeros(N, dtype=np.bool_)
-    for b in range(B):
+    for b in range(lo, hi):
         if done[b]:
             continue
         tb = t[b]
@@ -800,6 +800,118 @@ def step_kernel(
             outcome[b] = episode_outcome(b, mode, intercepted, truncated[b])
 
 
+@njit(cache=True, parallel=True)
+def step_kernel(
+    nchunks,
+    actions,
+    terrain,
+    kinds,
+    view,
+    static,
+    flam,
+    fp,
+    ip,
+    geo,
+    ring_dr,
+    ring_dc,
+    t,
+    burning,
+    seen_fire,
+    rng_fire,
+    rng_evac,
+    done,
+    outcome,
+    reward,
+    terminated,
+    truncated,
+    resc_pos,
+    resc_heading,
+    resc_escort,
+    fov,
+    evac_pos,
+    evac_heading,
+    evac_vel,
+    panic,
+    mode,
+    goal,
+    herd_angle,
+    known_fire,
+    known_count,
+    evac_dist,
+    field_mode,
+    field_stamp,
+    intercepted,
+    capture_step,
+    safe_step,
+    first_seen,
+    in_view,
+    seen_hlr,
+    seen_llr,
+    seen_prev,
+    prev_dist,
+    hazard_time,
+    fov_steps,
+):
+    """Advance every environment with ``done[b] == False`` by one step,
+    splitting the batch across threads (environments are independent, so
+    the result does not depend on the thread count)."""
+    B = t.shape[0]
+    nch = min(B, nchunks)
+    for ch in prange(nch):
+        _step_range(
+            (ch * B) // nch,
+            ((ch + 1) * B) // nch,
+            actions,
+            terrain,
+            kinds,
+            view,
+            static,
+            flam,
+            fp,
+            ip,
+            geo,
+            ring_dr,
+            ring_dc,
+            t,
+            burning,
+            seen_fire,
+            rng_fire,
+            rng_evac,
+            done,
+            outcome,
+            reward,
+            terminated,
+            truncated,
+            resc_pos,
+            resc_heading,
+            resc_escort,
+            fov,
+            evac_pos,
+            evac_heading,
+            evac_vel,
+            panic,
+            mode,
+            goal,
+            herd_angle,
+            known_fire,
+            known_count,
+            evac_dist,
+            field_mode,
+            field_stamp,
+            intercepted,
+            capture_step,
+            safe_step,
+            first_seen,
+            in_view,
+            seen_hlr,
+            seen_llr,
+            seen_prev,
+            prev_dist,
+            hazard_time,
+            fov_steps,
+        )
+
+
 @njit(cache=True)
 def _llr_distance(b, e, kinds, resc_pos, evac_pos):
     best = INF
@@ -929,7 +1041,7 @@ def observe_env(
                 hazard_time[b, e] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def write_obs(
     idx,
     kinds,
@@ -950,14 +1062,14 @@ def write_obs(
 
     vector: per rescuer (row, col, cos h, sin h) with positions scaled to
     [0, 1]; per evacuee (visible, row, col, cos h, sin h), zero unless seen;
-    then t / T_max.  grid: terrain Types I..IV, one field of view per
-    rescuer, the fire seen so far."""
+    then t / T_max.  grid (uint8 0/1): terrain Types I..IV (static, written
+    once by ``Sim``), one field of view per rescuer, the fire seen so far."""
     H, W = terrain.shape
     M = kinds.shape[0]
     N = evac_pos.shape[1]
     sr = 1.0 / max(H - 1, 1)
     sc = 1.0 / max(W - 1, 1)
-    for j in range(idx.shape[0]):
+    for j in prange(idx.shape[0]):
         b = idx[j]
         o = 0
         for m in range(M):
@@ -981,12 +1093,9 @@ def write_obs(
         for r in range(H):
             for c in range(W):
                 i = r * W + c
-                tv = terrain[r, c]
-                for ch in range(4):
-                    grid[b, ch, r, c] = 1.0 if tv == ch + 1 else 0.0
                 for m in range(M):
-                    grid[b, 4 + m, r, c] = 1.0 if fov[b, m, i] else 0.0
-                grid[b, 4 + M, r, c] = 1.0 if seen_fire[b, i] else 0.0
+                    grid[b, 4 + m, r, c] = fov[b, m, i]
+                grid[b, 4 + M, r, c] = seen_fire[b, i]
 
 
 @njit(cache=True)

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from fireevac.config import SimConfig
@@ -273,20 +274,15 @@ class Sim:
         self.resc_start = np.array([scn.rescuer_starts[k] for k in cfg.rescuers], dtype=np.int64).reshape(M, 2)
         self.state = SimState.allocate(B, H, W, M, N)
         n = H * W
-        self._ws_b = np.zeros((6, n), dtype=np.bool_)
-        self._ws_f = np.zeros(n, dtype=np.float64)
-        self._ws_g = np.zeros(n, dtype=np.float64)
-        self._ws_parent = np.zeros(n, dtype=np.int64)
-        self._ws_stamp = np.zeros(n, dtype=np.int64)
-        self._ws_closed = np.zeros(n, dtype=np.int64)
-        self._ws_gen = np.zeros(1, dtype=np.int64)
         self._hk = np.zeros(8 * n + 8, dtype=np.float64)
         self._hv = np.zeros(8 * n + 8, dtype=np.int64)
-        self._path = np.zeros((n + 1, 2), dtype=np.int64)
         self.vector_size = 4 * M + 5 * N + 1
         self.grid_channels = 4 + M + 1
         self.obs_vector = np.zeros((B, self.vector_size), dtype=np.float32)
-        self.obs_grid = np.zeros((B, self.grid_channels, H, W), dtype=np.float32)
+        self.obs_grid = np.zeros((B, self.grid_channels, H, W), dtype=np.uint8)
+        for ch in range(4):  # static terrain channels: Types I..IV
+            self.obs_grid[:, ch] = self.city.terrain == ch + 1
+        self._nchunks = 4 * numba.get_num_threads()
         low, high = [], []
         for k in cfg.rescuers:
             R = cfg.hlr.action_radius if k == "hlr" else cfg.llr.action_radius
@@ -375,10 +371,9 @@ class Sim:
         p, s = self.params, self.state
         running = ~s.done
         K.step_kernel(
+            self._nchunks,
             a, self.terrain, p.kinds, p.view, p.static, p.flam, p.floats, p.ints, self.geo,
             self.ring_dr, self.ring_dc, *self._state_args(),
-            self._ws_f, self._ws_b, self._ws_g, self._ws_parent, self._ws_stamp, self._ws_closed, self._ws_gen,
-            self._hk, self._hv, self._path,
         )  # fmt: skip
         s.reward[~running] = 0.0
         s.terminated[~running] = False
