@@ -41,12 +41,16 @@ class Scenario:
     path: Path | None = None
 
     def to_json(self) -> str:
-        data = {
-            "fire_origins": self.fire_origins.tolist(),
-            "pairs": [{"start": p[:2].tolist(), "safe": p[2:].tolist()} for p in self.pairs],
-            "rescuer_starts": {k: list(v) for k, v in self.rescuer_starts.items()},
-        }
-        return json.dumps(data, indent=1) + "\n"
+        """The scenario in file format, one entry per line."""
+        origins = ",\n  ".join(json.dumps(o) for o in self.fire_origins.tolist())
+        pairs = ",\n  ".join(
+            json.dumps({"start": p[:2].tolist(), "safe": p[2:].tolist()}) for p in self.pairs
+        )
+        starts = json.dumps({k: list(v) for k, v in self.rescuer_starts.items()})
+        return (
+            f'{{\n "fire_origins": [\n  {origins}\n ],\n "pairs": [\n  {pairs}\n ],\n'
+            f' "rescuer_starts": {starts}\n}}\n'
+        )
 
 
 def access_mask(city: CityMap, table: TerrainTable, kind: int) -> np.ndarray:
