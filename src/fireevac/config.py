@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import numbers
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -209,10 +210,40 @@ def _unknown(key: str, valid: list[str]) -> str:
     return f"unknown configuration key {key!r}{hint} (valid keys: {', '.join(sorted(valid))})"
 
 
+def _check_types(obj: Any, prefix: str = "") -> None:
+    """Refuse values whose type differs from the field's default (ints pass for floats)."""
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(default):
+            if type(value) is not type(default):
+                raise ConfigError(f"{key} must be a {type(default).__name__}, got {value!r}")
+            if not isinstance(default, TerrainTable):
+                _check_types(value, f"{key}__")
+            continue
+        if default is None:  # optional float
+            ok = value is None or (isinstance(value, numbers.Real) and not isinstance(value, bool))
+        elif isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+        elif isinstance(default, tuple):
+            ok = isinstance(value, tuple)
+        else:
+            ok = isinstance(value, type(default))
+        if not ok:
+            raise ConfigError(f"{key} must be of type {type(default).__name__}, got {value!r}")
+
+
 def _validate(cfg: SimConfig) -> None:
     def need(cond: bool, msg: str) -> None:
         if not cond:
             raise ConfigError(msg)
+
+    _check_types(cfg)
 
     need(isinstance(cfg.max_steps, int) and cfg.max_steps >= 1, "max_steps must be an integer >= 1")
     need(isinstance(cfg.n_evacuees, int) and 1 <= cfg.n_evacuees <= 64, "n_evacuees must be in 1..64")

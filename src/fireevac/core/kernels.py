@@ -121,6 +121,13 @@ def can_step(passable, H, W, r, c, k):
     return True
 
 
+@njit(cache=True, inline="always")
+def captures(r, c, er, ec, radius):
+    """Does an LLR in (r, c) intercept an evacuee in (er, ec)?  Same cell, or
+    closer than ``r_capture`` (spec section 3)."""
+    return (r == er and c == ec) or (r - er) ** 2 + (c - ec) ** 2 < radius * radius
+
+
 # ----------------------------------------------------------------------------
 # binary heap on (key, value) arrays; heap[0] holds the size in hsize[0]
 # ----------------------------------------------------------------------------
@@ -404,9 +411,11 @@ def _update_field(b, e, mode, passable, H, W, evac_pos, goal, evac_dist, field_m
         field_mode[b, e] = mode
         field_stamp[b, e] = stamp_now
     elif field_stamp[b, e] != stamp_now:
+        # The check proves dist exact only along the descent from (r, c): keep
+        # the old stamp so that the next step, from another cell, checks again.
         if not field_is_exact(passable, H, W, dist, r, c, gr, gc):
             distance_field(passable, H, W, gr, gc, dist, hk, hv)
-        field_stamp[b, e] = stamp_now
+            field_stamp[b, e] = stamp_now
 
 
 @njit(cache=True)
@@ -495,6 +504,12 @@ def _step_range(
     joint = ws_b[4]
     newfire = ws_b[5]
     captured_now = np.zeros(N, dtype=np.bool_)
+    # evacuees update synchronously: neighbours are read from this snapshot
+    snap_pos = np.zeros((N, 2), dtype=np.int64)
+    snap_vel = np.zeros((N, 2), dtype=np.float64)
+    snap_head = np.zeros(N, dtype=np.float64)
+    snap_panic = np.zeros(N, dtype=np.float64)
+    snap_mode = np.zeros(N, dtype=np.int8)
     for b in range(lo, hi):
         if done[b]:
             continue
@@ -526,25 +541,17 @@ def _step_range(
             speed = ip[I_HLR_SPEED] if kind == KIND_HLR else ip[I_LLR_SPEED]
             steps = min(plen, speed)
             cr, cc = r0, c0
-            for s in range(steps):
-                pr, pc = path[s, 0], path[s, 1]
+            for s in range(-1, steps):
+                # s = -1: the cell it starts from (an LLR sitting on the evacuee)
+                pr, pc = (r0, c0) if s < 0 else (path[s, 0], path[s, 1])
                 if kind == KIND_LLR:
                     for e in range(N):
                         if mode[b, e] == SELF and not captured_now[e]:
-                            dd = (pr - evac_pos[b, e, 0]) ** 2 + (pc - evac_pos[b, e, 1]) ** 2
-                            if math.sqrt(dd) < fp[F_CAPTURE] or (pr == evac_pos[b, e, 0] and pc == evac_pos[b, e, 1]):
+                            if captures(pr, pc, evac_pos[b, e, 0], evac_pos[b, e, 1], fp[F_CAPTURE]):
                                 captured_now[e] = True
                                 if resc_escort[b, m] < 0:
                                     resc_escort[b, m] = e
                 cr, cc = pr, pc
-            if kind == KIND_LLR:
-                # also a capture if it sits on the evacuee without moving
-                for e in range(N):
-                    if mode[b, e] == SELF and not captured_now[e]:
-                        if cr == evac_pos[b, e, 0] and cc == evac_pos[b, e, 1]:
-                            captured_now[e] = True
-                            if resc_escort[b, m] < 0:
-                                resc_escort[b, m] = e
             if steps > 0 and kind == KIND_HLR:
                 resc_heading[b, m] = math.atan2(-(cr - r0), cc - c0)
             if kind == KIND_LLR:
@@ -559,6 +566,10 @@ def _step_range(
         # ---------------- evacuees ----------------
         for i in range(n):
             pass_true[i] = acc_evac[i] and not burning[b, i]
+        for e in range(N):
+            snap_pos[e, 0], snap_pos[e, 1] = evac_pos[b, e, 0], evac_pos[b, e, 1]
+            snap_vel[e, 0], snap_vel[e, 1] = evac_vel[b, e, 0], evac_vel[b, e, 1]
+            snap_head[e], snap_panic[e], snap_mode[e] = evac_heading[b, e], panic[b, e], mode[b, e]
         for e in range(N):
             # fixed draws per step, whatever the mode, so that streams stay
             # aligned across conditions (common random numbers)
@@ -582,27 +593,27 @@ def _step_range(
                 # neighbours (section 7)
                 nh, hx, hy, nd = 0, 0.0, 0.0, 0
                 for o in range(N):
-                    if o == e or mode[b, o] == SAFE or mode[b, o] == CASUALTY:
+                    if o == e or snap_mode[o] == SAFE or snap_mode[o] == CASUALTY:
                         continue
-                    orr, occ = evac_pos[b, o, 0], evac_pos[b, o, 1]
+                    orr, occ = snap_pos[o, 0], snap_pos[o, 1]
                     if scratch[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= fp[F_HERD_R]:
                         nh += 1
-                        hx += math.cos(evac_heading[b, o])
-                        hy += math.sin(evac_heading[b, o])
-                        if panic[b, o] > fp[F_DISCOMFORT]:
+                        hx += math.cos(snap_head[o])
+                        hy += math.sin(snap_head[o])
+                        if snap_panic[o] > fp[F_DISCOMFORT]:
                             nd += 1
                 if nh > 0:
                     mvx, mvy = 0.0, 0.0
                     for o in range(N):
-                        if o == e or mode[b, o] == SAFE or mode[b, o] == CASUALTY:
+                        if o == e or snap_mode[o] == SAFE or snap_mode[o] == CASUALTY:
                             continue
-                        orr, occ = evac_pos[b, o, 0], evac_pos[b, o, 1]
+                        orr, occ = snap_pos[o, 0], snap_pos[o, 1]
                         if scratch[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= fp[F_HERD_R]:
-                            mvx += evac_vel[b, o, 0]
-                            mvy += evac_vel[b, o, 1]
+                            mvx += snap_vel[o, 0]
+                            mvy += snap_vel[o, 1]
                     mvx /= nh
                     mvy /= nh
-                    d2 = min(1.0, math.sqrt((mvx - evac_vel[b, e, 0]) ** 2 + (mvy - evac_vel[b, e, 1]) ** 2) / 2.0)
+                    d2 = min(1.0, math.sqrt((mvx - snap_vel[e, 0]) ** 2 + (mvy - snap_vel[e, 1]) ** 2) / 2.0)
                     d4 = nd / nh
                     norm = math.sqrt(hx * hx + hy * hy)
                     if norm > 1e-9:
@@ -717,7 +728,7 @@ def _step_range(
                 safe_step[b, e] = tb + 1
             elif me == SELF:
                 for m in range(M):
-                    if kinds[m] == KIND_LLR and resc_pos[b, m, 0] == r and resc_pos[b, m, 1] == c:
+                    if kinds[m] == KIND_LLR and captures(resc_pos[b, m, 0], resc_pos[b, m, 1], r, c, fp[F_CAPTURE]):
                         captured_now[e] = True
                         mode[b, e] = GUIDED
                         intercepted[b, e] = True

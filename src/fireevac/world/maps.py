@@ -109,7 +109,7 @@ def load_map(path: str | Path = "default") -> CityMap:
     """Load a map file, or a shipped map by name (``"default"``)."""
     p = resolve_map_path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # a byte-order mark is not a map cell
     except UnicodeDecodeError as exc:
         raise MapError(f"not UTF-8 text ({exc.reason})", p) from None
     except OSError as exc:

@@ -109,17 +109,27 @@ def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: i
     """A training scenario for any valid map (spec section 6).
 
     Fire origins: 4 points symmetric about the centre at a quarter of the map
-    size, snapped to the nearest open cell.  Pairs: open perimeter cells of
-    the largest evacuee-connected region, starts evenly spaced around the
-    perimeter, each safe zone near the opposite side (with a small varying
-    offset), so that episodes cross every region of the map."""
+    size, each snapped to the nearest open cell not taken by another.  Pairs:
+    open perimeter cells of the largest region the evacuee can travel with the
+    origins blocked (so no origin is a pair cell or cuts a pair apart), starts
+    evenly spaced around the perimeter, each safe zone near the opposite side
+    (with a small varying offset), so that episodes cross every region."""
     table = table or TerrainTable()
     H, W = city.shape
     opened = city.terrain == OPEN
     cr, cc = (H - 1) / 2, (W - 1) / 2
-    origins = [_nearest(opened, cr + sr * H / 4, cc + sc * W / 4) for sr, sc in ((-1, -1), (-1, 1), (1, -1), (1, 1))]
-    labels = components(access_mask(city, table, EVACUEE))
-    ring = [p for p in perimeter_cells(H, W) if opened[p]]
+    origins: list[tuple[int, int]] = []
+    snap = opened.copy()
+    for sr, sc in ((-1, -1), (-1, 1), (1, -1), (1, 1)):
+        origins.append(_nearest(snap if snap.any() else opened, cr + sr * H / 4, cc + sc * W / 4))
+        snap[origins[-1]] = False  # four distinct origins where the map has four open cells
+    # Pairs avoid the origins and stay connected with every origin burning,
+    # so the derived scenario always passes validate_scenario.
+    free = access_mask(city, table, EVACUEE).copy()
+    for r, c in origins:
+        free[r, c] = False
+    labels = components(free)
+    ring = [p for p in perimeter_cells(H, W) if opened[p] and free[p]]
     if ring:
         counts = np.bincount([labels[p] for p in ring])
         best = int(np.argmax(counts))

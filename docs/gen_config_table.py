@@ -1,0 +1,115 @@
+"""Print the Markdown table of every configuration key, its default and its docstring.
+
+The table in ``docs/model.md`` is this script's output; rerun it after changing
+``src/fireevac/config.py`` or ``src/fireevac/world/terrain.py``::
+
+    python docs/gen_config_table.py
+
+Field docstrings are read from the source with ``ast`` (Python keeps no
+attribute docstrings at run time); defaults come from the dataclasses
+themselves, so the table cannot drift from what the code uses.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import math
+import re
+import sys
+from fractions import Fraction
+from typing import Any
+
+from fireevac import config as config_module
+from fireevac.config import SimConfig
+from fireevac.world import terrain as terrain_module
+
+SECTION_FIELDS = ("fire", "evacuee", "hlr", "llr", "reward", "terrain")
+"""Fields of SimConfig that are sections (dataclasses); each is expanded into ``section__field`` rows."""
+SPEC_OVERRIDES = {
+    "stop_on_capture": "5",
+    "rescuers": "7",
+    "evacuee__discomfort_threshold": "7",
+    "llr__capture_radius": "3",
+}
+"""Spec section of keys whose docstrings name none (or only their section's)."""
+
+
+def field_docs(module: Any) -> dict[str, dict[str, str]]:
+    """``{class name: {field name: docstring}}`` for the dataclasses of ``module``."""
+    tree = ast.parse(inspect.getsource(module))
+    out: dict[str, dict[str, str]] = {}
+    for node in tree.body:
+        if not isinstance(node, ast.ClassDef):
+            continue
+        docs: dict[str, str] = {}
+        body = node.body
+        for i, stmt in enumerate(body[:-1]):
+            nxt = body[i + 1]
+            if (
+                isinstance(stmt, ast.AnnAssign)
+                and isinstance(stmt.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                docs[stmt.target.id] = " ".join(nxt.value.value.split())
+        out[node.name] = docs
+    return out
+
+
+def spec_section(*texts: str | None) -> str:
+    """The first 'section N' named in ``texts`` (field docstring first, then class docstring)."""
+    for text in texts:
+        m = re.search(r"section (\d+)", text or "")
+        if m:
+            return m.group(1)
+    return ""
+
+
+def show(value: Any) -> str:
+    """A default as a reader wants to see it (pi fractions spelled out)."""
+    if isinstance(value, float) and value != 0.0 and math.isfinite(value):
+        frac = Fraction(value / math.pi).limit_denominator(16)
+        if frac.numerator and abs(float(frac) * math.pi - value) < 1e-12:
+            num = "" if frac.numerator == 1 else str(frac.numerator)
+            return f"`{num}pi`" if frac.denominator == 1 else f"`{num}pi/{frac.denominator}`"
+    if isinstance(value, tuple) and value and isinstance(value[0], tuple):
+        return "see the terrain table"
+    return f"`{value!r}`"
+
+
+def rows() -> list[tuple[str, str, str, str]]:
+    """(key, default, spec section, meaning) for every configuration key."""
+    docs = field_docs(config_module)
+    docs.update(field_docs(terrain_module))
+    default = SimConfig()
+    out = []
+    for f in dataclasses.fields(SimConfig):
+        doc = docs["SimConfig"].get(f.name, "")
+        if f.name not in SECTION_FIELDS:
+            sec = SPEC_OVERRIDES.get(f.name) or spec_section(doc)
+            out.append((f"`{f.name}`", show(getattr(default, f.name)), sec, doc))
+            continue
+        section = getattr(default, f.name)
+        cls = type(section)
+        cls_doc = inspect.getdoc(cls)
+        for sub in dataclasses.fields(cls):
+            sub_doc = docs[cls.__name__].get(sub.name, "")
+            key = f"{f.name}__{sub.name}"
+            sec = SPEC_OVERRIDES.get(key) or spec_section(sub_doc, cls_doc)
+            out.append((f"`{key}`", show(getattr(section, sub.name)), sec, sub_doc))
+    return out
+
+
+def table() -> str:
+    """The Markdown table."""
+    lines = ["| key | default | spec | meaning |", "|---|---|---|---|"]
+    for key, value, sec, doc in rows():
+        lines.append(f"| {key} | {value} | {'§' + sec if sec else ''} | {doc.replace('|', chr(92) + '|')} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.stdout.write(table() + "\n")

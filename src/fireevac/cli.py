@@ -1,0 +1,466 @@
+"""The ``fireevac`` command line.
+
+Subcommands live in a small registry, :data:`COMMANDS`: each entry is a name,
+a one-line help, a function that adds the subcommand's options to its
+argparse parser, and a function that runs it and returns the exit code.  A
+module adds a subcommand with :func:`register_command`; ``run`` may be given as
+a ``"module:function"`` string so that heavy imports (torch, ...) happen only
+when that subcommand runs.
+
+Mistakes in user input (a malformed map, an unknown ``--set`` key, a bad
+value, an unwritable output path, a missing file) print ``fireevac: error:
+<message>`` on stderr, without a traceback, and exit with code 2.  Output files
+are written atomically (temporary file, then ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import os
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from fireevac import __version__
+from fireevac.config import ConfigError, SimConfig
+from fireevac.world.maps import MapError
+
+EXIT_USAGE = 2
+"""Exit code for mistakes in the user's input (as argparse uses)."""
+EXIT_INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT)."""
+
+
+class UsageError(Exception):
+    """A mistake in the user's input: printed as ``fireevac: error: <message>``, exit code 2."""
+
+
+USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, MapError, ConfigError)
+"""Exceptions :func:`main` reports as user mistakes (message, no traceback, exit 2)."""
+
+
+# ----------------------------------------------------------------------------
+# registries
+# ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: ``add_arguments(parser)`` declares its options, ``run(args) -> exit code`` runs it.
+    Either may be a callable or a ``"module:function"`` string imported when needed."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None] | str
+    run: Callable[[argparse.Namespace], int] | str
+    description: str | None = None
+
+
+COMMANDS: list[Command] = []
+"""The registered subcommands, in the order ``--help`` lists them."""
+
+
+def register_command(
+    name: str,
+    help: str,
+    add_arguments: Callable[[argparse.ArgumentParser], None] | str,
+    run: Callable[[argparse.Namespace], int] | str,
+    description: str | None = None,
+) -> None:
+    """Add (or replace) the subcommand ``name``; see :class:`Command`."""
+    cmd = Command(name, help, add_arguments, run, description)
+    for i, existing in enumerate(COMMANDS):
+        if existing.name == name:
+            COMMANDS[i] = cmd
+            return
+    COMMANDS.append(cmd)
+
+
+PolicyFactory = Callable[[Any, int], Any]
+"""``factory(sim, seed) -> TeamPolicy``."""
+
+POLICIES: dict[str, tuple[PolicyFactory | str, str]] = {}
+"""Policies the command line can select by name: factory (or ``"module:function"``) and a help line."""
+
+
+def register_policy(name: str, factory: PolicyFactory | str, help: str) -> None:
+    """Make ``--policy name`` build ``factory(sim, seed)``."""
+    POLICIES[name] = (factory, help)
+
+
+def _resolve(target: Callable | str) -> Callable:
+    if callable(target):
+        return target
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _scripted_team(sim: Any, seed: int) -> Any:
+    from fireevac.policies.scripted import ScriptedTeam
+
+    return ScriptedTeam(sim)
+
+
+def _random_team(sim: Any, seed: int) -> Any:
+    from fireevac.policies.base import RandomTeam
+
+    return RandomTeam(sim, seed=seed)
+
+
+register_policy("scripted", _scripted_team, "HLR sweeps unseen ground, LLR chases the last sighting and intercepts")
+register_policy("random", _random_team, "uniform random actions within the bounds (a floor to beat)")
+
+
+def make_policy(name: str, sim: Any, seed: int) -> Any:
+    """Build the registered policy ``name`` for ``sim``; unknown names are a :class:`UsageError`."""
+    if name not in POLICIES:
+        raise UsageError(f"unknown policy {name!r} (choose from {', '.join(POLICIES)})")
+    return _resolve(POLICIES[name][0])(sim, seed)
+
+
+# ----------------------------------------------------------------------------
+# shared argument helpers
+# ----------------------------------------------------------------------------
+def parse_overrides(items: Sequence[str] | None) -> dict[str, Any]:
+    """``["fire__p_fire=0.2", "rescuers=[hlr, llr]"]`` to a dict; values are parsed as YAML
+    scalars or lists (``0.2``, ``true``, ``null``, ``[1, 2]``).  ``section.field`` is accepted
+    as a spelling of ``section__field``."""
+    out: dict[str, Any] = {}
+    for item in items or ():
+        key, sep, raw = item.partition("=")
+        key = key.strip().replace(".", "__")
+        if not sep or not key:
+            raise UsageError(f"--set expects key=value, got {item!r}")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else None
+        except yaml.YAMLError as exc:
+            problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+            raise UsageError(f"--set {key}: cannot read {raw!r} as a YAML value ({problem})") from None
+        if isinstance(value, dict):
+            raise UsageError(f"--set {key}: give one field at a time (section__field=value), got a mapping")
+        out[key] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def _current_value(cfg: SimConfig, key: str) -> Any:
+    """The value ``key`` (``field`` or ``section__field``) has in ``cfg``; ``_MISSING`` if none."""
+    obj: Any = cfg
+    for part in key.split("__", 1):
+        if not dataclasses.is_dataclass(obj) or part not in {f.name for f in dataclasses.fields(obj)}:
+            return _MISSING
+        obj = getattr(obj, part)
+    return obj
+
+
+_MISSING = object()
+
+
+def _coerce(key: str, value: Any, current: Any) -> Any:
+    """Check a ``--set`` value against the type of the setting it replaces (ints are accepted for floats)."""
+
+    def bad(kind: str) -> UsageError:
+        return UsageError(f"--set {key}={value!r}: expected {kind}")
+
+    if current is _MISSING or current is None or value is None and current is None:
+        return value
+    if isinstance(current, bool):
+        if not isinstance(value, bool):
+            raise bad("true or false")
+        return value
+    if isinstance(current, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("an integer")
+        return value
+    if isinstance(current, float):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise bad("a number")
+        return float(value)
+    if isinstance(current, str):
+        if not isinstance(value, str):
+            raise bad("a string")
+        return value
+    if isinstance(current, tuple):
+        if not isinstance(value, tuple | list):
+            raise bad("a list, e.g. [a, b]")
+        if current and all(isinstance(c, float) for c in current):
+            return tuple(_coerce(f"{key}[{i}]", v, 0.0) for i, v in enumerate(value))
+        return tuple(value)
+    return value
+
+
+def build_config(overrides: dict[str, Any], base: SimConfig | None = None) -> SimConfig:
+    """``SimConfig.from_kwargs`` after checking each value's type against the setting it replaces,
+    so that ``--set fire__p_fire=abc`` is a clear user error (unknown keys: :class:`ConfigError`)."""
+    cfg = base if base is not None else SimConfig()
+    checked = {k: _coerce(k, v, _current_value(cfg, k)) for k, v in overrides.items()}
+    try:
+        return SimConfig.from_kwargs(cfg, **checked)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:
+        keys = ", ".join(f"{k}={v!r}" for k, v in overrides.items())
+        raise UsageError(f"invalid configuration value ({keys}): {exc}") from None
+
+
+def check_output_path(path: str | Path, suffix: str | None = None) -> Path:
+    """Refuse, before any work is done, an output path that cannot be written."""
+    p = Path(path)
+    if suffix is not None and p.suffix.lower() != suffix:
+        raise UsageError(f"output file {str(p)!r} must end in {suffix}")
+    if p.is_dir():
+        raise UsageError(f"output path {str(p)!r} is a directory")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"cannot write {str(p)!r}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise UsageError(f"cannot write {str(p)!r}: permission denied")
+    return p
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return v
+
+
+def add_world_arguments(p: argparse.ArgumentParser) -> None:
+    """``--map`` and ``--scenario``, shared by every subcommand that builds a simulation."""
+    p.add_argument(
+        "--map",
+        default="default",
+        metavar="PATH",
+        help="map file in the text format of the spec (one row per line; . # T A I), or the name of a "
+        "shipped map (default: %(default)s)",
+    )
+    p.add_argument(
+        "--scenario",
+        default="default",
+        metavar="PATH",
+        help="scenario file (JSON: fire origins, start/safe-zone pairs); 'default' uses the file next to "
+        "the map or derives one from the map, 'derived' always derives one (default: %(default)s)",
+    )
+
+
+def add_policy_argument(p: argparse.ArgumentParser, default: str = "scripted") -> None:
+    """``--policy NAME`` over the registered policies."""
+    choices = "; ".join(f"{k}: {h}" for k, (_, h) in POLICIES.items())
+    p.add_argument(
+        "--policy",
+        default=default,
+        choices=list(POLICIES),
+        help=f"rescuer-team controller. {choices} (default: %(default)s)",
+    )
+
+
+def _add_episode_arguments(p: argparse.ArgumentParser, out_default: str) -> None:
+    add_policy_argument(p)
+    p.add_argument(
+        "--seed", type=_non_negative_int, default=0, help="episode seed: fire, evacuee and scenario draw (default: 0)"
+    )
+    add_world_arguments(p)
+    p.add_argument("--out", default=out_default, metavar="PATH", help="animated GIF to write (default: %(default)s)")
+    p.add_argument(
+        "--fps", type=_positive_float, default=4.0, help="frames (simulation steps) per second of the GIF "
+        "(default: %(default)s)"
+    )  # fmt: skip
+    p.add_argument("--cell-px", type=_positive_int, default=None, metavar="N", help="pixels per map cell (default: 24)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
+# ----------------------------------------------------------------------------
+# demo and simulate
+# ----------------------------------------------------------------------------
+def describe_episode(ep: Any) -> str:
+    """Human-readable outcome of a recorded :class:`fireevac.render.Episode`."""
+    from fireevac.core.sim import MODE_NAMES
+
+    info = ep.info
+    lines = []
+    for n in range(len(info["intercepted"])):
+        who = f"evacuee {n}: " if len(info["intercepted"]) > 1 else ""
+        first = int(info["first_seen"][n])
+        seen = f"first seen at step {first}" if first >= 0 else "never seen by the rescuers"
+        if info["intercepted"][n]:
+            cap = int(info["capture_step"][n])
+            lines.append(f"{who}intercepted by the LLR at step {cap} ({seen}; time to capture {cap} steps)")
+        else:
+            mode = MODE_NAMES[int(info["mode"][n])]
+            fate = {
+                "safe": f"reached the safe zone unaided at step {int(info['safe_step'][n])}",
+                "casualty": "became a casualty",
+            }.get(mode, "was still evacuating")
+            lines.append(f"{who}not intercepted: the evacuee {fate} ({seen})")
+        lines.append(f"{who}hazard-zone time {int(info['hazard_time'][n])} steps, final panic {info['panic'][n]:.2f}")
+    lines.append(
+        f"episode: {ep.outcome} after {ep.steps} steps, team return {ep.total_reward:.2f}, "
+        f"{int(info['burning_cells'])} cells burning"
+    )
+    return "\n".join(lines)
+
+
+def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: str) -> int:
+    from fireevac.core.sim import Sim
+    from fireevac.render import RenderConfig, run_episode, write_gif
+
+    out = check_output_path(args.out, ".gif")
+    cfg = build_config(overrides)
+    try:
+        render_cfg = RenderConfig() if args.cell_px is None else RenderConfig(cell_px=args.cell_px)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        sim = Sim(1, map=args.map, scenario=args.scenario, config=cfg)
+    except (MapError, ConfigError):
+        raise
+    except (TypeError, ValueError) as exc:  # a setting that passed validation but the core cannot use
+        raise UsageError(f"cannot build the simulation with these settings: {exc}") from None
+    policy = make_policy(args.policy, sim, args.seed)
+    progress = False if args.no_progress else None
+    print(
+        f"fireevac {label}: {args.policy} team, map {sim.city.name} ({sim.H}x{sim.W}), "
+        f"scenario {sim.scenario.name}, seed {args.seed}"
+    )
+    ep = run_episode(sim, policy, args.seed, record=True, render_config=render_cfg, progress=progress)
+    print(describe_episode(ep))
+    try:
+        write_gif(ep.frames, out, fps=args.fps, progress=progress)
+    except OSError as exc:
+        raise UsageError(f"cannot write {str(out)!r}: {exc.strerror or exc}") from None
+    print(f"wrote {out} ({len(ep.frames)} frames at {args.fps:g} fps)")
+    return 0
+
+
+def add_demo_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``fireevac demo`` (all optional)."""
+    _add_episode_arguments(p, out_default="demo.gif")
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """``fireevac demo``: one episode of the scripted team on the default map, printed and animated."""
+    return _run_simulation(args, {}, "demo")
+
+
+def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of ``fireevac simulate``."""
+    _add_episode_arguments(p, out_default="episode.gif")
+    p.add_argument(
+        "--max-steps", type=_positive_int, default=None, metavar="N", help="T_max, steps before truncation "
+        "(default: the configuration's, 100)"
+    )  # fmt: skip
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="extend",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a simulation setting; KEY is a SimConfig field or section__field (e.g. fire__p_fire=0.2, "
+        "evacuee__panic_enabled=false, llr__speed=3, rescuers=[hlr,llr]); VALUE is read as YAML; repeatable",
+    )
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    """``fireevac simulate``: one episode of the chosen policy, with any settings, as a GIF."""
+    overrides: dict[str, Any] = {}
+    if args.max_steps is not None:
+        overrides["max_steps"] = args.max_steps
+    overrides.update(parse_overrides(args.overrides))
+    return _run_simulation(args, overrides, "simulate")
+
+
+register_command(
+    "demo",
+    "run one episode of the scripted team on the default map and write demo.gif",
+    add_demo_arguments,
+    run_demo,
+    description="Run one episode of the rescuer team (scripted by default) on the default 25x25 city, print "
+    "whether the LLR intercepted the evacuee, after how many steps and when the evacuee was first seen, "
+    "and write the animation to demo.gif in the current directory.",
+)
+register_command(
+    "simulate",
+    "run one episode of a policy with any settings and write it as an animated GIF",
+    add_simulate_arguments,
+    run_simulate,
+    description="Run one episode of a rescuer-team policy on a map and scenario of your choice, with any "
+    "simulation setting overridden by --set, print its outcome and write the animation.",
+)
+
+
+# ----------------------------------------------------------------------------
+# entry point
+# ----------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with one subparser per registered command."""
+    parser = argparse.ArgumentParser(
+        prog="fireevac",
+        description="UAV-assisted fire evacuation: a partially observable city with a panicking evacuee, "
+        "a high-level (HLR) and a low-level (LLR) rescuer drone.",
+    )
+    parser.add_argument("--version", action="version", version=f"fireevac {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
+    for cmd in COMMANDS:
+        p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.description or cmd.help)
+        _resolve(cmd.add_arguments)(p)
+        p.set_defaults(_command=cmd)
+    return parser
+
+
+def error(message: str) -> int:
+    """Print a user-facing error the way every subcommand does; returns the exit code."""
+    print(f"fireevac: error: {message}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``fireevac`` console script; returns the exit code."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version and argparse's own usage errors
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    cmd: Command | None = getattr(args, "_command", None)
+    if cmd is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return int(_resolve(cmd.run)(args) or 0)
+    except USER_ERRORS as exc:
+        return error(str(exc))
+    except FileNotFoundError as exc:
+        return error(f"no such file: {exc.filename or exc}")
+    except KeyboardInterrupt:
+        print("fireevac: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

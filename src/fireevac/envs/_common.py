@@ -1,0 +1,125 @@
+"""Helpers shared by the environment interfaces: building the core, seeds,
+observation and info copies, action checks and rendering.  No rule of the
+model lives here; everything is read from the one ``Sim``."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numba
+import numpy as np
+from gymnasium import logger
+
+from fireevac.config import SimConfig
+from fireevac.core import kernels as K
+from fireevac.core.sim import MODE_NAMES, OUTCOME_NAMES, Sim
+from fireevac.world.maps import CityMap
+from fireevac.world.scenario import Scenario
+
+RENDER_MODES = ["rgb_array"]
+"""Render modes every interface supports: an (H, W, 3) uint8 frame from ``fireevac.render.frame``."""
+RENDER_FPS = 4
+"""Frames per second suggested to video recorders (one frame per simulation step)."""
+_SEED_LIMIT = 2**64
+
+
+def make_sim(
+    num_envs: int,
+    map: str | Path | CityMap,
+    scenario: str | Path | Scenario,
+    config: dict[str, Any],
+) -> Sim:
+    """The core for an interface; ``config`` keys go through ``SimConfig.from_kwargs``
+    (unknown keys raise ``ConfigError``)."""
+    return Sim(num_envs, map=map, scenario=scenario, config=SimConfig.from_kwargs(**config))
+
+
+@contextmanager
+def one_thread(active: bool = True) -> Iterator[None]:
+    """Run the core's parallel kernels on the calling thread only, for one-environment
+    interfaces: with a single environment there is nothing to split, and waking
+    Numba's worker threads costs more than the step itself (about 10x on a
+    loaded 2-core machine).  Affects only the calling thread; restored on exit.
+    ``active=False`` leaves the thread count alone (batches of several envs)."""
+    n = numba.get_num_threads()
+    if not active or n == 1:
+        yield
+        return
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(n)
+
+
+def check_seed(seed: Any, what: str = "seed") -> int:
+    """A reset seed as a Python int, refusing anything but an integer in [0, 2**64)."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        raise ValueError(f"{what} must be a non-negative integer, got {seed!r} ({type(seed).__name__})")
+    s = int(seed)
+    if not 0 <= s < _SEED_LIMIT:
+        raise ValueError(f"{what} must lie in [0, 2**64), got {s}")
+    return s
+
+
+def next_seeds(sim: Sim) -> np.ndarray:
+    """Seeds that continue each environment's chain of episodes (the core's auto-reset rule)."""
+    return K.next_episode_seed(sim.state.episode_seed.copy())
+
+
+def check_render_mode(render_mode: str | None) -> str | None:
+    """Refuse render modes the interfaces do not provide."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+    return render_mode
+
+
+def render(sim: Sim, render_mode: str | None, b: int = 0) -> np.ndarray | None:
+    """Frame of env ``b`` for ``render_mode="rgb_array"``; None (with a warning) without a render mode."""
+    if render_mode is None:
+        logger.warn("render() called without a render mode; create the environment with render_mode='rgb_array'")
+        return None
+    from fireevac.render.frame import render_frame
+
+    return render_frame(sim, b)
+
+
+def single_obs(sim: Sim) -> dict[str, np.ndarray]:
+    """Copy of the observation of env 0 (the core overwrites its buffers every step)."""
+    return {"vector": sim.obs_vector[0].copy(), "grid": sim.obs_grid[0].copy()}
+
+
+def single_info(sim: Sim) -> dict[str, Any]:
+    """Hidden truth of env 0 for evaluation: ``Sim.info`` without the batch axis,
+    per-environment scalars as Python numbers, plus ``outcome_name`` and ``mode_name``."""
+    raw = sim.info(np.array([0]))
+    info: dict[str, Any] = {}
+    for key, value in raw.items():
+        v = value[0]
+        info[key] = v.item() if np.ndim(v) == 0 else v
+    info["outcome_name"] = OUTCOME_NAMES[info["outcome"]]
+    info["mode_name"] = tuple(MODE_NAMES[int(m)] for m in info["mode"])
+    return info
+
+
+def copy_info(info: dict[str, Any]) -> dict[str, Any]:
+    """A copy of an info dict that shares no array with it."""
+    return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in info.items()}
+
+
+def check_action(action: Any, shape: tuple[int, ...], names: list[str], who: str) -> np.ndarray:
+    """One action as a float64 array of ``shape``, refusing other shapes and NaN or
+    infinite values with a message naming ``who`` and the component."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"action for {who} must be a float array of shape {shape} ({', '.join(names)}): {e}") from e
+    if a.shape != shape:
+        raise ValueError(f"action for {who} must have shape {shape} ({', '.join(names)}), got shape {a.shape}")
+    bad = np.flatnonzero(~np.isfinite(a))
+    if len(bad):
+        raise ValueError(f"action for {who} contains NaN or infinite values: {names[bad[0]]} = {a.flat[bad[0]]}")
+    return a

@@ -1,0 +1,184 @@
+"""PettingZoo ``ParallelEnv`` of the rescuer team, a thin view over a one-environment ``Sim`` (spec section 5)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from fireevac.config import ConfigError
+from fireevac.core.sim import Sim
+from fireevac.envs import _common as C
+from fireevac.envs.spaces import (
+    ACTION_COMPONENTS,
+    action_slices,
+    agent_names,
+    observation_space,
+    rescuer_action_space,
+)
+from fireevac.world.maps import CityMap
+from fireevac.world.scenario import Scenario
+
+
+class FireEvacParallelEnv(ParallelEnv):
+    """The rescuer team as PettingZoo agents (spec sections 4 and 5).
+
+    Agents: one per rescuer of ``config.rescuers``, named ``"hlr"``, ``"llr"``
+    (further ones of a kind ``"hlr_1"``, ``"llr_1"``...).
+
+    Observation: the same ``Dict({"vector", "grid"})`` for every agent (each
+    agent gets its own copy); see ``fireevac.envs.spaces``.
+
+    Action: per agent a ``Box`` in physical units, HLR ``(r, theta)``, LLR
+    ``(r, theta, psi)`` with ``r`` in [0, R] and angles in [-pi, pi].
+    Out-of-range values are clipped; NaN or infinite values, wrong shapes and
+    missing or unknown agents raise ``ValueError``.
+
+    Reward: the team reward, identical for every agent.  The episode ends for
+    all agents at once (interception, safety, casualty: terminated; T_max:
+    truncated), after which ``agents`` is empty until ``reset``.
+
+    Info (every agent, copies): the hidden truth for evaluation, ``Sim.info``
+    without the batch axis: ``evacuee_pos`` (N, 2), ``evacuee_heading``,
+    ``panic``, ``mode`` (and ``mode_name``), ``intercepted``, ``capture_step``,
+    ``safe_step``, ``first_seen`` (-1: never), ``in_view``, ``fov_steps``,
+    ``hazard_time``, ``safe_zone``, ``fire_origin``, ``burning_cells``,
+    ``rescuer_pos``, ``rescuer_heading``, ``t``, ``episode_seed``,
+    ``outcome`` (code) and ``outcome_name``.
+
+    Seeding: ``reset(seed=s)`` runs the episode of seed ``s`` (the same as env
+    0 of ``VectorEnv(1)`` reset with ``s``); ``reset()`` afterwards continues
+    the chain of episode seeds as ``VectorEnv``'s auto-reset does; the very
+    first ``reset()`` without a seed draws a fresh one.
+    """
+
+    metadata: dict[str, Any] = {
+        "name": "fireevac_v0",
+        "render_modes": C.RENDER_MODES,
+        "render_fps": C.RENDER_FPS,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        map: str | Path | CityMap = "default",
+        scenario: str | Path | Scenario = "default",
+        render_mode: str | None = None,
+        **config: Any,
+    ):
+        self.render_mode = C.check_render_mode(render_mode)
+        self.sim: Sim = C.make_sim(1, map, scenario, config)
+        if self.sim.M == 0:
+            raise ConfigError("parallel_env needs at least one rescuer (config rescuers is empty)")
+        kinds = self.sim.config.rescuers
+        self.possible_agents: list[str] = agent_names(kinds)
+        self.agents: list[str] = []
+        self._kinds = dict(zip(self.possible_agents, kinds, strict=True))
+        self._slices = dict(zip(self.possible_agents, action_slices(self.sim), strict=True))
+        self._obs_spaces = {a: observation_space(self.sim) for a in self.possible_agents}
+        self._act_spaces = {a: rescuer_action_space(self.sim, m) for m, a in enumerate(self.possible_agents)}
+        self.observation_spaces = self._obs_spaces
+        self.action_spaces = self._act_spaces
+        self._joint = np.zeros((1, self.sim.action_size), dtype=np.float64)
+        self._started = False
+
+    def observation_space(self, agent: str) -> spaces.Dict:
+        """Observation space of ``agent`` (the same object on every call)."""
+        return self._obs_spaces[self._known(agent)]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """Action space of ``agent`` in physical units (the same object on every call)."""
+        return self._act_spaces[self._known(agent)]
+
+    def _known(self, agent: str) -> str:
+        if agent not in self._obs_spaces:
+            raise KeyError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+        return agent
+
+    # ------------------------------------------------------------------
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
+        """Start an episode; ``seed`` as described in the class docstring.
+        ``options`` is accepted for API compatibility; no option is defined."""
+        if seed is not None:
+            seeds = np.array([C.check_seed(seed)], dtype=np.uint64)
+        elif self._started:
+            seeds = C.next_seeds(self.sim)
+        else:
+            seeds = None
+        with C.one_thread():
+            self.sim.reset(seeds)
+        self._started = True
+        self.agents = list(self.possible_agents)
+        return self._observations(), self._infos()
+
+    def step(
+        self, actions: dict[str, Any]
+    ) -> tuple[
+        dict[str, dict[str, np.ndarray]],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        """Advance the team one step with one action per live agent."""
+        if not self.agents:
+            raise RuntimeError("the episode is over (or never started): call reset() before step()")
+        if not isinstance(actions, dict):
+            raise ValueError(f"actions must be a dict keyed by agent name {self.agents}, got {type(actions).__name__}")
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing actions for agents {missing} (every live agent {self.agents} must act)")
+        unknown = [a for a in actions if a not in self._kinds]
+        if unknown:
+            raise ValueError(f"actions given for unknown agents {unknown}; agents are {self.possible_agents}")
+        for agent in self.agents:
+            comps = list(ACTION_COMPONENTS[self._kinds[agent]])
+            shape = self._act_spaces[agent].shape
+            self._joint[0, self._slices[agent]] = C.check_action(actions[agent], shape, comps, repr(agent))
+        with C.one_thread():
+            res = self.sim.step(self._joint, auto_reset=False)
+        reward = float(res.reward[0])
+        term, trunc = bool(res.terminated[0]), bool(res.truncated[0])
+        agents = self.agents
+        obs, infos = self._observations(), self._infos()
+        if term or trunc:
+            self.agents = []
+        return (
+            obs,
+            dict.fromkeys(agents, reward),
+            dict.fromkeys(agents, term),
+            dict.fromkeys(agents, trunc),
+            infos,
+        )
+
+    def _observations(self) -> dict[str, dict[str, np.ndarray]]:
+        return {a: C.single_obs(self.sim) for a in self.possible_agents}
+
+    def _infos(self) -> dict[str, dict[str, Any]]:
+        info = C.single_info(self.sim)
+        return {a: C.copy_info(info) for a in self.possible_agents}
+
+    def render(self) -> np.ndarray | None:
+        """RGB frame (uint8, H' x W' x 3) for ``render_mode="rgb_array"``, else None."""
+        if not self._started:
+            raise RuntimeError("call reset() before render()")
+        return C.render(self.sim, self.render_mode)
+
+    def close(self) -> None:
+        """Nothing to release: the core holds only arrays."""
+
+
+def parallel_env(
+    map: str | Path | CityMap = "default",
+    scenario: str | Path | Scenario = "default",
+    render_mode: str | None = None,
+    **config: Any,
+) -> FireEvacParallelEnv:
+    """The rescuer team as a PettingZoo ``ParallelEnv`` (spec section 5); ``**config``
+    overrides ``SimConfig`` fields (unknown keys raise ``fireevac.ConfigError``)."""
+    return FireEvacParallelEnv(map=map, scenario=scenario, render_mode=render_mode, **config)

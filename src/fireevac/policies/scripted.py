@@ -1,0 +1,662 @@
+"""A scripted rescuer team (no learning): belief-driven search and interception.
+
+Issue 2, point 7; spec sections 4-5.  The team keeps, per environment, a
+particle belief over where the evacuee is, built only from what the rescuers
+know: the static map and configuration, and the shared observations (fields of
+view, fire seen so far, the masked evacuee sighting).
+
+- Belief (a particle filter).  Particles start on the open perimeter cells
+  (where evacuees start, widened by ``pair_radius``), each with a safe zone
+  across the map, and move like the spec's evacuee (section 3: panic mixing the
+  shortest path to the safe zone with a random-walk herd heading, one cell per
+  step).  Cells a rescuer looked at without seeing the evacuee, seen fire and
+  cells it cannot have reached since the last sighting remove particles; a
+  sighting collapses them onto the evacuee and favours safe zones consistent
+  with its observed heading.  The perimeter prior thus decays into the
+  interior over time, and after a sighting the belief spreads from the last
+  sighting along the likely path.
+- HLR: flies to the cell whose 9x9 view covers the most belief mass on cells it
+  can see (open ground), discounted by the steps needed to get there: a sweep
+  of unseen ground where the evacuee is likely to be, tracking it once seen.
+- LLR: when the evacuee is in view and within one move it goes for its cell;
+  otherwise it heads for the LLR-reachable cell with the most belief mass
+  nearby (one step ahead), with extra weight on cells the HLR cannot see
+  (trees, alleys), discounted by its path length around seen fire.  It faces
+  its direction of travel, or the evacuee when seen; at rest it faces the
+  direction where its camera covers the most belief.
+
+Actions are polar (r, theta) from each rescuer's own cell: the HLR aims at its
+target (or the point at distance R toward it); the LLR aims at the farthest
+cell within R on a shortest path to its target, so the environment's A*
+follows that path.  Randomness (particle motion) comes from counter-based
+hashes of the policy seed, the episode's first observation and the step, so
+actions depend only on the observations and ``first`` flags it is given,
+whatever the batch size.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fireevac.core import kernels as K
+from fireevac.core.sim import Sim
+from fireevac.world.terrain import EVACUEE, HLR, LLR
+
+_U64 = np.uint64
+_M1, _M2, _GOLD = _U64(0xBF58476D1CE4E5B9), _U64(0x94D049BB133111EB), _U64(0x9E3779B97F4A7C15)
+_DR, _DC = K.DR, K.DC
+_DANG = K.DANG
+_N_HEADINGS = 16
+
+
+def _normal_table(bits: int = 12) -> np.ndarray:
+    """Normal quantiles at the midpoints of 2**bits equal-probability bins."""
+    m = 2**bits
+    p = (np.arange(m) + 0.5) / m
+    # Acklam's rational approximation of the inverse normal CDF (|error| < 1.2e-9)
+    a = (-3.969683028665376e01, 2.209460984245205e02, -2.759285104469687e02, 1.383577518672690e02,
+         -3.066479806614716e01, 2.506628277459239e00)
+    b = (-5.447609879822406e01, 1.615858368580409e02, -1.556989798598866e02, 6.680131188771972e01,
+         -1.328068155288572e01)
+    c = (-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e00, -2.549732539343734e00,
+         4.374664141464968e00, 2.938163982698783e00)
+    d = (7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e00, 3.754408661907416e00)
+    lo = np.minimum(p, 1.0 - p)
+    q = np.sqrt(-2.0 * np.log(lo))
+    tail = (((((c[0] * q + c[1]) * q + c[2]) * q + c[3]) * q + c[4]) * q + c[5]) / (
+        (((d[0] * q + d[1]) * q + d[2]) * q + d[3]) * q + 1.0
+    )
+    tail = np.where(p < 0.5, tail, -tail)
+    r = (p - 0.5) ** 2
+    mid = ((((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5]) * (p - 0.5)) / (
+        ((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0
+    )
+    return np.where(np.abs(p - 0.5) <= 0.5 - 0.02425, mid, tail)
+
+
+_NORMAL_TABLE = _normal_table()
+
+
+@dataclass(frozen=True)
+class ScriptedConfig:
+    """Tunable numbers of :class:`ScriptedTeam` (issue 2, point 7)."""
+
+    seed: int = 0
+    """Seed of the policy's own randomness (particle motion and resampling)."""
+    particles: int = 256
+    """Particles per environment in the belief over the evacuee's position."""
+    goal_min_distance: float = 0.6
+    """A particle's safe zone is a perimeter cell at least this fraction of the
+    map diagonal from its start ("across the map", spec section 6)."""
+    start_margin: float = 0.0
+    """Extra distance (cells) beyond ``pair_radius`` around the open perimeter
+    where the evacuee may start."""
+    rejuvenate: float = 0.05
+    """Share of particles redrawn each step uniformly over the cells the
+    evacuee could have reached unseen (robustness to model error)."""
+    heading_sharpness: float = 2.0
+    """On a sighting, particles' safe zones are reweighted by
+    exp(sharpness * cos(observed heading - shortest-path direction))."""
+    fire_view_radius: int = 6
+    """Chebyshev radius within which seen fire counts as "fire in view" (d3)
+    for particles' panic."""
+    hlr_discount: float = 0.75
+    """HLR target score is multiplied by this per step of flight to it."""
+    hlr_keep: float = 0.9
+    """The HLR keeps its previous target while its score is at least this
+    share of the best score (avoids dithering)."""
+    llr_discount: float = 0.85
+    """LLR target score is multiplied by this per step (speed cells of path)."""
+    llr_search_radius: int = 3
+    """Chebyshev radius of the belief mass an LLR target cell is scored by."""
+    hidden_bonus: float = 2.0
+    """Extra weight, for the LLR, of belief on cells the HLR cannot see."""
+    llr_keep: float = 0.9
+    """The LLR keeps its previous target while its score is at least this
+    share of the best score."""
+    chase_mass: float = 0.5
+    """The LLR chases (intercepts the predicted evacuee) rather than searches
+    when a 3x3 square holds at least this share of the one-step belief."""
+    lookahead: int = 6
+    """Steps ahead the LLR's interception predicts the evacuee's path."""
+    lookahead_particles: int = 64
+    """Particles (an evenly spaced subset) used for that prediction."""
+    strike_slack: float = 1e-6
+    """The LLR goes straight for the evacuee's cell when its path there is at
+    most speed * sqrt(2) + slack long (reachable this step)."""
+
+
+def _mix(z: np.ndarray) -> np.ndarray:
+    """splitmix64 finaliser on uint64 arrays (wrapping arithmetic)."""
+    z = (z ^ (z >> _U64(30))) * _M1
+    z = (z ^ (z >> _U64(27))) * _M2
+    return z ^ (z >> _U64(31))
+
+
+def _box_sum(x: np.ndarray, k: int) -> np.ndarray:
+    """Sum of ``x`` (B, H, W) over the square of Chebyshev radius ``k`` around
+    every cell, clipped to the map."""
+    B, H, W = x.shape
+    cs = np.zeros((B, H + 1, W), dtype=np.float64)
+    np.cumsum(x, axis=1, out=cs[:, 1:])
+    r = np.arange(H)
+    y = cs[:, np.minimum(r + k + 1, H)] - cs[:, np.maximum(r - k, 0)]
+    cs = np.zeros((B, H, W + 1), dtype=np.float64)
+    np.cumsum(y, axis=2, out=cs[:, :, 1:])
+    c = np.arange(W)
+    return cs[:, :, np.minimum(c + k + 1, W)] - cs[:, :, np.maximum(c - k, 0)]
+
+
+def _dilate(x: np.ndarray) -> np.ndarray:
+    """8-neighbour dilation of a boolean (B, H, W) array."""
+    y = x.copy()
+    y[:, 1:] |= x[:, :-1]
+    y[:, :-1] |= x[:, 1:]
+    z = y.copy()
+    z[:, :, 1:] |= y[:, :, :-1]
+    z[:, :, :-1] |= y[:, :, 1:]
+    return z
+
+
+class ScriptedTeam:
+    """Belief-driven HLR sweep plus LLR interception (issue 2, point 7).
+
+    Reads only ``sim.city``/``sim.terrain``, ``sim.config``, the action bounds
+    and static geometry tables, and the observations passed to :meth:`act`;
+    never ``sim.state``.  Supports the default team (one HLR, one LLR) and one
+    evacuee.
+    """
+
+    name = "scripted"
+
+    def __init__(self, sim: Sim, config: ScriptedConfig | None = None):
+        self.cfg = cfg = config or ScriptedConfig()
+        scfg = sim.config
+        if tuple(scfg.rescuers) != ("hlr", "llr") or scfg.n_evacuees != 1:
+            raise ValueError(
+                "the scripted team needs rescuers=('hlr', 'llr') and n_evacuees=1, "
+                f"got rescuers={scfg.rescuers} and n_evacuees={scfg.n_evacuees}"
+            )
+        if cfg.particles < 1:
+            raise ValueError(f"ScriptedConfig.particles must be >= 1, got {cfg.particles}")
+        self.B = sim.num_envs
+        self.H, self.W = H, W = sim.city.shape
+        self.n = n = H * W
+        self.M = 2
+        self.low, self.high = sim.action_low.astype(np.float64), sim.action_high.astype(np.float64)
+        self.max_steps = scfg.max_steps
+        self.ev = scfg.evacuee
+        self.hlr_speed, self.llr_speed = scfg.hlr.speed, scfg.llr.speed
+        self.hlr_fov = scfg.hlr.fov_radius
+        self.R_hlr, self.R_llr = scfg.hlr.action_radius, scfg.llr.action_radius
+        terrain = np.asarray(sim.city.terrain, dtype=np.int64)
+        t = terrain.ravel()
+        access, view = scfg.terrain.access_array(), scfg.terrain.view_array()
+        self.view_hlr, self.view_llr = view[HLR][t], view[LLR][t]
+        self.acc_llr, self.acc_evac = access[LLR][t], access[EVACUEE][t]
+        self.rows, self.cols = np.divmod(np.arange(n), W)
+        self.diag = max(math.hypot(H - 1, W - 1), 1.0)
+        self._hk = np.zeros(8 * n + 8, dtype=np.float64)
+        self._hv = np.zeros(8 * n + 8, dtype=np.int64)
+        self._build_evacuee_model(scfg.pair_radius)
+        self._build_llr_tables(sim)
+        cheb = np.maximum(
+            np.abs(self.rows[:, None] - self.rows[None, :]), np.abs(self.cols[:, None] - self.cols[None, :])
+        )
+        self.hlr_steps = np.ceil(cheb / max(self.hlr_speed, 1)).astype(np.int16)
+        self._alloc(self.B)
+
+    # ------------------------------------------------------------------
+    # static tables
+    # ------------------------------------------------------------------
+    def _build_evacuee_model(self, pair_radius: float) -> None:
+        """Neighbour table, candidate safe zones with their shortest-path
+        directions (the core's Dijkstra), and the start prior."""
+        H, W, n = self.H, self.W, self.n
+        acc = self.acc_evac
+        nb = np.full((n, 8), -1, dtype=np.int64)
+        for k in range(8):
+            rr, cc = self.rows + _DR[k], self.cols + _DC[k]
+            ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+            j = np.where(ok, rr * W + cc, 0)
+            ok &= acc[j] & acc
+            if _DR[k] != 0 and _DC[k] != 0:
+                a = np.where(ok, rr * W + self.cols, 0)
+                b = np.where(ok, self.rows * W + cc, 0)
+                ok &= acc[a] & acc[b]
+            nb[:, k] = np.where(ok, j, -1)
+        self.nb = nb
+        perim = (self.rows == 0) | (self.rows == H - 1) | (self.cols == 0) | (self.cols == W - 1)
+        goals = np.flatnonzero(perim & self.view_hlr & acc)
+        if len(goals) == 0:
+            goals = np.flatnonzero(perim & acc)
+        if len(goals) == 0:
+            goals = np.flatnonzero(acc)
+        self.goals = goals
+        G = len(goals)
+        dist = np.zeros(n, dtype=np.float64)
+        ox = np.zeros((G, n), dtype=np.float64)
+        oy = np.zeros((G, n), dtype=np.float64)
+        for g, cell in enumerate(goals):
+            K.distance_field(acc, H, W, cell // W, cell % W, dist, self._hk, self._hv)
+            nd = np.where(nb >= 0, K.DCOST[None, :] + dist[np.maximum(nb, 0)], np.inf)
+            k = nd.argmin(1)
+            ok = np.isfinite(nd[np.arange(n), k]) & np.isfinite(dist) & (np.arange(n) != cell)
+            ox[g] = np.where(ok, _DC[k] / K.DCOST[k], 0.0)
+            oy[g] = np.where(ok, -_DR[k] / K.DCOST[k], 0.0)
+        self.vopt_x, self.vopt_y = ox, oy
+        self._ux, self._uy = _DC / K.DCOST, -_DR / K.DCOST
+        self._cos_turn = math.cos(min(self.ev.max_turn, math.pi))
+        self.vopt_ang = np.arctan2(oy, ox)
+        gr, gc = goals // W, goals % W
+        d = np.hypot(self.rows[:, None] - gr[None, :], self.cols[:, None] - gc[None, :])  # (n, G)
+        self.d1 = np.minimum(1.0, d / self.diag).T.copy()  # (G, n)
+        far = d >= self.cfg.goal_min_distance * self.diag
+        w = np.where(far, 1.0, 0.0)
+        none = w.sum(1) == 0
+        w[none] = d[none] / np.maximum(d[none].sum(1, keepdims=True), 1e-9)
+        w = np.where(w.sum(1, keepdims=True) > 0, w, 1.0)
+        self.goal_cdf = np.cumsum(w / w.sum(1, keepdims=True), axis=1)  # (n, G)
+        reach = pair_radius + self.cfg.start_margin
+        open_perim = np.flatnonzero(perim & acc)
+        dp = np.hypot(
+            self.rows[:, None] - open_perim[None, :] // W, self.cols[:, None] - open_perim[None, :] % W
+        ).min(1)
+        start = acc & (dp <= reach + 1e-9)
+        self.start_prior = start if start.any() else acc.copy()
+
+    def _build_llr_tables(self, sim: Sim) -> None:
+        """Offsets within the LLR's action radius, and its detection mask for
+        each accessible cell and each of 16 headings (the core's line of sight)."""
+        H, W, n = self.H, self.W, self.n
+        acc = self.acc_llr
+        nb = np.full((n, 8), -1, dtype=np.int64)
+        oa = np.zeros((n, 8), dtype=np.int64)
+        ob = np.zeros((n, 8), dtype=np.int64)
+        for k in range(8):
+            rr, cc = self.rows + _DR[k], self.cols + _DC[k]
+            ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+            j = np.where(ok, rr * W + cc, 0)
+            a = np.where(ok, rr * W + self.cols, 0)
+            b = np.where(ok, self.rows * W + cc, 0)
+            ok &= acc[j] & acc & acc[a] & acc[b]
+            nb[:, k] = np.where(ok, j, -1)
+            oa[:, k], ob[:, k] = np.where(ok, a, j), np.where(ok, b, j)
+        self.nb_llr, self.orth_a, self.orth_b = nb, oa, ob
+        off_dr, off_dc, off_d, off_a, ptr, lr, lc = sim.geo
+        scfg = sim.config
+        self.headings = np.linspace(-math.pi, math.pi, _N_HEADINGS, endpoint=False)
+        cone = np.zeros((n, _N_HEADINGS, n), dtype=np.bool_)
+        out = np.zeros(n, dtype=np.bool_)
+        viewable = np.ascontiguousarray(self.view_llr)
+        for cell in np.flatnonzero(self.acc_llr):
+            r, c = divmod(int(cell), W)
+            for a, h in enumerate(self.headings):
+                out[:] = False
+                K.los_fov(
+                    r, c, h, scfg.llr.fov_radius, scfg.llr.fov_half_angle, viewable, H, W,
+                    off_dr, off_dc, off_d, off_a, ptr, lr, lc, out,
+                )  # fmt: skip
+                cone[cell, a] = out & self.view_llr
+        self.cone = cone
+
+    # ------------------------------------------------------------------
+    # per-environment memory
+    # ------------------------------------------------------------------
+    def _alloc(self, B: int) -> None:
+        P, n = self.cfg.particles, self.n
+        self.key = np.zeros(B, dtype=np.uint64)
+        self.t = np.zeros(B, dtype=np.int64)
+        self.p_cell = np.zeros((B, P), dtype=np.int64)
+        self.p_goal = np.zeros((B, P), dtype=np.int64)
+        self.p_herd = np.zeros((B, P), dtype=np.float64)
+        self.p_panic = np.zeros((B, P), dtype=np.float64)
+        self.n_cell, self.n_herd, self.n_panic = self.p_cell.copy(), self.p_herd.copy(), self.p_panic.copy()
+        self.possible = np.zeros((B, n), dtype=np.bool_)
+        self.seen_cells = np.zeros((B, n), dtype=np.bool_)
+        self.last_seen = np.full(B, -1, dtype=np.int64)
+        self.last_seen_t = np.full(B, -1, dtype=np.int64)
+        self.hlr_target = np.full(B, -1, dtype=np.int64)
+        self.llr_target = np.full(B, -1, dtype=np.int64)
+
+    def reset(self, index: np.ndarray | None = None) -> None:
+        """Forget everything for envs ``index`` (all by default); the next
+        :meth:`act` treats their observation as an episode start."""
+        i = slice(None) if index is None else np.asarray(index)
+        self.t[i] = 0
+        self.possible[i] = False
+        self.seen_cells[i] = False
+        self.last_seen[i] = -1
+        self.last_seen_t[i] = -1
+        self.hlr_target[i] = -1
+        self.llr_target[i] = -1
+
+    # ------------------------------------------------------------------
+    # randomness: counter-based, per env and step
+    # ------------------------------------------------------------------
+    def _uniform(self, idx: np.ndarray, stream: int, size: int) -> np.ndarray:
+        """(len(idx), size) uniforms in [0, 1) from (key, step, stream, counter)."""
+        base = _mix(self.key[idx] ^ _mix(self.t[idx].astype(np.uint64) * _GOLD + _U64(stream)))
+        ctr = np.arange(1, size + 1, dtype=np.uint64) * _GOLD
+        z = _mix(base[:, None] + ctr[None, :])
+        return (z >> _U64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+    def _normal(self, idx: np.ndarray, stream: int, size: int) -> np.ndarray:
+        """Standard normal draws by inverse-CDF lookup of 12 hash bits."""
+        base = _mix(self.key[idx] ^ _mix(self.t[idx].astype(np.uint64) * _GOLD + _U64(stream)))
+        ctr = np.arange(1, size + 1, dtype=np.uint64) * _GOLD
+        z = _mix(base[:, None] + ctr[None, :])
+        return _NORMAL_TABLE[(z >> _U64(52)).astype(np.intp)]
+
+    def _episode_key(self, vec: np.ndarray, grid: np.ndarray) -> np.ndarray:
+        """Hash of the seed and an episode's first observation."""
+        v = np.ascontiguousarray(vec, dtype=np.float32).view(np.uint32).astype(np.uint64)
+        f = np.packbits(grid[:, 4 + self.M].reshape(len(vec), -1), axis=1).astype(np.uint64)
+        x = np.concatenate([v, f], axis=1)
+        w = _mix(np.arange(1, x.shape[1] + 1, dtype=np.uint64) * _GOLD)
+        return _mix((x * w[None, :]).sum(1, dtype=np.uint64) + _mix(np.full(len(vec), self.cfg.seed, np.uint64)))
+
+    # ------------------------------------------------------------------
+    # belief
+    # ------------------------------------------------------------------
+    def _sample_cells(self, weights: np.ndarray, u0: np.ndarray, m: int) -> np.ndarray:
+        """Systematic sampling: ``m`` indices per row of ``weights`` (k, n),
+        offset by one uniform ``u0`` (k,) per row (sorted, low variance)."""
+        k, n = weights.shape
+        u = (np.arange(m)[None, :] + u0[:, None]) / m
+        tot = weights.sum(1)
+        flat = np.cumsum(weights.ravel())
+        base = np.concatenate([[0.0], np.cumsum(tot)[:-1]])
+        x = base[:, None] + u * tot[:, None]
+        j = np.searchsorted(flat, x, side="right")
+        lo = (np.arange(k) * n)[:, None]
+        return np.clip(j, lo, lo + n - 1) - lo
+
+    def _sample_goals(self, cells: np.ndarray, u: np.ndarray) -> np.ndarray:
+        cdf = self.goal_cdf[cells]
+        return np.minimum((u[..., None] > cdf).sum(-1), len(self.goals) - 1)
+
+    def _init_particles(self, idx: np.ndarray, weights: np.ndarray) -> None:
+        """Fresh particles for envs ``idx`` drawn over ``weights`` (k, n)."""
+        P = self.cfg.particles
+        u = self._uniform(idx, 11, 2 * P + 1)
+        cells = self._sample_cells(weights, u[:, 2 * P], P)
+        self.p_cell[idx] = cells
+        self.p_goal[idx] = self._sample_goals(cells, u[:, :P])
+        self.p_herd[idx] = (u[:, P : 2 * P] * 2.0 - 1.0) * math.pi
+        self.p_panic[idx] = self.ev.panic_init
+
+    def _propagate(self, cell, goal, herd, panic, fire, fire_near, idx, stream):
+        """One step of the spec's evacuee model (section 3) for particles."""
+        ev = self.ev
+        k, P = cell.shape
+        n = self.n
+        z = self._normal(idx, stream, 3 * P)
+        herd = herd + ev.herd_turn_std * z[:, :P]
+        c = cell.ravel()
+        gc = goal.ravel() * n + c
+        rowoff = np.repeat(np.arange(k) * n, P)
+        if ev.panic_enabled:
+            d2 = np.clip(ev.d2_mean + ev.d2_std * z[:, P : 2 * P], 0.0, 1.0)
+            d4 = np.clip(ev.d4_mean + ev.d4_std * z[:, 2 * P :], 0.0, 1.0)
+            d1 = self.d1.ravel()[gc].reshape(k, P)
+            d3 = fire_near.ravel()[rowoff + c].reshape(k, P)
+            panic = 0.5 * (panic + 0.25 * (d1 + d2 + d3 + d4))
+        else:
+            panic = np.zeros_like(panic)
+        pf = panic.ravel()
+        vx = (1.0 - pf) * self.vopt_x.ravel()[gc] + pf * np.cos(herd.ravel())
+        vy = (1.0 - pf) * self.vopt_y.ravel()[gc] + pf * np.sin(herd.ravel())
+        speed = np.hypot(vx, vy)
+        fire_flat = fire.ravel()
+        # the neighbour closest in angle to v, if the particle may enter it
+        j = np.rint(np.arctan2(vy, vx) * (4.0 / math.pi)).astype(np.intp) % 8
+        nxt = self.nb.ravel()[c * 8 + j]
+        ok = (nxt >= 0) & ~fire_flat[rowoff + np.maximum(nxt, 0)]
+        moving = speed >= ev.freeze_speed
+        new = np.where(ok & moving, nxt, c)
+        hard = np.flatnonzero(~ok & moving)
+        if len(hard):
+            # otherwise the free neighbour with the largest v . u within max_turn
+            nbr = self.nb[c[hard]]
+            free = (nbr >= 0) & ~fire_flat[rowoff[hard, None] + np.maximum(nbr, 0)]
+            dot = vx[hard, None] * self._ux[None, :] + vy[hard, None] * self._uy[None, :]
+            free &= dot >= (self._cos_turn * speed[hard] - 1e-9)[:, None]
+            jj = np.where(free, dot, -np.inf).argmax(1)
+            rows = np.arange(len(hard))
+            new[hard] = np.where(free[rows, jj], nbr[rows, jj], c[hard])
+        return new.reshape(k, P), herd, panic
+
+    def _update_belief(self, vec: np.ndarray, grid: np.ndarray, first: np.ndarray) -> None:
+        B, n, P, H, W = self.B, self.n, self.cfg.particles, self.H, self.W
+        allb = np.arange(B)
+        fire = grid[:, 4 + self.M].reshape(B, n).astype(np.bool_)
+        fire_near = _box_sum(fire.reshape(B, H, W).astype(np.float64), self.cfg.fire_view_radius).reshape(B, n) > 0
+        self._fire, self._fire_near = fire, fire_near
+        # predict: particles move one step (envs continuing an episode)
+        cont = np.flatnonzero(~first)
+        if len(cont):
+            # the prediction made at the previous step
+            self.p_cell[cont], self.p_herd[cont], self.p_panic[cont] = (
+                self.n_cell[cont], self.n_herd[cont], self.n_panic[cont]
+            )  # fmt: skip
+            self.possible[cont] = _dilate(self.possible[cont].reshape(-1, H, W)).reshape(-1, n)
+        new = np.flatnonzero(first)
+        if len(new):
+            self.possible[new] = self.start_prior[None, :]
+            self._init_particles(new, np.broadcast_to(self.start_prior, (len(new), n)).astype(np.float64))
+        # correct: what the rescuers saw this step
+        fov_h = grid[:, 4].reshape(B, n).astype(np.bool_)
+        fov_l = grid[:, 5].reshape(B, n).astype(np.bool_)
+        looked = (fov_h & self.view_hlr) | (fov_l & self.view_llr)
+        self.seen_cells |= looked
+        seen = vec[:, 8] > 0.5
+        e = (np.rint(vec[:, 9] * (H - 1)) * W + np.rint(vec[:, 10] * (W - 1))).astype(np.int64)
+        self.possible &= self.acc_evac[None, :] & ~fire & ~looked
+        s = np.flatnonzero(seen)
+        if len(s):
+            self.possible[s] = False
+            self.possible[s, e[s]] = True
+            self.last_seen[s] = e[s]
+            self.last_seen_t[s] = self.t[s]
+        w = self.possible[allb[:, None], self.p_cell].astype(np.float64)
+        if len(s):
+            # a sighting: everyone to the evacuee's cell, safe zones weighted by heading
+            self.p_cell[s] = e[s, None]
+            head = np.arctan2(vec[s, 12], vec[s, 11])
+            ang = self.vopt_ang[self.p_goal[s], e[s, None]]
+            moving = (self.vopt_x[self.p_goal[s], e[s, None]] ** 2 + self.vopt_y[self.p_goal[s], e[s, None]] ** 2) > 0
+            w[s] = np.where(moving, np.exp(self.cfg.heading_sharpness * (np.cos(head[:, None] - ang) - 1.0)), 1.0)
+        # resample (systematic), with a few particles redrawn over the possible set
+        tot = w.sum(1)
+        lost = tot <= 0
+        u = self._uniform(allb, 21, 2)
+        ok = np.flatnonzero(~lost)
+        if len(ok):
+            src = self._sample_cells(w[ok], u[ok, 0], P)
+            for arr in (self.p_cell, self.p_goal, self.p_herd, self.p_panic):
+                arr[ok] = np.take_along_axis(arr[ok], src, axis=1)
+        refill = np.flatnonzero(lost & self.possible.any(1))
+        if len(refill):
+            self._init_particles(refill, self.possible[refill].astype(np.float64))
+        nre = int(round(self.cfg.rejuvenate * P))
+        rj = np.flatnonzero(~lost & ~seen & self.possible.any(1))
+        if nre > 0 and len(rj):
+            # slots spread evenly over the (sorted) particles, random offset
+            ur = self._uniform(rj, 31, 2 * nre + 2)
+            slots = (np.floor(ur[:, -1:] * P).astype(np.int64) + np.arange(nre)[None, :] * (P // nre)) % P
+            cells = self._sample_cells(self.possible[rj].astype(np.float64), ur[:, -2], nre)
+            rows = rj[:, None]
+            self.p_cell[rows, slots] = cells
+            self.p_goal[rows, slots] = self._sample_goals(cells, ur[:, :nre])
+            self.p_herd[rows, slots] = (ur[:, nre : 2 * nre] * 2.0 - 1.0) * math.pi
+            self.p_panic[rows, slots] = self.p_panic[rj].mean(1, keepdims=True)
+
+    def _belief(self, cells: np.ndarray) -> np.ndarray:
+        """(B, n) share of particles per cell."""
+        B, n = cells.shape[0], self.n
+        flat = (np.arange(B)[:, None] * n + cells).ravel()
+        return np.bincount(flat, minlength=B * n).reshape(B, n) / cells.shape[1]
+
+    # ------------------------------------------------------------------
+    # acting
+    # ------------------------------------------------------------------
+    def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
+        """Joint (B, 5) actions (HLR r, theta; LLR r, theta, psi), physical units."""
+        vec = np.asarray(obs["vector"], dtype=np.float32)
+        grid = np.asarray(obs["grid"])
+        first = np.asarray(first, dtype=np.bool_).reshape(-1)
+        B, H, W, n = self.B, self.H, self.W, self.n
+        if vec.shape[0] != B or grid.shape[0] != B or first.shape[0] != B:
+            raise ValueError(f"scripted team was built for {B} envs, got a batch of {vec.shape[0]}")
+        f = np.flatnonzero(first)
+        if len(f):
+            self.reset(f)
+            self.key[f] = self._episode_key(vec[f], grid[f])
+        self.t[~first] += 1
+        self._update_belief(vec, grid, first)
+        allb = np.arange(B)
+        pos = (np.rint(vec[:, [0, 4]] * (H - 1)) * W + np.rint(vec[:, [1, 5]] * (W - 1))).astype(np.int64)
+        ph, pl = pos[:, 0], pos[:, 1]
+        self.pl_now = pl
+        # one-step-ahead belief (the rescuers move, then the evacuee does)
+        self.n_cell, self.n_herd, self.n_panic = self._propagate(
+            self.p_cell, self.p_goal, self.p_herd, self.p_panic, self._fire, self._fire_near, allb, 1
+        )
+        pred = self._belief(self.n_cell)
+        seen = vec[:, 8] > 0.5
+        e = (np.rint(vec[:, 9] * (H - 1)) * W + np.rint(vec[:, 10] * (W - 1))).astype(np.int64)
+
+        # ---------------- HLR: cover the most belief it can see ----------------
+        vis = (pred * self.view_hlr).reshape(B, H, W)
+        S = _box_sum(vis, self.hlr_fov).reshape(B, n)
+        score = S * self.cfg.hlr_discount ** self.hlr_steps[ph].astype(np.float64)
+        best = score.argmax(1)
+        prev = self.hlr_target
+        keep = (prev >= 0) & (score[allb, np.maximum(prev, 0)] >= self.cfg.hlr_keep * score[allb, best])
+        th = np.where(keep, prev, best)
+        self.hlr_target = th
+
+        # ---------------- LLR: strike, chase or search ----------------
+        passable = self.acc_llr[None, :] & ~self._fire
+        dist_me = np.empty((B, n))
+        for b in range(B):
+            K.distance_field(passable[b], H, W, pl[b] // W, pl[b] % W, dist_me[b], self._hk, self._hv)
+        wgt = pred * (1.0 + self.cfg.hidden_bonus * ~self.view_hlr)
+        V = _box_sum(wgt.reshape(B, H, W), self.cfg.llr_search_radius).reshape(B, n)
+        reach = np.isfinite(dist_me)
+        lscore = np.where(reach, V * self.cfg.llr_discount ** (dist_me / self.llr_speed), -1.0)
+        lbest = lscore.argmax(1)
+        lprev = self.llr_target
+        lkeep = (lprev >= 0) & (lscore[allb, np.maximum(lprev, 0)] >= self.cfg.llr_keep * lscore[allb, lbest])
+        tl = np.where(lkeep, lprev, lbest)
+        self.llr_target = tl.copy()
+        # chase: the belief is concentrated (a sighting now or just before)
+        conc = _box_sum(pred.reshape(B, H, W), 1).reshape(B, n).max(1)
+        chase = np.flatnonzero(seen | (conc >= self.cfg.chase_mass))
+        if len(chase):
+            tl[chase] = self._intercept(chase, dist_me[chase])
+            self.llr_target[chase] = -1
+        strike = seen & (dist_me[allb, e] <= self.llr_speed * math.sqrt(2.0) + self.cfg.strike_slack)
+        tl = np.where(strike, e, tl)
+        way, nxt = self._llr_waypoints(pl, tl, dist_me, self._fire)
+
+        # ---------------- headings and polar actions ----------------
+        out = np.zeros((B, 5), dtype=np.float64)
+        out[:, 0], out[:, 1] = self._polar(ph, th, self.R_hlr)
+        out[:, 2], out[:, 3] = self._polar(pl, way, self.R_llr)
+        psi = self._angle(nxt, tl)
+        travel = nxt != pl
+        psi = np.where(travel, self._angle(pl, nxt), psi)
+        rest = (tl == nxt) | (~travel & (tl == pl))
+        if rest.any():
+            r = np.flatnonzero(rest)
+            mass = (self.cone[nxt[r]] * pred[r, None, :]).sum(-1)
+            psi[r] = self.headings[mass.argmax(1)]
+        psi = np.where(seen & (e != nxt), self._angle(nxt, e), psi)
+        out[:, 4] = psi
+        return np.clip(out, self.low, self.high).astype(np.float32)
+
+    def _intercept(self, idx: np.ndarray, dist_me: np.ndarray) -> np.ndarray:
+        """LLR targets for envs ``idx``: the most likely evacuee cell k steps
+        ahead, for the smallest k at which the LLR can be there first."""
+        H, W, n = self.H, self.W, self.n
+        sub = slice(None, None, max(1, self.cfg.particles // self.cfg.lookahead_particles))
+        c, h, p = self.n_cell[idx, sub], self.n_herd[idx, sub], self.n_panic[idx, sub]
+        g = self.p_goal[idx, sub]
+        fire, near = self._fire[idx], self._fire_near[idx]
+        reach = np.isfinite(dist_me)
+        rows = np.arange(len(idx))
+        target = np.full(len(idx), -1, dtype=np.int64)
+        last = target.copy()
+        for k in range(1, self.cfg.lookahead + 1):
+            if k > 1:
+                c, h, p = self._propagate(c, g, h, p, fire, near, idx, 100 + k)
+            bk = self._belief(c)
+            score = np.where(reach, bk, 0.0)
+            mode = score.argmax(1)
+            valid = score[rows, mode] > 0
+            if not valid.all():
+                # the evacuee is likely where the LLR cannot go: the reachable
+                # cell with the most belief around it
+                v = np.flatnonzero(~valid)
+                sm = np.where(reach[v], _box_sum(bk[v].reshape(-1, H, W), 1).reshape(-1, n), 0.0)
+                mode[v] = sm.argmax(1)
+                valid[v] = sm[np.arange(len(v)), mode[v]] > 0
+            last = np.where(valid, mode, last)
+            ok = valid & (target < 0) & (dist_me[rows, mode] <= k * self.llr_speed + 1e-6)
+            target = np.where(ok, mode, target)
+            if (target >= 0).all():
+                break
+        target = np.where(target < 0, last, target)
+        # nothing reachable near the belief: stay put
+        return np.where(target < 0, self.pl_now[idx], target)
+
+    def _llr_waypoints(self, pl, tl, dist_me, fire):
+        """Farthest cell within R on a shortest LLR path to the target, and
+        the cell the LLR reaches this step (``speed`` moves along it), found
+        by walking the path back from the target down ``dist_me``."""
+        B, W = self.B, self.W
+        ar = np.arange(B)
+        cur = tl.copy()
+        done = (cur == pl) | ~np.isfinite(dist_me[ar, tl])
+        rev = [cur.copy()]
+        for _ in range(self.n):
+            act = np.flatnonzero(~done)
+            if len(act) == 0:
+                break
+            x = cur[act]
+            y = self.nb_llr[x]  # (k, 8), -1 where never steppable
+            yy = np.maximum(y, 0)
+            f = fire[act[:, None], yy] | fire[act[:, None], self.orth_a[x]] | fire[act[:, None], self.orth_b[x]]
+            ok = (y >= 0) & ~f
+            ok &= np.abs(dist_me[act[:, None], yy] + K.DCOST[None, :] - dist_me[act, x][:, None]) < 1e-6
+            j = ok.argmax(1)
+            stuck = ~ok[np.arange(len(act)), j]
+            cur[act] = np.where(stuck, pl[act], y[np.arange(len(act)), j])
+            done[act] = (cur[act] == pl[act]) | stuck
+            rev.append(cur.copy())
+        rev = np.array(rev)  # (L + 1, B): target back to the LLR's cell
+        L = (rev != pl[None, :]).sum(0)
+        nxt = rev[np.maximum(L - self.llr_speed, 0), ar]
+        near = np.hypot(rev // W - (pl // W)[None, :], rev % W - (pl % W)[None, :]) <= self.R_llr + 1e-9
+        way = rev[near.argmax(0), ar]
+        unreachable = ~np.isfinite(dist_me[ar, tl])
+        way = np.where(unreachable, tl, way)
+        nxt = np.where(unreachable, pl, nxt)
+        return way, nxt
+
+    def _angle(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Direction from cell a to cell b (x = col east, y = -row north)."""
+        W = self.W
+        return np.arctan2(-(b // W - a // W), (b % W - a % W)).astype(np.float64)
+
+    def _polar(self, a: np.ndarray, b: np.ndarray, R: float) -> tuple[np.ndarray, np.ndarray]:
+        """(r, theta) aiming from cell a at cell b, or at distance R toward it."""
+        W = self.W
+        dx = (b % W - a % W).astype(np.float64)
+        dy = -(b // W - a // W).astype(np.float64)
+        return np.minimum(np.hypot(dx, dy), R), np.arctan2(dy, dx)

@@ -1,0 +1,82 @@
+"""Run one episode of a rescuer-team policy on a one-env ``Sim`` and record it.
+
+Used by the command line (``fireevac demo`` / ``simulate``) and by anyone who
+wants the frames or the final hidden truth of a single episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from fireevac.core.sim import OUTCOME_NAMES, Sim
+from fireevac.policies.base import TeamPolicy
+from fireevac.render.frame import RenderConfig, render_frame
+
+
+@dataclass
+class Episode:
+    """One finished episode: frames (if recorded), per-step rewards and the final hidden truth."""
+
+    info: dict[str, np.ndarray]
+    """``sim.info()`` of the env at the end, batch dimension dropped (per-evacuee arrays have length N)."""
+    rewards: np.ndarray
+    """Team reward of every step, shape (steps,)."""
+    frames: list[np.ndarray] = field(default_factory=list)
+    """Rendered frames: the first observation, then one after every step (empty if not recorded)."""
+
+    @property
+    def steps(self) -> int:
+        """Number of steps the episode lasted."""
+        return int(self.info["t"])
+
+    @property
+    def outcome(self) -> str:
+        """Name of the outcome code (``OUTCOME_NAMES``): intercepted, safe, casualty or truncated."""
+        return OUTCOME_NAMES[int(self.info["outcome"])]
+
+    @property
+    def total_reward(self) -> float:
+        """Undiscounted team return."""
+        return float(self.rewards.sum())
+
+
+def run_episode(
+    sim: Sim,
+    policy: TeamPolicy,
+    seed: int,
+    record: bool = True,
+    render_config: RenderConfig | None = None,
+    progress: bool | None = False,
+) -> Episode:
+    """Reset the one-env ``sim`` with ``seed`` and step ``policy`` until the episode ends.
+
+    Steps with ``auto_reset=False``, passing the policy copies of the
+    observations and the pre-step ``first`` flag (True on the first step
+    only).  ``record`` renders a frame after the reset and after every step.
+    ``progress``: tqdm bar over the steps (None: only on a terminal).
+    """
+    if sim.num_envs != 1:
+        raise ValueError(f"run_episode needs a Sim with num_envs=1, got {sim.num_envs}")
+    sim.reset(seeds=int(seed))
+    frames = [render_frame(sim, 0, config=render_config)] if record else []
+    rewards: list[float] = []
+    first = np.ones(1, dtype=np.bool_)
+    limit = sim.config.max_steps
+    disable = None if progress is None else not progress
+    with tqdm(total=limit, desc="episode", unit="step", leave=False, disable=disable) as bar:
+        while not sim.state.done[0]:
+            if len(rewards) >= limit:
+                raise RuntimeError(f"the episode did not end within max_steps={limit} steps")
+            obs = {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
+            actions = policy.act(obs, first)
+            result = sim.step(actions, auto_reset=False)
+            first[:] = False
+            rewards.append(float(result.reward[0]))
+            if record:
+                frames.append(render_frame(sim, 0, config=render_config))
+            bar.update(1)
+    info = {k: v[0] for k, v in sim.info().items()}
+    return Episode(info=info, rewards=np.array(rewards, dtype=np.float64), frames=frames)

@@ -1,0 +1,242 @@
+"""The centralized recurrent actor-critic of the rescuer team (spec section 8, paper Appendix A).
+
+One network acts for both rescuers: a small convolutional net over the grid
+channels and an MLP over the vector part feed an LSTM that encodes the
+observation history; an actor head gives a Tanh-Normal over the D = 5 joint
+action numbers (HLR r, theta; LLR r, theta, psi) rescaled to the action
+bounds, and a critic head gives the state value.
+
+The recurrent state is reset with each environment's *pre-step* done flag
+``is_init`` (True on the first observation of an episode).  The trunk runs in
+two modes, chosen by the TensorDict's batch dimensions:
+
+- ``[B]``: one step of B environments (collection, evaluation); the state is
+  read from ``recurrent_state_h/c`` (zeroed where ``is_init``) and the next
+  state written to ``("next", "recurrent_state_h/c")``;
+- ``[N, T]``: N sequences of T steps (the PPO update); the state stored at
+  the first step of each row is the initial state, and every ``is_init``
+  inside a row starts a new episode from zeros (split and padded so that one
+  ``nn.LSTM`` call covers all segments).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import (
+    InteractionType,
+    NormalParamExtractor,
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    TensorDictModuleBase,
+)
+from torch import nn
+from torchrl.modules import TanhNormal
+
+OBS_VECTOR = ("observation", "vector")
+"""Key of the flat observation vector."""
+OBS_GRID = ("observation", "grid")
+"""Key of the grid observation (channels x H x W)."""
+STATE_H, STATE_C = "recurrent_state_h", "recurrent_state_c"
+"""Keys of the LSTM state fed to a step (shape ``[B, layers, hidden]``)."""
+EMBED = "embed"
+"""Key of the LSTM output shared by the actor and critic heads."""
+
+
+@dataclass
+class ModelConfig:
+    """Sizes of the recurrent actor-critic (all configurable, spec section 8)."""
+
+    cnn_channels: tuple[int, ...] = (16,)
+    """Output channels of each convolution over the grid."""
+    cnn_kernels: tuple[int, ...] = (5,)
+    """Kernel size of each convolution."""
+    cnn_strides: tuple[int, ...] = (5,)
+    """Stride of each convolution (a first stride equal to the kernel cuts the map into patches)."""
+    cnn_out: int = 128
+    """Width of the linear layer after the flattened convolution output."""
+    vector_hidden: int = 64
+    """Width of the MLP over the observation vector."""
+    lstm_hidden: int = 128
+    """Hidden size of the LSTM."""
+    lstm_layers: int = 1
+    """Number of stacked LSTM layers."""
+    head_hidden: int = 64
+    """Width of the hidden layer of the actor and of the critic head."""
+    scale_min: float = 1e-3
+    """Lower bound of the Normal's scale before the tanh, keeps log-probs finite."""
+
+
+class GridVectorEncoder(nn.Module):
+    """CNN over the grid + MLP over the vector, concatenated (input of the LSTM)."""
+
+    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int], cfg: ModelConfig):
+        super().__init__()
+        if not (len(cfg.cnn_channels) == len(cfg.cnn_kernels) == len(cfg.cnn_strides)) or not cfg.cnn_channels:
+            raise ValueError("cnn_channels, cnn_kernels and cnn_strides must be non-empty and of equal length")
+        layers: list[nn.Module] = []
+        c_in = grid_shape[0]
+        for c_out, k, s in zip(cfg.cnn_channels, cfg.cnn_kernels, cfg.cnn_strides, strict=True):
+            layers += [nn.Conv2d(c_in, c_out, k, stride=s), nn.ReLU()]
+            c_in = c_out
+        self.cnn = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            n_flat = self.cnn(torch.zeros(1, *grid_shape)).shape[-1]
+        if n_flat == 0:
+            raise ValueError(f"the convolutions reduce the {grid_shape[1]}x{grid_shape[2]} grid to nothing")
+        self.grid_fc = nn.Sequential(nn.Linear(n_flat, cfg.cnn_out), nn.ReLU())
+        self.vec_fc = nn.Sequential(nn.Linear(vector_size, cfg.vector_hidden), nn.ReLU())
+        self.out_size = cfg.cnn_out + cfg.vector_hidden
+
+    def forward(self, vector: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+        lead = vector.shape[:-1]
+        g = self.cnn(grid.reshape(-1, *grid.shape[-3:]).float())
+        g = self.grid_fc(g)
+        v = self.vec_fc(vector.reshape(-1, vector.shape[-1]))
+        return torch.cat([g, v], -1).reshape(*lead, self.out_size)
+
+
+class RecurrentCore(nn.Module):
+    """An LSTM that restarts from zeros wherever ``is_init`` is set."""
+
+    def __init__(self, input_size: int, hidden_size: int, num_layers: int = 1):
+        super().__init__()
+        self.lstm = nn.LSTM(input_size, hidden_size, num_layers=num_layers, batch_first=True)
+        self.hidden_size, self.num_layers = hidden_size, num_layers
+
+    def step(
+        self, x: torch.Tensor, is_init: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step: ``x [B, F]``, ``is_init [B]``, state ``[B, layers, H]``."""
+        keep = (~is_init).to(x.dtype).view(-1, 1, 1)
+        h0 = (h * keep).transpose(0, 1).contiguous()
+        c0 = (c * keep).transpose(0, 1).contiguous()
+        y, (h1, c1) = self.lstm(x.unsqueeze(1), (h0, c0))
+        return y.squeeze(1), h1.transpose(0, 1), c1.transpose(0, 1)
+
+    def sequence(self, x: torch.Tensor, is_init: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
+        """Outputs for ``x [N, T, F]`` with resets ``is_init [N, T]`` and the
+        state ``[N, layers, H]`` before the first step of each row."""
+        N, T, F = x.shape
+        keep = (~is_init[:, 0]).to(x.dtype).view(-1, 1, 1)
+        h0 = (h * keep).transpose(0, 1).contiguous()
+        c0 = (c * keep).transpose(0, 1).contiguous()
+        if T == 1 or not bool(is_init[:, 1:].any()):
+            return self.lstm(x, (h0, c0))[0]
+        starts = is_init.clone()
+        starts[:, 0] = True
+        flat = starts.reshape(-1)
+        seg = flat.long().cumsum(0) - 1
+        start_pos = flat.nonzero().squeeze(-1)
+        S = start_pos.numel()
+        offset = torch.arange(N * T, device=x.device) - start_pos[seg]
+        lengths = torch.diff(start_pos, append=start_pos.new_tensor([N * T]))
+        padded = x.new_zeros(S, int(lengths.max()), F)
+        padded[seg, offset] = x.reshape(N * T, F)
+        row_seg = seg.view(N, T)[:, 0]
+        hs = x.new_zeros(self.num_layers, S, self.hidden_size).index_copy(1, row_seg, h0)
+        cs = x.new_zeros(self.num_layers, S, self.hidden_size).index_copy(1, row_seg, c0)
+        y = self.lstm(padded, (hs, cs))[0]
+        return y[seg, offset].view(N, T, self.hidden_size)
+
+
+class RecurrentTrunk(TensorDictModuleBase):
+    """Encoder + LSTM as a TensorDict module writing ``"embed"`` (and, in step
+    mode, the next recurrent state)."""
+
+    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int], cfg: ModelConfig):
+        super().__init__()
+        self.encoder = GridVectorEncoder(vector_size, grid_shape, cfg)
+        self.core = RecurrentCore(self.encoder.out_size, cfg.lstm_hidden, cfg.lstm_layers)
+        self.in_keys = [OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C]
+        self.out_keys = [EMBED, ("next", STATE_H), ("next", STATE_C)]
+
+    def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+        """Zero LSTM state for ``batch`` environments."""
+        shape = (batch, self.core.num_layers, self.core.hidden_size)
+        return torch.zeros(shape, device=device), torch.zeros(shape, device=device)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        vector, grid = tensordict.get(OBS_VECTOR), tensordict.get(OBS_GRID)
+        is_init = tensordict.get("is_init").squeeze(-1)
+        bd = tensordict.batch_dims
+        lead = tensordict.batch_size
+        h, c = tensordict.get(STATE_H, None), tensordict.get(STATE_C, None)
+        if h is None or c is None:
+            n = lead[0]
+            h0, c0 = self.initial_state(n, vector.device)
+            h = h0 if bd == 1 else h0.unsqueeze(1).expand(n, lead[1], *h0.shape[1:])
+            c = c0 if bd == 1 else c0.unsqueeze(1).expand(n, lead[1], *c0.shape[1:])
+        x = self.encoder(vector, grid)
+        if bd == 1:
+            y, h1, c1 = self.core.step(x, is_init, h, c)
+            tensordict.set(EMBED, y)
+            tensordict.set(("next", STATE_H), h1)
+            tensordict.set(("next", STATE_C), c1)
+        elif bd == 2:
+            tensordict.set(EMBED, self.core.sequence(x, is_init, h[:, 0], c[:, 0]))
+        else:
+            raise ValueError(f"the trunk takes a [B] step or [N, T] sequences, got batch size {tuple(lead)}")
+        return tensordict
+
+
+def _head(n_in: int, hidden: int, n_out: int, gain: float) -> nn.Sequential:
+    out = nn.Linear(hidden, n_out)
+    nn.init.orthogonal_(out.weight, gain)
+    nn.init.zeros_(out.bias)
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.Tanh(), out)
+
+
+class ActorCritic(nn.Module):
+    """The team's recurrent actor-critic.
+
+    ``actor`` (a ``ProbabilisticTensorDictSequential``: trunk, actor head,
+    Tanh-Normal) writes ``"action"`` and ``"action_log_prob"``; ``critic``
+    reads the trunk output ``"embed"`` the actor wrote and writes
+    ``"state_value"``, so one PPO minibatch runs the trunk once for both
+    losses.  ``value_net`` is trunk + critic head, for standalone use.
+    """
+
+    def __init__(
+        self,
+        vector_size: int,
+        grid_shape: tuple[int, int, int],
+        action_low: torch.Tensor,
+        action_high: torch.Tensor,
+        cfg: ModelConfig | None = None,
+    ):
+        super().__init__()
+        self.cfg = cfg = cfg or ModelConfig()
+        low = torch.as_tensor(action_low, dtype=torch.float32)
+        high = torch.as_tensor(action_high, dtype=torch.float32)
+        if low.ndim != 1 or low.shape != high.shape or not bool((high > low).all()):
+            raise ValueError("action bounds must be 1-D, of equal length, with high > low")
+        self.register_buffer("action_low", low)
+        self.register_buffer("action_high", high)
+        self.vector_size, self.grid_shape, self.action_size = vector_size, tuple(grid_shape), low.numel()
+        self.trunk = RecurrentTrunk(vector_size, self.grid_shape, cfg)
+        self.actor_head = _head(cfg.lstm_hidden, cfg.head_hidden, 2 * self.action_size, gain=0.01)
+        self.critic_head = _head(cfg.lstm_hidden, cfg.head_hidden, 1, gain=1.0)
+        params = TensorDictModule(
+            nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min)),
+            in_keys=[EMBED],
+            out_keys=["loc", "scale"],
+        )
+        dist = ProbabilisticTensorDictModule(
+            in_keys=["loc", "scale"],
+            out_keys=["action"],
+            distribution_class=TanhNormal,
+            distribution_kwargs={"low": self.action_low, "high": self.action_high},
+            return_log_prob=True,
+            log_prob_key="action_log_prob",
+            default_interaction_type=InteractionType.RANDOM,
+        )
+        self.actor = ProbabilisticTensorDictSequential(self.trunk, params, dist)
+        self.critic = TensorDictModule(self.critic_head, in_keys=[EMBED], out_keys=["state_value"])
+
+    def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+        """Zero LSTM state for ``batch`` environments."""
+        return self.trunk.initial_state(batch, device)

@@ -1,0 +1,105 @@
+"""A trained checkpoint as a rescuer-team controller (the ``TeamPolicy`` protocol).
+
+``TrainedTeam`` keeps one LSTM state per environment of the batch and resets
+it where ``first`` is True (the pre-step done flag, style guide "Recurrent
+PPO").  Deterministic mode, the default for evaluation and the demo, takes
+the Tanh-Normal's deterministic point: ``tanh`` of the Normal's mean,
+rescaled to the action bounds.  It reads only the observations, the action
+bounds and the shapes of the simulation, never ``sim.state``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from tensordict.nn import InteractionType, set_interaction_type
+
+from fireevac.core.sim import Sim
+from fireevac.train.checkpoint import CheckpointError, check_shapes, load_checkpoint, shapes_of
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, STATE_C, STATE_H, ActorCritic, ModelConfig
+
+
+def model_from_checkpoint(ckpt: dict) -> ActorCritic:
+    """Rebuild the network of a loaded checkpoint (see :func:`load_checkpoint`)."""
+    from fireevac.train.ppo import TrainConfig
+
+    cfg = TrainConfig.from_dict(ckpt["config"])
+    sh = ckpt["shapes"]
+    low, high = ckpt["model"]["action_low"], ckpt["model"]["action_high"]
+    model = ActorCritic(sh["vector"][0], tuple(sh["grid"]), low, high, cfg.model)
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as e:
+        raise CheckpointError(f"checkpoint {ckpt.get('path', '')} does not fit its own model config: {e}") from None
+    return model
+
+
+class TrainedTeam:
+    """The learned centralized policy acting for a batch of environments."""
+
+    name = "trained"
+
+    def __init__(self, model: ActorCritic, sim: Sim, deterministic: bool = True, seed: int | None = 0):
+        check_shapes(
+            {"shapes": shapes_of(model.vector_size, model.grid_shape, model.action_size)},
+            shapes_of(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_size),
+        )
+        low, high = np.asarray(sim.action_low), np.asarray(sim.action_high)
+        if not (np.allclose(model.action_low.numpy(), low) and np.allclose(model.action_high.numpy(), high)):
+            raise CheckpointError(
+                f"policy action bounds {model.action_low.tolist()}..{model.action_high.tolist()} differ from the "
+                f"simulation's {low.tolist()}..{high.tolist()}"
+            )
+        self.model = model.eval()
+        self.deterministic = deterministic
+        self.num_envs = sim.num_envs
+        self._h, self._c = model.initial_state(sim.num_envs)
+        self._gen = torch.Generator().manual_seed(seed) if seed is not None else None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, sim: Sim, deterministic: bool = True) -> TrainedTeam:
+        """Load a checkpoint file (or a run folder's newest checkpoint) for ``sim``."""
+        ckpt = load_checkpoint(path)
+        check_shapes(ckpt, shapes_of(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_size))
+        return cls(model_from_checkpoint(ckpt), sim, deterministic=deterministic)
+
+    def reset(self) -> None:
+        """Forget every env's history."""
+        self._h.zero_()
+        self._c.zero_()
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
+        """Joint actions ``(B, D)`` in physical units; ``first[b]`` resets env b's memory."""
+        vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32))
+        grid = torch.as_tensor(np.asarray(obs["grid"])).to(torch.float32)
+        B = vector.shape[0]
+        if B != self._h.shape[0]:
+            raise ValueError(f"this policy was built for {self._h.shape[0]} environments, got observations for {B}")
+        first_t = torch.as_tensor(np.asarray(first, dtype=np.bool_).reshape(B, 1))
+        td = TensorDict(
+            {OBS_VECTOR: vector, OBS_GRID: grid, "is_init": first_t, STATE_H: self._h, STATE_C: self._c},
+            batch_size=[B],
+        )
+        mode = InteractionType.DETERMINISTIC if self.deterministic else InteractionType.RANDOM
+        with set_interaction_type(mode):
+            if self.deterministic or self._gen is None:
+                self.model.actor(td)
+            else:
+                with torch.random.fork_rng(devices=[]):
+                    torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self._gen)))
+                    self.model.actor(td)
+        self._h, self._c = td.get(("next", STATE_H)), td.get(("next", STATE_C))
+        action = td.get("action").numpy().astype(np.float32)
+        return np.clip(action, self.model.action_low.numpy(), self.model.action_high.numpy())
+
+
+def load_policy(path: str | Path, sim: Sim, deterministic: bool = True) -> TrainedTeam:
+    """A :class:`TrainedTeam` from a checkpoint file or run folder, checked against ``sim``."""
+    return TrainedTeam.from_checkpoint(path, sim, deterministic=deterministic)
+
+
+__all__ = ["ModelConfig", "TrainedTeam", "load_policy", "model_from_checkpoint"]

@@ -1,0 +1,564 @@
+"""Centralized recurrent PPO for the rescuer team (spec section 8, paper Appendix A, Algorithm 1).
+
+Read top to bottom: the configuration (``TrainConfig``, every hyperparameter
+with the paper's value as default), the builders, then ``train`` whose loop
+has one banner per phase: collect, advantages, update, log, evaluate,
+checkpoint.  The PPO pieces are TorchRL's: ``ClipPPOLoss`` (clipped
+surrogate, smooth-L1 critic loss, entropy bonus), ``GAE``, and a
+``ReplayBuffer`` that serves the sub-batches.  Sub-batches are whole time
+slices ``[rows, seq_len]`` of the collected ``[B, T]`` trajectories, each
+row starting from the LSTM state stored at its first step, so the LSTM is
+trained on sequences.
+
+As in Algorithm 1, the advantages are recomputed at the start of every
+epoch with the current critic (one sequence pass over the batch).  The cut
+at ``T_max`` is treated as terminal: the observation holds ``t / T_max``, so
+the episode's end at ``T_max`` is part of the (observed) dynamics and its
+value is zero.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import difflib
+import math
+import time
+import typing
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tensordict import TensorDictBase
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives.value import GAE
+
+import fireevac
+from fireevac.config import ConfigError, SimConfig
+from fireevac.train.checkpoint import (
+    FORMAT,
+    FORMAT_VERSION,
+    CheckpointError,
+    atomic_torch_save,
+    check_shapes,
+    latest_checkpoint,
+    load_checkpoint,
+    prune_checkpoints,
+    shapes_of,
+)
+from fireevac.train.collector import EpisodeStats, RolloutCollector
+from fireevac.train.model import ActorCritic, ModelConfig
+from fireevac.train.torchrl_env import FireEvacTorchEnv
+
+
+# ----------------------------------------------------------------------------
+# configuration
+# ----------------------------------------------------------------------------
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on.  Defaults are the paper's
+    hyperparameters (Appendix A, Table "Hyperparameters (PPO)") where it
+    gives one."""
+
+    name: str = "fireevac_ppo"
+    """Experiment name, first part of the run folder ``<name>__<seed>__<time>``."""
+    seed: int = 1
+    """Seed of the network initialisation, the sampling and the episode draws."""
+    total_frames: int = 3_000_000
+    """Environment steps to train for (one frame = one step of one environment)."""
+    num_envs: int = 16
+    """Environments simulated together (one batched ``Sim``); must divide frames_per_batch."""
+    map: str = "default"
+    """Map name or path (spec section 1)."""
+    scenario: str = "default"
+    """Scenario name or path: fire origins and start/safe pairs (spec section 6; training uses Env-I)."""
+    sim: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the simulation config, as for ``SimConfig.from_kwargs`` (e.g. ``{"max_steps": 100}``)."""
+    frames_per_batch: int = 1024
+    """Frames collected per PPO iteration (paper: 1024)."""
+    sub_batch_size: int = 256
+    """Frames per gradient step (paper: 256); made of sub_batch_size / seq_len time slices."""
+    seq_len: int = 16
+    """Length of the time slices of a sub-batch (the LSTM's training sequences); 0 means the whole
+    per-env rollout (frames_per_batch / num_envs)."""
+    num_epochs: int = 10
+    """Passes over each batch (paper: 10)."""
+    gamma: float = 0.99
+    """Discount factor (paper: 0.99)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (paper: 0.95)."""
+    clip_epsilon: float = 0.2
+    """PPO clip range (paper: 0.2)."""
+    critic_coef: float = 0.5
+    """Weight of the critic loss (paper: 0.5)."""
+    loss_critic_type: str = "smooth_l1"
+    """Critic loss: "smooth_l1" (paper), "l2" or "l1"."""
+    entropy_coef: float = 0.005
+    """Weight of the entropy bonus (paper: 0.005)."""
+    lr: float = 3e-4
+    """Adam learning rate (paper: 3e-4)."""
+    lr_schedule: str = "constant"
+    """"constant" (paper) or "linear" decay to zero over total_frames."""
+    adam_betas: tuple[float, float] = (0.9, 0.99)
+    """Adam betas (paper: (0.9, 0.99))."""
+    adam_eps: float = 1e-8
+    """Adam epsilon (paper: 1e-8)."""
+    weight_decay: float = 0.0
+    """Adam weight decay (paper: 0)."""
+    max_grad_norm: float | None = 1.0
+    """Clip the gradient norm to this (TorchRL's PPO recipe; the paper does not say); None disables."""
+    normalize_advantage: bool = False
+    """Standardise the advantages of each sub-batch (the paper does not say; off as in ClipPPOLoss)."""
+    recompute_advantage: bool = True
+    """Recompute values and advantages with the current critic at each epoch (Algorithm 1)."""
+    reward_scale: float = 1.0
+    """Multiplier of the team reward seen by PPO (logged returns stay in the reward's own units)."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Network sizes."""
+    eval_interval: int = 100_000
+    """Frames between two Env-I evaluations (0 disables; a final one always runs)."""
+    eval_episodes: int = 100
+    """Episodes per periodic evaluation (deterministic actions)."""
+    eval_seed: int = 1_000_000
+    """First episode seed of the evaluations (disjoint from training draws in practice)."""
+    checkpoint_interval: int = 100_000
+    """Frames between two checkpoints (a final one is always written)."""
+    keep_checkpoints: int = 3
+    """Periodic checkpoints kept in the run folder (older ones are deleted)."""
+    torch_threads: int = 1
+    """Threads PyTorch may use (the machine is shared)."""
+    sim_threads: int = 1
+    """Threads the Numba kernels of the simulation may use."""
+    runs_dir: str = "runs"
+    """Folder under which run folders are created."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    # -- validation and (de)serialisation ---------------------------------
+    def __post_init__(self) -> None:
+        if isinstance(self.model, dict):
+            self.model = _dataclass_from_dict(ModelConfig, self.model, "model.")
+        self.adam_betas = tuple(float(b) for b in self.adam_betas)
+        self.validate()
+
+    def validate(self) -> None:
+        """Refuse inconsistent values with a message naming the key."""
+
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ConfigError(msg)
+
+        need(self.total_frames >= 1, "total_frames must be >= 1")
+        need(self.num_envs >= 1, "num_envs must be >= 1")
+        need(self.frames_per_batch % self.num_envs == 0, "frames_per_batch must be a multiple of num_envs")
+        T = self.frames_per_batch // self.num_envs
+        L = self.seq_len or T
+        need(L >= 1 and T % L == 0, f"seq_len ({self.seq_len}) must divide frames_per_batch / num_envs ({T})")
+        need(
+            self.sub_batch_size % L == 0 and self.frames_per_batch % self.sub_batch_size == 0,
+            f"sub_batch_size ({self.sub_batch_size}) must be a multiple of seq_len ({L}) and divide "
+            f"frames_per_batch ({self.frames_per_batch})",
+        )
+        need(self.num_epochs >= 1, "num_epochs must be >= 1")
+        need(0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "gamma must lie in (0, 1], gae_lambda in [0, 1]")
+        need(self.clip_epsilon > 0, "clip_epsilon must be > 0")
+        need(self.loss_critic_type in ("smooth_l1", "l2", "l1"), "loss_critic_type must be smooth_l1, l2 or l1")
+        need(self.lr > 0, "lr must be > 0")
+        need(self.lr_schedule in ("constant", "linear"), "lr_schedule must be 'constant' or 'linear'")
+        need(len(self.adam_betas) == 2, "adam_betas needs two values")
+        need(self.reward_scale > 0, "reward_scale must be > 0")
+        need(self.eval_episodes >= 1, "eval_episodes must be >= 1")
+        need(self.torch_threads >= 1 and self.sim_threads >= 1, "thread counts must be >= 1")
+        need(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or null")
+
+    @property
+    def rollout_len(self) -> int:
+        """Steps of each env per batch, T = frames_per_batch / num_envs."""
+        return self.frames_per_batch // self.num_envs
+
+    def sim_config(self) -> SimConfig:
+        """The simulation config of the training environments."""
+        return SimConfig.from_kwargs(**self.sim)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (YAML- and ``weights_only``-safe)."""
+        d = dataclasses.asdict(self)
+        d["adam_betas"] = list(self.adam_betas)
+        d["model"] = {k: list(v) if isinstance(v, tuple) else v for k, v in d["model"].items()}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are refused."""
+        return _dataclass_from_dict(cls, d, "")
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> TrainConfig:
+        """Load a YAML file of (possibly partial) settings."""
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            raise ConfigError(f"cannot read training config {path}: {e}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"training config {path} must hold a mapping of settings, got {type(data).__name__}")
+        return cls.from_dict(data)
+
+    def to_yaml(self) -> str:
+        """The resolved config as YAML."""
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def with_overrides(self, items: list[str]) -> TrainConfig:
+        """Apply ``key=value`` overrides (values parsed as YAML; ``model.x`` and ``sim.x`` reach nested keys)."""
+        d = self.to_dict()
+        for item in items:
+            if "=" not in item:
+                raise ConfigError(f"--set expects key=value, got {item!r}")
+            key, raw = item.split("=", 1)
+            key = key.strip()
+            value = yaml.safe_load(raw) if raw.strip() else ""
+            parts = key.split(".")
+            if len(parts) == 1:
+                _check_key(key, d.keys(), "")
+                d[key] = value
+            elif len(parts) == 2 and parts[0] == "model":
+                _check_key(parts[1], d["model"].keys(), "model.")
+                d["model"][parts[1]] = value
+            elif len(parts) == 2 and parts[0] == "sim":
+                SimConfig.from_kwargs(**{parts[1]: value})  # validates the key
+                d["sim"][parts[1]] = value
+            else:
+                raise ConfigError(f"unknown configuration key {key!r} (nested keys: model.<field>, sim.<field>)")
+        return TrainConfig.from_dict(d)
+
+
+def _check_key(key: str, valid: typing.Iterable[str], prefix: str) -> None:
+    valid = list(valid)
+    if key not in valid:
+        close = difflib.get_close_matches(key, valid, n=3)
+        hint = f"; did you mean {', '.join(prefix + c for c in close)}?" if close else ""
+        raise ConfigError(f"unknown training setting {prefix + key!r}{hint}")
+
+
+def _dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str) -> Any:
+    names = {f.name: f for f in fields(cls)}
+    for k in d:
+        _check_key(k, names, prefix)
+    kwargs = {}
+    hints = typing.get_type_hints(cls)
+    for k, v in d.items():
+        if isinstance(v, list) and "tuple" in str(hints[k]):
+            v = tuple(v)
+        kwargs[k] = v
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise ConfigError(f"bad training config: {e}") from None
+
+
+# ----------------------------------------------------------------------------
+# builders
+# ----------------------------------------------------------------------------
+def make_env(cfg: TrainConfig, seed: int | None = None) -> FireEvacTorchEnv:
+    """The batched TorchRL environment of the training distribution (Env-I)."""
+    return FireEvacTorchEnv(cfg.num_envs, cfg.map, cfg.scenario, cfg.sim_config(), seed=seed)
+
+
+def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
+    """The actor-critic sized for ``env``'s observations and actions."""
+    sim = env.sim
+    return ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, cfg.model)
+
+
+def make_loss(cfg: TrainConfig, model: ActorCritic) -> ClipPPOLoss:
+    """TorchRL's clipped PPO loss; the critic reuses the trunk output of the actor pass (see ``ActorCritic``)."""
+    return ClipPPOLoss(
+        model.actor,
+        model.critic,
+        clip_epsilon=cfg.clip_epsilon,
+        entropy_bonus=cfg.entropy_coef > 0,
+        entropy_coeff=cfg.entropy_coef,
+        critic_coeff=cfg.critic_coef,
+        loss_critic_type=cfg.loss_critic_type,
+        normalize_advantage=cfg.normalize_advantage,
+        functional=False,
+    )
+
+
+def make_optimizer(cfg: TrainConfig, model: ActorCritic) -> torch.optim.Adam:
+    """Adam with the paper's settings."""
+    return torch.optim.Adam(
+        model.parameters(), lr=cfg.lr, betas=cfg.adam_betas, eps=cfg.adam_eps, weight_decay=cfg.weight_decay
+    )
+
+
+@torch.no_grad()
+def compute_values(model: ActorCritic, batch: TensorDictBase) -> None:
+    """Write ``state_value`` and ``("next", "state_value")`` of a ``[B, T + 1]``
+    batch with the current critic (one sequence pass; zero after a done)."""
+    seq = batch.select("observation", "is_init", "recurrent_state_h", "recurrent_state_c")
+    model.trunk(seq)
+    v = model.critic_head(seq.get("embed"))
+    done = batch.get(("next", "done"))[:, :-1]
+    batch.get("state_value")[:] = v
+    batch.get(("next", "state_value"))[:, :-1] = torch.where(done, torch.zeros_like(v[:, 1:]), v[:, 1:])
+
+
+def _iteration_values(batch: TensorDictBase) -> TensorDictBase:
+    """Values of the collection pass, shifted into ``("next", "state_value")``."""
+    v = batch.get("state_value")
+    nv = torch.zeros_like(v)
+    done = batch.get(("next", "done"))[:, :-1]
+    nv[:, :-1] = torch.where(done, torch.zeros_like(v[:, 1:]), v[:, 1:])
+    batch.set(("next", "state_value"), nv)
+    return batch
+
+
+class Trainer:
+    """One training run: environment, model, PPO blocks, logs, checkpoints."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: dict[str, Any] | None = None):
+        self.cfg, self.run_dir = cfg, Path(run_dir)
+        torch.set_num_threads(cfg.torch_threads)
+        try:
+            import numba
+
+            numba.set_num_threads(min(cfg.sim_threads, numba.config.NUMBA_NUM_THREADS))
+        except (ImportError, ValueError):
+            pass
+        self.frames = int(resume["frames"]) if resume else 0
+        self.iteration = int(resume.get("iteration", 0)) if resume else 0
+        run_seed = cfg.seed + 7919 * self.iteration
+        torch.manual_seed(run_seed)
+        self.env = make_env(cfg, seed=run_seed)
+        self.model = make_model(cfg, self.env)
+        self.shapes = shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size)
+        self.loss = make_loss(cfg, self.model)
+        self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=None, average_gae=False)
+        self.optim = make_optimizer(cfg, self.model)
+        if resume:
+            check_shapes(resume, self.shapes)
+            self.model.load_state_dict(resume["model"])
+            self.optim.load_state_dict(resume["optimizer"])
+            if "torch_rng" in resume:
+                torch.set_rng_state(resume["torch_rng"])
+        self.collector = RolloutCollector(self.env, self.model, cfg.frames_per_batch)
+        L = cfg.seq_len or cfg.rollout_len
+        self.seq_len = L
+        self.rows = cfg.frames_per_batch // L
+        self.buffer = ReplayBuffer(
+            storage=LazyTensorStorage(self.rows),
+            sampler=SamplerWithoutReplacement(drop_last=True),
+            batch_size=cfg.sub_batch_size // L,
+        )
+        self.sub_rows = cfg.sub_batch_size // L
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "config.yaml").write_text(cfg.to_yaml())
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(str(self.run_dir))
+        self._csv_path = self.run_dir / "scalars.csv"
+        new_csv = not self._csv_path.exists()
+        self._csv = open(self._csv_path, "a", newline="")  # noqa: SIM115 - closed in close()
+        self._csv_writer = csv.writer(self._csv)
+        if new_csv:
+            self._csv_writer.writerow(["frames", "wall_time", "tag", "value"])
+        self.last_eval: dict[str, float] = {}
+        self.recent_win: list[float] = []
+
+    # -- logging ------------------------------------------------------------
+    def log(self, tag: str, value: float) -> None:
+        """One scalar to TensorBoard and to ``scalars.csv``."""
+        if value is None or not math.isfinite(value):
+            return
+        self.writer.add_scalar(tag, value, self.frames)
+        self._csv_writer.writerow([self.frames, f"{time.time():.3f}", tag, f"{value:.6g}"])
+
+    # -- checkpoints --------------------------------------------------------
+    def checkpoint(self) -> Path:
+        """Write ``checkpoints/ckpt_<frames>.pt`` atomically and prune old ones."""
+        ckpt = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "package_version": fireevac.__version__,
+            "torch_version": torch.__version__,
+            "config": self.cfg.to_dict(),
+            "frames": self.frames,
+            "iteration": self.iteration,
+            "shapes": self.shapes,
+            "model": self.model.state_dict(),
+            "optimizer": self.optim.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "last_eval": dict(self.last_eval),
+        }
+        path = atomic_torch_save(ckpt, self.run_dir / "checkpoints" / f"ckpt_{self.frames:010d}.pt")
+        prune_checkpoints(self.run_dir, self.cfg.keep_checkpoints)
+        return path
+
+    # -- evaluation ---------------------------------------------------------
+    def evaluate(self) -> dict[str, float]:
+        """Env-I win rate and capture time with deterministic actions."""
+        from fireevac.train.evaluation import evaluate_env1
+
+        res = evaluate_env1(
+            self.model, self.cfg.map, self.cfg.scenario, self.cfg.sim_config(), self.cfg.eval_episodes,
+            self.cfg.eval_seed,
+        )  # fmt: skip
+        for k, v in res.items():
+            if k != "episodes":
+                self.log(f"eval/{k}", v)
+        self.last_eval = res
+        return res
+
+    # -- one PPO iteration --------------------------------------------------
+    def _lr(self) -> float:
+        if self.cfg.lr_schedule == "linear":
+            return self.cfg.lr * max(0.0, 1.0 - self.frames / self.cfg.total_frames)
+        return self.cfg.lr
+
+    def iterate(self) -> tuple[EpisodeStats, dict[str, float]]:
+        """Collect one batch and run the PPO epochs on it."""
+        cfg, model = self.cfg, self.model
+        # ---- collect --------------------------------------------------------
+        batch, stats = self.collector.collect()
+        batch.get(("next", "reward")).mul_(cfg.reward_scale)
+        _iteration_values(batch)
+        self.frames += cfg.frames_per_batch
+        for g in self.optim.param_groups:
+            g["lr"] = self._lr()
+        sums: dict[str, float] = {}
+        n = 0
+        B, T, L = cfg.num_envs, cfg.rollout_len, self.seq_len
+        for epoch in range(cfg.num_epochs):
+            # ---- advantages (GAE over the time dimension of [B, T]) -------------
+            if cfg.recompute_advantage and epoch > 0:
+                compute_values(model, batch)
+            data = batch[:, :-1]
+            self.gae(data)
+            rows = data.reshape(B, T // L, L).reshape(B * (T // L), L)
+            self.buffer.empty()
+            self.buffer.extend(rows.exclude("embed", "loc", "scale", "valid"))
+            # ---- update ---------------------------------------------------------
+            for _ in range(self.rows // self.sub_rows):
+                sub = self.buffer.sample()
+                out = self.loss(sub)
+                loss = out["loss_objective"] + out["loss_critic"]
+                if "loss_entropy" in out.keys():
+                    loss = loss + out["loss_entropy"]
+                self.optim.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.max_grad_norm is not None:
+                    gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+                    sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
+                self.optim.step()
+                for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction"):
+                    if k in out.keys():
+                        sums[k] = sums.get(k, 0.0) + float(out[k].detach())
+                n += 1
+        self.iteration += 1
+        losses = {k: v / max(n, 1) for k, v in sums.items()}
+        return stats, losses
+
+    # -- the loop -----------------------------------------------------------
+    def train(self) -> dict[str, float]:
+        """Train until ``total_frames``; returns the final evaluation."""
+        cfg = self.cfg
+        bar = None
+        if cfg.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=cfg.total_frames, initial=self.frames, unit="frames", dynamic_ncols=True)
+        next_eval = _next_multiple(self.frames, cfg.eval_interval)
+        next_ckpt = _next_multiple(self.frames, cfg.checkpoint_interval)
+        t0, f0 = time.perf_counter(), self.frames
+        try:
+            while self.frames < cfg.total_frames:
+                tb = time.perf_counter()
+                stats, losses = self.iterate()
+                dt = time.perf_counter() - tb
+                # ---- log ------------------------------------------------------------
+                summ = stats.summary()
+                for k, v in summ.items():
+                    self.log(f"charts/{k}", v)
+                for k, v in losses.items():
+                    self.log(f"losses/{k}", v)
+                self.log("charts/SPS", cfg.frames_per_batch / dt)
+                self.log("charts/learning_rate", self.optim.param_groups[0]["lr"])
+                if "win_rate" in summ:
+                    self.recent_win = (self.recent_win + [summ["win_rate"]])[-20:]
+                # ---- evaluate and checkpoint ----------------------------------------
+                if cfg.eval_interval and self.frames >= next_eval and self.frames < cfg.total_frames:
+                    self.evaluate()
+                    next_eval = _next_multiple(self.frames, cfg.eval_interval)
+                if cfg.checkpoint_interval and self.frames >= next_ckpt and self.frames < cfg.total_frames:
+                    self.checkpoint()
+                    next_ckpt = _next_multiple(self.frames, cfg.checkpoint_interval)
+                self._csv.flush()
+                if bar is not None:
+                    sps = (self.frames - f0) / max(time.perf_counter() - t0, 1e-9)
+                    post = {"SPS": f"{sps:.0f}"}
+                    if self.recent_win:
+                        post["win"] = f"{np.mean(self.recent_win):.2f}"
+                    if "win_rate" in self.last_eval:
+                        post["eval_win"] = f"{self.last_eval['win_rate']:.2f}"
+                    bar.set_postfix(post, refresh=False)
+                    bar.update(cfg.frames_per_batch)
+            final = self.evaluate()
+            self.checkpoint()
+        finally:
+            if bar is not None:
+                bar.close()
+            self.close()
+        return final
+
+    def close(self) -> None:
+        """Flush and close the logs."""
+        self.writer.flush()
+        self.writer.close()
+        if not self._csv.closed:
+            self._csv.close()
+
+
+def _next_multiple(frames: int, interval: int) -> int:
+    if not interval:
+        return 1 << 62
+    return (frames // interval + 1) * interval
+
+
+def new_run_dir(cfg: TrainConfig) -> Path:
+    """``<runs_dir>/<name>__<seed>__<time>`` (a suffix avoids collisions)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    base = Path(cfg.runs_dir) / f"{cfg.name}__{cfg.seed}__{stamp}"
+    path, k = base, 1
+    while path.exists():
+        path, k = Path(f"{base}_{k}"), k + 1
+    return path
+
+
+def train(cfg: TrainConfig, run_dir: str | Path | None = None) -> tuple[Path, dict[str, float]]:
+    """Train a new run; returns its folder and final Env-I evaluation."""
+    run_dir = Path(run_dir) if run_dir is not None else new_run_dir(cfg)
+    trainer = Trainer(cfg, run_dir)
+    return run_dir, trainer.train()
+
+
+def resume(run_dir: str | Path, total_frames: int | None = None) -> tuple[Path, dict[str, float]]:
+    """Continue ``run_dir`` from its newest checkpoint to the same total (or ``total_frames``)."""
+    run_dir = Path(run_dir)
+    path = latest_checkpoint(run_dir)
+    if path is None:
+        raise CheckpointError(f"{run_dir} holds no checkpoint to resume from (looked in {run_dir / 'checkpoints'})")
+    ckpt = load_checkpoint(path)
+    cfg = TrainConfig.from_dict(ckpt["config"])
+    if total_frames is not None:
+        cfg = dataclasses.replace(cfg, total_frames=int(total_frames))
+    trainer = Trainer(cfg, run_dir, resume=ckpt)
+    return run_dir, trainer.train()
+
+
+__all__ = ["TrainConfig", "Trainer", "resume", "train"]

@@ -1,0 +1,82 @@
+"""Smoke tests of ``benchmarks/bench_env.py`` with tiny sizes (no wall-time assertions)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_env.py"
+
+
+@pytest.fixture(scope="module")
+def bench():
+    spec = importlib.util.spec_from_file_location("bench_env", BENCH)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _positive_finite(x) -> bool:
+    return isinstance(x, int | float) and math.isfinite(x) and x > 0
+
+
+def test_measure_returns_positive_finite_figures(bench):
+    r = bench.measure(num_envs=3, steps=2, record_envs=2)
+    assert set(bench.RESULT_KEYS) <= set(r)
+    for key in ("env_steps", "seconds", "env_steps_per_s", "batched_steps_per_s", "construct_s", "warmup_s"):
+        assert _positive_finite(r[key]), key
+    assert r["env_steps"] == 6
+    assert r["jit_disabled"] is False
+    assert len(r["rewards"]) == 3 and all(len(row) == 2 for row in r["rewards"])
+
+
+def test_actions_of_an_env_do_not_depend_on_batch_or_length(bench):
+    import numpy as np
+
+    low, high = np.array([0.0, -1.0]), np.array([6.0, 1.0])
+    big = bench.draw_actions(low, high, num_envs=5, steps=7, seed=3)
+    small = bench.draw_actions(low, high, num_envs=2, steps=4, seed=3)
+    assert big.shape == (7, 5, 2)
+    assert np.array_equal(big[:4, :2], small)
+    assert (big >= low).all() and (big <= high).all()
+
+
+def test_json_run_with_reference(bench, capsys):
+    argv = ["--num-envs", "4", "--steps", "3", "--reference-envs", "2", "--reference-steps", "2", "--json"]
+    assert bench.main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {"machine", "jit", "reference", "speedup", "reference_agrees", "max_reward_diff"} <= set(out)
+    for part in ("jit", "reference"):
+        assert set(bench.RESULT_KEYS) <= set(out[part])
+        assert _positive_finite(out[part]["env_steps_per_s"])
+    assert out["reference"]["jit_disabled"] is True
+    assert out["jit"]["jit_disabled"] is False
+    assert out["jit"]["kernels_from"] in ("cache", "compiled")
+    assert out["reference"]["kernels_from"] == "interpreted"
+    assert _positive_finite(out["speedup"])
+    for key in ("cpu_model", "cpu_count", "numba_threads"):
+        assert key in out["machine"]
+    # the interpreted core replays the compiled one exactly on the same seeds and actions
+    assert out["reference_agrees"] is True
+
+
+def test_help_and_bad_sizes(bench, capsys):
+    with pytest.raises(SystemExit) as exc:
+        bench.main(["--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    for opt in ("--num-envs", "--steps", "--reference-envs", "--reference-steps", "--json"):
+        assert opt in text
+    assert bench.main(["--num-envs", "0"]) == 2
+    assert bench.main(["--num-envs", "2", "--reference-envs", "4", "--steps", "2", "--reference-steps", "1"]) == 1
+
+
+@pytest.mark.slow
+def test_cold_compile_is_measured(bench):
+    out = bench.measure_cold_compile()
+    assert out["kernels_from"] == "compiled"
+    assert _positive_finite(out["compile_s"])

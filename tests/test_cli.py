@@ -1,0 +1,209 @@
+"""The ``fireevac`` command line: demo, simulate, --help, and user mistakes (issue 2, points 2, 6, 7)."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+from fireevac import cli
+
+BAD_MAP = ".....\n..#..\n..X..\n.....\n.....\n"
+
+
+def _gif_frames(path: Path) -> int:
+    with Image.open(path) as im:
+        assert im.format == "GIF"
+        return im.n_frames
+
+
+def _assert_user_error(rc: int, err: str, *needles: str) -> None:
+    assert rc == 2
+    assert err.startswith("fireevac: error: "), err
+    assert "Traceback" not in err
+    for n in needles:
+        assert n in err, (n, err)
+
+
+def test_demo_with_no_arguments_writes_demo_gif_and_prints_the_outcome(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["demo"]) == 0
+    out = capsys.readouterr().out
+    assert "scripted team" in out and "map default (25x25)" in out
+    assert "intercepted" in out  # "intercepted by the LLR at step k" or "not intercepted: ..."
+    assert "first seen at step" in out or "never seen" in out
+    assert "steps" in out and "wrote demo.gif" in out
+    if "intercepted by the LLR" in out:
+        assert "time to capture" in out
+    n = _gif_frames(tmp_path / "demo.gif")
+    assert n > 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demo.gif"]  # nothing else, no temporary file
+
+
+def test_demo_default_policy_is_the_scripted_team():
+    parser = cli.build_parser()
+    assert parser.parse_args(["demo"]).policy == "scripted"
+    from fireevac.policies.scripted import ScriptedTeam  # noqa: F401  (it exists: the default is usable)
+
+
+def test_simulate_writes_the_episode_gif(tmp_path, capsys):
+    out = tmp_path / "episode.gif"
+    rc = cli.main(["simulate", "--policy", "random", "--seed", "3", "--out", str(out), "--max-steps", "6"])
+    assert rc == 0
+    n = _gif_frames(out)
+    assert 1 < n <= 7  # the first observation plus at most 6 steps
+    text = capsys.readouterr().out
+    assert "random team" in text and "seed 3" in text and f"wrote {out}" in text
+
+
+def test_simulate_set_overrides_reach_the_simulation(tmp_path, capsys):
+    out = tmp_path / "e.gif"
+    rc = cli.main(
+        ["simulate", "--policy", "random", "--out", str(out), "--set", "max_steps=3", "fire.p_fire=1.0",
+         "--set", "evacuee__panic_enabled=false", "--fps", "10", "--cell-px", "10"]
+    )  # fmt: skip
+    assert rc == 0
+    assert _gif_frames(out) <= 4
+    with Image.open(out) as im:
+        assert im.info["duration"] == 100
+        assert im.size[0] < 25 * 24  # --cell-px took effect
+
+
+def test_simulate_on_a_map_file_derives_the_scenario(tmp_path, capsys):
+    m = tmp_path / "town.txt"
+    m.write_text("; small town\n" + "\n".join(["........", ".##..TT.", ".##..TT.", "........", ".AA.II..", "........"]))
+    out = tmp_path / "town.gif"
+    assert cli.main(["simulate", "--map", str(m), "--policy", "random", "--out", str(out), "--max-steps", "4"]) == 0
+    assert "map town (6x8)" in capsys.readouterr().out
+    assert _gif_frames(out) > 1
+
+
+def test_malformed_map_prints_file_line_column_without_traceback(tmp_path, capsys):
+    bad = tmp_path / "bad.txt"
+    bad.write_text(BAD_MAP)
+    out = tmp_path / "x.gif"
+    rc = cli.main(["simulate", "--map", str(bad), "--out", str(out)])
+    _assert_user_error(rc, capsys.readouterr().err, f"{bad}:3:3", "unknown map character 'X'")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["--set", "fire__p_fyre=0.2"], ["unknown configuration key 'fire__p_fyre'", "fire__p_fire"]),
+        (["--set", "nonsense=1"], ["unknown configuration key 'nonsense'"]),
+        (["--set", "fire__p_fire=abc"], ["fire__p_fire", "expected a number"]),
+        (["--set", "fire__p_fire=3"], ["p_fire must lie in [0, 1]"]),
+        (["--set", "max_steps=2.5"], ["max_steps", "expected an integer"]),
+        (["--set", "max_steps"], ["expects key=value"]),
+        (["--set", "fire__p_fire=["], ["cannot read '['"]),
+        (["--set", "rescuers=[hlr,ufo]"], ["rescuers must be 'hlr' or 'llr'"]),
+        (["--map", "no/such/map.txt"], ["no such map file"]),
+        (["--scenario", "missing.scenario.json"], ["missing.scenario.json", "cannot read scenario"]),
+        (["--out", "no/such/dir/e.gif"], ["directory", "does not exist"]),
+        (["--out", "episode.mp4"], ["must end in .gif"]),
+    ],
+)
+def test_user_mistakes_exit_2_with_a_message(tmp_path, monkeypatch, capsys, args, needles):
+    monkeypatch.chdir(tmp_path)
+    rc = cli.main(["simulate", "--policy", "random", *args])
+    _assert_user_error(rc, capsys.readouterr().err, *needles)
+    assert list(tmp_path.iterdir()) == []  # no output, not even a partial one
+
+
+def test_an_output_directory_is_refused(tmp_path, capsys):
+    (tmp_path / "d.gif").mkdir()
+    rc = cli.main(["simulate", "--out", str(tmp_path / "d.gif")])
+    _assert_user_error(rc, capsys.readouterr().err, "is a directory")
+
+
+def test_unwritable_output_is_refused_before_running(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(cli.os, "access", lambda path, mode: False)
+    rc = cli.main(["simulate", "--out", str(tmp_path / "e.gif")])
+    _assert_user_error(rc, capsys.readouterr().err, "permission denied")
+
+
+def test_a_failed_run_keeps_an_existing_output_file(tmp_path, capsys):
+    out = tmp_path / "e.gif"
+    out.write_bytes(b"previous")
+    bad = tmp_path / "bad.txt"
+    bad.write_text(BAD_MAP)
+    assert cli.main(["simulate", "--map", str(bad), "--out", str(out)]) == 2
+    assert out.read_bytes() == b"previous"
+
+
+def test_argparse_mistakes_exit_2(capsys):
+    assert cli.main(["simulate", "--policy", "telepathy"]) == 2
+    assert "invalid choice" in capsys.readouterr().err
+    assert cli.main(["simulate", "--fps", "0"]) == 2
+    assert cli.main(["frobnicate"]) == 2
+    assert cli.main([]) == 2
+    assert "COMMAND" in capsys.readouterr().err
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
+def test_help_of_every_subcommand_documents_every_option(capsys):
+    assert cli.main(["--help"]) == 0
+    top = capsys.readouterr().out
+    subs = _subparsers(cli.build_parser())
+    assert {"demo", "simulate"} <= set(subs)
+    for name, sub in subs.items():
+        assert name in top
+        assert cli.main([name, "--help"]) == 0
+        text = capsys.readouterr().out
+        assert text.startswith(f"usage: fireevac {name}")
+        for action in sub._actions:
+            assert action.help and action.help != argparse.SUPPRESS, (name, action.dest)
+            for flag in action.option_strings:
+                assert flag in text, (name, flag)
+
+
+def test_subcommands_are_registered_in_a_registry(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(cli, "COMMANDS", list(cli.COMMANDS))
+    calls = []
+
+    def add(p):
+        p.add_argument("--times", type=int, default=1, help="how many times")
+
+    def run(args):
+        calls.append(args.times)
+        return 0
+
+    cli.register_command("echo", "test command", add, run)
+    assert cli.main(["echo", "--times", "3"]) == 0 and calls == [3]
+    cli.register_command("lazy", "imported on use", add, "fireevac.cli:error")
+    assert "lazy" in _subparsers(cli.build_parser())
+
+
+def test_parse_overrides_reads_yaml_values():
+    got = cli.parse_overrides(["fire.p_fire=0.25", "rescuers=[hlr, llr, llr]", "reward__alpha=null", "x=true"])
+    assert got == {"fire__p_fire": 0.25, "rescuers": ("hlr", "llr", "llr"), "reward__alpha": None, "x": True}
+    cfg = cli.build_config({"fire__p_fire": 1, "rescuers": ("hlr", "llr", "llr")})
+    assert cfg.fire.p_fire == 1.0 and isinstance(cfg.fire.p_fire, float) and cfg.rescuers == ("hlr", "llr", "llr")
+
+
+def test_installed_entry_point_reports_a_bad_map_without_traceback(tmp_path):
+    exe = Path(sys.executable).with_name("fireevac")
+    if not exe.exists():
+        pytest.skip("the fireevac console script is not installed in this environment")
+    bad = tmp_path / "bad.txt"
+    bad.write_text(BAD_MAP)
+    proc = subprocess.run(
+        [str(exe), "simulate", "--map", str(bad), "--out", str(tmp_path / "x.gif")],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("fireevac: error: ") and f"{bad}:3:3" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    version = subprocess.run([str(exe), "--version"], capture_output=True, text=True, timeout=120)
+    assert version.returncode == 0 and version.stdout.startswith("fireevac ")
