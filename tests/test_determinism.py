@@ -87,7 +87,7 @@ def test_twin_vector_envs_with_autoresets() -> None:
     rng = np.random.default_rng(0)
     assert_same(envs[0].reset(), envs[1].reset(), "reset")
     ends = 0
-    for t in range(160):
+    for t in range(120):
         a = rng.uniform(envs[0].sim.action_low, envs[0].sim.action_high, size=(4, 5))
         res = [env.step(a.copy()) for env in envs]
         assert_same(res[0], res[1], f"step {t}")

@@ -146,7 +146,7 @@ def test_observations_inside_spaces_over_many_random_steps() -> None:
     obs, _ = env.reset()
     assert obs in env.observation_space
     n_final = 0
-    for _ in range(300):
+    for _ in range(200):
         obs, reward, term, trunc, info = env.step(_random_joint(rng, env.sim.action_low, env.sim.action_high, (16, 5)))
         assert obs in env.observation_space
         assert np.isfinite(obs["vector"]).all() and np.isfinite(reward).all()

@@ -134,6 +134,9 @@ class SimConfig:
     """Env-II/IV: start and safe zone drawn within this radius of a scenario pair (spec section 6)."""
     fire_radius: float = 0.0
     """Env-III/IV: fire origin drawn within this radius of a scenario origin (spec section 6)."""
+    parallel_min_batch: int = 64
+    """Performance only: batches smaller than this step on the calling thread
+    (waking Numba's worker threads costs more than a small batch's step)."""
     fire: FireConfig = field(default_factory=FireConfig)
     """Fire model."""
     evacuee: EvacueeConfig = field(default_factory=EvacueeConfig)

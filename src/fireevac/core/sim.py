@@ -8,7 +8,9 @@ one ``Sim``: none re-implements a rule.
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -283,6 +285,7 @@ class Sim:
         for ch in range(4):  # static terrain channels: Types I..IV
             self.obs_grid[:, ch] = self.city.terrain == ch + 1
         self._nchunks = 4 * numba.get_num_threads()
+        self._serial = cfg.parallel_min_batch > B
         low, high = [], []
         for k in cfg.rescuers:
             R = cfg.hlr.action_radius if k == "hlr" else cfg.llr.action_radius
@@ -295,6 +298,19 @@ class Sim:
         del p
 
     # ------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _threads(self) -> Iterator[None]:
+        """Run the parallel kernels on the calling thread for small batches."""
+        n = numba.get_num_threads()
+        if not self._serial or n == 1:
+            yield
+            return
+        numba.set_num_threads(1)
+        try:
+            yield
+        finally:
+            numba.set_num_threads(n)
+
     @property
     def action_size(self) -> int:
         """Length D of the joint action vector (5 for the default team)."""
@@ -329,6 +345,10 @@ class Sim:
     def reset(self, seeds: np.ndarray | int | None = None, index: np.ndarray | None = None) -> None:
         """Start new episodes.  ``seeds``: one seed per env in ``index`` (all
         envs by default); an int ``s`` seeds env i with ``s + i``."""
+        with self._threads():
+            self._reset(seeds, index)
+
+    def _reset(self, seeds: np.ndarray | int | None, index: np.ndarray | None) -> None:
         idx = np.arange(self.num_envs) if index is None else np.asarray(index, dtype=np.int64)
         if seeds is None:
             seeds = np.random.SeedSequence().generate_state(len(idx), dtype=np.uint64)
@@ -366,6 +386,10 @@ class Sim:
         ``(B, D)`` actions.  Envs already done (with ``auto_reset=False``)
         stay frozen.  With ``auto_reset``, finished envs start their next
         episode (seeded from the finished one's seed) before returning."""
+        with self._threads():
+            return self._step(actions, auto_reset)
+
+    def _step(self, actions: np.ndarray, auto_reset: bool) -> StepResult:
         a = np.asarray(actions)
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         p, s = self.params, self.state
@@ -385,7 +409,7 @@ class Sim:
             res.final_info = self.info(ended)
             res.final_obs = {"vector": self.obs_vector[ended].copy(), "grid": self.obs_grid[ended].copy()}
             if auto_reset:
-                self.reset(K.next_episode_seed(s.episode_seed[ended]), ended)
+                self._reset(K.next_episode_seed(s.episode_seed[ended]), ended)
         return res
 
     def _check_actions(self, a: np.ndarray) -> np.ndarray:

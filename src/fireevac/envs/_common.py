@@ -4,12 +4,9 @@ model lives here; everything is read from the one ``Sim``."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import numba
 import numpy as np
 from gymnasium import logger
 
@@ -35,24 +32,6 @@ def make_sim(
     """The core for an interface; ``config`` keys go through ``SimConfig.from_kwargs``
     (unknown keys raise ``ConfigError``)."""
     return Sim(num_envs, map=map, scenario=scenario, config=SimConfig.from_kwargs(**config))
-
-
-@contextmanager
-def one_thread(active: bool = True) -> Iterator[None]:
-    """Run the core's parallel kernels on the calling thread only, for one-environment
-    interfaces: with a single environment there is nothing to split, and waking
-    Numba's worker threads costs more than the step itself (about 10x on a
-    loaded 2-core machine).  Affects only the calling thread; restored on exit.
-    ``active=False`` leaves the thread count alone (batches of several envs)."""
-    n = numba.get_num_threads()
-    if not active or n == 1:
-        yield
-        return
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(n)
 
 
 def check_seed(seed: Any, what: str = "seed") -> int:

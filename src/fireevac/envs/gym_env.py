@@ -73,8 +73,7 @@ class JointEnv(gym.Env):
             seeds = C.next_seeds(self.sim)
         else:
             seeds = self.np_random.integers(0, 2**63, size=1, dtype=np.int64).astype(np.uint64)
-        with C.one_thread():
-            self.sim.reset(seeds)
+        self.sim.reset(seeds)
         self._started, self._done = True, False
         return C.single_obs(self.sim), C.single_info(self.sim)
 
@@ -83,8 +82,7 @@ class JointEnv(gym.Env):
         if self._done:
             raise RuntimeError("the episode is over (or never started): call reset() before step()")
         a = C.check_action(action, self.action_space.shape, self._names, "the team (joint action)")
-        with C.one_thread():
-            res = self.sim.step(a[None, :], auto_reset=False)
+        res = self.sim.step(a[None, :], auto_reset=False)
         term, trunc = bool(res.terminated[0]), bool(res.truncated[0])
         self._done = term or trunc
         return C.single_obs(self.sim), float(res.reward[0]), term, trunc, C.single_info(self.sim)

@@ -110,8 +110,7 @@ class FireEvacParallelEnv(ParallelEnv):
             seeds = C.next_seeds(self.sim)
         else:
             seeds = None
-        with C.one_thread():
-            self.sim.reset(seeds)
+        self.sim.reset(seeds)
         self._started = True
         self.agents = list(self.possible_agents)
         return self._observations(), self._infos()
@@ -140,8 +139,7 @@ class FireEvacParallelEnv(ParallelEnv):
             comps = list(ACTION_COMPONENTS[self._kinds[agent]])
             shape = self._act_spaces[agent].shape
             self._joint[0, self._slices[agent]] = C.check_action(actions[agent], shape, comps, repr(agent))
-        with C.one_thread():
-            res = self.sim.step(self._joint, auto_reset=False)
+        res = self.sim.step(self._joint, auto_reset=False)
         reward = float(res.reward[0])
         term, trunc = bool(res.terminated[0]), bool(res.truncated[0])
         agents = self.agents

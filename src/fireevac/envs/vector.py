@@ -113,8 +113,7 @@ class VectorEnv(GymVectorEnv):
             if len(seq) != B or (isinstance(seed, np.ndarray) and seed.ndim != 1):
                 raise ValueError(f"reset(seed=...) needs an int or one seed per env ({B}), got {len(seq)} seeds")
             seeds = np.array([C.check_seed(s, f"seed[{i}]") for i, s in enumerate(seq)], dtype=np.uint64)
-        with C.one_thread(self.num_envs == 1):
-            self.sim.reset(seeds)
+        self.sim.reset(seeds)
         self._started = True
         return self._obs(), self.sim.info()
 
@@ -128,8 +127,7 @@ class VectorEnv(GymVectorEnv):
         finished envs reset themselves (see the class docstring for ``info``)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        with C.one_thread(self.num_envs == 1):
-            res = self.sim.step(np.asarray(actions), auto_reset=True)
+        res = self.sim.step(np.asarray(actions), auto_reset=True)
         info = self.sim.info()
         ended = res.final_index
         mask = np.zeros(self.num_envs, dtype=np.bool_)

@@ -300,3 +300,63 @@ def relabel(cell: CellResult, env: str, radius: float) -> CellResult:
         for r in cell.records
     ]
     return new
+
+
+@dataclass(frozen=True)
+class PanicRatio:
+    """Calibration of the human model (issue 3, point 6): T_panic / T_rational over episodes."""
+
+    median: float | None
+    """Median ratio, a never-safe panic episode counted at the horizon (the reported number)."""
+    median_both_safe: float | None
+    """Median over the episodes safe in both conditions only (survivors)."""
+    n: int
+    """Episodes with a rational time to safety (where the ratio is defined)."""
+    never_safe_rational: int
+    """Episodes the rational evacuee never gets out of within the horizon."""
+    never_safe_panic: int
+    """Episodes the panicking evacuee never gets out of within the horizon."""
+    episodes: int
+    """Episodes run."""
+
+
+def measure_panic_ratio(
+    env: str = "I",
+    radius: float = 0.0,
+    *,
+    eval_config: EvalConfig | None = None,
+    base: SimConfig | None = None,
+    map: str | Path | CityMap = "default",
+    scenario: str | Path | Scenario = "default",
+) -> PanicRatio:
+    """Median of T_panic / T_rational over ``eval_config.episodes`` episodes (rational and panic
+    conditions only, no rescuers), defined as in :mod:`fireevac.eval.metrics`."""
+    ec = eval_config or EvalConfig()
+    base = base or SimConfig()
+    cfg = scenario_config(env, radius, base)
+    seeds = ec.seeds()
+    runs = {
+        c: run_condition(
+            c,
+            condition_config(c, cfg, ec.horizon),
+            "none",
+            seeds,
+            t_max=base.max_steps,
+            map=map,
+            scenario=scenario,
+            batch_size=ec.batch_size,
+        )  # fmt: skip
+        for c in ("rational", "panic")
+    }
+    t_rat, t_pan = runs["rational"].safe_step.astype(float), runs["panic"].safe_step.astype(float)
+    ok = t_rat > 0
+    ratio = np.where(t_pan > 0, t_pan, ec.horizon)[ok] / t_rat[ok]
+    both = ok & (t_pan > 0)
+    return PanicRatio(
+        median=float(np.median(ratio)) if ok.any() else None,
+        median_both_safe=float(np.median(t_pan[both] / t_rat[both])) if both.any() else None,
+        n=int(ok.sum()),
+        never_safe_rational=int((~ok).sum()),
+        never_safe_panic=int((t_pan <= 0).sum()),
+        episodes=len(seeds),
+    )

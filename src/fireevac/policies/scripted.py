@@ -57,12 +57,29 @@ def _normal_table(bits: int = 12) -> np.ndarray:
     m = 2**bits
     p = (np.arange(m) + 0.5) / m
     # Acklam's rational approximation of the inverse normal CDF (|error| < 1.2e-9)
-    a = (-3.969683028665376e01, 2.209460984245205e02, -2.759285104469687e02, 1.383577518672690e02,
-         -3.066479806614716e01, 2.506628277459239e00)
-    b = (-5.447609879822406e01, 1.615858368580409e02, -1.556989798598866e02, 6.680131188771972e01,
-         -1.328068155288572e01)
-    c = (-7.784894002430293e-03, -3.223964580411365e-01, -2.400758277161838e00, -2.549732539343734e00,
-         4.374664141464968e00, 2.938163982698783e00)
+    a = (
+        -3.969683028665376e01,
+        2.209460984245205e02,
+        -2.759285104469687e02,
+        1.383577518672690e02,
+        -3.066479806614716e01,
+        2.506628277459239e00,
+    )
+    b = (
+        -5.447609879822406e01,
+        1.615858368580409e02,
+        -1.556989798598866e02,
+        6.680131188771972e01,
+        -1.328068155288572e01,
+    )
+    c = (
+        -7.784894002430293e-03,
+        -3.223964580411365e-01,
+        -2.400758277161838e00,
+        -2.549732539343734e00,
+        4.374664141464968e00,
+        2.938163982698783e00,
+    )
     d = (7.784695709041462e-03, 3.224671290700398e-01, 2.445134137142996e00, 3.754408661907416e00)
     lo = np.minimum(p, 1.0 - p)
     q = np.sqrt(-2.0 * np.log(lo))
@@ -88,6 +105,9 @@ class ScriptedConfig:
     """Seed of the policy's own randomness (particle motion and resampling)."""
     particles: int = 256
     """Particles per environment in the belief over the evacuee's position."""
+    max_goals: int = 96
+    """At most this many perimeter cells (evenly spaced) serve as candidate
+    safe zones of the particles (bounds memory on large maps)."""
     goal_min_distance: float = 0.6
     """A particle's safe zone is a perimeter cell at least this fraction of the
     map diagonal from its start ("across the map", spec section 6)."""
@@ -203,10 +223,6 @@ class ScriptedTeam:
         self._hv = np.zeros(8 * n + 8, dtype=np.int64)
         self._build_evacuee_model(scfg.pair_radius)
         self._build_llr_tables(sim)
-        cheb = np.maximum(
-            np.abs(self.rows[:, None] - self.rows[None, :]), np.abs(self.cols[:, None] - self.cols[None, :])
-        )
-        self.hlr_steps = np.ceil(cheb / max(self.hlr_speed, 1)).astype(np.int16)
         self._alloc(self.B)
 
     # ------------------------------------------------------------------
@@ -235,11 +251,13 @@ class ScriptedTeam:
             goals = np.flatnonzero(perim & acc)
         if len(goals) == 0:
             goals = np.flatnonzero(acc)
+        if len(goals) > self.cfg.max_goals:
+            goals = goals[np.linspace(0, len(goals) - 1, self.cfg.max_goals).round().astype(np.int64)]
         self.goals = goals
         G = len(goals)
         dist = np.zeros(n, dtype=np.float64)
-        ox = np.zeros((G, n), dtype=np.float64)
-        oy = np.zeros((G, n), dtype=np.float64)
+        ox = np.zeros((G, n), dtype=np.float32)
+        oy = np.zeros((G, n), dtype=np.float32)
         for g, cell in enumerate(goals):
             K.distance_field(acc, H, W, cell // W, cell % W, dist, self._hk, self._hv)
             nd = np.where(nb >= 0, K.DCOST[None, :] + dist[np.maximum(nb, 0)], np.inf)
@@ -250,10 +268,9 @@ class ScriptedTeam:
         self.vopt_x, self.vopt_y = ox, oy
         self._ux, self._uy = _DC / K.DCOST, -_DR / K.DCOST
         self._cos_turn = math.cos(min(self.ev.max_turn, math.pi))
-        self.vopt_ang = np.arctan2(oy, ox)
         gr, gc = goals // W, goals % W
         d = np.hypot(self.rows[:, None] - gr[None, :], self.cols[:, None] - gc[None, :])  # (n, G)
-        self.d1 = np.minimum(1.0, d / self.diag).T.copy()  # (G, n)
+        self.d1 = np.minimum(1.0, d / self.diag).T.astype(np.float32)  # (G, n)
         far = d >= self.cfg.goal_min_distance * self.diag
         w = np.where(far, 1.0, 0.0)
         none = w.sum(1) == 0
@@ -262,9 +279,9 @@ class ScriptedTeam:
         self.goal_cdf = np.cumsum(w / w.sum(1, keepdims=True), axis=1)  # (n, G)
         reach = pair_radius + self.cfg.start_margin
         open_perim = np.flatnonzero(perim & acc)
-        dp = np.hypot(
-            self.rows[:, None] - open_perim[None, :] // W, self.cols[:, None] - open_perim[None, :] % W
-        ).min(1)
+        dp = np.full(n, np.inf)
+        for cell in open_perim:
+            dp = np.minimum(dp, np.hypot(self.rows - cell // W, self.cols - cell % W))
         start = acc & (dp <= reach + 1e-9)
         self.start_prior = start if start.any() else acc.copy()
 
@@ -289,18 +306,25 @@ class ScriptedTeam:
         off_dr, off_dc, off_d, off_a, ptr, lr, lc = sim.geo
         scfg = sim.config
         self.headings = np.linspace(-math.pi, math.pi, _N_HEADINGS, endpoint=False)
-        cone = np.zeros((n, _N_HEADINGS, n), dtype=np.bool_)
+        # detection masks over the (2q+1)^2 window around each cell
+        q = self._cone_q = int(math.ceil(scfg.llr.fov_radius))
+        wr, wc = np.divmod(np.arange((2 * q + 1) ** 2), 2 * q + 1)
+        self._win_dr, self._win_dc = wr - q, wc - q
+        cone = np.zeros((n, _N_HEADINGS, (2 * q + 1) ** 2), dtype=np.bool_)
         out = np.zeros(n, dtype=np.bool_)
         viewable = np.ascontiguousarray(self.view_llr)
         for cell in np.flatnonzero(self.acc_llr):
             r, c = divmod(int(cell), W)
+            rr, cc = r + self._win_dr, c + self._win_dc
+            inside = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+            j = np.where(inside, rr * W + cc, 0)
             for a, h in enumerate(self.headings):
-                out[:] = False
                 K.los_fov(
                     r, c, h, scfg.llr.fov_radius, scfg.llr.fov_half_angle, viewable, H, W,
                     off_dr, off_dc, off_d, off_a, ptr, lr, lc, out,
                 )  # fmt: skip
-                cone[cell, a] = out & self.view_llr
+                cone[cell, a] = inside & out[j] & self.view_llr[j]
+                out[j] = False
         self.cone = cone
 
     # ------------------------------------------------------------------
@@ -364,14 +388,17 @@ class ScriptedTeam:
     # ------------------------------------------------------------------
     def _sample_cells(self, weights: np.ndarray, u0: np.ndarray, m: int) -> np.ndarray:
         """Systematic sampling: ``m`` indices per row of ``weights`` (k, n),
-        offset by one uniform ``u0`` (k,) per row (sorted, low variance)."""
+        offset by one uniform ``u0`` (k,) per row (sorted, low variance).
+        Each row's CDF is quantised to integers so that the draws of one env
+        never depend on the other rows of the batch."""
         k, n = weights.shape
-        u = (np.arange(m)[None, :] + u0[:, None]) / m
-        tot = weights.sum(1)
-        flat = np.cumsum(weights.ravel())
-        base = np.concatenate([[0.0], np.cumsum(tot)[:-1]])
-        x = base[:, None] + u * tot[:, None]
-        j = np.searchsorted(flat, x, side="right")
+        cdf = np.cumsum(weights, axis=1)
+        tot = np.maximum(cdf[:, -1:], 1e-300)
+        scale = float(2**40)
+        ci = np.floor(cdf / tot * scale).astype(np.int64)
+        ui = np.floor((np.arange(m)[None, :] + u0[:, None]) / m * scale).astype(np.int64)
+        off = (np.arange(k, dtype=np.int64) * 2**41)[:, None]
+        j = np.searchsorted((ci + off).ravel(), (ui + off).ravel(), side="right").reshape(k, m)
         lo = (np.arange(k) * n)[:, None]
         return np.clip(j, lo, lo + n - 1) - lo
 
@@ -467,7 +494,7 @@ class ScriptedTeam:
             # a sighting: everyone to the evacuee's cell, safe zones weighted by heading
             self.p_cell[s] = e[s, None]
             head = np.arctan2(vec[s, 12], vec[s, 11])
-            ang = self.vopt_ang[self.p_goal[s], e[s, None]]
+            ang = np.arctan2(self.vopt_y[self.p_goal[s], e[s, None]], self.vopt_x[self.p_goal[s], e[s, None]])
             moving = (self.vopt_x[self.p_goal[s], e[s, None]] ** 2 + self.vopt_y[self.p_goal[s], e[s, None]] ** 2) > 0
             w[s] = np.where(moving, np.exp(self.cfg.heading_sharpness * (np.cos(head[:, None] - ang) - 1.0)), 1.0)
         # resample (systematic), with a few particles redrawn over the possible set
@@ -521,7 +548,6 @@ class ScriptedTeam:
         allb = np.arange(B)
         pos = (np.rint(vec[:, [0, 4]] * (H - 1)) * W + np.rint(vec[:, [1, 5]] * (W - 1))).astype(np.int64)
         ph, pl = pos[:, 0], pos[:, 1]
-        self.pl_now = pl
         # one-step-ahead belief (the rescuers move, then the evacuee does)
         self.n_cell, self.n_herd, self.n_panic = self._propagate(
             self.p_cell, self.p_goal, self.p_herd, self.p_panic, self._fire, self._fire_near, allb, 1
@@ -533,8 +559,11 @@ class ScriptedTeam:
         # ---------------- HLR: cover the most belief it can see ----------------
         vis = (pred * self.view_hlr).reshape(B, H, W)
         S = _box_sum(vis, self.hlr_fov).reshape(B, n)
-        score = S * self.cfg.hlr_discount ** self.hlr_steps[ph].astype(np.float64)
-        best = score.argmax(1)
+        cheb = np.maximum(
+            np.abs(self.rows[None, :] - (ph // W)[:, None]), np.abs(self.cols[None, :] - (ph % W)[:, None])
+        )
+        score = S * self.cfg.hlr_discount ** np.ceil(cheb / max(self.hlr_speed, 1))
+        best = np.where(score.max(1) > 0, score.argmax(1), ph)  # no belief left: hover
         prev = self.hlr_target
         keep = (prev >= 0) & (score[allb, np.maximum(prev, 0)] >= self.cfg.hlr_keep * score[allb, best])
         th = np.where(keep, prev, best)
@@ -542,6 +571,7 @@ class ScriptedTeam:
 
         # ---------------- LLR: strike, chase or search ----------------
         passable = self.acc_llr[None, :] & ~self._fire
+        passable[allb, pl] = True  # its own cell, even if it caught fire
         dist_me = np.empty((B, n))
         for b in range(B):
             K.distance_field(passable[b], H, W, pl[b] // W, pl[b] % W, dist_me[b], self._hk, self._hv)
@@ -549,7 +579,7 @@ class ScriptedTeam:
         V = _box_sum(wgt.reshape(B, H, W), self.cfg.llr_search_radius).reshape(B, n)
         reach = np.isfinite(dist_me)
         lscore = np.where(reach, V * self.cfg.llr_discount ** (dist_me / self.llr_speed), -1.0)
-        lbest = lscore.argmax(1)
+        lbest = np.where(lscore.max(1) > 0, lscore.argmax(1), pl)
         lprev = self.llr_target
         lkeep = (lprev >= 0) & (lscore[allb, np.maximum(lprev, 0)] >= self.cfg.llr_keep * lscore[allb, lbest])
         tl = np.where(lkeep, lprev, lbest)
@@ -558,11 +588,11 @@ class ScriptedTeam:
         conc = _box_sum(pred.reshape(B, H, W), 1).reshape(B, n).max(1)
         chase = np.flatnonzero(seen | (conc >= self.cfg.chase_mass))
         if len(chase):
-            tl[chase] = self._intercept(chase, dist_me[chase])
+            tl[chase] = self._intercept(chase, dist_me[chase], pl[chase])
             self.llr_target[chase] = -1
         strike = seen & (dist_me[allb, e] <= self.llr_speed * math.sqrt(2.0) + self.cfg.strike_slack)
         tl = np.where(strike, e, tl)
-        way, nxt = self._llr_waypoints(pl, tl, dist_me, self._fire)
+        way, nxt = self._llr_waypoints(pl, tl, dist_me, ~passable)
 
         # ---------------- headings and polar actions ----------------
         out = np.zeros((B, 5), dtype=np.float64)
@@ -571,16 +601,23 @@ class ScriptedTeam:
         psi = self._angle(nxt, tl)
         travel = nxt != pl
         psi = np.where(travel, self._angle(pl, nxt), psi)
-        rest = (tl == nxt) | (~travel & (tl == pl))
+        rest = tl == nxt
         if rest.any():
             r = np.flatnonzero(rest)
-            mass = (self.cone[nxt[r]] * pred[r, None, :]).sum(-1)
+            q = self._cone_q
+            padded = np.pad(pred[r].reshape(-1, H, W), ((0, 0), (q, q), (q, q)))
+            win = padded[
+                np.arange(len(r))[:, None],
+                (nxt[r] // W)[:, None] + q + self._win_dr,
+                (nxt[r] % W)[:, None] + q + self._win_dc,
+            ]  # (k, window)
+            mass = (self.cone[nxt[r]] * win[:, None, :]).sum(-1)
             psi[r] = self.headings[mass.argmax(1)]
         psi = np.where(seen & (e != nxt), self._angle(nxt, e), psi)
         out[:, 4] = psi
         return np.clip(out, self.low, self.high).astype(np.float32)
 
-    def _intercept(self, idx: np.ndarray, dist_me: np.ndarray) -> np.ndarray:
+    def _intercept(self, idx: np.ndarray, dist_me: np.ndarray, pl: np.ndarray) -> np.ndarray:
         """LLR targets for envs ``idx``: the most likely evacuee cell k steps
         ahead, for the smallest k at which the LLR can be there first."""
         H, W, n = self.H, self.W, self.n
@@ -613,9 +650,9 @@ class ScriptedTeam:
                 break
         target = np.where(target < 0, last, target)
         # nothing reachable near the belief: stay put
-        return np.where(target < 0, self.pl_now[idx], target)
+        return np.where(target < 0, pl, target)
 
-    def _llr_waypoints(self, pl, tl, dist_me, fire):
+    def _llr_waypoints(self, pl, tl, dist_me, blocked):
         """Farthest cell within R on a shortest LLR path to the target, and
         the cell the LLR reaches this step (``speed`` moves along it), found
         by walking the path back from the target down ``dist_me``."""
@@ -631,7 +668,8 @@ class ScriptedTeam:
             x = cur[act]
             y = self.nb_llr[x]  # (k, 8), -1 where never steppable
             yy = np.maximum(y, 0)
-            f = fire[act[:, None], yy] | fire[act[:, None], self.orth_a[x]] | fire[act[:, None], self.orth_b[x]]
+            rows = act[:, None]
+            f = blocked[rows, yy] | blocked[rows, self.orth_a[x]] | blocked[rows, self.orth_b[x]]
             ok = (y >= 0) & ~f
             ok &= np.abs(dist_me[act[:, None], yy] + K.DCOST[None, :] - dist_me[act, x][:, None]) < 1e-6
             j = ok.argmax(1)

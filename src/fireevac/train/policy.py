@@ -77,7 +77,7 @@ class TrainedTeam:
         vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32))
         grid = torch.as_tensor(np.asarray(obs["grid"])).to(torch.float32)
         B = vector.shape[0]
-        if B != self._h.shape[0]:
+        if self._h.shape[0] != B:
             raise ValueError(f"this policy was built for {self._h.shape[0]} environments, got observations for {B}")
         first_t = torch.as_tensor(np.asarray(first, dtype=np.bool_).reshape(B, 1))
         td = TensorDict(

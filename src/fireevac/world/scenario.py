@@ -43,13 +43,10 @@ class Scenario:
     def to_json(self) -> str:
         """The scenario in file format, one entry per line."""
         origins = ",\n  ".join(json.dumps(o) for o in self.fire_origins.tolist())
-        pairs = ",\n  ".join(
-            json.dumps({"start": p[:2].tolist(), "safe": p[2:].tolist()}) for p in self.pairs
-        )
+        pairs = ",\n  ".join(json.dumps({"start": p[:2].tolist(), "safe": p[2:].tolist()}) for p in self.pairs)
         starts = json.dumps({k: list(v) for k, v in self.rescuer_starts.items()})
         return (
-            f'{{\n "fire_origins": [\n  {origins}\n ],\n "pairs": [\n  {pairs}\n ],\n'
-            f' "rescuer_starts": {starts}\n}}\n'
+            f'{{\n "fire_origins": [\n  {origins}\n ],\n "pairs": [\n  {pairs}\n ],\n "rescuer_starts": {starts}\n}}\n'
         )
 
 
@@ -109,11 +106,14 @@ def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: i
     """A training scenario for any valid map (spec section 6).
 
     Fire origins: 4 points symmetric about the centre at a quarter of the map
-    size, each snapped to the nearest open cell not taken by another.  Pairs:
-    open perimeter cells of the largest region the evacuee can travel with the
-    origins blocked (so no origin is a pair cell or cuts a pair apart), starts
-    evenly spaced around the perimeter, each safe zone near the opposite side
-    (with a small varying offset), so that episodes cross every region."""
+    size, snapped to the nearest open cell.  Pairs: open perimeter cells of
+    the largest evacuee-connected region, starts evenly spaced around the
+    perimeter; each safe zone lies between a quarter and a half of the
+    perimeter further on (five separations, interleaved), so that the 40
+    routes cross the centre, the corners and every side of the map.  (With
+    only opposite pairs every route crosses the centre, where the rescuers
+    start, and a team that never moves would intercept more than half of
+    the evacuees.)"""
     table = table or TerrainTable()
     H, W = city.shape
     opened = city.terrain == OPEN
@@ -141,8 +141,7 @@ def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: i
     pairs = []
     for i in range(n_pairs):
         s = (i * n) // n_pairs
-        offset = ((i % 5) - 2) * max(1, n // 20)
-        g = (s + n // 2 + offset) % n
+        g = (s + n // 4 + ((3 * i) % 5) * (n // 16)) % n
         if g == s:
             g = (s + 1) % n
         pairs.append((*ring[s], *ring[g]))

@@ -1,0 +1,194 @@
+"""Figures of the paper's experiments (issue 3, point 5), drawn with matplotlib's Agg canvas.
+
+- :func:`plot_q1`: Q1, the evacuee's remaining shortest-path distance to the
+  safe zone over time in the rational, panic and rescue conditions (means with
+  one-standard-deviation bands, interception points in red);
+- :func:`plot_scatter`: capture time against percent improvement (Env-IV, r = 5);
+- :func:`plot_sweep`: intercepted share (left axis) and mean percent
+  improvement (right axis) against the randomisation radius r (Env-IV).
+
+Figures are built on ``matplotlib.figure.Figure`` with an Agg canvas, never
+pyplot, so no global backend or figure state is touched.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from fireevac.config import SimConfig
+from fireevac.core import kernels as K
+from fireevac.eval.metrics import mean_se
+from fireevac.eval.runner import CONDITIONS, CellResult
+from fireevac.eval.tables import write_bytes
+from fireevac.world.maps import CityMap
+from fireevac.world.scenario import access_mask
+from fireevac.world.terrain import EVACUEE
+
+
+@dataclass(frozen=True)
+class PlotConfig:
+    """Look of the figures."""
+
+    dpi: int = 120
+    """Resolution of the PNG files."""
+    width: float = 7.0
+    """Figure width, inches."""
+    height: float = 4.5
+    """Figure height, inches."""
+    colors: tuple[str, str, str] = ("tab:green", "black", "tab:blue")
+    """Line colours of the rational, panic and rescue conditions (the paper's green, black, blue)."""
+    improvement_line: float = 60.0
+    """Reference level (percent) drawn in the scatter: the paper's "most exceed 60 %"."""
+
+
+def _save(fig: Figure, path: str | Path, cfg: PlotConfig) -> Path:
+    import io
+
+    FigureCanvasAgg(fig)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=cfg.dpi, bbox_inches="tight")
+    return write_bytes(path, buf.getvalue())
+
+
+def distance_to_safety(cell: CellResult, city: CityMap, config: SimConfig | None = None) -> dict[str, np.ndarray]:
+    """Per condition, ``(E, horizon + 1)`` shortest-path distances (evacuee-accessible cells, no
+    fire) from the evacuee's cell to its safe zone after each step, from the core's Dijkstra."""
+    cfg = config or SimConfig()
+    H, W = city.shape
+    acc = np.ascontiguousarray(access_mask(city, cfg.terrain, EVACUEE).ravel())
+    hk = np.zeros(8 * H * W + 8, dtype=np.float64)
+    hv = np.zeros(8 * H * W + 8, dtype=np.int64)
+    fields: dict[tuple[int, int], np.ndarray] = {}
+    out = {}
+    for cond in CONDITIONS:
+        res = cell.results[cond]
+        d = np.zeros(res.evac_pos.shape[:2])
+        for e in range(len(res)):
+            g = (int(res.safe_zone[e, 0]), int(res.safe_zone[e, 1]))
+            if g not in fields:
+                f = np.empty(H * W, dtype=np.float64)
+                K.distance_field(acc, H, W, g[0], g[1], f, hk, hv)
+                fields[g] = f
+            p = res.evac_pos[e].astype(np.int64)
+            d[e] = fields[g][p[:, 0] * W + p[:, 1]]
+        out[cond] = d
+    return out
+
+
+def plot_q1(cell: CellResult, city: CityMap, path: str | Path, cfg: PlotConfig | None = None) -> Path:
+    """Q1 figure: mean distance to the safe zone over time, three conditions, over the episodes
+    intercepted within T_max (the same episodes in every condition: common random numbers)."""
+    cfg = cfg or PlotConfig()
+    dist = distance_to_safety(cell, city)
+    rec = cell.records
+    sel = np.array([r["intercepted"] == 1 for r in rec], dtype=bool)
+    fig = Figure(figsize=(cfg.width, cfg.height))
+    ax = fig.add_subplot(1, 1, 1)
+    n_sel = int(sel.sum())
+    if n_sel == 0:
+        ax.text(0.5, 0.5, "no episode was intercepted within T_max", ha="center", va="center", transform=ax.transAxes)
+    else:
+        names = {"rational": "rational (A*, no panic)", "panic": "panic, no rescuers", "rescue": "panic, rescued"}
+        tcol = {"rational": "t_rational", "panic": "t_panic", "rescue": "t_rescue"}
+        last = 1
+        for cond, color in zip(CONDITIONS, cfg.colors, strict=True):
+            times = [r[tcol[cond]] for r, s in zip(rec, sel, strict=True) if s]
+            st = mean_se(times)
+            finite = [t for t in times if t is not None]
+            last = max(last, max(finite) if finite else 1)
+            d = dist[cond][sel]
+            d = np.where(np.isfinite(d), d, np.nan)
+            mu, sd = np.nanmean(d, axis=0), np.nanstd(d, axis=0)
+            t = np.arange(d.shape[1])
+            label = names[cond] + (f": {st.mean:.1f} steps to safety" if st.mean is not None else "")
+            ax.plot(t, mu, color=color, lw=2, label=label)
+            ax.fill_between(t, np.maximum(mu - sd, 0), mu + sd, color=color, alpha=0.15, lw=0)
+            if st.mean is not None:
+                ax.axvline(st.mean, color=color, ls=":", lw=1)
+        cap = np.array([r["capture_time"] for r, s in zip(rec, sel, strict=True) if s], dtype=int)
+        dcap = dist["rescue"][sel][np.arange(n_sel), cap]
+        ax.scatter(cap, dcap, s=10, color="red", alpha=0.35, lw=0, zorder=3)
+        ax.scatter([cap.mean()], [np.nanmean(dcap)], s=60, color="red", edgecolor="white", zorder=4,
+                   label=f"interception (mean step {cap.mean():.1f})")  # fmt: skip
+        ax.set_xlim(0, min(cell.horizon, int(last * 1.1) + 1))
+        ax.legend(loc="upper right", fontsize=8)
+    ax.set_ylim(bottom=0)
+    ax.set_xlabel("time step")
+    ax.set_ylabel("shortest-path distance to the safe zone (cells)")
+    ax.set_title(
+        f"Q1: time to safety, Env-{cell.env} ({cell.policy} team), {n_sel} of {len(rec)} episodes intercepted",
+        fontsize=10,
+    )
+    ax.grid(alpha=0.3)
+    return _save(fig, path, cfg)
+
+
+def plot_scatter(cell: CellResult, path: str | Path, cfg: PlotConfig | None = None) -> Path:
+    """Capture time against percent improvement, intercepted episodes only, intercepted share in the title."""
+    cfg = cfg or PlotConfig()
+    rec = cell.records
+    pts = [(r["capture_time"], 100.0 * r["percent_improvement"]) for r in rec if r["percent_improvement"] is not None]
+    n_int = sum(r["intercepted"] for r in rec)
+    fig = Figure(figsize=(cfg.width, cfg.height))
+    ax = fig.add_subplot(1, 1, 1)
+    if pts:
+        x, y = np.array(pts).T
+        ax.scatter(x, y, s=18, color="tab:blue", alpha=0.7)
+        above = float(np.mean(y > cfg.improvement_line))
+        ax.axhline(cfg.improvement_line, color="gray", ls="--", lw=1,
+                   label=f"{cfg.improvement_line:g} %: {100 * above:.0f} % of points above")  # fmt: skip
+        ax.legend(loc="lower left", fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no intercepted episode with a defined improvement", ha="center", va="center",
+                transform=ax.transAxes)  # fmt: skip
+    ax.set_xlabel("capture time (steps)")
+    ax.set_ylabel("percent improvement (%)")
+    share = 100.0 * n_int / max(len(rec), 1)
+    ax.set_title(
+        f"Env-{cell.env}, r = {cell.radius:g} ({cell.policy} team): intercepted {n_int} of {len(rec)} "
+        f"episodes ({share:.0f} %), {len(pts)} plotted",
+        fontsize=10,
+    )
+    ax.grid(alpha=0.3)
+    return _save(fig, path, cfg)
+
+
+def plot_sweep(cells: Sequence[CellResult], path: str | Path, cfg: PlotConfig | None = None) -> Path:
+    """Intercepted share (left axis) and mean percent improvement (right axis) against r."""
+    cfg = cfg or PlotConfig()
+    cells = sorted(cells, key=lambda c: c.radius)
+    r = np.array([c.radius for c in cells])
+    win = [c.summary["win_rate"] for c in cells]
+    imp = [c.summary["percent_improvement"] for c in cells]
+
+    def arr(stats, attr):
+        return np.array([np.nan if getattr(s, attr) is None else 100.0 * getattr(s, attr) for s in stats])
+
+    fig = Figure(figsize=(cfg.width, cfg.height))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.errorbar(r, arr(win, "mean"), yerr=arr(win, "se"), color="tab:red", marker="o", capsize=3,
+                label="intercepted (%)")  # fmt: skip
+    ax.set_xlabel("position randomisation radius r")
+    ax.set_ylabel("episodes intercepted (%)", color="tab:red")
+    ax.set_ylim(0, 105)
+    ax2 = ax.twinx()
+    ax2.errorbar(r, arr(imp, "mean"), yerr=arr(imp, "se"), color="tab:blue", marker="s", capsize=3,
+                 label="mean percent improvement (%)")  # fmt: skip
+    ax2.set_ylabel("mean percent improvement (%)", color="tab:blue")
+    lo = np.nanmin(np.append(arr(imp, "mean") - np.nan_to_num(arr(imp, "se")), 0.0))
+    ax2.set_ylim(min(0.0, lo - 5), 105)
+    env = cells[0].env if cells else "IV"
+    policy = cells[0].policy if cells else ""
+    ax.set_title(f"Env-{env}: impact of r ({policy} team)", fontsize=10)
+    ax.set_xticks(r)
+    ax.grid(alpha=0.3)
+    h1, l1 = ax.get_legend_handles_labels()
+    h2, l2 = ax2.get_legend_handles_labels()
+    ax.legend(h1 + h2, l1 + l2, loc="lower left", fontsize=8)
+    return _save(fig, path, cfg)
