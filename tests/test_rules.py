@@ -100,8 +100,8 @@ def test_ignition_probability_of_equation_1(p: float, neighbourhood: int) -> Non
     """A cell with k burning neighbours ignites with 1 - (1 - p)^k, independently per env.
     Tolerance: 4 binomial standard errors over B = 3000 envs (false alarm ~1e-4 per check)."""
     B = 3000
-    sim = build(FIRE_MAP, (10, 0), [(0, 0, 0, 10)], B=B, fire__p_fire=p, fire__neighbourhood=neighbourhood, **{
-        "evacuee__freeze_speed": 2.0})  # fmt: skip
+    sim = build(FIRE_MAP, (10, 0), [(0, 0, 0, 10)], B=B, fire__p_fire=p, fire__neighbourhood=neighbourhood,
+                evacuee__freeze_speed=2.0)  # fmt: skip
     sim.reset(np.arange(B) + 7919 * neighbourhood)
     burning = [n for ns in IGNITION_TARGETS.values() for n in ns]
     set_fire(sim, burning)
@@ -122,8 +122,8 @@ def test_ignition_probability_of_equation_1(p: float, neighbourhood: int) -> Non
 
 def test_flammability_table_and_cells_burn_forever() -> None:
     text = open_map(7, 7, {(3, 4): "#", (2, 3): "T", (4, 3): "A", (3, 2): "I"})
-    sim = build(text, (3, 3), [(0, 0, 6, 6)], fire__p_fire=1.0, fire__flammability=(1.0, 0.0, 1.0, 1.0, 1.0), **{
-        "evacuee__freeze_speed": 2.0})  # fmt: skip
+    sim = build(text, (3, 3), [(0, 0, 6, 6)], fire__p_fire=1.0, fire__flammability=(1.0, 0.0, 1.0, 1.0, 1.0),
+                evacuee__freeze_speed=2.0)  # fmt: skip
     sim.reset(0)
     sim.step(act(sim), auto_reset=False)
     fire = sim.burning_grid(0)
@@ -221,7 +221,8 @@ def test_hlr_view_ignores_line_of_sight_and_ends_at_chebyshev_4() -> None:
 @pytest.mark.parametrize(("ch", "known"), [(".", True), ("#", False), ("T", True), ("A", True), ("I", True)])
 def test_evacuee_sees_fire_through_all_but_type_i(ch: str, known: bool) -> None:
     """Evacuee at (3, 3), radius 6 all around, line of sight blocked by Type I only."""
-    sim = build(blocker_map(ch), (0, 12), [(3, 3, 6, 0)], hlr=(6, 12), llr=(6, 12), **STILL)
+    sim = build(blocker_map(ch), (0, 12), [(3, 3, 6, 0)], hlr=(6, 12), llr=(6, 12), evacuee__d2_std=0.0,
+                evacuee__d4_std=0.0, **STILL)  # fmt: skip
     sim.reset(0)
     set_fire(sim, [(3, 9), (3, 10), (3, 0), (0, 12)])
     g0 = sim.state.panic[0, 0]
@@ -233,7 +234,7 @@ def test_evacuee_sees_fire_through_all_but_type_i(ch: str, known: bool) -> None:
     assert not k[0, 12]
     # d3 = 1 (fire in view) in every case: (3, 0) is seen
     d1 = math.hypot(3, 3) / math.hypot(6, 12)
-    assert sim.state.panic[0, 0] == pytest.approx((g0 + (d1 + 0.2 + 1.0 + 0.2) / 4) / 2, abs=0.2)
+    assert sim.state.panic[0, 0] == pytest.approx((g0 + (d1 + 0.2 + 1.0 + 0.2) / 4) / 2, abs=1e-12)
 
 
 def test_rescuers_see_fire_in_their_fields_of_view() -> None:
@@ -271,7 +272,7 @@ def test_panic_recursion_exact_values() -> None:
         sim.step(act(sim), auto_reset=False)
         g = (g + (d1 + 0.2 + 1.0 + 0.2) / 4) / 2
         assert sim.state.panic[0, 0] == pytest.approx(g, abs=1e-12)
-    # d1 saturates at 1 and uses the position before the move
+    # a walking evacuee: d1 uses its position before the move
     sim2 = build(open_map(H, W), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), evacuee__d2_std=0.0,
                  evacuee__d4_std=0.0, evacuee__d2_mean=0.7, evacuee__d4_mean=0.0, fire__p_fire=0.0)  # fmt: skip
     sim2.reset(3)
@@ -336,6 +337,32 @@ def test_evacuee_freezes_when_panic_cancels_the_optimal_heading() -> None:
     assert tuple(sim.state.evac_pos[0, 0]) == (3, 2)
 
 
+RING = """\
+.......
+.#####.
+.#####.
+.#####.
+.#####.
+.......
+"""
+
+
+def test_evacuee_replans_from_any_cell_once_it_has_seen_fire() -> None:
+    """v_opt avoids every burning cell it has seen, from whatever cell it is in.  The
+    evacuee at (1, 6) sees fire at (5, 6), which cuts the southern way round the block
+    but not its own northern one; pushed to (3, 6) (as a panicking evacuee may be), it
+    must go back north, not south into the fire it knows about."""
+    sim = build(RING, (5, 6), [(1, 6, 3, 0)], hlr=(0, 0), llr=(0, 0), evacuee__panic_enabled=False,
+                fire__p_fire=0.0)  # fmt: skip
+    sim.reset(0)
+    sim.step(act(sim), auto_reset=False)
+    s = sim.state
+    assert tuple(s.evac_pos[0, 0]) == (0, 6) and s.known_fire[0, 0].reshape(6, 7)[5, 6]
+    s.evac_pos[0, 0] = (3, 6)
+    sim.step(act(sim), auto_reset=False)
+    assert tuple(s.evac_pos[0, 0]) == (2, 6)
+
+
 # ----------------------------------------------------------------------------
 # the evacuee's step against an independent reference (section 3 and 7)
 # ----------------------------------------------------------------------------
@@ -384,9 +411,10 @@ def _adiff(a: float, b: float) -> float:
     return 2 * math.pi - d if d > math.pi else d
 
 
-def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, int], float, np.ndarray]:
-    """Position, panic and known fire of self-evacuating evacuee e of env b after one step,
-    from the pre-step state ``pre`` and the post-step herd angle (the only random draw used)."""
+def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, int], float, np.ndarray, int]:
+    """Position, panic, known fire and number of visible neighbours of self-evacuating evacuee
+    e of env b after one step, from the pre-step state ``pre`` and the post-step herd angle
+    (the only random draw it uses)."""
     cfg, s = sim.config.evacuee, sim.state
     H, W = sim.H, sim.W
     acc = access(sim, 2)
@@ -441,18 +469,18 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
             if ad <= cfg.max_turn + 1e-9 and ad < bd - 1e-12 and _can_step(free, r, c, k):
                 bd, mk = ad, k
     pos = (r + DR[mk], c + DC[mk]) if mk >= 0 else (r, c)
-    return pos, g, known
+    return pos, g, known, nh
 
 
 PRE_FIELDS = ("evac_pos", "evac_vel", "evac_heading", "panic", "mode", "known_fire", "burning", "intercepted")
 
 
-def run_against_reference(sim: Sim, steps: int, seed: int) -> int:
+def run_against_reference(sim: Sim, steps: int, seed: int) -> tuple[int, int]:
     """Random rescuer actions; every self-evacuating evacuee's move, panic and fire knowledge
-    must match the reference.  Returns the number of evacuee-steps checked."""
+    must match the reference.  Returns the evacuee-steps checked, and those with neighbours."""
     rng = np.random.default_rng(seed)
     sim.reset(seed)
-    s, checked = sim.state, 0
+    s, checked, herded = sim.state, 0, 0
     exact_panic = sim.config.evacuee.d2_std == 0 and sim.config.evacuee.d4_std == 0
     for _ in range(steps):
         pre = {f: getattr(s, f).copy() for f in PRE_FIELDS}
@@ -464,30 +492,39 @@ def run_against_reference(sim: Sim, steps: int, seed: int) -> int:
             for e in range(sim.N):
                 if pre["mode"][b, e] != SELF:
                     continue
-                pos, g, known = ref_evacuee_step(sim, pre, b, e)
+                pos, g, known, nh = ref_evacuee_step(sim, pre, b, e)
                 assert tuple(s.evac_pos[b, e]) == pos, f"env {b} evacuee {e}: moved to {s.evac_pos[b, e]}, not {pos}"
                 np.testing.assert_array_equal(s.known_fire[b, e].reshape(sim.H, sim.W), known)
                 if exact_panic or sim.N == 1:
                     assert s.panic[b, e] == pytest.approx(g, abs=1e-12)
                 checked += 1
+                herded += nh > 0
         done = np.flatnonzero(s.done)
         if len(done):
             sim.reset(rng.integers(0, 2**32, len(done)), done)
-    return checked
+    return checked, herded
 
 
 def test_evacuee_steps_match_reference_on_default_map() -> None:
     sim = Sim(24, config=SimConfig.from_kwargs(fire__p_fire=0.25))
-    assert run_against_reference(sim, 60, seed=1) > 1000
+    assert run_against_reference(sim, 60, seed=1)[0] > 1000
+
+
+def test_evacuee_steps_match_reference_on_random_maps() -> None:
+    for seed in range(3):
+        sim = Sim(8, map=random_city(20, 24, seed), config=SimConfig.from_kwargs(fire__p_fire=0.3, pair_radius=4.0))
+        assert run_against_reference(sim, 40, seed=seed)[0] > 200
 
 
 def test_three_evacuees_match_reference_with_herd_from_neighbours() -> None:
     """N = 3 (section 7): v_herd, d2 and d4 from visible neighbours, all evacuees updated
     from the same pre-step state.  Deterministic d2/d4 so that panic is checked exactly."""
-    city = random_city(15, 15, 4)
-    cfg = SimConfig.from_kwargs(n_evacuees=3, pair_radius=3.0, evacuee__d2_std=0.0, evacuee__d4_std=0.0)
-    sim = Sim(16, map=city, config=cfg)
-    assert run_against_reference(sim, 50, seed=2) > 800
+    city = random_city(15, 15, 4)  # ring road: row 0 and row 14 are open
+    scn = Scenario(np.array([[7, 0]]), np.array([[0, 6, 14, 3], [0, 7, 14, 7], [0, 8, 14, 11]]), {})
+    cfg = SimConfig.from_kwargs(n_evacuees=3, pair_radius=2.0, evacuee__d2_std=0.0, evacuee__d4_std=0.0)
+    sim = Sim(16, map=city, scenario=scn, config=cfg)
+    checked, herded = run_against_reference(sim, 50, seed=2)
+    assert checked > 800 and herded > 200
 
 
 def test_three_evacuees_d2_d4_herd_by_hand() -> None:
@@ -588,7 +625,7 @@ DETOUR = """\
 
 
 def test_llr_moves_two_cells_along_a_shortest_path_around_walls() -> None:
-    sim = build(DETOUR, (4, 4), [(0, 4, 4, 0)], hlr=(0, 0), llr=(0, 0), **STILL)
+    sim = build(DETOUR, (1, 2), [(4, 0, 0, 1)], hlr=(0, 0), llr=(0, 0), **STILL)
     sim.reset(0)
     s = sim.state
     passable = access(sim, 1)
@@ -610,7 +647,7 @@ def test_llr_moves_two_cells_along_a_shortest_path_around_walls() -> None:
         assert leg + to_target[b] == pytest.approx(to_target[a])
         assert max(abs(a[0] - b[0]), abs(a[1] - b[1])) <= 2
         assert leg >= 2.0 - 1e-9 or b == (0, 4)
-    assert len(path) - 1 == 5  # 8 moves (cost 8 + 2 sqrt 2) at 2 per step
+    assert len(path) - 1 == 5  # 10 moves (cost 8 + 2 sqrt 2) at 2 per step
     # the HLR flies over the wall: the same action takes it straight east
     s.resc_pos[0, HLR] = (0, 0)
     sim.step(act(sim, hlr=(4.0, 0.0)), auto_reset=False)
@@ -639,7 +676,7 @@ def test_llr_inaccessible_target_is_replaced_by_the_nearest_accessible_cell() ->
     s.resc_pos[0, LLR] = (0, 0)
     set_fire(sim, [(0, 2)])
     sim.step(act(sim, llr=(2.0, 0.0, 0.0)), auto_reset=False)
-    assert tuple(s.resc_pos[0, LLR]) in {(0, 1), (1, 2)}
+    assert tuple(s.resc_pos[0, LLR]) in {(0, 1), (0, 3), (1, 2)}
     # the HLR may end on any cell, roofs and alleys included
     s.resc_pos[0, HLR] = (2, 2)
     sim.step(act(sim, hlr=(2.0, 0.0)), auto_reset=False)
@@ -647,19 +684,19 @@ def test_llr_inaccessible_target_is_replaced_by_the_nearest_accessible_cell() ->
 
 
 def test_llr_never_enters_fire_and_stops_at_the_closest_reachable_cell() -> None:
-    sim = build(open_map(3, 9), (0, 8), [(0, 0, 2, 0)], hlr=(1, 0), llr=(1, 0), llr__speed=20, **STILL)
+    sim = build(open_map(5, 9), (0, 8), [(0, 0, 4, 0)], hlr=(2, 0), llr=(2, 0), llr__speed=20, **STILL)
     sim.reset(0)
     s = sim.state
-    set_fire(sim, [(0, 4), (1, 4), (2, 4)])
+    set_fire(sim, [(r, 4) for r in range(5)])
     sim.step(act(sim, hlr=(6.0, 0.0), llr=(6.0, 0.0, 0.0)), auto_reset=False)
-    assert tuple(s.resc_pos[0, LLR]) == (1, 3), "closest reachable cell to the target (1, 6)"
-    assert tuple(s.resc_pos[0, HLR]) == (1, 3)
+    assert tuple(s.resc_pos[0, LLR]) == (2, 3), "closest reachable cell to the target (2, 6)"
+    assert tuple(s.resc_pos[0, HLR]) == (2, 3)
     sim.step(act(sim, hlr=(6.0, 0.0)), auto_reset=False)
-    assert tuple(s.resc_pos[0, HLR]) == (1, 6), "the HLR flies over fire"
+    assert tuple(s.resc_pos[0, HLR]) == (2, 6), "the HLR flies over fire"
     # a burning diagonal corner blocks the LLR's diagonal step too
-    sim2 = build(open_map(3, 3), (2, 2), [(0, 2, 2, 0)], hlr=(0, 0), llr=(0, 0), llr__speed=1, **STILL)
+    sim2 = build(open_map(5, 5), (4, 4), [(0, 4, 4, 0)], hlr=(0, 0), llr=(0, 0), llr__speed=1, **STILL)
     sim2.reset(0)
-    set_fire(sim2, [(0, 1), (2, 2)])
+    set_fire(sim2, [(0, 1), (4, 4)])
     sim2.step(act(sim2, llr=(math.sqrt(2), -math.pi / 4, 0.0)), auto_reset=False)
     assert tuple(sim2.state.resc_pos[0, LLR]) == (1, 0)
 
@@ -668,13 +705,13 @@ def test_llr_never_enters_fire_and_stops_at_the_closest_reachable_cell() -> None
                                                                 ("T", True, True), ("I", False, True)])  # fmt: skip
 def test_corner_cutting_refused(ch: str, llr_cuts: bool, evacuee_cuts: bool) -> None:
     """A diagonal step needs both orthogonal neighbours passable for that agent."""
-    text = open_map(3, 3, {(0, 1): ch})
-    sim = build(text, (2, 2), [(0, 2, 2, 0)], hlr=(0, 0), llr=(0, 0), llr__speed=1, **STILL)
+    text = open_map(5, 5, {(0, 1): ch})
+    sim = build(text, (4, 4), [(0, 4, 4, 0)], hlr=(0, 0), llr=(0, 0), llr__speed=1, **STILL)
     sim.reset(0)
     sim.step(act(sim, llr=(math.sqrt(2), -math.pi / 4, 0.0)), auto_reset=False)  # to (1, 1)
     assert tuple(sim.state.resc_pos[0, LLR]) == ((1, 1) if llr_cuts else (1, 0))
     # the rational evacuee from (0, 0) to its safe zone (1, 1)
-    ev = build(text, (2, 2), [(0, 0, 1, 1)], hlr=(2, 0), llr=(2, 0), evacuee__panic_enabled=False,
+    ev = build(text, (4, 4), [(0, 0, 1, 1)], hlr=(4, 0), llr=(4, 0), evacuee__panic_enabled=False,
                fire__p_fire=0.0)  # fmt: skip
     ev.reset(0)
     ev.step(act(ev), auto_reset=False)
@@ -778,14 +815,12 @@ def test_reward_terms_by_hand() -> None:
         ((2.0, 0.0, 0.0), 0.5 * (1 + 1 + 2 - 0.10)),  # (4, 8)
         ((0.0, 0.0, math.pi), 0.5 * (1 + 0 + 0 - 0.15)),  # turns away, does not move
         ((2.0, math.pi, 0.0), 0.5 * (1 + 1 - 2 - 0.20)),  # back to (4, 6) facing it: l2 = 4 - 6
-        ((6.0, 0.0, 0.0), 10.0),  # (4, 8): not yet
+        ((2.0, 0.0, 0.0), 0.5 * (1 + 1 + 2 - 0.25)),  # (4, 8)
+        ((2.0, 0.0, 0.0), 0.5 * (1 + 1 + 2 - 0.30)),  # (4, 10)
     ]
-    for i, (llr, expected) in enumerate(steps[:-1]):
+    for i, (llr, expected) in enumerate(steps):
         res = sim.step(act(sim, llr=llr), auto_reset=False)
         assert res.reward[0] == pytest.approx(expected, abs=1e-12), f"step {i + 1}"
-    res = sim.step(act(sim, llr=(2.0, 0.0, 0.0)), auto_reset=False)  # (4, 8)
-    assert res.reward[0] == pytest.approx(0.5 * (1 + 1 + 2 - 0.25))
-    res = sim.step(act(sim, llr=(2.0, 0.0, 0.0)), auto_reset=False)  # (4, 10)
     res = sim.step(act(sim, llr=(2.0, 0.0, 0.0)), auto_reset=False)  # (4, 12): intercepts
     assert res.reward[0] == 10.0 and res.terminated[0]
 

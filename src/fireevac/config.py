@@ -59,10 +59,14 @@ class EvacueeConfig:
     """Mean of the discomfort factor d4 (one evacuee)."""
     d4_std: float = 0.1
     """Standard deviation of d4 (one evacuee)."""
-    herd_turn_std: float = math.pi / 4
-    """Standard deviation of the per-step turn of the exogenous herd heading, radians."""
-    freeze_speed: float = 0.3
-    """If |v| is below this the evacuee freezes for the step."""
+    herd_turn_std: float = 3 * math.pi / 4
+    """Standard deviation of the per-step turn of the exogenous herd heading, radians.
+    Calibrated (docs/evaluation.md, with freeze_speed) so that panic about doubles the
+    median time to safety (paper Q1); the spec's first value was pi/4."""
+    freeze_speed: float = 0.75
+    """If |v| is below this the evacuee freezes (hesitates) for the step.  Calibrated
+    (docs/evaluation.md): at the spec's first value, 0.3, |v| almost never drops
+    below it and panic only lengthened the median time to safety by ~4 %."""
     max_turn: float = math.pi / 2
     """The evacuee only steps to a neighbour within this angle of v."""
     herd_radius: float = 4.0

@@ -521,14 +521,19 @@ def _step_range(
         # ---------------- rescuers move ----------------
         for m in range(M):
             kind = kinds[m]
-            if resc_escort[b, m] >= 0:
-                continue  # escorting a guided evacuee: moves with it below
-            rad = fp[F_HLR_R] if kind == KIND_HLR else fp[F_LLR_R]
-            rr = min(max(actions[b, m, 0], 0.0), rad)
-            th = actions[b, m, 1]
+            es = resc_escort[b, m]
             r0, c0 = resc_pos[b, m, 0], resc_pos[b, m, 1]
-            tr = int(math.floor(r0 - rr * math.sin(th) + 0.5))
-            tc = int(math.floor(c0 + rr * math.cos(th) + 0.5))
+            if es >= 0:
+                if r0 == evac_pos[b, es, 0] and c0 == evac_pos[b, es, 1]:
+                    continue  # escorting a guided evacuee: moves with it below
+                # left behind (its evacuee crossed cells it cannot use): catch up at its speed
+                tr, tc = evac_pos[b, es, 0], evac_pos[b, es, 1]
+            else:
+                rad = fp[F_HLR_R] if kind == KIND_HLR else fp[F_LLR_R]
+                rr = min(max(actions[b, m, 0], 0.0), rad)
+                th = actions[b, m, 1]
+                tr = int(math.floor(r0 - rr * math.sin(th) + 0.5))
+                tc = int(math.floor(c0 + rr * math.cos(th) + 0.5))
             tr = min(max(tr, 0), H - 1)
             tc = min(max(tc, 0), W - 1)
             passable = pass_hlr if kind == KIND_HLR else pass_llr
@@ -554,7 +559,7 @@ def _step_range(
                 cr, cc = pr, pc
             if steps > 0 and kind == KIND_HLR:
                 resc_heading[b, m] = math.atan2(-(cr - r0), cc - c0)
-            if kind == KIND_LLR:
+            if kind == KIND_LLR and es < 0:
                 resc_heading[b, m] = actions[b, m, 2]
             resc_pos[b, m, 0] = cr
             resc_pos[b, m, 1] = cc
@@ -720,9 +725,19 @@ def _step_range(
                 evac_vel[b, e, 1] = 0.0
             if me == GUIDED:
                 for m in range(M):
-                    if resc_escort[b, m] == e and pass_llr[r * W + c]:
+                    # the escort moves with it from the cell they shared (no jumps)
+                    with_it = resc_pos[b, m, 0] == snap_pos[e, 0] and resc_pos[b, m, 1] == snap_pos[e, 1]
+                    if resc_escort[b, m] == e and with_it and pass_llr[r * W + c]:
                         resc_pos[b, m, 0] = r
                         resc_pos[b, m, 1] = c
+                        # the escorting LLR intercepts a self-evacuating evacuee on its new cell
+                        for o in range(N):
+                            orr, occ = evac_pos[b, o, 0], evac_pos[b, o, 1]
+                            if mode[b, o] == SELF and captures(r, c, orr, occ, fp[F_CAPTURE]):
+                                captured_now[o] = True
+                                mode[b, o] = GUIDED
+                                intercepted[b, o] = True
+                                capture_step[b, o] = tb + 1
             if r == goal[b, e, 0] and c == goal[b, e, 1]:
                 mode[b, e] = SAFE
                 safe_step[b, e] = tb + 1

@@ -405,9 +405,9 @@ class Sim:
         self._write_obs(np.flatnonzero(running))
         ended = np.flatnonzero(running & s.done)
         res = StepResult(s.reward.copy(), s.terminated.copy(), s.truncated.copy(), ended)
+        res.final_info = self.info(ended)
+        res.final_obs = {"vector": self.obs_vector[ended].copy(), "grid": self.obs_grid[ended].copy()}
         if len(ended):
-            res.final_info = self.info(ended)
-            res.final_obs = {"vector": self.obs_vector[ended].copy(), "grid": self.obs_grid[ended].copy()}
             if auto_reset:
                 self._reset(K.next_episode_seed(s.episode_seed[ended]), ended)
         return res

@@ -7,22 +7,25 @@ view, fire seen so far, the masked evacuee sighting).
 
 - Belief (a particle filter).  Particles start on the open perimeter cells
   (where evacuees start, widened by ``pair_radius``), each with a safe zone
-  across the map, and move like the spec's evacuee (section 3: panic mixing the
-  shortest path to the safe zone with a random-walk herd heading, one cell per
-  step).  Cells a rescuer looked at without seeing the evacuee, seen fire and
-  cells it cannot have reached since the last sighting remove particles; a
-  sighting collapses them onto the evacuee and favours safe zones consistent
-  with its observed heading.  The perimeter prior thus decays into the
-  interior over time, and after a sighting the belief spreads from the last
-  sighting along the likely path.
+  elsewhere on the perimeter, and move like the spec's evacuee (section 3,
+  with the configured parameters: panic mixing the shortest path to the safe
+  zone with a random-walk herd heading, one cell per step).  Cells a rescuer
+  looked at without seeing the evacuee, seen fire and cells it cannot have
+  reached since the last sighting remove particles; a sighting collapses them
+  onto the evacuee and favours safe zones consistent with its observed heading.
+  The perimeter prior thus decays into the interior over time, and after a
+  sighting the belief spreads from the last sighting along the likely path.
 - HLR: flies to the cell whose 9x9 view covers the most belief mass on cells it
   can see (open ground), discounted by the steps needed to get there: a sweep
   of unseen ground where the evacuee is likely to be, tracking it once seen.
-- LLR: when the evacuee is in view and within one move it goes for its cell;
-  otherwise it heads for the LLR-reachable cell with the most belief mass
-  nearby (one step ahead), with extra weight on cells the HLR cannot see
-  (trees, alleys), discounted by its path length around seen fire.  It faces
-  its direction of travel, or the evacuee when seen; at rest it faces the
+- LLR: when the evacuee is in view and within one move it goes for its cell.
+  When it is in view or the belief is concentrated (just after a sighting) it
+  intercepts: the particles are rolled forward and it heads for the most
+  likely evacuee cell k steps ahead, for the smallest k at which it can be
+  there first.  Otherwise it searches: the LLR-reachable cell with the most
+  belief mass nearby, with extra weight on cells the HLR cannot see (trees,
+  alleys), discounted by its path length around seen fire.  It faces its
+  direction of travel, or the evacuee when seen; at rest it faces the
   direction where its camera covers the most belief.
 
 Actions are polar (r, theta) from each rescuer's own cell: the HLR aims at its
@@ -108,9 +111,10 @@ class ScriptedConfig:
     max_goals: int = 96
     """At most this many perimeter cells (evenly spaced) serve as candidate
     safe zones of the particles (bounds memory on large maps)."""
-    goal_min_distance: float = 0.6
+    goal_min_distance: float = 0.3
     """A particle's safe zone is a perimeter cell at least this fraction of the
-    map diagonal from its start ("across the map", spec section 6)."""
+    map diagonal from its start (the safe zone lies further round the
+    perimeter, spec section 6; the rescuers never see the pairs)."""
     start_margin: float = 0.0
     """Extra distance (cells) beyond ``pair_radius`` around the open perimeter
     where the evacuee may start."""
@@ -187,7 +191,12 @@ class ScriptedTeam:
     Reads only ``sim.city``/``sim.terrain``, ``sim.config``, the action bounds
     and static geometry tables, and the observations passed to :meth:`act`;
     never ``sim.state``.  Supports the default team (one HLR, one LLR) and one
-    evacuee.
+    evacuee.  Per-env memory, reset where ``first`` is True: ``t`` (steps into
+    the episode), ``seen_cells`` (cells a rescuer could have detected the
+    evacuee in so far), ``last_seen``/``last_seen_t`` (cell and step of the
+    last sighting, -1 if none), ``possible`` (cells the evacuee can be in given
+    everything seen) and the particles ``p_cell``, ``p_goal``, ``p_herd``,
+    ``p_panic``.
     """
 
     name = "scripted"

@@ -66,7 +66,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any failure to read means "not a checkpoint"
-        raise CheckpointError(f"{path} is not a fireevac checkpoint (cannot be read as one: {e})") from None
+        first = next((line for line in str(e).splitlines() if line.strip()), type(e).__name__)
+        raise CheckpointError(
+            f"{path} is not a fireevac checkpoint (torch.load with weights_only=True failed: {first[:300]})"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not a fireevac checkpoint (no {FORMAT!r} marker)")
     if ckpt.get("format_version") != FORMAT_VERSION:

@@ -44,23 +44,28 @@ STATE_H, STATE_C = "recurrent_state_h", "recurrent_state_c"
 """Keys of the LSTM state fed to a step (shape ``[B, layers, hidden]``)."""
 EMBED = "embed"
 """Key of the LSTM output shared by the actor and critic heads."""
+TERRAIN_CHANNELS = 4
+"""The first grid channels are the static terrain masks, Types I..IV (spec section 5)."""
 
 
 @dataclass
 class ModelConfig:
     """Sizes of the recurrent actor-critic (all configurable, spec section 8)."""
 
-    cnn_channels: tuple[int, ...] = (16,)
+    terrain_channels: bool = False
+    """Feed the 4 static terrain channels (Types I..IV) to the CNN.  On one map they are the same in
+    every observation, so they carry no information and only cost compute; off by default."""
+    cnn_channels: tuple[int, ...] = (8,)
     """Output channels of each convolution over the grid."""
     cnn_kernels: tuple[int, ...] = (5,)
     """Kernel size of each convolution."""
     cnn_strides: tuple[int, ...] = (5,)
     """Stride of each convolution (a first stride equal to the kernel cuts the map into patches)."""
-    cnn_out: int = 128
+    cnn_out: int = 64
     """Width of the linear layer after the flattened convolution output."""
     vector_hidden: int = 64
     """Width of the MLP over the observation vector."""
-    lstm_hidden: int = 128
+    lstm_hidden: int = 64
     """Hidden size of the LSTM."""
     lstm_layers: int = 1
     """Number of stacked LSTM layers."""
@@ -78,13 +83,16 @@ class GridVectorEncoder(nn.Module):
         if not (len(cfg.cnn_channels) == len(cfg.cnn_kernels) == len(cfg.cnn_strides)) or not cfg.cnn_channels:
             raise ValueError("cnn_channels, cnn_kernels and cnn_strides must be non-empty and of equal length")
         layers: list[nn.Module] = []
-        c_in = grid_shape[0]
+        self.first_channel = 0 if cfg.terrain_channels else TERRAIN_CHANNELS
+        c_in = grid_shape[0] - self.first_channel
+        if c_in < 1:
+            raise ValueError(f"the grid has {grid_shape[0]} channels, none left after the terrain channels")
         for c_out, k, s in zip(cfg.cnn_channels, cfg.cnn_kernels, cfg.cnn_strides, strict=True):
             layers += [nn.Conv2d(c_in, c_out, k, stride=s), nn.ReLU()]
             c_in = c_out
         self.cnn = nn.Sequential(*layers, nn.Flatten())
         with torch.no_grad():
-            n_flat = self.cnn(torch.zeros(1, *grid_shape)).shape[-1]
+            n_flat = self.cnn(torch.zeros(1, c_in, *grid_shape[1:])).shape[-1]
         if n_flat == 0:
             raise ValueError(f"the convolutions reduce the {grid_shape[1]}x{grid_shape[2]} grid to nothing")
         self.grid_fc = nn.Sequential(nn.Linear(n_flat, cfg.cnn_out), nn.ReLU())
@@ -93,7 +101,8 @@ class GridVectorEncoder(nn.Module):
 
     def forward(self, vector: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
         lead = vector.shape[:-1]
-        g = self.cnn(grid.reshape(-1, *grid.shape[-3:]).float())
+        g = grid.reshape(-1, *grid.shape[-3:])[:, self.first_channel :].float()
+        g = self.cnn(g)
         g = self.grid_fc(g)
         v = self.vec_fc(vector.reshape(-1, vector.shape[-1]))
         return torch.cat([g, v], -1).reshape(*lead, self.out_size)

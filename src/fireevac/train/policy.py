@@ -102,4 +102,23 @@ def load_policy(path: str | Path, sim: Sim, deterministic: bool = True) -> Train
     return TrainedTeam.from_checkpoint(path, sim, deterministic=deterministic)
 
 
-__all__ = ["ModelConfig", "TrainedTeam", "load_policy", "model_from_checkpoint"]
+def checkpoint_loader(path: Path, sim: Sim, seed: int = 0) -> TrainedTeam:
+    """Loader for ``fireevac.eval.register_checkpoint_loader`` (deterministic actions)."""
+    return load_policy(path, sim, deterministic=True)
+
+
+def register_checkpoint_loader() -> None:
+    """Make ``.pt`` training checkpoints loadable by the evaluation harness (``make_policy(PATH, sim)``)."""
+    from fireevac.eval.policies import register_checkpoint_loader as register
+
+    register(".pt", checkpoint_loader)
+
+
+__all__ = [
+    "ModelConfig",
+    "TrainedTeam",
+    "checkpoint_loader",
+    "load_policy",
+    "model_from_checkpoint",
+    "register_checkpoint_loader",
+]

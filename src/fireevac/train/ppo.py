@@ -293,7 +293,12 @@ def make_loss(cfg: TrainConfig, model: ActorCritic) -> ClipPPOLoss:
 def make_optimizer(cfg: TrainConfig, model: ActorCritic) -> torch.optim.Adam:
     """Adam with the paper's settings."""
     return torch.optim.Adam(
-        model.parameters(), lr=cfg.lr, betas=cfg.adam_betas, eps=cfg.adam_eps, weight_decay=cfg.weight_decay
+        model.parameters(),
+        lr=cfg.lr,
+        betas=cfg.adam_betas,
+        eps=cfg.adam_eps,
+        weight_decay=cfg.weight_decay,
+        fused=True,
     )
 
 
@@ -319,18 +324,30 @@ def _iteration_values(batch: TensorDictBase) -> TensorDictBase:
     return batch
 
 
+def configure_threads(torch_threads: int, sim_threads: int) -> None:
+    """Thread counts of PyTorch and of the simulation's Numba kernels.
+
+    Numba's default OpenMP layer and PyTorch's OpenMP pool interfere (after a
+    parallel kernel, PyTorch ops ran on 2 threads again and up to 10x slower
+    on the shared 2-core machine), so the workqueue layer is chosen when no
+    parallel kernel has run yet, and PyTorch's count is re-applied before
+    every iteration (see ``Trainer.iterate``).
+    """
+    import numba
+    from numba.np.ufunc import parallel
+
+    if not getattr(parallel, "_is_initialized", True):
+        numba.config.THREADING_LAYER = "workqueue"
+    numba.set_num_threads(max(1, min(sim_threads, numba.config.NUMBA_NUM_THREADS)))
+    torch.set_num_threads(torch_threads)
+
+
 class Trainer:
     """One training run: environment, model, PPO blocks, logs, checkpoints."""
 
     def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: dict[str, Any] | None = None):
         self.cfg, self.run_dir = cfg, Path(run_dir)
-        torch.set_num_threads(cfg.torch_threads)
-        try:
-            import numba
-
-            numba.set_num_threads(min(cfg.sim_threads, numba.config.NUMBA_NUM_THREADS))
-        except (ImportError, ValueError):
-            pass
+        configure_threads(cfg.torch_threads, cfg.sim_threads)
         self.frames = int(resume["frames"]) if resume else 0
         self.iteration = int(resume.get("iteration", 0)) if resume else 0
         run_seed = cfg.seed + 7919 * self.iteration
@@ -386,7 +403,7 @@ class Trainer:
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
             "package_version": fireevac.__version__,
-            "torch_version": torch.__version__,
+            "torch_version": str(torch.__version__),
             "config": self.cfg.to_dict(),
             "frames": self.frames,
             "iteration": self.iteration,
@@ -401,13 +418,16 @@ class Trainer:
         return path
 
     # -- evaluation ---------------------------------------------------------
-    def evaluate(self) -> dict[str, float]:
-        """Env-I win rate and capture time with deterministic actions."""
-        from fireevac.train.evaluation import evaluate_env1
+    def evaluate(self, path: Path | None = None) -> dict[str, float]:
+        """Env-I metrics of the checkpoint ``path`` (written now if None) through the evaluation harness."""
+        from fireevac.train.evaluation import evaluate_checkpoint
 
-        res = evaluate_env1(
-            self.model, self.cfg.map, self.cfg.scenario, self.cfg.sim_config(), self.cfg.eval_episodes,
-            self.cfg.eval_seed,
+        if path is None:
+            path = self.checkpoint()
+        cfg = self.cfg
+        res = evaluate_checkpoint(
+            path, base=cfg.sim_config(), map=cfg.map, scenario=cfg.scenario, episodes=cfg.eval_episodes,
+            seed=cfg.eval_seed,
         )  # fmt: skip
         for k, v in res.items():
             if k != "episodes":
@@ -424,6 +444,8 @@ class Trainer:
     def iterate(self) -> tuple[EpisodeStats, dict[str, float]]:
         """Collect one batch and run the PPO epochs on it."""
         cfg, model = self.cfg, self.model
+        if torch.get_num_threads() != cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
         # ---- collect --------------------------------------------------------
         batch, stats = self.collector.collect()
         batch.get(("next", "reward")).mul_(cfg.reward_scale)
@@ -491,13 +513,14 @@ class Trainer:
                 self.log("charts/learning_rate", self.optim.param_groups[0]["lr"])
                 if "win_rate" in summ:
                     self.recent_win = (self.recent_win + [summ["win_rate"]])[-20:]
-                # ---- evaluate and checkpoint ----------------------------------------
-                if cfg.eval_interval and self.frames >= next_eval and self.frames < cfg.total_frames:
-                    self.evaluate()
-                    next_eval = _next_multiple(self.frames, cfg.eval_interval)
+                # ---- checkpoint and evaluate ----------------------------------------
+                path = None
                 if cfg.checkpoint_interval and self.frames >= next_ckpt and self.frames < cfg.total_frames:
-                    self.checkpoint()
+                    path = self.checkpoint()
                     next_ckpt = _next_multiple(self.frames, cfg.checkpoint_interval)
+                if cfg.eval_interval and self.frames >= next_eval and self.frames < cfg.total_frames:
+                    self.evaluate(path)
+                    next_eval = _next_multiple(self.frames, cfg.eval_interval)
                 self._csv.flush()
                 if bar is not None:
                     sps = (self.frames - f0) / max(time.perf_counter() - t0, 1e-9)
@@ -508,8 +531,8 @@ class Trainer:
                         post["eval_win"] = f"{self.last_eval['win_rate']:.2f}"
                     bar.set_postfix(post, refresh=False)
                     bar.update(cfg.frames_per_batch)
-            final = self.evaluate()
-            self.checkpoint()
+            final = self.evaluate(self.checkpoint())
+            self.checkpoint()  # records the final evaluation
         finally:
             if bar is not None:
                 bar.close()

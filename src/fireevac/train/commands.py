@@ -1,0 +1,74 @@
+"""``fireevac train``: the command-line entry of recurrent PPO training (issue 4, point 4).
+
+``fireevac train [--config FILE] [--set key=value ...] [--resume RUN_DIR]``
+creates ``runs/<name>__<seed>__<time>/`` with the resolved ``config.yaml``,
+TensorBoard scalars, ``scalars.csv`` (frames, wall time, tag, value),
+periodic Env-I evaluations and ``checkpoints/``.  ``--resume`` continues a
+run from its newest checkpoint to the same total; there ``--set`` may only
+change ``total_frames``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from fireevac.config import ConfigError
+from fireevac.train.checkpoint import CheckpointError
+
+
+def add_train_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the options of ``fireevac train`` to ``parser``."""
+    parser.add_argument("--config", metavar="FILE", help="YAML file of training settings (see TrainConfig)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting, e.g. --set total_frames=20480 --set model.lstm_hidden=128 (repeatable)",
+    )
+    parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its newest checkpoint")
+    parser.add_argument("--run-dir", metavar="DIR", help="write the new run here instead of runs/<name>__<seed>__<time>")
+    parser.add_argument("--print-config", action="store_true", help="print the resolved config as YAML and exit")
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``fireevac train``; returns the exit status (2 on a bad config or checkpoint)."""
+    from fireevac.train.ppo import TrainConfig, resume, train
+
+    try:
+        if args.resume:
+            if args.config:
+                raise ConfigError("--resume continues a run with its own config; do not pass --config with it")
+            total = None
+            for item in args.overrides:
+                key, _, value = item.partition("=")
+                if key.strip() != "total_frames":
+                    raise ConfigError(f"--resume only accepts --set total_frames=N, got --set {item}")
+                total = int(value)
+            run_dir, final = resume(args.resume, total_frames=total)
+        else:
+            cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
+            cfg = cfg.with_overrides(args.overrides)
+            if args.print_config:
+                print(cfg.to_yaml(), end="")
+                return 0
+            run_dir, final = train(cfg, args.run_dir)
+    except (ConfigError, CheckpointError, ValueError) as e:
+        print(f"fireevac train: error: {e}", file=sys.stderr)
+        return 2
+    win = final.get("win_rate")
+    cap = final.get("capture_time")
+    msg = f"run folder: {run_dir}\nfinal Env-I evaluation: win rate {win:.3f}"
+    if cap is not None:
+        msg += f", capture time {cap:.1f} steps"
+    print(msg)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Stand-alone entry (``python -m fireevac.train``) until ``fireevac train`` is wired into the CLI."""
+    parser = argparse.ArgumentParser(prog="fireevac train", description="Train the rescuer team with recurrent PPO.")
+    add_train_arguments(parser)
+    return run_train(parser.parse_args(argv))

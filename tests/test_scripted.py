@@ -1,0 +1,161 @@
+"""The scripted rescuer team (issue 2, point 7): valid actions, memory reset on
+``first``, no access to hidden state, a sound belief, and a clear win over
+random actions on the same seeds."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fireevac.config import SimConfig
+from fireevac.core.sim import Sim
+from fireevac.policies.base import RandomTeam, TeamPolicy
+from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam
+
+
+class _Blind:
+    """A view of a Sim without its hidden state: ``.state`` raises."""
+
+    def __init__(self, sim: Sim):
+        self._sim = sim
+
+    def __getattr__(self, name):
+        if name == "state":
+            raise AssertionError("the scripted team read sim.state (hidden state)")
+        return getattr(self._sim, name)
+
+
+def _obs(sim: Sim) -> dict[str, np.ndarray]:
+    return {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
+
+
+def _rollout(sim: Sim, policy, steps: int):
+    """Auto-resetting rollout; returns the (obs, first, action) sequence."""
+    first = np.ones(sim.num_envs, dtype=bool)
+    record = []
+    for _ in range(steps):
+        obs = _obs(sim)
+        a = policy.act(obs, first)
+        record.append((obs, first.copy(), a.copy()))
+        res = sim.step(a)
+        first = np.zeros(sim.num_envs, dtype=bool)
+        first[res.final_index] = True
+    return record
+
+
+def _win_rate(policy_factory, seeds: np.ndarray) -> float:
+    sim = Sim(len(seeds))
+    policy = policy_factory(sim)
+    sim.reset(seeds=seeds)
+    first = np.ones(len(seeds), dtype=bool)
+    outcome = np.zeros(len(seeds), dtype=np.int64)
+    while not sim.state.done.all():
+        res = sim.step(policy.act(_obs(sim), first), auto_reset=False)
+        first[:] = False
+        if len(res.final_index):
+            outcome[res.final_index] = res.final_info["outcome"]
+    return float(np.mean(outcome == 1))  # OUTCOME_NAMES[1] == "intercepted"
+
+
+def test_protocol_and_unsupported_teams():
+    sim = Sim(2)
+    team = ScriptedTeam(sim)
+    assert isinstance(team, TeamPolicy) and team.name == "scripted"
+    with pytest.raises(ValueError, match="rescuers"):
+        ScriptedTeam(Sim(1, config=SimConfig(rescuers=("hlr",))))
+    with pytest.raises(ValueError, match="n_evacuees"):
+        ScriptedTeam(Sim(1, config=SimConfig(n_evacuees=3)))
+    with pytest.raises(ValueError, match="particles"):
+        ScriptedTeam(sim, ScriptedConfig(particles=0))
+    sim.reset(seeds=0)
+    with pytest.raises(ValueError, match="batch"):
+        team.act({"vector": sim.obs_vector[:1], "grid": sim.obs_grid[:1]}, np.ones(1, dtype=bool))
+
+
+def test_actions_finite_and_inside_bounds():
+    sim = Sim(16, config=SimConfig(pair_radius=5.0, fire_radius=5.0))
+    team = ScriptedTeam(_Blind(sim))
+    sim.reset(seeds=100)
+    for _, _, a in _rollout(sim, team, 300):
+        assert a.shape == (16, sim.action_size) and a.dtype == np.float32
+        assert np.isfinite(a).all()
+        assert (a >= sim.action_low).all() and (a <= sim.action_high).all()
+
+
+def test_actions_depend_only_on_observations():
+    """Replaying the recorded (obs, first) sequence to a fresh team built from
+    a state-less view of the sim reproduces every action."""
+    sim = Sim(8)
+    sim.reset(seeds=200)
+    record = _rollout(sim, ScriptedTeam(sim), 120)
+    assert any(f.any() for _, f, _ in record[1:]), "the rollout should cross episode boundaries"
+    replay = ScriptedTeam(_Blind(sim))
+    for obs, first, a in record:
+        np.testing.assert_array_equal(replay.act(obs, first), a)
+
+
+def test_batch_invariance():
+    """An env's actions are the same alone or inside a batch."""
+    seeds = np.array([11, 12, 13])
+    sim = Sim(3)
+    sim.reset(seeds=seeds)
+    batch = np.stack([a for _, _, a in _rollout(sim, ScriptedTeam(sim), 40)])
+    for i, s in enumerate(seeds):
+        one = Sim(1)
+        one.reset(seeds=np.array([s]))
+        alone = np.stack([a for _, _, a in _rollout(one, ScriptedTeam(one), 40)])
+        np.testing.assert_array_equal(alone[:, 0], batch[:, i])
+
+
+def test_memory_resets_on_first():
+    """After ``first``, a team that played another episode acts exactly like a
+    fresh one; and its step counter and sightings are cleared."""
+    sim = Sim(4)
+    sim.reset(seeds=300)
+    used = ScriptedTeam(sim)
+    _rollout(sim, used, 35)
+    assert (used.t > 0).any()
+    sim.reset(seeds=400)
+    fresh = ScriptedTeam(sim)
+    first = np.ones(4, dtype=bool)
+    for step in range(30):
+        obs = _obs(sim)
+        a = used.act(obs, first)
+        if step == 0:
+            assert (used.t == 0).all() and (used.last_seen[~(obs["vector"][:, 8] > 0.5)] == -1).all()
+        np.testing.assert_array_equal(a, fresh.act(obs, first))
+        res = sim.step(a)
+        first = np.zeros(4, dtype=bool)
+        first[res.final_index] = True
+
+
+def test_belief_never_excludes_the_evacuee():
+    """The set of cells the evacuee can be in (from what the rescuers saw)
+    always holds its true cell, and no particle sits on a cell a rescuer
+    looked at without seeing it."""
+    sim = Sim(16, config=SimConfig(pair_radius=3.0))
+    team = ScriptedTeam(sim)
+    sim.reset(seeds=500)
+    first = np.ones(16, dtype=bool)
+    H, W = sim.H, sim.W
+    for _ in range(80):
+        obs = _obs(sim)
+        a = team.act(obs, first)
+        ev = sim.info()["evacuee_pos"][:, 0]
+        cell = ev[:, 0] * W + ev[:, 1]
+        assert team.possible[np.arange(16), cell].all()
+        assert team.possible[np.arange(16)[:, None], team.p_cell].all()
+        res = sim.step(a)
+        first = np.zeros(16, dtype=bool)
+        first[res.final_index] = True
+    assert team.seen_cells.sum() > 0 and H * W > 0
+
+
+def test_beats_random_on_the_same_seeds():
+    """64 seeded episodes on the default map: the scripted team intercepts far
+    more often than random actions (measured about 0.97 against 0.2)."""
+    seeds = np.arange(2000, 2064)
+    scripted = _win_rate(lambda s: ScriptedTeam(s), seeds)
+    random = _win_rate(lambda s: RandomTeam(s, seed=0), seeds)
+    assert scripted >= 0.75, (scripted, random)
+    assert scripted - random >= 0.4, (scripted, random)
