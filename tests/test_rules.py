@@ -25,6 +25,9 @@ from fireevac.world.terrain import TerrainTable
 
 STILL = {"evacuee__freeze_speed": 2.0, "fire__p_fire": 0.0}
 """The evacuee never moves (|v| <= 1 < 2) and the fire never spreads."""
+FIXED_D = {"evacuee__panic_init": 0.5, "evacuee__d2_mean": 0.2, "evacuee__d2_std": 0.0, "evacuee__d4_mean": 0.2,
+           "evacuee__d4_std": 0.0}  # fmt: skip
+"""gamma(0) = 0.5 and d2 = d4 = 0.2 exactly (the spec's means, no noise)."""
 SELF, GUIDED, SAFE, CASUALTY = K.SELF, K.GUIDED, K.SAFE, K.CASUALTY
 HLR, LLR = 0, 1  # rescuer slots of the default team
 TABLE = TerrainTable()
@@ -221,8 +224,7 @@ def test_hlr_view_ignores_line_of_sight_and_ends_at_chebyshev_4() -> None:
 @pytest.mark.parametrize(("ch", "known"), [(".", True), ("#", False), ("T", True), ("A", True), ("I", True)])
 def test_evacuee_sees_fire_through_all_but_type_i(ch: str, known: bool) -> None:
     """Evacuee at (3, 3), radius 6 all around, line of sight blocked by Type I only."""
-    sim = build(blocker_map(ch), (0, 12), [(3, 3, 6, 0)], hlr=(6, 12), llr=(6, 12), evacuee__d2_std=0.0,
-                evacuee__d4_std=0.0, **STILL)  # fmt: skip
+    sim = build(blocker_map(ch), (0, 12), [(3, 3, 6, 0)], hlr=(6, 12), llr=(6, 12), **FIXED_D, **STILL)
     sim.reset(0)
     set_fire(sim, [(3, 9), (3, 10), (3, 0), (0, 12)])
     g0 = sim.state.panic[0, 0]
@@ -256,8 +258,7 @@ def test_rescuers_see_fire_in_their_fields_of_view() -> None:
 def test_panic_recursion_exact_values() -> None:
     """gamma(t) = (gamma(t-1) + (d1 + d2 + d3 + d4) / 4) / 2 with d2 = d4 = 0.2 (std 0)."""
     H, W = 9, 15
-    sim = build(open_map(H, W), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), evacuee__d2_std=0.0,
-                evacuee__d4_std=0.0, **STILL)  # fmt: skip
+    sim = build(open_map(H, W), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), **FIXED_D, **STILL)
     sim.reset(0)
     D = math.hypot(H - 1, W - 1)
     g = 0.5
@@ -273,8 +274,8 @@ def test_panic_recursion_exact_values() -> None:
         g = (g + (d1 + 0.2 + 1.0 + 0.2) / 4) / 2
         assert sim.state.panic[0, 0] == pytest.approx(g, abs=1e-12)
     # a walking evacuee: d1 uses its position before the move
-    sim2 = build(open_map(H, W), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), evacuee__d2_std=0.0,
-                 evacuee__d4_std=0.0, evacuee__d2_mean=0.7, evacuee__d4_mean=0.0, fire__p_fire=0.0)  # fmt: skip
+    sim2 = build(open_map(H, W), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), fire__p_fire=0.0,
+                 **{**FIXED_D, "evacuee__d2_mean": 0.7, "evacuee__d4_mean": 0.0})  # fmt: skip
     sim2.reset(3)
     g = 0.5
     for _ in range(6):
@@ -288,7 +289,8 @@ def test_panic_recursion_exact_values() -> None:
 def test_panic_d2_d4_distributions_and_rational_baseline() -> None:
     """d2 + d4 ~ N(0.4, 2 * 0.1^2) for one evacuee; panic_enabled=False holds gamma at 0."""
     B = 2000
-    sim = build(open_map(9, 15), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), B=B, **STILL)
+    noisy = {**FIXED_D, "evacuee__d2_std": 0.1, "evacuee__d4_std": 0.1}
+    sim = build(open_map(9, 15), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), B=B, **noisy, **STILL)
     sim.reset(np.arange(B))
     sim.step(act(sim), auto_reset=False)
     D = math.hypot(8, 14)
@@ -305,9 +307,10 @@ def test_panic_d2_d4_distributions_and_rational_baseline() -> None:
 
 
 def test_herd_heading_is_a_persistent_random_walk() -> None:
-    """Initial angle uniform in [-pi, pi); each step turns by N(0, (pi/4)^2)."""
+    """Initial angle uniform in [-pi, pi); each step turns by N(0, herd_turn_std^2) (spec: pi/4)."""
     B = 2000
-    sim = build(open_map(9, 15), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), B=B, **STILL)
+    sim = build(open_map(9, 15), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), B=B,
+                evacuee__herd_turn_std=math.pi / 4, **STILL)  # fmt: skip
     sim.reset(np.arange(B) + 11)
     a0 = sim.state.herd_angle[:, 0].copy()
     assert a0.min() >= -math.pi and a0.max() < math.pi
@@ -320,9 +323,9 @@ def test_herd_heading_is_a_persistent_random_walk() -> None:
 
 
 def test_evacuee_freezes_when_panic_cancels_the_optimal_heading() -> None:
-    """|v| < 0.3 freezes it: v_opt east, herd west, gamma near 0.4 gives |v| ~ 0.2."""
+    """|v| < freeze_speed (spec: 0.3) freezes it: v_opt east, herd west, gamma near 0.4 gives |v| ~ 0.2."""
     sim = build(open_map(9, 15), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), evacuee__herd_turn_std=0.0,
-                evacuee__d2_std=0.0, evacuee__d4_std=0.0, fire__p_fire=0.0)  # fmt: skip
+                evacuee__freeze_speed=0.3, fire__p_fire=0.0, **FIXED_D)  # fmt: skip
     sim.reset(0)
     sim.state.herd_angle[0, 0] = math.pi
     sim.step(act(sim), auto_reset=False)
@@ -532,7 +535,7 @@ def test_three_evacuees_d2_d4_herd_by_hand() -> None:
     share of the *other* evacuees with panic above 0.5 at t-1, d2 = |mean neighbour velocity -
     own velocity| / 2, both read from the state before anyone updates."""
     H, W = 9, 15
-    sim = build(open_map(H, W), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), n_evacuees=3, **STILL)
+    sim = build(open_map(H, W), (8, 14), [(4, 0, 4, 14)], hlr=(0, 14), llr=(0, 14), n_evacuees=3, **FIXED_D, **STILL)
     sim.reset(0)
     s = sim.state
     s.burning[0] = False

@@ -28,7 +28,7 @@ FIELD_NONE, FIELD_OWN, FIELD_JOINT, FIELD_TRUE = 0, 1, 2, 3
 """Which passable mask an evacuee's distance field was computed over: its own
 knowledge of the fire (self mode), cells both it and the LLR may use with the
 true fire (guided), or its own cells with the true fire (guided fallback)."""
-S_ACC_LLR, S_ACC_EVAC, S_VIEW_LLR, S_VIEW_EVAC = 0, 1, 2, 3
+S_ACC_LLR, S_ACC_EVAC, S_VIEW_LLR, S_VIEW_EVAC, S_ACC_HLR = 0, 1, 2, 3, 4
 """Rows of the static per-cell mask array built once per map."""
 
 INF = np.inf
@@ -372,6 +372,19 @@ def fire_step(burning, new, terrain, H, W, flam, fp, ip, rng, b):
                     break
 
 
+@njit(cache=True, parallel=True)
+def fire_spread_batch(burning, active, terrain, H, W, flam, fp, ip, rng):
+    """Equation 1 for every active env: ``burning[b]`` becomes B_{t+1}."""
+    B = burning.shape[0]
+    for b in prange(B):
+        if not active[b]:
+            continue
+        new = np.empty(H * W, dtype=np.bool_)
+        fire_step(burning[b], new, terrain, H, W, flam, fp, ip, rng, b)
+        for i in range(H * W):
+            burning[b, i] = new[i]
+
+
 # ----------------------------------------------------------------------------
 # one batched step
 # ----------------------------------------------------------------------------
@@ -420,6 +433,7 @@ def _update_field(b, e, mode, passable, H, W, evac_pos, goal, evac_dist, field_m
 
 @njit(cache=True)
 def _step_range(
+    phase,
     lo,
     hi,
     actions,
@@ -470,18 +484,19 @@ def _step_range(
     prev_dist,
     hazard_time,
     fov_steps,
+    captured,
 ):
     """Advance environments lo..hi-1 that are not done by one step.
 
-    Order within a step: rescuers move (interception along the LLR's path),
-    evacuees perceive, update panic and move (interception if one steps onto
-    an LLR), fire spreads (casualty if an evacuee's cell ignites), then
-    fields of view, sightings, reward and termination."""
+    Order within a step: phase 0, rescuers move (interception along the
+    LLR's path), evacuees perceive, update panic and move (interception if
+    one steps onto an LLR); then the fire model spreads the fire (outside
+    this kernel, see ``fireevac.world.fire``); phase 1, casualty if an
+    evacuee's cell ignited, fields of view, sightings, reward, termination."""
     H, W = terrain.shape
     n = H * W
     M = kinds.shape[0]
     N = evac_pos.shape[1]
-    terr = terrain.ravel()
     diag = fp[F_DIAG]
     ws_b = np.zeros((6, n), dtype=np.bool_)
     ws_g = np.zeros(n, dtype=np.float64)
@@ -493,7 +508,7 @@ def _step_range(
     hv = np.zeros(8 * n + 8, dtype=np.int64)
     path = np.zeros((n + 1, 2), dtype=np.int64)
     stop_on_capture = ip[I_STOP_CAPTURE] != 0
-    pass_hlr = np.ones(n, dtype=np.bool_)
+    pass_hlr = static[S_ACC_HLR]  # the HLR flies over fire
     acc_llr = static[S_ACC_LLR]
     acc_evac = static[S_ACC_EVAC]
     view_evac = static[S_VIEW_EVAC]
@@ -502,8 +517,6 @@ def _step_range(
     pass_true = ws_b[2]
     scratch = ws_b[3]
     joint = ws_b[4]
-    newfire = ws_b[5]
-    captured_now = np.zeros(N, dtype=np.bool_)
     # evacuees update synchronously: neighbours are read from this snapshot
     snap_pos = np.zeros((N, 2), dtype=np.int64)
     snap_vel = np.zeros((N, 2), dtype=np.float64)
@@ -514,320 +527,325 @@ def _step_range(
         if done[b]:
             continue
         tb = t[b]
-        for e in range(N):
-            captured_now[e] = False
-        for i in range(n):
-            pass_llr[i] = acc_llr[i] and not burning[b, i]
-        # ---------------- rescuers move ----------------
-        for m in range(M):
-            kind = kinds[m]
-            es = resc_escort[b, m]
-            r0, c0 = resc_pos[b, m, 0], resc_pos[b, m, 1]
-            if es >= 0:
-                if r0 == evac_pos[b, es, 0] and c0 == evac_pos[b, es, 1]:
-                    continue  # escorting a guided evacuee: moves with it below
-                # left behind (its evacuee crossed cells it cannot use): catch up at its speed
-                tr, tc = evac_pos[b, es, 0], evac_pos[b, es, 1]
-            else:
-                rad = fp[F_HLR_R] if kind == KIND_HLR else fp[F_LLR_R]
-                rr = min(max(actions[b, m, 0], 0.0), rad)
-                th = actions[b, m, 1]
-                tr = int(math.floor(r0 - rr * math.sin(th) + 0.5))
-                tc = int(math.floor(c0 + rr * math.cos(th) + 0.5))
-            tr = min(max(tr, 0), H - 1)
-            tc = min(max(tc, 0), W - 1)
-            passable = pass_hlr if kind == KIND_HLR else pass_llr
-            if not passable[tr * W + tc]:
-                tr, tc = nearest_passable(passable, H, W, tr, tc, ring_dr, ring_dc)
-                if tr < 0:
-                    tr, tc = r0, c0
-            ws_gen[0] += 1
-            plen = astar(passable, H, W, r0, c0, tr, tc, ws_g, ws_parent, ws_stamp, ws_closed, ws_gen[0], hk, hv, path)
-            speed = ip[I_HLR_SPEED] if kind == KIND_HLR else ip[I_LLR_SPEED]
-            steps = min(plen, speed)
-            cr, cc = r0, c0
-            for s in range(-1, steps):
-                # s = -1: the cell it starts from (an LLR sitting on the evacuee)
-                pr, pc = (r0, c0) if s < 0 else (path[s, 0], path[s, 1])
-                if kind == KIND_LLR:
-                    for e in range(N):
-                        if mode[b, e] == SELF and not captured_now[e]:
-                            if captures(pr, pc, evac_pos[b, e, 0], evac_pos[b, e, 1], fp[F_CAPTURE]):
-                                captured_now[e] = True
-                                if resc_escort[b, m] < 0:
-                                    resc_escort[b, m] = e
-                cr, cc = pr, pc
-            if steps > 0 and kind == KIND_HLR:
-                resc_heading[b, m] = math.atan2(-(cr - r0), cc - c0)
-            if kind == KIND_LLR and es < 0:
-                resc_heading[b, m] = actions[b, m, 2]
-            resc_pos[b, m, 0] = cr
-            resc_pos[b, m, 1] = cc
-        for e in range(N):
-            if captured_now[e]:
-                mode[b, e] = GUIDED
-                intercepted[b, e] = True
-                capture_step[b, e] = tb + 1
-        # ---------------- evacuees ----------------
-        for i in range(n):
-            pass_true[i] = acc_evac[i] and not burning[b, i]
-        for e in range(N):
-            snap_pos[e, 0], snap_pos[e, 1] = evac_pos[b, e, 0], evac_pos[b, e, 1]
-            snap_vel[e, 0], snap_vel[e, 1] = evac_vel[b, e, 0], evac_vel[b, e, 1]
-            snap_head[e], snap_panic[e], snap_mode[e] = evac_heading[b, e], panic[b, e], mode[b, e]
-        for e in range(N):
-            # fixed draws per step, whatever the mode, so that streams stay
-            # aligned across conditions (common random numbers)
-            z2 = rand_normal(rng_evac, b)
-            z4 = rand_normal(rng_evac, b)
-            zt = rand_normal(rng_evac, b)
-            herd_angle[b, e] += fp[F_HERD_STD] * zt
-            me = mode[b, e]
-            if me == SAFE or me == CASUALTY:
-                continue
-            r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
-            if me == SELF:
-                _evacuee_fov(b, e, evac_pos, terrain, view_evac, H, W, fp, geo, scratch)
-                fire_in_view = False
-                for i in range(n):
-                    if scratch[i] and burning[b, i]:
-                        fire_in_view = True
-                        if not known_fire[b, e, i]:
-                            known_fire[b, e, i] = True
-                            known_count[b, e] += 1
-                # neighbours (section 7)
-                nh, hx, hy, nd = 0, 0.0, 0.0, 0
-                for o in range(N):
-                    if o == e or snap_mode[o] == SAFE or snap_mode[o] == CASUALTY:
-                        continue
-                    orr, occ = snap_pos[o, 0], snap_pos[o, 1]
-                    if scratch[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= fp[F_HERD_R]:
-                        nh += 1
-                        hx += math.cos(snap_head[o])
-                        hy += math.sin(snap_head[o])
-                        if snap_panic[o] > fp[F_DISCOMFORT]:
-                            nd += 1
-                if nh > 0:
-                    mvx, mvy = 0.0, 0.0
+        if phase == 0:
+            for e in range(N):
+                captured[b, e] = False
+            for i in range(n):
+                pass_llr[i] = acc_llr[i] and not burning[b, i]
+            # ---------------- rescuers move ----------------
+            for m in range(M):
+                kind = kinds[m]
+                es = resc_escort[b, m]
+                r0, c0 = resc_pos[b, m, 0], resc_pos[b, m, 1]
+                if es >= 0:
+                    if r0 == evac_pos[b, es, 0] and c0 == evac_pos[b, es, 1]:
+                        continue  # escorting a guided evacuee: moves with it below
+                    # left behind (its evacuee crossed cells it cannot use): catch up at its speed
+                    tr, tc = evac_pos[b, es, 0], evac_pos[b, es, 1]
+                else:
+                    rad = fp[F_HLR_R] if kind == KIND_HLR else fp[F_LLR_R]
+                    rr = min(max(actions[b, m, 0], 0.0), rad)
+                    th = actions[b, m, 1]
+                    tr = int(math.floor(r0 - rr * math.sin(th) + 0.5))
+                    tc = int(math.floor(c0 + rr * math.cos(th) + 0.5))
+                tr = min(max(tr, 0), H - 1)
+                tc = min(max(tc, 0), W - 1)
+                passable = pass_hlr if kind == KIND_HLR else pass_llr
+                if not passable[tr * W + tc]:
+                    tr, tc = nearest_passable(passable, H, W, tr, tc, ring_dr, ring_dc)
+                    if tr < 0:
+                        tr, tc = r0, c0
+                ws_gen[0] += 1
+                plen = astar(
+                    passable, H, W, r0, c0, tr, tc, ws_g, ws_parent, ws_stamp, ws_closed, ws_gen[0], hk, hv, path
+                )
+                speed = ip[I_HLR_SPEED] if kind == KIND_HLR else ip[I_LLR_SPEED]
+                steps = min(plen, speed)
+                cr, cc = r0, c0
+                for s in range(-1, steps):
+                    # s = -1: the cell it starts from (an LLR sitting on the evacuee)
+                    pr, pc = (r0, c0) if s < 0 else (path[s, 0], path[s, 1])
+                    if kind == KIND_LLR:
+                        for e in range(N):
+                            if mode[b, e] == SELF and not captured[b, e]:
+                                if captures(pr, pc, evac_pos[b, e, 0], evac_pos[b, e, 1], fp[F_CAPTURE]):
+                                    captured[b, e] = True
+                                    if resc_escort[b, m] < 0:
+                                        resc_escort[b, m] = e
+                    cr, cc = pr, pc
+                if steps > 0 and kind == KIND_HLR:
+                    resc_heading[b, m] = math.atan2(-(cr - r0), cc - c0)
+                if kind == KIND_LLR and es < 0:
+                    resc_heading[b, m] = actions[b, m, 2]
+                resc_pos[b, m, 0] = cr
+                resc_pos[b, m, 1] = cc
+            for e in range(N):
+                if captured[b, e]:
+                    mode[b, e] = GUIDED
+                    intercepted[b, e] = True
+                    capture_step[b, e] = tb + 1
+            # ---------------- evacuees ----------------
+            for i in range(n):
+                pass_true[i] = acc_evac[i] and not burning[b, i]
+            for e in range(N):
+                snap_pos[e, 0], snap_pos[e, 1] = evac_pos[b, e, 0], evac_pos[b, e, 1]
+                snap_vel[e, 0], snap_vel[e, 1] = evac_vel[b, e, 0], evac_vel[b, e, 1]
+                snap_head[e], snap_panic[e], snap_mode[e] = evac_heading[b, e], panic[b, e], mode[b, e]
+            for e in range(N):
+                # fixed draws per step, whatever the mode, so that streams stay
+                # aligned across conditions (common random numbers)
+                z2 = rand_normal(rng_evac, b)
+                z4 = rand_normal(rng_evac, b)
+                zt = rand_normal(rng_evac, b)
+                herd_angle[b, e] += fp[F_HERD_STD] * zt
+                me = mode[b, e]
+                if me == SAFE or me == CASUALTY:
+                    continue
+                r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
+                if me == SELF:
+                    _evacuee_fov(b, e, evac_pos, terrain, view_evac, H, W, fp, geo, scratch)
+                    fire_in_view = False
+                    for i in range(n):
+                        if scratch[i] and burning[b, i]:
+                            fire_in_view = True
+                            if not known_fire[b, e, i]:
+                                known_fire[b, e, i] = True
+                                known_count[b, e] += 1
+                    # neighbours (section 7)
+                    nh, hx, hy, nd = 0, 0.0, 0.0, 0
                     for o in range(N):
                         if o == e or snap_mode[o] == SAFE or snap_mode[o] == CASUALTY:
                             continue
                         orr, occ = snap_pos[o, 0], snap_pos[o, 1]
                         if scratch[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= fp[F_HERD_R]:
-                            mvx += snap_vel[o, 0]
-                            mvy += snap_vel[o, 1]
-                    mvx /= nh
-                    mvy /= nh
-                    d2 = min(1.0, math.sqrt((mvx - snap_vel[e, 0]) ** 2 + (mvy - snap_vel[e, 1]) ** 2) / 2.0)
-                    d4 = nd / nh
-                    norm = math.sqrt(hx * hx + hy * hy)
-                    if norm > 1e-9:
-                        vhx, vhy = hx / norm, hy / norm
-                    else:
-                        vhx, vhy = 0.0, 0.0
-                else:
-                    d2 = min(1.0, max(0.0, fp[F_D2M] + fp[F_D2S] * z2))
-                    d4 = min(1.0, max(0.0, fp[F_D4M] + fp[F_D4S] * z4))
-                    vhx, vhy = math.cos(herd_angle[b, e]), math.sin(herd_angle[b, e])
-                d1 = min(1.0, math.sqrt((r - goal[b, e, 0]) ** 2 + (c - goal[b, e, 1]) ** 2) / diag)
-                d3 = 1.0 if fire_in_view else 0.0
-                if ip[I_PANIC_ON] != 0:
-                    panic[b, e] = 0.5 * (panic[b, e] + 0.25 * (d1 + d2 + d3 + d4))
-                else:
-                    panic[b, e] = 0.0
-                gam = panic[b, e]
-                for i in range(n):
-                    pass_known[i] = acc_evac[i] and not known_fire[b, e, i]
-                _update_field(
-                    b,
-                    e,
-                    FIELD_OWN,
-                    pass_known,
-                    H,
-                    W,
-                    evac_pos,
-                    goal,
-                    evac_dist,
-                    field_mode,
-                    field_stamp,
-                    known_count[b, e],
-                    hk,
-                    hv,
-                )
-                k = descend(pass_known, H, W, evac_dist[b, e], r, c)
-                if k >= 0 and evac_dist[b, e, r * W + c] < INF:
-                    ox, oy = DC[k] / DCOST[k], -DR[k] / DCOST[k]
-                else:
-                    ox, oy = 0.0, 0.0
-                vx = (1.0 - gam) * ox + gam * vhx
-                vy = (1.0 - gam) * oy + gam * vhy
-                speed = math.sqrt(vx * vx + vy * vy)
-                mk = -1
-                if speed >= fp[F_FREEZE]:
-                    va = math.atan2(vy, vx)
-                    bestd = INF
-                    for kk in range(8):
-                        ad = angle_diff(DANG[kk], va)
-                        if ad <= fp[F_MAX_TURN] + 1e-9 and ad < bestd - 1e-12 and can_step(pass_true, H, W, r, c, kk):
-                            bestd, mk = ad, kk
-            else:  # GUIDED: shortest path with full knowledge of the fire
-                for i in range(n):
-                    joint[i] = pass_true[i] and acc_llr[i]
-                mk = -1
-                if field_mode[b, e] != FIELD_TRUE:
-                    # stamp by time step: fire knowledge is the true fire
-                    _update_field(
-                        b,
-                        e,
-                        FIELD_JOINT,
-                        joint,
-                        H,
-                        W,
-                        evac_pos,
-                        goal,
-                        evac_dist,
-                        field_mode,
-                        field_stamp,
-                        -(tb + 1),
-                        hk,
-                        hv,
-                    )
-                    if evac_dist[b, e, r * W + c] < INF:
-                        mk = descend(joint, H, W, evac_dist[b, e], r, c)
-                if mk < 0:
-                    _update_field(
-                        b,
-                        e,
-                        FIELD_TRUE,
-                        pass_true,
-                        H,
-                        W,
-                        evac_pos,
-                        goal,
-                        evac_dist,
-                        field_mode,
-                        field_stamp,
-                        -(tb + 1),
-                        hk,
-                        hv,
-                    )
-                    if evac_dist[b, e, r * W + c] < INF:
-                        mk = descend(pass_true, H, W, evac_dist[b, e], r, c)
-            if mk >= 0:
-                r, c = r + DR[mk], c + DC[mk]
-                evac_pos[b, e, 0] = r
-                evac_pos[b, e, 1] = c
-                evac_heading[b, e] = DANG[mk]
-                evac_vel[b, e, 0] = DC[mk] / DCOST[mk]
-                evac_vel[b, e, 1] = -DR[mk] / DCOST[mk]
-            else:
-                evac_vel[b, e, 0] = 0.0
-                evac_vel[b, e, 1] = 0.0
-            if me == GUIDED:
-                for m in range(M):
-                    # the escort moves with it from the cell they shared (no jumps)
-                    with_it = resc_pos[b, m, 0] == snap_pos[e, 0] and resc_pos[b, m, 1] == snap_pos[e, 1]
-                    if resc_escort[b, m] == e and with_it and pass_llr[r * W + c]:
-                        resc_pos[b, m, 0] = r
-                        resc_pos[b, m, 1] = c
-                        # the escorting LLR intercepts a self-evacuating evacuee on its new cell
+                            nh += 1
+                            hx += math.cos(snap_head[o])
+                            hy += math.sin(snap_head[o])
+                            if snap_panic[o] > fp[F_DISCOMFORT]:
+                                nd += 1
+                    if nh > 0:
+                        mvx, mvy = 0.0, 0.0
                         for o in range(N):
-                            orr, occ = evac_pos[b, o, 0], evac_pos[b, o, 1]
-                            if mode[b, o] == SELF and captures(r, c, orr, occ, fp[F_CAPTURE]):
-                                captured_now[o] = True
-                                mode[b, o] = GUIDED
-                                intercepted[b, o] = True
-                                capture_step[b, o] = tb + 1
-            if r == goal[b, e, 0] and c == goal[b, e, 1]:
-                mode[b, e] = SAFE
-                safe_step[b, e] = tb + 1
-            elif me == SELF:
-                for m in range(M):
-                    if kinds[m] == KIND_LLR and captures(resc_pos[b, m, 0], resc_pos[b, m, 1], r, c, fp[F_CAPTURE]):
-                        captured_now[e] = True
-                        mode[b, e] = GUIDED
-                        intercepted[b, e] = True
-                        capture_step[b, e] = tb + 1
-                        if resc_escort[b, m] < 0:
-                            resc_escort[b, m] = e
-                        break
-        # ---------------- fire spreads ----------------
-        fire_step(burning[b], newfire, terr, H, W, flam, fp, ip, rng_fire, b)
-        for i in range(n):
-            burning[b, i] = newfire[i]
-        for e in range(N):
-            if mode[b, e] == SELF or mode[b, e] == GUIDED:
-                r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
-                if burning[b, r * W + c]:
-                    mode[b, e] = CASUALTY
-        for m in range(M):
-            es = resc_escort[b, m]
-            if es >= 0 and mode[b, es] != GUIDED:
-                resc_escort[b, m] = -1
-        t[b] = tb + 1
-        # ---------------- observe, reward, termination ----------------
-        observe_env(
-            b,
-            terrain,
-            kinds,
-            view,
-            static,
-            fp,
-            ip,
-            geo,
-            burning,
-            seen_fire,
-            resc_pos,
-            resc_heading,
-            fov,
-            evac_pos,
-            mode,
-            first_seen,
-            in_view,
-            seen_hlr,
-            seen_llr,
-            hazard_time,
-            fov_steps,
-            t,
-            True,
-        )
-        ncap = 0
-        for e in range(N):
-            if captured_now[e]:
-                ncap += 1
-        if ncap > 0:
-            rew = fp[F_CCAP] * ncap
+                            if o == e or snap_mode[o] == SAFE or snap_mode[o] == CASUALTY:
+                                continue
+                            orr, occ = snap_pos[o, 0], snap_pos[o, 1]
+                            if scratch[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= fp[F_HERD_R]:
+                                mvx += snap_vel[o, 0]
+                                mvy += snap_vel[o, 1]
+                        mvx /= nh
+                        mvy /= nh
+                        d2 = min(1.0, math.sqrt((mvx - snap_vel[e, 0]) ** 2 + (mvy - snap_vel[e, 1]) ** 2) / 2.0)
+                        d4 = nd / nh
+                        norm = math.sqrt(hx * hx + hy * hy)
+                        if norm > 1e-9:
+                            vhx, vhy = hx / norm, hy / norm
+                        else:
+                            vhx, vhy = 0.0, 0.0
+                    else:
+                        d2 = min(1.0, max(0.0, fp[F_D2M] + fp[F_D2S] * z2))
+                        d4 = min(1.0, max(0.0, fp[F_D4M] + fp[F_D4S] * z4))
+                        vhx, vhy = math.cos(herd_angle[b, e]), math.sin(herd_angle[b, e])
+                    d1 = min(1.0, math.sqrt((r - goal[b, e, 0]) ** 2 + (c - goal[b, e, 1]) ** 2) / diag)
+                    d3 = 1.0 if fire_in_view else 0.0
+                    if ip[I_PANIC_ON] != 0:
+                        panic[b, e] = 0.5 * (panic[b, e] + 0.25 * (d1 + d2 + d3 + d4))
+                    else:
+                        panic[b, e] = 0.0
+                    gam = panic[b, e]
+                    for i in range(n):
+                        pass_known[i] = acc_evac[i] and not known_fire[b, e, i]
+                    _update_field(
+                        b,
+                        e,
+                        FIELD_OWN,
+                        pass_known,
+                        H,
+                        W,
+                        evac_pos,
+                        goal,
+                        evac_dist,
+                        field_mode,
+                        field_stamp,
+                        known_count[b, e],
+                        hk,
+                        hv,
+                    )
+                    k = descend(pass_known, H, W, evac_dist[b, e], r, c)
+                    if k >= 0 and evac_dist[b, e, r * W + c] < INF:
+                        ox, oy = DC[k] / DCOST[k], -DR[k] / DCOST[k]
+                    else:
+                        ox, oy = 0.0, 0.0
+                    vx = (1.0 - gam) * ox + gam * vhx
+                    vy = (1.0 - gam) * oy + gam * vhy
+                    speed = math.sqrt(vx * vx + vy * vy)
+                    mk = -1
+                    if speed >= fp[F_FREEZE]:
+                        va = math.atan2(vy, vx)
+                        bestd = INF
+                        for kk in range(8):
+                            ad = angle_diff(DANG[kk], va)
+                            if (
+                                ad <= fp[F_MAX_TURN] + 1e-9
+                                and ad < bestd - 1e-12
+                                and can_step(pass_true, H, W, r, c, kk)
+                            ):
+                                bestd, mk = ad, kk
+                else:  # GUIDED: shortest path with full knowledge of the fire
+                    for i in range(n):
+                        joint[i] = pass_true[i] and acc_llr[i]
+                    mk = -1
+                    if field_mode[b, e] != FIELD_TRUE:
+                        # stamp by time step: fire knowledge is the true fire
+                        _update_field(
+                            b,
+                            e,
+                            FIELD_JOINT,
+                            joint,
+                            H,
+                            W,
+                            evac_pos,
+                            goal,
+                            evac_dist,
+                            field_mode,
+                            field_stamp,
+                            -(tb + 1),
+                            hk,
+                            hv,
+                        )
+                        if evac_dist[b, e, r * W + c] < INF:
+                            mk = descend(joint, H, W, evac_dist[b, e], r, c)
+                    if mk < 0:
+                        _update_field(
+                            b,
+                            e,
+                            FIELD_TRUE,
+                            pass_true,
+                            H,
+                            W,
+                            evac_pos,
+                            goal,
+                            evac_dist,
+                            field_mode,
+                            field_stamp,
+                            -(tb + 1),
+                            hk,
+                            hv,
+                        )
+                        if evac_dist[b, e, r * W + c] < INF:
+                            mk = descend(pass_true, H, W, evac_dist[b, e], r, c)
+                if mk >= 0:
+                    r, c = r + DR[mk], c + DC[mk]
+                    evac_pos[b, e, 0] = r
+                    evac_pos[b, e, 1] = c
+                    evac_heading[b, e] = DANG[mk]
+                    evac_vel[b, e, 0] = DC[mk] / DCOST[mk]
+                    evac_vel[b, e, 1] = -DR[mk] / DCOST[mk]
+                else:
+                    evac_vel[b, e, 0] = 0.0
+                    evac_vel[b, e, 1] = 0.0
+                if me == GUIDED:
+                    for m in range(M):
+                        # the escort moves with it from the cell they shared (no jumps)
+                        with_it = resc_pos[b, m, 0] == snap_pos[e, 0] and resc_pos[b, m, 1] == snap_pos[e, 1]
+                        if resc_escort[b, m] == e and with_it and pass_llr[r * W + c]:
+                            resc_pos[b, m, 0] = r
+                            resc_pos[b, m, 1] = c
+                            # the escorting LLR intercepts a self-evacuating evacuee on its new cell
+                            for o in range(N):
+                                orr, occ = evac_pos[b, o, 0], evac_pos[b, o, 1]
+                                if mode[b, o] == SELF and captures(r, c, orr, occ, fp[F_CAPTURE]):
+                                    captured[b, o] = True
+                                    mode[b, o] = GUIDED
+                                    intercepted[b, o] = True
+                                    capture_step[b, o] = tb + 1
+                if r == goal[b, e, 0] and c == goal[b, e, 1]:
+                    mode[b, e] = SAFE
+                    safe_step[b, e] = tb + 1
+                elif me == SELF:
+                    for m in range(M):
+                        if kinds[m] == KIND_LLR and captures(resc_pos[b, m, 0], resc_pos[b, m, 1], r, c, fp[F_CAPTURE]):
+                            captured[b, e] = True
+                            mode[b, e] = GUIDED
+                            intercepted[b, e] = True
+                            capture_step[b, e] = tb + 1
+                            if resc_escort[b, m] < 0:
+                                resc_escort[b, m] = e
+                            break
         else:
-            rew = 0.0
             for e in range(N):
-                if mode[b, e] != SELF:
-                    continue
-                l0 = 1.0 if seen_hlr[b, e] else 0.0
-                l1 = 1.0 if seen_llr[b, e] else 0.0
-                dnow = _llr_distance(b, e, kinds, resc_pos, evac_pos)
-                l2 = 0.0
-                if in_view[b, e] and seen_prev[b, e] and dnow < INF and prev_dist[b, e] < INF:
-                    l2 = prev_dist[b, e] - dnow
-                rew += fp[F_C0] * l0 + fp[F_C1] * l1 + fp[F_C2] * l2
-            rew = fp[F_ALPHA] * (rew - fp[F_C3] * tb)
-        reward[b] = rew
-        for e in range(N):
-            seen_prev[b, e] = in_view[b, e]
-            prev_dist[b, e] = _llr_distance(b, e, kinds, resc_pos, evac_pos)
-        finished = True
-        for e in range(N):
-            me = mode[b, e]
-            if me == SELF or (me == GUIDED and not stop_on_capture):
-                finished = False
-        terminated[b] = finished
-        truncated[b] = (not finished) and t[b] >= ip[I_MAX_STEPS]
-        if finished or truncated[b]:
-            done[b] = True
-            outcome[b] = episode_outcome(b, mode, intercepted, truncated[b])
+                if mode[b, e] == SELF or mode[b, e] == GUIDED:
+                    r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
+                    if burning[b, r * W + c]:
+                        mode[b, e] = CASUALTY
+            for m in range(M):
+                es = resc_escort[b, m]
+                if es >= 0 and mode[b, es] != GUIDED:
+                    resc_escort[b, m] = -1
+            t[b] = tb + 1
+            # ---------------- observe, reward, termination ----------------
+            observe_env(
+                b,
+                terrain,
+                kinds,
+                view,
+                static,
+                fp,
+                ip,
+                geo,
+                burning,
+                seen_fire,
+                resc_pos,
+                resc_heading,
+                fov,
+                evac_pos,
+                mode,
+                first_seen,
+                in_view,
+                seen_hlr,
+                seen_llr,
+                hazard_time,
+                fov_steps,
+                t,
+                True,
+            )
+            ncap = 0
+            for e in range(N):
+                if captured[b, e]:
+                    ncap += 1
+            if ncap > 0:
+                rew = fp[F_CCAP] * ncap
+            else:
+                rew = 0.0
+                for e in range(N):
+                    if mode[b, e] != SELF:
+                        continue
+                    l0 = 1.0 if seen_hlr[b, e] else 0.0
+                    l1 = 1.0 if seen_llr[b, e] else 0.0
+                    dnow = _llr_distance(b, e, kinds, resc_pos, evac_pos)
+                    l2 = 0.0
+                    if in_view[b, e] and seen_prev[b, e] and dnow < INF and prev_dist[b, e] < INF:
+                        l2 = prev_dist[b, e] - dnow
+                    rew += fp[F_C0] * l0 + fp[F_C1] * l1 + fp[F_C2] * l2
+                rew = fp[F_ALPHA] * (rew - fp[F_C3] * tb)
+            reward[b] = rew
+            for e in range(N):
+                seen_prev[b, e] = in_view[b, e]
+                prev_dist[b, e] = _llr_distance(b, e, kinds, resc_pos, evac_pos)
+            finished = True
+            for e in range(N):
+                me = mode[b, e]
+                if me == SELF or (me == GUIDED and not stop_on_capture):
+                    finished = False
+            terminated[b] = finished
+            truncated[b] = (not finished) and t[b] >= ip[I_MAX_STEPS]
+            if finished or truncated[b]:
+                done[b] = True
+                outcome[b] = episode_outcome(b, mode, intercepted, truncated[b])
 
 
 @njit(cache=True, parallel=True)
 def step_kernel(
+    phase,
     nchunks,
     actions,
     terrain,
@@ -877,14 +895,16 @@ def step_kernel(
     prev_dist,
     hazard_time,
     fov_steps,
+    captured,
 ):
-    """Advance every environment with ``done[b] == False`` by one step,
-    splitting the batch across threads (environments are independent, so
+    """Run phase 0 or 1 of ``_step_range`` for every environment with
+    ``done[b] == False``, splitting the batch across threads (environments are independent, so
     the result does not depend on the thread count)."""
     B = t.shape[0]
     nch = min(B, nchunks)
     for ch in prange(nch):
         _step_range(
+            phase,
             (ch * B) // nch,
             ((ch + 1) * B) // nch,
             actions,
@@ -935,6 +955,7 @@ def step_kernel(
             prev_dist,
             hazard_time,
             fov_steps,
+            captured,
         )
 
 
@@ -1209,6 +1230,7 @@ def reset_kernel(
     starts = np.empty((N, 2), dtype=np.int64)
     goals = np.empty((N, 2), dtype=np.int64)
     acc_evac = static[S_ACC_EVAC]
+    blocked = acc_evac.copy()
     for j in range(idx.shape[0]):
         b = idx[j]
         s = seeds[j]
@@ -1234,6 +1256,14 @@ def reset_kernel(
                 oi = orr * W + occ
                 if si == gi or comp[si] < 0 or comp[si] != comp[gi] or si == oi or gi == oi:
                     ok = False
+                else:
+                    # refuse a start cut off from its safe zone by the burning
+                    # origin at t=0 (spec section 1; matters for randomised draws)
+                    blocked[oi] = False
+                    distance_field(blocked, H, W, goals[e, 0], goals[e, 1], evac_dist[b, e], hk, hv)
+                    blocked[oi] = acc_evac[oi]
+                    if evac_dist[b, e, si] == INF:
+                        ok = False
             if ok:
                 break
         if not ok:  # unreachable in practice: fall back to the scenario's own cells

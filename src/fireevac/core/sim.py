@@ -19,6 +19,7 @@ import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core import kernels as K
+from fireevac.world.fire import FireModel, make_fire_model
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario, access_mask, components, resolve
 from fireevac.world.terrain import EVACUEE
@@ -148,7 +149,7 @@ class Params:
         i[K.I_STOP_CAPTURE] = int(cfg.stop_on_capture)
         access, view = cfg.terrain.access_array(), cfg.terrain.view_array()
         t = city.terrain.ravel()
-        static = np.stack([access[1][t], access[2][t], view[1][t], view[2][t]])
+        static = np.stack([access[1][t], access[2][t], view[1][t], view[2][t], access[0][t]])
         kinds = np.array([K.KIND_HLR if k == "hlr" else K.KIND_LLR for k in cfg.rescuers], dtype=np.int64)
         return cls(f, i, np.array(cfg.fire.flammability, dtype=np.float64), kinds, access, view, static)
 
@@ -199,6 +200,7 @@ class SimState:
     hazard_time: np.ndarray
     fov_steps: np.ndarray
     origin_cell: np.ndarray
+    captured: np.ndarray
 
     @classmethod
     def allocate(cls, B: int, H: int, W: int, M: int, N: int) -> SimState:
@@ -218,7 +220,7 @@ class SimState:
             safe_step=z((B, N), np.int64), first_seen=z((B, N), np.int64), in_view=z((B, N), np.bool_),
             seen_hlr=z((B, N), np.bool_), seen_llr=z((B, N), np.bool_), seen_prev=z((B, N), np.bool_),
             prev_dist=z((B, N), np.float64), hazard_time=z((B, N), np.int64), fov_steps=z((B, N), np.int64),
-            origin_cell=z((B, 2), np.int64),
+            origin_cell=z((B, 2), np.int64), captured=z((B, N), np.bool_),
         )  # fmt: skip
 
 
@@ -252,6 +254,7 @@ class Sim:
         map: str | Path | CityMap = "default",
         scenario: str | Path | Scenario = "default",
         config: SimConfig | None = None,
+        fire_model: FireModel | None = None,
     ):
         if not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
@@ -262,6 +265,9 @@ class Sim:
         self.M, self.N = M, N = len(cfg.rescuers), cfg.n_evacuees
         self.terrain = np.ascontiguousarray(self.city.terrain.astype(np.int64))
         self.params = p = Params.build(cfg, self.city)
+        self.fire_model = fire_model if fire_model is not None else make_fire_model(cfg, self.city)
+        if not isinstance(self.fire_model, FireModel):
+            raise TypeError("fire_model must implement spread(burning, active, rng) (see fireevac.world.fire)")
         self.geo = los_table(max(cfg.evacuee.view_radius, cfg.llr.fov_radius))
         self.ring_dr, self.ring_dc = ring_table(H, W)
         acc_evac = access_mask(self.city, cfg.terrain, EVACUEE)
@@ -339,12 +345,12 @@ class Sim:
             s.truncated, s.resc_pos, s.resc_heading, s.resc_escort, s.fov, s.evac_pos, s.evac_heading, s.evac_vel,
             s.panic, s.mode, s.goal, s.herd_angle, s.known_fire, s.known_count, s.evac_dist, s.field_mode,
             s.field_stamp, s.intercepted, s.capture_step, s.safe_step, s.first_seen, s.in_view, s.seen_hlr,
-            s.seen_llr, s.seen_prev, s.prev_dist, s.hazard_time, s.fov_steps,
+            s.seen_llr, s.seen_prev, s.prev_dist, s.hazard_time, s.fov_steps, s.captured,
         )  # fmt: skip
 
     def reset(self, seeds: np.ndarray | int | None = None, index: np.ndarray | None = None) -> None:
         """Start new episodes.  ``seeds``: one seed per env in ``index`` (all
-        envs by default); an int ``s`` seeds env i with ``s + i``."""
+        envs by default); an int ``s`` gives the j-th env reset the seed ``s + j``."""
         with self._threads():
             self._reset(seeds, index)
 
@@ -394,11 +400,11 @@ class Sim:
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         p, s = self.params, self.state
         running = ~s.done
-        K.step_kernel(
-            self._nchunks,
-            a, self.terrain, p.kinds, p.view, p.static, p.flam, p.floats, p.ints, self.geo,
-            self.ring_dr, self.ring_dc, *self._state_args(),
-        )  # fmt: skip
+        args = (a, self.terrain, p.kinds, p.view, p.static, p.flam, p.floats, p.ints, self.geo,
+                self.ring_dr, self.ring_dc, *self._state_args())  # fmt: skip
+        K.step_kernel(0, self._nchunks, *args)  # rescuers and evacuees move
+        self.fire_model.spread(s.burning, running, s.rng_fire)
+        K.step_kernel(1, self._nchunks, *args)  # casualties, observation, reward, termination
         s.reward[~running] = 0.0
         s.terminated[~running] = False
         s.truncated[~running] = False
@@ -407,9 +413,8 @@ class Sim:
         res = StepResult(s.reward.copy(), s.terminated.copy(), s.truncated.copy(), ended)
         res.final_info = self.info(ended)
         res.final_obs = {"vector": self.obs_vector[ended].copy(), "grid": self.obs_grid[ended].copy()}
-        if len(ended):
-            if auto_reset:
-                self._reset(K.next_episode_seed(s.episode_seed[ended]), ended)
+        if len(ended) and auto_reset:
+            self._reset(K.next_episode_seed(s.episode_seed[ended]), ended)
         return res
 
     def _check_actions(self, a: np.ndarray) -> np.ndarray:
