@@ -12,7 +12,7 @@ from fireevac.config import SimConfig
 from fireevac.core import kernels as K
 from fireevac.core.sim import Sim
 from fireevac.eval.metrics import STAT_METRICS, episode_records, json_summary, mean_se, summarize
-from fireevac.eval.policies import _LOADERS, make_policy, register_checkpoint_loader
+from fireevac.eval.policies import make_policy, register_checkpoint_loader
 from fireevac.eval.runner import (
     ConditionResult,
     EvalConfig,
@@ -283,14 +283,19 @@ def test_make_policy_names_paths_and_loaders(tmp_path, monkeypatch) -> None:
         make_policy("random", alone)
     with pytest.raises(EvalError, match="not one of scripted, random, none.*was not found"):
         make_policy(str(tmp_path / "missing.pt"), team)
-    ckpt = tmp_path / "policy.pt"
+    ckpt = tmp_path / "policy.ckpt"
     ckpt.write_bytes(b"\0")
     monkeypatch.setattr("fireevac.eval.policies._LOADERS", {})
-    with pytest.raises(EvalError, match="not supported yet"):
+    monkeypatch.setattr("fireevac.eval.policies.CHECKPOINT_PLUGINS", ())
+    monkeypatch.setattr("fireevac.eval.policies._plugins_loaded", False)
+    with pytest.raises(EvalError, match="no loader for '.ckpt'.*not supported yet"):
         make_policy(str(ckpt), team)
-    monkeypatch.setattr("fireevac.eval.policies._LOADERS", dict(_LOADERS))
-    register_checkpoint_loader(".pt", lambda path, sim, seed: RandomTeam(sim, seed=seed))
+    with pytest.raises(EvalError, match="no loader for checkpoint folders"):
+        make_policy(str(tmp_path), team)
+    register_checkpoint_loader(".ckpt", lambda path, sim, seed: RandomTeam(sim, seed=seed))
     assert make_policy(str(ckpt), team).name == "random"
+    with pytest.raises(ValueError, match="must start with"):
+        register_checkpoint_loader("pt", lambda path, sim, seed: None)
 
 
 # ----------------------------------------------------------------------------

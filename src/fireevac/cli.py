@@ -413,6 +413,25 @@ register_command(
     description="Run one episode of a rescuer-team policy on a map and scenario of your choice, with any "
     "simulation setting overridden by --set, print its outcome and write the animation.",
 )
+register_command(
+    "evaluate",
+    "measure a policy over many episodes in Env-I..IV: a Table I row (or --json) and per-episode records",
+    "fireevac.eval.commands:add_evaluate_arguments",
+    "fireevac.eval.commands:run_evaluate",
+    description="Run N episodes of a rescuer-team policy in one evaluation environment (Env-I..IV at radius r) "
+    "under three conditions on the same seeds (rational, panic without rescuers, panic with rescuers), print "
+    "the Table I metrics and the times to safety as mean ± standard error, and write one CSV row per episode. "
+    "Metric definitions: docs/evaluation.md.",
+)
+register_command(
+    "reproduce",
+    "regenerate the paper's Section V: Q1, Table I, the capture/improvement scatter, the radius sweep, report.md",
+    "fireevac.eval.commands:add_reproduce_arguments",
+    "fireevac.eval.commands:run_reproduce",
+    description="Run Table I (Env-I..IV at r = 5) and the Env-IV sweep over r = 0..10 with one policy, then "
+    "write the Q1 figure, Table I as Markdown and CSV, the scatter, the sweep figure, every episode's record "
+    "and report.md (each result beside the paper's) into --out.",
+)
 
 
 # ----------------------------------------------------------------------------

@@ -197,11 +197,15 @@ def episode_records(
 
 def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Summary of per-episode records: each of :data:`STAT_METRICS` as a :class:`Stat`, plus
-    ``panic_ratio_median``, never-safe and casualty counts per condition and ``episodes``."""
+    ``panic_ratio_median`` (and its ``panic_ratio_n``), ``percent_improvement_median`` (robust to
+    the rare episodes where T_panic - T_rational is tiny), never-safe and casualty counts per
+    condition and ``episodes``."""
     out: dict[str, Any] = {m: mean_se(r[col] for r in records) for m, col in _STAT_COLUMNS.items()}
     ratios = [r["panic_ratio"] for r in records if r["panic_ratio"] is not None]
     out["panic_ratio_median"] = float(np.median(ratios)) if ratios else None
     out["panic_ratio_n"] = len(ratios)
+    pis = [r["percent_improvement"] for r in records if r["percent_improvement"] is not None]
+    out["percent_improvement_median"] = float(np.median(pis)) if pis else None
     for cond in ("rational", "panic", "rescue"):
         out[f"never_safe_{cond}"] = sum(r[f"fate_{cond}"] != "safe" for r in records)
         out[f"casualties_{cond}"] = sum(r[f"fate_{cond}"] == "casualty" for r in records)

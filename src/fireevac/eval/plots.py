@@ -45,6 +45,8 @@ class PlotConfig:
     """Line colours of the rational, panic and rescue conditions (the paper's green, black, blue)."""
     improvement_line: float = 60.0
     """Reference level (percent) drawn in the scatter: the paper's "most exceed 60 %"."""
+    improvement_floor: float = -100.0
+    """Scatter points below this percent improvement (tiny T_panic - T_rational) are drawn at it."""
 
 
 def _save(fig: Figure, path: str | Path, cfg: PlotConfig) -> Path:
@@ -82,50 +84,62 @@ def distance_to_safety(cell: CellResult, city: CityMap, config: SimConfig | None
 
 
 def plot_q1(cell: CellResult, city: CityMap, path: str | Path, cfg: PlotConfig | None = None) -> Path:
-    """Q1 figure: mean distance to the safe zone over time, three conditions, over the episodes
-    intercepted within T_max (the same episodes in every condition: common random numbers)."""
+    """Q1 figure, two panels.  Left: mean shortest-path distance to the safe zone over time in
+    the three conditions (one-standard-deviation bands), over the episodes intercepted within
+    T_max in which the evacuee reaches safety in all three (the same episodes everywhere: common
+    random numbers), with each interception point in red.  Right: share of all episodes whose
+    evacuee is safe by step t, per condition (never-safe episodes keep it below 1)."""
     cfg = cfg or PlotConfig()
     dist = distance_to_safety(cell, city)
     rec = cell.records
-    sel = np.array([r["intercepted"] == 1 for r in rec], dtype=bool)
-    fig = Figure(figsize=(cfg.width, cfg.height))
-    ax = fig.add_subplot(1, 1, 1)
+    tcol = {"rational": "t_rational", "panic": "t_panic", "rescue": "t_rescue"}
+    names = {"rational": "rational (A*, no panic)", "panic": "panic, no rescuers", "rescue": "panic, rescued"}
+    sel = np.array([r["intercepted"] == 1 and all(r[c] is not None for c in tcol.values()) for r in rec], dtype=bool)
     n_sel = int(sel.sum())
+    fig = Figure(figsize=(cfg.width * 1.75, cfg.height))
+    ax, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    last = 1
+    for r in rec:
+        last = max([last] + [r[c] for c in tcol.values() if r[c] is not None])
+    t_hi = min(cell.horizon, int(last * 1.05) + 1)
     if n_sel == 0:
-        ax.text(0.5, 0.5, "no episode was intercepted within T_max", ha="center", va="center", transform=ax.transAxes)
+        ax.text(0.5, 0.5, "no intercepted episode reached safety in all three conditions", ha="center",
+                va="center", transform=ax.transAxes, fontsize=8)  # fmt: skip
     else:
-        names = {"rational": "rational (A*, no panic)", "panic": "panic, no rescuers", "rescue": "panic, rescued"}
-        tcol = {"rational": "t_rational", "panic": "t_panic", "rescue": "t_rescue"}
-        last = 1
         for cond, color in zip(CONDITIONS, cfg.colors, strict=True):
-            times = [r[tcol[cond]] for r, s in zip(rec, sel, strict=True) if s]
-            st = mean_se(times)
-            finite = [t for t in times if t is not None]
-            last = max(last, max(finite) if finite else 1)
+            st = mean_se(r[tcol[cond]] for r, s in zip(rec, sel, strict=True) if s)
             d = dist[cond][sel]
-            d = np.where(np.isfinite(d), d, np.nan)
-            mu, sd = np.nanmean(d, axis=0), np.nanstd(d, axis=0)
+            mu, sd = d.mean(axis=0), d.std(axis=0)
             t = np.arange(d.shape[1])
-            label = names[cond] + (f": {st.mean:.1f} steps to safety" if st.mean is not None else "")
-            ax.plot(t, mu, color=color, lw=2, label=label)
+            ax.plot(t, mu, color=color, lw=2, label=f"{names[cond]}: {st.mean:.1f} steps to safety")
             ax.fill_between(t, np.maximum(mu - sd, 0), mu + sd, color=color, alpha=0.15, lw=0)
-            if st.mean is not None:
-                ax.axvline(st.mean, color=color, ls=":", lw=1)
+            ax.axvline(st.mean, color=color, ls=":", lw=1)
         cap = np.array([r["capture_time"] for r, s in zip(rec, sel, strict=True) if s], dtype=int)
         dcap = dist["rescue"][sel][np.arange(n_sel), cap]
         ax.scatter(cap, dcap, s=10, color="red", alpha=0.35, lw=0, zorder=3)
-        ax.scatter([cap.mean()], [np.nanmean(dcap)], s=60, color="red", edgecolor="white", zorder=4,
+        ax.scatter([cap.mean()], [dcap.mean()], s=60, color="red", edgecolor="white", zorder=4,
                    label=f"interception (mean step {cap.mean():.1f})")  # fmt: skip
-        ax.set_xlim(0, min(cell.horizon, int(last * 1.1) + 1))
         ax.legend(loc="upper right", fontsize=8)
+    ax.set_xlim(0, t_hi)
     ax.set_ylim(bottom=0)
     ax.set_xlabel("time step")
     ax.set_ylabel("shortest-path distance to the safe zone (cells)")
-    ax.set_title(
-        f"Q1: time to safety, Env-{cell.env} ({cell.policy} team), {n_sel} of {len(rec)} episodes intercepted",
-        fontsize=10,
-    )
+    ax.set_title(f"{n_sel} of {len(rec)} episodes: intercepted, safe in every condition", fontsize=9)
     ax.grid(alpha=0.3)
+    t = np.arange(cell.horizon + 1)
+    for cond, color in zip(CONDITIONS, cfg.colors, strict=True):
+        times = np.array([np.inf if r[tcol[cond]] is None else r[tcol[cond]] for r in rec])
+        share = (times[None, :] <= t[:, None]).mean(axis=1) * 100.0 if len(rec) else np.zeros_like(t, float)
+        never = int(np.isinf(times).sum())
+        ax2.step(t, share, where="post", color=color, lw=2, label=f"{names[cond]} ({never} never safe)")
+    ax2.set_xlim(0, t_hi)
+    ax2.set_ylim(0, 102)
+    ax2.set_xlabel("time step")
+    ax2.set_ylabel("evacuees safe (%)")
+    ax2.set_title(f"all {len(rec)} episodes (horizon {cell.horizon} steps)", fontsize=9)
+    ax2.legend(loc="lower right", fontsize=8)
+    ax2.grid(alpha=0.3)
+    fig.suptitle(f"Q1: time to safety, Env-{cell.env} ({cell.policy} team)", fontsize=11)
     return _save(fig, path, cfg)
 
 
@@ -139,11 +153,16 @@ def plot_scatter(cell: CellResult, path: str | Path, cfg: PlotConfig | None = No
     ax = fig.add_subplot(1, 1, 1)
     if pts:
         x, y = np.array(pts).T
-        ax.scatter(x, y, s=18, color="tab:blue", alpha=0.7)
+        low = y < cfg.improvement_floor
+        ax.scatter(x[~low], y[~low], s=18, color="tab:blue", alpha=0.7)
+        if low.any():
+            ax.scatter(x[low], np.full(int(low.sum()), cfg.improvement_floor), s=30, marker="v", color="tab:purple",
+                       label=f"{int(low.sum())} below {cfg.improvement_floor:g} % (drawn at the floor)")  # fmt: skip
+            ax.set_ylim(bottom=cfg.improvement_floor - 10)
         above = float(np.mean(y > cfg.improvement_line))
         ax.axhline(cfg.improvement_line, color="gray", ls="--", lw=1,
                    label=f"{cfg.improvement_line:g} %: {100 * above:.0f} % of points above")  # fmt: skip
-        ax.legend(loc="lower left", fontsize=8)
+        ax.legend(loc="lower right", fontsize=8)
     else:
         ax.text(0.5, 0.5, "no intercepted episode with a defined improvement", ha="center", va="center",
                 transform=ax.transAxes)  # fmt: skip

@@ -11,6 +11,7 @@ registered yet and a checkpoint path gives a clear error).
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -28,14 +29,39 @@ POLICY_NAMES: dict[str, str] = {
 CheckpointLoader = Callable[[Path, Sim, int], TeamPolicy]
 """``loader(path, sim, seed) -> TeamPolicy`` for one checkpoint file format."""
 
+DIRECTORY = "/"
+"""Key under which a loader of checkpoint *folders* (e.g. a training run's directory) is registered."""
+
+CHECKPOINT_PLUGINS: tuple[str, ...] = ("fireevac.train.policy:register_checkpoint_loader",)
+"""``"module:function"`` registrars called (once, lazily) the first time a path has no loader:
+the training package registers its ``.pt`` loader this way without the harness importing torch."""
+
 _LOADERS: dict[str, CheckpointLoader] = {}
+_plugins_loaded = False
 
 
 def register_checkpoint_loader(suffix: str, loader: CheckpointLoader) -> None:
-    """Make checkpoint files ending in ``suffix`` (e.g. ``".pt"``) loadable by :func:`make_policy`."""
-    if not suffix.startswith("."):
-        raise ValueError(f"checkpoint suffix must start with '.', got {suffix!r}")
+    """Make checkpoint files ending in ``suffix`` (e.g. ``".pt"``), or folders for ``suffix="/"``
+    (:data:`DIRECTORY`), loadable by :func:`make_policy`."""
+    if suffix != DIRECTORY and not suffix.startswith("."):
+        raise ValueError(f"checkpoint suffix must start with '.' (or be {DIRECTORY!r} for folders), got {suffix!r}")
     _LOADERS[suffix.lower()] = loader
+
+
+def _load_plugins() -> list[str]:
+    """Call the registrars of :data:`CHECKPOINT_PLUGINS`; returns why any could not be used."""
+    global _plugins_loaded
+    problems: list[str] = []
+    if _plugins_loaded:
+        return problems
+    _plugins_loaded = True
+    for target in CHECKPOINT_PLUGINS:
+        module, _, attr = target.partition(":")
+        try:
+            getattr(importlib.import_module(module), attr)()
+        except ImportError as exc:
+            problems.append(f"{module} could not be imported ({exc})")
+    return problems
 
 
 def needs_rescuers(spec: str) -> bool:
@@ -50,16 +76,17 @@ def policy_label(spec: str) -> str:
 
 def _loader_for(spec: str) -> CheckpointLoader:
     path = Path(spec)
-    if not path.is_file():
-        what = "is a directory, not a checkpoint file" if path.is_dir() else "was not found"
-        raise EvalError(
-            f"policy {spec!r} is not one of {', '.join(POLICY_NAMES)} and, read as a checkpoint path, {what}"
-        )
-    loader = _LOADERS.get(path.suffix.lower())
+    if not path.exists():
+        raise EvalError(f"policy {spec!r} is not one of {', '.join(POLICY_NAMES)} and, read as a checkpoint path, "
+                        "was not found")  # fmt: skip
+    key = DIRECTORY if path.is_dir() else path.suffix.lower()
+    problems = _load_plugins() if key not in _LOADERS else []
+    loader = _LOADERS.get(key)
     if loader is None:
+        what = "checkpoint folders" if key == DIRECTORY else repr(path.suffix or "files without a suffix")
         known = ", ".join(sorted(_LOADERS)) or "none yet: loading trained checkpoints is not supported yet"
-        raise EvalError(f"cannot load checkpoint {spec!r}: no loader for {path.suffix or 'files without a suffix'!r} "
-                        f"(registered formats: {known})")  # fmt: skip
+        why = f"; {'; '.join(problems)}" if problems else ""
+        raise EvalError(f"cannot load checkpoint {spec!r}: no loader for {what} (registered formats: {known}){why}")
     return loader
 
 
@@ -84,4 +111,10 @@ def make_policy(spec: str, sim: Sim, seed: int = 0) -> TeamPolicy:
         return ScriptedTeam(sim, ScriptedConfig(seed=seed))
     if spec == "random":
         return RandomTeam(sim, seed=seed)
-    return _loader_for(spec)(Path(spec), sim, seed)
+    loader = _loader_for(spec)
+    try:
+        return loader(Path(spec), sim, seed)
+    except EvalError:
+        raise
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:  # a file the loader cannot read
+        raise EvalError(f"cannot load checkpoint {spec!r}: {exc}") from exc

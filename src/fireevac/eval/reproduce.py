@@ -212,8 +212,9 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         f"| never safe within {ec.horizon} steps (rational / panic / rescued) | {s1['never_safe_rational']} / "
         f"{s1['never_safe_panic']} / {s1['never_safe_rescue']} of {s1['episodes']} | not reported |",
         "",
-        "Times to safety are means over the episodes safe in that condition; the figure shows the",
-        "intercepted episodes only, the same episodes in all three conditions.",
+        "Times to safety are means over the episodes safe in that condition.  The figure's left panel",
+        "shows the episodes intercepted within T_max whose evacuee reaches safety in all three conditions",
+        "(the same episodes everywhere); its right panel, the share of all episodes safe by each step.",
         "",
         "## Table I",
         "",
@@ -250,24 +251,36 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         f"| {PAPER_CLAIMS['scatter_share']} |",
         f"| intercepted episodes with improvement > 60 % | {above} of {len(pis)} | {PAPER_CLAIMS['scatter_above']} |",
         f"| mean percent improvement | {_fmt(s5['percent_improvement'], 100)} % | not reported |",
+        f"| median percent improvement | {_pct(s5['percent_improvement_median'])} | not reported |",
         "",
         "## Radius sweep (Env-IV)",
         "",
         f"![sweep]({f['sweep']})",
         "",
-        "| r | intercepted (%) | mean percent improvement (%) |",
-        "|---:|---|---|",
+        "| r | intercepted (%) | mean percent improvement (%) | median percent improvement |",
+        "|---:|---|---|---:|",
     ]
     for c in res.sweep:
         cs = c.summary
-        L.append(f"| {c.radius:g} | {_fmt(cs['win_rate'], 100)} | {_fmt(cs['percent_improvement'], 100)} |")
+        L.append(
+            f"| {c.radius:g} | {_fmt(cs['win_rate'], 100)} | {_fmt(cs['percent_improvement'], 100)} "
+            f"| {_pct(cs['percent_improvement_median'])} |"
+        )
     L += [
         "",
         f"Paper: {PAPER_CLAIMS['sweep_r10']}. This run at r = {last.radius:g}: intercepted "
         f"{_fmt(sl['win_rate'], 100)} %, mean improvement {_fmt(sl['percent_improvement'], 100)} %.",
         "",
+        "Percent improvement is a ratio whose denominator, T_panic - T_rational, is small in the episodes",
+        "where panic cost little time; one such episode can move a cell's mean a long way (the median is",
+        "robust). See `docs/evaluation.md`.",
+        "",
     ]
     return "\n".join(L)
+
+
+def _pct(v: float | None) -> str:
+    return "undefined" if v is None else f"{100 * v:.1f} %"
 
 
 def _num(v: float | None, digits: int) -> str:

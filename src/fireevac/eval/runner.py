@@ -32,7 +32,7 @@ import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core.sim import Sim
-from fireevac.eval.policies import check_policy, make_policy, needs_rescuers, policy_label
+from fireevac.eval.policies import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
 from fireevac.eval.scenarios import EvalError, effective_radii, env_radius, parse_env, scenario_config
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
@@ -270,6 +270,8 @@ def evaluate_cell(
     unknown = [c for c in conditions if c not in CONDITIONS]
     if unknown:
         raise EvalError(f"unknown condition {unknown[0]!r}: choose from {', '.join(CONDITIONS)}")
+    if policy not in POLICY_NAMES and "rescue" in conditions:  # a checkpoint: fail before any episode runs
+        make_policy(policy, Sim(1, map=map, scenario=scenario, config=condition_config("rescue", cfg, ec.horizon)))
     results = {}
     for cond in conditions:
         pol = policy if cond == "rescue" else "none"
