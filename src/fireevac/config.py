@@ -136,6 +136,9 @@ class SimConfig:
     """N, number of evacuees (spec section 7)."""
     rescuers: tuple[str, ...] = ("hlr", "llr")
     """Kinds of the M rescuers, in observation and action order."""
+    obs_time_horizon: int | None = None
+    """The observed time is min(1, t / obs_time_horizon); None means max_steps.  An
+    evaluation run longer than training keeps the training scale with this."""
     pair_radius: float = 0.0
     """Env-II/IV: start and safe zone drawn within this radius of a scenario pair (spec section 6)."""
     fire_radius: float = 0.0
@@ -231,7 +234,7 @@ def _check_types(obj: Any, prefix: str = "") -> None:
             if not isinstance(default, TerrainTable):
                 _check_types(value, f"{key}__")
             continue
-        if default is None:  # optional float
+        if default is None:  # optional number
             ok = value is None or (isinstance(value, numbers.Real) and not isinstance(value, bool))
         elif isinstance(default, bool):
             ok = isinstance(value, bool)
@@ -258,6 +261,7 @@ def _validate(cfg: SimConfig) -> None:
     need(isinstance(cfg.n_evacuees, int) and 1 <= cfg.n_evacuees <= 64, "n_evacuees must be in 1..64")
     need(all(k in ("hlr", "llr") for k in cfg.rescuers), f"rescuers must be 'hlr' or 'llr', got {cfg.rescuers}")
     need(len(cfg.rescuers) <= 16, "at most 16 rescuers")
+    need(cfg.obs_time_horizon is None or cfg.obs_time_horizon >= 1, "obs_time_horizon must be >= 1 or None")
     need(cfg.pair_radius >= 0 and cfg.fire_radius >= 0, "randomisation radii must be >= 0")
     need(0.0 <= cfg.fire.p_fire <= 1.0, "fire p_fire must lie in [0, 1]")
     need(cfg.fire.neighbourhood in (4, 8), "fire neighbourhood must be 4 or 8")

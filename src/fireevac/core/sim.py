@@ -382,9 +382,10 @@ class Sim:
 
     def _write_obs(self, idx: np.ndarray) -> None:
         s, p = self.state, self.params
+        horizon = float(self.config.obs_time_horizon or self.config.max_steps)
         K.write_obs(
             idx, p.kinds, self.terrain, s.t, s.resc_pos, s.resc_heading, s.fov, s.evac_pos, s.evac_heading,
-            s.in_view, s.seen_fire, float(self.config.max_steps), self.obs_vector, self.obs_grid,
+            s.in_view, s.seen_fire, horizon, self.obs_vector, self.obs_grid,
         )  # fmt: skip
 
     def step(self, actions: np.ndarray, auto_reset: bool = True) -> StepResult:

@@ -136,25 +136,22 @@ ProgressFn = Callable[[int], None]
 def condition_config(condition: str, base: SimConfig, horizon: int, policy: str = "scripted") -> SimConfig:
     """The ``SimConfig`` of a condition: no rescuers and panic off/on for rational/panic; the
     team (or none, for ``policy="none"``) with guided continuation for rescue."""
+    # the observed time stays on the training scale t / T_max over the longer horizon
+    common = {"max_steps": horizon, "obs_time_horizon": base.obs_time_horizon or base.max_steps}
     if condition == "rational":
-        return SimConfig.from_kwargs(base, rescuers=(), max_steps=horizon, evacuee__panic_enabled=False)
+        return SimConfig.from_kwargs(base, rescuers=(), evacuee__panic_enabled=False, **common)
     if condition == "panic":
-        return SimConfig.from_kwargs(base, rescuers=(), max_steps=horizon, evacuee__panic_enabled=True)
+        return SimConfig.from_kwargs(base, rescuers=(), evacuee__panic_enabled=True, **common)
     if condition == "rescue":
         kw = {} if needs_rescuers(policy) else {"rescuers": ()}
-        return SimConfig.from_kwargs(base, max_steps=horizon, stop_on_capture=False, evacuee__panic_enabled=True, **kw)
+        return SimConfig.from_kwargs(base, stop_on_capture=False, evacuee__panic_enabled=True, **common, **kw)
     raise EvalError(f"unknown condition {condition!r}: choose one of {', '.join(CONDITIONS)}")
 
 
-def _observation(sim: Sim, t_max: int) -> dict[str, np.ndarray]:
-    """Copy of the shared observation, with the time feature on the training scale t / T_max.
-
-    The evaluation Sim runs to the 200-step horizon, so the core writes
-    t / 200; a policy trained with T_max = 100 must see t / T_max as in training."""
-    obs = {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
-    if sim.config.max_steps != t_max:
-        obs["vector"][:, -1] = np.minimum(1.0, sim.state.t / float(t_max))
-    return obs
+def _observation(sim: Sim) -> dict[str, np.ndarray]:
+    """Copy of the shared observation (its time feature is on the training
+    scale t / T_max: see ``condition_config``)."""
+    return {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
 
 
 def run_condition(
@@ -211,7 +208,7 @@ def run_condition(
                 if not (live & (cap >= 1) & (cap <= t_max)).any():
                     break
             running = ~s.done
-            actions = team.act(_observation(sim, t_max), first)
+            actions = team.act(_observation(sim), first)
             first[:] = False
             sim.step(actions, auto_reset=False)
             k += 1
