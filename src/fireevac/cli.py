@@ -221,7 +221,8 @@ def check_output_path(path: str | Path, suffix: str | None = None) -> Path:
     return p
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
     try:
         v = int(text)
     except ValueError:
@@ -231,7 +232,8 @@ def _positive_int(text: str) -> int:
     return v
 
 
-def _non_negative_int(text: str) -> int:
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
     try:
         v = int(text)
     except ValueError:
@@ -241,7 +243,8 @@ def _non_negative_int(text: str) -> int:
     return v
 
 
-def _positive_float(text: str) -> float:
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
     try:
         v = float(text)
     except ValueError:
@@ -283,15 +286,15 @@ def add_policy_argument(p: argparse.ArgumentParser, default: str = "scripted") -
 def _add_episode_arguments(p: argparse.ArgumentParser, out_default: str) -> None:
     add_policy_argument(p)
     p.add_argument(
-        "--seed", type=_non_negative_int, default=0, help="episode seed: fire, evacuee and scenario draw (default: 0)"
+        "--seed", type=non_negative_int, default=0, help="episode seed: fire, evacuee and scenario draw (default: 0)"
     )
     add_world_arguments(p)
     p.add_argument("--out", default=out_default, metavar="PATH", help="animated GIF to write (default: %(default)s)")
     p.add_argument(
-        "--fps", type=_positive_float, default=4.0, help="frames (simulation steps) per second of the GIF "
+        "--fps", type=positive_float, default=4.0, help="frames (simulation steps) per second of the GIF "
         "(default: %(default)s)"
     )  # fmt: skip
-    p.add_argument("--cell-px", type=_positive_int, default=None, metavar="N", help="pixels per map cell (default: 24)")
+    p.add_argument("--cell-px", type=positive_int, default=None, metavar="N", help="pixels per map cell (default: 24)")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
@@ -372,7 +375,7 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``fireevac simulate``."""
     _add_episode_arguments(p, out_default="episode.gif")
     p.add_argument(
-        "--max-steps", type=_positive_int, default=None, metavar="N", help="T_max, steps before truncation "
+        "--max-steps", type=positive_int, default=None, metavar="N", help="T_max, steps before truncation "
         "(default: the configuration's, 100)"
     )  # fmt: skip
     p.add_argument(

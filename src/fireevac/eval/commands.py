@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from fireevac.cli import non_negative_int, positive_int
 from fireevac.eval.policies import POLICY_NAMES, check_policy, policy_label
 from fireevac.eval.runner import CONDITIONS, EvalConfig
 from fireevac.eval.scenarios import ENVIRONMENTS, EvalError, check_radius, env_radius, parse_env
@@ -42,26 +43,6 @@ def _radius_arg(text: str) -> float:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def _count_arg(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
-
-
-def _seed_arg(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
-    return v
-
-
 def _add_common(p: argparse.ArgumentParser, episodes_help: str) -> None:
     names = "; ".join(f"{k}: {v}" for k, v in POLICY_NAMES.items())
     p.add_argument(
@@ -70,17 +51,17 @@ def _add_common(p: argparse.ArgumentParser, episodes_help: str) -> None:
         metavar="{scripted,random,none,PATH}",
         help=f"rescuer-team controller: {names}; or the path of a trained checkpoint (default: %(default)s)",
     )
-    p.add_argument("--episodes", type=_count_arg, default=_DEFAULTS.episodes, metavar="N", help=episodes_help)
+    p.add_argument("--episodes", type=positive_int, default=_DEFAULTS.episodes, metavar="N", help=episodes_help)
     p.add_argument(
         "--seed",
-        type=_seed_arg,
+        type=non_negative_int,
         default=_DEFAULTS.seed,
         metavar="S",
         help="first episode seed: episodes use seeds S..S+N-1, the same in every condition (default: %(default)s)",
     )
     p.add_argument(
         "--batch-size",
-        type=_count_arg,
+        type=positive_int,
         default=_DEFAULTS.batch_size,
         metavar="B",
         help="episodes simulated at once (default: %(default)s)",
