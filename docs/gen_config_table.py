@@ -3,11 +3,14 @@
 The table in ``docs/model.md`` is this script's output; rerun it after changing
 ``src/fireevac/config.py`` or ``src/fireevac/world/terrain.py``::
 
-    python docs/gen_config_table.py
+    python docs/gen_config_table.py          # print the table
+    python docs/gen_config_table.py --check  # exit 1 if docs/model.md holds another table
 
 Field docstrings are read from the source with ``ast`` (Python keeps no
 attribute docstrings at run time); defaults come from the dataclasses
-themselves, so the table cannot drift from what the code uses.
+themselves, so the table cannot drift from what the code uses.  Every field of
+``SimConfig`` is listed, and every field of a section (a field whose default is
+a dataclass); a field without a docstring is an error, not an empty cell.
 """
 
 from __future__ import annotations
@@ -19,16 +22,18 @@ import math
 import re
 import sys
 from fractions import Fraction
+from pathlib import Path
 from typing import Any
 
 from fireevac import config as config_module
 from fireevac.config import SimConfig
 from fireevac.world import terrain as terrain_module
 
-SECTION_FIELDS = ("fire", "evacuee", "hlr", "llr", "reward", "terrain")
-"""Fields of SimConfig that are sections (dataclasses); each is expanded into ``section__field`` rows."""
+MODEL_MD = Path(__file__).with_name("model.md")
+"""The page that holds the table (checked by ``--check``)."""
 SPEC_OVERRIDES = {
     "stop_on_capture": "5",
+    "obs_time_horizon": "5",
     "rescuers": "7",
     "evacuee__discomfort_threshold": "7",
     "llr__capture_radius": "3",
@@ -86,9 +91,12 @@ def rows() -> list[tuple[str, str, str, str]]:
     docs.update(field_docs(terrain_module))
     default = SimConfig()
     out = []
+    missing = []
     for f in dataclasses.fields(SimConfig):
         doc = docs["SimConfig"].get(f.name, "")
-        if f.name not in SECTION_FIELDS:
+        if not dataclasses.is_dataclass(getattr(default, f.name)):
+            if not doc:
+                missing.append(f.name)
             sec = SPEC_OVERRIDES.get(f.name) or spec_section(doc)
             out.append((f"`{f.name}`", show(getattr(default, f.name)), sec, doc))
             continue
@@ -98,8 +106,12 @@ def rows() -> list[tuple[str, str, str, str]]:
         for sub in dataclasses.fields(cls):
             sub_doc = docs[cls.__name__].get(sub.name, "")
             key = f"{f.name}__{sub.name}"
+            if not sub_doc:
+                missing.append(key)
             sec = SPEC_OVERRIDES.get(key) or spec_section(sub_doc, cls_doc)
             out.append((f"`{key}`", show(getattr(section, sub.name)), sec, sub_doc))
+    if missing:
+        raise SystemExit(f"configuration fields without a docstring: {', '.join(missing)}")
     return out
 
 
@@ -111,5 +123,31 @@ def table() -> str:
     return "\n".join(lines)
 
 
+def page_table() -> str:
+    """The table now in ``docs/model.md``: the block of ``|`` lines starting at its header row."""
+    lines = MODEL_MD.read_text(encoding="utf-8").splitlines()
+    header = table().splitlines()[0]
+    if header not in lines:
+        return ""
+    block = []
+    for line in lines[lines.index(header) :]:
+        if not line.startswith("|"):
+            break
+        block.append(line)
+    return "\n".join(block)
+
+
+def check() -> int:
+    """0 if ``docs/model.md`` holds exactly the current table, else 1 (with a message)."""
+    if page_table() == table():
+        return 0
+    sys.stderr.write(f"{MODEL_MD} holds an outdated configuration table: run python docs/gen_config_table.py\n")
+    return 1
+
+
 if __name__ == "__main__":
+    if sys.argv[1:] == ["--check"]:
+        sys.exit(check())
+    if sys.argv[1:]:
+        sys.exit("usage: python docs/gen_config_table.py [--check]")
     sys.stdout.write(table() + "\n")

@@ -69,10 +69,8 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
         assert acc[LLR][r, c].all(), "LLR on a cell it may not occupy"
         moved = (s.resc_pos[:, m] != pre["resc_pos"][:, m]).any(axis=1) & run
         assert not burn0[np.arange(B), r, c][moved].any(), "LLR moved into a burning cell"
-        # an escorting LLR keeps to its evacuee's cell: one more cell on the step of the interception
-        escort = (s.mode == K.GUIDED).any(axis=1) | (s.intercepted & ~pre["intercepted"]).any(axis=1)
-        limit = np.where(escort, cfg.llr.speed + 1, cfg.llr.speed)
-        assert (np.abs(s.resc_pos[:, m] - pre["resc_pos"][:, m]).max(axis=1)[run] <= limit[run]).all()
+        # the LLR never exceeds its speed, escorting or not (Chebyshev bound on its path)
+        assert (np.abs(s.resc_pos[:, m] - pre["resc_pos"][:, m]).max(axis=1)[run] <= cfg.llr.speed).all()
     for m in m_hlr:
         assert (np.abs(s.resc_pos[:, m] - pre["resc_pos"][:, m]).max(axis=1)[run] <= cfg.hlr.speed).all()
 

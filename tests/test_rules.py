@@ -555,7 +555,7 @@ def test_three_evacuees_d2_d4_herd_by_hand() -> None:
         assert s.panic[0, e] == pytest.approx(expected, abs=1e-12), f"evacuee {e}"
     # with nobody in view (a wall between them) d2 and d4 are the exogenous draws again
     text = open_map(H, W, {(r, 7): "#" for r in range(H - 1)})
-    walled = build(text, (0, 14), [(8, 0, 8, 14)], hlr=(0, 14), llr=(0, 14), n_evacuees=2, evacuee__d2_std=0.0,
+    walled = build(text, (0, 13), [(8, 0, 8, 14)], hlr=(0, 14), llr=(0, 14), n_evacuees=2, evacuee__d2_std=0.0,
                    evacuee__d4_std=0.0, evacuee__d2_mean=0.3, evacuee__d4_mean=0.1, **STILL)  # fmt: skip
     walled.reset(0)
     ws = walled.state
@@ -787,8 +787,9 @@ def test_guided_mode_walks_the_joint_shortest_path_to_safety() -> None:
     assert res.reward[0] == 10.0
     joint = access(sim, 1) & access(sim, 2)
     dist = field(joint, (0, 10))
-    trail = [(3, 4), tuple(s.evac_pos[0, 0])]
-    assert tuple(s.resc_pos[0, LLR]) == trail[-1], "the LLR moves with the evacuee"
+    # the interception takes the step: the evacuee waits on its cell, under the LLR
+    trail = [tuple(s.evac_pos[0, 0])]
+    assert trail == [(3, 4)] and tuple(s.resc_pos[0, LLR]) == (3, 4)
     for _ in range(30):
         if s.done[0]:
             break
@@ -800,8 +801,8 @@ def test_guided_mode_walks_the_joint_shortest_path_to_safety() -> None:
     cost = sum(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(trail, trail[1:], strict=False))
     assert cost == pytest.approx(dist[3, 4])
     assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in zip(trail, trail[1:], strict=False))
-    assert s.safe_step[0, 0] == len(trail) - 1
-    assert res.reward[0] == pytest.approx(0.5 * (0 - 0.05 * (len(trail) - 2)))
+    assert s.safe_step[0, 0] == len(trail)
+    assert res.reward[0] == pytest.approx(0.5 * (0 - 0.05 * (len(trail) - 1)))
 
 
 # ----------------------------------------------------------------------------

@@ -519,6 +519,7 @@ def _step_range(
     joint = ws_b[4]
     # evacuees update synchronously: neighbours are read from this snapshot
     snap_pos = np.zeros((N, 2), dtype=np.int64)
+    rmoved = np.zeros(M, dtype=np.int64)  # cells each rescuer moved this step
     snap_vel = np.zeros((N, 2), dtype=np.float64)
     snap_head = np.zeros(N, dtype=np.float64)
     snap_panic = np.zeros(N, dtype=np.float64)
@@ -530,6 +531,8 @@ def _step_range(
         if phase == 0:
             for e in range(N):
                 captured[b, e] = False
+            for m in range(M):
+                rmoved[m] = 0
             for i in range(n):
                 pass_llr[i] = acc_llr[i] and not burning[b, i]
             # ---------------- rescuers move ----------------
@@ -561,6 +564,7 @@ def _step_range(
                 )
                 speed = ip[I_HLR_SPEED] if kind == KIND_HLR else ip[I_LLR_SPEED]
                 steps = min(plen, speed)
+                rmoved[m] = steps
                 cr, cc = r0, c0
                 for s in range(-1, steps):
                     # s = -1: the cell it starts from (an LLR sitting on the evacuee)
@@ -600,6 +604,12 @@ def _step_range(
                 herd_angle[b, e] += fp[F_HERD_STD] * zt
                 me = mode[b, e]
                 if me == SAFE or me == CASUALTY:
+                    continue
+                if captured[b, e]:
+                    # intercepted by a rescuer's move this step: the interception
+                    # takes the step, guidance starts with the next one
+                    evac_vel[b, e, 0] = 0.0
+                    evac_vel[b, e, 1] = 0.0
                     continue
                 r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
                 if me == SELF:
@@ -745,9 +755,10 @@ def _step_range(
                     evac_vel[b, e, 1] = 0.0
                 if me == GUIDED:
                     for m in range(M):
-                        # the escort moves with it from the cell they shared (no jumps)
+                        # the escort moves with it from the cell they shared, within its speed
                         with_it = resc_pos[b, m, 0] == snap_pos[e, 0] and resc_pos[b, m, 1] == snap_pos[e, 1]
-                        if resc_escort[b, m] == e and with_it and pass_llr[r * W + c]:
+                        fits = rmoved[m] + 1 <= ip[I_LLR_SPEED]
+                        if resc_escort[b, m] == e and with_it and fits and pass_llr[r * W + c]:
                             resc_pos[b, m, 0] = r
                             resc_pos[b, m, 1] = c
                             # the escorting LLR intercepts a self-evacuating evacuee on its new cell
@@ -1146,6 +1157,15 @@ def write_obs(
 
 
 @njit(cache=True)
+def on_llr_start(i, W, kinds, resc_start):
+    """Is cell ``i`` the start cell of an LLR?"""
+    for m in range(kinds.shape[0]):
+        if kinds[m] == KIND_LLR and resc_start[m, 0] * W + resc_start[m, 1] == i:
+            return True
+    return False
+
+
+@njit(cache=True)
 def next_episode_seed(seeds):
     """Seeds of the episodes that follow ``seeds`` (auto-reset)."""
     out = np.empty_like(seeds)
@@ -1256,6 +1276,8 @@ def reset_kernel(
                 oi = orr * W + occ
                 if si == gi or comp[si] < 0 or comp[si] != comp[gi] or si == oi or gi == oi:
                     ok = False
+                elif on_llr_start(oi, W, kinds, resc_start):
+                    ok = False  # the LLR would start in the fire
                 else:
                     # refuse a start cut off from its safe zone by the burning
                     # origin at t=0 (spec section 1; matters for randomised draws)

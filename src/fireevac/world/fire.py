@@ -27,7 +27,13 @@ from fireevac.world.maps import CityMap
 
 @runtime_checkable
 class FireModel(Protocol):
-    """What the core needs from a fire model."""
+    """What the core needs from a fire model.
+
+    Contract: draw randomness only from ``rng[b]`` (the fire stream), touch
+    only active environments, and never extinguish a cell: the core relies on
+    the burning set growing monotonically (the evacuee's path fields are kept
+    exact incrementally, spec section 2 "cells burning forever").  Models with
+    burn-out are therefore not supported yet."""
 
     def spread(self, burning: np.ndarray, active: np.ndarray, rng: np.ndarray) -> None:
         """Advance ``burning[b]`` by one step for every ``b`` with ``active[b]``."""

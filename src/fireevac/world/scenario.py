@@ -119,7 +119,9 @@ def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: i
     opened = city.terrain == OPEN
     cr, cc = (H - 1) / 2, (W - 1) / 2
     origins: list[tuple[int, int]] = []
+    starts = default_rescuer_starts(city, table)
     snap = opened.copy()
+    snap[starts["llr"]] = False  # the LLR never starts in the fire
     for sr, sc in ((-1, -1), (-1, 1), (1, -1), (1, 1)):
         origins.append(_nearest(snap if snap.any() else opened, cr + sr * H / 4, cc + sc * W / 4))
         snap[origins[-1]] = False  # four distinct origins where the map has four open cells
@@ -148,7 +150,7 @@ def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: i
     return Scenario(
         fire_origins=np.array(origins, dtype=np.int64),
         pairs=np.array(pairs, dtype=np.int64),
-        rescuer_starts=default_rescuer_starts(city, table),
+        rescuer_starts=starts,
         name=f"{city.name} (derived)",
     )
 
@@ -226,7 +228,10 @@ def validate_scenario(scn: Scenario, city: CityMap, table: TerrainTable | None =
                 raise MapError(f"pairs[{i}].{what} = ({r}, {c}) is a cell the evacuee may not occupy", where)
         if (sr, sc) == (gr, gc):
             raise MapError(f"pairs[{i}]: start and safe zone are the same cell ({sr}, {sc})", where)
+    llr_start = scn.rescuer_starts.get("llr")
     for k, (orr, occ) in enumerate(scn.fire_origins):
+        if llr_start is not None and (orr, occ) == tuple(llr_start):
+            raise MapError(f"fire_origins[{k}] = ({orr}, {occ}) is the LLR's start cell", where)
         blocked = acc.copy()
         blocked[orr, occ] = False
         labels = components(blocked)
@@ -250,14 +255,19 @@ def scenario_path_for(city: CityMap) -> Path | None:
     return p if p.exists() else None
 
 
-def load_scenario(path: str | Path, city: CityMap, table: TerrainTable | None = None) -> Scenario:
-    """Read and validate a scenario file for ``city``."""
+def read_scenario(path: str | Path) -> Scenario:
+    """Read and parse a scenario file (not yet validated against a map)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")
     except OSError as exc:
         raise MapError(f"cannot read scenario: {exc.strerror}", p) from None
-    return validate_scenario(parse_scenario(text, p), city, table)
+    return parse_scenario(text, p)
+
+
+def load_scenario(path: str | Path, city: CityMap, table: TerrainTable | None = None) -> Scenario:
+    """Read and validate a scenario file for ``city``."""
+    return validate_scenario(read_scenario(path), city, table)
 
 
 def resolve(
@@ -265,18 +275,18 @@ def resolve(
     scenario: str | Path | Scenario = "default",
     table: TerrainTable | None = None,
 ) -> tuple[CityMap, Scenario]:
-    """Map and scenario from names or paths.  ``scenario="default"`` takes the
-    file next to the map if there is one, else derives one from the map."""
+    """Map and validated scenario from names or paths.  ``scenario="default"``
+    takes the file next to the map if there is one, else derives one from the
+    map.  Rescuers a scenario does not place start at the map centre."""
     city = map if isinstance(map, CityMap) else load_map(map)
     if isinstance(scenario, Scenario):
-        scn = validate_scenario(scenario, city, table)
-    elif str(scenario) == "default":
-        p = scenario_path_for(city)
-        scn = load_scenario(p, city, table) if p else validate_scenario(derive_scenario(city, table), city, table)
-    elif str(scenario) == "derived":
-        scn = validate_scenario(derive_scenario(city, table), city, table)
+        scn = scenario
+    elif str(scenario) in ("default", "derived"):
+        p = scenario_path_for(city) if str(scenario) == "default" else None
+        scn = read_scenario(p) if p else derive_scenario(city, table)
     else:
-        scn = load_scenario(scenario, city, table)
+        scn = read_scenario(scenario)
     starts = default_rescuer_starts(city, table or TerrainTable())
     starts.update(scn.rescuer_starts)
-    return city, Scenario(scn.fire_origins, scn.pairs, starts, scn.name, scn.path)
+    full = Scenario(scn.fire_origins, scn.pairs, starts, scn.name, scn.path)
+    return city, validate_scenario(full, city, table)
