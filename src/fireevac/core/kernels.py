@@ -346,30 +346,33 @@ def square_fov(r, c, radius, H, W, out):
 def fire_step(burning, new, terrain, H, W, flam, fp, ip, rng, b):
     """One step of stochastic spread: each non-burning cell ignites with
     1 - prod over burning neighbours (1 - p), p = p_fire * flammability
-    (times the wind factor).  Draws only from the fire stream ``rng[b]``."""
+    (times the wind factor).  Each burning cell tries to ignite each of its
+    non-burning neighbours once (one uniform from the fire stream ``rng[b]``
+    per try, none once the neighbour has caught), which is that probability;
+    the work is proportional to the fire front, not to the map."""
     nk = 8 if ip[I_NEIGH] == 8 else 4
     wind, wdir, p0 = fp[F_WIND], fp[F_WIND_DIR], fp[F_P_FIRE]
     for i in range(H * W):
         new[i] = burning[i]
     for r in range(H):
         for c in range(W):
-            i = r * W + c
-            if burning[i]:
-                continue
-            pc = p0 * flam[terrain[i]]
-            if pc <= 0.0:
+            if not burning[r * W + c]:
                 continue
             for kk in range(nk):
-                k = 2 * kk if nk == 4 else kk
-                nr, nc = r - DR[k], c - DC[k]  # neighbour n; spread direction n -> c is k
-                if nr < 0 or nr >= H or nc < 0 or nc >= W or not burning[nr * W + nc]:
+                k = 2 * kk if nk == 4 else kk  # spread direction from (r, c)
+                nr, nc = r + DR[k], c + DC[k]
+                if nr < 0 or nr >= H or nc < 0 or nc >= W:
                     continue
-                p = pc
+                j = nr * W + nc
+                if burning[j] or new[j]:
+                    continue
+                p = p0 * flam[terrain[j]]
+                if p <= 0.0:
+                    continue
                 if wind > 0.0:
-                    p = min(1.0, pc * (1.0 + wind * math.cos(DANG[k] - wdir)))
+                    p = min(1.0, p * (1.0 + wind * math.cos(DANG[k] - wdir)))
                 if rand_u01(rng, b) < p:
-                    new[i] = True
-                    break
+                    new[j] = True
 
 
 @njit(cache=True, parallel=True)
