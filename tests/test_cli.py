@@ -138,7 +138,8 @@ def test_a_failed_run_keeps_an_existing_output_file(tmp_path, capsys):
 
 def test_argparse_mistakes_exit_2(capsys):
     assert cli.main(["simulate", "--policy", "telepathy"]) == 2
-    assert "invalid choice" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "policy 'telepathy' is not one of scripted, random, none" in err and "Traceback" not in err
     assert cli.main(["simulate", "--fps", "0"]) == 2
     assert cli.main(["frobnicate"]) == 2
     assert cli.main([]) == 2

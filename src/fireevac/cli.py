@@ -80,18 +80,6 @@ def register_command(
     COMMANDS.append(cmd)
 
 
-PolicyFactory = Callable[[Any, int], Any]
-"""``factory(sim, seed) -> TeamPolicy``."""
-
-POLICIES: dict[str, tuple[PolicyFactory | str, str]] = {}
-"""Policies the command line can select by name: factory (or ``"module:function"``) and a help line."""
-
-
-def register_policy(name: str, factory: PolicyFactory | str, help: str) -> None:
-    """Make ``--policy name`` build ``factory(sim, seed)``."""
-    POLICIES[name] = (factory, help)
-
-
 def _resolve(target: Callable | str) -> Callable:
     if callable(target):
         return target
@@ -99,27 +87,20 @@ def _resolve(target: Callable | str) -> Callable:
     return getattr(importlib.import_module(module), attr)
 
 
-def _scripted_team(sim: Any, seed: int) -> Any:
-    from fireevac.policies.scripted import ScriptedTeam
-
-    return ScriptedTeam(sim)
+DEFAULT_POLICY = "scripted"
+"""The team ``demo``, ``simulate``, ``evaluate`` and ``reproduce`` run unless ``--policy`` says otherwise."""
 
 
-def _random_team(sim: Any, seed: int) -> Any:
-    from fireevac.policies.base import RandomTeam
+def make_policy(spec: str, sim: Any, seed: int) -> Any:
+    """Build policy ``spec`` (a name or a checkpoint path) for ``sim`` through the one policy
+    registry, :func:`fireevac.eval.policies.make_policy`; a bad spec is a :class:`UsageError`."""
+    from fireevac.eval.policies import make_policy as build
+    from fireevac.eval.scenarios import EvalError
 
-    return RandomTeam(sim, seed=seed)
-
-
-register_policy("scripted", _scripted_team, "HLR sweeps unseen ground, LLR chases the last sighting and intercepts")
-register_policy("random", _random_team, "uniform random actions within the bounds (a floor to beat)")
-
-
-def make_policy(name: str, sim: Any, seed: int) -> Any:
-    """Build the registered policy ``name`` for ``sim``; unknown names are a :class:`UsageError`."""
-    if name not in POLICIES:
-        raise UsageError(f"unknown policy {name!r} (choose from {', '.join(POLICIES)})")
-    return _resolve(POLICIES[name][0])(sim, seed)
+    try:
+        return build(spec, sim, seed)
+    except EvalError as exc:
+        raise UsageError(str(exc)) from None
 
 
 # ----------------------------------------------------------------------------
@@ -272,14 +253,16 @@ def add_world_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def add_policy_argument(p: argparse.ArgumentParser, default: str = "scripted") -> None:
-    """``--policy NAME`` over the registered policies."""
-    choices = "; ".join(f"{k}: {h}" for k, (_, h) in POLICIES.items())
+def add_policy_argument(p: argparse.ArgumentParser, default: str | None = None) -> None:
+    """``--policy NAME|PATH`` over the policy registry (:data:`fireevac.eval.policies.POLICY_NAMES`)."""
+    from fireevac.eval.policies import POLICY_NAMES
+
+    choices = "; ".join(f"{k}: {h}" for k, h in POLICY_NAMES.items())
     p.add_argument(
         "--policy",
-        default=default,
-        choices=list(POLICIES),
-        help=f"rescuer-team controller. {choices} (default: %(default)s)",
+        default=default or DEFAULT_POLICY,
+        metavar="{" + ",".join(POLICY_NAMES) + ",PATH}",
+        help=f"rescuer-team controller. {choices}; or PATH, a training checkpoint or run folder (default: %(default)s)",
     )
 
 
@@ -339,6 +322,10 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
         render_cfg = RenderConfig() if args.cell_px is None else RenderConfig(cell_px=args.cell_px)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    from fireevac.eval.policies import needs_rescuers
+
+    if not needs_rescuers(args.policy):
+        cfg = SimConfig.from_kwargs(cfg, rescuers=())
     try:
         sim = Sim(1, map=args.map, scenario=args.scenario, config=cfg)
     except (MapError, ConfigError):

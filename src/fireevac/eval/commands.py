@@ -15,8 +15,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fireevac.cli import non_negative_int, positive_int
-from fireevac.eval.policies import POLICY_NAMES, check_policy, policy_label
+from fireevac.cli import add_policy_argument, non_negative_int, positive_int
+from fireevac.eval.policies import check_policy, policy_label
 from fireevac.eval.runner import CONDITIONS, EvalConfig
 from fireevac.eval.scenarios import ENVIRONMENTS, EvalError, check_radius, env_radius, parse_env
 
@@ -44,13 +44,7 @@ def _radius_arg(text: str) -> float:
 
 
 def _add_common(p: argparse.ArgumentParser, episodes_help: str) -> None:
-    names = "; ".join(f"{k}: {v}" for k, v in POLICY_NAMES.items())
-    p.add_argument(
-        "--policy",
-        default="scripted",
-        metavar="{scripted,random,none,PATH}",
-        help=f"rescuer-team controller: {names}; or the path of a trained checkpoint (default: %(default)s)",
-    )
+    add_policy_argument(p)
     p.add_argument("--episodes", type=positive_int, default=_DEFAULTS.episodes, metavar="N", help=episodes_help)
     p.add_argument(
         "--seed",
