@@ -1,18 +1,18 @@
-"""A lean rollout collector for the recurrent policy over :class:`FireEvacTorchEnv`.
+"""Batches of recurrent-policy experience from TorchRL's ``Collector``.
 
-TorchRL's ``SyncDataCollector`` works with this environment (given a
-``TensorDictPrimer`` for the LSTM state), but its per-step bookkeeping costs
-more than a step of 16 simulated cities; this loop does only what recurrent
-PPO needs (``benchmarks/bench_train.py`` measures both).  It drives the
-environment through its public API (``step_and_maybe_reset``, i.e. the same
-partial ``"_reset"`` protocol as TorchRL's collectors), keeps the LSTM state
-of every environment across batches, and stores at each step the state the
-policy *read* (already zeroed where ``is_init``), so that the PPO update can
-restart a sequence from any stored step.
+The environment is wrapped with a ``TensorDictPrimer`` for the LSTM state
+(``recurrent_state_h/c``, zeroed on reset), so the collector carries each
+environment's state from step to step (the trunk writes it to
+``("next", ...)``) and stores at every step the state the policy read.
+``is_init`` comes from the environment itself.  Finished environments are
+reset through TorchRL's partial ``"_reset"`` protocol.
 
-One batch is a TensorDict of shape ``[B, T + 1]``: T transitions followed by
-the observation after the last one (its ``"valid"`` flag is False), which
-the value recomputation of each epoch needs for bootstrapping.
+One batch is returned as a TensorDict of shape ``[B, T + 1]``: the T
+transitions, then a tail column holding the observation and LSTM state after
+the last transition (``"valid"`` is False there), whose value bootstraps the
+advantages and which the per-epoch value recomputation continues into.
+(``benchmarks/bench_train.py`` measured this collector at the speed of a
+hand-written loop over the same environment, so no lean loop is used.)
 """
 
 from __future__ import annotations
@@ -21,8 +21,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import InteractionType, set_interaction_type
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import Unbounded
+from torchrl.envs import TensorDictPrimer, TransformedEnv
 
 from fireevac.train.model import OBS_GRID, OBS_VECTOR, STATE_C, STATE_H, ActorCritic
 from fireevac.train.torchrl_env import FireEvacTorchEnv
@@ -60,9 +63,30 @@ class EpisodeStats:
             out["capture_time"] = float(np.mean(self.capture_steps))
         return out
 
+    @classmethod
+    def from_batch(cls, batch: TensorDictBase) -> EpisodeStats:
+        """The episodes that ended in a collected ``[B, T]`` batch."""
+        done = batch.get(("next", "done")).squeeze(-1)
+        info = batch.get(("next", "info"))[done]
+        won = info.get("intercepted").any(-1)
+        cap = info.get("capture_step").masked_fill(~info.get("intercepted"), 1 << 30).min(-1).values
+        return cls(
+            returns=info.get("episode_return").squeeze(-1).tolist(),
+            lengths=info.get("episode_length").squeeze(-1).tolist(),
+            intercepted=won.tolist(),
+            capture_steps=cap[won].tolist(),
+        )
+
+
+def recurrent_primer(env: FireEvacTorchEnv, model: ActorCritic) -> TensorDictPrimer:
+    """Primer that adds the zero-initialised LSTM state to the env's observations."""
+    B = env.batch_size[0]
+    shape = (B, model.trunk.core.num_layers, model.trunk.core.hidden_size)
+    return TensorDictPrimer({STATE_H: Unbounded(shape=shape), STATE_C: Unbounded(shape=shape)}, expand_specs=False)
+
 
 class RolloutCollector:
-    """Collects ``frames_per_batch`` transitions as ``[B, T + 1]`` batches."""
+    """``frames_per_batch`` transitions per call, as ``[B, T + 1]`` batches (see module docstring)."""
 
     def __init__(self, env: FireEvacTorchEnv, model: ActorCritic, frames_per_batch: int):
         B = env.batch_size[0]
@@ -71,72 +95,34 @@ class RolloutCollector:
         self.env, self.model = env, model
         self.num_envs, self.steps = B, frames_per_batch // B
         self.frames_per_batch = frames_per_batch
-        self._root = env.reset()
-        self._h, self._c = model.initial_state(B)
+        policy = TensorDictSequential(model.actor, model.critic)
+        self._collector = Collector(
+            TransformedEnv(env, recurrent_primer(env, model)),
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=-1,
+            split_trajs=False,
+        )
+        self._iter = iter(self._collector)
 
     @torch.no_grad()
     def collect(self) -> tuple[TensorDictBase, EpisodeStats]:
         """Run T steps of every env with the current (sampling) policy."""
-        stats = EpisodeStats()
-        steps: list[TensorDictBase] = []
-        actor, critic = self.model.actor, self.model.critic
-        with set_interaction_type(InteractionType.RANDOM):
-            for _ in range(self.steps):
-                td = self._policy_step(actor, critic)
-                td, root = self.env.step_and_maybe_reset(td)
-                nxt = td.get("next")
-                done = nxt.get("done").squeeze(-1)
-                if bool(done.any()):
-                    self._record(nxt, done, stats)
-                step = td.select(*STORED_ROOT)
-                step.set("next", nxt.select(*STORED_NEXT))
-                steps.append(step)
-                self._root = root.select(OBS_VECTOR, OBS_GRID, "is_init")
-            last = self._root.clone(False)
-            last.set(STATE_H, self._read_state(last, self._h))
-            last.set(STATE_C, self._read_state(last, self._c))
-            self.model.trunk(last)
-            critic(last)
-            last = last.select(OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, "state_value")
-        batch = torch.stack(steps, 1)
+        data = next(self._iter)
+        if data.batch_size != (self.num_envs, self.steps):
+            raise RuntimeError(f"collector returned a batch of shape {tuple(data.batch_size)}")
+        stats = EpisodeStats.from_batch(data)
+        batch = data.select(*STORED_ROOT)
+        batch.set("next", data.get("next").select(*STORED_NEXT))
         batch.set("valid", torch.ones(*batch.shape, 1, dtype=torch.bool))
+        last = data[:, -1].get("next").select(OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C).clone()
+        self.model.trunk(last)
+        self.model.critic(last)
         tail = batch[:, -1:].clone()
-        tail.update(last.unsqueeze(1))
+        tail.update(last.select(*STORED_ROOT, strict=False).unsqueeze(1))
         tail.set("valid", torch.zeros(self.num_envs, 1, 1, dtype=torch.bool))
         return torch.cat([batch, tail], 1), stats
 
-    def _read_state(self, td: TensorDictBase, state: torch.Tensor) -> torch.Tensor:
-        keep = (~td.get("is_init").squeeze(-1)).to(state.dtype).view(-1, 1, 1)
-        return state * keep
-
-    def _policy_step(self, actor, critic) -> TensorDictBase:
-        td = self._root.clone(False)
-        td.set(STATE_H, self._read_state(td, self._h))
-        td.set(STATE_C, self._read_state(td, self._c))
-        actor(td)
-        critic(td)
-        self._h, self._c = td.get(("next", STATE_H)), td.get(("next", STATE_C))
-        td.exclude(("next", STATE_H), ("next", STATE_C), inplace=True)
-        return td
-
-    @staticmethod
-    def _record(nxt: TensorDictBase, done: torch.Tensor, stats: EpisodeStats) -> None:
-        idx = done.nonzero().squeeze(-1)
-        info = nxt.get("info")[idx]
-        intercepted = info.get("intercepted").any(-1)
-        cap = info.get("capture_step")
-        for j in range(len(idx)):
-            stats.returns.append(float(info.get("episode_return")[j, 0]))
-            stats.lengths.append(int(info.get("episode_length")[j, 0]))
-            stats.intercepted.append(bool(intercepted[j]))
-            if bool(intercepted[j]):
-                stats.capture_steps.append(int(cap[j][cap[j] >= 0].min()))
-
-    def state_dict(self) -> dict[str, torch.Tensor]:
-        """LSTM states of the envs (for inspection; a resumed run starts new episodes)."""
-        return {"h": self._h.clone(), "c": self._c.clone()}
-
-
-def make_batch_view(batch: TensorDictBase) -> TensorDict:
-    """Drop the bootstrap column: the ``[B, T]`` transitions of a ``[B, T + 1]`` batch."""
-    return batch[:, :-1]
+    def shutdown(self) -> None:
+        """Release the collector."""
+        self._collector.shutdown()

@@ -17,8 +17,48 @@ from fireevac.config import ConfigError
 from fireevac.train.checkpoint import CheckpointError
 
 
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (read from its source)."""
+    import ast
+    import inspect
+    import textwrap
+
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    out: dict[str, str] = {}
+    for node, nxt in zip(body, body[1:], strict=False):
+        named = isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+        doc = isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant) and isinstance(nxt.value.value, str)
+        if named and doc:
+            out[node.target.id] = " ".join(nxt.value.value.split())
+    return out
+
+
+def settings_help() -> str:
+    """Every training setting with its default and docstring, for ``--help``."""
+    import dataclasses
+
+    from fireevac.train.model import ModelConfig
+    from fireevac.train.ppo import TrainConfig
+
+    lines = ["settings (--set KEY=VALUE, or keys of a --config YAML file):"]
+    for prefix, cls, obj in (("", TrainConfig, TrainConfig()), ("model.", ModelConfig, ModelConfig())):
+        docs = field_docs(cls)
+        for f in dataclasses.fields(cls):
+            if f.name == "model":
+                continue
+            value = getattr(obj, f.name)
+            lines.append(f"  {prefix}{f.name} = {value!r}")
+            lines.append(f"      {docs.get(f.name, '')}")
+    lines.append("  sim.<key> = ...")
+    lines.append("      any SimConfig.from_kwargs key, e.g. sim.max_steps=100 or sim.fire__p_fire=0.2")
+    return "\n".join(lines)
+
+
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the options of ``fireevac train`` to ``parser``."""
+    """Add the options of ``fireevac train`` to ``parser`` (and list every setting in its help)."""
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = settings_help()
     parser.add_argument("--config", metavar="FILE", help="YAML file of training settings (see TrainConfig)")
     parser.add_argument(
         "--set",
@@ -29,7 +69,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
         help="override one setting, e.g. --set total_frames=20480 --set model.lstm_hidden=128 (repeatable)",
     )
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its newest checkpoint")
-    parser.add_argument("--run-dir", metavar="DIR", help="write the new run here instead of runs/<name>__<seed>__<time>")
+    parser.add_argument(
+        "--run-dir", metavar="DIR", help="write the new run here instead of runs/<name>__<seed>__<time>"
+    )
     parser.add_argument("--print-config", action="store_true", help="print the resolved config as YAML and exit")
 
 

@@ -21,6 +21,7 @@ two modes, chosen by the TensorDict's batch dimensions:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -43,7 +44,8 @@ OBS_GRID = ("observation", "grid")
 STATE_H, STATE_C = "recurrent_state_h", "recurrent_state_c"
 """Keys of the LSTM state fed to a step (shape ``[B, layers, hidden]``)."""
 EMBED = "embed"
-"""Key of the LSTM output shared by the actor and critic heads."""
+"""Key of the trunk output (LSTM output, and the encoder output with the skip connection) that the
+actor and critic heads share."""
 TERRAIN_CHANNELS = 4
 """The first grid channels are the static terrain masks, Types I..IV (spec section 5)."""
 
@@ -52,6 +54,10 @@ TERRAIN_CHANNELS = 4
 class ModelConfig:
     """Sizes of the recurrent actor-critic (all configurable, spec section 8)."""
 
+    relative_features: bool = True
+    """Append to the vector, per rescuer and evacuee, the evacuee's offset from the rescuer in polar and
+    Cartesian form (zero while it is unseen).  A fixed function of the observation vector that saves the
+    network learning atan2 from normalised coordinates."""
     terrain_channels: bool = False
     """Feed the 4 static terrain channels (Types I..IV) to the CNN.  On one map they are the same in
     every observation, so they carry no information and only cost compute; off by default."""
@@ -69,10 +75,47 @@ class ModelConfig:
     """Hidden size of the LSTM."""
     lstm_layers: int = 1
     """Number of stacked LSTM layers."""
+    skip_connection: bool = True
+    """Feed the heads the encoder output of the current step next to the LSTM output, so reactive
+    control (steer at a visible evacuee) need not pass through the recurrent state."""
     head_hidden: int = 64
     """Width of the hidden layer of the actor and of the critic head."""
+    loc_bound: float = 5.0
+    """The Normal's mean is squashed into (-loc_bound, loc_bound) before the tanh, so that actions stay
+    off the saturated ends where log-probabilities cannot be recomputed accurately in float32."""
     scale_min: float = 1e-3
     """Lower bound of the Normal's scale before the tanh, keeps log-probs finite."""
+
+
+class RelativeFeatures(nn.Module):
+    """Evacuee offsets from each rescuer, computed from the observation vector (spec section 5 layout:
+    per rescuer row/(H-1), col/(W-1), cos, sin; per evacuee visible, row, col, cos, sin; then t/T_max).
+
+    Per (rescuer, evacuee): ``visible * (d_row, d_col, distance) / max(H, W)``, and ``visible * (cos, sin,
+    bearing / pi)`` of the bearing in the spec's angle convention (x = col east, y = -row north), the same
+    convention as the polar actions' theta."""
+
+    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int]):
+        super().__init__()
+        C, H, W = grid_shape
+        self.M = C - TERRAIN_CHANNELS - 1
+        self.N = (vector_size - 4 * self.M - 1) // 5
+        if self.M < 1 or self.N < 1 or vector_size != 4 * self.M + 5 * self.N + 1:
+            raise ValueError(f"vector of {vector_size} and grid of {C} channels do not match the observation layout")
+        self.register_buffer("span", torch.tensor([H - 1.0, W - 1.0]))
+        self.scale = float(max(H, W))
+        self.size = 6 * self.M * self.N
+
+    def forward(self, v: torch.Tensor) -> torch.Tensor:
+        M, N = self.M, self.N
+        resc = v[:, : 4 * M].reshape(-1, M, 1, 4)[..., :2] * self.span
+        ev = v[:, 4 * M : 4 * M + 5 * N].reshape(-1, 1, N, 5)
+        vis = ev[..., :1]
+        d = (ev[..., 1:3] * self.span - resc) * vis
+        dist = d.norm(dim=-1, keepdim=True)
+        bearing = torch.atan2(-d[..., :1], d[..., 1:2])
+        direction = torch.cat([torch.cos(bearing), torch.sin(bearing), bearing / math.pi], -1) * (dist > 0)
+        return torch.cat([d / self.scale, dist / self.scale, direction], -1).reshape(v.shape[0], self.size)
 
 
 class GridVectorEncoder(nn.Module):
@@ -84,19 +127,21 @@ class GridVectorEncoder(nn.Module):
             raise ValueError("cnn_channels, cnn_kernels and cnn_strides must be non-empty and of equal length")
         layers: list[nn.Module] = []
         self.first_channel = 0 if cfg.terrain_channels else TERRAIN_CHANNELS
-        c_in = grid_shape[0] - self.first_channel
-        if c_in < 1:
+        c_in = n_in = grid_shape[0] - self.first_channel
+        if n_in < 1:
             raise ValueError(f"the grid has {grid_shape[0]} channels, none left after the terrain channels")
         for c_out, k, s in zip(cfg.cnn_channels, cfg.cnn_kernels, cfg.cnn_strides, strict=True):
             layers += [nn.Conv2d(c_in, c_out, k, stride=s), nn.ReLU()]
             c_in = c_out
         self.cnn = nn.Sequential(*layers, nn.Flatten())
         with torch.no_grad():
-            n_flat = self.cnn(torch.zeros(1, c_in, *grid_shape[1:])).shape[-1]
+            n_flat = self.cnn(torch.zeros(1, n_in, *grid_shape[1:])).shape[-1]
         if n_flat == 0:
             raise ValueError(f"the convolutions reduce the {grid_shape[1]}x{grid_shape[2]} grid to nothing")
         self.grid_fc = nn.Sequential(nn.Linear(n_flat, cfg.cnn_out), nn.ReLU())
-        self.vec_fc = nn.Sequential(nn.Linear(vector_size, cfg.vector_hidden), nn.ReLU())
+        self.relative = RelativeFeatures(vector_size, grid_shape) if cfg.relative_features else None
+        n_vec = vector_size + (self.relative.size if self.relative is not None else 0)
+        self.vec_fc = nn.Sequential(nn.Linear(n_vec, cfg.vector_hidden), nn.ReLU())
         self.out_size = cfg.cnn_out + cfg.vector_hidden
 
     def forward(self, vector: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
@@ -104,7 +149,10 @@ class GridVectorEncoder(nn.Module):
         g = grid.reshape(-1, *grid.shape[-3:])[:, self.first_channel :].float()
         g = self.cnn(g)
         g = self.grid_fc(g)
-        v = self.vec_fc(vector.reshape(-1, vector.shape[-1]))
+        v = vector.reshape(-1, vector.shape[-1])
+        if self.relative is not None:
+            v = torch.cat([v, self.relative(v)], -1)
+        v = self.vec_fc(v)
         return torch.cat([g, v], -1).reshape(*lead, self.out_size)
 
 
@@ -160,6 +208,8 @@ class RecurrentTrunk(TensorDictModuleBase):
         super().__init__()
         self.encoder = GridVectorEncoder(vector_size, grid_shape, cfg)
         self.core = RecurrentCore(self.encoder.out_size, cfg.lstm_hidden, cfg.lstm_layers)
+        self.skip = cfg.skip_connection
+        self.embed_size = cfg.lstm_hidden + (self.encoder.out_size if self.skip else 0)
         self.in_keys = [OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C]
         self.out_keys = [EMBED, ("next", STATE_H), ("next", STATE_C)]
 
@@ -182,11 +232,12 @@ class RecurrentTrunk(TensorDictModuleBase):
         x = self.encoder(vector, grid)
         if bd == 1:
             y, h1, c1 = self.core.step(x, is_init, h, c)
-            tensordict.set(EMBED, y)
+            tensordict.set(EMBED, torch.cat([y, x], -1) if self.skip else y)
             tensordict.set(("next", STATE_H), h1)
             tensordict.set(("next", STATE_C), c1)
         elif bd == 2:
-            tensordict.set(EMBED, self.core.sequence(x, is_init, h[:, 0], c[:, 0]))
+            y = self.core.sequence(x, is_init, h[:, 0], c[:, 0])
+            tensordict.set(EMBED, torch.cat([y, x], -1) if self.skip else y)
         else:
             raise ValueError(f"the trunk takes a [B] step or [N, T] sequences, got batch size {tuple(lead)}")
         return tensordict
@@ -227,8 +278,8 @@ class ActorCritic(nn.Module):
         self.register_buffer("action_high", high)
         self.vector_size, self.grid_shape, self.action_size = vector_size, tuple(grid_shape), low.numel()
         self.trunk = RecurrentTrunk(vector_size, self.grid_shape, cfg)
-        self.actor_head = _head(cfg.lstm_hidden, cfg.head_hidden, 2 * self.action_size, gain=0.01)
-        self.critic_head = _head(cfg.lstm_hidden, cfg.head_hidden, 1, gain=1.0)
+        self.actor_head = _head(self.trunk.embed_size, cfg.head_hidden, 2 * self.action_size, gain=0.01)
+        self.critic_head = _head(self.trunk.embed_size, cfg.head_hidden, 1, gain=1.0)
         params = TensorDictModule(
             nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min)),
             in_keys=[EMBED],
@@ -238,7 +289,12 @@ class ActorCritic(nn.Module):
             in_keys=["loc", "scale"],
             out_keys=["action"],
             distribution_class=TanhNormal,
-            distribution_kwargs={"low": self.action_low, "high": self.action_high},
+            distribution_kwargs={
+                "low": self.action_low,
+                "high": self.action_high,
+                "tanh_loc": True,
+                "upscale": cfg.loc_bound,
+            },
             return_log_prob=True,
             log_prob_key="action_log_prob",
             default_interaction_type=InteractionType.RANDOM,

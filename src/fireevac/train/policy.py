@@ -102,6 +102,35 @@ def load_policy(path: str | Path, sim: Sim, deterministic: bool = True) -> Train
     return TrainedTeam.from_checkpoint(path, sim, deterministic=deterministic)
 
 
+SHIPPED_POLICY = "data/policies/trained.pt"
+"""Path, inside the ``fireevac`` package, of the shipped trained policy (the default ``trained`` policy)."""
+
+
+def shipped_policy_path() -> Path:
+    """Location of the shipped trained policy file (it may not exist in a development checkout)."""
+    from importlib.resources import files
+
+    return Path(str(files("fireevac") / SHIPPED_POLICY))
+
+
+def trained_team(sim: Sim, seed: int = 0) -> TrainedTeam:
+    """The shipped trained policy for ``sim`` (factory for the command line's ``--policy trained``)."""
+    path = shipped_policy_path()
+    if not path.is_file():
+        raise CheckpointError(f"the shipped trained policy {path} is missing (train one with `fireevac train`)")
+    return load_policy(path, sim)
+
+
+def export_policy(src: str | Path, dst: str | Path) -> Path:
+    """Write the policy part of a checkpoint (config, shapes, model, frames, evaluation; no optimizer
+    state) to ``dst``: the small file that is shipped.  ``src`` may be a run folder."""
+    from fireevac.train.checkpoint import atomic_torch_save
+
+    ckpt = load_checkpoint(src)
+    keep = {k: v for k, v in ckpt.items() if k not in ("optimizer", "torch_rng", "path")}
+    return atomic_torch_save(keep, dst)
+
+
 def checkpoint_loader(path: Path, sim: Sim, seed: int = 0) -> TrainedTeam:
     """Loader for ``fireevac.eval.register_checkpoint_loader`` (deterministic actions)."""
     return load_policy(path, sim, deterministic=True)
@@ -115,9 +144,13 @@ def register_checkpoint_loader() -> None:
 
 
 __all__ = [
+    "SHIPPED_POLICY",
     "ModelConfig",
     "TrainedTeam",
     "checkpoint_loader",
+    "export_policy",
+    "shipped_policy_path",
+    "trained_team",
     "load_policy",
     "model_from_checkpoint",
     "register_checkpoint_loader",

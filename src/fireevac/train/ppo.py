@@ -23,6 +23,7 @@ import csv
 import dataclasses
 import difflib
 import math
+import sys
 import time
 import typing
 from dataclasses import dataclass, field, fields
@@ -52,6 +53,7 @@ from fireevac.train.checkpoint import (
     shapes_of,
 )
 from fireevac.train.collector import EpisodeStats, RolloutCollector
+from fireevac.train.evaluation import evaluate_checkpoint
 from fireevac.train.model import ActorCritic, ModelConfig
 from fireevac.train.torchrl_env import FireEvacTorchEnv
 
@@ -71,7 +73,7 @@ class TrainConfig:
     """Seed of the network initialisation, the sampling and the episode draws."""
     total_frames: int = 3_000_000
     """Environment steps to train for (one frame = one step of one environment)."""
-    num_envs: int = 16
+    num_envs: int = 32
     """Environments simulated together (one batched ``Sim``); must divide frames_per_batch."""
     map: str = "default"
     """Map name or path (spec section 1)."""
@@ -112,12 +114,14 @@ class TrainConfig:
     """Adam weight decay (paper: 0)."""
     max_grad_norm: float | None = 1.0
     """Clip the gradient norm to this (TorchRL's PPO recipe; the paper does not say); None disables."""
-    normalize_advantage: bool = False
-    """Standardise the advantages of each sub-batch (the paper does not say; off as in ClipPPOLoss)."""
+    normalize_advantage: bool = True
+    """Standardise the advantages of each sub-batch (the paper does not say).  Without it the policy's
+    entropy collapsed within 150k frames and the gradient norm grew past 100 (docs/training.md)."""
     recompute_advantage: bool = True
     """Recompute values and advantages with the current critic at each epoch (Algorithm 1)."""
-    reward_scale: float = 1.0
-    """Multiplier of the team reward seen by PPO (logged returns stay in the reward's own units)."""
+    reward_scale: float = 0.1
+    """Multiplier of the team reward seen by PPO (logged returns stay in the reward's own units): brings
+    returns of about -25 to a few units, where the smooth-L1 critic loss is quadratic."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network sizes."""
     eval_interval: int = 100_000
@@ -418,17 +422,22 @@ class Trainer:
         return path
 
     # -- evaluation ---------------------------------------------------------
-    def evaluate(self, path: Path | None = None) -> dict[str, float]:
-        """Env-I metrics of the checkpoint ``path`` (written now if None) through the evaluation harness."""
-        from fireevac.train.evaluation import evaluate_checkpoint
-
+    def evaluate(self, path: Path | None = None, strict: bool = True) -> dict[str, float]:
+        """Env-I metrics of the checkpoint ``path`` (written now if None) through the evaluation harness.
+        With ``strict=False`` a failing evaluation is reported on stderr and training goes on."""
         if path is None:
             path = self.checkpoint()
         cfg = self.cfg
-        res = evaluate_checkpoint(
-            path, base=cfg.sim_config(), map=cfg.map, scenario=cfg.scenario, episodes=cfg.eval_episodes,
-            seed=cfg.eval_seed,
-        )  # fmt: skip
+        try:
+            res = evaluate_checkpoint(
+                path, base=cfg.sim_config(), map=cfg.map, scenario=cfg.scenario, episodes=cfg.eval_episodes,
+                seed=cfg.eval_seed,
+            )  # fmt: skip
+        except Exception as e:
+            if strict:
+                raise
+            print(f"fireevac train: warning: evaluation at {self.frames} frames failed: {e!r}", file=sys.stderr)
+            return {}
         for k, v in res.items():
             if k != "episodes":
                 self.log(f"eval/{k}", v)
@@ -470,7 +479,7 @@ class Trainer:
                 sub = self.buffer.sample()
                 out = self.loss(sub)
                 loss = out["loss_objective"] + out["loss_critic"]
-                if "loss_entropy" in out.keys():
+                if "loss_entropy" in out:
                     loss = loss + out["loss_entropy"]
                 self.optim.zero_grad(set_to_none=True)
                 loss.backward()
@@ -478,9 +487,9 @@ class Trainer:
                     gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
                     sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
                 self.optim.step()
-                for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "kl_approx", "clip_fraction"):
-                    if k in out.keys():
-                        sums[k] = sums.get(k, 0.0) + float(out[k].detach())
+                for k in LOSS_LOGS:
+                    if k in out:
+                        sums[k] = sums.get(k, 0.0) + float(out[k].detach().float().mean())
                 n += 1
         self.iteration += 1
         losses = {k: v / max(n, 1) for k, v in sums.items()}
@@ -519,7 +528,7 @@ class Trainer:
                     path = self.checkpoint()
                     next_ckpt = _next_multiple(self.frames, cfg.checkpoint_interval)
                 if cfg.eval_interval and self.frames >= next_eval and self.frames < cfg.total_frames:
-                    self.evaluate(path)
+                    self.evaluate(path, strict=False)
                     next_eval = _next_multiple(self.frames, cfg.eval_interval)
                 self._csv.flush()
                 if bar is not None:
@@ -540,11 +549,24 @@ class Trainer:
         return final
 
     def close(self) -> None:
-        """Flush and close the logs."""
+        """Flush and close the logs, release the collector."""
+        self.collector.shutdown()
         self.writer.flush()
         self.writer.close()
         if not self._csv.closed:
             self._csv.close()
+
+
+LOSS_LOGS = (
+    "loss_objective",
+    "loss_critic",
+    "loss_entropy",
+    "entropy",
+    "kl_approx",
+    "clip_fraction",
+    "explained_variance",
+)
+"""Outputs of ``ClipPPOLoss`` averaged over an iteration and logged as ``losses/<name>``."""
 
 
 def _next_multiple(frames: int, interval: int) -> int:

@@ -147,10 +147,7 @@ class FireEvacTorchEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         B = self.sim.num_envs
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        if mask is None:
-            idx = np.arange(B)
-        else:
-            idx = np.flatnonzero(mask.reshape(B, -1).any(-1).cpu().numpy())
+        idx = np.arange(B) if mask is None else np.flatnonzero(mask.reshape(B, -1).any(-1).cpu().numpy())
         if len(idx):
             seeds = self._rng.integers(0, 2**63 - 1, size=len(idx), dtype=np.int64).astype(np.uint64)
             self.sim.reset(seeds, idx)

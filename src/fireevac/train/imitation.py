@@ -1,0 +1,659 @@
+"""Behaviour cloning of the scripted team: a warm start for recurrent PPO (issue 4, spec section 8).
+
+PPO from scratch learns slowly on this task, while the scripted team
+(:class:`fireevac.policies.scripted.ScriptedTeam`) wins most Env-I episodes.
+This module fits the :class:`~fireevac.train.model.ActorCritic` to it:
+
+1. **Collect.** A batched ``Sim(B)`` of the training distribution runs with
+   ``auto_reset=True``; per step the shared observation, the pre-step done
+   flag ``is_init``, the scripted team's action (physical units), the reward
+   and the done flag are recorded as ``[B, T]`` arrays (env-major, so each row
+   is one env's history and ``is_init`` marks the episode starts inside it).
+   With DAgger rounds (``dagger_rounds > 0``) the current network drives the
+   environments instead (the scripted team still labels every step: it reads
+   only the observations and ``first`` flags, so it can follow any driver).
+2. **Cut into episodes.** Each row is split at its episode starts, so every
+   training sequence starts at an ``is_init`` step and the LSTM starts it from
+   zeros, exactly as in acting; minibatches are episodes of similar length
+   padded to the longest (padding comes after the episode, so it never
+   changes the outputs on real steps, and it is masked out of the losses).
+3. **Fit.** The actor maximises the Tanh-Normal log-probability of the
+   scripted action (clamped ``action_margin`` inside the bounds; angles are
+   unwrapped to the representative nearest the current prediction, because
+   ``theta = pi`` and ``-pi`` are the same heading but the far ends of the
+   Tanh-Normal), plus an optional squared error of the deterministic action;
+   the critic fits the discounted return (in PPO's ``reward_scale`` units) of
+   the scripted episodes with the smooth-L1 loss of PPO, so fine-tuning starts
+   with a sensible value function.
+
+The result is written in the trainer's checkpoint format
+(:mod:`fireevac.train.checkpoint`), so ``load_policy(path, sim)``,
+``fireevac evaluate --policy PATH`` and ``export_policy`` accept it.
+
+``python -m fireevac.train.imitation --out PATH [--set key=value ...]``
+collects, fits, writes the checkpoint and evaluates it on Env-I.  Measured
+(2 shared CPU cores, 1 torch thread): the defaults with
+``--set model.lstm_hidden=128 --set model.head_hidden=128 --set
+model.vector_hidden=128`` used 200k frames (100k scripted, 2 DAgger rounds of
+50k) and 500 s, and won 80.5 % of 200 deterministic Env-I episodes (seeds
+0..199; 80.0 % on seeds 1e6..); without DAgger and with the default model
+sizes, 100k frames gave 22.5 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tensordict import TensorDict
+
+import fireevac
+from fireevac.config import ConfigError, SimConfig
+from fireevac.core.sim import Sim
+from fireevac.policies.scripted import ScriptedTeam
+from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, TERRAIN_CHANNELS, ActorCritic
+
+
+# ----------------------------------------------------------------------------
+# configuration
+# ----------------------------------------------------------------------------
+@dataclass
+class ImitationConfig:
+    """Everything a behaviour-cloning warm start depends on.  The defaults are the recipe that gave an
+    80 % deterministic Env-I win rate (with ``model.lstm_hidden=head_hidden=vector_hidden=128``, see
+    the module docstring)."""
+
+    frames: int = 100_000
+    """Scripted-team frames (env steps) collected for the first fit."""
+    num_envs: int = 64
+    """Environments simulated together while collecting (one batched ``Sim``)."""
+    seed: int = 0
+    """Seed of the episode draws, the network's minibatch order and the DAgger mixing."""
+    seed_offset: int = 10_000_000
+    """Collection episode seeds start at ``seed_offset + seed * num_envs * 1000``, far from the
+    evaluation seeds (0.., 1_000_000..), so no evaluation episode is in the training data."""
+    epochs: int = 15
+    """Passes over the demonstrations of the first fit."""
+    batch_frames: int = 1024
+    """Real (unpadded) steps per gradient step; a minibatch is episodes of similar length."""
+    lr: float = 1e-3
+    """Adam learning rate of the fit."""
+    lr_final: float = 1e-4
+    """Learning rate at the end of each fit (cosine decay from ``lr``)."""
+    max_grad_norm: float = 1.0
+    """Clip the gradient norm to this."""
+    action_margin: float = 1e-3
+    """Scripted actions are clamped this fraction of the range inside the bounds before the
+    log-probability (the Tanh-Normal's density is infinite at the bounds)."""
+    logprob_coef: float = 0.2
+    """Weight of the negative log-probability of the scripted action (per step, summed over the
+    action numbers)."""
+    mse_coef: float = 1.0
+    """Weight of the squared error of the deterministic action, per action number in units of half
+    its range (angles by their wrapped difference)."""
+    critic_coef: float = 0.5
+    """Weight of the critic's smooth-L1 loss on the discounted return."""
+    gamma: float = 0.99
+    """Discount of the critic's return targets (PPO's ``gamma``)."""
+    reward_scale: float = 0.1
+    """Multiplier of the rewards in the return targets (PPO's ``reward_scale``: the critic then
+    predicts the values PPO sees)."""
+    dagger_rounds: int = 2
+    """DAgger rounds after the first fit: the network drives, the scripted team labels, the data is
+    aggregated and the fit continues."""
+    dagger_frames: int = 50_000
+    """Frames collected per DAgger round."""
+    dagger_epochs: int = 5
+    """Passes over the aggregated data after each DAgger round."""
+    dagger_beta: float = 0.0
+    """Probability that the scripted action, not the network's, drives an env in a DAgger step."""
+    dagger_deterministic: bool = False
+    """The network drives with its deterministic action in DAgger rounds (else it samples)."""
+    map: str = "default"
+    """Map name or path of the demonstrations (the training map)."""
+    scenario: str = "default"
+    """Scenario name or path of the demonstrations (training uses Env-I)."""
+    torch_threads: int = 1
+    """Threads PyTorch may use (the machine is shared)."""
+    log_every: int = 0
+    """Print the losses every this many gradient steps to stderr (0: once per epoch only if verbose)."""
+    verbose: bool = False
+    """Print one line per epoch to stderr."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Refuse inconsistent values with a message naming the key."""
+
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ConfigError(msg)
+
+        need(self.frames >= self.num_envs >= 1, "frames must be >= num_envs >= 1")
+        need(self.epochs >= 1 and self.dagger_epochs >= 1, "epochs and dagger_epochs must be >= 1")
+        need(self.batch_frames >= 1, "batch_frames must be >= 1")
+        need(self.lr > 0 and 0 <= self.lr_final <= self.lr, "need lr > 0 and 0 <= lr_final <= lr")
+        need(self.max_grad_norm > 0, "max_grad_norm must be > 0")
+        need(0 < self.action_margin < 0.5, "action_margin must lie in (0, 0.5)")
+        need(min(self.logprob_coef, self.mse_coef, self.critic_coef) >= 0, "loss coefficients must be >= 0")
+        need(self.logprob_coef + self.mse_coef > 0, "logprob_coef or mse_coef must be > 0")
+        need(0 < self.gamma <= 1 and self.reward_scale > 0, "need 0 < gamma <= 1 and reward_scale > 0")
+        need(self.dagger_rounds >= 0 and self.dagger_frames >= self.num_envs, "bad dagger_rounds / dagger_frames")
+        need(0 <= self.dagger_beta <= 1, "dagger_beta must lie in [0, 1]")
+        need(self.torch_threads >= 1, "torch_threads must be >= 1")
+
+    def with_overrides(self, items: dict[str, Any]) -> ImitationConfig:
+        """A copy with ``{field: value}`` applied (unknown fields refused with the valid ones)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        bad = [k for k in items if k not in names]
+        if bad:
+            raise ConfigError(f"unknown imitation setting(s) {', '.join(bad)}; valid: {', '.join(sorted(names))}")
+        try:
+            return dataclasses.replace(self, **items)
+        except TypeError as e:
+            raise ConfigError(f"bad imitation config: {e}") from None
+
+
+# ----------------------------------------------------------------------------
+# collection
+# ----------------------------------------------------------------------------
+@dataclass
+class Trajectories:
+    """``[B, T]`` per-step records of B environments (env-major: row b is env b's history).
+
+    ``grid`` holds only the dynamic channels (fields of view, fire seen); the static terrain
+    channels, identical at every step of a map, are kept once in ``terrain``."""
+
+    vector: np.ndarray
+    """Observation vectors, float32 ``[B, T, V]``."""
+    grid: np.ndarray
+    """Dynamic grid channels, uint8 ``[B, T, C - 4, H, W]``."""
+    terrain: np.ndarray
+    """The static terrain channels, uint8 ``[4, H, W]``."""
+    is_init: np.ndarray
+    """True on the first observation of an episode (the pre-step done flag), bool ``[B, T]``."""
+    action: np.ndarray
+    """The scripted team's action for that observation, physical units, float32 ``[B, T, D]``."""
+    reward: np.ndarray
+    """Team reward of the step, float32 ``[B, T]``."""
+    done: np.ndarray
+    """The episode ended with this step, bool ``[B, T]``."""
+    won: list[bool]
+    """Per finished episode: the evacuee was intercepted (hidden truth, for logging only)."""
+
+    @property
+    def frames(self) -> int:
+        """Number of recorded steps."""
+        return int(self.is_init.size)
+
+    def full_grid(self, b: int, t: int) -> np.ndarray:
+        """The complete grid observation of env ``b`` at step ``t`` (terrain channels restored)."""
+        return np.concatenate([self.terrain, self.grid[b, t]], 0)
+
+
+def collect(
+    sim_config: SimConfig,
+    frames: int,
+    num_envs: int,
+    seed: int,
+    *,
+    map: str = "default",
+    scenario: str = "default",
+    driver: ActorCritic | None = None,
+    beta: float = 1.0,
+    deterministic: bool = False,
+) -> Trajectories:
+    """Run ``frames // num_envs`` auto-resetting steps of ``num_envs`` envs and record the scripted labels.
+
+    The scripted team acts on every observation; the environments are driven by its actions, or
+    (``driver`` given) by the network's (deterministic or sampled), except where a per-step draw
+    below ``beta`` keeps the scripted action.  Episode seeds are ``seed, seed + 1, ...`` for the
+    first episodes, then the core's successors of each finished one."""
+    from fireevac.train.policy import TrainedTeam
+
+    B, T = num_envs, max(1, frames // num_envs)
+    sim = Sim(B, map=map, scenario=scenario, config=sim_config)
+    team = ScriptedTeam(sim)
+    learner = TrainedTeam(driver, sim, deterministic=deterministic, seed=seed) if driver is not None else None
+    rng = np.random.default_rng(seed)
+    sim.reset(int(seed))
+    C, H, W = sim.grid_channels, sim.H, sim.W
+    out = Trajectories(
+        vector=np.zeros((B, T, sim.vector_size), np.float32),
+        grid=np.zeros((B, T, C - TERRAIN_CHANNELS, H, W), np.uint8),
+        terrain=sim.obs_grid[0, :TERRAIN_CHANNELS].copy(),
+        is_init=np.zeros((B, T), np.bool_),
+        action=np.zeros((B, T, sim.action_size), np.float32),
+        reward=np.zeros((B, T), np.float32),
+        done=np.zeros((B, T), np.bool_),
+        won=[],
+    )
+    first = np.ones(B, np.bool_)
+    try:
+        for t in range(T):
+            obs = {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
+            expert = np.asarray(team.act(obs, first), np.float32)
+            act = expert
+            if learner is not None:
+                mine = learner.act(obs, first)
+                keep = rng.random(B) < beta
+                act = np.where(keep[:, None], expert, mine).astype(np.float32)
+            out.vector[:, t] = obs["vector"]
+            out.grid[:, t] = obs["grid"][:, TERRAIN_CHANNELS:]
+            out.is_init[:, t] = first
+            out.action[:, t] = expert
+            res = sim.step(act, auto_reset=True)
+            out.reward[:, t] = res.reward
+            first = np.zeros(B, np.bool_)
+            first[res.final_index] = True
+            out.done[:, t] = first
+            out.won.extend(np.asarray(res.final_info["intercepted"]).any(-1).tolist())
+    finally:
+        if learner is not None:
+            driver.train()
+    return out
+
+
+# ----------------------------------------------------------------------------
+# episodes
+# ----------------------------------------------------------------------------
+@dataclass
+class Demonstrations:
+    """Recorded steps cut into episodes: flat per-step arrays plus each episode's start and length.
+
+    Every episode begins at an ``is_init`` step; one that was still running when its row ended is
+    kept for the actor (it starts at an episode start) but masked out of the critic, whose return
+    target would be unknown."""
+
+    vector: torch.Tensor
+    """Observation vectors, float32 ``[F, V]``."""
+    grid: torch.Tensor
+    """Dynamic grid channels, uint8 ``[F, C - 4, H, W]``."""
+    terrain: torch.Tensor
+    """Static terrain channels, uint8 ``[4, H, W]``."""
+    action: torch.Tensor
+    """Scripted actions, float32 ``[F, D]``."""
+    ret: torch.Tensor
+    """Discounted return from each step (``reward_scale`` units), float32 ``[F]``."""
+    start: torch.Tensor
+    """Flat index of each episode's first step, int64 ``[E]``."""
+    length: torch.Tensor
+    """Steps of each episode, int64 ``[E]``."""
+    complete: torch.Tensor
+    """The episode ended inside the data (its returns are exact), bool ``[E]``."""
+
+    @property
+    def frames(self) -> int:
+        """Number of steps."""
+        return int(self.vector.shape[0])
+
+    @classmethod
+    def from_trajectories(cls, traj: Trajectories, gamma: float, reward_scale: float) -> Demonstrations:
+        """Cut each row of ``traj`` at its episode starts and compute the discounted returns."""
+        B, T = traj.is_init.shape
+        starts = traj.is_init.copy()
+        starts[:, 0] = True
+        flat_start = np.flatnonzero(starts.reshape(-1))
+        ends = np.append(flat_start[1:], B * T)
+        length = ends - flat_start
+        done = traj.done.reshape(-1)
+        complete = done[ends - 1]
+        F = B * T
+        r = traj.reward.reshape(-1).astype(np.float64) * reward_scale
+        # the return restarts after each episode's last step (done, or the end of its row)
+        last = done | np.append(starts.reshape(-1)[1:], True)
+        ret = np.zeros(F, np.float64)
+        acc = 0.0
+        for i in range(F - 1, -1, -1):
+            acc = r[i] + (0.0 if last[i] else gamma * acc)
+            ret[i] = acc
+        return cls(
+            vector=torch.from_numpy(traj.vector.reshape(F, -1).copy()),
+            grid=torch.from_numpy(traj.grid.reshape(F, *traj.grid.shape[2:]).copy()),
+            terrain=torch.from_numpy(traj.terrain.copy()),
+            action=torch.from_numpy(traj.action.reshape(F, -1).copy()),
+            ret=torch.from_numpy(ret.astype(np.float32)),
+            start=torch.from_numpy(flat_start.astype(np.int64)),
+            length=torch.from_numpy(length.astype(np.int64)),
+            complete=torch.from_numpy(complete.astype(np.bool_)),
+        )
+
+    def concat(self, other: Demonstrations) -> Demonstrations:
+        """Both sets of episodes in one (the DAgger aggregate)."""
+        if not torch.equal(self.terrain, other.terrain):
+            raise ValueError("demonstrations of different maps cannot be joined")
+        return Demonstrations(
+            vector=torch.cat([self.vector, other.vector]),
+            grid=torch.cat([self.grid, other.grid]),
+            terrain=self.terrain,
+            action=torch.cat([self.action, other.action]),
+            ret=torch.cat([self.ret, other.ret]),
+            start=torch.cat([self.start, other.start + self.frames]),
+            length=torch.cat([self.length, other.length]),
+            complete=torch.cat([self.complete, other.complete]),
+        )
+
+    def batches(self, batch_frames: int, gen: torch.Generator) -> list[torch.Tensor]:
+        """Episode indices per minibatch: episodes sorted by length (random tie order), cut into groups
+        of about ``batch_frames`` steps, in random order (little padding, varied composition)."""
+        E = self.length.numel()
+        noise = torch.rand(E, generator=gen)
+        order = torch.argsort(self.length.double() + noise)
+        groups: list[torch.Tensor] = []
+        cur: list[int] = []
+        n = 0
+        for e in order.tolist():
+            cur.append(e)
+            n += int(self.length[e])
+            if n >= batch_frames:
+                groups.append(torch.tensor(cur))
+                cur, n = [], 0
+        if cur:
+            groups.append(torch.tensor(cur))
+        perm = torch.randperm(len(groups), generator=gen).tolist()
+        return [groups[i] for i in perm]
+
+    def padded(self, episodes: torch.Tensor) -> TensorDict:
+        """``[n, L]`` TensorDict of the given episodes padded to the longest, with ``"mask"`` (real
+        steps) and ``"critic_mask"`` (steps of complete episodes)."""
+        start, length = self.start[episodes], self.length[episodes]
+        n, L = episodes.numel(), int(length.max())
+        offs = torch.arange(L)
+        mask = offs[None, :] < length[:, None]
+        idx = torch.where(mask, start[:, None] + offs[None, :], start[:, None])
+        g = self.grid[idx]
+        terrain = self.terrain.expand(n, L, *self.terrain.shape)
+        grid = torch.cat([terrain, g], 2).to(torch.float32)
+        is_init = torch.zeros(n, L, 1, dtype=torch.bool)
+        is_init[:, 0] = True
+        return TensorDict(
+            {
+                OBS_VECTOR: self.vector[idx],
+                OBS_GRID: grid,
+                "is_init": is_init,
+                "target": self.action[idx],
+                "ret": self.ret[idx],
+                "mask": mask,
+                "critic_mask": mask & self.complete[episodes][:, None],
+            },
+            batch_size=[n, L],
+        )
+
+
+# ----------------------------------------------------------------------------
+# the losses
+# ----------------------------------------------------------------------------
+def _angle_dims(model: ActorCritic) -> torch.Tensor:
+    """Action numbers that are angles (bounds -pi..pi): their ends are the same heading."""
+    lo, hi = model.action_low, model.action_high
+    return (torch.isclose(lo, torch.tensor(-math.pi)) & torch.isclose(hi, torch.tensor(math.pi))).to(lo.dtype)
+
+
+def logprob_targets(
+    target: torch.Tensor,
+    pred: torch.Tensor,
+    angle: torch.Tensor,
+    low: torch.Tensor,
+    high: torch.Tensor,
+    margin: float,
+) -> torch.Tensor:
+    """Scripted actions as log-probability targets: each angle (``angle`` True) moved by a multiple of
+    2 pi to the representative nearest the prediction ``pred``, then every number clamped ``margin``
+    of its range inside the bounds (where the Tanh-Normal's log-density is finite)."""
+    diff = torch.remainder(target - pred + math.pi, 2 * math.pi) - math.pi
+    target = torch.where(angle, pred + diff, target)
+    m = margin * (high - low)
+    return torch.minimum(torch.maximum(target, low + m), high - m)
+
+
+def imitation_losses(model: ActorCritic, batch: TensorDict, cfg: ImitationConfig) -> dict[str, torch.Tensor]:
+    """Masked actor and critic losses of one padded ``[n, L]`` minibatch (see module docstring)."""
+    td = batch.select(OBS_VECTOR, OBS_GRID, "is_init")
+    dist = model.actor.get_dist(td)
+    low, high = model.action_low, model.action_high
+    span = high - low
+    ang = _angle_dims(model)
+    pred = dist.deterministic_sample
+    target = logprob_targets(batch.get("target"), pred.detach(), ang.bool(), low, high, cfg.action_margin)
+    mask = batch.get("mask").to(pred.dtype)
+    n_steps = mask.sum().clamp_min(1.0)
+    logp = dist.log_prob(target)
+    nll = -(logp * mask).sum() / n_steps
+    err = (pred - batch.get("target")) / (span / 2)
+    wrapped = (torch.remainder(pred - batch.get("target") + math.pi, 2 * math.pi) - math.pi) / math.pi
+    err = torch.where(ang.bool(), wrapped, err)
+    mse = ((err**2).sum(-1) * mask).sum() / n_steps
+    value = model.critic_head(td.get("embed")).squeeze(-1)
+    cmask = batch.get("critic_mask").to(value.dtype)
+    critic = (torch.nn.functional.smooth_l1_loss(value, batch.get("ret"), reduction="none") * cmask).sum()
+    critic = critic / cmask.sum().clamp_min(1.0)
+    loss = cfg.logprob_coef * nll + cfg.mse_coef * mse + cfg.critic_coef * critic
+    scale = (dist.scale * mask.unsqueeze(-1)).sum() / (n_steps * pred.shape[-1])
+    return {"loss": loss, "nll": nll, "mse": mse, "critic": critic, "scale": scale.detach()}
+
+
+@torch.no_grad()
+def evaluate_losses(model: ActorCritic, demos: Demonstrations, cfg: ImitationConfig) -> dict[str, float]:
+    """Mean losses over all of ``demos`` (frame-weighted), without updating the model."""
+    gen = torch.Generator().manual_seed(0)
+    sums: dict[str, float] = {}
+    total = 0
+    for eps in demos.batches(cfg.batch_frames, gen):
+        out = imitation_losses(model, demos.padded(eps), cfg)
+        w = int(demos.length[eps].sum())
+        total += w
+        for k, v in out.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * w
+    return {k: v / max(total, 1) for k, v in sums.items()}
+
+
+def fit(
+    model: ActorCritic,
+    demos: Demonstrations,
+    cfg: ImitationConfig,
+    epochs: int,
+    gen: torch.Generator,
+) -> dict[str, float]:
+    """Adam on the imitation losses for ``epochs`` passes over ``demos``; returns the last epoch's means."""
+    model.train()
+    optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    n_batches = len(demos.batches(cfg.batch_frames, torch.Generator().manual_seed(0)))
+    total_steps = max(1, epochs * n_batches)
+    step = 0
+    last: dict[str, float] = {}
+    for epoch in range(epochs):
+        sums: dict[str, float] = {}
+        count = 0
+        for eps in demos.batches(cfg.batch_frames, gen):
+            frac = step / total_steps
+            lr = cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * frac))
+            for g in optim.param_groups:
+                g["lr"] = lr
+            out = imitation_losses(model, demos.padded(eps), cfg)
+            optim.zero_grad(set_to_none=True)
+            out["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
+            optim.step()
+            step += 1
+            count += 1
+            for k, v in out.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            if cfg.log_every and step % cfg.log_every == 0:
+                print(f"imitation: step {step}/{total_steps} " + _fmt(out), file=sys.stderr, flush=True)
+        last = {k: v / max(count, 1) for k, v in sums.items()}
+        if cfg.verbose:
+            print(f"imitation: epoch {epoch + 1}/{epochs} " + _fmt(last), file=sys.stderr, flush=True)
+    return last
+
+
+def _fmt(d: dict[str, Any]) -> str:
+    return " ".join(f"{k}={float(v):.4f}" for k, v in d.items())
+
+
+# ----------------------------------------------------------------------------
+# the warm start
+# ----------------------------------------------------------------------------
+def warm_start(model: ActorCritic, sim_config: SimConfig, cfg: ImitationConfig | None = None) -> dict[str, float]:
+    """Fit ``model`` (in place) to the scripted team on ``sim_config``'s distribution; returns metrics.
+
+    Collects ``cfg.frames`` scripted frames, fits ``cfg.epochs`` epochs, then runs
+    ``cfg.dagger_rounds`` DAgger rounds.  Metrics: ``frames`` (all collected), ``episodes``,
+    ``scripted_win_rate`` (of the scripted-driven episodes), ``dagger_win_rate`` (network-driven
+    episodes of the last round, when any), the losses on all the data before (``initial_*``) and
+    after the fit (``loss``, ``nll``, ``mse``, ``critic``, ``scale``: the mean Normal scale), the
+    last epoch's running means (``train_*``), ``collect_time`` and ``wall_time`` (seconds)."""
+    cfg = cfg or ImitationConfig()
+    t0 = time.perf_counter()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(cfg.torch_threads)
+    try:
+        gen = torch.Generator().manual_seed(cfg.seed)
+        base = cfg.seed_offset + cfg.seed * cfg.num_envs * 1000
+        kw = {"map": cfg.map, "scenario": cfg.scenario}
+        traj = collect(sim_config, cfg.frames, cfg.num_envs, base, **kw)
+        metrics: dict[str, float] = {"scripted_win_rate": float(np.mean(traj.won)) if traj.won else float("nan")}
+        demos = Demonstrations.from_trajectories(traj, cfg.gamma, cfg.reward_scale)
+        frames = traj.frames
+        del traj
+        metrics["collect_time"] = time.perf_counter() - t0
+        before = evaluate_losses(model, demos, cfg)
+        metrics.update({f"initial_{k}": v for k, v in before.items()})
+        last = fit(model, demos, cfg, cfg.epochs, gen)
+        for r in range(cfg.dagger_rounds):
+            traj = collect(
+                sim_config, cfg.dagger_frames, cfg.num_envs, base + (r + 1) * cfg.num_envs * 100, **kw,
+                driver=model, beta=cfg.dagger_beta, deterministic=cfg.dagger_deterministic,
+            )  # fmt: skip
+            metrics["dagger_win_rate"] = float(np.mean(traj.won)) if traj.won else float("nan")
+            if cfg.verbose:
+                print(f"imitation: dagger round {r + 1}: network-driven win rate "
+                      f"{metrics['dagger_win_rate']:.3f}", file=sys.stderr, flush=True)  # fmt: skip
+            frames += traj.frames
+            demos = demos.concat(Demonstrations.from_trajectories(traj, cfg.gamma, cfg.reward_scale))
+            del traj
+            last = fit(model, demos, cfg, cfg.dagger_epochs, gen)
+        metrics.update({f"train_{k}": v for k, v in last.items()})
+        metrics.update(evaluate_losses(model, demos, cfg))
+        model.eval()
+        metrics.update(frames=float(frames), episodes=float(demos.length.numel()))
+        metrics["wall_time"] = time.perf_counter() - t0
+        return metrics
+    finally:
+        torch.set_num_threads(threads)
+
+
+def save_checkpoint(
+    model: ActorCritic, train_config: Any, path: str | Path, metrics: dict[str, float] | None = None
+) -> Path:
+    """Write ``model`` as a checkpoint of the trainer's format (:class:`fireevac.train.ppo.Trainer`),
+    with 0 PPO frames and a fresh optimizer state, plus the warm start's metrics under
+    ``"imitation"``; ``train_config`` is the :class:`~fireevac.train.ppo.TrainConfig` whose
+    ``model`` section built ``model``."""
+    from fireevac.train.ppo import make_optimizer
+
+    if dataclasses.asdict(train_config.model) != dataclasses.asdict(model.cfg):
+        raise ConfigError("the training config's model section does not match the model being saved")
+    ckpt = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "package_version": fireevac.__version__,
+        "torch_version": str(torch.__version__),
+        "config": train_config.to_dict(),
+        "frames": 0,
+        "iteration": 0,
+        "shapes": shapes_of(model.vector_size, model.grid_shape, model.action_size),
+        "model": model.state_dict(),
+        "optimizer": make_optimizer(train_config, model).state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "last_eval": {},
+        "imitation": {k: float(v) for k, v in (metrics or {}).items()},
+    }
+    return atomic_torch_save(ckpt, path)
+
+
+# ----------------------------------------------------------------------------
+# command line: python -m fireevac.train.imitation --out PATH [--set key=value ...]
+# ----------------------------------------------------------------------------
+TRAIN_PREFIXES = ("train.", "model.", "sim.")
+"""``--set`` keys with these prefixes go to the ``TrainConfig`` (``train.x`` as ``x``)."""
+
+
+def parse_sets(items: list[str]) -> tuple[dict[str, Any], list[str]]:
+    """Split ``key=value`` overrides into imitation settings and ``TrainConfig`` overrides."""
+    mine: dict[str, Any] = {}
+    train: list[str] = []
+    for item in items:
+        if "=" not in item:
+            raise ConfigError(f"--set expects key=value, got {item!r}")
+        key, raw = item.split("=", 1)
+        key = key.strip()
+        if key.startswith("train."):
+            train.append(f"{key[len('train.') :]}={raw}")
+        elif key.startswith(TRAIN_PREFIXES):
+            train.append(f"{key}={raw}")
+        else:
+            mine[key] = yaml.safe_load(raw) if raw.strip() else ""
+    return mine, train
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Collect, fit, write the checkpoint, evaluate it on Env-I; prints a JSON summary."""
+    from fireevac.train.ppo import TrainConfig, configure_threads
+
+    p = argparse.ArgumentParser(prog="python -m fireevac.train.imitation", description=__doc__.split("\n")[0])
+    p.add_argument("--out", required=True, help="checkpoint file to write")
+    p.add_argument("--config", help="YAML training config (model sizes, sim overrides, map, scenario)")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="ImitationConfig field, or train.<key> / model.<key> / sim.<key> of the training config",
+    )  # fmt: skip
+    p.add_argument("--eval-episodes", type=int, default=200, help="Env-I evaluation episodes (0: none)")
+    p.add_argument("--eval-seed", type=int, default=0, help="first evaluation episode seed")
+    args = p.parse_args(argv)
+    try:
+        mine, train_sets = parse_sets(args.set)
+        tcfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
+        tcfg = tcfg.with_overrides(train_sets)
+        defaults = ImitationConfig(
+            gamma=tcfg.gamma, reward_scale=tcfg.reward_scale, map=tcfg.map, scenario=tcfg.scenario,
+            torch_threads=tcfg.torch_threads, verbose=True,
+        )  # fmt: skip
+        cfg = defaults.with_overrides(mine)
+    except ConfigError as e:
+        print(f"python -m fireevac.train.imitation: error: {e}", file=sys.stderr)
+        return 2
+    configure_threads(cfg.torch_threads, tcfg.sim_threads)
+    torch.manual_seed(tcfg.seed)
+    sim = Sim(1, tcfg.map, tcfg.scenario, tcfg.sim_config())
+    model = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, tcfg.model)
+    metrics = warm_start(model, tcfg.sim_config(), cfg)
+    path = save_checkpoint(model, tcfg, args.out, metrics)
+    summary: dict[str, Any] = {"checkpoint": str(path), "imitation": dataclasses.asdict(cfg), **metrics}
+    if args.eval_episodes > 0:
+        from fireevac.train.evaluation import evaluate_checkpoint
+
+        t0 = time.perf_counter()
+        res = evaluate_checkpoint(
+            path, base=tcfg.sim_config(), map=tcfg.map, scenario=tcfg.scenario, episodes=args.eval_episodes,
+            seed=args.eval_seed,
+        )  # fmt: skip
+        summary["eval"] = res
+        summary["eval_time"] = time.perf_counter() - t0
+    print(json.dumps(summary, indent=2, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,388 @@
+"""Training: TorchRL env specs, the recurrent model's resets, PPO smoke run, checkpoints (issue 4)."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import InteractionType, set_interaction_type
+from torchrl.envs.utils import check_env_specs
+
+from fireevac.config import ConfigError
+from fireevac.core.sim import Sim
+from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, latest_checkpoint, load_checkpoint
+from fireevac.train.collector import RolloutCollector
+from fireevac.train.commands import add_train_arguments, run_train
+from fireevac.train.model import STATE_C, STATE_H, ActorCritic, ModelConfig, RecurrentCore
+from fireevac.train.policy import TrainedTeam, load_policy
+from fireevac.train.ppo import TrainConfig, resume
+from fireevac.train.torchrl_env import FireEvacTorchEnv
+
+SMALL = [
+    "frames_per_batch=256",
+    "sub_batch_size=128",
+    "num_envs=8",
+    "num_epochs=2",
+    "eval_episodes=4",
+    "eval_interval=0",
+    "checkpoint_interval=512",
+    "progress=false",
+]
+
+
+def _model(sim: Sim, scale: float = 0.3, seed: int = 0) -> ActorCritic:
+    """A randomly initialised model whose actions clearly depend on its memory."""
+    torch.manual_seed(seed)
+    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.normal_(0.0, scale)
+    return m
+
+
+# ----------------------------------------------------------------------------
+# environment
+# ----------------------------------------------------------------------------
+def test_check_env_specs():
+    env = FireEvacTorchEnv(4, seed=0)
+    check_env_specs(env)
+    td = env.reset()
+    assert td["observation", "grid"].dtype == torch.float32
+    assert td["observation", "vector"].shape == (4, env.sim.vector_size)
+    assert bool(td["is_init"].all())
+
+
+def test_partial_reset_touches_only_flagged_envs():
+    env = FireEvacTorchEnv(6, seed=1)
+    td = env.reset()
+    rng = np.random.default_rng(0)
+    done = torch.zeros(6, 1, dtype=torch.bool)
+    for _ in range(200):
+        a = rng.uniform(env.sim.action_low, env.sim.action_high, (6, 5)).astype(np.float32)
+        td.set("action", torch.from_numpy(a))
+        td = env.step(td)["next"]
+        done = td["done"]
+        if done.any() and not done.all():
+            break
+    assert done.any() and not done.all()
+    t_before = env.sim.state.t.copy()
+    vec_before = td["observation", "vector"].clone()
+    inp = td.clone()
+    inp.set("_reset", done)
+    out = env.reset(inp)
+    d = done.squeeze(-1).numpy()
+    assert (env.sim.state.t[d] == 0).all() and (env.sim.state.t[~d] == t_before[~d]).all()
+    assert torch.equal(out["is_init"].squeeze(-1), done.squeeze(-1))
+    assert not out["done"].any()
+    assert torch.equal(out["observation", "vector"][~done.squeeze(-1)], vec_before[~done.squeeze(-1)])
+
+
+def test_frozen_env_stays_done_until_reset():
+    env = FireEvacTorchEnv(2, seed=3)
+    td = env.reset()
+    a = torch.tensor(env.sim.action_high).expand(2, 5).clone()
+    for _ in range(150):
+        td.set("action", a)
+        td = env.step(td)["next"]
+        if td["done"].any():
+            break
+    b = int(td["done"].squeeze(-1).nonzero()[0])
+    td.set("action", a)
+    again = env.step(td)["next"]
+    assert bool(again["done"][b]) and float(again["reward"][b]) == 0.0
+
+
+# ----------------------------------------------------------------------------
+# model: action bounds and recurrent resets
+# ----------------------------------------------------------------------------
+@pytest.mark.parametrize("bias", [-50.0, 0.0, 50.0])
+def test_actions_stay_inside_bounds(bias):
+    sim = Sim(8)
+    sim.reset(0)
+    m = _model(sim, scale=0.05)
+    with torch.no_grad():
+        m.actor_head[-1].bias[:5] = bias  # the Normal's mean, far outside [-1, 1] before the tanh
+    low, high = torch.tensor(sim.action_low), torch.tensor(sim.action_high)
+    td = TensorDict(
+        {
+            ("observation", "vector"): torch.from_numpy(sim.obs_vector.copy()),
+            ("observation", "grid"): torch.from_numpy(sim.obs_grid.astype(np.float32)),
+            "is_init": torch.ones(8, 1, dtype=torch.bool),
+        },
+        [8],
+    )
+    for mode in (InteractionType.RANDOM, InteractionType.DETERMINISTIC):
+        with torch.no_grad(), set_interaction_type(mode):
+            out = m.actor(td.clone())
+        a = out["action"]
+        assert bool(((a >= low) & (a <= high)).all()), a
+        assert bool(torch.isfinite(out["action_log_prob"]).all())
+    team = TrainedTeam(m, sim)
+    acts = team.act({"vector": sim.obs_vector, "grid": sim.obs_grid}, np.ones(8, bool))
+    assert ((acts >= sim.action_low) & (acts <= sim.action_high)).all()
+    sim.step(acts)  # accepted by the core
+
+
+def test_sequence_mode_matches_step_mode():
+    torch.manual_seed(0)
+    core = RecurrentCore(6, 5, num_layers=2)
+    N, T = 3, 11
+    x = torch.randn(N, T, 6)
+    is_init = torch.rand(N, T) < 0.25
+    is_init[1] = False
+    is_init[2, 0] = True
+    h0, c0 = torch.randn(N, 2, 5), torch.randn(N, 2, 5)
+    with torch.no_grad():
+        seq = core.sequence(x, is_init, h0, c0)
+        h, c, ref = h0, c0, []
+        for t in range(T):
+            y, h, c = core.step(x[:, t], is_init[:, t], h, c)
+            ref.append(y)
+    assert torch.allclose(seq, torch.stack(ref, 1), atol=1e-6)
+
+
+def test_training_sequences_reproduce_collection_log_probs():
+    """The PPO update sees the policy of the collection: the same log-probs from the stored states,
+    and clearly different ones if the resets inside a sequence or the stored states were ignored."""
+    env = FireEvacTorchEnv(4, seed=5)
+    m = _model(env.sim, scale=0.1)
+    col = RolloutCollector(env, m, frames_per_batch=4 * 60)
+    batch, _ = col.collect()
+    data = batch[:, :-1]
+    assert data["is_init"][:, 1:].any(), "expected episodes to end inside the rollout"
+
+    def max_err(rows, **replace):
+        inp = rows.select("observation", "is_init", STATE_H, STATE_C).clone()
+        for k, v in replace.items():
+            inp.set(k, v(inp.get(k)))
+        with torch.no_grad():
+            lp = m.actor.get_dist(inp).log_prob(rows["action"])
+        return float((lp - rows["action_log_prob"]).abs().max())
+
+    for L in (60, 15):
+        rows = data.reshape(4, 60 // L, L).reshape(-1, L)
+        assert max_err(rows) < 0.02
+        assert max_err(rows, is_init=torch.zeros_like) > 0.05
+        if L == 15:
+            assert max_err(rows, recurrent_state_h=torch.zeros_like, recurrent_state_c=torch.zeros_like) > 0.05
+
+
+def _run_batched(sim_b: Sim, team: TrainedTeam, steps: int, reset_memory: bool = True):
+    """Step ``sim_b`` with auto-reset; return each env's episodes as (seed, actions)."""
+    B = sim_b.num_envs
+    first = np.ones(B, bool)
+    episodes: list[list[tuple[int, list[np.ndarray]]]] = [[] for _ in range(B)]
+    for b in range(B):
+        episodes[b].append((int(sim_b.state.episode_seed[b]), []))
+    for _ in range(steps):
+        a = team.act({"vector": sim_b.obs_vector, "grid": sim_b.obs_grid}, first if reset_memory else first & False)
+        for b in range(B):
+            episodes[b][-1][1].append(a[b].copy())
+        res = sim_b.step(a, auto_reset=True)
+        first[:] = False
+        for b in res.final_index:
+            first[b] = True
+            episodes[b].append((int(sim_b.state.episode_seed[b]), []))
+    return episodes
+
+
+def test_recurrent_reset_batch_equals_one_at_a_time():
+    """Episodes of different lengths in one batch get the actions they get when run alone."""
+    B = 4
+    sim_b = Sim(B)
+    sim_b.reset(np.array([11, 22, 33, 44], dtype=np.uint64))
+    m = _model(sim_b, scale=0.3)
+    episodes = _run_batched(sim_b, TrainedTeam(m, sim_b), steps=120)
+    lengths = [len(a) for eps in episodes for _, a in eps[:-1]]
+    assert len(lengths) >= 3 and len(set(lengths)) >= 2, lengths
+    sim_1 = Sim(1)
+    checked = 0
+    for eps in episodes:
+        for seed, actions in eps:
+            if not actions:
+                continue
+            sim_1.reset(np.array([seed], dtype=np.uint64))
+            alone = TrainedTeam(m, sim_1)
+            first = np.ones(1, bool)
+            for a_batch in actions:
+                a = alone.act({"vector": sim_1.obs_vector, "grid": sim_1.obs_grid}, first)
+                first[:] = False
+                np.testing.assert_allclose(a[0], a_batch, atol=1e-4)
+                sim_1.step(a, auto_reset=False)
+            checked += 1
+    assert checked >= B + 2
+    # the test has teeth: without resetting the memory at episode starts, later episodes differ
+    sim_b.reset(np.array([11, 22, 33, 44], dtype=np.uint64))
+    leaky = _run_batched(sim_b, TrainedTeam(m, sim_b), steps=120, reset_memory=False)
+    second = [(eps[1][1], leak[1][1]) for eps, leak in zip(episodes, leaky, strict=True) if len(eps) > 2]
+    assert any(not np.allclose(np.array(a), np.array(b)[: len(a)], atol=1e-4) for a, b in second)
+
+
+# ----------------------------------------------------------------------------
+# configuration
+# ----------------------------------------------------------------------------
+def test_config_overrides_yaml_and_errors(tmp_path):
+    cfg = TrainConfig().with_overrides(["total_frames=20480", "num_envs=8", "seed=3", "model.lstm_hidden=32"])
+    assert (cfg.total_frames, cfg.num_envs, cfg.seed, cfg.model.lstm_hidden) == (20480, 8, 3, 32)
+    p = tmp_path / "c.yaml"
+    p.write_text(cfg.to_yaml())
+    assert TrainConfig.from_yaml(p) == cfg
+    assert TrainConfig().gamma == 0.99 and TrainConfig().adam_betas == (0.9, 0.99)
+    with pytest.raises(ConfigError, match="total_frames"):
+        TrainConfig().with_overrides(["total_frame=5"])
+    with pytest.raises(ConfigError, match="model.lstm_hidden"):
+        TrainConfig().with_overrides(["model.lstm_hiden=5"])
+    with pytest.raises(ConfigError, match="multiple of num_envs"):
+        TrainConfig(num_envs=7)
+    with pytest.raises(ConfigError):
+        TrainConfig().with_overrides(["sim.no_such_key=1"])
+    p.write_text("- just\n- a list\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        TrainConfig.from_yaml(p)
+
+
+# ----------------------------------------------------------------------------
+# checkpoints
+# ----------------------------------------------------------------------------
+def test_loading_refuses_non_checkpoints(tmp_path):
+    sim = Sim(2)
+    text = tmp_path / "notes.pt"
+    text.write_text("not a checkpoint")
+    with pytest.raises(CheckpointError, match="not a fireevac checkpoint"):
+        load_policy(text, sim)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(3)}, other)
+    with pytest.raises(CheckpointError, match="not a fireevac checkpoint"):
+        load_checkpoint(other)
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "fireevac-ppo-checkpoint", "obj": argparse.Namespace(a=1)}, evil)
+    with pytest.raises(CheckpointError, match="weights_only"):
+        load_checkpoint(evil)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(CheckpointError, match="without checkpoints"):
+        load_checkpoint(tmp_path)
+
+
+def test_atomic_save_never_leaves_a_torn_file(tmp_path, monkeypatch):
+    path = tmp_path / "ckpt.pt"
+    atomic_torch_save({"x": torch.ones(2)}, path)
+
+    def torn(obj, f):
+        f.write(b"partial")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", torn)
+    with pytest.raises(KeyboardInterrupt):
+        atomic_torch_save({"x": torch.zeros(2)}, path)
+    monkeypatch.undo()
+    assert torch.equal(torch.load(path, weights_only=True)["x"], torch.ones(2))
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]
+
+
+# ----------------------------------------------------------------------------
+# training smoke run, resume, CLI
+# ----------------------------------------------------------------------------
+def _train_args(tmp_path: Path, *extra: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser()
+    add_train_arguments(parser)
+    sets = [a for s in [*SMALL, f"runs_dir={tmp_path}", *extra] for a in ("--set", s)]
+    return parser.parse_args(sets)
+
+
+def _scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
+    out: dict[str, list[tuple[int, float]]] = {}
+    with open(run / "scalars.csv") as f:
+        for row in csv.DictReader(f):
+            out.setdefault(row["tag"], []).append((int(row["frames"]), float(row["value"])))
+    return out
+
+
+def test_train_smoke_resume_and_load(tmp_path):
+    assert run_train(_train_args(tmp_path, "total_frames=1024", "name=smoke")) == 0
+    (run,) = list(tmp_path.glob("smoke__1__*"))
+    assert (run / "config.yaml").is_file() and list(run.glob("events.out.tfevents.*"))
+    tags = _scalars(run)
+    for tag in ("charts/episodic_return", "charts/win_rate", "charts/SPS", "losses/loss_objective",
+                "losses/loss_critic", "losses/loss_entropy", "eval/win_rate"):  # fmt: skip
+        assert tag in tags, tag
+    assert all(math.isfinite(v) for tag, vals in tags.items() if tag.startswith("losses/") for _, v in vals)
+    ckpt = load_checkpoint(latest_checkpoint(run))
+    assert ckpt["frames"] == 1024 and ckpt["package_version"]
+    steps = ckpt["optimizer"]["state"][0]["step"].item()
+    assert steps == 4 * 2 * 2  # batches x epochs x sub-batches
+
+    # resume continues the frame count and the optimizer state to the new total
+    resume(run, total_frames=1536)
+    ckpt2 = load_checkpoint(latest_checkpoint(run))
+    assert ckpt2["frames"] == 1536
+    assert ckpt2["optimizer"]["state"][0]["step"].item() == steps + 2 * 2 * 2
+    frames = [f for f, _ in _scalars(run)["losses/loss_objective"]]
+    assert frames == sorted(frames) and frames[-1] == 1536 and len(set(frames)) == len(frames)
+
+    # the checkpoint is a policy for the evaluation harness and the demo
+    sim = Sim(3)
+    sim.reset(7)
+    team = load_policy(run, sim)
+    a = team.act({"vector": sim.obs_vector, "grid": sim.obs_grid}, np.ones(3, bool))
+    assert a.shape == (3, 5) and np.isfinite(a).all()
+
+    # a checkpoint for another observation shape is refused with a clear message
+    small = tmp_path / "small.txt"
+    small.write_text("\n".join(["." * 10] * 10) + "\n")
+    with pytest.raises(CheckpointError, match="grid"):
+        load_policy(run, Sim(2, map=small, scenario="derived"))
+
+    # resume refuses --config and other --set keys
+    parser = argparse.ArgumentParser()
+    add_train_arguments(parser)
+    assert run_train(parser.parse_args(["--resume", str(run), "--set", "seed=2"])) == 2
+
+
+def test_relative_features_match_hand_computed_offsets():
+    from fireevac.train.model import RelativeFeatures
+
+    sim = Sim(1)
+    f = RelativeFeatures(sim.vector_size, (sim.grid_channels, sim.H, sim.W))
+    v = torch.zeros(1, sim.vector_size)
+    span = torch.tensor([sim.H - 1.0, sim.W - 1.0])
+    v[0, 0:2] = torch.tensor([7.0, 15.0]) / span  # HLR
+    v[0, 4:6] = torch.tensor([17.0, 5.0]) / span  # LLR
+    v[0, 8:11] = torch.tensor([1.0, 10.0 / 24, 12.0 / 24])  # evacuee visible at (10, 12)
+    out = f(v).view(2, 6)
+    s = math.sqrt(0.5)
+    S = float(max(sim.H, sim.W))
+    assert torch.allclose(out[0], torch.tensor([3 / S, -3 / S, math.hypot(3, 3) / S, -s, -s, -0.75]), atol=1e-5)
+    assert torch.allclose(out[1], torch.tensor([-7 / S, 7 / S, math.hypot(7, 7) / S, s, s, 0.25]), atol=1e-5)
+    v[0, 8] = 0.0
+    v[0, 9:11] = 0.0  # unseen: all zero
+    assert not f(v).any()
+
+
+def test_model_sizes_are_configuration():
+    sim = Sim(1)
+    cfg = ModelConfig(cnn_channels=(4, 8), cnn_kernels=(3, 3), cnn_strides=(2, 2), lstm_hidden=16, lstm_layers=2)
+    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, cfg)
+    assert m.trunk.core.lstm.hidden_size == 16 and m.trunk.core.lstm.num_layers == 2
+    with pytest.raises(ValueError, match="equal length"):
+        ActorCritic(sim.vector_size, (7, 25, 25), sim.action_low, sim.action_high, ModelConfig(cnn_kernels=(3, 3)))
+
+
+def test_every_setting_has_a_docstring_in_help():
+    import dataclasses
+
+    from fireevac.train.commands import field_docs, settings_help
+
+    for cls in (TrainConfig, ModelConfig):
+        docs = field_docs(cls)
+        missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
+        assert not missing, f"{cls.__name__} fields without a docstring: {missing}"
+    text = settings_help()
+    assert "total_frames = 3000000" in text or "total_frames = " in text
+    assert "model.lstm_hidden" in text
