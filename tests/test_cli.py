@@ -33,7 +33,7 @@ def test_demo_with_no_arguments_writes_demo_gif_and_prints_the_outcome(tmp_path,
     monkeypatch.chdir(tmp_path)
     assert cli.main(["demo"]) == 0
     out = capsys.readouterr().out
-    assert "scripted team" in out and "map default (25x25)" in out
+    assert "trained team" in out and "map default (25x25)" in out
     assert "intercepted" in out  # "intercepted by the LLR at step k" or "not intercepted: ..."
     assert "first seen at step" in out or "never seen" in out
     assert "steps" in out and "wrote demo.gif" in out
@@ -44,10 +44,13 @@ def test_demo_with_no_arguments_writes_demo_gif_and_prints_the_outcome(tmp_path,
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demo.gif"]  # nothing else, no temporary file
 
 
-def test_demo_default_policy_is_the_scripted_team():
+def test_default_policy_is_the_shipped_trained_team():
     parser = cli.build_parser()
-    assert parser.parse_args(["demo"]).policy == "scripted"
-    from fireevac.policies.scripted import ScriptedTeam  # noqa: F401  (it exists: the default is usable)
+    for command in ("demo", "simulate", "evaluate", "reproduce"):
+        assert parser.parse_args([command]).policy == "trained"
+    from fireevac.train.policy import shipped_policy_path
+
+    assert shipped_policy_path().is_file()  # the default is usable from a clean clone
 
 
 def test_simulate_writes_the_episode_gif(tmp_path, capsys):

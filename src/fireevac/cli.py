@@ -87,7 +87,7 @@ def _resolve(target: Callable | str) -> Callable:
     return getattr(importlib.import_module(module), attr)
 
 
-DEFAULT_POLICY = "scripted"
+DEFAULT_POLICY = "trained"
 """The team ``demo``, ``simulate``, ``evaluate`` and ``reproduce`` run unless ``--policy`` says otherwise."""
 
 
@@ -354,7 +354,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    """``fireevac demo``: one episode of the scripted team on the default map, printed and animated."""
+    """``fireevac demo``: one episode of the default (trained) team on the default map, printed and animated."""
     return _run_simulation(args, {}, "demo")
 
 
@@ -388,10 +388,11 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 register_command(
     "demo",
-    "run one episode of the scripted team on the default map and write demo.gif",
+    "run one episode of the trained rescuer team on the default map and write demo.gif",
     add_demo_arguments,
     run_demo,
-    description="Run one episode of the rescuer team (scripted by default) on the default 25x25 city, print "
+    description="Run one episode of the rescuer team (the shipped trained policy by default) on the default "
+    "25x25 city, print "
     "whether the LLR intercepted the evacuee, after how many steps and when the evacuee was first seen, "
     "and write the animation to demo.gif in the current directory.",
 )
@@ -421,6 +422,15 @@ register_command(
     description="Run Table I (Env-I..IV at r = 5) and the Env-IV sweep over r = 0..10 with one policy, then "
     "write the Q1 figure, Table I as Markdown and CSV, the scatter, the sweep figure, every episode's record "
     "and report.md (each result beside the paper's) into --out.",
+)
+register_command(
+    "train",
+    "train the rescuer team with recurrent PPO (TorchRL, the paper's hyperparameters); a run folder under runs/",
+    "fireevac.train.commands:add_train_arguments",
+    "fireevac.train.commands:run_train",
+    description="Train the centralized recurrent (LSTM) PPO team policy of paper Appendix A. Writes "
+    "runs/<name>__<seed>__<time>/ with the resolved config, TensorBoard scalars and a CSV of them, periodic "
+    "Env-I evaluations and atomic checkpoints; --resume continues a run. Details: docs/training.md.",
 )
 
 

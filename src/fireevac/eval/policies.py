@@ -23,6 +23,7 @@ POLICY_NAMES: dict[str, str] = {
     "scripted": "belief-driven scripted team: the HLR sweeps unseen ground, the LLR chases sightings",
     "random": "uniform random actions within the bounds (a floor to beat)",
     "none": "no rescuers at all (the panic-only baseline)",
+    "trained": "the shipped recurrent policy (src/fireevac/data/policies/trained.md says how it was made)",
 }
 """Policies selectable by name, with a help line each."""
 
@@ -111,6 +112,10 @@ def make_policy(spec: str, sim: Sim, seed: int = 0) -> TeamPolicy:
         return ScriptedTeam(sim, ScriptedConfig(seed=seed))
     if spec == "random":
         return RandomTeam(sim, seed=seed)
+    if spec == "trained":
+        from fireevac.train.policy import shipped_policy_path
+
+        spec = str(shipped_policy_path())
     loader = _loader_for(spec)
     try:
         return loader(Path(spec), sim, seed)
