@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import math
 import numbers
-import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 from tqdm import tqdm
+
+from fireevac.atomic import atomic_write
 
 
 def _check_frames(frames: Sequence[np.ndarray]) -> None:
@@ -26,12 +26,6 @@ def _check_frames(frames: Sequence[np.ndarray]) -> None:
             shape = a.shape
         elif a.shape != shape:
             raise ValueError(f"frame {i} has shape {a.shape}, frame 0 has {shape}")
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def write_gif(frames: Sequence[np.ndarray], path: str | Path, fps: float = 4.0, progress: bool | None = False) -> Path:
@@ -56,16 +50,9 @@ def write_gif(frames: Sequence[np.ndarray], path: str | Path, fps: float = 4.0, 
         for f in bar
     ]
     delay = max(10, int(round(1000.0 / fps / 10.0)) * 10)
-    parent = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            images[0].save(
-                fh, format="GIF", save_all=True, append_images=images[1:], duration=delay, loop=0, optimize=False
-            )
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return atomic_write(
+        path,
+        lambda fh: images[0].save(
+            fh, format="GIF", save_all=True, append_images=images[1:], duration=delay, loop=0, optimize=False
+        ),
+    )

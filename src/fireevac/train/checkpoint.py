@@ -10,13 +10,13 @@ previous file intact and never a torn one.
 
 from __future__ import annotations
 
-import os
 import re
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from fireevac.atomic import atomic_write
 
 FORMAT = "fireevac-ppo-checkpoint"
 """Value of the ``"format"`` entry that marks a fireevac checkpoint."""
@@ -31,21 +31,10 @@ class CheckpointError(ValueError):
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> Path:
-    """``torch.save`` to ``path`` through a temporary file and ``os.replace``."""
+    """``torch.save`` to ``path`` through a temporary file and ``os.replace`` (fsynced)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return atomic_write(path, lambda f: torch.save(obj, f), fsync=True)
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
