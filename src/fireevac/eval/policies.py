@@ -1,12 +1,14 @@
-"""Rescuer policies for evaluation, chosen by a string (issue 3, point 2).
+"""The one policy registry: rescuer policies chosen by a string (issue 3, point 2).
 
 ``make_policy(spec, sim)`` builds a :class:`~fireevac.policies.base.TeamPolicy`
-for a batched ``Sim``: ``"scripted"`` (the belief-driven scripted team),
-``"random"`` (uniform actions), ``"none"`` (no rescuers at all; the Sim must be
-built with ``rescuers=()``), or a PATH to a trained checkpoint.  Checkpoints
-are loaded by loaders registered per file suffix with
-:func:`register_checkpoint_loader` (training lands in a later issue, so none is
-registered yet and a checkpoint path gives a clear error).
+for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy),
+``"scripted"`` (the belief-driven scripted team), ``"random"`` (uniform
+actions), ``"none"`` (no rescuers at all; the Sim must be built with
+``rescuers=()``), or a PATH to a training checkpoint or run folder.
+Checkpoints are loaded by loaders registered per file suffix with
+:func:`register_checkpoint_loader`; the training package registers its own
+lazily (:data:`CHECKPOINT_PLUGINS`), so nothing here imports torch until a
+checkpoint is used.  The command line delegates to this module.
 """
 
 from __future__ import annotations
