@@ -228,7 +228,9 @@ def test_recurrent_reset_batch_equals_one_at_a_time():
 # configuration
 # ----------------------------------------------------------------------------
 def test_config_overrides_yaml_and_errors(tmp_path):
-    cfg = TrainConfig().with_overrides(["total_frames=20480", "num_envs=8", "seed=3", "model.lstm_hidden=32"])
+    sets = ["total_frames=20480", "num_envs=8", "seed=3", "model.lstm_hidden=32", "lr=5e-5"]
+    cfg = TrainConfig().with_overrides(sets)
+    assert cfg.lr == 5e-5  # YAML reads 5e-5 as a string; the field's type wins
     assert (cfg.total_frames, cfg.num_envs, cfg.seed, cfg.model.lstm_hidden) == (20480, 8, 3, 32)
     p = tmp_path / "c.yaml"
     p.write_text(cfg.to_yaml())
@@ -338,6 +340,19 @@ def test_train_smoke_resume_and_load(tmp_path):
     small.write_text("\n".join(["." * 10] * 10) + "\n")
     with pytest.raises(CheckpointError, match="grid"):
         load_policy(run, Sim(2, map=small, scenario="derived"))
+
+    # --init starts a new run from the weights (and model sizes) of a checkpoint, with a fresh optimizer
+    from fireevac.train.ppo import Trainer
+
+    cfg = TrainConfig().with_overrides([*SMALL, "model.lstm_hidden=32", f"init_checkpoint={latest_checkpoint(run)}"])
+    tr = Trainer(cfg, tmp_path / "init")
+    try:
+        assert tr.cfg.model.lstm_hidden == ckpt2["config"]["model"]["lstm_hidden"] and tr.frames == 0
+        for k, v in tr.model.state_dict().items():
+            assert torch.equal(v, ckpt2["model"][k]), k
+        assert not tr.optim.state
+    finally:
+        tr.close()
 
     # resume refuses --config and other --set keys
     parser = argparse.ArgumentParser()

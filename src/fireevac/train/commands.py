@@ -11,6 +11,7 @@ change ``total_frames``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 
 from fireevac.config import ConfigError
@@ -70,6 +71,11 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its newest checkpoint")
     parser.add_argument(
+        "--init",
+        metavar="CHECKPOINT",
+        help="start from the network weights (and model sizes) of a checkpoint, e.g. an imitation warm start",
+    )
+    parser.add_argument(
         "--run-dir", metavar="DIR", help="write the new run here instead of runs/<name>__<seed>__<time>"
     )
     parser.add_argument("--print-config", action="store_true", help="print the resolved config as YAML and exit")
@@ -77,12 +83,12 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``fireevac train``; returns the exit status (2 on a bad config or checkpoint)."""
-    from fireevac.train.ppo import TrainConfig, resume, train
+    from fireevac.train.ppo import TrainConfig, resume, train, with_init_model
 
     try:
         if args.resume:
-            if args.config:
-                raise ConfigError("--resume continues a run with its own config; do not pass --config with it")
+            if args.config or getattr(args, "init", None):
+                raise ConfigError("--resume continues a run with its own config; do not pass --config or --init")
             total = None
             for item in args.overrides:
                 key, _, value = item.partition("=")
@@ -93,6 +99,8 @@ def run_train(args: argparse.Namespace) -> int:
         else:
             cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
             cfg = cfg.with_overrides(args.overrides)
+            if getattr(args, "init", None):
+                cfg = with_init_model(dataclasses.replace(cfg, init_checkpoint=str(args.init)))
             if args.print_config:
                 print(cfg.to_yaml(), end="")
                 return 0

@@ -124,6 +124,9 @@ class TrainConfig:
     returns of about -25 to a few units, where the smooth-L1 critic loss is quadratic."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network sizes."""
+    init_checkpoint: str | None = None
+    """Start from the network weights of this checkpoint (e.g. the behaviour-cloning warm start of
+    ``fireevac.train.imitation``) with a fresh optimizer and frame count; its model sizes are used."""
     eval_interval: int = 100_000
     """Frames between two Env-I evaluations (0 disables; a final one always runs)."""
     eval_episodes: int = 100
@@ -249,6 +252,22 @@ def _check_key(key: str, valid: typing.Iterable[str], prefix: str) -> None:
         raise ConfigError(f"unknown training setting {prefix + key!r}{hint}")
 
 
+def _coerce(key: str, value: Any, hint: Any) -> Any:
+    """Numbers given as strings (YAML reads ``5e-5`` as one) become the field's type."""
+    text = str(hint)
+    if isinstance(value, str) and value not in ("", "null", "None"):
+        try:
+            if text in ("float", "float | None", "<class 'float'>"):
+                return float(value)
+            if text in ("int", "<class 'int'>"):
+                return int(value)
+        except ValueError:
+            raise ConfigError(f"setting {key!r} needs a number, got {value!r}") from None
+    if text in ("float", "<class 'float'>") and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
 def _dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str) -> Any:
     names = {f.name: f for f in fields(cls)}
     for k in d:
@@ -258,7 +277,7 @@ def _dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str) -> Any:
     for k, v in d.items():
         if isinstance(v, list) and "tuple" in str(hints[k]):
             v = tuple(v)
-        kwargs[k] = v
+        kwargs[k] = _coerce(prefix + k, v, hints[k])
     try:
         return cls(**kwargs)
     except TypeError as e:
@@ -328,6 +347,14 @@ def _iteration_values(batch: TensorDictBase) -> TensorDictBase:
     return batch
 
 
+def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> TrainConfig:
+    """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given)."""
+    if not cfg.init_checkpoint:
+        return cfg
+    init = init if init is not None else load_checkpoint(cfg.init_checkpoint)
+    return dataclasses.replace(cfg, model=TrainConfig.from_dict(init["config"]).model)
+
+
 def configure_threads(torch_threads: int, sim_threads: int) -> None:
     """Thread counts of PyTorch and of the simulation's Numba kernels.
 
@@ -356,8 +383,15 @@ class Trainer:
         self.iteration = int(resume.get("iteration", 0)) if resume else 0
         run_seed = cfg.seed + 7919 * self.iteration
         torch.manual_seed(run_seed)
+        init = None
+        if cfg.init_checkpoint and not resume:
+            init = load_checkpoint(cfg.init_checkpoint)
+            cfg = self.cfg = with_init_model(cfg, init)
         self.env = make_env(cfg, seed=run_seed)
         self.model = make_model(cfg, self.env)
+        if init is not None:
+            check_shapes(init, shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size))
+            self.model.load_state_dict(init["model"])
         self.shapes = shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size)
         self.loss = make_loss(cfg, self.model)
         self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=None, average_gae=False)
