@@ -507,7 +507,7 @@ class Trainer:
             self.gae(data)
             rows = data.reshape(B, T // L, L).reshape(B * (T // L), L)
             self.buffer.empty()
-            self.buffer.extend(rows.exclude("embed", "loc", "scale", "valid"))
+            self.buffer.extend(rows.select(*LOSS_INPUTS))
             # ---- update ---------------------------------------------------------
             for _ in range(self.rows // self.sub_rows):
                 sub = self.buffer.sample()
@@ -590,6 +590,18 @@ class Trainer:
         if not self._csv.closed:
             self._csv.close()
 
+
+LOSS_INPUTS = (
+    "observation",
+    "is_init",
+    "recurrent_state_h",
+    "recurrent_state_c",
+    "action",
+    "action_log_prob",
+    "advantage",
+    "value_target",
+)
+"""The entries of a sub-batch that ``ClipPPOLoss`` reads (the rest of a batch stays out of the buffer)."""
 
 LOSS_LOGS = (
     "loss_objective",
