@@ -33,7 +33,15 @@ SMALL = [
     "eval_interval=0",
     "checkpoint_interval=512",
     "progress=false",
+    "imitation.frames=256",
+    "imitation.num_envs=8",
+    "imitation.epochs=1",
+    "imitation.batch_frames=256",
+    "imitation.dagger_rounds=1",
+    "imitation.dagger_frames=64",
+    "imitation.dagger_epochs=1",
 ]
+"""A training run in seconds: tiny batches and a tiny imitation warm start."""
 
 
 def _model(sim: Sim, scale: float = 0.3, seed: int = 0) -> ActorCritic:
@@ -53,7 +61,7 @@ def test_check_env_specs():
     env = FireEvacTorchEnv(4, seed=0)
     check_env_specs(env)
     td = env.reset()
-    assert td["observation", "grid"].dtype == torch.float32
+    assert td["observation", "grid"].dtype == torch.uint8
     assert td["observation", "vector"].shape == (4, env.sim.vector_size)
     assert bool(td["is_init"].all())
 
@@ -244,6 +252,17 @@ def test_config_overrides_yaml_and_errors(tmp_path):
         TrainConfig(num_envs=7)
     with pytest.raises(ConfigError):
         TrainConfig().with_overrides(["sim.no_such_key=1"])
+    # the imitation section: its own keys, the shared ones refused
+    cfg = TrainConfig().with_overrides(["imitation.dagger_rounds=4", "warm_start=none"])
+    assert cfg.imitation.dagger_rounds == 4 and not cfg.warm_started and cfg.ppo_lr == cfg.lr
+    assert TrainConfig().warm_started and TrainConfig().ppo_lr == TrainConfig().warm_start_lr
+    assert TrainConfig(gamma=0.9).imitation_config().gamma == 0.9
+    with pytest.raises(ConfigError, match="imitation.gamma follows"):
+        TrainConfig().with_overrides(["imitation.gamma=0.9"])
+    with pytest.raises(ConfigError, match="imitation.dagger_round"):
+        TrainConfig().with_overrides(["imitation.dagger_round=4"])
+    with pytest.raises(ConfigError, match="warm_start must be"):
+        TrainConfig(warm_start="bc")
     p.write_text("- just\n- a list\n")
     with pytest.raises(ConfigError, match="mapping"):
         TrainConfig.from_yaml(p)
@@ -317,6 +336,16 @@ def test_train_smoke_resume_and_load(tmp_path):
     assert all(math.isfinite(v) for tag, vals in tags.items() if tag.startswith("losses/") for _, v in vals)
     ckpt = load_checkpoint(latest_checkpoint(run))
     assert ckpt["frames"] == 1024 and ckpt["package_version"]
+    # the default recipe: an imitation warm start (logged, checkpointed and evaluated at 0 PPO frames),
+    # then PPO at warm_start_lr; policy.pt is the best-evaluated checkpoint
+    assert ckpt["imitation"]["frames"] == 256 + 64
+    assert tags["imitation/frames"] == [(0, 320.0)]
+    assert tags["eval/win_rate"][0][0] == 0 and tags["eval/win_rate"][-1][0] == 1024
+    assert tags["charts/learning_rate"][0][1] == pytest.approx(TrainConfig().warm_start_lr)
+    best = max(v for _, v in tags["eval/win_rate"])
+    policy = load_checkpoint(run / "policy.pt")
+    assert "optimizer" not in policy and policy["last_eval"]["win_rate"] == pytest.approx(best)
+    assert ckpt["best"]["win_rate"] == pytest.approx(best)
     steps = ckpt["optimizer"]["state"][0]["step"].item()
     assert steps == 4 * 2 * 2  # batches x epochs x sub-batches
 
@@ -360,6 +389,23 @@ def test_train_smoke_resume_and_load(tmp_path):
     assert run_train(parser.parse_args(["--resume", str(run), "--set", "seed=2"])) == 2
 
 
+def test_paper_recipe_without_warm_start(tmp_path):
+    """warm_start=none is the paper's PPO from scratch: no imitation, the paper's learning rate, and
+    with select_best=false the run's policy is its last checkpoint."""
+    args = _train_args(tmp_path, "total_frames=256", "name=paper", "warm_start=none", "select_best=false")
+    assert run_train(args) == 0
+    (run,) = list(tmp_path.glob("paper__1__*"))
+    tags = _scalars(run)
+    assert not any(t.startswith("imitation/") for t in tags)
+    assert [f for f, _ in tags["eval/win_rate"]] == [256]
+    assert tags["charts/learning_rate"][0][1] == pytest.approx(3e-4)
+    ckpt = load_checkpoint(latest_checkpoint(run))
+    assert not ckpt["imitation"] and ckpt["frames"] == 256
+    policy = load_checkpoint(run / "policy.pt")
+    for k, v in ckpt["model"].items():
+        assert torch.equal(v, policy["model"][k]), k
+
+
 def test_relative_features_match_hand_computed_offsets():
     from fireevac.train.model import RelativeFeatures
 
@@ -393,8 +439,9 @@ def test_every_setting_has_a_docstring_in_help():
     import dataclasses
 
     from fireevac.train.commands import field_docs, settings_help
+    from fireevac.train.imitation import ImitationConfig
 
-    for cls in (TrainConfig, ModelConfig):
+    for cls in (TrainConfig, ModelConfig, ImitationConfig):
         docs = field_docs(cls)
         missing = [f.name for f in dataclasses.fields(cls) if not docs.get(f.name)]
         assert not missing, f"{cls.__name__} fields without a docstring: {missing}"

@@ -43,10 +43,16 @@ def settings_help() -> str:
     from fireevac.train.ppo import TrainConfig
 
     lines = ["settings (--set KEY=VALUE, or keys of a --config YAML file):"]
-    for prefix, cls, obj in (("", TrainConfig, TrainConfig()), ("model.", ModelConfig, ModelConfig())):
+    from fireevac.train.imitation import ImitationConfig
+
+    sections = (("", TrainConfig, TrainConfig()), ("model.", ModelConfig, ModelConfig()))
+    sections += (("imitation.", ImitationConfig, ImitationConfig()),)
+    from fireevac.train.ppo import IMITATION_SHARED as shared
+
+    for prefix, cls, obj in sections:
         docs = field_docs(cls)
         for f in dataclasses.fields(cls):
-            if f.name == "model":
+            if f.name in ("model", "imitation") or (prefix == "imitation." and f.name in shared):
                 continue
             value = getattr(obj, f.name)
             lines.append(f"  {prefix}{f.name} = {value!r}")
@@ -113,6 +119,11 @@ def run_train(args: argparse.Namespace) -> int:
     msg = f"run folder: {run_dir}\nfinal Env-I evaluation: win rate {win:.3f}"
     if cap is not None:
         msg += f", capture time {cap:.1f} steps"
+    if "policy_frames" in final:
+        msg += (
+            f"\npolicy: {run_dir / 'policy.pt'} (Env-I win rate {final['policy_win_rate']:.3f} on the validation"
+            f" seeds, after {int(final['policy_frames'])} PPO frames)"
+        )
     print(msg)
     return 0
 

@@ -70,9 +70,9 @@ from fireevac.train.model import OBS_GRID, OBS_VECTOR, TERRAIN_CHANNELS, ActorCr
 # ----------------------------------------------------------------------------
 @dataclass
 class ImitationConfig:
-    """Everything a behaviour-cloning warm start depends on.  The defaults are the recipe that gave an
-    80 % deterministic Env-I win rate (with ``model.lstm_hidden=head_hidden=vector_hidden=128``, see
-    the module docstring)."""
+    """Everything a behaviour-cloning warm start depends on (``TrainConfig.imitation``, the first stage
+    of ``fireevac train``).  With the default model sizes, 3 DAgger rounds gave a 78.5 % deterministic
+    Env-I win rate (see the module docstring); each round helped, hence 4 by default."""
 
     frames: int = 100_000
     """Scripted-team frames (env steps) collected for the first fit."""
@@ -109,9 +109,10 @@ class ImitationConfig:
     reward_scale: float = 0.1
     """Multiplier of the rewards in the return targets (PPO's ``reward_scale``: the critic then
     predicts the values PPO sees)."""
-    dagger_rounds: int = 2
+    dagger_rounds: int = 4
     """DAgger rounds after the first fit: the network drives, the scripted team labels, the data is
-    aggregated and the fit continues."""
+    aggregated and the fit continues.  The network-driven (sampled) win rate rose 0.42, 0.50, 0.65 over
+    3 rounds."""
     dagger_frames: int = 50_000
     """Frames collected per DAgger round."""
     dagger_epochs: int = 5
@@ -375,7 +376,7 @@ class Demonstrations:
         idx = torch.where(mask, start[:, None] + offs[None, :], start[:, None])
         g = self.grid[idx]
         terrain = self.terrain.expand(n, L, *self.terrain.shape)
-        grid = torch.cat([terrain, g], 2).to(torch.float32)
+        grid = torch.cat([terrain, g], 2)
         is_init = torch.zeros(n, L, 1, dtype=torch.bool)
         is_init[:, 0] = True
         return TensorDict(

@@ -75,7 +75,7 @@ class TrainedTeam:
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
         """Joint actions ``(B, D)`` in physical units; ``first[b]`` resets env b's memory."""
         vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32))
-        grid = torch.as_tensor(np.asarray(obs["grid"])).to(torch.float32)
+        grid = torch.as_tensor(np.asarray(obs["grid"]))  # uint8 masks; the encoder converts what it reads
         B = vector.shape[0]
         if self._h.shape[0] != B:
             raise ValueError(f"this policy was built for {self._h.shape[0]} environments, got observations for {B}")
@@ -121,13 +121,16 @@ def trained_team(sim: Sim, seed: int = 0) -> TrainedTeam:
     return load_policy(path, sim)
 
 
-def export_policy(src: str | Path, dst: str | Path) -> Path:
+def export_policy(src: str | Path, dst: str | Path, last_eval: dict[str, float] | None = None) -> Path:
     """Write the policy part of a checkpoint (config, shapes, model, frames, evaluation; no optimizer
-    state) to ``dst``: the small file that is shipped.  ``src`` may be a run folder."""
+    state) to ``dst``: the small file that is shipped.  ``src`` may be a run folder (its policy, or
+    else its newest checkpoint); ``last_eval`` replaces the recorded evaluation."""
     from fireevac.train.checkpoint import atomic_torch_save
 
     ckpt = load_checkpoint(src)
     keep = {k: v for k, v in ckpt.items() if k not in ("optimizer", "torch_rng", "path")}
+    if last_eval is not None:
+        keep["last_eval"] = dict(last_eval)
     return atomic_torch_save(keep, dst)
 
 

@@ -54,13 +54,19 @@ from fireevac.train.checkpoint import (
 )
 from fireevac.train.collector import EpisodeStats, RolloutCollector
 from fireevac.train.evaluation import evaluate_checkpoint
+from fireevac.train.imitation import ImitationConfig
 from fireevac.train.model import ActorCritic, ModelConfig
 from fireevac.train.torchrl_env import FireEvacTorchEnv
-
 
 # ----------------------------------------------------------------------------
 # configuration
 # ----------------------------------------------------------------------------
+WARM_STARTS = ("imitation", "none")
+"""Values of ``TrainConfig.warm_start``."""
+IMITATION_SHARED = ("seed", "gamma", "reward_scale", "map", "scenario", "torch_threads", "verbose")
+"""Fields of the imitation section taken from the training config (see ``TrainConfig.imitation_config``)."""
+
+
 @dataclass
 class TrainConfig:
     """Everything a training run depends on.  Defaults are the paper's
@@ -71,10 +77,13 @@ class TrainConfig:
     """Experiment name, first part of the run folder ``<name>__<seed>__<time>``."""
     seed: int = 1
     """Seed of the network initialisation, the sampling and the episode draws."""
-    total_frames: int = 3_000_000
-    """Environment steps to train for (one frame = one step of one environment)."""
-    num_envs: int = 32
-    """Environments simulated together (one batched ``Sim``); must divide frames_per_batch."""
+    total_frames: int = 500_000
+    """PPO environment steps to train for (one frame = one step of one environment; the imitation
+    warm start's frames come on top)."""
+    num_envs: int = 64
+    """Environments simulated together (one batched ``Sim``); must divide frames_per_batch.  With 64, a
+    batch is 16 steps of each env: TorchRL's per-step overhead is shared by twice as many frames as
+    with 32 (collection 0.19 against 0.29 s per batch, docs/training.md)."""
     map: str = "default"
     """Map name or path (spec section 1)."""
     scenario: str = "default"
@@ -124,23 +133,41 @@ class TrainConfig:
     returns of about -25 to a few units, where the smooth-L1 critic loss is quadratic."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network sizes."""
+    warm_start: str = "imitation"
+    """How a new run's network starts: "imitation" (beyond the paper: clone the scripted team by
+    behaviour cloning and DAgger, ``fireevac.train.imitation``, settings in ``imitation``, then PPO)
+    or "none" (random weights, the paper's PPO from scratch).  Ignored with ``init_checkpoint``."""
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
+    """Settings of the imitation warm start (``imitation.<field>``); its seed, gamma, reward_scale, map,
+    scenario, torch_threads and verbose are taken from this config."""
+    warm_start_lr: float | None = 5e-5
+    """Adam learning rate of PPO after a warm start (imitation or ``init_checkpoint``); None uses
+    ``lr``.  With the paper's 3e-4 the first updates undid the warm start (Env-I 0.80 -> 0.68 in 140k
+    frames, docs/training.md)."""
     init_checkpoint: str | None = None
-    """Start from the network weights of this checkpoint (e.g. the behaviour-cloning warm start of
-    ``fireevac.train.imitation``) with a fresh optimizer and frame count; its model sizes are used."""
-    eval_interval: int = 100_000
-    """Frames between two Env-I evaluations (0 disables; a final one always runs)."""
-    eval_episodes: int = 100
-    """Episodes per periodic evaluation (deterministic actions)."""
+    """Start from the network weights of this checkpoint (e.g. one written by
+    ``python -m fireevac.train.imitation``) with a fresh optimizer and frame count; its model sizes are
+    used."""
+    eval_interval: int = 50_000
+    """Frames between two Env-I evaluations (0 disables; a final one always runs, and one after a warm
+    start)."""
+    eval_episodes: int = 500
+    """Episodes per periodic evaluation (deterministic actions; about 4 s for 500 on 2 cores)."""
     eval_seed: int = 1_000_000
-    """First episode seed of the evaluations (disjoint from training draws in practice)."""
-    checkpoint_interval: int = 100_000
+    """First episode seed of the evaluations: validation seeds, disjoint from the training draws in
+    practice and from the seeds 0.. of ``fireevac evaluate`` and Table I."""
+    select_best: bool = True
+    """The run's policy (``policy.pt``) is its best-evaluated checkpoint (``best.pt``, highest Env-I
+    win rate on the validation seeds) rather than the last one."""
+    checkpoint_interval: int = 50_000
     """Frames between two checkpoints (a final one is always written)."""
     keep_checkpoints: int = 3
     """Periodic checkpoints kept in the run folder (older ones are deleted)."""
-    torch_threads: int = 1
-    """Threads PyTorch may use (the machine is shared)."""
-    sim_threads: int = 1
-    """Threads the Numba kernels of the simulation may use."""
+    torch_threads: int = 2
+    """Threads PyTorch may use (2: 1,070 against 880 frames/s with 1 on the 2-core development machine)."""
+    sim_threads: int = 2
+    """Threads the Numba kernels of the simulation may use (collection and updates alternate, so both
+    phases can use every core)."""
     runs_dir: str = "runs"
     """Folder under which run folders are created."""
     progress: bool = True
@@ -150,6 +177,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if isinstance(self.model, dict):
             self.model = _dataclass_from_dict(ModelConfig, self.model, "model.")
+        if isinstance(self.imitation, dict):
+            self.imitation = _dataclass_from_dict(ImitationConfig, self.imitation, "imitation.")
         self.adam_betas = tuple(float(b) for b in self.adam_betas)
         self.validate()
 
@@ -182,6 +211,33 @@ class TrainConfig:
         need(self.eval_episodes >= 1, "eval_episodes must be >= 1")
         need(self.torch_threads >= 1 and self.sim_threads >= 1, "thread counts must be >= 1")
         need(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or null")
+        need(self.warm_start in WARM_STARTS, f"warm_start must be one of {', '.join(WARM_STARTS)}")
+        need(self.warm_start_lr is None or self.warm_start_lr > 0, "warm_start_lr must be > 0 or null")
+        plain = ImitationConfig()
+        for name in IMITATION_SHARED:
+            need(
+                getattr(self.imitation, name) == getattr(plain, name),
+                f"imitation.{name} follows the training config's {name}; set that instead",
+            )
+
+    @property
+    def warm_started(self) -> bool:
+        """Whether PPO starts from trained weights (an ``init_checkpoint`` or the imitation warm start)."""
+        return bool(self.init_checkpoint) or self.warm_start == "imitation"
+
+    @property
+    def ppo_lr(self) -> float:
+        """PPO's learning rate before any schedule: ``warm_start_lr`` after a warm start, else ``lr``."""
+        if self.warm_started and self.warm_start_lr is not None:
+            return self.warm_start_lr
+        return self.lr
+
+    def imitation_config(self) -> ImitationConfig:
+        """The warm start's settings, with the shared ones taken from this config."""
+        return dataclasses.replace(
+            self.imitation, seed=self.seed, gamma=self.gamma, reward_scale=self.reward_scale, map=self.map,
+            scenario=self.scenario, torch_threads=self.torch_threads, verbose=self.progress,
+        )  # fmt: skip
 
     @property
     def rollout_len(self) -> int:
@@ -233,14 +289,16 @@ class TrainConfig:
             if len(parts) == 1:
                 _check_key(key, d.keys(), "")
                 d[key] = value
-            elif len(parts) == 2 and parts[0] == "model":
-                _check_key(parts[1], d["model"].keys(), "model.")
-                d["model"][parts[1]] = value
+            elif len(parts) == 2 and parts[0] in ("model", "imitation"):
+                _check_key(parts[1], d[parts[0]].keys(), parts[0] + ".")
+                d[parts[0]][parts[1]] = value
             elif len(parts) == 2 and parts[0] == "sim":
                 SimConfig.from_kwargs(**{parts[1]: value})  # validates the key
                 d["sim"][parts[1]] = value
             else:
-                raise ConfigError(f"unknown configuration key {key!r} (nested keys: model.<field>, sim.<field>)")
+                raise ConfigError(
+                    f"unknown configuration key {key!r} (nested keys: model.<field>, imitation.<field>, sim.<field>)"
+                )
         return TrainConfig.from_dict(d)
 
 
@@ -317,7 +375,7 @@ def make_optimizer(cfg: TrainConfig, model: ActorCritic) -> torch.optim.Adam:
     """Adam with the paper's settings."""
     return torch.optim.Adam(
         model.parameters(),
-        lr=cfg.lr,
+        lr=cfg.ppo_lr,
         betas=cfg.adam_betas,
         eps=cfg.adam_eps,
         weight_decay=cfg.weight_decay,
@@ -424,7 +482,10 @@ class Trainer:
         if new_csv:
             self._csv_writer.writerow(["frames", "wall_time", "tag", "value"])
         self.last_eval: dict[str, float] = {}
+        self.best: dict[str, float] = dict(resume.get("best", {})) if resume else {}
         self.recent_win: list[float] = []
+        self.needs_warm_start = resume is None and not cfg.init_checkpoint and cfg.warm_start == "imitation"
+        self.warm_start_metrics: dict[str, float] = {}
 
     # -- logging ------------------------------------------------------------
     def log(self, tag: str, value: float) -> None:
@@ -450,6 +511,8 @@ class Trainer:
             "optimizer": self.optim.state_dict(),
             "torch_rng": torch.get_rng_state(),
             "last_eval": dict(self.last_eval),
+            "best": dict(self.best),
+            "imitation": dict(self.warm_start_metrics),
         }
         path = atomic_torch_save(ckpt, self.run_dir / "checkpoints" / f"ckpt_{self.frames:010d}.pt")
         prune_checkpoints(self.run_dir, self.cfg.keep_checkpoints)
@@ -476,13 +539,45 @@ class Trainer:
             if k != "episodes":
                 self.log(f"eval/{k}", v)
         self.last_eval = res
+        win = res.get("win_rate")
+        if self.cfg.select_best and win is not None and win > self.best.get("win_rate", -1.0):
+            self.best = {"win_rate": float(win), "frames": float(self.frames)}
+            self.export(path)
         return res
+
+    @property
+    def policy_path(self) -> Path:
+        """``<run>/policy.pt``: the run's policy (the best-evaluated checkpoint with ``select_best``)."""
+        return self.run_dir / "policy.pt"
+
+    def export(self, checkpoint: Path) -> Path:
+        """Write ``checkpoint`` as the run's policy file (no optimizer state, see ``export_policy``)."""
+        from fireevac.train.policy import export_policy
+
+        return export_policy(checkpoint, self.policy_path, last_eval=self.last_eval)
+
+    # -- the imitation warm start ---------------------------------------------
+    def warm_up(self) -> dict[str, float]:
+        """Fit the network to the scripted team (``fireevac.train.imitation.warm_start``) and log its
+        metrics under ``imitation/``."""
+        from fireevac.train.imitation import warm_start
+
+        if self.cfg.progress:
+            print("fireevac train: imitation warm start (behaviour cloning + DAgger from the scripted team)",
+                  file=sys.stderr, flush=True)  # fmt: skip
+        metrics = warm_start(self.model, self.cfg.sim_config(), self.cfg.imitation_config())
+        self.model.train()
+        self.warm_start_metrics = {k: float(v) for k, v in metrics.items()}
+        for k, v in self.warm_start_metrics.items():
+            self.log(f"imitation/{k}", v)
+        self.needs_warm_start = False
+        return self.warm_start_metrics
 
     # -- one PPO iteration --------------------------------------------------
     def _lr(self) -> float:
         if self.cfg.lr_schedule == "linear":
-            return self.cfg.lr * max(0.0, 1.0 - self.frames / self.cfg.total_frames)
-        return self.cfg.lr
+            return self.cfg.ppo_lr * max(0.0, 1.0 - self.frames / self.cfg.total_frames)
+        return self.cfg.ppo_lr
 
     def iterate(self) -> tuple[EpisodeStats, dict[str, float]]:
         """Collect one batch and run the PPO epochs on it."""
@@ -531,9 +626,18 @@ class Trainer:
 
     # -- the loop -----------------------------------------------------------
     def train(self) -> dict[str, float]:
-        """Train until ``total_frames``; returns the final evaluation."""
+        """Warm start (when configured), then PPO until ``total_frames``; writes ``policy.pt`` and
+        returns the final evaluation plus ``policy_win_rate`` / ``policy_frames`` of the run's policy."""
         cfg = self.cfg
         bar = None
+        if self.needs_warm_start:
+            self.warm_up()
+        if self.frames == 0 and cfg.warm_started:
+            # the starting point is a policy already: checkpoint and evaluate it at 0 PPO frames
+            self.evaluate(self.checkpoint(), strict=False)
+            if cfg.progress and "win_rate" in self.last_eval:
+                print(f"fireevac train: the starting policy wins {self.last_eval['win_rate']:.3f} of the Env-I "
+                      "evaluation episodes", file=sys.stderr, flush=True)  # fmt: skip
         if cfg.progress:
             from tqdm import tqdm
 
@@ -574,8 +678,13 @@ class Trainer:
                         post["eval_win"] = f"{self.last_eval['win_rate']:.2f}"
                     bar.set_postfix(post, refresh=False)
                     bar.update(cfg.frames_per_batch)
-            final = self.evaluate(self.checkpoint())
-            self.checkpoint()  # records the final evaluation
+            path = self.checkpoint()
+            final = self.evaluate(path)
+            path = self.checkpoint()  # records the final evaluation
+            if not cfg.select_best or not self.policy_path.exists():
+                self.export(path)
+                self.best = {"win_rate": float(final.get("win_rate", float("nan"))), "frames": float(self.frames)}
+            final = {**final, **{f"policy_{k}": v for k, v in self.best.items()}}
         finally:
             if bar is not None:
                 bar.close()

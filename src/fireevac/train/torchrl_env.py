@@ -9,8 +9,9 @@ on the envs flagged in ``"_reset"``.
 Keys (spec section 5, the POMDP seen by the rescuer team):
 
 - ``("observation", "vector")`` float32 ``[B, 4M+5N+1]``;
-- ``("observation", "grid")`` float32 ``[B, 4+M+1, H, W]`` (the core's uint8
-  masks as 0/1 floats);
+- ``("observation", "grid")`` uint8 ``[B, 4+M+1, H, W]``: the core's 0/1
+  masks as they are (a quarter of the memory of floats in a collected batch;
+  the network converts them);
 - ``"is_init"`` bool ``[B, 1]``: True on the first observation of an episode
   (the pre-step done flag that resets a recurrent policy);
 - ``"action"`` float32 ``[B, D]`` in physical units, bounded by
@@ -73,7 +74,7 @@ class FireEvacTorchEnv(EnvBase):
         self.observation_spec = Composite(
             observation=Composite(
                 vector=Unbounded(shape=(B, V), dtype=torch.float32, device=device),
-                grid=Bounded(0.0, 1.0, shape=(B, C, H, W), dtype=torch.float32, device=device),
+                grid=Bounded(0, 1, shape=(B, C, H, W), dtype=torch.uint8, device=device),
                 shape=(B,),
             ),
             is_init=Categorical(2, shape=(B, 1), dtype=torch.bool, device=device),
@@ -106,7 +107,7 @@ class FireEvacTorchEnv(EnvBase):
             "observation": TensorDict(
                 {
                     "vector": torch.from_numpy(sim.obs_vector.copy()),
-                    "grid": torch.from_numpy(sim.obs_grid.astype(np.float32)),
+                    "grid": torch.from_numpy(sim.obs_grid.copy()),
                 },
                 batch_size=[B],
             ),
