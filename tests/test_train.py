@@ -287,7 +287,7 @@ def test_loading_refuses_non_checkpoints(tmp_path):
         load_checkpoint(evil)
     with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
-    with pytest.raises(CheckpointError, match="without checkpoints"):
+    with pytest.raises(CheckpointError, match="without a policy or checkpoints"):
         load_checkpoint(tmp_path)
 
 
@@ -346,13 +346,15 @@ def test_train_smoke_resume_and_load(tmp_path):
     policy = load_checkpoint(run / "policy.pt")
     assert "optimizer" not in policy and policy["last_eval"]["win_rate"] == pytest.approx(best)
     assert ckpt["best"]["win_rate"] == pytest.approx(best)
+    assert Path(load_checkpoint(run)["path"]).name == "policy.pt"  # a run folder stands for its policy
     steps = ckpt["optimizer"]["state"][0]["step"].item()
     assert steps == 4 * 2 * 2  # batches x epochs x sub-batches
 
     # resume continues the frame count and the optimizer state to the new total
     resume(run, total_frames=1536)
     ckpt2 = load_checkpoint(latest_checkpoint(run))
-    assert ckpt2["frames"] == 1536
+    assert ckpt2["frames"] == 1536 and ckpt2["imitation"].keys() == ckpt["imitation"].keys()
+    assert ckpt2["imitation"]["frames"] == ckpt["imitation"]["frames"]
     assert ckpt2["optimizer"]["state"][0]["step"].item() == steps + 2 * 2 * 2
     frames = [f for f, _ in _scalars(run)["losses/loss_objective"]]
     assert frames == sorted(frames) and frames[-1] == 1536 and len(set(frames)) == len(frames)

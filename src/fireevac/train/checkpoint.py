@@ -37,8 +37,13 @@ def atomic_torch_save(obj: Any, path: str | Path) -> Path:
     return atomic_write(path, lambda f: torch.save(obj, f), fsync=True)
 
 
+POLICY_FILE = "policy.pt"
+"""File name of a run's policy in its folder (written by the trainer, see ``Trainer.policy_path``)."""
+
+
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Load and validate a checkpoint file (``weights_only=True``).
+    """Load and validate a checkpoint file (``weights_only=True``).  A run folder stands for its
+    policy (``policy.pt``) or, before one is written, its newest checkpoint.
 
     Raises :class:`CheckpointError` naming the file when it is missing, not a
     torch file, holds anything but tensors and builtin types, or lacks the
@@ -46,9 +51,11 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     if path.is_dir():
-        found = latest_checkpoint(path)
+        found = path / POLICY_FILE if (path / POLICY_FILE).is_file() else latest_checkpoint(path)
         if found is None:
-            raise CheckpointError(f"{path} is a folder without checkpoints (looked for checkpoints/ckpt_*.pt)")
+            raise CheckpointError(
+                f"{path} is a folder without a policy or checkpoints (looked for {POLICY_FILE}, checkpoints/ckpt_*.pt)"
+            )
         path = found
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")

@@ -30,14 +30,13 @@ The result is written in the trainer's checkpoint format
 (:mod:`fireevac.train.checkpoint`), so ``load_policy(path, sim)``,
 ``fireevac evaluate --policy PATH`` and ``export_policy`` accept it.
 
-``python -m fireevac.train.imitation --out PATH [--set key=value ...]``
-collects, fits, writes the checkpoint and evaluates it on Env-I.  Measured
-(2 shared CPU cores, 1 torch thread): the defaults with
-``--set model.lstm_hidden=128 --set model.head_hidden=128 --set
-model.vector_hidden=128`` used 200k frames (100k scripted, 2 DAgger rounds of
-50k) and 500 s, and won 80.5 % of 200 deterministic Env-I episodes (seeds
-0..199; 80.0 % on seeds 1e6..); without DAgger and with the default model
-sizes, 100k frames gave 22.5 %.
+It is the first stage of ``fireevac train`` (``TrainConfig.warm_start``);
+``python -m fireevac.train.imitation --out PATH [--set key=value ...]`` runs
+it alone: collects, fits, writes the checkpoint and evaluates it on Env-I.
+Measured on 2 CPU cores with the default model: 100k scripted frames and 3
+DAgger rounds of 50k, 317 s, won 78.5 % of 200 deterministic Env-I episodes
+(seeds from 1e6); with 4 rounds (the default), 305 s inside ``fireevac
+train`` with 2 threads, 85.0 % of 500; without DAgger, 100k frames gave 22.5 %.
 """
 
 from __future__ import annotations

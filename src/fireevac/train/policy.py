@@ -123,8 +123,8 @@ def trained_team(sim: Sim, seed: int = 0) -> TrainedTeam:
 
 def export_policy(src: str | Path, dst: str | Path, last_eval: dict[str, float] | None = None) -> Path:
     """Write the policy part of a checkpoint (config, shapes, model, frames, evaluation; no optimizer
-    state) to ``dst``: the small file that is shipped.  ``src`` may be a run folder (its policy, or
-    else its newest checkpoint); ``last_eval`` replaces the recorded evaluation."""
+    state) to ``dst``: the small file that is shipped.  ``src`` may be a run folder (see
+    ``load_checkpoint``); ``last_eval`` replaces the recorded evaluation."""
     from fireevac.train.checkpoint import atomic_torch_save
 
     ckpt = load_checkpoint(src)

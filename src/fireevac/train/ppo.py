@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import yaml
 from tensordict import TensorDictBase
-from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data import ReplayBuffer, TensorStorage
 from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
@@ -44,6 +44,7 @@ from fireevac.config import ConfigError, SimConfig
 from fireevac.train.checkpoint import (
     FORMAT,
     FORMAT_VERSION,
+    POLICY_FILE,
     CheckpointError,
     atomic_torch_save,
     check_shapes,
@@ -142,8 +143,8 @@ class TrainConfig:
     scenario, torch_threads and verbose are taken from this config."""
     warm_start_lr: float | None = 5e-5
     """Adam learning rate of PPO after a warm start (imitation or ``init_checkpoint``); None uses
-    ``lr``.  With the paper's 3e-4 the first updates undid the warm start (Env-I 0.80 -> 0.68 in 140k
-    frames, docs/training.md)."""
+    ``lr``.  With the paper's 3e-4, PPO undid the warm start (Env-I 0.77 at the start, 0.68 after 150k
+    frames; 0.80 at 5e-5, docs/training.md)."""
     init_checkpoint: str | None = None
     """Start from the network weights of this checkpoint (e.g. one written by
     ``python -m fireevac.train.imitation``) with a fresh optimizer and frame count; its model sizes are
@@ -157,8 +158,8 @@ class TrainConfig:
     """First episode seed of the evaluations: validation seeds, disjoint from the training draws in
     practice and from the seeds 0.. of ``fireevac evaluate`` and Table I."""
     select_best: bool = True
-    """The run's policy (``policy.pt``) is its best-evaluated checkpoint (``best.pt``, highest Env-I
-    win rate on the validation seeds) rather than the last one."""
+    """The run's policy (``policy.pt``) is its best-evaluated checkpoint (highest Env-I win rate on the
+    validation seeds, kept up to date during the run) rather than the last one."""
     checkpoint_interval: int = 50_000
     """Frames between two checkpoints (a final one is always written)."""
     keep_checkpoints: int = 3
@@ -464,11 +465,6 @@ class Trainer:
         L = cfg.seq_len or cfg.rollout_len
         self.seq_len = L
         self.rows = cfg.frames_per_batch // L
-        self.buffer = ReplayBuffer(
-            storage=LazyTensorStorage(self.rows),
-            sampler=SamplerWithoutReplacement(drop_last=True),
-            batch_size=cfg.sub_batch_size // L,
-        )
         self.sub_rows = cfg.sub_batch_size // L
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "config.yaml").write_text(cfg.to_yaml())
@@ -485,7 +481,7 @@ class Trainer:
         self.best: dict[str, float] = dict(resume.get("best", {})) if resume else {}
         self.recent_win: list[float] = []
         self.needs_warm_start = resume is None and not cfg.init_checkpoint and cfg.warm_start == "imitation"
-        self.warm_start_metrics: dict[str, float] = {}
+        self.warm_start_metrics: dict[str, float] = dict(resume.get("imitation", {})) if resume else {}
 
     # -- logging ------------------------------------------------------------
     def log(self, tag: str, value: float) -> None:
@@ -548,7 +544,7 @@ class Trainer:
     @property
     def policy_path(self) -> Path:
         """``<run>/policy.pt``: the run's policy (the best-evaluated checkpoint with ``select_best``)."""
-        return self.run_dir / "policy.pt"
+        return self.run_dir / POLICY_FILE
 
     def export(self, checkpoint: Path) -> Path:
         """Write ``checkpoint`` as the run's policy file (no optimizer state, see ``export_policy``)."""
@@ -600,12 +596,21 @@ class Trainer:
                 compute_values(model, batch)
             data = batch[:, :-1]
             self.gae(data)
-            rows = data.reshape(B, T // L, L).reshape(B * (T // L), L)
-            self.buffer.empty()
-            self.buffer.extend(rows.select(*LOSS_INPUTS))
+            if epoch == 0:
+                # the time slices of the batch, copied once; a replay buffer over them (no copy)
+                rows = data.select(*LOSS_INPUTS).reshape(B, T // L, L).reshape(self.rows, L).contiguous()
+                buffer = ReplayBuffer(
+                    storage=TensorStorage(rows),
+                    sampler=SamplerWithoutReplacement(drop_last=True),
+                    batch_size=self.sub_rows,
+                )
+            else:
+                # only the advantages and targets change from one epoch to the next
+                for key in ("advantage", "value_target"):
+                    rows.get(key).copy_(data.get(key).reshape(self.rows, L, -1))
             # ---- update ---------------------------------------------------------
             for _ in range(self.rows // self.sub_rows):
-                sub = self.buffer.sample()
+                sub = buffer.sample()
                 out = self.loss(sub)
                 loss = out["loss_objective"] + out["loss_critic"]
                 if "loss_entropy" in out:

@@ -1,0 +1,37 @@
+"""The shipped trained policy (issue 4, points 6 and 7): made by ``fireevac train`` with the default
+config, and as good as its record says."""
+
+from __future__ import annotations
+
+import pytest
+
+from fireevac.config import SimConfig
+from fireevac.eval import EvalConfig, evaluate_cell
+from fireevac.train.checkpoint import load_checkpoint
+from fireevac.train.policy import shipped_policy_path
+from fireevac.train.ppo import TrainConfig
+
+RUN_LOCAL = {"name", "runs_dir", "progress"}
+"""Settings that name or display a run without changing what it learns."""
+
+
+@pytest.fixture(scope="module")
+def shipped() -> dict:
+    return load_checkpoint(shipped_policy_path())
+
+
+def test_shipped_policy_comes_from_the_default_config(shipped):
+    made = TrainConfig.from_dict(shipped["config"]).to_dict()
+    default = TrainConfig().to_dict()
+    differ = {k: (made[k], default[k]) for k in default if k not in RUN_LOCAL and made[k] != default[k]}
+    assert not differ, f"the shipped policy was trained with non-default settings: {differ}"
+    assert "optimizer" not in shipped  # exported: the policy only
+    assert shipped["imitation"]["frames"] > 0  # the default recipe's warm start ran
+
+
+def test_shipped_policy_wins_env_i_as_the_paper_target(shipped):
+    """At least the paper's 71 % over 200 deterministic Env-I episodes (Table I protocol, r = 5)."""
+    ec = EvalConfig(episodes=200, seed=0, batch_size=100)
+    cell = evaluate_cell("trained", "I", 5.0, eval_config=ec, base=SimConfig())
+    win = cell.summary["win_rate"].mean
+    assert win >= 0.71, f"shipped policy wins {win:.3f} of 200 Env-I episodes"
