@@ -522,6 +522,8 @@ def warm_start(model: ActorCritic, sim_config: SimConfig, cfg: ImitationConfig |
         gen = torch.Generator().manual_seed(cfg.seed)
         base = cfg.seed_offset + cfg.seed * cfg.num_envs * 1000
         kw = {"map": cfg.map, "scenario": cfg.scenario}
+        if cfg.verbose:
+            print(f"imitation: recording {cfg.frames} frames of the scripted team", file=sys.stderr, flush=True)
         traj = collect(sim_config, cfg.frames, cfg.num_envs, base, **kw)
         metrics: dict[str, float] = {"scripted_win_rate": float(np.mean(traj.won)) if traj.won else float("nan")}
         demos = Demonstrations.from_trajectories(traj, cfg.gamma, cfg.reward_scale)
@@ -538,7 +540,7 @@ def warm_start(model: ActorCritic, sim_config: SimConfig, cfg: ImitationConfig |
             )  # fmt: skip
             metrics["dagger_win_rate"] = float(np.mean(traj.won)) if traj.won else float("nan")
             if cfg.verbose:
-                print(f"imitation: dagger round {r + 1}: network-driven win rate "
+                print(f"imitation: dagger round {r + 1}/{cfg.dagger_rounds}: network-driven win rate "
                       f"{metrics['dagger_win_rate']:.3f}", file=sys.stderr, flush=True)  # fmt: skip
             frames += traj.frames
             demos = demos.concat(Demonstrations.from_trajectories(traj, cfg.gamma, cfg.reward_scale))
