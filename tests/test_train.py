@@ -450,3 +450,35 @@ def test_every_setting_has_a_docstring_in_help():
     text = settings_help()
     assert "total_frames = 3000000" in text or "total_frames = " in text
     assert "model.lstm_hidden" in text
+
+
+def test_interrupted_run_says_how_to_resume(tmp_path, monkeypatch, capsys):
+    from fireevac.train.ppo import Trainer
+
+    real = Trainer.iterate
+    calls = {"n": 0}
+
+    def iterate(self):
+        calls["n"] += 1
+        if calls["n"] == 3:  # after the checkpoint at 512 frames
+            raise KeyboardInterrupt
+        return real(self)
+
+    monkeypatch.setattr(Trainer, "iterate", iterate)
+    args = _train_args(tmp_path, "total_frames=2048", "name=stop", "warm_start=none")
+    assert run_train(args) == 130
+    (run,) = list(tmp_path.glob("stop__1__*"))
+    err = capsys.readouterr().err
+    assert f"fireevac train --resume {run}" in err and "ckpt_0000000512.pt" in err
+    monkeypatch.setattr(Trainer, "iterate", real)
+    resume(run)
+    assert load_checkpoint(latest_checkpoint(run))["frames"] == 2048
+
+
+def test_thread_counts_never_exceed_the_cores():
+    import os
+
+    from fireevac.train.ppo import usable_threads
+
+    cores = len(os.sched_getaffinity(0))
+    assert usable_threads(cores + 7) == cores and usable_threads(1) == 1 and usable_threads(0) == 1

@@ -89,8 +89,12 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_train(args: argparse.Namespace) -> int:
     """Run ``fireevac train``; returns the exit status (2 on a bad config or checkpoint)."""
-    from fireevac.train.ppo import TrainConfig, resume, train, with_init_model
+    from pathlib import Path
 
+    from fireevac.train.checkpoint import latest_checkpoint
+    from fireevac.train.ppo import TrainConfig, new_run_dir, resume, train, with_init_model
+
+    run_dir = None
     try:
         if args.resume:
             if args.config or getattr(args, "init", None):
@@ -101,7 +105,8 @@ def run_train(args: argparse.Namespace) -> int:
                 if key.strip() != "total_frames":
                     raise ConfigError(f"--resume only accepts --set total_frames=N, got --set {item}")
                 total = int(value)
-            run_dir, final = resume(args.resume, total_frames=total)
+            run_dir = Path(args.resume)
+            run_dir, final = resume(run_dir, total_frames=total)
         else:
             cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
             cfg = cfg.with_overrides(args.overrides)
@@ -110,10 +115,16 @@ def run_train(args: argparse.Namespace) -> int:
             if args.print_config:
                 print(cfg.to_yaml(), end="")
                 return 0
-            run_dir, final = train(cfg, args.run_dir)
+            run_dir = Path(args.run_dir) if args.run_dir else new_run_dir(cfg)
+            run_dir, final = train(cfg, run_dir)
     except (ConfigError, CheckpointError, ValueError) as e:
         print(f"fireevac train: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        last = latest_checkpoint(run_dir) if run_dir is not None else None
+        hint = f"; continue from {last.name} with: fireevac train --resume {run_dir}" if last else ""
+        print(f"fireevac train: interrupted{hint}", file=sys.stderr)
+        return 130
     win = final.get("win_rate")
     cap = final.get("capture_time")
     msg = f"run folder: {run_dir}\nfinal Env-I evaluation: win rate {win:.3f}"

@@ -514,10 +514,12 @@ def warm_start(model: ActorCritic, sim_config: SimConfig, cfg: ImitationConfig |
     episodes of the last round, when any), the losses on all the data before (``initial_*``) and
     after the fit (``loss``, ``nll``, ``mse``, ``critic``, ``scale``: the mean Normal scale), the
     last epoch's running means (``train_*``), ``collect_time`` and ``wall_time`` (seconds)."""
+    from fireevac.train.ppo import usable_threads
+
     cfg = cfg or ImitationConfig()
     t0 = time.perf_counter()
     threads = torch.get_num_threads()
-    torch.set_num_threads(cfg.torch_threads)
+    torch.set_num_threads(usable_threads(cfg.torch_threads))
     try:
         gen = torch.Generator().manual_seed(cfg.seed)
         base = cfg.seed_offset + cfg.seed * cfg.num_envs * 1000

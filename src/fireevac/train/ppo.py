@@ -23,6 +23,7 @@ import csv
 import dataclasses
 import difflib
 import math
+import os
 import sys
 import time
 import typing
@@ -165,10 +166,11 @@ class TrainConfig:
     keep_checkpoints: int = 3
     """Periodic checkpoints kept in the run folder (older ones are deleted)."""
     torch_threads: int = 2
-    """Threads PyTorch may use (2: 1,070 against 880 frames/s with 1 on the 2-core development machine)."""
+    """Threads PyTorch may use, at most the available cores (2: 1,217 against 1,012 frames/s with 1 on
+    the 2-core development machine)."""
     sim_threads: int = 2
-    """Threads the Numba kernels of the simulation may use (collection and updates alternate, so both
-    phases can use every core)."""
+    """Threads the Numba kernels of the simulation may use, at most the available cores (collection and
+    updates alternate, so both phases can use every core)."""
     runs_dir: str = "runs"
     """Folder under which run folders are created."""
     progress: bool = True
@@ -414,6 +416,15 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
     return dataclasses.replace(cfg, model=TrainConfig.from_dict(init["config"]).model)
 
 
+def usable_threads(n: int) -> int:
+    """``n`` threads, but no more than the cores this process may run on (more only oversubscribes)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(int(n), cores))
+
+
 def configure_threads(torch_threads: int, sim_threads: int) -> None:
     """Thread counts of PyTorch and of the simulation's Numba kernels.
 
@@ -428,8 +439,8 @@ def configure_threads(torch_threads: int, sim_threads: int) -> None:
 
     if not getattr(parallel, "_is_initialized", True):
         numba.config.THREADING_LAYER = "workqueue"
-    numba.set_num_threads(max(1, min(sim_threads, numba.config.NUMBA_NUM_THREADS)))
-    torch.set_num_threads(torch_threads)
+    numba.set_num_threads(max(1, min(usable_threads(sim_threads), numba.config.NUMBA_NUM_THREADS)))
+    torch.set_num_threads(usable_threads(torch_threads))
 
 
 class Trainer:
@@ -578,8 +589,8 @@ class Trainer:
     def iterate(self) -> tuple[EpisodeStats, dict[str, float]]:
         """Collect one batch and run the PPO epochs on it."""
         cfg, model = self.cfg, self.model
-        if torch.get_num_threads() != cfg.torch_threads:
-            torch.set_num_threads(cfg.torch_threads)
+        if torch.get_num_threads() != usable_threads(cfg.torch_threads):
+            torch.set_num_threads(usable_threads(cfg.torch_threads))
         # ---- collect --------------------------------------------------------
         batch, stats = self.collector.collect()
         batch.get(("next", "reward")).mul_(cfg.reward_scale)
