@@ -347,6 +347,10 @@ def test_train_smoke_resume_and_load(tmp_path):
     assert "optimizer" not in policy and policy["last_eval"]["win_rate"] == pytest.approx(best)
     assert ckpt["best"]["win_rate"] == pytest.approx(best)
     assert Path(load_checkpoint(run)["path"]).name == "policy.pt"  # a run folder stands for its policy
+    from fireevac import cli
+
+    argv = ["evaluate", "--policy", str(run), "--episodes", "2", "--no-progress", "--records", str(tmp_path / "r.csv")]
+    assert cli.main(argv) == 0  # ... for the evaluation harness too
     steps = ckpt["optimizer"]["state"][0]["step"].item()
     assert steps == 4 * 2 * 2  # batches x epochs x sub-batches
 

@@ -140,10 +140,13 @@ def checkpoint_loader(path: Path, sim: Sim, seed: int = 0) -> TrainedTeam:
 
 
 def register_checkpoint_loader() -> None:
-    """Make ``.pt`` training checkpoints loadable by the evaluation harness (``make_policy(PATH, sim)``)."""
+    """Make ``.pt`` training checkpoints and run folders loadable by the evaluation harness
+    (``make_policy(PATH, sim)``)."""
+    from fireevac.eval.policies import DIRECTORY
     from fireevac.eval.policies import register_checkpoint_loader as register
 
     register(".pt", checkpoint_loader)
+    register(DIRECTORY, checkpoint_loader)  # a run folder: its policy.pt or newest checkpoint
 
 
 __all__ = [
