@@ -85,7 +85,7 @@ class TrainConfig:
     num_envs: int = 64
     """Environments simulated together (one batched ``Sim``); must divide frames_per_batch.  With 64, a
     batch is 16 steps of each env: TorchRL's per-step overhead is shared by twice as many frames as
-    with 32 (collection 0.19 against 0.29 s per batch, docs/training.md)."""
+    with 32 (collection 0.15 against 0.24 s per batch, docs/training.md)."""
     map: str = "default"
     """Map name or path (spec section 1)."""
     scenario: str = "default"
