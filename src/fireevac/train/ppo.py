@@ -236,11 +236,10 @@ class TrainConfig:
         return self.lr
 
     def imitation_config(self) -> ImitationConfig:
-        """The warm start's settings, with the shared ones taken from this config."""
-        return dataclasses.replace(
-            self.imitation, seed=self.seed, gamma=self.gamma, reward_scale=self.reward_scale, map=self.map,
-            scenario=self.scenario, torch_threads=self.torch_threads, verbose=self.progress,
-        )  # fmt: skip
+        """The warm start's settings, with the shared ones (``IMITATION_SHARED``) taken from this config;
+        ``verbose`` follows ``progress``."""
+        shared = {name: getattr(self, "progress" if name == "verbose" else name) for name in IMITATION_SHARED}
+        return dataclasses.replace(self.imitation, **shared)
 
     @property
     def rollout_len(self) -> int:
