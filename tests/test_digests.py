@@ -1,0 +1,107 @@
+"""Bit-exact behaviour of the core, recorded as digests (issue 8, point 1).
+
+Fixed-seed rollouts hash every observation, reward, termination flag and info
+array they produce; the digests below were recorded on the core before its
+redesign, so any change to what the simulator computes (a rule, a random draw,
+the order of two updates) fails here.  Changing behaviour on purpose means
+re-recording them (``python tests/test_digests.py`` prints the current ones)
+and saying so in the commit.
+
+The rollouts: ``VectorEnv`` with B = 8, 300 steps of seeded random actions with
+auto-reset, on the default map, on two generated maps and with a crowd
+(three evacuees, a second LLR); and one Table I cell
+(Env-I, r = 5, 20 episodes) of the scripted team and of the shipped policy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from fireevac.envs import VectorEnv
+from fireevac.eval.runner import EvalConfig, evaluate_cell
+from fireevac.world.generate import random_city
+
+STEPS = 300
+B = 8
+
+EXPECTED = {
+    "default": "2550c7e0ca37f7b0c66541f5125ecea9ad95ce85c2015ba3578958d333d96a3d",
+    "random-19x23-s4": "739bcd60bbb2e83763496ca42a878f3c25b7a418111033a5f78dbf63150c5162",
+    "random-31x27-s11": "58d4826b161e8cc3ca783506e887414dba8fee318e0c66600008beaf9401bcb3",
+    "crowd-default": "8f1a418986145f2d639419a63cebc0442b1a132307620e452b0873aa1e91ac03",
+    "cell-scripted": "6de53e0f40c329037c5240e44025ed0aef10d76976d88a9ba33006a93543bdd1",
+    "cell-trained": "d11a4a09393f31a1163283caaf31853f7c6f586f172b8d4391464ab359b9f26b",
+}
+
+
+def _update(h: hashlib._Hash, name: str, value: object) -> None:
+    """Feed one named value into the hash: arrays by dtype, shape and bytes."""
+    h.update(name.encode())
+    if isinstance(value, dict):
+        for k in sorted(value):
+            _update(h, f"{name}.{k}", value[k])
+    elif isinstance(value, np.ndarray) and value.dtype == object:
+        for i, v in enumerate(value):
+            _update(h, f"{name}[{i}]", v)
+    elif isinstance(value, np.ndarray):
+        a = np.ascontiguousarray(value)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    elif value is None:
+        h.update(b"None")
+    else:
+        h.update(repr(value).encode())
+
+
+def _map(name: str):
+    if name in ("default", "crowd-default"):
+        return "default"
+    _, size, seed = name.split("-")
+    height, width = (int(x) for x in size.split("x"))
+    return random_city(height, width, seed=int(seed[1:]))
+
+
+def rollout_digest(name: str) -> str:
+    """SHA-256 over a 300-step B = 8 random-action rollout with auto-reset on map ``name``."""
+    # beyond the paper's team: three evacuees (herd neighbours) and a second LLR
+    crowd = {"n_evacuees": 3, "rescuers": ("hlr", "llr", "llr")} if name.startswith("crowd") else {}
+    env = VectorEnv(B, map=_map(name), seed=17, **crowd)
+    rng = np.random.default_rng(23)
+    low, high = env.single_action_space.low, env.single_action_space.high
+    h = hashlib.sha256()
+    obs, info = env.reset()
+    _update(h, "reset.obs", obs)
+    _update(h, "reset.info", info)
+    for t in range(STEPS):
+        actions = rng.uniform(low, high, size=(B, len(low))).astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(actions)
+        for key, value in (("obs", obs), ("reward", reward), ("terminated", terminated), ("truncated", truncated)):
+            _update(h, f"{t}.{key}", value)
+        _update(h, f"{t}.info", info)
+    return h.hexdigest()
+
+
+def cell_digest(policy: str) -> str:
+    """SHA-256 over the per-episode records and the summary of one Env-I cell (r = 5, 20 episodes)."""
+    cell = evaluate_cell(policy, "I", 5.0, eval_config=EvalConfig(episodes=20, batch_size=20))
+    text = json.dumps({"records": cell.records, "summary": cell.summary}, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def digest(name: str) -> str:
+    return cell_digest(name.split("-", 1)[1]) if name.startswith("cell-") else rollout_digest(name)
+
+
+@pytest.mark.parametrize("name", list(EXPECTED))
+def test_digest_unchanged(name: str) -> None:
+    assert digest(name) == EXPECTED[name], f"behaviour of {name!r} changed (see this module's docstring)"
+
+
+if __name__ == "__main__":
+    for n in sys.argv[1:] or EXPECTED:
+        print(f'    "{n}": "{digest(n)}",')
