@@ -13,7 +13,7 @@ from gymnasium.utils.env_checker import check_env
 from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 import fireevac
-from fireevac.core.sim import MODE_NAMES, OUTCOME_NAMES
+from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
 from fireevac.envs import GYM_ID, JointEnv, VectorEnv, parallel_env
 from fireevac.envs.spaces import agent_names
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from fireevac.config import SimConfig
-from fireevac.core import kernels as K
+from fireevac.core import outcome
 from fireevac.core.sim import Sim
 from fireevac.eval.metrics import STAT_METRICS, episode_records, json_summary, mean_se, summarize
 from fireevac.eval.policies import make_policy, register_checkpoint_loader
@@ -66,8 +66,8 @@ def _cond(name, steps, mode, capture, safe, first, hazard, views) -> ConditionRe
     )  # fmt: skip
 
 
-S, G, C = K.SAFE, K.GUIDED, K.CASUALTY
-Z = K.SELF
+S, G, C = outcome.SAFE, outcome.GUIDED, outcome.CASUALTY
+Z = outcome.SELF
 
 
 def _hand_episodes() -> tuple[ConditionResult, ConditionResult, ConditionResult]:

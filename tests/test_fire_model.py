@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from fireevac.config import ConfigError, SimConfig
+from fireevac.core.fire import FireModel, StochasticFire, make_fire_model, register_fire_model
 from fireevac.core.sim import Sim
-from fireevac.world.fire import FireModel, StochasticFire, make_fire_model, register_fire_model
 
 
 class CrossFire:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from fireevac.config import SimConfig
-from fireevac.core import kernels as K
+from fireevac.core import outcome
 from fireevac.core.sim import Sim
 from fireevac.world.generate import random_city
 from fireevac.world.terrain import EVACUEE, HLR, LLR, TYPE_I, TerrainTable
@@ -81,13 +81,13 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
     assert (step <= 1).all(), "an evacuee moved more than one cell"
     moved = (step > 0) & run[:, None]
     assert not burn0[bidx, er, ec][moved].any(), "an evacuee stepped into fire"
-    alive = (s.mode == K.SELF) | (s.mode == K.GUIDED)
+    alive = (s.mode == outcome.SELF) | (s.mode == outcome.GUIDED)
     assert not burn1[bidx, er, ec][alive].any(), "a living evacuee on a burning cell"
-    died = (s.mode == K.CASUALTY) & (pre["mode"] != K.CASUALTY)
+    died = (s.mode == outcome.CASUALTY) & (pre["mode"] != outcome.CASUALTY)
     assert burn1[bidx, er, ec][died].all(), "a casualty whose cell does not burn"
-    assert ((pre["mode"] != K.CASUALTY) | (s.mode == K.CASUALTY)).all()
-    assert ((pre["mode"] != K.SAFE) | (s.mode == K.SAFE)).all()
-    safe_now = (s.mode == K.SAFE) & (pre["mode"] != K.SAFE)
+    assert ((pre["mode"] != outcome.CASUALTY) | (s.mode == outcome.CASUALTY)).all()
+    assert ((pre["mode"] != outcome.SAFE) | (s.mode == outcome.SAFE)).all()
+    safe_now = (s.mode == outcome.SAFE) & (pre["mode"] != outcome.SAFE)
     assert (s.evac_pos == s.goal).all(axis=2)[safe_now].all()
     assert ((s.panic >= 0.0) & (s.panic <= 1.0)).all(), "panic outside [0, 1]"
     assert (s.intercepted | ~pre["intercepted"]).all()
@@ -96,7 +96,7 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
     # interception only with the LLR on, or passing through, the evacuee's cell
     new = s.intercepted & ~pre["intercepted"]
     for b, e in zip(*np.nonzero(new), strict=True):
-        assert pre["mode"][b, e] == K.SELF and s.capture_step[b, e] == s.t[b]
+        assert pre["mode"][b, e] == outcome.SELF and s.capture_step[b, e] == s.t[b]
         e0, e1 = pre["evac_pos"][b, e], s.evac_pos[b, e]
         ok = False
         for m in m_llr:
@@ -110,7 +110,7 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
         assert res.reward[b] >= cfg.reward.c_capture
     no_capture = ~new.any(axis=1) & run
     for m in m_llr:
-        same = (s.evac_pos == s.resc_pos[:, m][:, None, :]).all(axis=2) & (s.mode == K.SELF)
+        same = (s.evac_pos == s.resc_pos[:, m][:, None, :]).all(axis=2) & (s.mode == outcome.SELF)
         assert not same.any(), "a self-evacuating evacuee shares the LLR's cell without interception"
     # l2 <= how far the LLR and the evacuee can close in one step
     shaped_max = cfg.alpha * N * (cfg.reward.c0 + cfg.reward.c1 + cfg.reward.c2 * (cfg.llr.speed + 1) * math.sqrt(2))
@@ -171,10 +171,10 @@ def run_invariants(sim: Sim, steps: int, seed: int) -> dict[str, int]:
         s = sim.state
         stats["steps"] += int((~pre["done"]).sum())
         stats["captures"] += int((s.intercepted & ~pre["intercepted"]).sum())
-        stats["safe"] += int(((s.mode == K.SAFE) & (pre["mode"] != K.SAFE)).sum())
-        stats["casualties"] += int(((s.mode == K.CASUALTY) & (pre["mode"] != K.CASUALTY)).sum())
+        stats["safe"] += int(((s.mode == outcome.SAFE) & (pre["mode"] != outcome.SAFE)).sum())
+        stats["casualties"] += int(((s.mode == outcome.CASUALTY) & (pre["mode"] != outcome.CASUALTY)).sum())
         stats["truncated"] += int(res.truncated.sum())
-        stats["guided_steps"] += int((pre["mode"] == K.GUIDED).sum())
+        stats["guided_steps"] += int((pre["mode"] == outcome.GUIDED).sum())
         done = np.flatnonzero(s.done)
         if len(done):
             sim.reset(rng.integers(0, 2**63, len(done)), done)
@@ -222,12 +222,12 @@ def test_three_evacuees_end_only_when_each_is_intercepted_safe_or_dead() -> None
         for j, b in enumerate(res.final_index):
             mode = res.final_info["mode"][j]
             if res.terminated[b]:
-                assert ((mode == K.GUIDED) | (mode == K.SAFE) | (mode == K.CASUALTY)).all(), mode
+                assert ((mode == outcome.GUIDED) | (mode == outcome.SAFE) | (mode == outcome.CASUALTY)).all(), mode
             else:
                 assert res.truncated[b] and res.final_info["t"][j] == 80
         running = np.setdiff1d(np.arange(32), res.final_index)
-        assert ((sim.state.mode[running] == K.SELF).any(axis=1)).all()
-        assert ((pre_mode[running] == K.SELF).any(axis=1)).all()
+        assert ((sim.state.mode[running] == outcome.SELF).any(axis=1)).all()
+        assert ((pre_mode[running] == outcome.SELF).any(axis=1)).all()
 
 
 def test_observation_vector_layout_is_documented_size() -> None:

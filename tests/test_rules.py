@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from fireevac.config import SimConfig
-from fireevac.core import kernels as K
+from fireevac.core import grid, outcome
 from fireevac.core.sim import Sim
 from fireevac.world.generate import random_city
 from fireevac.world.maps import parse_map
@@ -28,7 +28,7 @@ STILL = {"evacuee__freeze_speed": 2.0, "fire__p_fire": 0.0}
 FIXED_D = {"evacuee__panic_init": 0.5, "evacuee__d2_mean": 0.2, "evacuee__d2_std": 0.0, "evacuee__d4_mean": 0.2,
            "evacuee__d4_std": 0.0}  # fmt: skip
 """gamma(0) = 0.5 and d2 = d4 = 0.2 exactly (the spec's means, no noise)."""
-SELF, GUIDED, SAFE, CASUALTY = K.SELF, K.GUIDED, K.SAFE, K.CASUALTY
+SELF, GUIDED, SAFE, CASUALTY = outcome.SELF, outcome.GUIDED, outcome.SAFE, outcome.CASUALTY
 HLR, LLR = 0, 1  # rescuer slots of the default team
 TABLE = TerrainTable()
 DR = (0, -1, -1, -1, 0, 1, 1, 1)
@@ -73,7 +73,7 @@ def field(passable: np.ndarray, goal) -> np.ndarray:
     """Shortest 8-connected path lengths (no corner cutting) to ``goal`` over ``passable``."""
     H, W = passable.shape
     d = np.empty(H * W)
-    K.distance_field(
+    grid.distance_field(
         np.ascontiguousarray(passable.ravel()), H, W, int(goal[0]), int(goal[1]), d, np.empty(8 * H * W + 8),
         np.empty(8 * H * W + 8, dtype=np.int64),
     )  # fmt: skip
@@ -745,7 +745,7 @@ def test_interception_on_or_through_the_evacuee_cell(llr, evacuee, caught: bool)
     if caught:
         assert res.reward[0] == 10.0
         assert res.final_info["intercepted"][0, 0] and res.final_info["capture_step"][0, 0] == 1
-        assert res.final_info["outcome"][0] == K.INTERCEPTED
+        assert res.final_info["outcome"][0] == outcome.INTERCEPTED
     else:
         assert not sim.state.intercepted[0, 0] and res.reward[0] != 10.0
 
@@ -797,7 +797,7 @@ def test_guided_mode_walks_the_joint_shortest_path_to_safety() -> None:
         trail.append(tuple(s.evac_pos[0, 0]))
         if s.mode[0, 0] == GUIDED:
             assert tuple(s.resc_pos[0, LLR]) == trail[-1]
-    assert s.mode[0, 0] == SAFE and res.terminated[0] and s.outcome[0] == K.INTERCEPTED
+    assert s.mode[0, 0] == SAFE and res.terminated[0] and s.outcome[0] == outcome.INTERCEPTED
     cost = sum(math.hypot(a[0] - b[0], a[1] - b[1]) for a, b in zip(trail, trail[1:], strict=False))
     assert cost == pytest.approx(dist[3, 4])
     assert all(max(abs(a[0] - b[0]), abs(a[1] - b[1])) == 1 for a, b in zip(trail, trail[1:], strict=False))
@@ -854,7 +854,7 @@ def test_casualty_when_the_evacuees_cell_ignites() -> None:
     assert not r.terminated[0] and sim.burning_grid(0)[2, 1]
     r = sim.step(act(sim))
     assert r.terminated[0] and not r.truncated[0]
-    assert r.final_info["mode"][0, 0] == CASUALTY and r.final_info["outcome"][0] == K.DIED
+    assert r.final_info["mode"][0, 0] == CASUALTY and r.final_info["outcome"][0] == outcome.DIED
 
 
 def test_hazard_zone_time_within_distance_2_of_fire() -> None:
@@ -878,7 +878,7 @@ def test_truncation_at_t_max() -> None:
         assert not r.truncated[0] and not r.terminated[0]
     r = sim.step(act(sim))
     assert r.truncated[0] and not r.terminated[0]
-    assert r.final_info["outcome"][0] == K.TRUNCATED and r.final_info["t"][0] == 4
+    assert r.final_info["outcome"][0] == outcome.TRUNCATED and r.final_info["t"][0] == 4
     assert sim.state.t[0] == 0, "auto-reset started the next episode"
 
 

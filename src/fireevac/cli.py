@@ -286,7 +286,7 @@ def _add_episode_arguments(p: argparse.ArgumentParser, out_default: str) -> None
 # ----------------------------------------------------------------------------
 def describe_episode(ep: Any) -> str:
     """Human-readable outcome of a recorded :class:`fireevac.render.Episode`."""
-    from fireevac.core.sim import MODE_NAMES
+    from fireevac.core.outcome import MODE_NAMES
 
     info = ep.info
     lines = []

@@ -27,7 +27,7 @@ class FireConfig:
     """Fire spread (spec section 2, paper equation 1)."""
 
     model: str = "stochastic"
-    """Name of the fire model (``fireevac.world.fire.register_fire_model`` adds others)."""
+    """Name of the fire model (``fireevac.core.fire.register_fire_model`` adds others)."""
     p_fire: float = 0.10
     """Probability that one burning neighbour ignites a cell in one step."""
     neighbourhood: int = 4

@@ -16,13 +16,27 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from fireevac.core.grid import (
+    DANG,
+    DC,
+    DCOST,
+    DR,
+    INF,
+    angle_diff,
+    astar,
+    can_step,
+    descend,
+    distance_field,
+    field_is_exact,
+    nearest_passable,
+)
+from fireevac.core.outcome import CASUALTY, GUIDED, RUNNING, SAFE, SELF, outcome_code
+from fireevac.core.rng import STREAM_EVACUEE, STREAM_FIRE, STREAM_SCENARIO, derive_seed, rand_int, rand_normal, rand_u01
+from fireevac.core.vision import los_fov, square_fov
+
 # ----------------------------------------------------------------------------
 # constants shared with sim.py
 # ----------------------------------------------------------------------------
-SELF, GUIDED, SAFE, CASUALTY = 0, 1, 2, 3
-"""Evacuee modes (spec section 3)."""
-RUNNING, INTERCEPTED, REACHED_SAFETY, DIED, TRUNCATED = 0, 1, 2, 3, 4
-"""Episode outcomes."""
 KIND_HLR, KIND_LLR = 0, 1
 FIELD_NONE, FIELD_OWN, FIELD_JOINT, FIELD_TRUE = 0, 1, 2, 3
 """Which passable mask an evacuee's distance field was computed over: its own
@@ -31,13 +45,6 @@ true fire (guided), or its own cells with the true fire (guided fallback)."""
 S_ACC_LLR, S_ACC_EVAC, S_VIEW_LLR, S_VIEW_EVAC, S_ACC_HLR = 0, 1, 2, 3, 4
 """Rows of the static per-cell mask array built once per map."""
 
-INF = np.inf
-SQRT2 = math.sqrt(2.0)
-DR = np.array([0, -1, -1, -1, 0, 1, 1, 1], dtype=np.int64)
-DC = np.array([1, 1, 0, -1, -1, -1, 0, 1], dtype=np.int64)
-"""8-neighbour offsets, counter-clockwise from east."""
-DCOST = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
-DANG = np.arctan2(-DR.astype(np.float64), DC.astype(np.float64))
 
 # float parameter vector indices (see sim.Params.floats)
 F_P_FIRE, F_WIND, F_WIND_DIR, F_HAZARD = 0, 1, 2, 3
@@ -51,341 +58,12 @@ N_FLOATS = 29
 I_NEIGH, I_PANIC_ON, I_HLR_SPEED, I_LLR_SPEED, I_HLR_FOV, I_MAX_STEPS, I_STOP_CAPTURE = 0, 1, 2, 3, 4, 5, 6
 N_INTS = 7
 
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-_S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
-STREAM_FIRE, STREAM_EVACUEE, STREAM_SCENARIO, STREAM_NEXT = 1, 2, 3, 4
-
-
-# ----------------------------------------------------------------------------
-# random streams: SplitMix64, one state word per environment and stream
-# ----------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def _mix(z):
-    z = (z ^ (z >> _S30)) * _M1
-    z = (z ^ (z >> _S27)) * _M2
-    return z ^ (z >> _S31)
-
-
-@njit(cache=True)
-def derive_seed(seed, stream):
-    """Seed of one stream of an episode: a hash of (episode seed, stream id)."""
-    return _mix(np.uint64(seed) + _GOLDEN * np.uint64(stream + 1))
-
-
-@njit(cache=True, inline="always")
-def rand_u01(rng, b):
-    """Uniform in [0, 1) from stream word ``rng[b]``."""
-    rng[b] += _GOLDEN
-    return (_mix(rng[b]) >> _S11) * (1.0 / 9007199254740992.0)
-
-
-@njit(cache=True, inline="always")
-def rand_normal(rng, b):
-    """Standard normal (Box-Muller, two uniforms per draw)."""
-    u1 = 1.0 - rand_u01(rng, b)
-    u2 = rand_u01(rng, b)
-    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
-
-
-@njit(cache=True, inline="always")
-def rand_int(rng, b, n):
-    """Uniform integer in [0, n)."""
-    k = int(rand_u01(rng, b) * n)
-    return k if k < n else n - 1
-
-
-# ----------------------------------------------------------------------------
-# geometry
-# ----------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def angle_diff(a, b):
-    """Absolute difference of two angles, in [0, pi]."""
-    d = (a - b) % (2.0 * math.pi)
-    return 2.0 * math.pi - d if d > math.pi else d
-
-
-@njit(cache=True, inline="always")
-def can_step(passable, H, W, r, c, k):
-    """May an agent step from (r, c) in direction k?  Diagonals need both
-    orthogonal neighbours passable (no corner cutting, spec conventions)."""
-    nr, nc = r + DR[k], c + DC[k]
-    if nr < 0 or nr >= H or nc < 0 or nc >= W:
-        return False
-    if not passable[nr * W + nc]:
-        return False
-    if DR[k] != 0 and DC[k] != 0:
-        if not passable[nr * W + c] or not passable[r * W + nc]:
-            return False
-    return True
-
 
 @njit(cache=True, inline="always")
 def captures(r, c, er, ec, radius):
     """Does an LLR in (r, c) intercept an evacuee in (er, ec)?  Same cell, or
     closer than ``r_capture`` (spec section 3)."""
     return (r == er and c == ec) or (r - er) ** 2 + (c - ec) ** 2 < radius * radius
-
-
-# ----------------------------------------------------------------------------
-# binary heap on (key, value) arrays; heap[0] holds the size in hsize[0]
-# ----------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def _heap_push(hk, hv, hsize, key, val):
-    i = hsize[0]
-    hsize[0] += 1
-    while i > 0:
-        p = (i - 1) >> 1
-        if hk[p] <= key:
-            break
-        hk[i] = hk[p]
-        hv[i] = hv[p]
-        i = p
-    hk[i] = key
-    hv[i] = val
-
-
-@njit(cache=True, inline="always")
-def _heap_pop(hk, hv, hsize):
-    key, val = hk[0], hv[0]
-    hsize[0] -= 1
-    n = hsize[0]
-    lk, lv = hk[n], hv[n]
-    i = 0
-    while True:
-        c = 2 * i + 1
-        if c >= n:
-            break
-        if c + 1 < n and hk[c + 1] < hk[c]:
-            c += 1
-        if hk[c] >= lk:
-            break
-        hk[i] = hk[c]
-        hv[i] = hv[c]
-        i = c
-    if n > 0:
-        hk[i] = lk
-        hv[i] = lv
-    return key, val
-
-
-# ----------------------------------------------------------------------------
-# shortest paths (8-connected, octile costs, no corner cutting)
-# ----------------------------------------------------------------------------
-@njit(cache=True)
-def distance_field(passable, H, W, gr, gc, dist, hk, hv):
-    """Dijkstra distances from every cell to goal (gr, gc) over ``passable``.
-
-    Moves are symmetric, so ``dist[x]`` is the shortest path length from x to
-    the goal; unreachable cells (and all cells if the goal is impassable) are
-    inf.  The evacuee's v_opt and every time to safety use this field."""
-    for i in range(H * W):
-        dist[i] = INF
-    g = gr * W + gc
-    if not passable[g]:
-        return
-    hsize = np.zeros(1, dtype=np.int64)
-    dist[g] = 0.0
-    _heap_push(hk, hv, hsize, 0.0, g)
-    while hsize[0] > 0:
-        d, v = _heap_pop(hk, hv, hsize)
-        if d > dist[v]:
-            continue
-        r, c = v // W, v % W
-        for k in range(8):
-            if can_step(passable, H, W, r, c, k):
-                u = (r + DR[k]) * W + (c + DC[k])
-                nd = d + DCOST[k]
-                if nd < dist[u] - 1e-9:
-                    dist[u] = nd
-                    _heap_push(hk, hv, hsize, nd, u)
-
-
-@njit(cache=True)
-def descend(passable, H, W, dist, r, c):
-    """Direction index of the next cell on a shortest path down ``dist`` from
-    (r, c), or -1 if there is none.  Ties go to the lowest direction index."""
-    best, bk = INF, -1
-    for k in range(8):
-        if can_step(passable, H, W, r, c, k):
-            u = (r + DR[k]) * W + (c + DC[k])
-            v = DCOST[k] + dist[u]
-            if v < best - 1e-9:
-                best, bk = v, k
-    return bk
-
-
-@njit(cache=True)
-def field_is_exact(passable, H, W, dist, r, c, gr, gc):
-    """True if the descent from (r, c) reaches the goal through passable cells
-    with every step consistent with ``dist``.  Since cells only ever become
-    impassable (fire grows), this proves ``dist[r, c]`` is still exact."""
-    if dist[r * W + c] == INF:
-        return True  # stays unreachable: distances never decrease
-    for _ in range(H * W):
-        if r == gr and c == gc:
-            return True
-        if not passable[r * W + c]:
-            return False
-        k = descend(passable, H, W, dist, r, c)
-        if k < 0:
-            return False
-        nr, nc = r + DR[k], c + DC[k]
-        if abs(dist[r * W + c] - DCOST[k] - dist[nr * W + nc]) > 1e-6:
-            return False
-        r, c = nr, nc
-    return False
-
-
-@njit(cache=True)
-def astar(passable, H, W, sr, sc, tr, tc, g, parent, stamp, closed, gen, hk, hv, path):
-    """A* from (sr, sc) to (tr, tc) over ``passable`` (start always allowed).
-
-    Writes the cells after the start into ``path`` and returns their count.
-    If the target is unreachable, the path leads to the reachable cell
-    closest to it (Euclidean), so an agent still moves toward its target.
-    ``stamp``/``closed`` hold generation counters so nothing is cleared."""
-    s, t = sr * W + sc, tr * W + tc
-    hsize = np.zeros(1, dtype=np.int64)
-    stamp[s] = gen
-    g[s] = 0.0
-    parent[s] = -1
-    dx, dy = abs(tc - sc), abs(tr - sr)
-    h0 = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
-    _heap_push(hk, hv, hsize, h0, s)
-    best, best_e, best_g = s, (tr - sr) ** 2 + (tc - sc) ** 2, 0.0
-    while hsize[0] > 0:
-        _, v = _heap_pop(hk, hv, hsize)
-        if closed[v] == gen:
-            continue
-        closed[v] = gen
-        r, c = v // W, v % W
-        e = (tr - r) ** 2 + (tc - c) ** 2
-        if e < best_e or (e == best_e and g[v] < best_g):
-            best, best_e, best_g = v, e, g[v]
-        if v == t:
-            break
-        for k in range(8):
-            if can_step(passable, H, W, r, c, k):
-                u = (r + DR[k]) * W + (c + DC[k])
-                if closed[u] == gen:
-                    continue
-                ng = g[v] + DCOST[k]
-                if stamp[u] != gen or ng < g[u] - 1e-9:
-                    stamp[u] = gen
-                    g[u] = ng
-                    parent[u] = v
-                    ur, uc = u // W, u % W
-                    ex, ey = abs(tc - uc), abs(tr - ur)
-                    _heap_push(hk, hv, hsize, ng + max(ex, ey) + (SQRT2 - 1.0) * min(ex, ey), u)
-    n = 0
-    v = best
-    while v != s:
-        n += 1
-        v = parent[v]
-    v = best
-    for i in range(n - 1, -1, -1):
-        path[i, 0] = v // W
-        path[i, 1] = v % W
-        v = parent[v]
-    return n
-
-
-@njit(cache=True)
-def nearest_passable(passable, H, W, r, c, ring_dr, ring_dc):
-    """The passable cell nearest (r, c), scanning offsets sorted by distance."""
-    for j in range(ring_dr.shape[0]):
-        nr, nc = r + ring_dr[j], c + ring_dc[j]
-        if 0 <= nr < H and 0 <= nc < W and passable[nr * W + nc]:
-            return nr, nc
-    return -1, -1
-
-
-# ----------------------------------------------------------------------------
-# line of sight and fields of view
-# ----------------------------------------------------------------------------
-@njit(cache=True)
-def los_fov(
-    r, c, heading, radius, half_angle, viewable, H, W, off_dr, off_dc, off_d, off_a, los_ptr, los_dr, los_dc, out
-):
-    """Mark in ``out`` the cells within ``radius`` and ``half_angle`` of
-    ``heading`` whose Bresenham line from (r, c) crosses only viewable cells
-    (the end cell itself may be opaque: it is seen, not seen through).
-    ``half_angle >= pi`` gives an all-around view (the evacuee)."""
-    out[r * W + c] = True
-    for j in range(off_dr.shape[0]):
-        if off_d[j] > radius:
-            break  # offsets are sorted by distance
-        nr, nc = r + off_dr[j], c + off_dc[j]
-        if nr < 0 or nr >= H or nc < 0 or nc >= W:
-            continue
-        if half_angle < math.pi and angle_diff(off_a[j], heading) > half_angle + 1e-9:
-            continue
-        clear = True
-        for q in range(los_ptr[j], los_ptr[j + 1]):
-            if not viewable[(r + los_dr[q]) * W + (c + los_dc[q])]:
-                clear = False
-                break
-        if clear:
-            out[nr * W + nc] = True
-
-
-@njit(cache=True)
-def square_fov(r, c, radius, H, W, out):
-    """The HLR's downward camera: the square of Chebyshev ``radius``."""
-    for rr in range(max(0, r - radius), min(H, r + radius + 1)):
-        for cc in range(max(0, c - radius), min(W, c + radius + 1)):
-            out[rr * W + cc] = True
-
-
-# ----------------------------------------------------------------------------
-# fire (spec section 2, equation 1)
-# ----------------------------------------------------------------------------
-@njit(cache=True)
-def fire_step(burning, new, terrain, H, W, flam, fp, ip, rng, b):
-    """One step of stochastic spread: each non-burning cell ignites with
-    1 - prod over burning neighbours (1 - p), p = p_fire * flammability
-    (times the wind factor).  Each burning cell tries to ignite each of its
-    non-burning neighbours once (one uniform from the fire stream ``rng[b]``
-    per try, none once the neighbour has caught), which is that probability;
-    the work is proportional to the fire front, not to the map."""
-    nk = 8 if ip[I_NEIGH] == 8 else 4
-    wind, wdir, p0 = fp[F_WIND], fp[F_WIND_DIR], fp[F_P_FIRE]
-    for i in range(H * W):
-        new[i] = burning[i]
-    for r in range(H):
-        for c in range(W):
-            if not burning[r * W + c]:
-                continue
-            for kk in range(nk):
-                k = 2 * kk if nk == 4 else kk  # spread direction from (r, c)
-                nr, nc = r + DR[k], c + DC[k]
-                if nr < 0 or nr >= H or nc < 0 or nc >= W:
-                    continue
-                j = nr * W + nc
-                if burning[j] or new[j]:
-                    continue
-                p = p0 * flam[terrain[j]]
-                if p <= 0.0:
-                    continue
-                if wind > 0.0:
-                    p = min(1.0, p * (1.0 + wind * math.cos(DANG[k] - wdir)))
-                if rand_u01(rng, b) < p:
-                    new[j] = True
-
-
-@njit(cache=True, parallel=True)
-def fire_spread_batch(burning, active, terrain, H, W, flam, fp, ip, rng):
-    """Equation 1 for every active env: ``burning[b]`` becomes B_{t+1}."""
-    B = burning.shape[0]
-    for b in prange(B):
-        if not active[b]:
-            continue
-        new = np.empty(H * W, dtype=np.bool_)
-        fire_step(burning[b], new, terrain, H, W, flam, fp, ip, rng, b)
-        for i in range(H * W):
-            burning[b, i] = new[i]
 
 
 # ----------------------------------------------------------------------------
@@ -494,7 +172,7 @@ def _step_range(
     Order within a step: phase 0, rescuers move (interception along the
     LLR's path), evacuees perceive, update panic and move (interception if
     one steps onto an LLR); then the fire model spreads the fire (outside
-    this kernel, see ``fireevac.world.fire``); phase 1, casualty if an
+    this kernel, see ``fireevac.core.fire``); phase 1, casualty if an
     evacuee's cell ignited, fields of view, sightings, reward, termination."""
     H, W = terrain.shape
     n = H * W
@@ -996,13 +674,7 @@ def episode_outcome(b, mode, intercepted, trunc):
             anyi = True
         if mode[b, e] != SAFE:
             alls = False
-    if anyc:
-        return DIED
-    if anyi:
-        return INTERCEPTED
-    if alls:
-        return REACHED_SAFETY
-    return TRUNCATED if trunc else RUNNING
+    return outcome_code(anyc, anyi, alls, trunc)
 
 
 @njit(cache=True)
@@ -1166,15 +838,6 @@ def on_llr_start(i, W, kinds, resc_start):
         if kinds[m] == KIND_LLR and resc_start[m, 0] * W + resc_start[m, 1] == i:
             return True
     return False
-
-
-@njit(cache=True)
-def next_episode_seed(seeds):
-    """Seeds of the episodes that follow ``seeds`` (auto-reset)."""
-    out = np.empty_like(seeds)
-    for j in range(seeds.shape[0]):
-        out[j] = derive_seed(seeds[j], STREAM_NEXT)
-    return out
 
 
 @njit(cache=True)

@@ -19,65 +19,17 @@ import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core import kernels as K
-from fireevac.world.fire import FireModel, make_fire_model
+from fireevac.core.fire import FireModel, make_fire_model
+from fireevac.core.rng import next_episode_seed
+from fireevac.core.vision import los_table
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario, access_mask, components, resolve
 from fireevac.world.terrain import EVACUEE
-
-OUTCOME_NAMES = ("running", "intercepted", "safe", "casualty", "truncated")
-"""Names of the outcome codes in ``info["outcome"]``."""
-MODE_NAMES = ("self", "guided", "safe", "casualty")
-"""Names of the evacuee modes in ``info["mode"]``."""
 
 
 # ----------------------------------------------------------------------------
 # static geometry tables
 # ----------------------------------------------------------------------------
-def bresenham(r1: int, c1: int) -> list[tuple[int, int]]:
-    """Cells strictly between (0, 0) and (r1, c1) on Bresenham's line."""
-    cells = []
-    r, c = 0, 0
-    dr, dc = abs(r1), abs(c1)
-    sr, sc = (1 if r1 > 0 else -1), (1 if c1 > 0 else -1)
-    err = dc - dr
-    while (r, c) != (r1, c1):
-        e2 = 2 * err
-        if e2 > -dr:
-            err -= dr
-            c += sc
-        if e2 < dc:
-            err += dc
-            r += sr
-        if (r, c) != (r1, c1):
-            cells.append((r, c))
-    return cells
-
-
-def los_table(radius: float) -> tuple[np.ndarray, ...]:
-    """Offsets within ``radius`` sorted by distance, with their angle and the
-    cells their line of sight crosses (CSR arrays), for ``kernels.los_fov``."""
-    R = int(math.ceil(radius))
-    offs = [(dr, dc) for dr in range(-R, R + 1) for dc in range(-R, R + 1) if (dr, dc) != (0, 0)]
-    offs = [o for o in offs if math.hypot(*o) <= radius + 1e-9]
-    offs.sort(key=lambda o: (math.hypot(*o), math.atan2(-o[0], o[1])))
-    ptr, lr, lc = [0], [], []
-    for dr, dc in offs:
-        for r, c in bresenham(dr, dc):
-            lr.append(r)
-            lc.append(c)
-        ptr.append(len(lr))
-    a = np.array(offs, dtype=np.int64).reshape(-1, 2)
-    return (
-        a[:, 0].copy(),
-        a[:, 1].copy(),
-        np.hypot(a[:, 0], a[:, 1]).astype(np.float64),
-        np.arctan2(-a[:, 0], a[:, 1]).astype(np.float64),
-        np.array(ptr, dtype=np.int64),
-        np.array(lr, dtype=np.int64),
-        np.array(lc, dtype=np.int64),
-    )
-
-
 def ring_table(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
     """All offsets covering an HxW map, nearest first (ties by angle)."""
     R = max(H, W)
@@ -267,7 +219,7 @@ class Sim:
         self.params = p = Params.build(cfg, self.city)
         self.fire_model = fire_model if fire_model is not None else make_fire_model(cfg, self.city)
         if not isinstance(self.fire_model, FireModel):
-            raise TypeError("fire_model must implement spread(burning, active, rng) (see fireevac.world.fire)")
+            raise TypeError("fire_model must implement spread(burning, active, rng) (see fireevac.core.fire)")
         self.geo = los_table(max(cfg.evacuee.view_radius, cfg.llr.fov_radius))
         self.ring_dr, self.ring_dc = ring_table(H, W)
         acc_evac = access_mask(self.city, cfg.terrain, EVACUEE)
@@ -415,7 +367,7 @@ class Sim:
         res.final_info = self.info(ended)
         res.final_obs = {"vector": self.obs_vector[ended].copy(), "grid": self.obs_grid[ended].copy()}
         if len(ended) and auto_reset:
-            self._reset(K.next_episode_seed(s.episode_seed[ended]), ended)
+            self._reset(next_episode_seed(s.episode_seed[ended]), ended)
         return res
 
     def _check_actions(self, a: np.ndarray) -> np.ndarray:

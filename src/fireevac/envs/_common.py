@@ -11,8 +11,9 @@ import numpy as np
 from gymnasium import logger
 
 from fireevac.config import SimConfig
-from fireevac.core import kernels as K
-from fireevac.core.sim import MODE_NAMES, OUTCOME_NAMES, Sim
+from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
+from fireevac.core.rng import next_episode_seed
+from fireevac.core.sim import Sim
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
 
@@ -46,7 +47,7 @@ def check_seed(seed: Any, what: str = "seed") -> int:
 
 def next_seeds(sim: Sim) -> np.ndarray:
     """Seeds that continue each environment's chain of episodes (the core's auto-reset rule)."""
-    return K.next_episode_seed(sim.state.episode_seed.copy())
+    return next_episode_seed(sim.state.episode_seed.copy())
 
 
 def check_render_mode(render_mode: str | None) -> str | None:

@@ -17,7 +17,8 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector import VectorEnv as GymVectorEnv
 from gymnasium.vector.utils import batch_space
 
-from fireevac.core.sim import OUTCOME_NAMES, Sim
+from fireevac.core.outcome import OUTCOME_NAMES
+from fireevac.core.sim import Sim
 from fireevac.envs import _common as C
 from fireevac.envs.spaces import joint_action_space, observation_space
 from fireevac.world.maps import CityMap

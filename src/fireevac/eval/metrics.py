@@ -39,8 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from fireevac.core import kernels as K
-from fireevac.core.sim import OUTCOME_NAMES
+from fireevac.core.outcome import CASUALTY, OUTCOME_NAMES, outcome_code
 from fireevac.eval.runner import ConditionResult
 from fireevac.eval.scenarios import EvalError
 
@@ -114,7 +113,7 @@ def fate(safe_step: int, mode: int) -> str:
     """``safe``, ``casualty`` or ``not_safe`` from the core's ``safe_step`` and final mode."""
     if safe_step > 0:
         return "safe"
-    return "casualty" if mode == K.CASUALTY else "not_safe"
+    return "casualty" if mode == CASUALTY else "not_safe"
 
 
 def _check_aligned(results: Sequence[ConditionResult]) -> None:
@@ -153,14 +152,9 @@ def episode_records(
         seen = 0 <= first <= t_end
         fov_steps = int(rescue.in_view[i, 1 : t_end + 1].sum())
         safe_alone = 1 <= int(rescue.safe_step[i]) <= t_max
-        if intercepted:
-            outcome = OUTCOME_NAMES[K.INTERCEPTED]
-        elif safe_alone:
-            outcome = OUTCOME_NAMES[K.REACHED_SAFETY]
-        elif rescue.mode[i] == K.CASUALTY and rescue.steps[i] <= t_max:
-            outcome = OUTCOME_NAMES[K.DIED]
-        else:
-            outcome = OUTCOME_NAMES[K.TRUNCATED]
+        # what happened within the mission: it ends at the interception
+        died = rescue.mode[i] == CASUALTY and rescue.steps[i] <= t_max and not intercepted
+        outcome = OUTCOME_NAMES[outcome_code(died, intercepted, safe_alone, True)]
         res = rescue if intercepted else panic
         f_rat = fate(int(rational.safe_step[i]), int(rational.mode[i]))
         f_pan = fate(int(panic.safe_step[i]), int(panic.mode[i]))

@@ -22,7 +22,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from fireevac.config import SimConfig
-from fireevac.core import kernels as K
+from fireevac.core import grid
 from fireevac.eval.metrics import mean_se
 from fireevac.eval.runner import CONDITIONS, CellResult
 from fireevac.eval.tables import write_bytes
@@ -75,7 +75,7 @@ def distance_to_safety(cell: CellResult, city: CityMap, config: SimConfig | None
             g = (int(res.safe_zone[e, 0]), int(res.safe_zone[e, 1]))
             if g not in fields:
                 f = np.empty(H * W, dtype=np.float64)
-                K.distance_field(acc, H, W, g[0], g[1], f, hk, hv)
+                grid.distance_field(acc, H, W, g[0], g[1], f, hk, hv)
                 fields[g] = f
             p = res.evac_pos[e].astype(np.int64)
             d[e] = fields[g][p[:, 0] * W + p[:, 1]]

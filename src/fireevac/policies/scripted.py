@@ -44,14 +44,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fireevac.core import kernels as K
+from fireevac.core.grid import DANG, DC, DCOST, DR, distance_field
 from fireevac.core.sim import Sim
+from fireevac.core.vision import los_fov
 from fireevac.world.terrain import EVACUEE, HLR, LLR
 
 _U64 = np.uint64
 _M1, _M2, _GOLD = _U64(0xBF58476D1CE4E5B9), _U64(0x94D049BB133111EB), _U64(0x9E3779B97F4A7C15)
-_DR, _DC = K.DR, K.DC
-_DANG = K.DANG
+_DR, _DC = DR, DC
+_DANG = DANG
 _N_HEADINGS = 16
 
 
@@ -268,14 +269,14 @@ class ScriptedTeam:
         ox = np.zeros((G, n), dtype=np.float32)
         oy = np.zeros((G, n), dtype=np.float32)
         for g, cell in enumerate(goals):
-            K.distance_field(acc, H, W, cell // W, cell % W, dist, self._hk, self._hv)
-            nd = np.where(nb >= 0, K.DCOST[None, :] + dist[np.maximum(nb, 0)], np.inf)
+            distance_field(acc, H, W, cell // W, cell % W, dist, self._hk, self._hv)
+            nd = np.where(nb >= 0, DCOST[None, :] + dist[np.maximum(nb, 0)], np.inf)
             k = nd.argmin(1)
             ok = np.isfinite(nd[np.arange(n), k]) & np.isfinite(dist) & (np.arange(n) != cell)
-            ox[g] = np.where(ok, _DC[k] / K.DCOST[k], 0.0)
-            oy[g] = np.where(ok, -_DR[k] / K.DCOST[k], 0.0)
+            ox[g] = np.where(ok, _DC[k] / DCOST[k], 0.0)
+            oy[g] = np.where(ok, -_DR[k] / DCOST[k], 0.0)
         self.vopt_x, self.vopt_y = ox, oy
-        self._ux, self._uy = _DC / K.DCOST, -_DR / K.DCOST
+        self._ux, self._uy = _DC / DCOST, -_DR / DCOST
         self._cos_turn = math.cos(min(self.ev.max_turn, math.pi))
         gr, gc = goals // W, goals % W
         d = np.hypot(self.rows[:, None] - gr[None, :], self.cols[:, None] - gc[None, :])  # (n, G)
@@ -328,7 +329,7 @@ class ScriptedTeam:
             inside = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
             j = np.where(inside, rr * W + cc, 0)
             for a, h in enumerate(self.headings):
-                K.los_fov(
+                los_fov(
                     r, c, h, scfg.llr.fov_radius, scfg.llr.fov_half_angle, viewable, H, W,
                     off_dr, off_dc, off_d, off_a, ptr, lr, lc, out,
                 )  # fmt: skip
@@ -583,7 +584,7 @@ class ScriptedTeam:
         passable[allb, pl] = True  # its own cell, even if it caught fire
         dist_me = np.empty((B, n))
         for b in range(B):
-            K.distance_field(passable[b], H, W, pl[b] // W, pl[b] % W, dist_me[b], self._hk, self._hv)
+            distance_field(passable[b], H, W, pl[b] // W, pl[b] % W, dist_me[b], self._hk, self._hv)
         wgt = pred * (1.0 + self.cfg.hidden_bonus * ~self.view_hlr)
         V = _box_sum(wgt.reshape(B, H, W), self.cfg.llr_search_radius).reshape(B, n)
         reach = np.isfinite(dist_me)
@@ -680,7 +681,7 @@ class ScriptedTeam:
             rows = act[:, None]
             f = blocked[rows, yy] | blocked[rows, self.orth_a[x]] | blocked[rows, self.orth_b[x]]
             ok = (y >= 0) & ~f
-            ok &= np.abs(dist_me[act[:, None], yy] + K.DCOST[None, :] - dist_me[act, x][:, None]) < 1e-6
+            ok &= np.abs(dist_me[act[:, None], yy] + DCOST[None, :] - dist_me[act, x][:, None]) < 1e-6
             j = ok.argmax(1)
             stuck = ~ok[np.arange(len(act)), j]
             cur[act] = np.where(stuck, pl[act], y[np.arange(len(act)), j])

@@ -11,7 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from fireevac.core.sim import OUTCOME_NAMES, Sim
+from fireevac.core.outcome import OUTCOME_NAMES
+from fireevac.core.sim import Sim
 from fireevac.policies.base import TeamPolicy
 from fireevac.render.frame import RenderConfig, render_frame
 

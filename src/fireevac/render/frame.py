@@ -21,7 +21,8 @@ from functools import lru_cache
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from fireevac.core.sim import MODE_NAMES, OUTCOME_NAMES, Sim
+from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
+from fireevac.core.sim import Sim
 
 RGB = tuple[int, int, int]
 

@@ -36,7 +36,8 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from fireevac.config import SimConfig
-from fireevac.core.sim import OUTCOME_NAMES, Sim
+from fireevac.core.outcome import OUTCOME_NAMES
+from fireevac.core.sim import Sim
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
 

@@ -16,13 +16,62 @@ registering it with :func:`register_fire_model` under a name for
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numba import njit, prange
 
 from fireevac.config import ConfigError, FireConfig, SimConfig
+from fireevac.core.grid import DANG, DC, DR
+from fireevac.core.rng import rand_u01
 from fireevac.world.maps import CityMap
+
+
+@njit(cache=True)
+def fire_step(burning, new, terrain, H, W, flam, p0, wind, wdir, neighbourhood, rng, b):
+    """One step of stochastic spread: each non-burning cell ignites with
+    1 - prod over burning neighbours (1 - p), p = p_fire * flammability
+    (times the wind factor).  Each burning cell tries to ignite each of its
+    non-burning neighbours once (one uniform from the fire stream ``rng[b]``
+    per try, none once the neighbour has caught), which is that probability;
+    the work is proportional to the fire front, not to the map."""
+    nk = 8 if neighbourhood == 8 else 4
+    for i in range(H * W):
+        new[i] = burning[i]
+    for r in range(H):
+        for c in range(W):
+            if not burning[r * W + c]:
+                continue
+            for kk in range(nk):
+                k = 2 * kk if nk == 4 else kk  # spread direction from (r, c)
+                nr, nc = r + DR[k], c + DC[k]
+                if nr < 0 or nr >= H or nc < 0 or nc >= W:
+                    continue
+                j = nr * W + nc
+                if burning[j] or new[j]:
+                    continue
+                p = p0 * flam[terrain[j]]
+                if p <= 0.0:
+                    continue
+                if wind > 0.0:
+                    p = min(1.0, p * (1.0 + wind * math.cos(DANG[k] - wdir)))
+                if rand_u01(rng, b) < p:
+                    new[j] = True
+
+
+@njit(cache=True, parallel=True)
+def fire_spread_batch(burning, active, terrain, H, W, flam, p0, wind, wdir, neighbourhood, rng):
+    """Equation 1 for every active env: ``burning[b]`` becomes B_{t+1}."""
+    B = burning.shape[0]
+    for b in prange(B):
+        if not active[b]:
+            continue
+        new = np.empty(H * W, dtype=np.bool_)
+        fire_step(burning[b], new, terrain, H, W, flam, p0, wind, wdir, neighbourhood, rng, b)
+        for i in range(H * W):
+            burning[b, i] = new[i]
 
 
 @runtime_checkable
@@ -45,17 +94,18 @@ class StochasticFire:
     p = p_fire x flammability[terrain] (x the wind factor 1 + w cos a)."""
 
     def __init__(self, config: SimConfig, city: CityMap):
-        from fireevac.core.sim import Params
-
-        self.params = Params.build(config, city)
+        fire = config.fire
+        self.p_fire, self.wind, self.wind_direction = fire.p_fire, fire.wind_strength, fire.wind_direction
+        self.neighbourhood = fire.neighbourhood
+        self.flammability = np.array(fire.flammability, dtype=np.float64)
         self.terrain = np.ascontiguousarray(city.terrain.ravel().astype(np.int64))
         self.H, self.W = city.shape
 
     def spread(self, burning: np.ndarray, active: np.ndarray, rng: np.ndarray) -> None:
-        from fireevac.core.kernels import fire_spread_batch
-
-        p = self.params
-        fire_spread_batch(burning, active, self.terrain, self.H, self.W, p.flam, p.floats, p.ints, rng)
+        fire_spread_batch(
+            burning, active, self.terrain, self.H, self.W, self.flammability,
+            self.p_fire, self.wind, self.wind_direction, self.neighbourhood, rng,
+        )  # fmt: skip
 
 
 _REGISTRY: dict[str, Callable[[SimConfig, CityMap], FireModel]] = {"stochastic": StochasticFire}
@@ -74,4 +124,4 @@ def make_fire_model(config: SimConfig, city: CityMap) -> FireModel:
     return _REGISTRY[name](config, city)
 
 
-__all__ = ["FireConfig", "FireModel", "StochasticFire", "make_fire_model", "register_fire_model"]
+__all__ = ["FireConfig", "FireModel", "StochasticFire", "fire_spread_batch", "make_fire_model", "register_fire_model"]
