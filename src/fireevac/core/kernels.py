@@ -1,9 +1,30 @@
-"""Numba kernels of the batched simulation core.
+"""Numba kernels of the batched simulation core: the rules of one step.
 
-Every rule of the model is written once, here: random streams, shortest
-paths (Dijkstra fields and A*), line of sight, fields of view, fire spread,
-the evacuee's panic and movement, rescuer moves, interception, reward and the
-observation encoding.  ``sim.py`` holds the state arrays and calls these.
+Every rule of the model is written once, here or in the leaf modules it
+imports (``grid``: shortest paths; ``vision``: line of sight; ``rng``: random
+streams; ``fire``: fire spread; ``outcome``: the outcome rule).  ``sim.py``
+owns the arrays and calls :func:`reset_kernel`, :func:`step_kernel` and
+:func:`write_obs`.  Kernels take the structured arguments of ``state.py``:
+``S`` (:class:`~fireevac.core.state.State`), ``P``
+(:class:`~fireevac.core.state.Params`), ``T``
+(:class:`~fireevac.core.state.Tables`) and ``w`` (:class:`Work`, scratch
+buffers of one thread).
+
+A step of env ``b`` is a short sequence of named phases:
+
+1. :func:`move_rescuers`: each rescuer follows its A* path; an LLR that passes
+   a self-evacuating evacuee intercepts it (:func:`intercept`);
+2. :func:`move_evacuees`: each evacuee perceives, updates its panic and moves
+   one cell (:func:`self_evacuation_move` or :func:`guided_move`), an escort
+   moves with its evacuee, and an evacuee that steps next to an LLR is
+   intercepted;
+3. the fire model spreads the fire (outside the kernels, ``fireevac.core.fire``);
+4. :func:`casualties`, then :func:`observe` (fields of view, sightings, the
+   shared fire map, the hazard clock), :func:`reward` and :func:`terminate`.
+
+The evacuee's own decision rules (:func:`panic_update`, :func:`mix_velocity`,
+:func:`choose_move`) are pure functions of their inputs, so the scripted
+team's belief can run the very same rules on what it knows.
 
 Grids are flattened: cell ``(r, c)`` is index ``r * W + c``.  Angles use
 ``x = col`` (east) and ``y = -row`` (north), counter-clockwise.
@@ -12,6 +33,7 @@ Grids are flattened: cell ``(r, c)`` is index ``r * W + c``.  Angles use
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numpy as np
 from numba import njit, prange
@@ -32,33 +54,65 @@ from fireevac.core.grid import (
 )
 from fireevac.core.outcome import CASUALTY, GUIDED, RUNNING, SAFE, SELF, outcome_code
 from fireevac.core.rng import STREAM_EVACUEE, STREAM_FIRE, STREAM_SCENARIO, derive_seed, rand_int, rand_normal, rand_u01
+from fireevac.core.state import FIELD_JOINT, FIELD_OWN, FIELD_TRUE, KIND_HLR, KIND_LLR
 from fireevac.core.vision import los_fov, square_fov
 
+Work = namedtuple(
+    "Work",
+    [
+        "pass_llr",  # (cells,) the LLR's cells without the fire, this step
+        "pass_known",  # (cells,) the evacuee's cells without the fire it knows of
+        "pass_true",  # (cells,) the evacuee's cells without the true fire
+        "joint",  # (cells,) cells both the evacuee and the LLR may use, without fire
+        "sight",  # (cells,) the evacuee's field of view
+        "astar_g",  # A* cost, parent, generation stamps (nothing is cleared between searches)
+        "astar_parent",
+        "astar_stamp",
+        "astar_closed",
+        "astar_gen",
+        "heap_keys",  # binary heap of Dijkstra and A*
+        "heap_vals",
+        "path",  # (cells + 1, 2) cells of an A* path
+        "snap_pos",  # (N, ...) the evacuees before they move: they update synchronously
+        "snap_vel",
+        "snap_heading",
+        "snap_panic",
+        "snap_mode",
+        "moved",  # (M,) cells each rescuer moved this step
+    ],
+)
+"""Scratch buffers of one thread."""
+
+
+@njit(cache=True)
+def make_work(n, M, N):
+    """Scratch buffers for maps of ``n`` cells, M rescuers and N evacuees."""
+    return Work(
+        np.zeros(n, dtype=np.bool_),
+        np.zeros(n, dtype=np.bool_),
+        np.zeros(n, dtype=np.bool_),
+        np.zeros(n, dtype=np.bool_),
+        np.zeros(n, dtype=np.bool_),
+        np.zeros(n, dtype=np.float64),
+        np.zeros(n, dtype=np.int64),
+        np.zeros(n, dtype=np.int64),
+        np.zeros(n, dtype=np.int64),
+        np.zeros(1, dtype=np.int64),
+        np.zeros(8 * n + 8, dtype=np.float64),
+        np.zeros(8 * n + 8, dtype=np.int64),
+        np.zeros((n + 1, 2), dtype=np.int64),
+        np.zeros((N, 2), dtype=np.int64),
+        np.zeros((N, 2), dtype=np.float64),
+        np.zeros(N, dtype=np.float64),
+        np.zeros(N, dtype=np.float64),
+        np.zeros(N, dtype=np.int8),
+        np.zeros(M, dtype=np.int64),
+    )
+
+
 # ----------------------------------------------------------------------------
-# constants shared with sim.py
+# small rules
 # ----------------------------------------------------------------------------
-KIND_HLR, KIND_LLR = 0, 1
-FIELD_NONE, FIELD_OWN, FIELD_JOINT, FIELD_TRUE = 0, 1, 2, 3
-"""Which passable mask an evacuee's distance field was computed over: its own
-knowledge of the fire (self mode), cells both it and the LLR may use with the
-true fire (guided), or its own cells with the true fire (guided fallback)."""
-S_ACC_LLR, S_ACC_EVAC, S_VIEW_LLR, S_VIEW_EVAC, S_ACC_HLR = 0, 1, 2, 3, 4
-"""Rows of the static per-cell mask array built once per map."""
-
-
-# float parameter vector indices (see sim.Params.floats)
-F_P_FIRE, F_WIND, F_WIND_DIR, F_HAZARD = 0, 1, 2, 3
-F_VIEW_R, F_PANIC0, F_D2M, F_D2S, F_D4M, F_D4S, F_HERD_STD = 4, 5, 6, 7, 8, 9, 10
-F_FREEZE, F_MAX_TURN, F_HERD_R, F_DISCOMFORT = 11, 12, 13, 14
-F_HLR_R, F_LLR_R, F_LLR_FOV_R, F_LLR_HALF, F_CAPTURE = 15, 16, 17, 18, 19
-F_C0, F_C1, F_C2, F_C3, F_CCAP, F_ALPHA, F_DIAG = 20, 21, 22, 23, 24, 25, 26
-F_PAIR_R, F_FIRE_R = 27, 28
-N_FLOATS = 29
-# int parameter vector indices
-I_NEIGH, I_PANIC_ON, I_HLR_SPEED, I_LLR_SPEED, I_HLR_FOV, I_MAX_STEPS, I_STOP_CAPTURE = 0, 1, 2, 3, 4, 5, 6
-N_INTS = 7
-
-
 @njit(cache=True, inline="always")
 def captures(r, c, er, ec, radius):
     """Does an LLR in (r, c) intercept an evacuee in (er, ec)?  Same cell, or
@@ -66,960 +120,682 @@ def captures(r, c, er, ec, radius):
     return (r == er and c == ec) or (r - er) ** 2 + (c - ec) ** 2 < radius * radius
 
 
-# ----------------------------------------------------------------------------
-# one batched step
-# ----------------------------------------------------------------------------
 @njit(cache=True)
-def _evacuee_fov(b, e, evac_pos, terrain, view_evac, H, W, fp, geo, scratch):
-    off_dr, off_dc, off_d, off_a, los_ptr, los_dr, los_dc = geo
-    for i in range(H * W):
-        scratch[i] = False
-    los_fov(
-        evac_pos[b, e, 0],
-        evac_pos[b, e, 1],
-        0.0,
-        fp[F_VIEW_R],
-        math.pi,
-        view_evac,
-        H,
-        W,
-        off_dr,
-        off_dc,
-        off_d,
-        off_a,
-        los_ptr,
-        los_dr,
-        los_dc,
-        scratch,
-    )
+def intercept(S, b, e, m, step):
+    """Evacuee e of env b is intercepted by LLR m at ``step``: it is guided
+    from now on, and LLR m escorts it unless it already escorts another."""
+    S.captured[b, e] = True
+    S.mode[b, e] = GUIDED
+    S.intercepted[b, e] = True
+    S.capture_step[b, e] = step
+    if S.resc_escort[b, m] < 0:
+        S.resc_escort[b, m] = e
 
 
 @njit(cache=True)
-def _update_field(b, e, mode, passable, H, W, evac_pos, goal, evac_dist, field_mode, field_stamp, stamp_now, hk, hv):
-    """Keep evacuee e's distance field exact for the mask ``passable``."""
-    r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
-    gr, gc = goal[b, e, 0], goal[b, e, 1]
-    dist = evac_dist[b, e]
-    if field_mode[b, e] != mode:
-        distance_field(passable, H, W, gr, gc, dist, hk, hv)
-        field_mode[b, e] = mode
-        field_stamp[b, e] = stamp_now
-    elif field_stamp[b, e] != stamp_now:
-        # The check proves dist exact only along the descent from (r, c): keep
-        # the old stamp so that the next step, from another cell, checks again.
-        if not field_is_exact(passable, H, W, dist, r, c, gr, gc):
-            distance_field(passable, H, W, gr, gc, dist, hk, hv)
-            field_stamp[b, e] = stamp_now
-
-
-@njit(cache=True)
-def _step_range(
-    phase,
-    lo,
-    hi,
-    actions,
-    terrain,
-    kinds,
-    view,
-    static,
-    flam,
-    fp,
-    ip,
-    geo,
-    ring_dr,
-    ring_dc,
-    t,
-    burning,
-    seen_fire,
-    rng_fire,
-    rng_evac,
-    done,
-    outcome,
-    reward,
-    terminated,
-    truncated,
-    resc_pos,
-    resc_heading,
-    resc_escort,
-    fov,
-    evac_pos,
-    evac_heading,
-    evac_vel,
-    panic,
-    mode,
-    goal,
-    herd_angle,
-    known_fire,
-    known_count,
-    evac_dist,
-    field_mode,
-    field_stamp,
-    intercepted,
-    capture_step,
-    safe_step,
-    first_seen,
-    in_view,
-    seen_hlr,
-    seen_llr,
-    seen_prev,
-    prev_dist,
-    hazard_time,
-    fov_steps,
-    captured,
-):
-    """Advance environments lo..hi-1 that are not done by one step.
-
-    Order within a step: phase 0, rescuers move (interception along the
-    LLR's path), evacuees perceive, update panic and move (interception if
-    one steps onto an LLR); then the fire model spreads the fire (outside
-    this kernel, see ``fireevac.core.fire``); phase 1, casualty if an
-    evacuee's cell ignited, fields of view, sightings, reward, termination."""
-    H, W = terrain.shape
-    n = H * W
-    M = kinds.shape[0]
-    N = evac_pos.shape[1]
-    diag = fp[F_DIAG]
-    ws_b = np.zeros((6, n), dtype=np.bool_)
-    ws_g = np.zeros(n, dtype=np.float64)
-    ws_parent = np.zeros(n, dtype=np.int64)
-    ws_stamp = np.zeros(n, dtype=np.int64)
-    ws_closed = np.zeros(n, dtype=np.int64)
-    ws_gen = np.zeros(1, dtype=np.int64)
-    hk = np.zeros(8 * n + 8, dtype=np.float64)
-    hv = np.zeros(8 * n + 8, dtype=np.int64)
-    path = np.zeros((n + 1, 2), dtype=np.int64)
-    stop_on_capture = ip[I_STOP_CAPTURE] != 0
-    pass_hlr = static[S_ACC_HLR]  # the HLR flies over fire
-    acc_llr = static[S_ACC_LLR]
-    acc_evac = static[S_ACC_EVAC]
-    view_evac = static[S_VIEW_EVAC]
-    pass_llr = ws_b[0]
-    pass_known = ws_b[1]
-    pass_true = ws_b[2]
-    scratch = ws_b[3]
-    joint = ws_b[4]
-    # evacuees update synchronously: neighbours are read from this snapshot
-    snap_pos = np.zeros((N, 2), dtype=np.int64)
-    rmoved = np.zeros(M, dtype=np.int64)  # cells each rescuer moved this step
-    snap_vel = np.zeros((N, 2), dtype=np.float64)
-    snap_head = np.zeros(N, dtype=np.float64)
-    snap_panic = np.zeros(N, dtype=np.float64)
-    snap_mode = np.zeros(N, dtype=np.int8)
-    for b in range(lo, hi):
-        if done[b]:
-            continue
-        tb = t[b]
-        if phase == 0:
-            for e in range(N):
-                captured[b, e] = False
-            for m in range(M):
-                rmoved[m] = 0
-            for i in range(n):
-                pass_llr[i] = acc_llr[i] and not burning[b, i]
-            # ---------------- rescuers move ----------------
-            for m in range(M):
-                kind = kinds[m]
-                es = resc_escort[b, m]
-                r0, c0 = resc_pos[b, m, 0], resc_pos[b, m, 1]
-                if es >= 0:
-                    if r0 == evac_pos[b, es, 0] and c0 == evac_pos[b, es, 1]:
-                        continue  # escorting a guided evacuee: moves with it below
-                    # left behind (its evacuee crossed cells it cannot use): catch up at its speed
-                    tr, tc = evac_pos[b, es, 0], evac_pos[b, es, 1]
-                else:
-                    rad = fp[F_HLR_R] if kind == KIND_HLR else fp[F_LLR_R]
-                    rr = min(max(actions[b, m, 0], 0.0), rad)
-                    th = actions[b, m, 1]
-                    tr = int(math.floor(r0 - rr * math.sin(th) + 0.5))
-                    tc = int(math.floor(c0 + rr * math.cos(th) + 0.5))
-                tr = min(max(tr, 0), H - 1)
-                tc = min(max(tc, 0), W - 1)
-                passable = pass_hlr if kind == KIND_HLR else pass_llr
-                if not passable[tr * W + tc]:
-                    tr, tc = nearest_passable(passable, H, W, tr, tc, ring_dr, ring_dc)
-                    if tr < 0:
-                        tr, tc = r0, c0
-                ws_gen[0] += 1
-                plen = astar(
-                    passable, H, W, r0, c0, tr, tc, ws_g, ws_parent, ws_stamp, ws_closed, ws_gen[0], hk, hv, path
-                )
-                speed = ip[I_HLR_SPEED] if kind == KIND_HLR else ip[I_LLR_SPEED]
-                steps = min(plen, speed)
-                rmoved[m] = steps
-                cr, cc = r0, c0
-                for s in range(-1, steps):
-                    # s = -1: the cell it starts from (an LLR sitting on the evacuee)
-                    pr, pc = (r0, c0) if s < 0 else (path[s, 0], path[s, 1])
-                    if kind == KIND_LLR:
-                        for e in range(N):
-                            if mode[b, e] == SELF and not captured[b, e]:
-                                if captures(pr, pc, evac_pos[b, e, 0], evac_pos[b, e, 1], fp[F_CAPTURE]):
-                                    captured[b, e] = True
-                                    if resc_escort[b, m] < 0:
-                                        resc_escort[b, m] = e
-                    cr, cc = pr, pc
-                if steps > 0 and kind == KIND_HLR:
-                    resc_heading[b, m] = math.atan2(-(cr - r0), cc - c0)
-                if kind == KIND_LLR and es < 0:
-                    resc_heading[b, m] = actions[b, m, 2]
-                resc_pos[b, m, 0] = cr
-                resc_pos[b, m, 1] = cc
-            for e in range(N):
-                if captured[b, e]:
-                    mode[b, e] = GUIDED
-                    intercepted[b, e] = True
-                    capture_step[b, e] = tb + 1
-            # ---------------- evacuees ----------------
-            for i in range(n):
-                pass_true[i] = acc_evac[i] and not burning[b, i]
-            for e in range(N):
-                snap_pos[e, 0], snap_pos[e, 1] = evac_pos[b, e, 0], evac_pos[b, e, 1]
-                snap_vel[e, 0], snap_vel[e, 1] = evac_vel[b, e, 0], evac_vel[b, e, 1]
-                snap_head[e], snap_panic[e], snap_mode[e] = evac_heading[b, e], panic[b, e], mode[b, e]
-            for e in range(N):
-                # fixed draws per step, whatever the mode, so that streams stay
-                # aligned across conditions (common random numbers)
-                z2 = rand_normal(rng_evac, b)
-                z4 = rand_normal(rng_evac, b)
-                zt = rand_normal(rng_evac, b)
-                herd_angle[b, e] += fp[F_HERD_STD] * zt
-                me = mode[b, e]
-                if me == SAFE or me == CASUALTY:
-                    continue
-                if captured[b, e]:
-                    # intercepted by a rescuer's move this step: the interception
-                    # takes the step, guidance starts with the next one
-                    evac_vel[b, e, 0] = 0.0
-                    evac_vel[b, e, 1] = 0.0
-                    continue
-                r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
-                if me == SELF:
-                    _evacuee_fov(b, e, evac_pos, terrain, view_evac, H, W, fp, geo, scratch)
-                    fire_in_view = False
-                    for i in range(n):
-                        if scratch[i] and burning[b, i]:
-                            fire_in_view = True
-                            if not known_fire[b, e, i]:
-                                known_fire[b, e, i] = True
-                                known_count[b, e] += 1
-                    # neighbours (section 7)
-                    nh, hx, hy, nd = 0, 0.0, 0.0, 0
-                    for o in range(N):
-                        if o == e or snap_mode[o] == SAFE or snap_mode[o] == CASUALTY:
-                            continue
-                        orr, occ = snap_pos[o, 0], snap_pos[o, 1]
-                        if scratch[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= fp[F_HERD_R]:
-                            nh += 1
-                            hx += math.cos(snap_head[o])
-                            hy += math.sin(snap_head[o])
-                            if snap_panic[o] > fp[F_DISCOMFORT]:
-                                nd += 1
-                    if nh > 0:
-                        mvx, mvy = 0.0, 0.0
-                        for o in range(N):
-                            if o == e or snap_mode[o] == SAFE or snap_mode[o] == CASUALTY:
-                                continue
-                            orr, occ = snap_pos[o, 0], snap_pos[o, 1]
-                            if scratch[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= fp[F_HERD_R]:
-                                mvx += snap_vel[o, 0]
-                                mvy += snap_vel[o, 1]
-                        mvx /= nh
-                        mvy /= nh
-                        d2 = min(1.0, math.sqrt((mvx - snap_vel[e, 0]) ** 2 + (mvy - snap_vel[e, 1]) ** 2) / 2.0)
-                        d4 = nd / nh
-                        norm = math.sqrt(hx * hx + hy * hy)
-                        if norm > 1e-9:
-                            vhx, vhy = hx / norm, hy / norm
-                        else:
-                            vhx, vhy = 0.0, 0.0
-                    else:
-                        d2 = min(1.0, max(0.0, fp[F_D2M] + fp[F_D2S] * z2))
-                        d4 = min(1.0, max(0.0, fp[F_D4M] + fp[F_D4S] * z4))
-                        vhx, vhy = math.cos(herd_angle[b, e]), math.sin(herd_angle[b, e])
-                    d1 = min(1.0, math.sqrt((r - goal[b, e, 0]) ** 2 + (c - goal[b, e, 1]) ** 2) / diag)
-                    d3 = 1.0 if fire_in_view else 0.0
-                    if ip[I_PANIC_ON] != 0:
-                        panic[b, e] = 0.5 * (panic[b, e] + 0.25 * (d1 + d2 + d3 + d4))
-                    else:
-                        panic[b, e] = 0.0
-                    gam = panic[b, e]
-                    for i in range(n):
-                        pass_known[i] = acc_evac[i] and not known_fire[b, e, i]
-                    _update_field(
-                        b,
-                        e,
-                        FIELD_OWN,
-                        pass_known,
-                        H,
-                        W,
-                        evac_pos,
-                        goal,
-                        evac_dist,
-                        field_mode,
-                        field_stamp,
-                        known_count[b, e],
-                        hk,
-                        hv,
-                    )
-                    k = descend(pass_known, H, W, evac_dist[b, e], r, c)
-                    if k >= 0 and evac_dist[b, e, r * W + c] < INF:
-                        ox, oy = DC[k] / DCOST[k], -DR[k] / DCOST[k]
-                    else:
-                        ox, oy = 0.0, 0.0
-                    vx = (1.0 - gam) * ox + gam * vhx
-                    vy = (1.0 - gam) * oy + gam * vhy
-                    speed = math.sqrt(vx * vx + vy * vy)
-                    mk = -1
-                    if speed >= fp[F_FREEZE]:
-                        va = math.atan2(vy, vx)
-                        bestd = INF
-                        for kk in range(8):
-                            ad = angle_diff(DANG[kk], va)
-                            if (
-                                ad <= fp[F_MAX_TURN] + 1e-9
-                                and ad < bestd - 1e-12
-                                and can_step(pass_true, H, W, r, c, kk)
-                            ):
-                                bestd, mk = ad, kk
-                else:  # GUIDED: shortest path with full knowledge of the fire
-                    for i in range(n):
-                        joint[i] = pass_true[i] and acc_llr[i]
-                    mk = -1
-                    if field_mode[b, e] != FIELD_TRUE:
-                        # stamp by time step: fire knowledge is the true fire
-                        _update_field(
-                            b,
-                            e,
-                            FIELD_JOINT,
-                            joint,
-                            H,
-                            W,
-                            evac_pos,
-                            goal,
-                            evac_dist,
-                            field_mode,
-                            field_stamp,
-                            -(tb + 1),
-                            hk,
-                            hv,
-                        )
-                        if evac_dist[b, e, r * W + c] < INF:
-                            mk = descend(joint, H, W, evac_dist[b, e], r, c)
-                    if mk < 0:
-                        _update_field(
-                            b,
-                            e,
-                            FIELD_TRUE,
-                            pass_true,
-                            H,
-                            W,
-                            evac_pos,
-                            goal,
-                            evac_dist,
-                            field_mode,
-                            field_stamp,
-                            -(tb + 1),
-                            hk,
-                            hv,
-                        )
-                        if evac_dist[b, e, r * W + c] < INF:
-                            mk = descend(pass_true, H, W, evac_dist[b, e], r, c)
-                if mk >= 0:
-                    r, c = r + DR[mk], c + DC[mk]
-                    evac_pos[b, e, 0] = r
-                    evac_pos[b, e, 1] = c
-                    evac_heading[b, e] = DANG[mk]
-                    evac_vel[b, e, 0] = DC[mk] / DCOST[mk]
-                    evac_vel[b, e, 1] = -DR[mk] / DCOST[mk]
-                else:
-                    evac_vel[b, e, 0] = 0.0
-                    evac_vel[b, e, 1] = 0.0
-                if me == GUIDED:
-                    for m in range(M):
-                        # the escort moves with it from the cell they shared, within its speed
-                        with_it = resc_pos[b, m, 0] == snap_pos[e, 0] and resc_pos[b, m, 1] == snap_pos[e, 1]
-                        fits = rmoved[m] + 1 <= ip[I_LLR_SPEED]
-                        if resc_escort[b, m] == e and with_it and fits and pass_llr[r * W + c]:
-                            resc_pos[b, m, 0] = r
-                            resc_pos[b, m, 1] = c
-                            # the escorting LLR intercepts a self-evacuating evacuee on its new cell
-                            for o in range(N):
-                                orr, occ = evac_pos[b, o, 0], evac_pos[b, o, 1]
-                                if mode[b, o] == SELF and captures(r, c, orr, occ, fp[F_CAPTURE]):
-                                    captured[b, o] = True
-                                    mode[b, o] = GUIDED
-                                    intercepted[b, o] = True
-                                    capture_step[b, o] = tb + 1
-                if r == goal[b, e, 0] and c == goal[b, e, 1]:
-                    mode[b, e] = SAFE
-                    safe_step[b, e] = tb + 1
-                elif me == SELF:
-                    for m in range(M):
-                        if kinds[m] == KIND_LLR and captures(resc_pos[b, m, 0], resc_pos[b, m, 1], r, c, fp[F_CAPTURE]):
-                            captured[b, e] = True
-                            mode[b, e] = GUIDED
-                            intercepted[b, e] = True
-                            capture_step[b, e] = tb + 1
-                            if resc_escort[b, m] < 0:
-                                resc_escort[b, m] = e
-                            break
-        else:
-            for e in range(N):
-                if mode[b, e] == SELF or mode[b, e] == GUIDED:
-                    r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
-                    if burning[b, r * W + c]:
-                        mode[b, e] = CASUALTY
-            for m in range(M):
-                es = resc_escort[b, m]
-                if es >= 0 and mode[b, es] != GUIDED:
-                    resc_escort[b, m] = -1
-            t[b] = tb + 1
-            # ---------------- observe, reward, termination ----------------
-            observe_env(
-                b,
-                terrain,
-                kinds,
-                view,
-                static,
-                fp,
-                ip,
-                geo,
-                burning,
-                seen_fire,
-                resc_pos,
-                resc_heading,
-                fov,
-                evac_pos,
-                mode,
-                first_seen,
-                in_view,
-                seen_hlr,
-                seen_llr,
-                hazard_time,
-                fov_steps,
-                t,
-                True,
-            )
-            ncap = 0
-            for e in range(N):
-                if captured[b, e]:
-                    ncap += 1
-            if ncap > 0:
-                rew = fp[F_CCAP] * ncap
-            else:
-                rew = 0.0
-                for e in range(N):
-                    if mode[b, e] != SELF:
-                        continue
-                    l0 = 1.0 if seen_hlr[b, e] else 0.0
-                    l1 = 1.0 if seen_llr[b, e] else 0.0
-                    dnow = _llr_distance(b, e, kinds, resc_pos, evac_pos)
-                    l2 = 0.0
-                    if in_view[b, e] and seen_prev[b, e] and dnow < INF and prev_dist[b, e] < INF:
-                        l2 = prev_dist[b, e] - dnow
-                    rew += fp[F_C0] * l0 + fp[F_C1] * l1 + fp[F_C2] * l2
-                rew = fp[F_ALPHA] * (rew - fp[F_C3] * tb)
-            reward[b] = rew
-            for e in range(N):
-                seen_prev[b, e] = in_view[b, e]
-                prev_dist[b, e] = _llr_distance(b, e, kinds, resc_pos, evac_pos)
-            finished = True
-            for e in range(N):
-                me = mode[b, e]
-                if me == SELF or (me == GUIDED and not stop_on_capture):
-                    finished = False
-            terminated[b] = finished
-            truncated[b] = (not finished) and t[b] >= ip[I_MAX_STEPS]
-            if finished or truncated[b]:
-                done[b] = True
-                outcome[b] = episode_outcome(b, mode, intercepted, truncated[b])
-
-
-@njit(cache=True, parallel=True)
-def step_kernel(
-    phase,
-    nchunks,
-    actions,
-    terrain,
-    kinds,
-    view,
-    static,
-    flam,
-    fp,
-    ip,
-    geo,
-    ring_dr,
-    ring_dc,
-    t,
-    burning,
-    seen_fire,
-    rng_fire,
-    rng_evac,
-    done,
-    outcome,
-    reward,
-    terminated,
-    truncated,
-    resc_pos,
-    resc_heading,
-    resc_escort,
-    fov,
-    evac_pos,
-    evac_heading,
-    evac_vel,
-    panic,
-    mode,
-    goal,
-    herd_angle,
-    known_fire,
-    known_count,
-    evac_dist,
-    field_mode,
-    field_stamp,
-    intercepted,
-    capture_step,
-    safe_step,
-    first_seen,
-    in_view,
-    seen_hlr,
-    seen_llr,
-    seen_prev,
-    prev_dist,
-    hazard_time,
-    fov_steps,
-    captured,
-):
-    """Run phase 0 or 1 of ``_step_range`` for every environment with
-    ``done[b] == False``, splitting the batch across threads (environments are independent, so
-    the result does not depend on the thread count)."""
-    B = t.shape[0]
-    nch = min(B, nchunks)
-    for ch in prange(nch):
-        _step_range(
-            phase,
-            (ch * B) // nch,
-            ((ch + 1) * B) // nch,
-            actions,
-            terrain,
-            kinds,
-            view,
-            static,
-            flam,
-            fp,
-            ip,
-            geo,
-            ring_dr,
-            ring_dc,
-            t,
-            burning,
-            seen_fire,
-            rng_fire,
-            rng_evac,
-            done,
-            outcome,
-            reward,
-            terminated,
-            truncated,
-            resc_pos,
-            resc_heading,
-            resc_escort,
-            fov,
-            evac_pos,
-            evac_heading,
-            evac_vel,
-            panic,
-            mode,
-            goal,
-            herd_angle,
-            known_fire,
-            known_count,
-            evac_dist,
-            field_mode,
-            field_stamp,
-            intercepted,
-            capture_step,
-            safe_step,
-            first_seen,
-            in_view,
-            seen_hlr,
-            seen_llr,
-            seen_prev,
-            prev_dist,
-            hazard_time,
-            fov_steps,
-            captured,
-        )
-
-
-@njit(cache=True)
-def _llr_distance(b, e, kinds, resc_pos, evac_pos):
+def nearest_llr_distance(S, T, b, e):
+    """Euclidean distance from evacuee e to the nearest LLR (inf without one)."""
     best = INF
-    for m in range(kinds.shape[0]):
-        if kinds[m] == KIND_LLR:
-            d = math.sqrt((resc_pos[b, m, 0] - evac_pos[b, e, 0]) ** 2 + (resc_pos[b, m, 1] - evac_pos[b, e, 1]) ** 2)
-            best = min(best, d)
+    for m in range(T.kinds.shape[0]):
+        if T.kinds[m] == KIND_LLR:
+            dr = S.resc_pos[b, m, 0] - S.evac_pos[b, e, 0]
+            dc = S.resc_pos[b, m, 1] - S.evac_pos[b, e, 1]
+            best = min(best, math.sqrt(dr**2 + dc**2))
     return best
 
 
 @njit(cache=True)
-def episode_outcome(b, mode, intercepted, trunc):
-    """Outcome of a finished episode: casualty if any evacuee died, else
-    intercepted if any was intercepted, else safe, else truncated."""
-    N = mode.shape[1]
-    anyc, anyi, alls = False, False, True
-    for e in range(N):
-        if mode[b, e] == CASUALTY:
-            anyc = True
-        if intercepted[b, e]:
-            anyi = True
-        if mode[b, e] != SAFE:
-            alls = False
-    return outcome_code(anyc, anyi, alls, trunc)
+def panic_update(gamma, d1, d2, d3, d4):
+    """Trivedi & Rao's panic recursion: gamma(t) = (gamma(t-1) + mean(d1..d4)) / 2 (spec section 3)."""
+    return 0.5 * (gamma + 0.25 * (d1 + d2 + d3 + d4))
 
 
 @njit(cache=True)
-def observe_env(
-    b,
-    terrain,
-    kinds,
-    view,
-    static,
-    fp,
-    ip,
-    geo,
-    burning,
-    seen_fire,
-    resc_pos,
-    resc_heading,
-    fov,
-    evac_pos,
-    mode,
-    first_seen,
-    in_view,
-    seen_hlr,
-    seen_llr,
-    hazard_time,
-    fov_steps,
-    t,
-    count_hazard,
-):
-    """Fields of view at the current positions, sightings of the evacuees,
-    the shared fire map and the hazard-zone clock (spec sections 2, 4, 5)."""
-    off_dr, off_dc, off_d, off_a, los_ptr, los_dr, los_dc = geo
-    H, W = terrain.shape
-    n = H * W
-    terr = terrain.ravel()
-    M = kinds.shape[0]
-    N = evac_pos.shape[1]
-    view_llr = static[S_VIEW_LLR]
-    for m in range(M):
-        f = fov[b, m]
-        for i in range(n):
+def mix_velocity(gamma, ox, oy, hx, hy):
+    """The evacuee's desired velocity: (1 - gamma) v_opt + gamma v_herd."""
+    return (1.0 - gamma) * ox + gamma * hx, (1.0 - gamma) * oy + gamma * hy
+
+
+@njit(cache=True)
+def choose_move(passable, H, W, r, c, vx, vy, freeze_speed, max_turn):
+    """The direction the evacuee steps in for desired velocity (vx, vy), or -1:
+    it freezes below ``freeze_speed``; otherwise the steppable neighbour
+    closest in angle to v, within ``max_turn`` of it (spec section 3)."""
+    speed = math.sqrt(vx * vx + vy * vy)
+    best_k = -1
+    if speed >= freeze_speed:
+        va = math.atan2(vy, vx)
+        best = INF
+        for k in range(8):
+            ad = angle_diff(DANG[k], va)
+            if ad <= max_turn + 1e-9 and ad < best - 1e-12 and can_step(passable, H, W, r, c, k):
+                best, best_k = ad, k
+    return best_k
+
+
+@njit(cache=True)
+def polar_target(r0, c0, radius, theta, max_radius, H, W):
+    """The cell a polar action (radius, theta) aims at from (r0, c0), clipped to the map."""
+    rad = min(max(radius, 0.0), max_radius)
+    tr = int(math.floor(r0 - rad * math.sin(theta) + 0.5))
+    tc = int(math.floor(c0 + rad * math.cos(theta) + 0.5))
+    return min(max(tr, 0), H - 1), min(max(tc, 0), W - 1)
+
+
+@njit(cache=True)
+def update_field(S, w, b, e, field, passable, H, W, stamp_now):
+    """Keep evacuee e's distance field to its safe zone exact for the mask
+    ``passable`` (``field`` names the mask; ``stamp_now`` changes whenever the
+    mask may have lost cells)."""
+    r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    gr, gc = S.goal[b, e, 0], S.goal[b, e, 1]
+    dist = S.evac_dist[b, e]
+    if S.field_mode[b, e] != field:
+        distance_field(passable, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+        S.field_mode[b, e] = field
+        S.field_stamp[b, e] = stamp_now
+    elif S.field_stamp[b, e] != stamp_now:
+        # The check proves dist exact only along the descent from (r, c): keep
+        # the old stamp so that the next step, from another cell, checks again.
+        if not field_is_exact(passable, H, W, dist, r, c, gr, gc):
+            distance_field(passable, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+            S.field_stamp[b, e] = stamp_now
+
+
+# ----------------------------------------------------------------------------
+# phase 1: rescuers move
+# ----------------------------------------------------------------------------
+@njit(cache=True)
+def move_rescuers(S, P, T, w, actions, b):
+    """Every rescuer of env b moves up to its speed along an A* path to its
+    target: the polar action's cell, or its evacuee's cell for an escort left
+    behind.  An escort standing on its evacuee waits to move with it."""
+    H, W = T.terrain.shape
+    N = S.evac_pos.shape[1]
+    for e in range(N):
+        S.captured[b, e] = False
+    for i in range(H * W):
+        w.pass_llr[i] = T.acc_llr[i] and not S.burning[b, i]
+    for m in range(T.kinds.shape[0]):
+        w.moved[m] = 0
+        escorted = S.resc_escort[b, m]
+        r0, c0 = S.resc_pos[b, m, 0], S.resc_pos[b, m, 1]
+        if escorted >= 0:
+            if r0 == S.evac_pos[b, escorted, 0] and c0 == S.evac_pos[b, escorted, 1]:
+                continue
+            # left behind (its evacuee crossed cells it cannot use): catch up at its speed
+            tr, tc = S.evac_pos[b, escorted, 0], S.evac_pos[b, escorted, 1]
+        elif T.kinds[m] == KIND_HLR:
+            tr, tc = polar_target(r0, c0, actions[b, m, 0], actions[b, m, 1], P.hlr_action_radius, H, W)
+        else:
+            tr, tc = polar_target(r0, c0, actions[b, m, 0], actions[b, m, 1], P.llr_action_radius, H, W)
+        move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted)
+
+
+@njit(cache=True)
+def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
+    """Rescuer m of env b moves toward (tr, tc) (the nearest cell it may enter
+    if it may not enter that one).  An LLR intercepts every self-evacuating
+    evacuee on its way, its start cell included; it turns its camera to the
+    action's psi unless it was escorting (``escorted >= 0``) at the start."""
+    H, W = T.terrain.shape
+    N = S.evac_pos.shape[1]
+    hlr = T.kinds[m] == KIND_HLR
+    passable = T.acc_hlr if hlr else w.pass_llr  # the HLR flies over fire
+    r0, c0 = S.resc_pos[b, m, 0], S.resc_pos[b, m, 1]
+    if not passable[tr * W + tc]:
+        tr, tc = nearest_passable(passable, H, W, tr, tc, T.ring_dr, T.ring_dc)
+        if tr < 0:
+            tr, tc = r0, c0
+    w.astar_gen[0] += 1
+    plen = astar(
+        passable, H, W, r0, c0, tr, tc, w.astar_g, w.astar_parent, w.astar_stamp, w.astar_closed,
+        w.astar_gen[0], w.heap_keys, w.heap_vals, w.path,
+    )  # fmt: skip
+    steps = min(plen, P.hlr_speed if hlr else P.llr_speed)
+    w.moved[m] = steps
+    r, c = r0, c0
+    for s in range(-1, steps):
+        # s = -1: the cell it starts from (an LLR sitting on the evacuee)
+        if s >= 0:
+            r, c = w.path[s, 0], w.path[s, 1]
+        if not hlr:
+            for e in range(N):
+                if S.mode[b, e] == SELF and captures(r, c, S.evac_pos[b, e, 0], S.evac_pos[b, e, 1], P.capture_radius):
+                    intercept(S, b, e, m, S.t[b] + 1)
+    if steps > 0 and hlr:
+        S.resc_heading[b, m] = math.atan2(-(r - r0), c - c0)
+    if not hlr and escorted < 0:
+        S.resc_heading[b, m] = actions[b, m, 2]
+    S.resc_pos[b, m, 0] = r
+    S.resc_pos[b, m, 1] = c
+
+
+# ----------------------------------------------------------------------------
+# phase 2: evacuees move
+# ----------------------------------------------------------------------------
+@njit(cache=True)
+def move_evacuees(S, P, T, w, b):
+    """Every evacuee of env b moves one cell or stays (spec section 3).  They
+    update synchronously: neighbours are read from a snapshot.  Each draws
+    the same three normals every step whatever its mode, so that the streams
+    stay aligned across conditions (common random numbers)."""
+    H, W = T.terrain.shape
+    N = S.evac_pos.shape[1]
+    for i in range(H * W):
+        w.pass_true[i] = T.acc_evac[i] and not S.burning[b, i]
+    for e in range(N):
+        w.snap_pos[e, 0], w.snap_pos[e, 1] = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+        w.snap_vel[e, 0], w.snap_vel[e, 1] = S.evac_vel[b, e, 0], S.evac_vel[b, e, 1]
+        w.snap_heading[e], w.snap_panic[e], w.snap_mode[e] = S.evac_heading[b, e], S.panic[b, e], S.mode[b, e]
+    for e in range(N):
+        z2 = rand_normal(S.rng_evac, b)
+        z4 = rand_normal(S.rng_evac, b)
+        z_turn = rand_normal(S.rng_evac, b)
+        S.herd_angle[b, e] += P.herd_turn_std * z_turn
+        mode = S.mode[b, e]
+        if mode == SAFE or mode == CASUALTY:
+            continue
+        if S.captured[b, e]:
+            # intercepted by a rescuer's move this step: the interception
+            # takes the step, guidance starts with the next one
+            S.evac_vel[b, e, 0] = 0.0
+            S.evac_vel[b, e, 1] = 0.0
+            continue
+        if mode == SELF:
+            k = self_evacuation_move(S, P, T, w, b, e, z2, z4)
+        else:
+            k = guided_move(S, T, w, b, e)
+        apply_evacuee_move(S, P, T, w, b, e, k, mode)
+
+
+@njit(cache=True)
+def perceive(S, P, T, w, b, e):
+    """Evacuee e's all-around field of view (into ``w.sight``); it learns of the
+    fire it sees.  Returns whether fire is in view (d3)."""
+    H, W = T.terrain.shape
+    for i in range(H * W):
+        w.sight[i] = False
+    los_fov(
+        S.evac_pos[b, e, 0], S.evac_pos[b, e, 1], 0.0, P.view_radius, math.pi, T.view_evac, H, W,
+        T.sight_dr, T.sight_dc, T.sight_dist, T.sight_angle, T.sight_ptr, T.sight_line_dr, T.sight_line_dc, w.sight,
+    )  # fmt: skip
+    fire_in_view = False
+    for i in range(H * W):
+        if w.sight[i] and S.burning[b, i]:
+            fire_in_view = True
+            if not S.known_fire[b, e, i]:
+                S.known_fire[b, e, i] = True
+                S.known_count[b, e] += 1
+    return fire_in_view
+
+
+@njit(cache=True)
+def herd_forces(S, P, w, b, e, z2, z4, W):
+    """The social factors of evacuee e (spec sections 3 and 7): with neighbours
+    in view within ``herd_radius``, d2 is their velocity misalignment, d4 the
+    share of them in discomfort and the herd heading their mean heading;
+    alone, d2 and d4 are noisy draws (normals z2, z4) and the herd heading is
+    its own random walk.  Returns (d2, d4, herd_x, herd_y)."""
+    N = S.evac_pos.shape[1]
+    r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    count, heading_x, heading_y, uneasy, mean_vx, mean_vy = 0, 0.0, 0.0, 0, 0.0, 0.0
+    for o in range(N):
+        if o == e or w.snap_mode[o] == SAFE or w.snap_mode[o] == CASUALTY:
+            continue
+        orr, occ = w.snap_pos[o, 0], w.snap_pos[o, 1]
+        if w.sight[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= P.herd_radius:
+            count += 1
+            heading_x += math.cos(w.snap_heading[o])
+            heading_y += math.sin(w.snap_heading[o])
+            mean_vx += w.snap_vel[o, 0]
+            mean_vy += w.snap_vel[o, 1]
+            if w.snap_panic[o] > P.discomfort_threshold:
+                uneasy += 1
+    if count == 0:
+        d2 = min(1.0, max(0.0, P.d2_mean + P.d2_std * z2))
+        d4 = min(1.0, max(0.0, P.d4_mean + P.d4_std * z4))
+        return d2, d4, math.cos(S.herd_angle[b, e]), math.sin(S.herd_angle[b, e])
+    mean_vx /= count
+    mean_vy /= count
+    d2 = min(1.0, math.sqrt((mean_vx - w.snap_vel[e, 0]) ** 2 + (mean_vy - w.snap_vel[e, 1]) ** 2) / 2.0)
+    d4 = uneasy / count
+    norm = math.sqrt(heading_x * heading_x + heading_y * heading_y)
+    if norm > 1e-9:
+        return d2, d4, heading_x / norm, heading_y / norm
+    return d2, d4, 0.0, 0.0
+
+
+@njit(cache=True)
+def self_evacuation_move(S, P, T, w, b, e, z2, z4):
+    """A self-evacuating evacuee perceives, updates its panic and picks its
+    move: v_opt (the shortest path around the fire it knows of) mixed with the
+    herd heading by its panic.  Returns the direction, or -1 to stay."""
+    H, W = T.terrain.shape
+    r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    fire_in_view = perceive(S, P, T, w, b, e)
+    d2, d4, herd_x, herd_y = herd_forces(S, P, w, b, e, z2, z4, W)
+    d1 = min(1.0, math.sqrt((r - S.goal[b, e, 0]) ** 2 + (c - S.goal[b, e, 1]) ** 2) / P.diagonal)
+    d3 = 1.0 if fire_in_view else 0.0
+    S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4) if P.panic_enabled else 0.0
+    for i in range(H * W):
+        w.pass_known[i] = T.acc_evac[i] and not S.known_fire[b, e, i]
+    update_field(S, w, b, e, FIELD_OWN, w.pass_known, H, W, S.known_count[b, e])
+    k = descend(w.pass_known, H, W, S.evac_dist[b, e], r, c)
+    if k >= 0 and S.evac_dist[b, e, r * W + c] < INF:
+        opt_x, opt_y = DC[k] / DCOST[k], -DR[k] / DCOST[k]
+    else:
+        opt_x, opt_y = 0.0, 0.0
+    vx, vy = mix_velocity(S.panic[b, e], opt_x, opt_y, herd_x, herd_y)
+    return choose_move(w.pass_true, H, W, r, c, vx, vy, P.freeze_speed, P.max_turn)
+
+
+@njit(cache=True)
+def guided_move(S, T, w, b, e):
+    """A guided evacuee follows the shortest path with full knowledge of the
+    fire over cells its escort may also use, or, if there is none, over its
+    own cells (the fallback then stays).  Returns the direction, or -1."""
+    H, W = T.terrain.shape
+    r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    stamp = -(S.t[b] + 1)  # the fire it knows of is the true fire: stamp by time step
+    for i in range(H * W):
+        w.joint[i] = w.pass_true[i] and T.acc_llr[i]
+    k = -1
+    if S.field_mode[b, e] != FIELD_TRUE:
+        update_field(S, w, b, e, FIELD_JOINT, w.joint, H, W, stamp)
+        if S.evac_dist[b, e, r * W + c] < INF:
+            k = descend(w.joint, H, W, S.evac_dist[b, e], r, c)
+    if k < 0:
+        update_field(S, w, b, e, FIELD_TRUE, w.pass_true, H, W, stamp)
+        if S.evac_dist[b, e, r * W + c] < INF:
+            k = descend(w.pass_true, H, W, S.evac_dist[b, e], r, c)
+    return k
+
+
+@njit(cache=True)
+def apply_evacuee_move(S, P, T, w, b, e, k, mode):
+    """Evacuee e steps in direction k (or stays, k = -1); a guided evacuee's
+    escort moves with it; it is safe on its safe zone, and a self-evacuating
+    evacuee that steps within capture range of an LLR is intercepted."""
+    r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    if k >= 0:
+        r, c = r + DR[k], c + DC[k]
+        S.evac_pos[b, e, 0] = r
+        S.evac_pos[b, e, 1] = c
+        S.evac_heading[b, e] = DANG[k]
+        S.evac_vel[b, e, 0] = DC[k] / DCOST[k]
+        S.evac_vel[b, e, 1] = -DR[k] / DCOST[k]
+    else:
+        S.evac_vel[b, e, 0] = 0.0
+        S.evac_vel[b, e, 1] = 0.0
+    if mode == GUIDED:
+        escort_follows(S, P, T, w, b, e, r, c)
+    if r == S.goal[b, e, 0] and c == S.goal[b, e, 1]:
+        S.mode[b, e] = SAFE
+        S.safe_step[b, e] = S.t[b] + 1
+    elif mode == SELF:
+        for m in range(T.kinds.shape[0]):
+            if T.kinds[m] == KIND_LLR and captures(S.resc_pos[b, m, 0], S.resc_pos[b, m, 1], r, c, P.capture_radius):
+                intercept(S, b, e, m, S.t[b] + 1)
+                break
+
+
+@njit(cache=True)
+def escort_follows(S, P, T, w, b, e, r, c):
+    """The LLR escorting evacuee e moves with it to (r, c) from the cell they
+    shared, if that fits in its speed and it may enter the cell; there it
+    intercepts any self-evacuating evacuee in range."""
+    W = T.terrain.shape[1]
+    N = S.evac_pos.shape[1]
+    for m in range(T.kinds.shape[0]):
+        with_it = S.resc_pos[b, m, 0] == w.snap_pos[e, 0] and S.resc_pos[b, m, 1] == w.snap_pos[e, 1]
+        fits = w.moved[m] + 1 <= P.llr_speed
+        if S.resc_escort[b, m] == e and with_it and fits and w.pass_llr[r * W + c]:
+            S.resc_pos[b, m, 0] = r
+            S.resc_pos[b, m, 1] = c
+            for o in range(N):
+                if S.mode[b, o] == SELF and captures(r, c, S.evac_pos[b, o, 0], S.evac_pos[b, o, 1], P.capture_radius):
+                    intercept(S, b, o, m, S.t[b] + 1)
+
+
+# ----------------------------------------------------------------------------
+# phase 4: casualties, observation, reward, termination (after the fire spread)
+# ----------------------------------------------------------------------------
+@njit(cache=True)
+def casualties(S, T, b):
+    """An evacuee whose cell is burning dies; an escort whose evacuee is no
+    longer guided (safe or dead) is free again."""
+    W = T.terrain.shape[1]
+    for e in range(S.evac_pos.shape[1]):
+        if S.mode[b, e] == SELF or S.mode[b, e] == GUIDED:
+            if S.burning[b, S.evac_pos[b, e, 0] * W + S.evac_pos[b, e, 1]]:
+                S.mode[b, e] = CASUALTY
+    for m in range(T.kinds.shape[0]):
+        escorted = S.resc_escort[b, m]
+        if escorted >= 0 and S.mode[b, escorted] != GUIDED:
+            S.resc_escort[b, m] = -1
+
+
+@njit(cache=True)
+def rescuer_views(S, P, T, b):
+    """Each rescuer's field of view at its cell (the HLR's square, the LLR's
+    cone through viewable cells); burning cells in any view join the shared
+    fire map (spec sections 4-5)."""
+    H, W = T.terrain.shape
+    for m in range(T.kinds.shape[0]):
+        f = S.fov[b, m]
+        for i in range(H * W):
             f[i] = False
-        r, c = resc_pos[b, m, 0], resc_pos[b, m, 1]
-        if kinds[m] == KIND_HLR:
-            square_fov(r, c, ip[I_HLR_FOV], H, W, f)
+        r, c = S.resc_pos[b, m, 0], S.resc_pos[b, m, 1]
+        if T.kinds[m] == KIND_HLR:
+            square_fov(r, c, P.hlr_fov_radius, H, W, f)
         else:
             los_fov(
-                r,
-                c,
-                resc_heading[b, m],
-                fp[F_LLR_FOV_R],
-                fp[F_LLR_HALF],
-                view_llr,
-                H,
-                W,
-                off_dr,
-                off_dc,
-                off_d,
-                off_a,
-                los_ptr,
-                los_dr,
-                los_dc,
-                f,
-            )
-        for i in range(n):
-            if f[i] and burning[b, i]:
-                seen_fire[b, i] = True
-    for e in range(N):
-        seen_hlr[b, e] = False
-        seen_llr[b, e] = False
-        me = mode[b, e]
-        if me == SAFE or me == CASUALTY:
-            in_view[b, e] = False
+                r, c, S.resc_heading[b, m], P.llr_fov_radius, P.llr_fov_half_angle, T.view_llr, H, W,
+                T.sight_dr, T.sight_dc, T.sight_dist, T.sight_angle, T.sight_ptr, T.sight_line_dr,
+                T.sight_line_dc, f,
+            )  # fmt: skip
+        for i in range(H * W):
+            if f[i] and S.burning[b, i]:
+                S.seen_fire[b, i] = True
+
+
+@njit(cache=True)
+def observe(S, P, T, b, count_hazard):
+    """Fields of view, sightings of the evacuees (a rescuer sees an evacuee in
+    its view on a cell its kind can see into), their clocks (first seen, steps
+    in view) and, with ``count_hazard``, the steps spent in a hazard zone."""
+    H, W = T.terrain.shape
+    rescuer_views(S, P, T, b)
+    for e in range(S.evac_pos.shape[1]):
+        S.seen_hlr[b, e] = False
+        S.seen_llr[b, e] = False
+        if S.mode[b, e] == SAFE or S.mode[b, e] == CASUALTY:
+            S.in_view[b, e] = False
             continue
-        i = evac_pos[b, e, 0] * W + evac_pos[b, e, 1]
-        for m in range(M):
-            k = kinds[m]
-            if fov[b, m, i] and view[k, terr[i]]:
-                if k == KIND_HLR:
-                    seen_hlr[b, e] = True
+        r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+        for m in range(T.kinds.shape[0]):
+            kind = T.kinds[m]
+            if S.fov[b, m, r * W + c] and T.sees_into[kind, T.terrain[r, c]]:
+                if kind == KIND_HLR:
+                    S.seen_hlr[b, e] = True
                 else:
-                    seen_llr[b, e] = True
-        in_view[b, e] = seen_hlr[b, e] or seen_llr[b, e]
-        if in_view[b, e]:
-            fov_steps[b, e] += 1
-            if first_seen[b, e] < 0:
-                first_seen[b, e] = t[b]
-        if count_hazard:
-            r, c = evac_pos[b, e, 0], evac_pos[b, e, 1]
-            hz = fp[F_HAZARD]
-            rad = int(math.floor(hz))
-            hit = False
-            for rr in range(max(0, r - rad), min(H, r + rad + 1)):
-                for cc in range(max(0, c - rad), min(W, c + rad + 1)):
-                    if burning[b, rr * W + cc] and (rr - r) ** 2 + (cc - c) ** 2 <= hz * hz + 1e-9:
-                        hit = True
-            if hit:
-                hazard_time[b, e] += 1
+                    S.seen_llr[b, e] = True
+        S.in_view[b, e] = S.seen_hlr[b, e] or S.seen_llr[b, e]
+        if S.in_view[b, e]:
+            S.fov_steps[b, e] += 1
+            if S.first_seen[b, e] < 0:
+                S.first_seen[b, e] = S.t[b]
+        if count_hazard and near_fire(S.burning[b], H, W, r, c, P.hazard_radius):
+            S.hazard_time[b, e] += 1
+
+
+@njit(cache=True)
+def near_fire(burning, H, W, r, c, radius):
+    """Is a burning cell within Euclidean ``radius`` of (r, c)?"""
+    rad = int(math.floor(radius))
+    hit = False
+    for rr in range(max(0, r - rad), min(H, r + rad + 1)):
+        for cc in range(max(0, c - rad), min(W, c + rad + 1)):
+            if burning[rr * W + cc] and (rr - r) ** 2 + (cc - c) ** 2 <= radius * radius + 1e-9:
+                hit = True
+    return hit
+
+
+@njit(cache=True)
+def reward(S, P, T, b, t_before):
+    """The team reward of the step (spec section 5): c_capture per
+    interception; otherwise, per self-evacuating evacuee, c0 if the HLR sees
+    it, c1 if the LLR does, c2 times the LLR's approach while it stays in view;
+    all minus the time penalty c3 t, times alpha."""
+    N = S.evac_pos.shape[1]
+    n_captured = 0
+    for e in range(N):
+        if S.captured[b, e]:
+            n_captured += 1
+    if n_captured > 0:
+        total = P.c_capture * n_captured
+    else:
+        total = 0.0
+        for e in range(N):
+            if S.mode[b, e] != SELF:
+                continue
+            seen_by_hlr = 1.0 if S.seen_hlr[b, e] else 0.0
+            seen_by_llr = 1.0 if S.seen_llr[b, e] else 0.0
+            dist_now = nearest_llr_distance(S, T, b, e)
+            approach = 0.0
+            if S.in_view[b, e] and S.seen_prev[b, e] and dist_now < INF and S.prev_dist[b, e] < INF:
+                approach = S.prev_dist[b, e] - dist_now
+            total += P.c0 * seen_by_hlr + P.c1 * seen_by_llr + P.c2 * approach
+        total = P.alpha * (total - P.c3 * t_before)
+    S.reward[b] = total
+    for e in range(N):
+        S.seen_prev[b, e] = S.in_view[b, e]
+        S.prev_dist[b, e] = nearest_llr_distance(S, T, b, e)
+
+
+@njit(cache=True)
+def terminate(S, P, b):
+    """The episode ends when no evacuee is left to rescue (a guided one counts
+    as rescued with ``stop_on_capture``), or is truncated at ``max_steps``."""
+    N = S.evac_pos.shape[1]
+    finished = True
+    any_dead, any_intercepted, all_safe = False, False, True
+    for e in range(N):
+        mode = S.mode[b, e]
+        if mode == SELF or (mode == GUIDED and not P.stop_on_capture):
+            finished = False
+        any_dead |= mode == CASUALTY
+        any_intercepted |= S.intercepted[b, e]
+        all_safe &= mode == SAFE
+    S.terminated[b] = finished
+    S.truncated[b] = (not finished) and S.t[b] >= P.max_steps
+    if finished or S.truncated[b]:
+        S.done[b] = True
+        S.outcome[b] = outcome_code(any_dead, any_intercepted, all_safe, S.truncated[b])
+
+
+# ----------------------------------------------------------------------------
+# the batched step
+# ----------------------------------------------------------------------------
+@njit(cache=True)
+def step_envs(phase, lo, hi, actions, S, P, T):
+    """Phase 0 (rescuers, then evacuees move) or phase 1 (casualties,
+    observation, reward, termination) of every running env in lo..hi-1."""
+    H, W = T.terrain.shape
+    w = make_work(H * W, T.kinds.shape[0], S.evac_pos.shape[1])
+    for b in range(lo, hi):
+        if S.done[b]:
+            continue
+        if phase == 0:
+            move_rescuers(S, P, T, w, actions, b)
+            move_evacuees(S, P, T, w, b)
+        else:
+            t_before = S.t[b]
+            casualties(S, T, b)
+            S.t[b] = t_before + 1
+            observe(S, P, T, b, True)
+            reward(S, P, T, b, t_before)
+            terminate(S, P, b)
 
 
 @njit(cache=True, parallel=True)
-def write_obs(
-    idx,
-    kinds,
-    terrain,
-    t,
-    resc_pos,
-    resc_heading,
-    fov,
-    evac_pos,
-    evac_heading,
-    in_view,
-    seen_fire,
-    max_steps,
-    vec,
-    grid,
-):
+def step_kernel(phase, nchunks, actions, S, P, T):
+    """Run ``phase`` of the step for every env not done, the batch split into
+    chunks across threads (envs are independent: the result does not depend
+    on the thread count).  The fire model runs between phase 0 and phase 1."""
+    B = S.t.shape[0]
+    chunks = min(B, nchunks)
+    for ch in prange(chunks):
+        step_envs(phase, (ch * B) // chunks, ((ch + 1) * B) // chunks, actions, S, P, T)
+
+
+# ----------------------------------------------------------------------------
+# reset
+# ----------------------------------------------------------------------------
+@njit(cache=True)
+def on_llr_start(T, i):
+    """Is cell ``i`` the start cell of an LLR?"""
+    W = T.terrain.shape[1]
+    for m in range(T.kinds.shape[0]):
+        if T.kinds[m] == KIND_LLR and T.resc_start[m, 0] * W + T.resc_start[m, 1] == i:
+            return True
+    return False
+
+
+@njit(cache=True)
+def draw_scenario(S, T, w, b, seed, starts, goals, blocked):
+    """The fire origin and each evacuee's start/safe pair of episode ``seed``
+    (spec section 6), drawn from the scenario stream; a draw whose start is
+    cut off from its safe zone (or from the LLR's start) is redrawn.  Writes
+    ``starts``/``goals`` and returns the origin cell."""
+    H, W = T.terrain.shape
+    N = S.evac_pos.shape[1]
+    n_origins, n_pairs = T.origins.shape[0], T.pairs.shape[0]
+    scenario_rng = np.zeros(1, dtype=np.uint64)
+    scenario_rng[0] = derive_seed(seed, STREAM_SCENARIO)
+    for _attempt in range(200):
+        k = rand_int(scenario_rng, 0, n_origins)
+        q = T.origin_ptr[k] + rand_int(scenario_rng, 0, T.origin_ptr[k + 1] - T.origin_ptr[k])
+        orr, occ = T.origin_cells[q, 0], T.origin_cells[q, 1]
+        ok = True
+        for e in range(N):
+            p = rand_int(scenario_rng, 0, n_pairs)
+            qs = T.start_ptr[p] + rand_int(scenario_rng, 0, T.start_ptr[p + 1] - T.start_ptr[p])
+            qg = T.goal_ptr[p] + rand_int(scenario_rng, 0, T.goal_ptr[p + 1] - T.goal_ptr[p])
+            starts[e, 0], starts[e, 1] = T.start_cells[qs, 0], T.start_cells[qs, 1]
+            goals[e, 0], goals[e, 1] = T.goal_cells[qg, 0], T.goal_cells[qg, 1]
+            si = starts[e, 0] * W + starts[e, 1]
+            gi = goals[e, 0] * W + goals[e, 1]
+            oi = orr * W + occ
+            if si == gi or T.component[si] < 0 or T.component[si] != T.component[gi] or si == oi or gi == oi:
+                ok = False
+            elif on_llr_start(T, oi):
+                ok = False  # the LLR would start in the fire
+            else:
+                # refuse a start cut off from its safe zone by the burning
+                # origin at t=0 (spec section 1; matters for randomised draws)
+                blocked[oi] = False
+                distance_field(blocked, H, W, goals[e, 0], goals[e, 1], S.evac_dist[b, e], w.heap_keys, w.heap_vals)
+                blocked[oi] = T.acc_evac[oi]
+                if S.evac_dist[b, e, si] == INF:
+                    ok = False
+        if ok:
+            return orr, occ
+    # unreachable in practice: fall back to the scenario's own cells
+    for e in range(N):
+        p = e % n_pairs
+        starts[e, 0], starts[e, 1] = T.pairs[p, 0], T.pairs[p, 1]
+        goals[e, 0], goals[e, 1] = T.pairs[p, 2], T.pairs[p, 3]
+    return T.origins[0, 0], T.origins[0, 1]
+
+
+@njit(cache=True)
+def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals):
+    """The state of env b at t = 0 of episode ``seed``: the fire at its
+    origin, the rescuers at their starts, the evacuees at theirs in panic
+    ``panic_init`` with a random herd heading, and their first observation."""
+    H, W = T.terrain.shape
+    n = H * W
+    S.episode_seed[b] = seed
+    S.origin_cell[b, 0], S.origin_cell[b, 1] = orr, occ
+    for i in range(n):
+        S.burning[b, i] = False
+        S.seen_fire[b, i] = False
+    S.burning[b, orr * W + occ] = True
+    S.t[b] = 0
+    S.done[b] = False
+    S.outcome[b] = RUNNING
+    for m in range(T.kinds.shape[0]):
+        S.resc_pos[b, m, 0], S.resc_pos[b, m, 1] = T.resc_start[m, 0], T.resc_start[m, 1]
+        S.resc_heading[b, m] = 0.0
+        S.resc_escort[b, m] = -1
+    for e in range(S.evac_pos.shape[1]):
+        S.evac_pos[b, e, 0], S.evac_pos[b, e, 1] = starts[e, 0], starts[e, 1]
+        S.goal[b, e, 0], S.goal[b, e, 1] = goals[e, 0], goals[e, 1]
+        S.evac_heading[b, e] = math.atan2(-(goals[e, 0] - starts[e, 0]), goals[e, 1] - starts[e, 1])
+        S.evac_vel[b, e, 0] = 0.0
+        S.evac_vel[b, e, 1] = 0.0
+        S.panic[b, e] = P.panic_init if P.panic_enabled else 0.0
+        S.mode[b, e] = SELF
+        S.herd_angle[b, e] = (2.0 * rand_u01(S.rng_evac, b) - 1.0) * math.pi
+        for i in range(n):
+            S.known_fire[b, e, i] = False
+        S.known_count[b, e] = 0
+        distance_field(T.acc_evac, H, W, goals[e, 0], goals[e, 1], S.evac_dist[b, e], w.heap_keys, w.heap_vals)
+        S.field_mode[b, e] = FIELD_OWN
+        S.field_stamp[b, e] = 0
+        S.intercepted[b, e] = False
+        S.capture_step[b, e] = -1
+        S.safe_step[b, e] = -1
+        S.first_seen[b, e] = -1
+        S.hazard_time[b, e] = 0
+        S.fov_steps[b, e] = 0
+    observe(S, P, T, b, False)
+    for e in range(S.evac_pos.shape[1]):
+        S.seen_prev[b, e] = S.in_view[b, e]
+        S.prev_dist[b, e] = nearest_llr_distance(S, T, b, e)
+
+
+@njit(cache=True)
+def reset_kernel(idx, seeds, S, P, T):
+    """Start new episodes in envs ``idx`` with episode seeds ``seeds``.  The
+    fire, evacuee and scenario streams are seeded from the episode seed, so
+    an episode depends on its seed alone."""
+    H, W = T.terrain.shape
+    N = S.evac_pos.shape[1]
+    w = make_work(H * W, T.kinds.shape[0], N)
+    starts = np.empty((N, 2), dtype=np.int64)
+    goals = np.empty((N, 2), dtype=np.int64)
+    blocked = T.acc_evac.copy()
+    for j in range(idx.shape[0]):
+        b, seed = idx[j], seeds[j]
+        S.rng_fire[b] = derive_seed(seed, STREAM_FIRE)
+        S.rng_evac[b] = derive_seed(seed, STREAM_EVACUEE)
+        orr, occ = draw_scenario(S, T, w, b, seed, starts, goals, blocked)
+        start_episode(S, P, T, w, b, seed, orr, occ, starts, goals)
+
+
+# ----------------------------------------------------------------------------
+# observation encoding
+# ----------------------------------------------------------------------------
+@njit(cache=True, parallel=True)
+def write_obs(idx, S, T, horizon, vec, grid):
     """Encode the shared observation of spec section 5 for envs ``idx``.
 
     vector: per rescuer (row, col, cos h, sin h) with positions scaled to
     [0, 1]; per evacuee (visible, row, col, cos h, sin h), zero unless seen;
-    then t / T_max.  grid (uint8 0/1): terrain Types I..IV (static, written
+    then t / horizon.  grid (uint8 0/1): terrain Types I..IV (static, written
     once by ``Sim``), one field of view per rescuer, the fire seen so far."""
-    H, W = terrain.shape
-    M = kinds.shape[0]
-    N = evac_pos.shape[1]
+    H, W = T.terrain.shape
+    M = T.kinds.shape[0]
+    N = S.evac_pos.shape[1]
     sr = 1.0 / max(H - 1, 1)
     sc = 1.0 / max(W - 1, 1)
     for j in prange(idx.shape[0]):
         b = idx[j]
         o = 0
         for m in range(M):
-            vec[b, o] = resc_pos[b, m, 0] * sr
-            vec[b, o + 1] = resc_pos[b, m, 1] * sc
-            vec[b, o + 2] = math.cos(resc_heading[b, m])
-            vec[b, o + 3] = math.sin(resc_heading[b, m])
+            vec[b, o] = S.resc_pos[b, m, 0] * sr
+            vec[b, o + 1] = S.resc_pos[b, m, 1] * sc
+            vec[b, o + 2] = math.cos(S.resc_heading[b, m])
+            vec[b, o + 3] = math.sin(S.resc_heading[b, m])
             o += 4
         for e in range(N):
-            if in_view[b, e]:
+            if S.in_view[b, e]:
                 vec[b, o] = 1.0
-                vec[b, o + 1] = evac_pos[b, e, 0] * sr
-                vec[b, o + 2] = evac_pos[b, e, 1] * sc
-                vec[b, o + 3] = math.cos(evac_heading[b, e])
-                vec[b, o + 4] = math.sin(evac_heading[b, e])
+                vec[b, o + 1] = S.evac_pos[b, e, 0] * sr
+                vec[b, o + 2] = S.evac_pos[b, e, 1] * sc
+                vec[b, o + 3] = math.cos(S.evac_heading[b, e])
+                vec[b, o + 4] = math.sin(S.evac_heading[b, e])
             else:
                 for q in range(5):
                     vec[b, o + q] = 0.0
             o += 5
-        vec[b, o] = min(1.0, t[b] / max_steps)
+        vec[b, o] = min(1.0, S.t[b] / horizon)
         for r in range(H):
             for c in range(W):
                 i = r * W + c
                 for m in range(M):
-                    grid[b, 4 + m, r, c] = fov[b, m, i]
-                grid[b, 4 + M, r, c] = seen_fire[b, i]
-
-
-@njit(cache=True)
-def on_llr_start(i, W, kinds, resc_start):
-    """Is cell ``i`` the start cell of an LLR?"""
-    for m in range(kinds.shape[0]):
-        if kinds[m] == KIND_LLR and resc_start[m, 0] * W + resc_start[m, 1] == i:
-            return True
-    return False
-
-
-@njit(cache=True)
-def reset_kernel(
-    idx,
-    seeds,
-    terrain,
-    kinds,
-    view,
-    static,
-    fp,
-    ip,
-    geo,
-    origins,
-    origin_ptr,
-    origin_cand,
-    pairs,
-    start_ptr,
-    start_cand,
-    goal_ptr,
-    goal_cand,
-    comp,
-    resc_start,
-    episode_seed,
-    t,
-    burning,
-    seen_fire,
-    rng_fire,
-    rng_evac,
-    done,
-    outcome,
-    resc_pos,
-    resc_heading,
-    resc_escort,
-    fov,
-    evac_pos,
-    evac_heading,
-    evac_vel,
-    panic,
-    mode,
-    goal,
-    herd_angle,
-    known_fire,
-    known_count,
-    evac_dist,
-    field_mode,
-    field_stamp,
-    intercepted,
-    capture_step,
-    safe_step,
-    first_seen,
-    in_view,
-    seen_hlr,
-    seen_llr,
-    seen_prev,
-    prev_dist,
-    hazard_time,
-    fov_steps,
-    origin_cell,
-    hk,
-    hv,
-):
-    """Start new episodes in envs ``idx`` with episode seeds ``seeds``.
-
-    The scenario stream draws the fire origin and each evacuee's start/safe
-    pair (and, with a randomisation radius, cells near them; spec section 6);
-    the fire and evacuee streams are seeded from the same episode seed, so an
-    episode depends on its seed alone."""
-    H, W = terrain.shape
-    n = H * W
-    M = kinds.shape[0]
-    N = evac_pos.shape[1]
-    K = origins.shape[0]
-    P = pairs.shape[0]
-    scen = np.zeros(1, dtype=np.uint64)
-    starts = np.empty((N, 2), dtype=np.int64)
-    goals = np.empty((N, 2), dtype=np.int64)
-    acc_evac = static[S_ACC_EVAC]
-    blocked = acc_evac.copy()
-    for j in range(idx.shape[0]):
-        b = idx[j]
-        s = seeds[j]
-        episode_seed[b] = s
-        rng_fire[b] = derive_seed(s, STREAM_FIRE)
-        rng_evac[b] = derive_seed(s, STREAM_EVACUEE)
-        scen[0] = derive_seed(s, STREAM_SCENARIO)
-        ok = False
-        orr, occ = 0, 0
-        for _attempt in range(200):
-            k = rand_int(scen, 0, K)
-            q = origin_ptr[k] + rand_int(scen, 0, origin_ptr[k + 1] - origin_ptr[k])
-            orr, occ = origin_cand[q, 0], origin_cand[q, 1]
-            ok = True
-            for e in range(N):
-                p = rand_int(scen, 0, P)
-                qs = start_ptr[p] + rand_int(scen, 0, start_ptr[p + 1] - start_ptr[p])
-                qg = goal_ptr[p] + rand_int(scen, 0, goal_ptr[p + 1] - goal_ptr[p])
-                starts[e, 0], starts[e, 1] = start_cand[qs, 0], start_cand[qs, 1]
-                goals[e, 0], goals[e, 1] = goal_cand[qg, 0], goal_cand[qg, 1]
-                si = starts[e, 0] * W + starts[e, 1]
-                gi = goals[e, 0] * W + goals[e, 1]
-                oi = orr * W + occ
-                if si == gi or comp[si] < 0 or comp[si] != comp[gi] or si == oi or gi == oi:
-                    ok = False
-                elif on_llr_start(oi, W, kinds, resc_start):
-                    ok = False  # the LLR would start in the fire
-                else:
-                    # refuse a start cut off from its safe zone by the burning
-                    # origin at t=0 (spec section 1; matters for randomised draws)
-                    blocked[oi] = False
-                    distance_field(blocked, H, W, goals[e, 0], goals[e, 1], evac_dist[b, e], hk, hv)
-                    blocked[oi] = acc_evac[oi]
-                    if evac_dist[b, e, si] == INF:
-                        ok = False
-            if ok:
-                break
-        if not ok:  # unreachable in practice: fall back to the scenario's own cells
-            orr, occ = origins[0, 0], origins[0, 1]
-            for e in range(N):
-                p = e % P
-                starts[e, 0], starts[e, 1] = pairs[p, 0], pairs[p, 1]
-                goals[e, 0], goals[e, 1] = pairs[p, 2], pairs[p, 3]
-        origin_cell[b, 0] = orr
-        origin_cell[b, 1] = occ
-        for i in range(n):
-            burning[b, i] = False
-            seen_fire[b, i] = False
-        burning[b, orr * W + occ] = True
-        t[b] = 0
-        done[b] = False
-        outcome[b] = RUNNING
-        for m in range(M):
-            resc_pos[b, m, 0] = resc_start[m, 0]
-            resc_pos[b, m, 1] = resc_start[m, 1]
-            resc_heading[b, m] = 0.0
-            resc_escort[b, m] = -1
-        for e in range(N):
-            evac_pos[b, e, 0], evac_pos[b, e, 1] = starts[e, 0], starts[e, 1]
-            goal[b, e, 0], goal[b, e, 1] = goals[e, 0], goals[e, 1]
-            evac_heading[b, e] = math.atan2(-(goals[e, 0] - starts[e, 0]), goals[e, 1] - starts[e, 1])
-            evac_vel[b, e, 0] = 0.0
-            evac_vel[b, e, 1] = 0.0
-            panic[b, e] = fp[F_PANIC0] if ip[I_PANIC_ON] != 0 else 0.0
-            mode[b, e] = SELF
-            herd_angle[b, e] = (2.0 * rand_u01(rng_evac, b) - 1.0) * math.pi
-            for i in range(n):
-                known_fire[b, e, i] = False
-            known_count[b, e] = 0
-            distance_field(acc_evac, H, W, goals[e, 0], goals[e, 1], evac_dist[b, e], hk, hv)
-            field_mode[b, e] = FIELD_OWN
-            field_stamp[b, e] = 0
-            intercepted[b, e] = False
-            capture_step[b, e] = -1
-            safe_step[b, e] = -1
-            first_seen[b, e] = -1
-            hazard_time[b, e] = 0
-            fov_steps[b, e] = 0
-        observe_env(
-            b,
-            terrain,
-            kinds,
-            view,
-            static,
-            fp,
-            ip,
-            geo,
-            burning,
-            seen_fire,
-            resc_pos,
-            resc_heading,
-            fov,
-            evac_pos,
-            mode,
-            first_seen,
-            in_view,
-            seen_hlr,
-            seen_llr,
-            hazard_time,
-            fov_steps,
-            t,
-            False,
-        )
-        for e in range(N):
-            seen_prev[b, e] = in_view[b, e]
-            prev_dist[b, e] = _llr_distance(b, e, kinds, resc_pos, evac_pos)
+                    grid[b, 4 + m, r, c] = S.fov[b, m, i]
+                grid[b, 4 + M, r, c] = S.seen_fire[b, i]

@@ -21,159 +21,9 @@ from fireevac.config import SimConfig
 from fireevac.core import kernels as K
 from fireevac.core.fire import FireModel, make_fire_model
 from fireevac.core.rng import next_episode_seed
-from fireevac.core.vision import los_table
+from fireevac.core.state import State, allocate_state, build_params, build_tables
 from fireevac.world.maps import CityMap
-from fireevac.world.scenario import Scenario, access_mask, components, resolve
-from fireevac.world.terrain import EVACUEE
-
-
-# ----------------------------------------------------------------------------
-# static geometry tables
-# ----------------------------------------------------------------------------
-def ring_table(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
-    """All offsets covering an HxW map, nearest first (ties by angle)."""
-    R = max(H, W)
-    dr, dc = np.meshgrid(np.arange(-R, R + 1), np.arange(-R, R + 1), indexing="ij")
-    dr, dc = dr.ravel(), dc.ravel()
-    order = np.lexsort((np.arctan2(-dr, dc), dr * dr + dc * dc))
-    return dr[order].astype(np.int64), dc[order].astype(np.int64)
-
-
-def _candidates(centres: np.ndarray, radius: float, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """For each centre, the allowed cells within Euclidean ``radius`` (CSR).
-    Radius 0 gives the centre itself, so Env-I is the r = 0 case."""
-    H, W = allowed.shape
-    ptr, cells = [0], []
-    for r, c in centres:
-        if radius <= 0:
-            cells.append((r, c))
-        else:
-            R = int(math.floor(radius))
-            for rr in range(max(0, r - R), min(H, r + R + 1)):
-                for cc in range(max(0, c - R), min(W, c + R + 1)):
-                    if (rr - r) ** 2 + (cc - c) ** 2 <= radius * radius + 1e-9 and allowed[rr, cc]:
-                        cells.append((rr, cc))
-            if len(cells) == ptr[-1]:
-                cells.append((r, c))
-        ptr.append(len(cells))
-    return np.array(ptr, dtype=np.int64), np.array(cells, dtype=np.int64).reshape(-1, 2)
-
-
-@dataclass
-class Params:
-    """Config flattened into the arrays the kernels take."""
-
-    floats: np.ndarray
-    ints: np.ndarray
-    flam: np.ndarray
-    kinds: np.ndarray
-    access: np.ndarray
-    view: np.ndarray
-    static: np.ndarray
-
-    @classmethod
-    def build(cls, cfg: SimConfig, city: CityMap) -> Params:
-        H, W = city.shape
-        f = np.zeros(K.N_FLOATS)
-        f[K.F_P_FIRE] = cfg.fire.p_fire
-        f[K.F_WIND] = cfg.fire.wind_strength
-        f[K.F_WIND_DIR] = cfg.fire.wind_direction
-        f[K.F_HAZARD] = cfg.fire.hazard_radius
-        ev = cfg.evacuee
-        f[K.F_VIEW_R], f[K.F_PANIC0] = ev.view_radius, ev.panic_init
-        f[K.F_D2M], f[K.F_D2S], f[K.F_D4M], f[K.F_D4S] = ev.d2_mean, ev.d2_std, ev.d4_mean, ev.d4_std
-        f[K.F_HERD_STD], f[K.F_FREEZE], f[K.F_MAX_TURN] = ev.herd_turn_std, ev.freeze_speed, ev.max_turn
-        f[K.F_HERD_R], f[K.F_DISCOMFORT] = ev.herd_radius, ev.discomfort_threshold
-        f[K.F_HLR_R], f[K.F_LLR_R] = cfg.hlr.action_radius, cfg.llr.action_radius
-        f[K.F_LLR_FOV_R], f[K.F_LLR_HALF] = cfg.llr.fov_radius, cfg.llr.fov_half_angle
-        f[K.F_CAPTURE] = cfg.llr.capture_radius
-        rw = cfg.reward
-        f[K.F_C0], f[K.F_C1], f[K.F_C2], f[K.F_C3], f[K.F_CCAP] = rw.c0, rw.c1, rw.c2, rw.c3, rw.c_capture
-        f[K.F_ALPHA] = cfg.alpha
-        f[K.F_DIAG] = max(math.hypot(H - 1, W - 1), 1.0)
-        f[K.F_PAIR_R], f[K.F_FIRE_R] = cfg.pair_radius, cfg.fire_radius
-        i = np.zeros(K.N_INTS, dtype=np.int64)
-        i[K.I_NEIGH] = cfg.fire.neighbourhood
-        i[K.I_PANIC_ON] = int(ev.panic_enabled)
-        i[K.I_HLR_SPEED], i[K.I_LLR_SPEED] = cfg.hlr.speed, cfg.llr.speed
-        i[K.I_HLR_FOV] = cfg.hlr.fov_radius
-        i[K.I_MAX_STEPS] = cfg.max_steps
-        i[K.I_STOP_CAPTURE] = int(cfg.stop_on_capture)
-        access, view = cfg.terrain.access_array(), cfg.terrain.view_array()
-        t = city.terrain.ravel()
-        static = np.stack([access[1][t], access[2][t], view[1][t], view[2][t], access[0][t]])
-        kinds = np.array([K.KIND_HLR if k == "hlr" else K.KIND_LLR for k in cfg.rescuers], dtype=np.int64)
-        return cls(f, i, np.array(cfg.fire.flammability, dtype=np.float64), kinds, access, view, static)
-
-
-# ----------------------------------------------------------------------------
-# state
-# ----------------------------------------------------------------------------
-@dataclass
-class SimState:
-    """All per-environment state, as arrays with leading dimension B."""
-
-    episode_seed: np.ndarray
-    t: np.ndarray
-    burning: np.ndarray
-    seen_fire: np.ndarray
-    rng_fire: np.ndarray
-    rng_evac: np.ndarray
-    done: np.ndarray
-    outcome: np.ndarray
-    reward: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    resc_pos: np.ndarray
-    resc_heading: np.ndarray
-    resc_escort: np.ndarray
-    fov: np.ndarray
-    evac_pos: np.ndarray
-    evac_heading: np.ndarray
-    evac_vel: np.ndarray
-    panic: np.ndarray
-    mode: np.ndarray
-    goal: np.ndarray
-    herd_angle: np.ndarray
-    known_fire: np.ndarray
-    known_count: np.ndarray
-    evac_dist: np.ndarray
-    field_mode: np.ndarray
-    field_stamp: np.ndarray
-    intercepted: np.ndarray
-    capture_step: np.ndarray
-    safe_step: np.ndarray
-    first_seen: np.ndarray
-    in_view: np.ndarray
-    seen_hlr: np.ndarray
-    seen_llr: np.ndarray
-    seen_prev: np.ndarray
-    prev_dist: np.ndarray
-    hazard_time: np.ndarray
-    fov_steps: np.ndarray
-    origin_cell: np.ndarray
-    captured: np.ndarray
-
-    @classmethod
-    def allocate(cls, B: int, H: int, W: int, M: int, N: int) -> SimState:
-        n = H * W
-        z = np.zeros
-        return cls(
-            episode_seed=z(B, np.uint64), t=z(B, np.int64), burning=z((B, n), np.bool_),
-            seen_fire=z((B, n), np.bool_), rng_fire=z(B, np.uint64), rng_evac=z(B, np.uint64),
-            done=np.ones(B, np.bool_), outcome=z(B, np.int8), reward=z(B, np.float64),
-            terminated=z(B, np.bool_), truncated=z(B, np.bool_),
-            resc_pos=z((B, M, 2), np.int64), resc_heading=z((B, M), np.float64), resc_escort=z((B, M), np.int64),
-            fov=z((B, M, n), np.bool_), evac_pos=z((B, N, 2), np.int64), evac_heading=z((B, N), np.float64),
-            evac_vel=z((B, N, 2), np.float64), panic=z((B, N), np.float64), mode=z((B, N), np.int8),
-            goal=z((B, N, 2), np.int64), herd_angle=z((B, N), np.float64), known_fire=z((B, N, n), np.bool_),
-            known_count=z((B, N), np.int64), evac_dist=z((B, N, n), np.float64), field_mode=z((B, N), np.int8),
-            field_stamp=z((B, N), np.int64), intercepted=z((B, N), np.bool_), capture_step=z((B, N), np.int64),
-            safe_step=z((B, N), np.int64), first_seen=z((B, N), np.int64), in_view=z((B, N), np.bool_),
-            seen_hlr=z((B, N), np.bool_), seen_llr=z((B, N), np.bool_), seen_prev=z((B, N), np.bool_),
-            prev_dist=z((B, N), np.float64), hazard_time=z((B, N), np.int64), fov_steps=z((B, N), np.int64),
-            origin_cell=z((B, 2), np.int64), captured=z((B, N), np.bool_),
-        )  # fmt: skip
+from fireevac.world.scenario import Scenario, resolve
 
 
 @dataclass
@@ -215,27 +65,16 @@ class Sim:
         self.num_envs = B = int(num_envs)
         self.H, self.W = H, W = self.city.shape
         self.M, self.N = M, N = len(cfg.rescuers), cfg.n_evacuees
-        self.terrain = np.ascontiguousarray(self.city.terrain.astype(np.int64))
-        self.params = p = Params.build(cfg, self.city)
+        self.params = build_params(cfg, H, W)
+        """The configuration's numbers, by name, as the kernels take them."""
+        self.tables = build_tables(cfg, self.city, self.scenario)
+        """What is fixed per map, team and scenario (terrain, masks, sight lines, scenario cells)."""
+        self.terrain = self.tables.terrain
         self.fire_model = fire_model if fire_model is not None else make_fire_model(cfg, self.city)
         if not isinstance(self.fire_model, FireModel):
             raise TypeError("fire_model must implement spread(burning, active, rng) (see fireevac.core.fire)")
-        self.geo = los_table(max(cfg.evacuee.view_radius, cfg.llr.fov_radius))
-        self.ring_dr, self.ring_dc = ring_table(H, W)
-        acc_evac = access_mask(self.city, cfg.terrain, EVACUEE)
-        self.comp = components(acc_evac).ravel().astype(np.int64)
-        scn = self.scenario
-        self.origins = scn.fire_origins.astype(np.int64)
-        self.pairs = scn.pairs.astype(np.int64)
-        anywhere = np.ones((H, W), dtype=np.bool_)
-        self.origin_ptr, self.origin_cand = _candidates(self.origins, cfg.fire_radius, anywhere)
-        self.start_ptr, self.start_cand = _candidates(self.pairs[:, :2], cfg.pair_radius, acc_evac)
-        self.goal_ptr, self.goal_cand = _candidates(self.pairs[:, 2:], cfg.pair_radius, acc_evac)
-        self.resc_start = np.array([scn.rescuer_starts[k] for k in cfg.rescuers], dtype=np.int64).reshape(M, 2)
-        self.state = SimState.allocate(B, H, W, M, N)
-        n = H * W
-        self._hk = np.zeros(8 * n + 8, dtype=np.float64)
-        self._hv = np.zeros(8 * n + 8, dtype=np.int64)
+        self.state: State = allocate_state(B, H, W, M, N)
+        """All per-environment state (:data:`fireevac.core.state.STATE_FIELDS`)."""
         self.vector_size = 4 * M + 5 * N + 1
         self.grid_channels = 4 + M + 1
         self.obs_vector = np.zeros((B, self.vector_size), dtype=np.float32)
@@ -253,7 +92,6 @@ class Sim:
         self.action_high = np.array(high, dtype=np.float32)
         self._joint_slots = [(m, j) for m, k in enumerate(cfg.rescuers) for j in range(3 if k == "llr" else 2)]
         self._actions = np.zeros((B, M, 3), dtype=np.float64)
-        del p
 
     # ------------------------------------------------------------------
     @contextlib.contextmanager
@@ -290,16 +128,6 @@ class Sim:
             out[:, m, q] = a[:, j]
         return out
 
-    def _state_args(self) -> tuple:
-        s = self.state
-        return (
-            s.t, s.burning, s.seen_fire, s.rng_fire, s.rng_evac, s.done, s.outcome, s.reward, s.terminated,
-            s.truncated, s.resc_pos, s.resc_heading, s.resc_escort, s.fov, s.evac_pos, s.evac_heading, s.evac_vel,
-            s.panic, s.mode, s.goal, s.herd_angle, s.known_fire, s.known_count, s.evac_dist, s.field_mode,
-            s.field_stamp, s.intercepted, s.capture_step, s.safe_step, s.first_seen, s.in_view, s.seen_hlr,
-            s.seen_llr, s.seen_prev, s.prev_dist, s.hazard_time, s.fov_steps, s.captured,
-        )  # fmt: skip
-
     def reset(self, seeds: np.ndarray | int | None = None, index: np.ndarray | None = None) -> None:
         """Start new episodes.  ``seeds``: one seed per env in ``index`` (all
         envs by default); an int ``s`` gives the j-th env reset the seed ``s + j``."""
@@ -315,30 +143,16 @@ class Sim:
         seeds = np.asarray(seeds).astype(np.uint64)
         if seeds.shape != idx.shape:
             raise ValueError(f"need one seed per environment reset ({len(idx)}), got {seeds.shape}")
-        p, s = self.params, self.state
-        K.reset_kernel(
-            idx, seeds, self.terrain, p.kinds, p.view, p.static, p.floats, p.ints, self.geo,
-            self.origins, self.origin_ptr, self.origin_cand, self.pairs, self.start_ptr, self.start_cand,
-            self.goal_ptr, self.goal_cand, self.comp, self.resc_start,
-            s.episode_seed, s.t, s.burning, s.seen_fire, s.rng_fire, s.rng_evac, s.done, s.outcome,
-            s.resc_pos, s.resc_heading, s.resc_escort, s.fov,
-            s.evac_pos, s.evac_heading, s.evac_vel, s.panic, s.mode, s.goal, s.herd_angle, s.known_fire,
-            s.known_count, s.evac_dist, s.field_mode, s.field_stamp, s.intercepted, s.capture_step, s.safe_step,
-            s.first_seen, s.in_view, s.seen_hlr, s.seen_llr, s.seen_prev, s.prev_dist, s.hazard_time, s.fov_steps,
-            s.origin_cell, self._hk, self._hv,
-        )  # fmt: skip
+        s = self.state
+        K.reset_kernel(idx, seeds, s, self.params, self.tables)
         s.reward[idx] = 0.0
         s.terminated[idx] = False
         s.truncated[idx] = False
         self._write_obs(idx)
 
     def _write_obs(self, idx: np.ndarray) -> None:
-        s, p = self.state, self.params
         horizon = float(self.config.obs_time_horizon or self.config.max_steps)
-        K.write_obs(
-            idx, p.kinds, self.terrain, s.t, s.resc_pos, s.resc_heading, s.fov, s.evac_pos, s.evac_heading,
-            s.in_view, s.seen_fire, horizon, self.obs_vector, self.obs_grid,
-        )  # fmt: skip
+        K.write_obs(idx, self.state, self.tables, horizon, self.obs_vector, self.obs_grid)
 
     def step(self, actions: np.ndarray, auto_reset: bool = True) -> StepResult:
         """Advance every running env by one step with ``(B, M, 3)`` or joint
@@ -351,13 +165,11 @@ class Sim:
     def _step(self, actions: np.ndarray, auto_reset: bool) -> StepResult:
         a = np.asarray(actions)
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
-        p, s = self.params, self.state
+        s = self.state
         running = ~s.done
-        args = (a, self.terrain, p.kinds, p.view, p.static, p.flam, p.floats, p.ints, self.geo,
-                self.ring_dr, self.ring_dc, *self._state_args())  # fmt: skip
-        K.step_kernel(0, self._nchunks, *args)  # rescuers and evacuees move
+        K.step_kernel(0, self._nchunks, a, s, self.params, self.tables)  # rescuers and evacuees move
         self.fire_model.spread(s.burning, running, s.rng_fire)
-        K.step_kernel(1, self._nchunks, *args)  # casualties, observation, reward, termination
+        K.step_kernel(1, self._nchunks, a, s, self.params, self.tables)  # casualties, observation, reward, end
         s.reward[~running] = 0.0
         s.terminated[~running] = False
         s.truncated[~running] = False

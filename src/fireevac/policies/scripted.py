@@ -313,7 +313,9 @@ class ScriptedTeam:
             nb[:, k] = np.where(ok, j, -1)
             oa[:, k], ob[:, k] = np.where(ok, a, j), np.where(ok, b, j)
         self.nb_llr, self.orth_a, self.orth_b = nb, oa, ob
-        off_dr, off_dc, off_d, off_a, ptr, lr, lc = sim.geo
+        tb = sim.tables
+        off_dr, off_dc, off_d, off_a = tb.sight_dr, tb.sight_dc, tb.sight_dist, tb.sight_angle
+        ptr, lr, lc = tb.sight_ptr, tb.sight_line_dr, tb.sight_line_dc
         scfg = sim.config
         self.headings = np.linspace(-math.pi, math.pi, _N_HEADINGS, endpoint=False)
         # detection masks over the (2q+1)^2 window around each cell

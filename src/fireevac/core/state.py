@@ -1,0 +1,285 @@
+"""The structured arguments of the core's kernels: state, parameters, map tables.
+
+Three named tuples travel through every kernel instead of dozens of positional
+arrays (Numba compiles attribute access on a named tuple to a static field
+access, so names cost nothing at run time):
+
+- :class:`State`: all per-environment state, arrays with leading dimension B.
+  Its fields and their shapes are listed once, in :data:`STATE_FIELDS`; adding
+  a state array means adding a line there and using it in a kernel.
+- :class:`Params`: the configuration's numbers, by name (:func:`build_params`).
+- :class:`Tables`: what is fixed per map and scenario: terrain, per-agent
+  access and view masks, line-of-sight offsets, scenario candidate cells
+  (:func:`build_tables`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import namedtuple
+
+import numpy as np
+
+from fireevac.config import SimConfig
+from fireevac.core.vision import los_table
+from fireevac.world.maps import CityMap
+from fireevac.world.scenario import Scenario, access_mask, components
+from fireevac.world.terrain import EVACUEE, HLR, LLR
+
+KIND_HLR, KIND_LLR = HLR, LLR
+"""Codes of the rescuer kinds in ``Tables.kinds`` (also their rows of the terrain tables)."""
+FIELD_NONE, FIELD_OWN, FIELD_JOINT, FIELD_TRUE = 0, 1, 2, 3
+"""Which passable mask an evacuee's distance field was computed over: its own
+knowledge of the fire (self mode), cells both it and the LLR may use with the
+true fire (guided), or its own cells with the true fire (guided fallback)."""
+
+# ----------------------------------------------------------------------------
+# state
+# ----------------------------------------------------------------------------
+STATE_FIELDS: dict[str, tuple[tuple[str, ...], type]] = {
+    # episode
+    "episode_seed": (("B",), np.uint64),
+    "t": (("B",), np.int64),
+    "rng_fire": (("B",), np.uint64),
+    "rng_evac": (("B",), np.uint64),
+    "done": (("B",), np.bool_),
+    "outcome": (("B",), np.int8),
+    "reward": (("B",), np.float64),
+    "terminated": (("B",), np.bool_),
+    "truncated": (("B",), np.bool_),
+    "origin_cell": (("B", 2), np.int64),
+    # fire: the truth and what the rescuers have seen of it
+    "burning": (("B", "cells"), np.bool_),
+    "seen_fire": (("B", "cells"), np.bool_),
+    # rescuers
+    "resc_pos": (("B", "M", 2), np.int64),
+    "resc_heading": (("B", "M"), np.float64),
+    "resc_escort": (("B", "M"), np.int64),
+    "fov": (("B", "M", "cells"), np.bool_),
+    # evacuees
+    "evac_pos": (("B", "N", 2), np.int64),
+    "evac_heading": (("B", "N"), np.float64),
+    "evac_vel": (("B", "N", 2), np.float64),
+    "panic": (("B", "N"), np.float64),
+    "mode": (("B", "N"), np.int8),
+    "goal": (("B", "N", 2), np.int64),
+    "herd_angle": (("B", "N"), np.float64),
+    "known_fire": (("B", "N", "cells"), np.bool_),
+    "known_count": (("B", "N"), np.int64),
+    "evac_dist": (("B", "N", "cells"), np.float64),
+    "field_mode": (("B", "N"), np.int8),
+    "field_stamp": (("B", "N"), np.int64),
+    # interception, sightings and the clocks of the metrics
+    "captured": (("B", "N"), np.bool_),
+    "intercepted": (("B", "N"), np.bool_),
+    "capture_step": (("B", "N"), np.int64),
+    "safe_step": (("B", "N"), np.int64),
+    "first_seen": (("B", "N"), np.int64),
+    "in_view": (("B", "N"), np.bool_),
+    "seen_hlr": (("B", "N"), np.bool_),
+    "seen_llr": (("B", "N"), np.bool_),
+    "seen_prev": (("B", "N"), np.bool_),
+    "prev_dist": (("B", "N"), np.float64),
+    "hazard_time": (("B", "N"), np.int64),
+    "fov_steps": (("B", "N"), np.int64),
+}
+"""Every state array: its shape (``B`` environments, ``M`` rescuers, ``N``
+evacuees, ``cells`` = H * W) and dtype."""
+
+State = namedtuple("State", list(STATE_FIELDS))
+State.__doc__ = "All per-environment state of B environments (fields: :data:`STATE_FIELDS`)."
+
+
+def allocate_state(B: int, H: int, W: int, M: int, N: int) -> State:
+    """Zeroed state of B environments; every env starts ``done`` until reset."""
+    sizes = {"B": B, "M": M, "N": N, "cells": H * W}
+    arrays = {}
+    for name, (dims, dtype) in STATE_FIELDS.items():
+        shape = tuple(sizes.get(d, d) for d in dims)
+        arrays[name] = np.ones(shape, dtype) if name == "done" else np.zeros(shape, dtype)
+    return State(**arrays)
+
+
+# ----------------------------------------------------------------------------
+# parameters
+# ----------------------------------------------------------------------------
+Params = namedtuple(
+    "Params",
+    [
+        "hazard_radius",
+        "view_radius",
+        "panic_init",
+        "panic_enabled",
+        "d2_mean",
+        "d2_std",
+        "d4_mean",
+        "d4_std",
+        "herd_turn_std",
+        "freeze_speed",
+        "max_turn",
+        "herd_radius",
+        "discomfort_threshold",
+        "hlr_speed",
+        "hlr_fov_radius",
+        "hlr_action_radius",
+        "llr_speed",
+        "llr_fov_radius",
+        "llr_fov_half_angle",
+        "llr_action_radius",
+        "capture_radius",
+        "c0",
+        "c1",
+        "c2",
+        "c3",
+        "c_capture",
+        "alpha",
+        "diagonal",
+        "max_steps",
+        "stop_on_capture",
+    ],
+)
+Params.__doc__ = "The configuration's numbers the kernels use, by name (see :class:`fireevac.config.SimConfig`)."
+
+
+def build_params(cfg: SimConfig, H: int, W: int) -> Params:
+    """The kernels' parameters of ``cfg`` on an H x W map."""
+    ev, rw = cfg.evacuee, cfg.reward
+    return Params(
+        hazard_radius=float(cfg.fire.hazard_radius),
+        view_radius=float(ev.view_radius),
+        panic_init=float(ev.panic_init),
+        panic_enabled=bool(ev.panic_enabled),
+        d2_mean=float(ev.d2_mean),
+        d2_std=float(ev.d2_std),
+        d4_mean=float(ev.d4_mean),
+        d4_std=float(ev.d4_std),
+        herd_turn_std=float(ev.herd_turn_std),
+        freeze_speed=float(ev.freeze_speed),
+        max_turn=float(ev.max_turn),
+        herd_radius=float(ev.herd_radius),
+        discomfort_threshold=float(ev.discomfort_threshold),
+        hlr_speed=int(cfg.hlr.speed),
+        hlr_fov_radius=int(cfg.hlr.fov_radius),
+        hlr_action_radius=float(cfg.hlr.action_radius),
+        llr_speed=int(cfg.llr.speed),
+        llr_fov_radius=float(cfg.llr.fov_radius),
+        llr_fov_half_angle=float(cfg.llr.fov_half_angle),
+        llr_action_radius=float(cfg.llr.action_radius),
+        capture_radius=float(cfg.llr.capture_radius),
+        c0=float(rw.c0),
+        c1=float(rw.c1),
+        c2=float(rw.c2),
+        c3=float(rw.c3),
+        c_capture=float(rw.c_capture),
+        alpha=float(cfg.alpha),
+        diagonal=max(math.hypot(H - 1, W - 1), 1.0),
+        max_steps=int(cfg.max_steps),
+        stop_on_capture=bool(cfg.stop_on_capture),
+    )
+
+
+# ----------------------------------------------------------------------------
+# per-map tables
+# ----------------------------------------------------------------------------
+Tables = namedtuple(
+    "Tables",
+    [
+        "terrain",  # (H, W) int64 terrain codes
+        "kinds",  # (M,) KIND_HLR / KIND_LLR per rescuer
+        "sees_into",  # (3, 5) bool: may agent kind k see into terrain type j
+        "acc_hlr",  # (cells,) bool: the HLR may fly over the cell (fire does not stop it)
+        "acc_llr",  # (cells,) bool: the LLR may enter the cell (without fire)
+        "acc_evac",  # (cells,) bool: the evacuee may enter the cell (without fire)
+        "view_llr",  # (cells,) bool: the LLR sees through the cell
+        "view_evac",  # (cells,) bool: the evacuee sees through the cell
+        "sight_dr",  # line-of-sight offsets within the largest view radius, nearest first ...
+        "sight_dc",
+        "sight_dist",  # ... their length
+        "sight_angle",  # ... and direction
+        "sight_ptr",  # CSR: cells the line to offset j crosses are sight_line_*[ptr[j]:ptr[j+1]]
+        "sight_line_dr",
+        "sight_line_dc",
+        "ring_dr",  # every offset of the map, nearest first (nearest passable cell)
+        "ring_dc",
+        "resc_start",  # (M, 2) rescuer start cells
+        "component",  # (cells,) connected component of the evacuee's cells, -1 if inaccessible
+        "origins",  # (K, 2) scenario fire origins
+        "origin_ptr",  # CSR: candidate origin cells of origin k within fire_radius
+        "origin_cells",
+        "pairs",  # (P, 4) scenario start/safe pairs
+        "start_ptr",  # CSR: candidate start cells of pair p within pair_radius
+        "start_cells",
+        "goal_ptr",  # CSR: candidate safe cells of pair p within pair_radius
+        "goal_cells",
+    ],
+)
+Tables.__doc__ = "What is fixed per map, team and scenario (see :func:`build_tables`)."
+
+
+def ring_table(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
+    """All offsets covering an HxW map, nearest first (ties by angle)."""
+    R = max(H, W)
+    dr, dc = np.meshgrid(np.arange(-R, R + 1), np.arange(-R, R + 1), indexing="ij")
+    dr, dc = dr.ravel(), dc.ravel()
+    order = np.lexsort((np.arctan2(-dr, dc), dr * dr + dc * dc))
+    return dr[order].astype(np.int64), dc[order].astype(np.int64)
+
+
+def candidates(centres: np.ndarray, radius: float, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each centre, the allowed cells within Euclidean ``radius`` (CSR).
+    Radius 0 gives the centre itself, so Env-I is the r = 0 case."""
+    H, W = allowed.shape
+    ptr, cells = [0], []
+    for r, c in centres:
+        if radius <= 0:
+            cells.append((r, c))
+        else:
+            R = int(math.floor(radius))
+            for rr in range(max(0, r - R), min(H, r + R + 1)):
+                for cc in range(max(0, c - R), min(W, c + R + 1)):
+                    if (rr - r) ** 2 + (cc - c) ** 2 <= radius * radius + 1e-9 and allowed[rr, cc]:
+                        cells.append((rr, cc))
+            if len(cells) == ptr[-1]:
+                cells.append((r, c))
+        ptr.append(len(cells))
+    return np.array(ptr, dtype=np.int64), np.array(cells, dtype=np.int64).reshape(-1, 2)
+
+
+def build_tables(cfg: SimConfig, city: CityMap, scenario: Scenario) -> Tables:
+    """The per-map tables of ``city`` and ``scenario`` for the team of ``cfg``."""
+    H, W = city.shape
+    terrain = np.ascontiguousarray(city.terrain.astype(np.int64))
+    cell_types = terrain.ravel()
+    access, view = cfg.terrain.access_array(), cfg.terrain.view_array()
+    sight = los_table(max(cfg.evacuee.view_radius, cfg.llr.fov_radius))
+    ring_dr, ring_dc = ring_table(H, W)
+    acc_evac_grid = access_mask(city, cfg.terrain, EVACUEE)
+    origins = scenario.fire_origins.astype(np.int64)
+    pairs = scenario.pairs.astype(np.int64)
+    origin_ptr, origin_cells = candidates(origins, cfg.fire_radius, np.ones((H, W), dtype=np.bool_))
+    start_ptr, start_cells = candidates(pairs[:, :2], cfg.pair_radius, acc_evac_grid)
+    goal_ptr, goal_cells = candidates(pairs[:, 2:], cfg.pair_radius, acc_evac_grid)
+    M = len(cfg.rescuers)
+    return Tables(
+        terrain,
+        np.array([KIND_HLR if k == "hlr" else KIND_LLR for k in cfg.rescuers], dtype=np.int64),
+        view,
+        access[HLR][cell_types],
+        access[LLR][cell_types],
+        access[EVACUEE][cell_types],
+        view[LLR][cell_types],
+        view[EVACUEE][cell_types],
+        *sight,
+        ring_dr,
+        ring_dc,
+        np.array([scenario.rescuer_starts[k] for k in cfg.rescuers], dtype=np.int64).reshape(M, 2),
+        components(acc_evac_grid).ravel().astype(np.int64),
+        origins,
+        origin_ptr,
+        origin_cells,
+        pairs,
+        start_ptr,
+        start_cells,
+        goal_ptr,
+        goal_cells,
+    )
