@@ -28,10 +28,11 @@ from fireevac.world.terrain import EVACUEE, HLR, LLR
 
 KIND_HLR, KIND_LLR = HLR, LLR
 """Codes of the rescuer kinds in ``Tables.kinds`` (also their rows of the terrain tables)."""
-FIELD_NONE, FIELD_OWN, FIELD_JOINT, FIELD_TRUE = 0, 1, 2, 3
-"""Which passable mask an evacuee's distance field was computed over: its own
-knowledge of the fire (self mode), cells both it and the LLR may use with the
-true fire (guided), or its own cells with the true fire (guided fallback)."""
+FIELD_OWN, FIELD_JOINT, FIELD_TRUE = 1, 2, 3
+"""Which passable mask an evacuee's distance field was computed over (0: none
+yet): its own knowledge of the fire (self mode), cells both it and the LLR may
+use with the true fire (guided), or its own cells with the true fire (guided
+fallback)."""
 
 # ----------------------------------------------------------------------------
 # state

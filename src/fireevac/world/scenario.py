@@ -58,7 +58,7 @@ def access_mask(city: CityMap, table: TerrainTable, kind: int) -> np.ndarray:
 def components(passable: np.ndarray) -> np.ndarray:
     """Connected-component label of each passable cell (-1 elsewhere), under
     the movement rule of the core (8-connected, no corner cutting)."""
-    from fireevac.core.kernels import distance_field
+    from fireevac.core.grid import distance_field
 
     H, W = passable.shape
     flat = np.ascontiguousarray(passable.ravel())
