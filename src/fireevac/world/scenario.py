@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fireevac.core.grid import distance_field
 from fireevac.world.maps import CityMap, MapError, load_map
 from fireevac.world.terrain import EVACUEE, HLR, LLR, OPEN, TerrainTable
 
@@ -58,8 +59,6 @@ def access_mask(city: CityMap, table: TerrainTable, kind: int) -> np.ndarray:
 def components(passable: np.ndarray) -> np.ndarray:
     """Connected-component label of each passable cell (-1 elsewhere), under
     the movement rule of the core (8-connected, no corner cutting)."""
-    from fireevac.core.grid import distance_field
-
     H, W = passable.shape
     flat = np.ascontiguousarray(passable.ravel())
     labels = np.full(H * W, -1, dtype=np.int32)
