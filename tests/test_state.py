@@ -1,0 +1,41 @@
+"""The structured arguments of the core (issue 8, point 2): state fields listed once, parameters by name."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fireevac.config import SimConfig
+from fireevac.core.sim import Sim
+from fireevac.core.state import STATE_FIELDS, State, allocate_state, build_params, build_tables
+
+
+def test_state_is_allocated_from_its_field_list() -> None:
+    s = allocate_state(3, 5, 7, 2, 4)
+    assert isinstance(s, State) and s._fields == tuple(STATE_FIELDS)
+    sizes = {"B": 3, "M": 2, "N": 4, "cells": 35}
+    for name, (dims, dtype) in STATE_FIELDS.items():
+        a = getattr(s, name)
+        assert a.shape == tuple(sizes.get(d, d) for d in dims), name
+        assert a.dtype == np.dtype(dtype), name
+    assert s.done.all() and not s.burning.any()  # envs are done until reset
+
+
+def test_params_carry_the_config_by_name() -> None:
+    cfg = SimConfig.from_kwargs(max_steps=37, llr__speed=4, reward__c_capture=3.5, stop_on_capture=False)
+    p = build_params(cfg, 25, 25)
+    assert (p.max_steps, p.llr_speed, p.c_capture, p.stop_on_capture) == (37, 4, 3.5, False)
+    assert p.alpha == cfg.alpha == 0.25
+    assert p.diagonal == np.hypot(24, 24)
+
+
+def test_sim_holds_structured_state_params_and_tables() -> None:
+    sim = Sim(2, config=SimConfig.from_kwargs(rescuers=("hlr", "llr", "llr")))
+    assert isinstance(sim.state, State)
+    tables = build_tables(sim.config, sim.city, sim.scenario)
+    assert tables._fields == sim.tables._fields
+    assert list(sim.tables.kinds) == [0, 1, 1]
+    assert sim.tables.resc_start.shape == (3, 2)
+    sim.reset(5)
+    before = sim.state.t.copy()
+    sim.step(np.zeros((2, sim.action_size), dtype=np.float32))
+    assert (sim.state.t == before + 1).all()
