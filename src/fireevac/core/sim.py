@@ -20,6 +20,7 @@ import numpy as np
 from fireevac.config import SimConfig
 from fireevac.core import kernels as K
 from fireevac.core.fire import FireModel, make_fire_model
+from fireevac.core.layout import Layout
 from fireevac.core.rng import next_episode_seed
 from fireevac.core.vision import los_table
 from fireevac.world.maps import CityMap
@@ -236,22 +237,20 @@ class Sim:
         n = H * W
         self._hk = np.zeros(8 * n + 8, dtype=np.float64)
         self._hv = np.zeros(8 * n + 8, dtype=np.int64)
-        self.vector_size = 4 * M + 5 * N + 1
-        self.grid_channels = 4 + M + 1
+        # observation and joint-action layout: all positions and bounds come from core/layout.py
+        self.layout = layout = Layout.from_config(cfg)
+        self.vector_size = layout.obs.vector_size
+        self.grid_channels = layout.obs.grid_channels
         self.obs_vector = np.zeros((B, self.vector_size), dtype=np.float32)
         self.obs_grid = np.zeros((B, self.grid_channels, H, W), dtype=np.uint8)
-        for ch in range(4):  # static terrain channels: Types I..IV
-            self.obs_grid[:, ch] = self.city.terrain == ch + 1
+        for ch, code in layout.obs.terrain_channel_codes:  # static terrain channels: Types I..IV
+            self.obs_grid[:, ch] = self.city.terrain == code
+        self.action_low = layout.action_low
+        self.action_high = layout.action_high
+        self._joint_slots = layout.joint_slots
+        # end of layout
         self._nchunks = 4 * numba.get_num_threads()
         self._serial = cfg.parallel_min_batch > B
-        low, high = [], []
-        for k in cfg.rescuers:
-            R = cfg.hlr.action_radius if k == "hlr" else cfg.llr.action_radius
-            low += [0.0, -math.pi] + ([-math.pi] if k == "llr" else [])
-            high += [R, math.pi] + ([math.pi] if k == "llr" else [])
-        self.action_low = np.array(low, dtype=np.float32)
-        self.action_high = np.array(high, dtype=np.float32)
-        self._joint_slots = [(m, j) for m, k in enumerate(cfg.rescuers) for j in range(3 if k == "llr" else 2)]
         self._actions = np.zeros((B, M, 3), dtype=np.float64)
         del p
 

@@ -58,10 +58,11 @@ from tensordict import TensorDict
 
 import fireevac
 from fireevac.config import ConfigError, SimConfig
+from fireevac.core.layout import TERRAIN_CHANNELS
 from fireevac.core.sim import Sim
 from fireevac.policies.scripted import ScriptedTeam
 from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, TERRAIN_CHANNELS, ActorCritic
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, ActorCritic
 
 
 # ----------------------------------------------------------------------------

@@ -37,6 +37,8 @@ from tensordict.nn import (
 from torch import nn
 from torchrl.modules import TanhNormal
 
+from fireevac.core.layout import EVACUEE_FIELDS, RESCUER_FIELDS, TERRAIN_CHANNELS, ObservationLayout, record_slice
+
 OBS_VECTOR = ("observation", "vector")
 """Key of the flat observation vector."""
 OBS_GRID = ("observation", "grid")
@@ -46,8 +48,6 @@ STATE_H, STATE_C = "recurrent_state_h", "recurrent_state_c"
 EMBED = "embed"
 """Key of the trunk output (LSTM output, and the encoder output with the skip connection) that the
 actor and critic heads share."""
-TERRAIN_CHANNELS = 4
-"""The first grid channels are the static terrain masks, Types I..IV (spec section 5)."""
 
 
 @dataclass
@@ -88,8 +88,9 @@ class ModelConfig:
 
 
 class RelativeFeatures(nn.Module):
-    """Evacuee offsets from each rescuer, computed from the observation vector (spec section 5 layout:
-    per rescuer row/(H-1), col/(W-1), cos, sin; per evacuee visible, row, col, cos, sin; then t/T_max).
+    """Evacuee offsets from each rescuer, computed from the observation vector (the layout of
+    ``fireevac.core.layout``: per rescuer row/(H-1), col/(W-1), cos, sin; per evacuee visible, row, col,
+    cos, sin; then t/T_max).
 
     Per (rescuer, evacuee): ``visible * (d_row, d_col, distance) / max(H, W)``, and ``visible * (cos, sin,
     bearing / pi)`` of the bearing in the spec's angle convention (x = col east, y = -row north), the same
@@ -97,21 +98,25 @@ class RelativeFeatures(nn.Module):
 
     def __init__(self, vector_size: int, grid_shape: tuple[int, int, int]):
         super().__init__()
-        C, H, W = grid_shape
-        self.M = C - TERRAIN_CHANNELS - 1
-        self.N = (vector_size - 4 * self.M - 1) // 5
-        if self.M < 1 or self.N < 1 or vector_size != 4 * self.M + 5 * self.N + 1:
-            raise ValueError(f"vector of {vector_size} and grid of {C} channels do not match the observation layout")
+        channels, H, W = grid_shape
+        self.layout = layout = ObservationLayout.from_shapes(vector_size, channels)
+        self.M, self.N = layout.n_rescuers, layout.n_evacuees
+        if self.M < 1 or self.N < 1:
+            raise ValueError(f"vector of {vector_size} and grid of {channels} channels hold no rescuer or no evacuee")
+        self.rescuers, self.evacuees = layout.rescuer_block, layout.evacuee_block
+        self.rescuer_pos = record_slice(RESCUER_FIELDS, "row", "col")
+        self.evacuee_pos = record_slice(EVACUEE_FIELDS, "row", "col")
+        self.visible = record_slice(EVACUEE_FIELDS, "visible", "visible")
         self.register_buffer("span", torch.tensor([H - 1.0, W - 1.0]))
         self.scale = float(max(H, W))
         self.size = 6 * self.M * self.N
 
     def forward(self, v: torch.Tensor) -> torch.Tensor:
-        M, N = self.M, self.N
-        resc = v[:, : 4 * M].reshape(-1, M, 1, 4)[..., :2] * self.span
-        ev = v[:, 4 * M : 4 * M + 5 * N].reshape(-1, 1, N, 5)
-        vis = ev[..., :1]
-        d = (ev[..., 1:3] * self.span - resc) * vis
+        M, N, layout = self.M, self.N, self.layout
+        resc = v[:, self.rescuers].reshape(-1, M, 1, layout.rescuer_stride)[..., self.rescuer_pos] * self.span
+        evac = v[:, self.evacuees].reshape(-1, 1, N, layout.evacuee_stride)
+        vis = evac[..., self.visible]
+        d = (evac[..., self.evacuee_pos] * self.span - resc) * vis
         dist = d.norm(dim=-1, keepdim=True)
         bearing = torch.atan2(-d[..., :1], d[..., 1:2])
         direction = torch.cat([torch.cos(bearing), torch.sin(bearing), bearing / math.pi], -1) * (dist > 0)
