@@ -121,9 +121,12 @@ def test_memory_resets_on_first():
     for step in range(30):
         obs = _obs(sim)
         a = used.act(obs, first)
+        b = fresh.act(obs, first)
         if step == 0:
-            assert (used.t == 0).all() and (used.last_seen[~(obs["vector"][:, 8] > 0.5)] == -1).all()
-        np.testing.assert_array_equal(a, fresh.act(obs, first))
+            assert (used.t == 0).all()
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(used.possible, fresh.possible)
+        np.testing.assert_array_equal(used.p_cell, fresh.p_cell)
         res = sim.step(a)
         first = np.zeros(4, dtype=bool)
         first[res.final_index] = True
@@ -138,6 +141,8 @@ def test_belief_never_excludes_the_evacuee():
     sim.reset(seeds=500)
     first = np.ones(16, dtype=bool)
     H, W = sim.H, sim.W
+    obs_layout = sim.layout.obs
+    looked_at_all = 0
     for _ in range(80):
         obs = _obs(sim)
         a = team.act(obs, first)
@@ -145,10 +150,16 @@ def test_belief_never_excludes_the_evacuee():
         cell = ev[:, 0] * W + ev[:, 1]
         assert team.possible[np.arange(16), cell].all()
         assert team.possible[np.arange(16)[:, None], team.p_cell].all()
+        # cells a rescuer could detect the evacuee in this step hold no particle unless it was seen
+        fov = obs["grid"][:, obs_layout.fov_channels].reshape(16, -1, H * W).astype(bool)
+        looked = (fov[:, 0] & team.view_hlr) | (fov[:, 1] & team.view_llr)
+        unseen = np.flatnonzero(obs["vector"][:, obs_layout.evacuee_index(0, "visible")] == 0)
+        assert not looked[unseen[:, None], team.p_cell[unseen]].any()
+        looked_at_all += int(looked[unseen].sum())
         res = sim.step(a)
         first = np.zeros(16, dtype=bool)
         first[res.final_index] = True
-    assert team.seen_cells.sum() > 0 and H * W > 0
+    assert looked_at_all > 0
 
 
 def test_beats_random_on_the_same_seeds():

@@ -44,7 +44,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fireevac.core.grid import DANG, DC, DCOST, DR, distance_field
+from fireevac.core.grid import DC, DCOST, DR, distance_field
+from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
 from fireevac.core.vision import los_fov
 from fireevac.world.terrain import EVACUEE, HLR, LLR
@@ -52,7 +53,6 @@ from fireevac.world.terrain import EVACUEE, HLR, LLR
 _U64 = np.uint64
 _M1, _M2, _GOLD = _U64(0xBF58476D1CE4E5B9), _U64(0x94D049BB133111EB), _U64(0x9E3779B97F4A7C15)
 _DR, _DC = DR, DC
-_DANG = DANG
 _N_HEADINGS = 16
 
 
@@ -189,14 +189,14 @@ def _dilate(x: np.ndarray) -> np.ndarray:
 class ScriptedTeam:
     """Belief-driven HLR sweep plus LLR interception (issue 2, point 7).
 
-    Reads only ``sim.city``/``sim.terrain``, ``sim.config``, the action bounds
-    and static geometry tables, and the observations passed to :meth:`act`;
-    never ``sim.state``.  Supports the default team (one HLR, one LLR) and one
-    evacuee.  Per-env memory, reset where ``first`` is True: ``t`` (steps into
-    the episode), ``seen_cells`` (cells a rescuer could have detected the
-    evacuee in so far), ``last_seen``/``last_seen_t`` (cell and step of the
-    last sighting, -1 if none), ``possible`` (cells the evacuee can be in given
-    everything seen) and the particles ``p_cell``, ``p_goal``, ``p_herd``,
+    Reads only ``sim.city``/``sim.terrain``, ``sim.config``, the layout and
+    action bounds (``sim.layout``), the static line-of-sight table, and the
+    observations passed to :meth:`act`; never ``sim.state``.  Supports the
+    default team (one HLR, one LLR) and one evacuee.  Per-env memory, reset
+    where ``first`` is True: ``t`` (steps into the episode), ``possible``
+    (cells the evacuee can be in given everything seen), the targets the
+    rescuers keep while they score well (``hlr_target``, ``llr_target``, -1
+    if none) and the particles ``p_cell``, ``p_goal``, ``p_herd``,
     ``p_panic``.
     """
 
@@ -215,22 +215,22 @@ class ScriptedTeam:
         self.B = sim.num_envs
         self.H, self.W = H, W = sim.city.shape
         self.n = n = H * W
-        self.M = 2
+        self._read_layout(sim)
         self.low, self.high = sim.action_low.astype(np.float64), sim.action_high.astype(np.float64)
-        self.max_steps = scfg.max_steps
         self.ev = scfg.evacuee
         self.hlr_speed, self.llr_speed = scfg.hlr.speed, scfg.llr.speed
         self.hlr_fov = scfg.hlr.fov_radius
         self.R_hlr, self.R_llr = scfg.hlr.action_radius, scfg.llr.action_radius
         terrain = np.asarray(sim.city.terrain, dtype=np.int64)
-        t = terrain.ravel()
+        terrain_flat = terrain.ravel()
         access, view = scfg.terrain.access_array(), scfg.terrain.view_array()
-        self.view_hlr, self.view_llr = view[HLR][t], view[LLR][t]
-        self.acc_llr, self.acc_evac = access[LLR][t], access[EVACUEE][t]
+        self.view_hlr, self.view_llr = view[HLR][terrain_flat], view[LLR][terrain_flat]
+        self.acc_llr, self.acc_evac = access[LLR][terrain_flat], access[EVACUEE][terrain_flat]
         self.rows, self.cols = np.divmod(np.arange(n), W)
         self.diag = max(math.hypot(H - 1, W - 1), 1.0)
-        self._hk = np.zeros(8 * n + 8, dtype=np.float64)
-        self._hv = np.zeros(8 * n + 8, dtype=np.int64)
+        # scratch heap of distance_field (keys and values)
+        self._heap_keys = np.zeros(8 * n + 8, dtype=np.float64)
+        self._heap_vals = np.zeros(8 * n + 8, dtype=np.int64)
         self._build_evacuee_model(scfg.pair_radius)
         self._build_llr_tables(sim)
         self._alloc(self.B)
@@ -238,6 +238,34 @@ class ScriptedTeam:
     # ------------------------------------------------------------------
     # static tables
     # ------------------------------------------------------------------
+    def _read_layout(self, sim: Sim) -> None:
+        """Where the team reads its observations and writes its actions (``sim.layout``)."""
+        layout = sim.layout
+        obs = layout.obs
+        self.hlr_index, self.llr_index = sim.config.rescuers.index("hlr"), sim.config.rescuers.index("llr")
+        self.fire_channel = obs.fire_channel
+        self.fov_channel_hlr, self.fov_channel_llr = obs.fov_channel(self.hlr_index), obs.fov_channel(self.llr_index)
+        self.rescuer_rows = [obs.rescuer_index(m, "row") for m in (self.hlr_index, self.llr_index)]
+        self.rescuer_cols = [obs.rescuer_index(m, "col") for m in (self.hlr_index, self.llr_index)]
+        self.evacuee_field = {f: obs.evacuee_index(0, f) for f in EVACUEE_FIELDS}
+        self.action_size = layout.action_size
+        self.hlr_r, self.hlr_theta = (
+            layout.action_index(self.hlr_index, "r"),
+            layout.action_index(self.hlr_index, "theta"),
+        )
+        self.llr_r, self.llr_theta = (
+            layout.action_index(self.llr_index, "r"),
+            layout.action_index(self.llr_index, "theta"),
+        )
+        self.llr_psi = layout.action_index(self.llr_index, "psi")
+
+    def _sighting(self, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(B,) is the evacuee in view, and its cell (meaningless where not)."""
+        H, W, ev = self.H, self.W, self.evacuee_field
+        seen = vec[:, ev["visible"]] > 0.5
+        cell = (np.rint(vec[:, ev["row"]] * (H - 1)) * W + np.rint(vec[:, ev["col"]] * (W - 1))).astype(np.int64)
+        return seen, cell
+
     def _build_evacuee_model(self, pair_radius: float) -> None:
         """Neighbour table, candidate safe zones with their shortest-path
         directions (the core's Dijkstra), and the start prior."""
@@ -269,7 +297,7 @@ class ScriptedTeam:
         ox = np.zeros((G, n), dtype=np.float32)
         oy = np.zeros((G, n), dtype=np.float32)
         for g, cell in enumerate(goals):
-            distance_field(acc, H, W, cell // W, cell % W, dist, self._hk, self._hv)
+            distance_field(acc, H, W, cell // W, cell % W, dist, self._heap_keys, self._heap_vals)
             nd = np.where(nb >= 0, DCOST[None, :] + dist[np.maximum(nb, 0)], np.inf)
             k = nd.argmin(1)
             ok = np.isfinite(nd[np.arange(n), k]) & np.isfinite(dist) & (np.arange(n) != cell)
@@ -313,7 +341,7 @@ class ScriptedTeam:
             nb[:, k] = np.where(ok, j, -1)
             oa[:, k], ob[:, k] = np.where(ok, a, j), np.where(ok, b, j)
         self.nb_llr, self.orth_a, self.orth_b = nb, oa, ob
-        off_dr, off_dc, off_d, off_a, ptr, lr, lc = sim.geo
+        sight = sim.geo  # the core's line-of-sight table (vision.los_table)
         scfg = sim.config
         self.headings = np.linspace(-math.pi, math.pi, _N_HEADINGS, endpoint=False)
         # detection masks over the (2q+1)^2 window around each cell
@@ -329,10 +357,7 @@ class ScriptedTeam:
             inside = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
             j = np.where(inside, rr * W + cc, 0)
             for a, h in enumerate(self.headings):
-                los_fov(
-                    r, c, h, scfg.llr.fov_radius, scfg.llr.fov_half_angle, viewable, H, W,
-                    off_dr, off_dc, off_d, off_a, ptr, lr, lc, out,
-                )  # fmt: skip
+                los_fov(r, c, h, scfg.llr.fov_radius, scfg.llr.fov_half_angle, viewable, H, W, *sight, out)
                 cone[cell, a] = inside & out[j] & self.view_llr[j]
                 out[j] = False
         self.cone = cone
@@ -350,9 +375,6 @@ class ScriptedTeam:
         self.p_panic = np.zeros((B, P), dtype=np.float64)
         self.n_cell, self.n_herd, self.n_panic = self.p_cell.copy(), self.p_herd.copy(), self.p_panic.copy()
         self.possible = np.zeros((B, n), dtype=np.bool_)
-        self.seen_cells = np.zeros((B, n), dtype=np.bool_)
-        self.last_seen = np.full(B, -1, dtype=np.int64)
-        self.last_seen_t = np.full(B, -1, dtype=np.int64)
         self.hlr_target = np.full(B, -1, dtype=np.int64)
         self.llr_target = np.full(B, -1, dtype=np.int64)
 
@@ -362,9 +384,6 @@ class ScriptedTeam:
         i = slice(None) if index is None else np.asarray(index)
         self.t[i] = 0
         self.possible[i] = False
-        self.seen_cells[i] = False
-        self.last_seen[i] = -1
-        self.last_seen_t[i] = -1
         self.hlr_target[i] = -1
         self.llr_target[i] = -1
 
@@ -388,7 +407,7 @@ class ScriptedTeam:
     def _episode_key(self, vec: np.ndarray, grid: np.ndarray) -> np.ndarray:
         """Hash of the seed and an episode's first observation."""
         v = np.ascontiguousarray(vec, dtype=np.float32).view(np.uint32).astype(np.uint64)
-        f = np.packbits(grid[:, 4 + self.M].reshape(len(vec), -1), axis=1).astype(np.uint64)
+        f = np.packbits(grid[:, self.fire_channel].reshape(len(vec), -1), axis=1).astype(np.uint64)
         x = np.concatenate([v, f], axis=1)
         w = _mix(np.arange(1, x.shape[1] + 1, dtype=np.uint64) * _GOLD)
         return _mix((x * w[None, :]).sum(1, dtype=np.uint64) + _mix(np.full(len(vec), self.cfg.seed, np.uint64)))
@@ -470,7 +489,7 @@ class ScriptedTeam:
     def _update_belief(self, vec: np.ndarray, grid: np.ndarray, first: np.ndarray) -> None:
         B, n, P, H, W = self.B, self.n, self.cfg.particles, self.H, self.W
         allb = np.arange(B)
-        fire = grid[:, 4 + self.M].reshape(B, n).astype(np.bool_)
+        fire = grid[:, self.fire_channel].reshape(B, n).astype(np.bool_)
         fire_near = _box_sum(fire.reshape(B, H, W).astype(np.float64), self.cfg.fire_view_radius).reshape(B, n) > 0
         self._fire, self._fire_near = fire, fire_near
         # predict: particles move one step (envs continuing an episode)
@@ -486,26 +505,27 @@ class ScriptedTeam:
             self.possible[new] = self.start_prior[None, :]
             self._init_particles(new, np.broadcast_to(self.start_prior, (len(new), n)).astype(np.float64))
         # correct: what the rescuers saw this step
-        fov_h = grid[:, 4].reshape(B, n).astype(np.bool_)
-        fov_l = grid[:, 5].reshape(B, n).astype(np.bool_)
+        fov_h = grid[:, self.fov_channel_hlr].reshape(B, n).astype(np.bool_)
+        fov_l = grid[:, self.fov_channel_llr].reshape(B, n).astype(np.bool_)
         looked = (fov_h & self.view_hlr) | (fov_l & self.view_llr)
-        self.seen_cells |= looked
-        seen = vec[:, 8] > 0.5
-        e = (np.rint(vec[:, 9] * (H - 1)) * W + np.rint(vec[:, 10] * (W - 1))).astype(np.int64)
+        seen, evac_cell = self._sighting(vec)
         self.possible &= self.acc_evac[None, :] & ~fire & ~looked
         s = np.flatnonzero(seen)
         if len(s):
             self.possible[s] = False
-            self.possible[s, e[s]] = True
-            self.last_seen[s] = e[s]
-            self.last_seen_t[s] = self.t[s]
+            self.possible[s, evac_cell[s]] = True
         w = self.possible[allb[:, None], self.p_cell].astype(np.float64)
         if len(s):
             # a sighting: everyone to the evacuee's cell, safe zones weighted by heading
-            self.p_cell[s] = e[s, None]
-            head = np.arctan2(vec[s, 12], vec[s, 11])
-            ang = np.arctan2(self.vopt_y[self.p_goal[s], e[s, None]], self.vopt_x[self.p_goal[s], e[s, None]])
-            moving = (self.vopt_x[self.p_goal[s], e[s, None]] ** 2 + self.vopt_y[self.p_goal[s], e[s, None]] ** 2) > 0
+            self.p_cell[s] = evac_cell[s, None]
+            head = np.arctan2(vec[s, self.evacuee_field["sin"]], vec[s, self.evacuee_field["cos"]])
+            ang = np.arctan2(
+                self.vopt_y[self.p_goal[s], evac_cell[s, None]], self.vopt_x[self.p_goal[s], evac_cell[s, None]]
+            )
+            moving = (
+                self.vopt_x[self.p_goal[s], evac_cell[s, None]] ** 2
+                + self.vopt_y[self.p_goal[s], evac_cell[s, None]] ** 2
+            ) > 0
             w[s] = np.where(moving, np.exp(self.cfg.heading_sharpness * (np.cos(head[:, None] - ang) - 1.0)), 1.0)
         # resample (systematic), with a few particles redrawn over the possible set
         tot = w.sum(1)
@@ -542,7 +562,7 @@ class ScriptedTeam:
     # acting
     # ------------------------------------------------------------------
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
-        """Joint (B, 5) actions (HLR r, theta; LLR r, theta, psi), physical units."""
+        """Joint (B, D) actions (HLR r, theta; LLR r, theta, psi; ``sim.layout`` order), physical units."""
         vec = np.asarray(obs["vector"], dtype=np.float32)
         grid = np.asarray(obs["grid"])
         first = np.asarray(first, dtype=np.bool_).reshape(-1)
@@ -556,62 +576,64 @@ class ScriptedTeam:
         self.t[~first] += 1
         self._update_belief(vec, grid, first)
         allb = np.arange(B)
-        pos = (np.rint(vec[:, [0, 4]] * (H - 1)) * W + np.rint(vec[:, [1, 5]] * (W - 1))).astype(np.int64)
-        ph, pl = pos[:, 0], pos[:, 1]
+        resc_rows, resc_cols = vec[:, self.rescuer_rows], vec[:, self.rescuer_cols]
+        pos = (np.rint(resc_rows * (H - 1)) * W + np.rint(resc_cols * (W - 1))).astype(np.int64)
+        hlr_cell, llr_cell = pos[:, 0], pos[:, 1]
         # one-step-ahead belief (the rescuers move, then the evacuee does)
         self.n_cell, self.n_herd, self.n_panic = self._propagate(
             self.p_cell, self.p_goal, self.p_herd, self.p_panic, self._fire, self._fire_near, allb, 1
         )
         pred = self._belief(self.n_cell)
-        seen = vec[:, 8] > 0.5
-        e = (np.rint(vec[:, 9] * (H - 1)) * W + np.rint(vec[:, 10] * (W - 1))).astype(np.int64)
+        seen, evac_cell = self._sighting(vec)
 
         # ---------------- HLR: cover the most belief it can see ----------------
         vis = (pred * self.view_hlr).reshape(B, H, W)
         S = _box_sum(vis, self.hlr_fov).reshape(B, n)
         cheb = np.maximum(
-            np.abs(self.rows[None, :] - (ph // W)[:, None]), np.abs(self.cols[None, :] - (ph % W)[:, None])
+            np.abs(self.rows[None, :] - (hlr_cell // W)[:, None]), np.abs(self.cols[None, :] - (hlr_cell % W)[:, None])
         )
         score = S * self.cfg.hlr_discount ** np.ceil(cheb / max(self.hlr_speed, 1))
-        best = np.where(score.max(1) > 0, score.argmax(1), ph)  # no belief left: hover
+        best = np.where(score.max(1) > 0, score.argmax(1), hlr_cell)  # no belief left: hover
         prev = self.hlr_target
         keep = (prev >= 0) & (score[allb, np.maximum(prev, 0)] >= self.cfg.hlr_keep * score[allb, best])
-        th = np.where(keep, prev, best)
-        self.hlr_target = th
+        hlr_goal = np.where(keep, prev, best)
+        self.hlr_target = hlr_goal
 
         # ---------------- LLR: strike, chase or search ----------------
         passable = self.acc_llr[None, :] & ~self._fire
-        passable[allb, pl] = True  # its own cell, even if it caught fire
-        dist_me = np.empty((B, n))
+        passable[allb, llr_cell] = True  # its own cell, even if it caught fire
+        llr_dist = np.empty((B, n))
         for b in range(B):
-            distance_field(passable[b], H, W, pl[b] // W, pl[b] % W, dist_me[b], self._hk, self._hv)
+            distance_field(
+                passable[b], H, W, llr_cell[b] // W, llr_cell[b] % W, llr_dist[b], self._heap_keys, self._heap_vals
+            )
         wgt = pred * (1.0 + self.cfg.hidden_bonus * ~self.view_hlr)
         V = _box_sum(wgt.reshape(B, H, W), self.cfg.llr_search_radius).reshape(B, n)
-        reach = np.isfinite(dist_me)
-        lscore = np.where(reach, V * self.cfg.llr_discount ** (dist_me / self.llr_speed), -1.0)
-        lbest = np.where(lscore.max(1) > 0, lscore.argmax(1), pl)
+        reach = np.isfinite(llr_dist)
+        lscore = np.where(reach, V * self.cfg.llr_discount ** (llr_dist / self.llr_speed), -1.0)
+        lbest = np.where(lscore.max(1) > 0, lscore.argmax(1), llr_cell)
         lprev = self.llr_target
         lkeep = (lprev >= 0) & (lscore[allb, np.maximum(lprev, 0)] >= self.cfg.llr_keep * lscore[allb, lbest])
-        tl = np.where(lkeep, lprev, lbest)
-        self.llr_target = tl.copy()
+        llr_goal = np.where(lkeep, lprev, lbest)
+        self.llr_target = llr_goal.copy()
         # chase: the belief is concentrated (a sighting now or just before)
         conc = _box_sum(pred.reshape(B, H, W), 1).reshape(B, n).max(1)
         chase = np.flatnonzero(seen | (conc >= self.cfg.chase_mass))
         if len(chase):
-            tl[chase] = self._intercept(chase, dist_me[chase], pl[chase])
+            llr_goal[chase] = self._intercept(chase, llr_dist[chase], llr_cell[chase])
             self.llr_target[chase] = -1
-        strike = seen & (dist_me[allb, e] <= self.llr_speed * math.sqrt(2.0) + self.cfg.strike_slack)
-        tl = np.where(strike, e, tl)
-        way, nxt = self._llr_waypoints(pl, tl, dist_me, ~passable)
+        strike = seen & (llr_dist[allb, evac_cell] <= self.llr_speed * math.sqrt(2.0) + self.cfg.strike_slack)
+        llr_goal = np.where(strike, evac_cell, llr_goal)
+        way, nxt = self._llr_waypoints(llr_cell, llr_goal, llr_dist, ~passable)
 
         # ---------------- headings and polar actions ----------------
-        out = np.zeros((B, 5), dtype=np.float64)
-        out[:, 0], out[:, 1] = self._polar(ph, th, self.R_hlr)
-        out[:, 2], out[:, 3] = self._polar(pl, way, self.R_llr)
-        psi = self._angle(nxt, tl)
-        travel = nxt != pl
-        psi = np.where(travel, self._angle(pl, nxt), psi)
-        rest = tl == nxt
+        out = np.zeros((B, self.action_size), dtype=np.float64)
+        out[:, self.hlr_r], out[:, self.hlr_theta] = self._polar(hlr_cell, hlr_goal, self.R_hlr)
+        out[:, self.llr_r], out[:, self.llr_theta] = self._polar(llr_cell, way, self.R_llr)
+        psi = self._angle(nxt, llr_goal)
+        travel = nxt != llr_cell
+        psi = np.where(travel, self._angle(llr_cell, nxt), psi)
+        rest = llr_goal == nxt
         if rest.any():
             r = np.flatnonzero(rest)
             q = self._cone_q
@@ -623,11 +645,11 @@ class ScriptedTeam:
             ]  # (k, window)
             mass = (self.cone[nxt[r]] * win[:, None, :]).sum(-1)
             psi[r] = self.headings[mass.argmax(1)]
-        psi = np.where(seen & (e != nxt), self._angle(nxt, e), psi)
-        out[:, 4] = psi
+        psi = np.where(seen & (evac_cell != nxt), self._angle(nxt, evac_cell), psi)
+        out[:, self.llr_psi] = psi
         return np.clip(out, self.low, self.high).astype(np.float32)
 
-    def _intercept(self, idx: np.ndarray, dist_me: np.ndarray, pl: np.ndarray) -> np.ndarray:
+    def _intercept(self, idx: np.ndarray, llr_dist: np.ndarray, llr_cell: np.ndarray) -> np.ndarray:
         """LLR targets for envs ``idx``: the most likely evacuee cell k steps
         ahead, for the smallest k at which the LLR can be there first."""
         H, W, n = self.H, self.W, self.n
@@ -635,7 +657,7 @@ class ScriptedTeam:
         c, h, p = self.n_cell[idx, sub], self.n_herd[idx, sub], self.n_panic[idx, sub]
         g = self.p_goal[idx, sub]
         fire, near = self._fire[idx], self._fire_near[idx]
-        reach = np.isfinite(dist_me)
+        reach = np.isfinite(llr_dist)
         rows = np.arange(len(idx))
         target = np.full(len(idx), -1, dtype=np.int64)
         last = target.copy()
@@ -654,22 +676,22 @@ class ScriptedTeam:
                 mode[v] = sm.argmax(1)
                 valid[v] = sm[np.arange(len(v)), mode[v]] > 0
             last = np.where(valid, mode, last)
-            ok = valid & (target < 0) & (dist_me[rows, mode] <= k * self.llr_speed + 1e-6)
+            ok = valid & (target < 0) & (llr_dist[rows, mode] <= k * self.llr_speed + 1e-6)
             target = np.where(ok, mode, target)
             if (target >= 0).all():
                 break
         target = np.where(target < 0, last, target)
         # nothing reachable near the belief: stay put
-        return np.where(target < 0, pl, target)
+        return np.where(target < 0, llr_cell, target)
 
-    def _llr_waypoints(self, pl, tl, dist_me, blocked):
+    def _llr_waypoints(self, llr_cell, llr_goal, llr_dist, blocked):
         """Farthest cell within R on a shortest LLR path to the target, and
         the cell the LLR reaches this step (``speed`` moves along it), found
-        by walking the path back from the target down ``dist_me``."""
+        by walking the path back from the target down ``llr_dist``."""
         B, W = self.B, self.W
         ar = np.arange(B)
-        cur = tl.copy()
-        done = (cur == pl) | ~np.isfinite(dist_me[ar, tl])
+        cur = llr_goal.copy()
+        done = (cur == llr_cell) | ~np.isfinite(llr_dist[ar, llr_goal])
         rev = [cur.copy()]
         for _ in range(self.n):
             act = np.flatnonzero(~done)
@@ -681,20 +703,20 @@ class ScriptedTeam:
             rows = act[:, None]
             f = blocked[rows, yy] | blocked[rows, self.orth_a[x]] | blocked[rows, self.orth_b[x]]
             ok = (y >= 0) & ~f
-            ok &= np.abs(dist_me[act[:, None], yy] + DCOST[None, :] - dist_me[act, x][:, None]) < 1e-6
+            ok &= np.abs(llr_dist[act[:, None], yy] + DCOST[None, :] - llr_dist[act, x][:, None]) < 1e-6
             j = ok.argmax(1)
             stuck = ~ok[np.arange(len(act)), j]
-            cur[act] = np.where(stuck, pl[act], y[np.arange(len(act)), j])
-            done[act] = (cur[act] == pl[act]) | stuck
+            cur[act] = np.where(stuck, llr_cell[act], y[np.arange(len(act)), j])
+            done[act] = (cur[act] == llr_cell[act]) | stuck
             rev.append(cur.copy())
         rev = np.array(rev)  # (L + 1, B): target back to the LLR's cell
-        L = (rev != pl[None, :]).sum(0)
+        L = (rev != llr_cell[None, :]).sum(0)
         nxt = rev[np.maximum(L - self.llr_speed, 0), ar]
-        near = np.hypot(rev // W - (pl // W)[None, :], rev % W - (pl % W)[None, :]) <= self.R_llr + 1e-9
+        near = np.hypot(rev // W - (llr_cell // W)[None, :], rev % W - (llr_cell % W)[None, :]) <= self.R_llr + 1e-9
         way = rev[near.argmax(0), ar]
-        unreachable = ~np.isfinite(dist_me[ar, tl])
-        way = np.where(unreachable, tl, way)
-        nxt = np.where(unreachable, pl, nxt)
+        unreachable = ~np.isfinite(llr_dist[ar, llr_goal])
+        way = np.where(unreachable, llr_goal, way)
+        nxt = np.where(unreachable, llr_cell, nxt)
         return way, nxt
 
     def _angle(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
