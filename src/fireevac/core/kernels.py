@@ -52,6 +52,17 @@ from fireevac.core.grid import (
     field_is_exact,
     nearest_passable,
 )
+from fireevac.core.layout import (
+    EVACUEE_COL,
+    EVACUEE_COS,
+    EVACUEE_ROW,
+    EVACUEE_SIN,
+    EVACUEE_VISIBLE,
+    RESCUER_COL,
+    RESCUER_COS,
+    RESCUER_ROW,
+    RESCUER_SIN,
+)
 from fireevac.core.outcome import CASUALTY, GUIDED, RUNNING, SAFE, SELF, outcome_code
 from fireevac.core.rng import STREAM_EVACUEE, STREAM_FIRE, STREAM_SCENARIO, derive_seed, rand_int, rand_normal, rand_u01
 from fireevac.core.state import FIELD_JOINT, FIELD_OWN, FIELD_TRUE, KIND_HLR, KIND_LLR
@@ -760,8 +771,9 @@ def reset_kernel(idx, seeds, S, P, T):
 # observation encoding
 # ----------------------------------------------------------------------------
 @njit(cache=True, parallel=True)
-def write_obs(idx, S, T, horizon, vec, grid):
-    """Encode the shared observation of spec section 5 for envs ``idx``.
+def write_obs(idx, S, T, offsets, horizon, vec, grid):
+    """Encode the shared observation of spec section 5 for envs ``idx`` at
+    the ``offsets`` of the layout (``core/layout.py``).
 
     vector: per rescuer (row, col, cos h, sin h) with positions scaled to
     [0, 1]; per evacuee (visible, row, col, cos h, sin h), zero unless seen;
@@ -770,32 +782,31 @@ def write_obs(idx, S, T, horizon, vec, grid):
     H, W = T.terrain.shape
     M = T.kinds.shape[0]
     N = S.evac_pos.shape[1]
-    sr = 1.0 / max(H - 1, 1)
-    sc = 1.0 / max(W - 1, 1)
+    row_scale = 1.0 / max(H - 1, 1)
+    col_scale = 1.0 / max(W - 1, 1)
     for j in prange(idx.shape[0]):
         b = idx[j]
-        o = 0
         for m in range(M):
-            vec[b, o] = S.resc_pos[b, m, 0] * sr
-            vec[b, o + 1] = S.resc_pos[b, m, 1] * sc
-            vec[b, o + 2] = math.cos(S.resc_heading[b, m])
-            vec[b, o + 3] = math.sin(S.resc_heading[b, m])
-            o += 4
+            o = offsets.rescuer_base + m * offsets.rescuer_stride
+            vec[b, o + RESCUER_ROW] = S.resc_pos[b, m, 0] * row_scale
+            vec[b, o + RESCUER_COL] = S.resc_pos[b, m, 1] * col_scale
+            vec[b, o + RESCUER_COS] = math.cos(S.resc_heading[b, m])
+            vec[b, o + RESCUER_SIN] = math.sin(S.resc_heading[b, m])
         for e in range(N):
+            o = offsets.evacuee_base + e * offsets.evacuee_stride
             if S.in_view[b, e]:
-                vec[b, o] = 1.0
-                vec[b, o + 1] = S.evac_pos[b, e, 0] * sr
-                vec[b, o + 2] = S.evac_pos[b, e, 1] * sc
-                vec[b, o + 3] = math.cos(S.evac_heading[b, e])
-                vec[b, o + 4] = math.sin(S.evac_heading[b, e])
+                vec[b, o + EVACUEE_VISIBLE] = 1.0
+                vec[b, o + EVACUEE_ROW] = S.evac_pos[b, e, 0] * row_scale
+                vec[b, o + EVACUEE_COL] = S.evac_pos[b, e, 1] * col_scale
+                vec[b, o + EVACUEE_COS] = math.cos(S.evac_heading[b, e])
+                vec[b, o + EVACUEE_SIN] = math.sin(S.evac_heading[b, e])
             else:
-                for q in range(5):
+                for q in range(offsets.evacuee_stride):
                     vec[b, o + q] = 0.0
-            o += 5
-        vec[b, o] = min(1.0, S.t[b] / horizon)
+        vec[b, offsets.time_index] = min(1.0, S.t[b] / horizon)
         for r in range(H):
             for c in range(W):
                 i = r * W + c
                 for m in range(M):
-                    grid[b, 4 + m, r, c] = S.fov[b, m, i]
-                grid[b, 4 + M, r, c] = S.seen_fire[b, i]
+                    grid[b, offsets.fov_base + m, r, c] = S.fov[b, m, i]
+                grid[b, offsets.fire_channel, r, c] = S.seen_fire[b, i]

@@ -20,6 +20,7 @@ import numpy as np
 from fireevac.config import SimConfig
 from fireevac.core import kernels as K
 from fireevac.core.fire import FireModel, make_fire_model
+from fireevac.core.layout import Layout
 from fireevac.core.rng import next_episode_seed
 from fireevac.core.state import State, allocate_state, build_params, build_tables
 from fireevac.world.maps import CityMap
@@ -75,22 +76,21 @@ class Sim:
             raise TypeError("fire_model must implement spread(burning, active, rng) (see fireevac.core.fire)")
         self.state: State = allocate_state(B, H, W, M, N)
         """All per-environment state (:data:`fireevac.core.state.STATE_FIELDS`)."""
-        self.vector_size = 4 * M + 5 * N + 1
-        self.grid_channels = 4 + M + 1
+        # observation and joint-action layout: all positions and bounds come from core/layout.py
+        self.layout = layout = Layout.from_config(cfg)
+        self.vector_size = layout.obs.vector_size
+        self.grid_channels = layout.obs.grid_channels
         self.obs_vector = np.zeros((B, self.vector_size), dtype=np.float32)
         self.obs_grid = np.zeros((B, self.grid_channels, H, W), dtype=np.uint8)
-        for ch in range(4):  # static terrain channels: Types I..IV
-            self.obs_grid[:, ch] = self.city.terrain == ch + 1
+        for ch, code in layout.obs.terrain_channel_codes:  # static terrain channels: Types I..IV
+            self.obs_grid[:, ch] = self.city.terrain == code
+        self.action_low = layout.action_low
+        self.action_high = layout.action_high
+        self._joint_slots = layout.joint_slots
+        self._obs_offsets = layout.obs.offsets()
+        # end of layout
         self._nchunks = 4 * numba.get_num_threads()
         self._serial = cfg.parallel_min_batch > B
-        low, high = [], []
-        for k in cfg.rescuers:
-            R = cfg.hlr.action_radius if k == "hlr" else cfg.llr.action_radius
-            low += [0.0, -math.pi] + ([-math.pi] if k == "llr" else [])
-            high += [R, math.pi] + ([math.pi] if k == "llr" else [])
-        self.action_low = np.array(low, dtype=np.float32)
-        self.action_high = np.array(high, dtype=np.float32)
-        self._joint_slots = [(m, j) for m, k in enumerate(cfg.rescuers) for j in range(3 if k == "llr" else 2)]
         self._actions = np.zeros((B, M, 3), dtype=np.float64)
 
     # ------------------------------------------------------------------
@@ -117,7 +117,8 @@ class Sim:
         a = np.asarray(joint, dtype=np.float64)
         B, D = self.num_envs, self.action_size
         if a.shape != (B, D):
-            raise ValueError(f"actions must have shape ({B}, {D}) (HLR r, theta; LLR r, theta, psi), got {a.shape}")
+            names = ", ".join(self.layout.action_names)
+            raise ValueError(f"actions must have shape ({B}, {D}) ({names}), got {a.shape}")
         if not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a))[0]
             raise ValueError(f"actions contain NaN or infinite values (first at env {bad[0]}, component {bad[1]})")
@@ -152,7 +153,7 @@ class Sim:
 
     def _write_obs(self, idx: np.ndarray) -> None:
         horizon = float(self.config.obs_time_horizon or self.config.max_steps)
-        K.write_obs(idx, self.state, self.tables, horizon, self.obs_vector, self.obs_grid)
+        K.write_obs(idx, self.state, self.tables, self._obs_offsets, horizon, self.obs_vector, self.obs_grid)
 
     def step(self, actions: np.ndarray, auto_reset: bool = True) -> StepResult:
         """Advance every running env by one step with ``(B, M, 3)`` or joint
@@ -189,8 +190,7 @@ class Sim:
         a = a.astype(np.float64)
         if not np.isfinite(a).all():
             raise ValueError("actions contain NaN or infinite values")
-        R = np.array([self.config.hlr.action_radius if k == "hlr" else self.config.llr.action_radius
-                      for k in self.config.rescuers])  # fmt: skip
+        R = np.array([self.layout.action_radius(m) for m in range(M)])
         a[:, :, 0] = np.clip(a[:, :, 0], 0.0, R)
         a[:, :, 1:] = np.clip(a[:, :, 1:], -math.pi, math.pi)
         return a
