@@ -9,7 +9,10 @@ view, fire seen so far, the masked evacuee sighting).
   (where evacuees start, widened by ``pair_radius``), each with a safe zone
   elsewhere on the perimeter, and move like the spec's evacuee (section 3,
   with the configured parameters: panic mixing the shortest path to the safe
-  zone with a random-walk herd heading, one cell per step).  Cells a rescuer
+  zone with a random-walk herd heading, one cell per step), by the core's own
+  compiled rules (``kernels.panic_update``, ``mix_velocity``, ``choose_move``;
+  see :func:`propagate_particles` for what the belief replaces because the
+  team cannot know it).  Cells a rescuer
   looked at without seeing the evacuee, seen fire and cells it cannot have
   reached since the last sighting remove particles; a sighting collapses them
   onto the evacuee and favours safe zones consistent with its observed heading.
@@ -43,8 +46,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from fireevac.core.grid import DC, DCOST, DR, distance_field
+from fireevac.core.kernels import choose_move, mix_velocity, panic_update
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
 from fireevac.core.vision import los_fov
@@ -186,6 +191,40 @@ def _dilate(x: np.ndarray) -> np.ndarray:
     return z
 
 
+@njit(cache=True)
+def propagate_particles(
+    cell, goal, herd, panic, z, fire, fire_near, acc_evac, vopt_x, vopt_y, d1, H, W, herd_turn_std, panic_enabled,
+    d2_mean, d2_std, d4_mean, d4_std, freeze_speed, max_turn, new_cell, new_herd, new_panic,
+):  # fmt: skip
+    """One step of the evacuee model for particles ``(k, P)`` (cell, safe-zone index, herd heading,
+    panic), with the core's compiled rules (``kernels.panic_update``, ``mix_velocity``,
+    ``choose_move``).  What the team cannot know is replaced explicitly: the fire is the fire seen
+    so far (``fire``, rows of (k, n)); d3 is seen fire near the cell (``fire_near``) instead of fire
+    in the evacuee's own view; v_opt is the static shortest path to the particle's safe zone
+    (``vopt_x/vopt_y`` (G, n)), not one around the fire the evacuee knows of; the normals ``z``
+    (k, 3P: herd turns, d2, d4) come from the team's own random stream."""
+    k, P = cell.shape
+    passable = np.empty(H * W, dtype=np.bool_)
+    for b in range(k):
+        for i in range(H * W):
+            passable[i] = acc_evac[i] and not fire[b, i]
+        for p in range(P):
+            c, g = cell[b, p], goal[b, p]
+            heading = herd[b, p] + herd_turn_std * z[b, p]
+            gamma = 0.0
+            if panic_enabled:
+                d2 = min(1.0, max(0.0, d2_mean + d2_std * z[b, P + p]))
+                d4 = min(1.0, max(0.0, d4_mean + d4_std * z[b, 2 * P + p]))
+                d3 = 1.0 if fire_near[b, c] else 0.0
+                gamma = panic_update(panic[b, p], np.float64(d1[g, c]), d2, d3, d4)
+            vx, vy = mix_velocity(gamma, np.float64(vopt_x[g, c]), np.float64(vopt_y[g, c]), math.cos(heading),
+                                  math.sin(heading))  # fmt: skip
+            move = choose_move(passable, H, W, c // W, c % W, vx, vy, freeze_speed, max_turn)
+            new_cell[b, p] = c if move < 0 else c + DR[move] * W + DC[move]
+            new_herd[b, p] = heading
+            new_panic[b, p] = gamma
+
+
 class ScriptedTeam:
     """Belief-driven HLR sweep plus LLR interception (issue 2, point 7).
 
@@ -282,7 +321,6 @@ class ScriptedTeam:
                 b = np.where(ok, self.rows * W + cc, 0)
                 ok &= acc[a] & acc[b]
             nb[:, k] = np.where(ok, j, -1)
-        self.nb = nb
         perim = (self.rows == 0) | (self.rows == H - 1) | (self.cols == 0) | (self.cols == W - 1)
         goals = np.flatnonzero(perim & self.view_hlr & acc)
         if len(goals) == 0:
@@ -296,6 +334,9 @@ class ScriptedTeam:
         dist = np.zeros(n, dtype=np.float64)
         ox = np.zeros((G, n), dtype=np.float32)
         oy = np.zeros((G, n), dtype=np.float32)
+        # first step of a shortest path to each goal; between paths of equal length (up to float
+        # rounding) argmin takes the smaller sum where the evacuee's grid.descend takes the lowest
+        # direction index (issue 8 closing note: unifying them changes the scripted team's digest)
         for g, cell in enumerate(goals):
             distance_field(acc, H, W, cell // W, cell % W, dist, self._heap_keys, self._heap_vals)
             nd = np.where(nb >= 0, DCOST[None, :] + dist[np.maximum(nb, 0)], np.inf)
@@ -304,8 +345,6 @@ class ScriptedTeam:
             ox[g] = np.where(ok, _DC[k] / DCOST[k], 0.0)
             oy[g] = np.where(ok, -_DR[k] / DCOST[k], 0.0)
         self.vopt_x, self.vopt_y = ox, oy
-        self._ux, self._uy = _DC / DCOST, -_DR / DCOST
-        self._cos_turn = math.cos(min(self.ev.max_turn, math.pi))
         gr, gc = goals // W, goals % W
         d = np.hypot(self.rows[:, None] - gr[None, :], self.cols[:, None] - gc[None, :])  # (n, G)
         self.d1 = np.minimum(1.0, d / self.diag).T.astype(np.float32)  # (G, n)
@@ -448,45 +487,18 @@ class ScriptedTeam:
         self.p_panic[idx] = self.ev.panic_init
 
     def _propagate(self, cell, goal, herd, panic, fire, fire_near, idx, stream):
-        """One step of the spec's evacuee model (section 3) for particles."""
+        """One step of the spec's evacuee model (section 3) for particles, by the core's own
+        compiled rules (:func:`propagate_particles`)."""
         ev = self.ev
-        k, P = cell.shape
-        n = self.n
-        z = self._normal(idx, stream, 3 * P)
-        herd = herd + ev.herd_turn_std * z[:, :P]
-        c = cell.ravel()
-        gc = goal.ravel() * n + c
-        rowoff = np.repeat(np.arange(k) * n, P)
-        if ev.panic_enabled:
-            d2 = np.clip(ev.d2_mean + ev.d2_std * z[:, P : 2 * P], 0.0, 1.0)
-            d4 = np.clip(ev.d4_mean + ev.d4_std * z[:, 2 * P :], 0.0, 1.0)
-            d1 = self.d1.ravel()[gc].reshape(k, P)
-            d3 = fire_near.ravel()[rowoff + c].reshape(k, P)
-            panic = 0.5 * (panic + 0.25 * (d1 + d2 + d3 + d4))
-        else:
-            panic = np.zeros_like(panic)
-        pf = panic.ravel()
-        vx = (1.0 - pf) * self.vopt_x.ravel()[gc] + pf * np.cos(herd.ravel())
-        vy = (1.0 - pf) * self.vopt_y.ravel()[gc] + pf * np.sin(herd.ravel())
-        speed = np.hypot(vx, vy)
-        fire_flat = fire.ravel()
-        # the neighbour closest in angle to v, if the particle may enter it
-        j = np.rint(np.arctan2(vy, vx) * (4.0 / math.pi)).astype(np.intp) % 8
-        nxt = self.nb.ravel()[c * 8 + j]
-        ok = (nxt >= 0) & ~fire_flat[rowoff + np.maximum(nxt, 0)]
-        moving = speed >= ev.freeze_speed
-        new = np.where(ok & moving, nxt, c)
-        hard = np.flatnonzero(~ok & moving)
-        if len(hard):
-            # otherwise the free neighbour with the largest v . u within max_turn
-            nbr = self.nb[c[hard]]
-            free = (nbr >= 0) & ~fire_flat[rowoff[hard, None] + np.maximum(nbr, 0)]
-            dot = vx[hard, None] * self._ux[None, :] + vy[hard, None] * self._uy[None, :]
-            free &= dot >= (self._cos_turn * speed[hard] - 1e-9)[:, None]
-            jj = np.where(free, dot, -np.inf).argmax(1)
-            rows = np.arange(len(hard))
-            new[hard] = np.where(free[rows, jj], nbr[rows, jj], c[hard])
-        return new.reshape(k, P), herd, panic
+        z = self._normal(idx, stream, 3 * cell.shape[1])
+        new_cell, new_herd, new_panic = np.empty_like(cell), np.empty_like(herd), np.empty_like(panic)
+        c = np.ascontiguousarray
+        propagate_particles(
+            c(cell), c(goal), c(herd), c(panic), z, c(fire), c(fire_near), self.acc_evac, self.vopt_x, self.vopt_y,
+            self.d1, self.H, self.W, ev.herd_turn_std, ev.panic_enabled, ev.d2_mean, ev.d2_std, ev.d4_mean, ev.d4_std,
+            ev.freeze_speed, ev.max_turn, new_cell, new_herd, new_panic,
+        )  # fmt: skip
+        return new_cell, new_herd, new_panic
 
     def _update_belief(self, vec: np.ndarray, grid: np.ndarray, first: np.ndarray) -> None:
         B, n, P, H, W = self.B, self.n, self.cfg.particles, self.H, self.W
