@@ -48,7 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from fireevac.core.grid import DC, DCOST, DR, distance_field
+from fireevac.core.grid import DC, DCOST, DR, INF, descend, distance_field
 from fireevac.core.kernels import choose_move, mix_velocity, panic_update
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
@@ -189,6 +189,35 @@ def _dilate(x: np.ndarray) -> np.ndarray:
     z[:, :, 1:] |= y[:, :, :-1]
     z[:, :, :-1] |= y[:, :, 1:]
     return z
+
+
+@njit(cache=True)
+def llr_waypoints(passable, dist, start, target, H, W, speed, radius, way, nxt):
+    """Per env b: the shortest path from the LLR's cell ``start[b]`` to ``target[b]``, walked back
+    from the target down the LLR's distance field ``dist[b]`` with the core's descent rule
+    (``grid.descend`` over ``passable[b]``).  ``way[b]``: the cell of that path farthest along it
+    within ``radius`` of the LLR (the polar action aims there); ``nxt[b]``: the cell the LLR reaches
+    after ``speed`` moves.  An unreachable target gives way = target, nxt = start."""
+    path = np.empty(H * W + 1, dtype=np.int64)
+    for b in range(start.shape[0]):
+        s, t = start[b], target[b]
+        if not dist[b, t] < INF:
+            way[b], nxt[b] = t, s
+            continue
+        length, cur = 0, t  # path[:length] runs from the target back to the cell after s
+        while cur != s and length < H * W:
+            path[length] = cur
+            length += 1
+            k = descend(passable[b], H, W, dist[b], cur // W, cur % W)
+            if k < 0:
+                break
+            cur += DR[k] * W + DC[k]
+        nxt[b] = path[max(length - speed, 0)] if length > 0 else s
+        way[b] = s
+        for j in range(length):
+            if math.hypot(path[j] // W - s // W, path[j] % W - s % W) <= radius + 1e-9:
+                way[b] = path[j]
+                break
 
 
 @njit(cache=True)
@@ -363,23 +392,9 @@ class ScriptedTeam:
         self.start_prior = start if start.any() else acc.copy()
 
     def _build_llr_tables(self, sim: Sim) -> None:
-        """Offsets within the LLR's action radius, and its detection mask for
-        each accessible cell and each of 16 headings (the core's line of sight)."""
+        """The LLR's detection mask for each accessible cell and each of 16
+        headings (the core's line of sight)."""
         H, W, n = self.H, self.W, self.n
-        acc = self.acc_llr
-        nb = np.full((n, 8), -1, dtype=np.int64)
-        oa = np.zeros((n, 8), dtype=np.int64)
-        ob = np.zeros((n, 8), dtype=np.int64)
-        for k in range(8):
-            rr, cc = self.rows + _DR[k], self.cols + _DC[k]
-            ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
-            j = np.where(ok, rr * W + cc, 0)
-            a = np.where(ok, rr * W + self.cols, 0)
-            b = np.where(ok, self.rows * W + cc, 0)
-            ok &= acc[j] & acc & acc[a] & acc[b]
-            nb[:, k] = np.where(ok, j, -1)
-            oa[:, k], ob[:, k] = np.where(ok, a, j), np.where(ok, b, j)
-        self.nb_llr, self.orth_a, self.orth_b = nb, oa, ob
         tables = sim.tables  # the core's line-of-sight table (vision.los_table)
         sight = (tables.sight_dr, tables.sight_dc, tables.sight_dist, tables.sight_angle, tables.sight_ptr,
                  tables.sight_line_dr, tables.sight_line_dc)  # fmt: skip
@@ -638,7 +653,7 @@ class ScriptedTeam:
             self.llr_target[chase] = -1
         strike = seen & (llr_dist[allb, evac_cell] <= self.llr_speed * math.sqrt(2.0) + self.cfg.strike_slack)
         llr_goal = np.where(strike, evac_cell, llr_goal)
-        way, nxt = self._llr_waypoints(llr_cell, llr_goal, llr_dist, ~passable)
+        way, nxt = self._llr_waypoints(llr_cell, llr_goal, llr_dist, passable)
 
         # ---------------- headings and polar actions ----------------
         out = np.zeros((B, self.action_size), dtype=np.float64)
@@ -698,39 +713,11 @@ class ScriptedTeam:
         # nothing reachable near the belief: stay put
         return np.where(target < 0, llr_cell, target)
 
-    def _llr_waypoints(self, llr_cell, llr_goal, llr_dist, blocked):
+    def _llr_waypoints(self, llr_cell, llr_goal, llr_dist, passable):
         """Farthest cell within R on a shortest LLR path to the target, and
-        the cell the LLR reaches this step (``speed`` moves along it), found
-        by walking the path back from the target down ``llr_dist``."""
-        B, W = self.B, self.W
-        ar = np.arange(B)
-        cur = llr_goal.copy()
-        done = (cur == llr_cell) | ~np.isfinite(llr_dist[ar, llr_goal])
-        rev = [cur.copy()]
-        for _ in range(self.n):
-            act = np.flatnonzero(~done)
-            if len(act) == 0:
-                break
-            x = cur[act]
-            y = self.nb_llr[x]  # (k, 8), -1 where never steppable
-            yy = np.maximum(y, 0)
-            rows = act[:, None]
-            f = blocked[rows, yy] | blocked[rows, self.orth_a[x]] | blocked[rows, self.orth_b[x]]
-            ok = (y >= 0) & ~f
-            ok &= np.abs(llr_dist[act[:, None], yy] + DCOST[None, :] - llr_dist[act, x][:, None]) < 1e-6
-            j = ok.argmax(1)
-            stuck = ~ok[np.arange(len(act)), j]
-            cur[act] = np.where(stuck, llr_cell[act], y[np.arange(len(act)), j])
-            done[act] = (cur[act] == llr_cell[act]) | stuck
-            rev.append(cur.copy())
-        rev = np.array(rev)  # (L + 1, B): target back to the LLR's cell
-        L = (rev != llr_cell[None, :]).sum(0)
-        nxt = rev[np.maximum(L - self.llr_speed, 0), ar]
-        near = np.hypot(rev // W - (llr_cell // W)[None, :], rev % W - (llr_cell % W)[None, :]) <= self.R_llr + 1e-9
-        way = rev[near.argmax(0), ar]
-        unreachable = ~np.isfinite(llr_dist[ar, llr_goal])
-        way = np.where(unreachable, llr_goal, way)
-        nxt = np.where(unreachable, llr_cell, nxt)
+        the cell the LLR reaches this step (:func:`llr_waypoints`)."""
+        way, nxt = np.empty_like(llr_cell), np.empty_like(llr_cell)
+        llr_waypoints(passable, llr_dist, llr_cell, llr_goal, self.H, self.W, self.llr_speed, self.R_llr, way, nxt)
         return way, nxt
 
     def _angle(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
