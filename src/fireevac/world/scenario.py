@@ -63,13 +63,13 @@ def components(passable: np.ndarray) -> np.ndarray:
     flat = np.ascontiguousarray(passable.ravel())
     labels = np.full(H * W, -1, dtype=np.int32)
     dist = np.empty(H * W, dtype=np.float64)
-    hk = np.empty(8 * H * W + 8, dtype=np.float64)
-    hv = np.empty(8 * H * W + 8, dtype=np.int64)
+    heap_keys = np.empty(8 * H * W + 8, dtype=np.float64)
+    heap_vals = np.empty(8 * H * W + 8, dtype=np.int64)
     label = 0
     for i in np.flatnonzero(flat):
         if labels[i] >= 0:
             continue
-        distance_field(flat, H, W, i // W, i % W, dist, hk, hv)
+        distance_field(flat, H, W, i // W, i % W, dist, heap_keys, heap_vals)
         labels[np.isfinite(dist)] = label
         label += 1
     return labels.reshape(H, W)
