@@ -12,9 +12,17 @@ same seeds and the same per-environment action sequences, so the reference
 also checks that the interpreted core reproduces the compiled one step by
 step (``reference_agrees``).
 
+Also in the same run (unless ``--baseline none``), the same measurement of
+another commit, by default the last one before the core redesign of issue 8
+(``BASELINE_REV``): it is checked out into a temporary folder with ``git
+archive`` and measured in subprocesses alternating with this tree, so that
+the printed ratio compares the two under the same machine load.
+
 Usage::
 
-    python benchmarks/bench_env.py                  # B = 1024, 500 steps, reference 16 x 200
+    python benchmarks/bench_env.py                  # B = 1024, 500 steps, reference 16 x 200, vs fcea0f4
+    python benchmarks/bench_env.py --cold-compile   # and the compile times from an empty Numba cache
+    python benchmarks/bench_env.py --baseline none  # without the comparison with the baseline commit
     python benchmarks/bench_env.py --json           # one JSON object
     python benchmarks/bench_env.py --help
 """
@@ -22,11 +30,13 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import platform
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 import warnings
@@ -47,6 +57,12 @@ DEFAULT_SEED = 0
 """Environment i starts with episode seed ``seed + i``; its actions come from ``default_rng([seed, i])``."""
 AGREEMENT_TOL = 1e-9
 """Largest reward difference allowed between the compiled and interpreted cores (libm rounding)."""
+BASELINE_REV = "fcea0f4"
+"""The commit measured against by default: the last one before the core redesign (issue 8)."""
+DEFAULT_ROUNDS = 3
+"""Alternating rounds (this tree, then the baseline) of the comparison; the ratio is of the medians."""
+REPO = Path(__file__).resolve().parents[1]
+"""The repository this benchmark belongs to (its ``src/`` is the tree measured)."""
 
 RESULT_KEYS = (
     "num_envs",
@@ -113,19 +129,77 @@ def kernels_from() -> str:
     return "compiled" if misses else "cache" if hits else "unknown"
 
 
-def measure_cold_compile(map: str = "default") -> dict[str, Any]:
-    """Compile time from an empty Numba cache, in a subprocess with a fresh ``NUMBA_CACHE_DIR``.
+def _worker(args: list[str], src: Path | None = None, **env: str) -> dict[str, Any]:
+    """Run this script's hidden worker mode ``args`` in a subprocess and return its JSON line;
+    ``src`` puts another tree's ``src/`` first on the path (the baseline)."""
+    environ = dict(os.environ, **env)
+    if src is not None:
+        environ["PYTHONPATH"] = os.pathsep.join([str(src), *filter(None, [environ.get("PYTHONPATH")])])
+    cmd = [sys.executable, str(Path(__file__).resolve()), *args]
+    proc = subprocess.run(cmd, env=environ, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the worker run {' '.join(args)} failed (exit {proc.returncode}):\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def measure_cold_compile(map: str = "default", src: Path | None = None) -> dict[str, Any]:
+    """Compile time from an empty Numba cache, in a subprocess with a fresh ``NUMBA_CACHE_DIR``
+    (of the tree ``src``, this one by default).
 
     ``construct_s`` includes compiling the distance field, ``warmup_s`` the reset,
     observation and step kernels."""
     with tempfile.TemporaryDirectory(prefix="fireevac-numba-cache-") as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        cmd = [sys.executable, str(Path(__file__).resolve()), "--_cold-worker", "--map", map]
-        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        raise RuntimeError(f"the cold-compile run failed (exit {proc.returncode}):\n{proc.stderr}")
-    out = json.loads(proc.stdout.strip().splitlines()[-1])
+        out = _worker(["--_cold-worker", "--map", map], src, NUMBA_CACHE_DIR=cache)
     out["compile_s"] = out["construct_s"] + out["warmup_s"]
+    return out
+
+
+def export_revision(rev: str, dest: Path) -> Path:
+    """Write the files of commit ``rev`` of this repository into ``dest`` (``git archive``) and
+    return its ``src/`` folder."""
+    try:
+        archive = subprocess.run(
+            ["git", "-C", str(REPO), "archive", "--format=tar", rev], capture_output=True, check=False
+        )
+    except OSError as exc:
+        raise RuntimeError(f"cannot run git to check out the baseline {rev!r}: {exc}") from exc
+    if archive.returncode != 0:
+        raise RuntimeError(f"cannot check out the baseline {rev!r}: {archive.stderr.decode().strip()}")
+    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+        tar.extractall(dest, filter="data")
+    return dest / "src"
+
+
+def compare_baseline(
+    rev: str = BASELINE_REV,
+    num_envs: int = DEFAULT_NUM_ENVS,
+    steps: int = DEFAULT_STEPS,
+    seed: int = DEFAULT_SEED,
+    map: str = "default",
+    rounds: int = DEFAULT_ROUNDS,
+    cold_compile: bool = False,
+) -> dict[str, Any]:
+    """This tree against commit ``rev``, measured in the same run: ``rounds`` alternating pairs of
+    subprocesses (this tree, then the baseline, each warmed up and then timed like :func:`measure`)
+    on the same seeds and actions; ``ratio`` is the ratio of the median env-steps/s.  With
+    ``cold_compile`` both trees' compile times from an empty cache are measured too."""
+    args = ["--_measure-worker", "--num-envs", str(num_envs), "--steps", str(steps), "--seed", str(seed)]
+    args += ["--map", map]
+    with tempfile.TemporaryDirectory(prefix="fireevac-baseline-") as tmp:
+        base_src = export_revision(rev, Path(tmp))
+        trees = {"current": REPO / "src", "baseline": base_src}
+        _worker(["--_cold-worker", "--map", map], base_src)  # fills the baseline's own Numba cache
+        runs: dict[str, list[float]] = {"current": [], "baseline": []}
+        for _ in range(rounds):
+            for name, src in trees.items():
+                runs[name].append(_worker(args, src)["env_steps_per_s"])
+        out: dict[str, Any] = {"rev": rev, "rounds": rounds, "env_steps_per_s": runs}
+        med = {name: float(np.median(v)) for name, v in runs.items()}
+        out["current_env_steps_per_s"], out["baseline_env_steps_per_s"] = med["current"], med["baseline"]
+        out["ratio"] = med["current"] / med["baseline"]
+        if cold_compile:
+            out["cold_compile_s"] = {name: measure_cold_compile(map, src)["compile_s"] for name, src in trees.items()}
+            out["cold_compile_ratio"] = out["cold_compile_s"]["current"] / out["cold_compile_s"]["baseline"]
     return out
 
 
@@ -272,9 +346,12 @@ def run(
     seed: int = DEFAULT_SEED,
     map: str = "default",
     cold_compile: bool = False,
+    baseline: str | None = None,
+    rounds: int = DEFAULT_ROUNDS,
 ) -> dict[str, Any]:
-    """The whole benchmark: compiled run, pure-Python reference, ratio, machine
-    (and, with ``cold_compile``, the compile time from an empty cache)."""
+    """The whole benchmark: compiled run, pure-Python reference, ratio, machine (with
+    ``cold_compile``, the compile time from an empty cache; with ``baseline``, the comparison
+    with that commit, :func:`compare_baseline`)."""
     if reference_envs > num_envs or reference_steps > steps:
         raise ValueError("the reference replays the measured run's first envs and steps: it cannot be larger")
     jit = measure(num_envs, steps, seed, map, record_envs=reference_envs)
@@ -292,6 +369,8 @@ def run(
     }
     if cold_compile:
         out["cold_compile"] = measure_cold_compile(map)
+    if baseline:
+        out["baseline"] = compare_baseline(baseline, num_envs, steps, seed, map, rounds, cold_compile)
     return out
 
 
@@ -319,6 +398,19 @@ def _report(r: dict[str, Any]) -> str:
             f"Numba compile from an empty cache: {c['compile_s']:.1f} s "
             f"(construct + reset {c['construct_s']:.1f} s, first step {c['warmup_s']:.1f} s)"
         )
+    if "baseline" in r:
+        b = r["baseline"]
+        lines.append(
+            f"against {b['rev']} (median of {b['rounds']} alternating rounds, same run): "
+            f"{b['current_env_steps_per_s']:,.0f} vs {b['baseline_env_steps_per_s']:,.0f} env-steps/s, "
+            f"ratio {b['ratio']:.2f}x"
+        )
+        if "cold_compile_s" in b:
+            c = b["cold_compile_s"]
+            lines.append(
+                f"  compile from an empty cache: {c['current']:.1f} s vs {c['baseline']:.1f} s "
+                f"(ratio {b['cold_compile_ratio']:.2f})"
+            )
     if p.get("warnings"):
         lines.append("warnings without the JIT (silenced in the timed loop; uint64 wrap-around is intended):")
         lines += [f"  {w}" for w in p["warnings"]]
@@ -340,7 +432,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--cold-compile", action="store_true", help="also time Numba compilation from an empty cache (slow)"
     )
+    ap.add_argument(
+        "--baseline",
+        default=BASELINE_REV,
+        metavar="REV",
+        help=f"also measure this git commit, checked out into a temporary folder, in alternating rounds "
+        f"(default {BASELINE_REV}, the last commit before the core redesign; 'none' skips it)",
+    )
+    ap.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS, help="alternating rounds of the baseline comparison")
     ap.add_argument("--_reference-worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--_measure-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_cold-worker", action="store_true", help=argparse.SUPPRESS)
     return ap
 
@@ -348,7 +449,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
-    for name in ("num_envs", "steps", "reference_envs", "reference_steps"):
+    for name in ("num_envs", "steps", "reference_envs", "reference_steps", "rounds"):
         if getattr(args, name) < 1:
             print(f"error: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
@@ -358,10 +459,15 @@ def main(argv: list[str] | None = None) -> int:
     if args._cold_worker:
         print(json.dumps(measure(2, 1, args.seed, args.map)))
         return 0
+    if args._measure_worker:
+        print(json.dumps(measure(args.num_envs, args.steps, args.seed, args.map)))
+        return 0
+    baseline = None if args.baseline.lower() == "none" else args.baseline
     try:
         result = run(
-            args.num_envs, args.steps, args.reference_envs, args.reference_steps, args.seed, args.map, args.cold_compile
-        )
+            args.num_envs, args.steps, args.reference_envs, args.reference_steps, args.seed, args.map,
+            args.cold_compile, baseline, args.rounds,
+        )  # fmt: skip
     except (ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

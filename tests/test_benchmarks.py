@@ -47,6 +47,7 @@ def test_actions_of_an_env_do_not_depend_on_batch_or_length(bench):
 
 def test_json_run_with_reference(bench, capsys):
     argv = ["--num-envs", "4", "--steps", "3", "--reference-envs", "2", "--reference-steps", "2", "--json"]
+    argv += ["--baseline", "none"]
     assert bench.main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert {"machine", "jit", "reference", "speedup", "reference_agrees", "max_reward_diff"} <= set(out)
@@ -69,7 +70,7 @@ def test_help_and_bad_sizes(bench, capsys):
         bench.main(["--help"])
     assert exc.value.code == 0
     text = capsys.readouterr().out
-    for opt in ("--num-envs", "--steps", "--reference-envs", "--reference-steps", "--json"):
+    for opt in ("--num-envs", "--steps", "--reference-envs", "--reference-steps", "--json", "--baseline", "--rounds"):
         assert opt in text
     assert bench.main(["--num-envs", "0"]) == 2
     assert bench.main(["--num-envs", "2", "--reference-envs", "4", "--steps", "2", "--reference-steps", "1"]) == 1
@@ -80,3 +81,19 @@ def test_cold_compile_is_measured(bench):
     out = bench.measure_cold_compile()
     assert out["kernels_from"] == "compiled"
     assert _positive_finite(out["compile_s"])
+
+
+def test_unknown_baseline_is_refused_by_name(bench, capsys):
+    argv = ["--num-envs", "2", "--steps", "1", "--reference-envs", "1", "--reference-steps", "1"]
+    assert bench.main([*argv, "--baseline", "no-such-commit-xyz"]) == 1
+    assert "no-such-commit-xyz" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_baseline_comparison_measures_both_trees(bench, tmp_path):
+    """The comparison checks out the baseline and times it against this tree (a cold compile of
+    the baseline: slow).  The baseline here is this tree's own HEAD, so both sides run the same code."""
+    out = bench.compare_baseline("HEAD", num_envs=4, steps=3, rounds=1)
+    assert out["rev"] == "HEAD" and out["rounds"] == 1
+    assert len(out["env_steps_per_s"]["current"]) == len(out["env_steps_per_s"]["baseline"]) == 1
+    assert _positive_finite(out["ratio"])

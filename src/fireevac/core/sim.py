@@ -22,7 +22,7 @@ from fireevac.core import kernels as K
 from fireevac.core.fire import FireModel, make_fire_model
 from fireevac.core.layout import Layout
 from fireevac.core.rng import next_episode_seed
-from fireevac.core.state import State, allocate_state, build_params, build_tables
+from fireevac.core.state import State, allocate_state, build_params, build_tables, kernel_view
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario, resolve
 
@@ -76,6 +76,9 @@ class Sim:
             raise TypeError("fire_model must implement spread(burning, active, rng) (see fireevac.core.fire)")
         self.state: State = allocate_state(B, H, W, M, N)
         """All per-environment state (:data:`fireevac.core.state.STATE_FIELDS`)."""
+        # the kernels' views of the same arrays (structs passed by reference)
+        self._kstate = kernel_view(self.state)
+        self._ktables = kernel_view(self.tables)
         # observation and joint-action layout: all positions and bounds come from core/layout.py
         self.layout = layout = Layout.from_config(cfg)
         self.vector_size = layout.obs.vector_size
@@ -145,7 +148,7 @@ class Sim:
         if seeds.shape != idx.shape:
             raise ValueError(f"need one seed per environment reset ({len(idx)}), got {seeds.shape}")
         s = self.state
-        K.reset_kernel(idx, seeds, s, self.params, self.tables)
+        K.reset_kernel(idx, seeds, self._kstate, self.params, self._ktables)
         s.reward[idx] = 0.0
         s.terminated[idx] = False
         s.truncated[idx] = False
@@ -153,7 +156,7 @@ class Sim:
 
     def _write_obs(self, idx: np.ndarray) -> None:
         horizon = float(self.config.obs_time_horizon or self.config.max_steps)
-        K.write_obs(idx, self.state, self.tables, self._obs_offsets, horizon, self.obs_vector, self.obs_grid)
+        K.write_obs(idx, self._kstate, self._ktables, self._obs_offsets, horizon, self.obs_vector, self.obs_grid)
 
     def step(self, actions: np.ndarray, auto_reset: bool = True) -> StepResult:
         """Advance every running env by one step with ``(B, M, 3)`` or joint
@@ -168,9 +171,11 @@ class Sim:
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         s = self.state
         running = ~s.done
-        K.step_kernel(0, self._nchunks, a, s, self.params, self.tables)  # rescuers and evacuees move
+        K.step_kernel(0, self._nchunks, a, self._kstate, self.params, self._ktables)  # rescuers and evacuees move
         self.fire_model.spread(s.burning, running, s.rng_fire)
-        K.step_kernel(1, self._nchunks, a, s, self.params, self.tables)  # casualties, observation, reward, end
+        K.step_kernel(
+            1, self._nchunks, a, self._kstate, self.params, self._ktables
+        )  # casualties, observation, reward, end
         s.reward[~running] = 0.0
         s.terminated[~running] = False
         s.truncated[~running] = False

@@ -18,7 +18,10 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 
+import numba
 import numpy as np
+from numba.core import types as nbtypes
+from numba.experimental import structref
 
 from fireevac.config import SimConfig
 from fireevac.core.vision import los_table
@@ -89,6 +92,45 @@ evacuees, ``cells`` = H * W) and dtype."""
 
 State = namedtuple("State", list(STATE_FIELDS))
 State.__doc__ = "All per-environment state of B environments (fields: :data:`STATE_FIELDS`)."
+
+
+class _Struct(nbtypes.StructRef):
+    """A Numba struct passed by reference: a kernel receives one pointer, not every field."""
+
+    def preprocess_fields(self, fields):
+        return tuple((name, nbtypes.unliteral(typ)) for name, typ in fields)
+
+
+@structref.register
+class StateStruct(_Struct):
+    """Numba type of :class:`KernelState`."""
+
+
+class KernelState(structref.StructRefProxy):
+    """The kernels' view of a :class:`State`: the same arrays, in one struct passed by reference
+    (a named tuple of 40 arrays would be flattened into hundreds of arguments of every kernel,
+    which made compiling the core 2.5 times slower)."""
+
+
+structref.define_proxy(KernelState, StateStruct, list(STATE_FIELDS))
+
+
+@structref.register
+class TablesStruct(_Struct):
+    """Numba type of :class:`KernelTables`."""
+
+
+class KernelTables(structref.StructRefProxy):
+    """The kernels' view of :class:`Tables` (the same arrays, passed by reference)."""
+
+
+def kernel_view(value: State | Tables):
+    """The struct the kernels take for a :class:`State` or :class:`Tables` (the same arrays).
+    With ``NUMBA_DISABLE_JIT=1`` the kernels run as Python and take the named tuple itself."""
+    if numba.config.DISABLE_JIT:
+        return value
+    proxy = KernelState if isinstance(value, State) else KernelTables
+    return proxy(*value)
 
 
 def allocate_state(B: int, H: int, W: int, M: int, N: int) -> State:
@@ -215,6 +257,7 @@ Tables = namedtuple(
     ],
 )
 Tables.__doc__ = "What is fixed per map, team and scenario (see :func:`build_tables`)."
+structref.define_proxy(KernelTables, TablesStruct, list(Tables._fields))
 
 
 def ring_table(H: int, W: int) -> tuple[np.ndarray, np.ndarray]:
