@@ -7,8 +7,8 @@ owns the arrays and calls :func:`reset_kernel`, :func:`step_kernel` and
 :func:`write_obs`.  Kernels take the structured arguments of ``state.py``:
 ``S`` (:class:`~fireevac.core.state.State`), ``P``
 (:class:`~fireevac.core.state.Params`), ``T``
-(:class:`~fireevac.core.state.Tables`) and ``w`` (:class:`Work`, scratch
-buffers of one thread).
+(:class:`~fireevac.core.state.Tables`) and ``w`` (:data:`WORK_TYPE`, the
+scratch buffers of one thread), all four Numba structs passed by reference.
 
 A step of env ``b`` is a short sequence of named phases:
 
@@ -33,10 +33,13 @@ Grids are flattened: cell ``(r, c)`` is index ``r * W + c``.  Angles use
 from __future__ import annotations
 
 import math
-from collections import namedtuple
+from types import SimpleNamespace
 
+import numba
 import numpy as np
 from numba import njit, prange
+from numba.core import types as nbtypes
+from numba.experimental import structref
 
 from fireevac.core.grid import (
     DANG,
@@ -65,60 +68,68 @@ from fireevac.core.layout import (
 )
 from fireevac.core.outcome import CASUALTY, GUIDED, RUNNING, SAFE, SELF, outcome_code
 from fireevac.core.rng import STREAM_EVACUEE, STREAM_FIRE, STREAM_SCENARIO, derive_seed, rand_int, rand_normal, rand_u01
-from fireevac.core.state import FIELD_JOINT, FIELD_OWN, FIELD_TRUE, KIND_HLR, KIND_LLR
+from fireevac.core.state import FIELD_JOINT, FIELD_OWN, FIELD_TRUE, KIND_HLR, KIND_LLR, Struct
 from fireevac.core.vision import los_fov, square_fov
 
-Work = namedtuple(
-    "Work",
+
+@structref.register
+class WorkStruct(Struct):
+    """Numba type of the scratch buffers of one thread (:func:`make_work`)."""
+
+
+_BOOLS, _FLOATS, _INTS, _INT8S = nbtypes.boolean[::1], nbtypes.float64[::1], nbtypes.int64[::1], nbtypes.int8[::1]
+WORK_TYPE = WorkStruct(
     [
-        "pass_llr",  # (cells,) the LLR's cells without the fire, this step
-        "pass_known",  # (cells,) the evacuee's cells without the fire it knows of
-        "pass_true",  # (cells,) the evacuee's cells without the true fire
-        "joint",  # (cells,) cells both the evacuee and the LLR may use, without fire
-        "sight",  # (cells,) the evacuee's field of view
-        "astar_g",  # A* cost, parent, generation stamps (nothing is cleared between searches)
-        "astar_parent",
-        "astar_stamp",
-        "astar_closed",
-        "astar_gen",
-        "heap_keys",  # binary heap of Dijkstra and A*
-        "heap_vals",
-        "path",  # (cells + 1, 2) cells of an A* path
-        "snap_pos",  # (N, ...) the evacuees before they move: they update synchronously
-        "snap_vel",
-        "snap_heading",
-        "snap_panic",
-        "snap_mode",
-        "moved",  # (M,) cells each rescuer moved this step
-    ],
+        ("pass_llr", _BOOLS),  # (cells,) the LLR's cells without the fire, this step
+        ("pass_known", _BOOLS),  # (cells,) the evacuee's cells without the fire it knows of
+        ("pass_true", _BOOLS),  # (cells,) the evacuee's cells without the true fire
+        ("joint", _BOOLS),  # (cells,) cells both the evacuee and the LLR may use, without fire
+        ("sight", _BOOLS),  # (cells,) the evacuee's field of view
+        ("astar_g", _FLOATS),  # A* cost, parent, generation stamps (nothing is cleared between searches)
+        ("astar_parent", _INTS),
+        ("astar_stamp", _INTS),
+        ("astar_closed", _INTS),
+        ("astar_gen", _INTS),
+        ("heap_keys", _FLOATS),  # binary heap of Dijkstra and A*
+        ("heap_vals", _INTS),
+        ("path", nbtypes.int64[:, ::1]),  # (cells + 1, 2) cells of an A* path
+        ("snap_pos", nbtypes.int64[:, ::1]),  # (N, ...) the evacuees before they move: they update synchronously
+        ("snap_vel", nbtypes.float64[:, ::1]),
+        ("snap_heading", _FLOATS),
+        ("snap_panic", _FLOATS),
+        ("snap_mode", _INT8S),
+        ("moved", _INTS),  # (M,) cells each rescuer moved this step
+    ]
 )
-"""Scratch buffers of one thread."""
+"""Fields of the scratch buffers of one thread."""
+# under NUMBA_DISABLE_JIT the kernels run as Python: the buffers are a plain namespace
+_new_work = (lambda _type: SimpleNamespace()) if numba.config.DISABLE_JIT else structref.new
 
 
 @njit(cache=True)
 def make_work(n, M, N):
-    """Scratch buffers for maps of ``n`` cells, M rescuers and N evacuees."""
-    return Work(
-        np.zeros(n, dtype=np.bool_),
-        np.zeros(n, dtype=np.bool_),
-        np.zeros(n, dtype=np.bool_),
-        np.zeros(n, dtype=np.bool_),
-        np.zeros(n, dtype=np.bool_),
-        np.zeros(n, dtype=np.float64),
-        np.zeros(n, dtype=np.int64),
-        np.zeros(n, dtype=np.int64),
-        np.zeros(n, dtype=np.int64),
-        np.zeros(1, dtype=np.int64),
-        np.zeros(8 * n + 8, dtype=np.float64),
-        np.zeros(8 * n + 8, dtype=np.int64),
-        np.zeros((n + 1, 2), dtype=np.int64),
-        np.zeros((N, 2), dtype=np.int64),
-        np.zeros((N, 2), dtype=np.float64),
-        np.zeros(N, dtype=np.float64),
-        np.zeros(N, dtype=np.float64),
-        np.zeros(N, dtype=np.int8),
-        np.zeros(M, dtype=np.int64),
-    )
+    """Scratch buffers (:data:`WORK_TYPE`) for maps of ``n`` cells, M rescuers and N evacuees."""
+    w = _new_work(WORK_TYPE)
+    w.pass_llr = np.zeros(n, dtype=np.bool_)
+    w.pass_known = np.zeros(n, dtype=np.bool_)
+    w.pass_true = np.zeros(n, dtype=np.bool_)
+    w.joint = np.zeros(n, dtype=np.bool_)
+    w.sight = np.zeros(n, dtype=np.bool_)
+    w.astar_g = np.zeros(n, dtype=np.float64)
+    w.astar_parent = np.zeros(n, dtype=np.int64)
+    w.astar_stamp = np.zeros(n, dtype=np.int64)
+    w.astar_closed = np.zeros(n, dtype=np.int64)
+    w.astar_gen = np.zeros(1, dtype=np.int64)
+    w.heap_keys = np.zeros(8 * n + 8, dtype=np.float64)
+    w.heap_vals = np.zeros(8 * n + 8, dtype=np.int64)
+    w.path = np.zeros((n + 1, 2), dtype=np.int64)
+    w.snap_pos = np.zeros((N, 2), dtype=np.int64)
+    w.snap_vel = np.zeros((N, 2), dtype=np.float64)
+    w.snap_heading = np.zeros(N, dtype=np.float64)
+    w.snap_panic = np.zeros(N, dtype=np.float64)
+    w.snap_mode = np.zeros(N, dtype=np.int8)
+    w.moved = np.zeros(M, dtype=np.int64)
+    return w
 
 
 # ----------------------------------------------------------------------------

@@ -78,6 +78,7 @@ class Sim:
         """All per-environment state (:data:`fireevac.core.state.STATE_FIELDS`)."""
         # the kernels' views of the same arrays (structs passed by reference)
         self._kstate = kernel_view(self.state)
+        self._kparams = kernel_view(self.params)
         self._ktables = kernel_view(self.tables)
         # observation and joint-action layout: all positions and bounds come from core/layout.py
         self.layout = layout = Layout.from_config(cfg)
@@ -148,7 +149,7 @@ class Sim:
         if seeds.shape != idx.shape:
             raise ValueError(f"need one seed per environment reset ({len(idx)}), got {seeds.shape}")
         s = self.state
-        K.reset_kernel(idx, seeds, self._kstate, self.params, self._ktables)
+        K.reset_kernel(idx, seeds, self._kstate, self._kparams, self._ktables)
         s.reward[idx] = 0.0
         s.terminated[idx] = False
         s.truncated[idx] = False
@@ -171,10 +172,10 @@ class Sim:
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         s = self.state
         running = ~s.done
-        K.step_kernel(0, self._nchunks, a, self._kstate, self.params, self._ktables)  # rescuers and evacuees move
+        K.step_kernel(0, self._nchunks, a, self._kstate, self._kparams, self._ktables)  # rescuers and evacuees move
         self.fire_model.spread(s.burning, running, s.rng_fire)
         K.step_kernel(
-            1, self._nchunks, a, self._kstate, self.params, self._ktables
+            1, self._nchunks, a, self._kstate, self._kparams, self._ktables
         )  # casualties, observation, reward, end
         s.reward[~running] = 0.0
         s.terminated[~running] = False

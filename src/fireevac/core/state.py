@@ -94,7 +94,7 @@ State = namedtuple("State", list(STATE_FIELDS))
 State.__doc__ = "All per-environment state of B environments (fields: :data:`STATE_FIELDS`)."
 
 
-class _Struct(nbtypes.StructRef):
+class Struct(nbtypes.StructRef):
     """A Numba struct passed by reference: a kernel receives one pointer, not every field."""
 
     def preprocess_fields(self, fields):
@@ -102,7 +102,7 @@ class _Struct(nbtypes.StructRef):
 
 
 @structref.register
-class StateStruct(_Struct):
+class StateStruct(Struct):
     """Numba type of :class:`KernelState`."""
 
 
@@ -116,7 +116,7 @@ structref.define_proxy(KernelState, StateStruct, list(STATE_FIELDS))
 
 
 @structref.register
-class TablesStruct(_Struct):
+class TablesStruct(Struct):
     """Numba type of :class:`KernelTables`."""
 
 
@@ -124,12 +124,13 @@ class KernelTables(structref.StructRefProxy):
     """The kernels' view of :class:`Tables` (the same arrays, passed by reference)."""
 
 
-def kernel_view(value: State | Tables):
-    """The struct the kernels take for a :class:`State` or :class:`Tables` (the same arrays).
-    With ``NUMBA_DISABLE_JIT=1`` the kernels run as Python and take the named tuple itself."""
+def kernel_view(value: State | Tables | Params):
+    """The struct the kernels take for a :class:`State`, :class:`Tables` or :class:`Params` (the
+    same arrays and numbers).  With ``NUMBA_DISABLE_JIT=1`` the kernels run as Python and take
+    the named tuple itself."""
     if numba.config.DISABLE_JIT:
         return value
-    proxy = KernelState if isinstance(value, State) else KernelTables
+    proxy = {State: KernelState, Tables: KernelTables, Params: KernelParams}[type(value)]
     return proxy(*value)
 
 
@@ -182,6 +183,18 @@ Params = namedtuple(
     ],
 )
 Params.__doc__ = "The configuration's numbers the kernels use, by name (see :class:`fireevac.config.SimConfig`)."
+
+
+@structref.register
+class ParamsStruct(Struct):
+    """Numba type of :class:`KernelParams`."""
+
+
+class KernelParams(structref.StructRefProxy):
+    """The kernels' view of :class:`Params` (passed by reference)."""
+
+
+structref.define_proxy(KernelParams, ParamsStruct, list(Params._fields))
 
 
 def build_params(cfg: SimConfig, H: int, W: int) -> Params:
