@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from PIL import Image
 
-from fireevac import cli
+from fireevac import cli, cliutil
 
 BAD_MAP = ".....\n..#..\n..X..\n.....\n.....\n"
 
@@ -125,7 +125,7 @@ def test_an_output_directory_is_refused(tmp_path, capsys):
 
 
 def test_unwritable_output_is_refused_before_running(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(cli.os, "access", lambda path, mode: False)
+    monkeypatch.setattr(cliutil.os, "access", lambda path, mode: False)
     rc = cli.main(["simulate", "--out", str(tmp_path / "e.gif")])
     _assert_user_error(rc, capsys.readouterr().err, "permission denied")
 

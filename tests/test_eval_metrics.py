@@ -12,9 +12,8 @@ from fireevac.config import SimConfig
 from fireevac.core import outcome
 from fireevac.core.sim import Sim
 from fireevac.eval.metrics import STAT_METRICS, episode_records, json_summary, mean_se, summarize
-from fireevac.eval.policies import make_policy, register_checkpoint_loader
+from fireevac.eval.results import ConditionResult
 from fireevac.eval.runner import (
-    ConditionResult,
     EvalConfig,
     condition_config,
     evaluate_cell,
@@ -29,7 +28,9 @@ from fireevac.eval.scenarios import (
     scenario_config,
     scenario_overrides,
 )
+from fireevac.policies import registry
 from fireevac.policies.base import NoRescuers, RandomTeam
+from fireevac.policies.registry import PolicyError, make_policy, register_checkpoint_loader
 from fireevac.world.scenario import access_mask, resolve
 from fireevac.world.terrain import EVACUEE
 
@@ -279,21 +280,24 @@ def test_make_policy_names_paths_and_loaders(tmp_path, monkeypatch) -> None:
     assert make_policy("none", alone).name == "none"
     with pytest.raises(ValueError, match="rescuers=\\(\\)"):
         make_policy("none", team)
-    with pytest.raises(EvalError, match="needs rescuers"):
+    with pytest.raises(PolicyError, match="needs rescuers"):
         make_policy("random", alone)
-    with pytest.raises(EvalError, match="not one of scripted, random, none.*was not found"):
+    with pytest.raises(PolicyError, match="not one of scripted, random, none.*was not found"):
         make_policy(str(tmp_path / "missing.pt"), team)
     ckpt = tmp_path / "policy.ckpt"
     ckpt.write_bytes(b"\0")
-    monkeypatch.setattr("fireevac.eval.policies._LOADERS", {})
-    monkeypatch.setattr("fireevac.eval.policies.CHECKPOINT_PLUGINS", ())
-    monkeypatch.setattr("fireevac.eval.policies._plugins_loaded", False)
-    with pytest.raises(EvalError, match="no loader for '.ckpt'.*not supported yet"):
+    monkeypatch.setattr(registry, "_LOADERS", {})
+    with pytest.raises(PolicyError, match="no loader for '.ckpt'.*registered formats: none"):
         make_policy(str(ckpt), team)
-    with pytest.raises(EvalError, match="no loader for checkpoint folders"):
+    with pytest.raises(PolicyError, match="no loader for checkpoint folders"):
         make_policy(str(tmp_path), team)
+    with pytest.raises(PolicyError, match="no loader for '.pt'.*fireevac.train.loaders"):
+        make_policy("trained", team)  # the shipped policy needs the trainer's loader
     register_checkpoint_loader(".ckpt", lambda path, sim, seed: RandomTeam(sim, seed=seed))
     assert make_policy(str(ckpt), team).name == "random"
+    monkeypatch.setattr(registry, "shipped_policy_path", lambda: tmp_path / "gone.pt")
+    with pytest.raises(PolicyError, match="shipped trained policy .*gone.pt is missing"):
+        make_policy("trained", team)
     with pytest.raises(ValueError, match="must start with"):
         register_checkpoint_loader("pt", lambda path, sim, seed: None)
 

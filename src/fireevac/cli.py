@@ -18,17 +18,25 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
-import os
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import yaml
 
 from fireevac import __version__
+from fireevac.cliutil import (
+    UsageError,
+    add_policy_argument,
+    add_world_arguments,
+    check_output_path,
+    non_negative_int,
+    positive_float,
+    positive_int,
+)
 from fireevac.config import ConfigError, SimConfig
+from fireevac.policies.registry import PolicyError
 from fireevac.world.maps import MapError
 
 EXIT_USAGE = 2
@@ -37,11 +45,7 @@ EXIT_INTERRUPTED = 130
 """Exit code after Ctrl-C (128 + SIGINT)."""
 
 
-class UsageError(Exception):
-    """A mistake in the user's input: printed as ``fireevac: error: <message>``, exit code 2."""
-
-
-USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, MapError, ConfigError)
+USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, MapError, ConfigError, PolicyError)
 """Exceptions :func:`main` reports as user mistakes (message, no traceback, exit 2)."""
 
 
@@ -87,19 +91,17 @@ def _resolve(target: Callable | str) -> Callable:
     return getattr(importlib.import_module(module), attr)
 
 
-DEFAULT_POLICY = "trained"
-"""The team ``demo``, ``simulate``, ``evaluate`` and ``reproduce`` run unless ``--policy`` says otherwise."""
-
-
 def make_policy(spec: str, sim: Any, seed: int) -> Any:
     """Build policy ``spec`` (a name or a checkpoint path) for ``sim`` through the one policy
-    registry, :func:`fireevac.eval.policies.make_policy`; a bad spec is a :class:`UsageError`."""
-    from fireevac.eval.policies import make_policy as build
-    from fireevac.eval.scenarios import EvalError
+    registry, :func:`fireevac.policies.registry.make_policy`, with the trainer's checkpoint loader
+    registered; a bad spec is a :class:`UsageError`."""
+    from fireevac.policies.registry import make_policy as build
+    from fireevac.train import loaders
 
+    loaders.register()
     try:
         return build(spec, sim, seed)
-    except EvalError as exc:
+    except PolicyError as exc:
         raise UsageError(str(exc)) from None
 
 
@@ -187,85 +189,6 @@ def build_config(overrides: dict[str, Any], base: SimConfig | None = None) -> Si
         raise UsageError(f"invalid configuration value ({keys}): {exc}") from None
 
 
-def check_output_path(path: str | Path, suffix: str | None = None) -> Path:
-    """Refuse, before any work is done, an output path that cannot be written."""
-    p = Path(path)
-    if suffix is not None and p.suffix.lower() != suffix:
-        raise UsageError(f"output file {str(p)!r} must end in {suffix}")
-    if p.is_dir():
-        raise UsageError(f"output path {str(p)!r} is a directory")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise UsageError(f"cannot write {str(p)!r}: directory {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
-        raise UsageError(f"cannot write {str(p)!r}: permission denied")
-    return p
-
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
-    return v
-
-
-def non_negative_int(text: str) -> int:
-    """argparse type: an integer >= 0."""
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
-    return v
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
-    return v
-
-
-def add_world_arguments(p: argparse.ArgumentParser) -> None:
-    """``--map`` and ``--scenario``, shared by every subcommand that builds a simulation."""
-    p.add_argument(
-        "--map",
-        default="default",
-        metavar="PATH",
-        help="map file in the text format of the spec (one row per line; . # T A I), or the name of a "
-        "shipped map (default: %(default)s)",
-    )
-    p.add_argument(
-        "--scenario",
-        default="default",
-        metavar="PATH",
-        help="scenario file (JSON: fire origins, start/safe-zone pairs); 'default' uses the file next to "
-        "the map or derives one from the map, 'derived' always derives one (default: %(default)s)",
-    )
-
-
-def add_policy_argument(p: argparse.ArgumentParser, default: str | None = None) -> None:
-    """``--policy NAME|PATH`` over the policy registry (:data:`fireevac.eval.policies.POLICY_NAMES`)."""
-    from fireevac.eval.policies import POLICY_NAMES
-
-    choices = "; ".join(f"{k}: {h}" for k, h in POLICY_NAMES.items())
-    p.add_argument(
-        "--policy",
-        default=default or DEFAULT_POLICY,
-        metavar="{" + ",".join(POLICY_NAMES) + ",PATH}",
-        help=f"rescuer-team controller. {choices}; or PATH, a training checkpoint or run folder (default: %(default)s)",
-    )
-
-
 def _add_episode_arguments(p: argparse.ArgumentParser, out_default: str) -> None:
     add_policy_argument(p)
     p.add_argument(
@@ -322,7 +245,7 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
         render_cfg = RenderConfig() if args.cell_px is None else RenderConfig(cell_px=args.cell_px)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    from fireevac.eval.policies import needs_rescuers
+    from fireevac.policies.registry import needs_rescuers
 
     if not needs_rescuers(args.policy):
         cfg = SimConfig.from_kwargs(cfg, rescuers=())

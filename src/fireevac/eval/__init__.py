@@ -1,8 +1,11 @@
 """Evaluation harness and the paper's experiments (spec section 6, paper Section V).
 
 - :mod:`~fireevac.eval.scenarios`: Env-I..IV by name and radius;
-- :mod:`~fireevac.eval.policies`: ``make_policy("scripted" | "random" | "none" | PATH, sim)``;
 - :mod:`~fireevac.eval.runner`: batched runs on explicit seeds, three conditions on common random numbers;
+  policies are built by the registry :mod:`fireevac.policies.registry`
+  (``make_policy("trained" | "scripted" | "random" | "none" | PATH, sim)``, re-exported here), with the
+  trainer's checkpoint loader registered;
+- :mod:`~fireevac.eval.results`: what a run returns (``ConditionResult``, ``CellResult``);
 - :mod:`~fireevac.eval.metrics`: per-episode records and mean +- standard error summaries;
 - :mod:`~fireevac.eval.tables`, :mod:`~fireevac.eval.plots`, :mod:`~fireevac.eval.reproduce`: Table I,
   figures and ``report.md``;
@@ -10,9 +13,10 @@
 """
 
 from fireevac.eval.metrics import Stat, episode_records, mean_se, summarize
-from fireevac.eval.policies import make_policy, register_checkpoint_loader
-from fireevac.eval.runner import CONDITIONS, CellResult, ConditionResult, EvalConfig, evaluate_cell, run_condition
+from fireevac.eval.results import CellResult, ConditionResult
+from fireevac.eval.runner import CONDITIONS, EvalConfig, evaluate_cell, run_condition
 from fireevac.eval.scenarios import ENVIRONMENTS, EvalError, parse_env, scenario_config, scenario_overrides
+from fireevac.policies.registry import PolicyError, make_policy, register_checkpoint_loader
 
 __all__ = [
     "CONDITIONS",
@@ -21,6 +25,7 @@ __all__ = [
     "ConditionResult",
     "EvalConfig",
     "EvalError",
+    "PolicyError",
     "Stat",
     "episode_records",
     "evaluate_cell",

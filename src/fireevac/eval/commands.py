@@ -1,9 +1,11 @@
 """``fireevac evaluate`` and ``fireevac reproduce`` (issue 3, points 4 and 5).
 
 Each command is a pair ``add_*_arguments(parser)`` / ``run_*(args) -> exit code``
-for the command-line registry of :mod:`fireevac.cli`.  Bad input (unknown
-policy or environment, a missing checkpoint, an unwritable output) raises the
-command line's ``UsageError``: ``fireevac: error: <message>``, exit code 2.
+for the command-line registry of :mod:`fireevac.cli` (which imports this
+module on use; the helpers both need are in :mod:`fireevac.cliutil`).  Bad
+input (unknown policy or environment, a missing checkpoint, an unwritable
+output) raises the command line's ``UsageError``: ``fireevac: error:
+<message>``, exit code 2.
 """
 
 from __future__ import annotations
@@ -15,18 +17,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fireevac.cli import add_policy_argument, non_negative_int, positive_int
-from fireevac.eval.policies import check_policy, policy_label
+from fireevac.cliutil import UsageError, add_policy_argument, check_output_path, non_negative_int, positive_int
 from fireevac.eval.runner import CONDITIONS, EvalConfig
 from fireevac.eval.scenarios import ENVIRONMENTS, EvalError, check_radius, env_radius, parse_env
+from fireevac.policies.registry import PolicyError, check_policy, policy_label
 
 _DEFAULTS = EvalConfig()
-
-
-def _usage(message: str) -> Exception:
-    from fireevac.cli import UsageError
-
-    return UsageError(message)
 
 
 def _env_arg(text: str) -> str:
@@ -80,8 +76,8 @@ def _progress_bar(total: int, desc: str, disabled: bool):
 def _check_inputs(args: argparse.Namespace) -> None:
     try:
         check_policy(args.policy)
-    except EvalError as exc:
-        raise _usage(str(exc)) from None
+    except PolicyError as exc:
+        raise UsageError(str(exc)) from None
     from fireevac.world.scenario import resolve
 
     resolve(args.map, args.scenario)  # a bad map or scenario fails here, before any simulation
@@ -124,7 +120,6 @@ def default_records_path(policy: str, env: str, radius: float, seed: int) -> str
 
 def run_evaluate(args: argparse.Namespace) -> int:
     """``fireevac evaluate``: the three conditions on N seeds, a Table I row (or JSON), and the records."""
-    from fireevac.cli import check_output_path
     from fireevac.eval.metrics import json_summary
     from fireevac.eval.runner import evaluate_cell
     from fireevac.eval.tables import table1_row_text, write_records
@@ -138,8 +133,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     try:
         cell = evaluate_cell(args.policy, args.env, args.radius, eval_config=ec, map=args.map,
                              scenario=args.scenario, progress=bar.update)  # fmt: skip
-    except EvalError as exc:
-        raise _usage(str(exc)) from None
+    except (EvalError, PolicyError) as exc:
+        raise UsageError(str(exc)) from None
     finally:
         bar.close()
     write_records(cell.records, out)
@@ -209,13 +204,13 @@ def run_reproduce(args: argparse.Namespace) -> int:
     _check_inputs(args)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
-        raise _usage(f"output directory {str(out)!r} exists and is not a directory")
+        raise UsageError(f"output directory {str(out)!r} exists and is not a directory")
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise _usage(f"cannot create output directory {str(out)!r}: {exc.strerror or exc}") from None
+        raise UsageError(f"cannot create output directory {str(out)!r}: {exc.strerror or exc}") from None
     if not os.access(out, os.W_OK | os.X_OK):
-        raise _usage(f"cannot write into {str(out)!r}: permission denied")
+        raise UsageError(f"cannot write into {str(out)!r}: permission denied")
     ec = EvalConfig(episodes=args.episodes, seed=args.seed, batch_size=args.batch_size)
     radii = {effective_radii(e, ec.radius) for e in ENVIRONMENTS} | {effective_radii("IV", r) for r in ec.sweep_radii}
     bar = _progress_bar(len(radii) * len(CONDITIONS) * args.episodes, "reproduce", args.no_progress)
@@ -226,8 +221,8 @@ def run_reproduce(args: argparse.Namespace) -> int:
 
     try:
         res = reproduce(args.policy, out, ec, map=args.map, scenario=args.scenario, progress=progress)
-    except EvalError as exc:
-        raise _usage(str(exc)) from None
+    except (EvalError, PolicyError) as exc:
+        raise UsageError(str(exc)) from None
     finally:
         bar.close()
     print(

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from fireevac.core.outcome import CASUALTY, OUTCOME_NAMES, outcome_code
-from fireevac.eval.runner import ConditionResult
+from fireevac.eval.results import ConditionResult
 from fireevac.eval.scenarios import EvalError
 
 FATES = ("safe", "casualty", "not_safe")

@@ -24,7 +24,8 @@ from matplotlib.figure import Figure
 from fireevac.config import SimConfig
 from fireevac.core import grid
 from fireevac.eval.metrics import mean_se
-from fireevac.eval.runner import CONDITIONS, CellResult
+from fireevac.eval.results import CellResult
+from fireevac.eval.runner import CONDITIONS
 from fireevac.eval.tables import write_bytes
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import access_mask

@@ -25,20 +25,25 @@ episodes remain (the metrics take them from the panic run).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core.sim import Sim
-from fireevac.eval.policies import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
+from fireevac.eval.metrics import episode_records, summarize
+from fireevac.eval.results import CellResult, ConditionResult
 from fireevac.eval.scenarios import EvalError, effective_radii, env_radius, parse_env, scenario_config
+from fireevac.policies.registry import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
+from fireevac.train import loaders
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
 
 CONDITIONS = ("rational", "panic", "rescue")
 """The three time-to-safety conditions of Q1, in report order."""
+
+loaders.register()  # the trainer's checkpoints ("trained", PATH) load through the registry; no torch until used
 
 
 @dataclass(frozen=True)
@@ -73,60 +78,6 @@ class EvalConfig:
     def seeds(self) -> np.ndarray:
         """The episode seeds of one cell."""
         return np.arange(self.seed, self.seed + self.episodes, dtype=np.uint64)
-
-
-@dataclass
-class ConditionResult:
-    """Raw per-episode results of one condition (arrays over E episodes, evacuee 0).
-
-    ``in_view[e, t]`` and ``evac_pos[e, t]`` hold the observation after step t
-    (t = 0 is the reset); past an episode's end ``in_view`` is False and the
-    position stays where the episode ended.  Step counts follow the core:
-    ``capture_step``/``safe_step``/``first_seen`` are -1 when it never happened.
-    """
-
-    condition: str
-    seeds: np.ndarray
-    steps: np.ndarray
-    outcome: np.ndarray
-    mode: np.ndarray
-    capture_step: np.ndarray
-    safe_step: np.ndarray
-    first_seen: np.ndarray
-    hazard_time: np.ndarray
-    in_view: np.ndarray
-    evac_pos: np.ndarray | None = None
-    start: np.ndarray | None = None
-    safe_zone: np.ndarray | None = None
-    fire_origin: np.ndarray | None = None
-    burning_cells: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return len(self.seeds)
-
-
-@dataclass
-class CellResult:
-    """One cell: a policy in one environment at one radius, the three conditions on the same seeds."""
-
-    policy: str
-    env: str
-    radius: float
-    t_max: int
-    horizon: int
-    results: dict[str, ConditionResult]
-    records: list[dict] = field(default_factory=list)
-    summary: dict = field(default_factory=dict)
-
-    @property
-    def pair_radius(self) -> float:
-        """Radius of the start/safe-zone draw."""
-        return effective_radii(self.env, self.radius)[0]
-
-    @property
-    def fire_radius(self) -> float:
-        """Radius of the fire-origin draw."""
-        return effective_radii(self.env, self.radius)[1]
 
 
 ProgressFn = Callable[[int], None]
@@ -251,8 +202,6 @@ def evaluate_cell(
     """Evaluate ``policy`` in environment ``env`` at ``radius``: the three conditions on the
     same seeds (``eval_config.seeds()`` unless ``seeds`` is given), then per-episode records
     and their summary (:mod:`fireevac.eval.metrics`).  ``T_max`` is ``base.max_steps``."""
-    from fireevac.eval.metrics import episode_records, summarize
-
     ec = eval_config or EvalConfig()
     env = parse_env(env)
     check_policy(policy)

@@ -14,7 +14,7 @@ from typing import Any
 
 from fireevac.atomic import atomic_write
 from fireevac.eval.metrics import RECORD_COLUMNS, TABLE_I, Stat, format_stat, summarize
-from fireevac.eval.runner import CellResult
+from fireevac.eval.results import CellResult
 from fireevac.eval.scenarios import env_label
 
 

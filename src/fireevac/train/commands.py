@@ -39,16 +39,13 @@ def settings_help() -> str:
     """Every training setting with its default and docstring, for ``--help``."""
     import dataclasses
 
+    from fireevac.train.config import IMITATION_SHARED as shared
+    from fireevac.train.config import ImitationConfig, TrainConfig
     from fireevac.train.model import ModelConfig
-    from fireevac.train.ppo import TrainConfig
 
     lines = ["settings (--set KEY=VALUE, or keys of a --config YAML file):"]
-    from fireevac.train.imitation import ImitationConfig
-
     sections = (("", TrainConfig, TrainConfig()), ("model.", ModelConfig, ModelConfig()))
     sections += (("imitation.", ImitationConfig, ImitationConfig()),)
-    from fireevac.train.ppo import IMITATION_SHARED as shared
-
     for prefix, cls, obj in sections:
         docs = field_docs(cls)
         for f in dataclasses.fields(cls):

@@ -2,8 +2,8 @@
 
 A checkpoint file is evaluated with ``fireevac.eval.evaluate_cell`` (the
 same protocol as ``fireevac evaluate``: Env-I, the three conditions on
-common random numbers, deterministic actions), after registering the loader
-of training checkpoints with the harness.
+common random numbers, deterministic actions); the harness loads the file
+with the trainer's checkpoint loader (:mod:`fireevac.train.loaders`).
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from typing import Any
 
 from fireevac.config import SimConfig
 from fireevac.eval import EvalConfig, evaluate_cell
-from fireevac.train.policy import register_checkpoint_loader
 
 LOGGED_METRICS = ("win_rate", "capture_time", "first_seen", "fov_time", "percent_improvement")
 """Harness metrics logged under ``eval/`` (as mean and standard error)."""
@@ -31,7 +30,6 @@ def evaluate_checkpoint(
     radius: float = 0.0,
 ) -> dict[str, Any]:
     """Harness metrics of the checkpoint at ``path``: ``{metric: mean, metric_se: se}``."""
-    register_checkpoint_loader()
     ec = EvalConfig(episodes=episodes, seed=seed, batch_size=min(episodes, 100))
     cell = evaluate_cell(str(path), env, radius, eval_config=ec, base=base, map=map, scenario=scenario)
     out: dict[str, Any] = {"episodes": episodes}

@@ -62,109 +62,8 @@ from fireevac.core.layout import TERRAIN_CHANNELS
 from fireevac.core.sim import Sim
 from fireevac.policies.scripted import ScriptedTeam
 from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
+from fireevac.train.config import ImitationConfig, TrainConfig, configure_threads, make_optimizer, usable_threads
 from fireevac.train.model import OBS_GRID, OBS_VECTOR, ActorCritic
-
-
-# ----------------------------------------------------------------------------
-# configuration
-# ----------------------------------------------------------------------------
-@dataclass
-class ImitationConfig:
-    """Everything a behaviour-cloning warm start depends on (``TrainConfig.imitation``, the first stage
-    of ``fireevac train``).  With the default model sizes, 3 DAgger rounds gave a 78.5 % deterministic
-    Env-I win rate (see the module docstring); each round helped, hence 4 by default."""
-
-    frames: int = 100_000
-    """Scripted-team frames (env steps) collected for the first fit."""
-    num_envs: int = 64
-    """Environments simulated together while collecting (one batched ``Sim``)."""
-    seed: int = 0
-    """Seed of the episode draws, the network's minibatch order and the DAgger mixing."""
-    seed_offset: int = 10_000_000
-    """Collection episode seeds start at ``seed_offset + seed * num_envs * 1000``, far from the
-    evaluation seeds (0.., 1_000_000..), so no evaluation episode is in the training data."""
-    epochs: int = 15
-    """Passes over the demonstrations of the first fit."""
-    batch_frames: int = 1024
-    """Real (unpadded) steps per gradient step; a minibatch is episodes of similar length."""
-    lr: float = 1e-3
-    """Adam learning rate of the fit."""
-    lr_final: float = 1e-4
-    """Learning rate at the end of each fit (cosine decay from ``lr``)."""
-    max_grad_norm: float = 1.0
-    """Clip the gradient norm to this."""
-    action_margin: float = 1e-3
-    """Scripted actions are clamped this fraction of the range inside the bounds before the
-    log-probability (the Tanh-Normal's density is infinite at the bounds)."""
-    logprob_coef: float = 0.2
-    """Weight of the negative log-probability of the scripted action (per step, summed over the
-    action numbers)."""
-    mse_coef: float = 1.0
-    """Weight of the squared error of the deterministic action, per action number in units of half
-    its range (angles by their wrapped difference)."""
-    critic_coef: float = 0.5
-    """Weight of the critic's smooth-L1 loss on the discounted return."""
-    gamma: float = 0.99
-    """Discount of the critic's return targets (PPO's ``gamma``)."""
-    reward_scale: float = 0.1
-    """Multiplier of the rewards in the return targets (PPO's ``reward_scale``: the critic then
-    predicts the values PPO sees)."""
-    dagger_rounds: int = 4
-    """DAgger rounds after the first fit: the network drives, the scripted team labels, the data is
-    aggregated and the fit continues.  The network-driven (sampled) win rate rose 0.42, 0.50, 0.65 over
-    3 rounds."""
-    dagger_frames: int = 50_000
-    """Frames collected per DAgger round."""
-    dagger_epochs: int = 5
-    """Passes over the aggregated data after each DAgger round."""
-    dagger_beta: float = 0.0
-    """Probability that the scripted action, not the network's, drives an env in a DAgger step."""
-    dagger_deterministic: bool = False
-    """The network drives with its deterministic action in DAgger rounds (else it samples)."""
-    map: str = "default"
-    """Map name or path of the demonstrations (the training map)."""
-    scenario: str = "default"
-    """Scenario name or path of the demonstrations (training uses Env-I)."""
-    torch_threads: int = 1
-    """Threads PyTorch may use (the machine is shared)."""
-    log_every: int = 0
-    """Print the losses every this many gradient steps to stderr (0: once per epoch only if verbose)."""
-    verbose: bool = False
-    """Print one line per epoch to stderr."""
-
-    def __post_init__(self) -> None:
-        self.validate()
-
-    def validate(self) -> None:
-        """Refuse inconsistent values with a message naming the key."""
-
-        def need(cond: bool, msg: str) -> None:
-            if not cond:
-                raise ConfigError(msg)
-
-        need(self.frames >= self.num_envs >= 1, "frames must be >= num_envs >= 1")
-        need(self.epochs >= 1 and self.dagger_epochs >= 1, "epochs and dagger_epochs must be >= 1")
-        need(self.batch_frames >= 1, "batch_frames must be >= 1")
-        need(self.lr > 0 and 0 <= self.lr_final <= self.lr, "need lr > 0 and 0 <= lr_final <= lr")
-        need(self.max_grad_norm > 0, "max_grad_norm must be > 0")
-        need(0 < self.action_margin < 0.5, "action_margin must lie in (0, 0.5)")
-        need(min(self.logprob_coef, self.mse_coef, self.critic_coef) >= 0, "loss coefficients must be >= 0")
-        need(self.logprob_coef + self.mse_coef > 0, "logprob_coef or mse_coef must be > 0")
-        need(0 < self.gamma <= 1 and self.reward_scale > 0, "need 0 < gamma <= 1 and reward_scale > 0")
-        need(self.dagger_rounds >= 0 and self.dagger_frames >= self.num_envs, "bad dagger_rounds / dagger_frames")
-        need(0 <= self.dagger_beta <= 1, "dagger_beta must lie in [0, 1]")
-        need(self.torch_threads >= 1, "torch_threads must be >= 1")
-
-    def with_overrides(self, items: dict[str, Any]) -> ImitationConfig:
-        """A copy with ``{field: value}`` applied (unknown fields refused with the valid ones)."""
-        names = {f.name for f in dataclasses.fields(self)}
-        bad = [k for k in items if k not in names]
-        if bad:
-            raise ConfigError(f"unknown imitation setting(s) {', '.join(bad)}; valid: {', '.join(sorted(names))}")
-        try:
-            return dataclasses.replace(self, **items)
-        except TypeError as e:
-            raise ConfigError(f"bad imitation config: {e}") from None
 
 
 # ----------------------------------------------------------------------------
@@ -515,8 +414,6 @@ def warm_start(model: ActorCritic, sim_config: SimConfig, cfg: ImitationConfig |
     episodes of the last round, when any), the losses on all the data before (``initial_*``) and
     after the fit (``loss``, ``nll``, ``mse``, ``critic``, ``scale``: the mean Normal scale), the
     last epoch's running means (``train_*``), ``collect_time`` and ``wall_time`` (seconds)."""
-    from fireevac.train.ppo import usable_threads
-
     cfg = cfg or ImitationConfig()
     t0 = time.perf_counter()
     threads = torch.get_num_threads()
@@ -564,10 +461,8 @@ def save_checkpoint(
 ) -> Path:
     """Write ``model`` as a checkpoint of the trainer's format (:class:`fireevac.train.ppo.Trainer`),
     with 0 PPO frames and a fresh optimizer state, plus the warm start's metrics under
-    ``"imitation"``; ``train_config`` is the :class:`~fireevac.train.ppo.TrainConfig` whose
+    ``"imitation"``; ``train_config`` is the :class:`~fireevac.train.config.TrainConfig` whose
     ``model`` section built ``model``."""
-    from fireevac.train.ppo import make_optimizer
-
     if dataclasses.asdict(train_config.model) != dataclasses.asdict(model.cfg):
         raise ConfigError("the training config's model section does not match the model being saved")
     ckpt = {
@@ -615,8 +510,6 @@ def parse_sets(items: list[str]) -> tuple[dict[str, Any], list[str]]:
 
 def main(argv: list[str] | None = None) -> int:
     """Collect, fit, write the checkpoint, evaluate it on Env-I; prints a JSON summary."""
-    from fireevac.train.ppo import TrainConfig, configure_threads
-
     p = argparse.ArgumentParser(prog="python -m fireevac.train.imitation", description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True, help="checkpoint file to write")
     p.add_argument("--config", help="YAML training config (model sizes, sim overrides, map, scenario)")

@@ -6,6 +6,9 @@ PPO").  Deterministic mode, the default for evaluation and the demo, takes
 the Tanh-Normal's deterministic point: ``tanh`` of the Normal's mean,
 rescaled to the action bounds.  It reads only the observations, the action
 bounds and the shapes of the simulation, never ``sim.state``.
+
+The policy registry loads checkpoints with this module through
+:mod:`fireevac.train.loaders` (``make_policy("trained" | PATH, sim)``).
 """
 
 from __future__ import annotations
@@ -18,14 +21,14 @@ from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 
 from fireevac.core.sim import Sim
-from fireevac.train.checkpoint import CheckpointError, check_shapes, load_checkpoint, shapes_of
+from fireevac.policies.registry import SHIPPED_POLICY, shipped_policy_path
+from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, check_shapes, load_checkpoint, shapes_of
+from fireevac.train.config import TrainConfig
 from fireevac.train.model import OBS_GRID, OBS_VECTOR, STATE_C, STATE_H, ActorCritic, ModelConfig
 
 
 def model_from_checkpoint(ckpt: dict) -> ActorCritic:
     """Rebuild the network of a loaded checkpoint (see :func:`load_checkpoint`)."""
-    from fireevac.train.ppo import TrainConfig
-
     cfg = TrainConfig.from_dict(ckpt["config"])
     sh = ckpt["shapes"]
     low, high = ckpt["model"]["action_low"], ckpt["model"]["action_high"]
@@ -102,31 +105,10 @@ def load_policy(path: str | Path, sim: Sim, deterministic: bool = True) -> Train
     return TrainedTeam.from_checkpoint(path, sim, deterministic=deterministic)
 
 
-SHIPPED_POLICY = "data/policies/trained.pt"
-"""Path, inside the ``fireevac`` package, of the shipped trained policy (the default ``trained`` policy)."""
-
-
-def shipped_policy_path() -> Path:
-    """Location of the shipped trained policy file (it may not exist in a development checkout)."""
-    from importlib.resources import files
-
-    return Path(str(files("fireevac") / SHIPPED_POLICY))
-
-
-def trained_team(sim: Sim, seed: int = 0) -> TrainedTeam:
-    """The shipped trained policy for ``sim`` (factory for the command line's ``--policy trained``)."""
-    path = shipped_policy_path()
-    if not path.is_file():
-        raise CheckpointError(f"the shipped trained policy {path} is missing (train one with `fireevac train`)")
-    return load_policy(path, sim)
-
-
 def export_policy(src: str | Path, dst: str | Path, last_eval: dict[str, float] | None = None) -> Path:
     """Write the policy part of a checkpoint (config, shapes, model, frames, evaluation; no optimizer
     state) to ``dst``: the small file that is shipped.  ``src`` may be a run folder (see
     ``load_checkpoint``); ``last_eval`` replaces the recorded evaluation."""
-    from fireevac.train.checkpoint import atomic_torch_save
-
     ckpt = load_checkpoint(src)
     keep = {k: v for k, v in ckpt.items() if k not in ("optimizer", "torch_rng", "path")}
     if last_eval is not None:
@@ -134,30 +116,12 @@ def export_policy(src: str | Path, dst: str | Path, last_eval: dict[str, float] 
     return atomic_torch_save(keep, dst)
 
 
-def checkpoint_loader(path: Path, sim: Sim, seed: int = 0) -> TrainedTeam:
-    """Loader for ``fireevac.eval.register_checkpoint_loader`` (deterministic actions)."""
-    return load_policy(path, sim, deterministic=True)
-
-
-def register_checkpoint_loader() -> None:
-    """Make ``.pt`` training checkpoints and run folders loadable by the evaluation harness
-    (``make_policy(PATH, sim)``)."""
-    from fireevac.eval.policies import DIRECTORY
-    from fireevac.eval.policies import register_checkpoint_loader as register
-
-    register(".pt", checkpoint_loader)
-    register(DIRECTORY, checkpoint_loader)  # a run folder: its policy.pt or newest checkpoint
-
-
 __all__ = [
     "SHIPPED_POLICY",
     "ModelConfig",
     "TrainedTeam",
-    "checkpoint_loader",
     "export_policy",
     "shipped_policy_path",
-    "trained_team",
     "load_policy",
     "model_from_checkpoint",
-    "register_checkpoint_loader",
 ]

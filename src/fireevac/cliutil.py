@@ -1,0 +1,99 @@
+"""What the command line's modules share: the user-error type, argparse types and common options.
+
+:mod:`fireevac.cli` (the entry point and ``demo``/``simulate``) and the
+subcommands it imports on use (:mod:`fireevac.eval.commands`, ...) both
+import this module, so no subcommand imports the entry point back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+class UsageError(Exception):
+    """A mistake in the user's input: printed as ``fireevac: error: <message>``, exit code 2."""
+
+
+DEFAULT_POLICY = "trained"
+"""The team ``demo``, ``simulate``, ``evaluate`` and ``reproduce`` run unless ``--policy`` says otherwise."""
+
+
+def check_output_path(path: str | Path, suffix: str | None = None) -> Path:
+    """Refuse, before any work is done, an output path that cannot be written."""
+    p = Path(path)
+    if suffix is not None and p.suffix.lower() != suffix:
+        raise UsageError(f"output file {str(p)!r} must end in {suffix}")
+    if p.is_dir():
+        raise UsageError(f"output path {str(p)!r} is a directory")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError(f"cannot write {str(p)!r}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise UsageError(f"cannot write {str(p)!r}: permission denied")
+    return p
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return v
+
+
+def add_world_arguments(p: argparse.ArgumentParser) -> None:
+    """``--map`` and ``--scenario``, shared by every subcommand that builds a simulation."""
+    p.add_argument(
+        "--map",
+        default="default",
+        metavar="PATH",
+        help="map file in the text format of the spec (one row per line; . # T A I), or the name of a "
+        "shipped map (default: %(default)s)",
+    )
+    p.add_argument(
+        "--scenario",
+        default="default",
+        metavar="PATH",
+        help="scenario file (JSON: fire origins, start/safe-zone pairs); 'default' uses the file next to "
+        "the map or derives one from the map, 'derived' always derives one (default: %(default)s)",
+    )
+
+
+def add_policy_argument(p: argparse.ArgumentParser, default: str | None = None) -> None:
+    """``--policy NAME|PATH`` over the policy registry (:data:`fireevac.policies.registry.POLICY_NAMES`)."""
+    from fireevac.policies.registry import POLICY_NAMES
+
+    choices = "; ".join(f"{k}: {h}" for k, h in POLICY_NAMES.items())
+    p.add_argument(
+        "--policy",
+        default=default or DEFAULT_POLICY,
+        metavar="{" + ",".join(POLICY_NAMES) + ",PATH}",
+        help=f"rescuer-team controller. {choices}; or PATH, a training checkpoint or run folder (default: %(default)s)",
+    )

@@ -1,0 +1,68 @@
+"""What an evaluation returns: one condition's raw per-episode arrays and one cell's three conditions.
+
+Its own module so that the runner (:mod:`fireevac.eval.runner`), which
+fills these, and the metrics (:mod:`fireevac.eval.metrics`), which read
+them, do not import each other.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fireevac.eval.scenarios import effective_radii
+
+
+@dataclass
+class ConditionResult:
+    """Raw per-episode results of one condition (arrays over E episodes, evacuee 0).
+
+    ``in_view[e, t]`` and ``evac_pos[e, t]`` hold the observation after step t
+    (t = 0 is the reset); past an episode's end ``in_view`` is False and the
+    position stays where the episode ended.  Step counts follow the core:
+    ``capture_step``/``safe_step``/``first_seen`` are -1 when it never happened.
+    """
+
+    condition: str
+    seeds: np.ndarray
+    steps: np.ndarray
+    outcome: np.ndarray
+    mode: np.ndarray
+    capture_step: np.ndarray
+    safe_step: np.ndarray
+    first_seen: np.ndarray
+    hazard_time: np.ndarray
+    in_view: np.ndarray
+    evac_pos: np.ndarray | None = None
+    start: np.ndarray | None = None
+    safe_zone: np.ndarray | None = None
+    fire_origin: np.ndarray | None = None
+    burning_cells: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.seeds)
+
+
+@dataclass
+class CellResult:
+    """One cell: a policy in one environment at one radius, the three conditions on the same seeds."""
+
+    policy: str
+    env: str
+    radius: float
+    t_max: int
+    horizon: int
+    results: dict[str, ConditionResult]
+    records: list[dict] = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+
+    @property
+    def pair_radius(self) -> float:
+        """Radius of the start/safe-zone draw."""
+        return effective_radii(self.env, self.radius)[0]
+
+    @property
+    def fire_radius(self) -> float:
+        """Radius of the fire-origin draw."""
+        return effective_radii(self.env, self.radius)[1]

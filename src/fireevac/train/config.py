@@ -1,0 +1,446 @@
+"""Configuration of the trainer: ``TrainConfig`` (PPO, every hyperparameter with the paper's value
+as default), ``ImitationConfig`` (its imitation warm start), their (de)serialisation, and the thread
+and optimizer settings both stages apply.
+
+Its own module so that PPO (:mod:`fireevac.train.ppo`), the warm start
+(:mod:`fireevac.train.imitation`) and the loading of checkpoints
+(:mod:`fireevac.train.policy`) all read the configuration without importing
+one another.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import typing
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from fireevac.config import ConfigError, SimConfig
+from fireevac.train.model import ActorCritic, ModelConfig
+
+WARM_STARTS = ("imitation", "none")
+"""Values of ``TrainConfig.warm_start``."""
+IMITATION_SHARED = ("seed", "gamma", "reward_scale", "map", "scenario", "torch_threads", "verbose")
+"""Fields of the imitation section taken from the training config (see ``TrainConfig.imitation_config``)."""
+
+
+@dataclass
+class ImitationConfig:
+    """Everything a behaviour-cloning warm start depends on (``TrainConfig.imitation``, the first stage
+    of ``fireevac train``).  With the default model sizes, 3 DAgger rounds gave a 78.5 % deterministic
+    Env-I win rate (see :mod:`fireevac.train.imitation`); each round helped, hence 4 by default."""
+
+    frames: int = 100_000
+    """Scripted-team frames (env steps) collected for the first fit."""
+    num_envs: int = 64
+    """Environments simulated together while collecting (one batched ``Sim``)."""
+    seed: int = 0
+    """Seed of the episode draws, the network's minibatch order and the DAgger mixing."""
+    seed_offset: int = 10_000_000
+    """Collection episode seeds start at ``seed_offset + seed * num_envs * 1000``, far from the
+    evaluation seeds (0.., 1_000_000..), so no evaluation episode is in the training data."""
+    epochs: int = 15
+    """Passes over the demonstrations of the first fit."""
+    batch_frames: int = 1024
+    """Real (unpadded) steps per gradient step; a minibatch is episodes of similar length."""
+    lr: float = 1e-3
+    """Adam learning rate of the fit."""
+    lr_final: float = 1e-4
+    """Learning rate at the end of each fit (cosine decay from ``lr``)."""
+    max_grad_norm: float = 1.0
+    """Clip the gradient norm to this."""
+    action_margin: float = 1e-3
+    """Scripted actions are clamped this fraction of the range inside the bounds before the
+    log-probability (the Tanh-Normal's density is infinite at the bounds)."""
+    logprob_coef: float = 0.2
+    """Weight of the negative log-probability of the scripted action (per step, summed over the
+    action numbers)."""
+    mse_coef: float = 1.0
+    """Weight of the squared error of the deterministic action, per action number in units of half
+    its range (angles by their wrapped difference)."""
+    critic_coef: float = 0.5
+    """Weight of the critic's smooth-L1 loss on the discounted return."""
+    gamma: float = 0.99
+    """Discount of the critic's return targets (PPO's ``gamma``)."""
+    reward_scale: float = 0.1
+    """Multiplier of the rewards in the return targets (PPO's ``reward_scale``: the critic then
+    predicts the values PPO sees)."""
+    dagger_rounds: int = 4
+    """DAgger rounds after the first fit: the network drives, the scripted team labels, the data is
+    aggregated and the fit continues.  The network-driven (sampled) win rate rose 0.42, 0.50, 0.65 over
+    3 rounds."""
+    dagger_frames: int = 50_000
+    """Frames collected per DAgger round."""
+    dagger_epochs: int = 5
+    """Passes over the aggregated data after each DAgger round."""
+    dagger_beta: float = 0.0
+    """Probability that the scripted action, not the network's, drives an env in a DAgger step."""
+    dagger_deterministic: bool = False
+    """The network drives with its deterministic action in DAgger rounds (else it samples)."""
+    map: str = "default"
+    """Map name or path of the demonstrations (the training map)."""
+    scenario: str = "default"
+    """Scenario name or path of the demonstrations (training uses Env-I)."""
+    torch_threads: int = 1
+    """Threads PyTorch may use (the machine is shared)."""
+    log_every: int = 0
+    """Print the losses every this many gradient steps to stderr (0: once per epoch only if verbose)."""
+    verbose: bool = False
+    """Print one line per epoch to stderr."""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Refuse inconsistent values with a message naming the key."""
+
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ConfigError(msg)
+
+        need(self.frames >= self.num_envs >= 1, "frames must be >= num_envs >= 1")
+        need(self.epochs >= 1 and self.dagger_epochs >= 1, "epochs and dagger_epochs must be >= 1")
+        need(self.batch_frames >= 1, "batch_frames must be >= 1")
+        need(self.lr > 0 and 0 <= self.lr_final <= self.lr, "need lr > 0 and 0 <= lr_final <= lr")
+        need(self.max_grad_norm > 0, "max_grad_norm must be > 0")
+        need(0 < self.action_margin < 0.5, "action_margin must lie in (0, 0.5)")
+        need(min(self.logprob_coef, self.mse_coef, self.critic_coef) >= 0, "loss coefficients must be >= 0")
+        need(self.logprob_coef + self.mse_coef > 0, "logprob_coef or mse_coef must be > 0")
+        need(0 < self.gamma <= 1 and self.reward_scale > 0, "need 0 < gamma <= 1 and reward_scale > 0")
+        need(self.dagger_rounds >= 0 and self.dagger_frames >= self.num_envs, "bad dagger_rounds / dagger_frames")
+        need(0 <= self.dagger_beta <= 1, "dagger_beta must lie in [0, 1]")
+        need(self.torch_threads >= 1, "torch_threads must be >= 1")
+
+    def with_overrides(self, items: dict[str, Any]) -> ImitationConfig:
+        """A copy with ``{field: value}`` applied (unknown fields refused with the valid ones)."""
+        names = {f.name for f in dataclasses.fields(self)}
+        bad = [k for k in items if k not in names]
+        if bad:
+            raise ConfigError(f"unknown imitation setting(s) {', '.join(bad)}; valid: {', '.join(sorted(names))}")
+        try:
+            return dataclasses.replace(self, **items)
+        except TypeError as e:
+            raise ConfigError(f"bad imitation config: {e}") from None
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on.  Defaults are the paper's
+    hyperparameters (Appendix A, Table "Hyperparameters (PPO)") where it
+    gives one."""
+
+    name: str = "fireevac_ppo"
+    """Experiment name, first part of the run folder ``<name>__<seed>__<time>``."""
+    seed: int = 1
+    """Seed of the network initialisation, the sampling and the episode draws."""
+    total_frames: int = 500_000
+    """PPO environment steps to train for (one frame = one step of one environment; the imitation
+    warm start's frames come on top)."""
+    num_envs: int = 64
+    """Environments simulated together (one batched ``Sim``); must divide frames_per_batch.  With 64, a
+    batch is 16 steps of each env: TorchRL's per-step overhead is shared by twice as many frames as
+    with 32 (collection 0.15 against 0.24 s per batch, docs/training.md)."""
+    map: str = "default"
+    """Map name or path (spec section 1)."""
+    scenario: str = "default"
+    """Scenario name or path: fire origins and start/safe pairs (spec section 6; training uses Env-I)."""
+    sim: dict[str, Any] = field(default_factory=dict)
+    """Overrides of the simulation config, as for ``SimConfig.from_kwargs`` (e.g. ``{"max_steps": 100}``)."""
+    frames_per_batch: int = 1024
+    """Frames collected per PPO iteration (paper: 1024)."""
+    sub_batch_size: int = 256
+    """Frames per gradient step (paper: 256); made of sub_batch_size / seq_len time slices."""
+    seq_len: int = 16
+    """Length of the time slices of a sub-batch (the LSTM's training sequences); 0 means the whole
+    per-env rollout (frames_per_batch / num_envs)."""
+    num_epochs: int = 10
+    """Passes over each batch (paper: 10)."""
+    gamma: float = 0.99
+    """Discount factor (paper: 0.99)."""
+    gae_lambda: float = 0.95
+    """GAE lambda (paper: 0.95)."""
+    clip_epsilon: float = 0.2
+    """PPO clip range (paper: 0.2)."""
+    critic_coef: float = 0.5
+    """Weight of the critic loss (paper: 0.5)."""
+    loss_critic_type: str = "smooth_l1"
+    """Critic loss: "smooth_l1" (paper), "l2" or "l1"."""
+    entropy_coef: float = 0.005
+    """Weight of the entropy bonus (paper: 0.005)."""
+    lr: float = 3e-4
+    """Adam learning rate (paper: 3e-4)."""
+    lr_schedule: str = "constant"
+    """"constant" (paper) or "linear" decay to zero over total_frames."""
+    adam_betas: tuple[float, float] = (0.9, 0.99)
+    """Adam betas (paper: (0.9, 0.99))."""
+    adam_eps: float = 1e-8
+    """Adam epsilon (paper: 1e-8)."""
+    weight_decay: float = 0.0
+    """Adam weight decay (paper: 0)."""
+    max_grad_norm: float | None = 1.0
+    """Clip the gradient norm to this (TorchRL's PPO recipe; the paper does not say); None disables."""
+    normalize_advantage: bool = True
+    """Standardise the advantages of each sub-batch (the paper does not say).  Without it the policy's
+    entropy collapsed within 150k frames and the gradient norm grew past 100 (docs/training.md)."""
+    recompute_advantage: bool = True
+    """Recompute values and advantages with the current critic at each epoch (Algorithm 1)."""
+    reward_scale: float = 0.1
+    """Multiplier of the team reward seen by PPO (logged returns stay in the reward's own units): brings
+    returns of about -25 to a few units, where the smooth-L1 critic loss is quadratic."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Network sizes."""
+    warm_start: str = "imitation"
+    """How a new run's network starts: "imitation" (beyond the paper: clone the scripted team by
+    behaviour cloning and DAgger, ``fireevac.train.imitation``, settings in ``imitation``, then PPO)
+    or "none" (random weights, the paper's PPO from scratch).  Ignored with ``init_checkpoint``."""
+    imitation: ImitationConfig = field(default_factory=ImitationConfig)
+    """Settings of the imitation warm start (``imitation.<field>``); its seed, gamma, reward_scale, map,
+    scenario, torch_threads and verbose are taken from this config."""
+    warm_start_lr: float | None = 5e-5
+    """Adam learning rate of PPO after a warm start (imitation or ``init_checkpoint``); None uses
+    ``lr``.  With the paper's 3e-4, PPO undid the warm start (Env-I 0.77 at the start, 0.68 after 150k
+    frames; 0.80 at 5e-5, docs/training.md)."""
+    init_checkpoint: str | None = None
+    """Start from the network weights of this checkpoint (e.g. one written by
+    ``python -m fireevac.train.imitation``) with a fresh optimizer and frame count; its model sizes are
+    used."""
+    eval_interval: int = 50_000
+    """Frames between two Env-I evaluations (0 disables; a final one always runs, and one after a warm
+    start)."""
+    eval_episodes: int = 500
+    """Episodes per periodic evaluation (deterministic actions; about 4 s for 500 on 2 cores)."""
+    eval_seed: int = 1_000_000
+    """First episode seed of the evaluations: validation seeds, disjoint from the training draws in
+    practice and from the seeds 0.. of ``fireevac evaluate`` and Table I."""
+    select_best: bool = True
+    """The run's policy (``policy.pt``) is its best-evaluated checkpoint (highest Env-I win rate on the
+    validation seeds, kept up to date during the run) rather than the last one."""
+    checkpoint_interval: int = 50_000
+    """Frames between two checkpoints (a final one is always written)."""
+    keep_checkpoints: int = 3
+    """Periodic checkpoints kept in the run folder (older ones are deleted)."""
+    torch_threads: int = 2
+    """Threads PyTorch may use, at most the available cores (2: 1,217 against 1,012 frames/s with 1 on
+    the 2-core development machine)."""
+    sim_threads: int = 2
+    """Threads the Numba kernels of the simulation may use, at most the available cores (collection and
+    updates alternate, so both phases can use every core)."""
+    runs_dir: str = "runs"
+    """Folder under which run folders are created."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    # -- validation and (de)serialisation ---------------------------------
+    def __post_init__(self) -> None:
+        if isinstance(self.model, dict):
+            self.model = _dataclass_from_dict(ModelConfig, self.model, "model.")
+        if isinstance(self.imitation, dict):
+            self.imitation = _dataclass_from_dict(ImitationConfig, self.imitation, "imitation.")
+        self.adam_betas = tuple(float(b) for b in self.adam_betas)
+        self.validate()
+
+    def validate(self) -> None:
+        """Refuse inconsistent values with a message naming the key."""
+
+        def need(cond: bool, msg: str) -> None:
+            if not cond:
+                raise ConfigError(msg)
+
+        need(self.total_frames >= 1, "total_frames must be >= 1")
+        need(self.num_envs >= 1, "num_envs must be >= 1")
+        need(self.frames_per_batch % self.num_envs == 0, "frames_per_batch must be a multiple of num_envs")
+        T = self.frames_per_batch // self.num_envs
+        L = self.seq_len or T
+        need(L >= 1 and T % L == 0, f"seq_len ({self.seq_len}) must divide frames_per_batch / num_envs ({T})")
+        need(
+            self.sub_batch_size % L == 0 and self.frames_per_batch % self.sub_batch_size == 0,
+            f"sub_batch_size ({self.sub_batch_size}) must be a multiple of seq_len ({L}) and divide "
+            f"frames_per_batch ({self.frames_per_batch})",
+        )
+        need(self.num_epochs >= 1, "num_epochs must be >= 1")
+        need(0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "gamma must lie in (0, 1], gae_lambda in [0, 1]")
+        need(self.clip_epsilon > 0, "clip_epsilon must be > 0")
+        need(self.loss_critic_type in ("smooth_l1", "l2", "l1"), "loss_critic_type must be smooth_l1, l2 or l1")
+        need(self.lr > 0, "lr must be > 0")
+        need(self.lr_schedule in ("constant", "linear"), "lr_schedule must be 'constant' or 'linear'")
+        need(len(self.adam_betas) == 2, "adam_betas needs two values")
+        need(self.reward_scale > 0, "reward_scale must be > 0")
+        need(self.eval_episodes >= 1, "eval_episodes must be >= 1")
+        need(self.torch_threads >= 1 and self.sim_threads >= 1, "thread counts must be >= 1")
+        need(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or null")
+        need(self.warm_start in WARM_STARTS, f"warm_start must be one of {', '.join(WARM_STARTS)}")
+        need(self.warm_start_lr is None or self.warm_start_lr > 0, "warm_start_lr must be > 0 or null")
+        plain = ImitationConfig()
+        for name in IMITATION_SHARED:
+            need(
+                getattr(self.imitation, name) == getattr(plain, name),
+                f"imitation.{name} follows the training config's {name}; set that instead",
+            )
+
+    @property
+    def warm_started(self) -> bool:
+        """Whether PPO starts from trained weights (an ``init_checkpoint`` or the imitation warm start)."""
+        return bool(self.init_checkpoint) or self.warm_start == "imitation"
+
+    @property
+    def ppo_lr(self) -> float:
+        """PPO's learning rate before any schedule: ``warm_start_lr`` after a warm start, else ``lr``."""
+        if self.warm_started and self.warm_start_lr is not None:
+            return self.warm_start_lr
+        return self.lr
+
+    def imitation_config(self) -> ImitationConfig:
+        """The warm start's settings, with the shared ones (``IMITATION_SHARED``) taken from this config;
+        ``verbose`` follows ``progress``."""
+        shared = {name: getattr(self, "progress" if name == "verbose" else name) for name in IMITATION_SHARED}
+        return dataclasses.replace(self.imitation, **shared)
+
+    @property
+    def rollout_len(self) -> int:
+        """Steps of each env per batch, T = frames_per_batch / num_envs."""
+        return self.frames_per_batch // self.num_envs
+
+    def sim_config(self) -> SimConfig:
+        """The simulation config of the training environments."""
+        return SimConfig.from_kwargs(**self.sim)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (YAML- and ``weights_only``-safe)."""
+        d = dataclasses.asdict(self)
+        d["adam_betas"] = list(self.adam_betas)
+        d["model"] = {k: list(v) if isinstance(v, tuple) else v for k, v in d["model"].items()}
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`; unknown keys are refused."""
+        return _dataclass_from_dict(cls, d, "")
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> TrainConfig:
+        """Load a YAML file of (possibly partial) settings."""
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            raise ConfigError(f"cannot read training config {path}: {e}") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"training config {path} must hold a mapping of settings, got {type(data).__name__}")
+        return cls.from_dict(data)
+
+    def to_yaml(self) -> str:
+        """The resolved config as YAML."""
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def with_overrides(self, items: list[str]) -> TrainConfig:
+        """Apply ``key=value`` overrides (values parsed as YAML; ``model.x`` and ``sim.x`` reach nested keys)."""
+        d = self.to_dict()
+        for item in items:
+            if "=" not in item:
+                raise ConfigError(f"--set expects key=value, got {item!r}")
+            key, raw = item.split("=", 1)
+            key = key.strip()
+            value = yaml.safe_load(raw) if raw.strip() else ""
+            parts = key.split(".")
+            if len(parts) == 1:
+                _check_key(key, d.keys(), "")
+                d[key] = value
+            elif len(parts) == 2 and parts[0] in ("model", "imitation"):
+                _check_key(parts[1], d[parts[0]].keys(), parts[0] + ".")
+                d[parts[0]][parts[1]] = value
+            elif len(parts) == 2 and parts[0] == "sim":
+                SimConfig.from_kwargs(**{parts[1]: value})  # validates the key
+                d["sim"][parts[1]] = value
+            else:
+                raise ConfigError(
+                    f"unknown configuration key {key!r} (nested keys: model.<field>, imitation.<field>, sim.<field>)"
+                )
+        return TrainConfig.from_dict(d)
+
+
+def _check_key(key: str, valid: typing.Iterable[str], prefix: str) -> None:
+    valid = list(valid)
+    if key not in valid:
+        close = difflib.get_close_matches(key, valid, n=3)
+        hint = f"; did you mean {', '.join(prefix + c for c in close)}?" if close else ""
+        raise ConfigError(f"unknown training setting {prefix + key!r}{hint}")
+
+
+def _coerce(key: str, value: Any, hint: Any) -> Any:
+    """Numbers given as strings (YAML reads ``5e-5`` as one) become the field's type."""
+    text = str(hint)
+    if isinstance(value, str) and value not in ("", "null", "None"):
+        try:
+            if text in ("float", "float | None", "<class 'float'>"):
+                return float(value)
+            if text in ("int", "<class 'int'>"):
+                return int(value)
+        except ValueError:
+            raise ConfigError(f"setting {key!r} needs a number, got {value!r}") from None
+    if text in ("float", "<class 'float'>") and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def _dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str) -> Any:
+    names = {f.name: f for f in fields(cls)}
+    for k in d:
+        _check_key(k, names, prefix)
+    kwargs = {}
+    hints = typing.get_type_hints(cls)
+    for k, v in d.items():
+        if isinstance(v, list) and "tuple" in str(hints[k]):
+            v = tuple(v)
+        kwargs[k] = _coerce(prefix + k, v, hints[k])
+    try:
+        return cls(**kwargs)
+    except TypeError as e:
+        raise ConfigError(f"bad training config: {e}") from None
+
+
+# ----------------------------------------------------------------------------
+# threads and optimizer
+# ----------------------------------------------------------------------------
+def usable_threads(n: int) -> int:
+    """``n`` threads, but no more than the cores this process may run on (more only oversubscribes)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(1, min(int(n), cores))
+
+
+def configure_threads(torch_threads: int, sim_threads: int) -> None:
+    """Thread counts of PyTorch and of the simulation's Numba kernels.
+
+    Numba's default OpenMP layer and PyTorch's OpenMP pool interfere (after a
+    parallel kernel, PyTorch ops ran on 2 threads again and up to 10x slower
+    on the shared 2-core machine), so the workqueue layer is chosen when no
+    parallel kernel has run yet, and PyTorch's count is re-applied before
+    every iteration (see ``Trainer.iterate``).
+    """
+    import numba
+    from numba.np.ufunc import parallel
+
+    if not getattr(parallel, "_is_initialized", True):
+        numba.config.THREADING_LAYER = "workqueue"
+    numba.set_num_threads(max(1, min(usable_threads(sim_threads), numba.config.NUMBA_NUM_THREADS)))
+    torch.set_num_threads(usable_threads(torch_threads))
+
+
+def make_optimizer(cfg: TrainConfig, model: ActorCritic) -> torch.optim.Adam:
+    """Adam with the paper's settings."""
+    return torch.optim.Adam(
+        model.parameters(),
+        lr=cfg.ppo_lr,
+        betas=cfg.adam_betas,
+        eps=cfg.adam_eps,
+        weight_decay=cfg.weight_decay,
+        fused=True,
+    )
