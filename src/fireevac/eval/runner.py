@@ -13,7 +13,8 @@ safety is measured.  The fire and the evacuee's random draws depend only on
 the episode seed and the evacuee draws a fixed number of numbers per step
 whatever its mode, so the three conditions share the same fire and, until the
 interception, the same evacuee (common random numbers).  Episodes run B at a
-time in one ``Sim`` with ``auto_reset=False``, stepping until all are done.
+time in one ``Sim`` with ``auto_reset=False``, stepping until all are done
+(:func:`fireevac.rollout.rollout`).
 
 The rescuers' mission is the training episode, ``T_max = 100`` steps: an
 interception counts (win) only within it.  An episode not intercepted within
@@ -35,7 +36,9 @@ from fireevac.core.sim import Sim
 from fireevac.eval.metrics import episode_records, summarize
 from fireevac.eval.results import CellResult, ConditionResult
 from fireevac.eval.scenarios import EvalError, effective_radii, env_radius, parse_env, scenario_config
+from fireevac.policies.base import TeamPolicy
 from fireevac.policies.registry import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
+from fireevac.rollout import Step, rollout
 from fireevac.train import loaders
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
@@ -99,10 +102,54 @@ def condition_config(condition: str, base: SimConfig, horizon: int, policy: str 
     raise EvalError(f"unknown condition {condition!r}: choose one of {', '.join(CONDITIONS)}")
 
 
-def _observation(sim: Sim) -> dict[str, np.ndarray]:
-    """Copy of the shared observation (its time feature is on the training
-    scale t / T_max: see ``condition_config``)."""
-    return {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
+def _run_batch(
+    sim: Sim,
+    team: TeamPolicy,
+    seeds: np.ndarray,
+    out: ConditionResult,
+    lo: int,
+    *,
+    t_max: int,
+    early_stop: bool,
+    progress: ProgressFn | None,
+) -> None:
+    """Run the episodes ``seeds`` together in ``sim`` and write them into rows ``lo..`` of ``out``."""
+    s = sim.state
+    hi = lo + len(seeds)
+    sim.reset(seeds)
+    view, pos = out.in_view[lo:hi], out.evac_pos[lo:hi]
+    view[:, 0] = s.in_view[:, 0]
+    pos[:, 0] = s.evac_pos[:, 0]
+    out.start[lo:hi] = s.evac_pos[:, 0]
+
+    def record(step: Step) -> None:
+        view[:, step.index] = s.in_view[:, 0] & step.running
+        pos[:, step.index] = s.evac_pos[:, 0]
+        if progress is not None and len(step.result.final_index):
+            progress(len(step.result.final_index))
+
+    def mission_over(k: int) -> bool:
+        """Past T_max with no running episode intercepted within it: the rest is the panic run's."""
+        if not early_stop or k < t_max:
+            return False
+        cap = s.capture_step[:, 0]
+        return not (~s.done & (cap >= 1) & (cap <= t_max)).any()
+
+    k = rollout(sim, team, on_step=record, stop=mission_over)
+    pos[:, k + 1 :] = pos[:, k : k + 1]
+    if progress is not None and not s.done.all():
+        progress(int((~s.done).sum()))
+    info = sim.info()
+    out.steps[lo:hi] = info["t"]
+    out.outcome[lo:hi] = info["outcome"]
+    out.mode[lo:hi] = info["mode"][:, 0]
+    out.capture_step[lo:hi] = info["capture_step"][:, 0]
+    out.safe_step[lo:hi] = info["safe_step"][:, 0]
+    out.first_seen[lo:hi] = info["first_seen"][:, 0]
+    out.hazard_time[lo:hi] = info["hazard_time"][:, 0]
+    out.safe_zone[lo:hi] = info["safe_zone"][:, 0]
+    out.fire_origin[lo:hi] = info["fire_origin"]
+    out.burning_cells[lo:hi] = info["burning_cells"]
 
 
 def run_condition(
@@ -137,52 +184,14 @@ def run_condition(
         burning_cells=np.zeros(E, np.int64),
     )  # fmt: skip
     sim: Sim | None = None
-    team = None
+    team: TeamPolicy | None = None
     for lo in range(0, E, batch_size):
         hi = min(E, lo + batch_size)
         B = hi - lo
         if sim is None or sim.num_envs != B:
             sim = Sim(B, map=map, scenario=scenario, config=config)
             team = make_policy(policy, sim, seed=policy_seed)
-        s = sim.state
-        sim.reset(seeds[lo:hi])
-        first = np.ones(B, dtype=bool)
-        view, pos = out.in_view[lo:hi], out.evac_pos[lo:hi]
-        view[:, 0] = s.in_view[:, 0]
-        pos[:, 0] = s.evac_pos[:, 0]
-        out.start[lo:hi] = s.evac_pos[:, 0]
-        k = 0
-        while not s.done.all():
-            if early_stop and k >= t_max:
-                live = ~s.done
-                cap = s.capture_step[:, 0]
-                if not (live & (cap >= 1) & (cap <= t_max)).any():
-                    break
-            running = ~s.done
-            actions = team.act(_observation(sim), first)
-            first[:] = False
-            sim.step(actions, auto_reset=False)
-            k += 1
-            view[:, k] = s.in_view[:, 0] & running
-            pos[:, k] = s.evac_pos[:, 0]
-            if progress is not None:
-                n_done = int((running & s.done).sum())
-                if n_done:
-                    progress(n_done)
-        pos[:, k + 1 :] = pos[:, k : k + 1]
-        if progress is not None and not s.done.all():
-            progress(int((~s.done).sum()))
-        info = sim.info()
-        out.steps[lo:hi] = info["t"]
-        out.outcome[lo:hi] = info["outcome"]
-        out.mode[lo:hi] = info["mode"][:, 0]
-        out.capture_step[lo:hi] = info["capture_step"][:, 0]
-        out.safe_step[lo:hi] = info["safe_step"][:, 0]
-        out.first_seen[lo:hi] = info["first_seen"][:, 0]
-        out.hazard_time[lo:hi] = info["hazard_time"][:, 0]
-        out.safe_zone[lo:hi] = info["safe_zone"][:, 0]
-        out.fire_origin[lo:hi] = info["fire_origin"]
-        out.burning_cells[lo:hi] = info["burning_cells"]
+        _run_batch(sim, team, seeds[lo:hi], out, lo, t_max=t_max, early_stop=early_stop, progress=progress)
     return out
 
 

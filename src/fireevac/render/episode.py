@@ -15,6 +15,7 @@ from fireevac.core.outcome import OUTCOME_NAMES
 from fireevac.core.sim import Sim
 from fireevac.policies.base import TeamPolicy
 from fireevac.render.frame import RenderConfig, render_frame
+from fireevac.rollout import Step, rollout
 
 
 @dataclass
@@ -54,30 +55,29 @@ def run_episode(
 ) -> Episode:
     """Reset the one-env ``sim`` with ``seed`` and step ``policy`` until the episode ends.
 
-    Steps with ``auto_reset=False``, passing the policy copies of the
-    observations and the pre-step ``first`` flag (True on the first step
-    only).  ``record`` renders a frame after the reset and after every step.
-    ``progress``: tqdm bar over the steps (None: only on a terminal).
+    Steps with :func:`fireevac.rollout.rollout` (``auto_reset=False``: the
+    policy gets copies of the observations and the pre-step ``first`` flag,
+    True on the first step only).  ``record`` renders a frame after the
+    reset and after every step.  ``progress``: tqdm bar over the steps
+    (None: only on a terminal).
     """
     if sim.num_envs != 1:
         raise ValueError(f"run_episode needs a Sim with num_envs=1, got {sim.num_envs}")
     sim.reset(seeds=int(seed))
     frames = [render_frame(sim, 0, config=render_config)] if record else []
     rewards: list[float] = []
-    first = np.ones(1, dtype=np.bool_)
     limit = sim.config.max_steps
     disable = None if progress is None else not progress
     with tqdm(total=limit, desc="episode", unit="step", leave=False, disable=disable) as bar:
-        while not sim.state.done[0]:
-            if len(rewards) >= limit:
-                raise RuntimeError(f"the episode did not end within max_steps={limit} steps")
-            obs = {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
-            actions = policy.act(obs, first)
-            result = sim.step(actions, auto_reset=False)
-            first[:] = False
-            rewards.append(float(result.reward[0]))
+
+        def on_step(step: Step) -> None:
+            rewards.append(float(step.result.reward[0]))
             if record:
                 frames.append(render_frame(sim, 0, config=render_config))
             bar.update(1)
+
+        rollout(sim, policy, max_steps=limit, on_step=on_step)
+    if not sim.state.done[0]:
+        raise RuntimeError(f"the episode did not end within max_steps={limit} steps")
     info = {k: v[0] for k, v in sim.info().items()}
     return Episode(info=info, rewards=np.array(rewards, dtype=np.float64), frames=frames)

@@ -61,9 +61,11 @@ from fireevac.config import ConfigError, SimConfig
 from fireevac.core.layout import TERRAIN_CHANNELS
 from fireevac.core.sim import Sim
 from fireevac.policies.scripted import ScriptedTeam
+from fireevac.rollout import Step, rollout
 from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
 from fireevac.train.config import ImitationConfig, TrainConfig, configure_threads, make_optimizer, usable_threads
 from fireevac.train.model import OBS_GRID, OBS_VECTOR, ActorCritic
+from fireevac.train.policy import TrainedTeam
 
 
 # ----------------------------------------------------------------------------
@@ -121,13 +123,11 @@ def collect(
     (``driver`` given) by the network's (deterministic or sampled), except where a per-step draw
     below ``beta`` keeps the scripted action.  Episode seeds are ``seed, seed + 1, ...`` for the
     first episodes, then the core's successors of each finished one."""
-    from fireevac.train.policy import TrainedTeam
-
     B, T = num_envs, max(1, frames // num_envs)
     sim = Sim(B, map=map, scenario=scenario, config=sim_config)
     team = ScriptedTeam(sim)
     learner = TrainedTeam(driver, sim, deterministic=deterministic, seed=seed) if driver is not None else None
-    rng = np.random.default_rng(seed)
+    labelled = LabelledDriver(team, learner, beta, np.random.default_rng(seed))
     sim.reset(int(seed))
     C, H, W = sim.grid_channels, sim.H, sim.W
     out = Trajectories(
@@ -140,30 +140,43 @@ def collect(
         done=np.zeros((B, T), np.bool_),
         won=[],
     )
-    first = np.ones(B, np.bool_)
+
+    def record(step: Step) -> None:
+        t = step.index - 1
+        out.vector[:, t] = step.obs["vector"]
+        out.grid[:, t] = step.obs["grid"][:, TERRAIN_CHANNELS:]
+        out.is_init[:, t] = step.first
+        out.action[:, t] = labelled.label
+        out.reward[:, t] = step.result.reward
+        out.done[step.result.final_index, t] = True
+        out.won.extend(np.asarray(step.result.final_info["intercepted"]).any(-1).tolist())
+
     try:
-        for t in range(T):
-            obs = {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
-            expert = np.asarray(team.act(obs, first), np.float32)
-            act = expert
-            if learner is not None:
-                mine = learner.act(obs, first)
-                keep = rng.random(B) < beta
-                act = np.where(keep[:, None], expert, mine).astype(np.float32)
-            out.vector[:, t] = obs["vector"]
-            out.grid[:, t] = obs["grid"][:, TERRAIN_CHANNELS:]
-            out.is_init[:, t] = first
-            out.action[:, t] = expert
-            res = sim.step(act, auto_reset=True)
-            out.reward[:, t] = res.reward
-            first = np.zeros(B, np.bool_)
-            first[res.final_index] = True
-            out.done[:, t] = first
-            out.won.extend(np.asarray(res.final_info["intercepted"]).any(-1).tolist())
+        rollout(sim, labelled, auto_reset=True, max_steps=T, on_step=record)
     finally:
         if learner is not None:
             driver.train()
     return out
+
+
+class LabelledDriver:
+    """The collection's driver (a ``TeamPolicy``): the scripted team's action, or (with a learner)
+    the network's except where a per-step draw below ``beta`` keeps the scripted one; the scripted
+    action of the last step, the label, is kept in ``label``."""
+
+    name = "labelled"
+
+    def __init__(self, expert: ScriptedTeam, learner: TrainedTeam | None, beta: float, rng: np.random.Generator):
+        self.expert, self.learner, self.beta, self.rng = expert, learner, beta, rng
+        self.label = np.zeros(0, np.float32)
+
+    def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
+        self.label = np.asarray(self.expert.act(obs, first), np.float32)
+        if self.learner is None:
+            return self.label
+        mine = self.learner.act(obs, first)
+        keep = self.rng.random(len(first)) < self.beta
+        return np.where(keep[:, None], self.label, mine).astype(np.float32)
 
 
 # ----------------------------------------------------------------------------
