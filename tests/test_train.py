@@ -14,7 +14,7 @@ from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 from torchrl.envs.utils import check_env_specs
 
-from fireevac.config import ConfigError
+from fireevac.config import ConfigError, SimConfig
 from fireevac.core.sim import Sim
 from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, latest_checkpoint, load_checkpoint
 from fireevac.train.collector import RolloutCollector
@@ -104,6 +104,25 @@ def test_frozen_env_stays_done_until_reset():
     td.set("action", a)
     again = env.step(td)["next"]
     assert bool(again["done"][b]) and float(again["reward"][b]) == 0.0
+
+
+def test_end_flags_are_the_cores_whatever_the_outcome():
+    """Guided evacuees cut at T_max (``stop_on_capture=False``) are truncated episodes although their
+    outcome code is "intercepted": the flags come from the core, not from ranking the outcome."""
+    from fireevac.core.outcome import INTERCEPTED
+    from fireevac.policies.scripted import ScriptedTeam
+
+    env = FireEvacTorchEnv(8, config=SimConfig.from_kwargs(stop_on_capture=False, max_steps=25), seed=0)
+    team = ScriptedTeam(env.sim)
+    td = env.reset()
+    for _ in range(25):
+        obs = {"vector": td["observation", "vector"].numpy(), "grid": td["observation", "grid"].numpy()}
+        td.set("action", torch.from_numpy(np.asarray(team.act(obs, td["is_init"].squeeze(-1).numpy()), np.float32)))
+        td = env.step(td)["next"]
+    done, trunc, term = (td[k].squeeze(-1).numpy() for k in ("done", "truncated", "terminated"))
+    assert done.all() and np.array_equal(trunc, env.sim.state.truncated) and np.array_equal(term, ~trunc)
+    guided = trunc & (td["info", "outcome"].squeeze(-1).numpy() == INTERCEPTED)
+    assert guided.any(), "no intercepted evacuee still guided at T_max: pick another seed"
 
 
 # ----------------------------------------------------------------------------

@@ -21,7 +21,7 @@ Keys (spec section 5, the POMDP seen by the rescuer team):
 - ``("info", ...)``: hidden truth for logging finished episodes, never an
   input of the policy: ``intercepted`` bool ``[B, N]``, ``capture_step``
   int64 ``[B, N]`` (-1 until interception), ``outcome`` int64 ``[B, 1]``
-  (codes of ``fireevac.core.sim.OUTCOME_NAMES``), ``episode_return`` float32
+  (codes of ``fireevac.core.outcome.OUTCOME_NAMES``), ``episode_return`` float32
   ``[B, 1]`` and ``episode_length`` int64 ``[B, 1]`` so far.
 """
 
@@ -40,9 +40,6 @@ from fireevac.core.outcome import OUTCOME_NAMES
 from fireevac.core.sim import Sim
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
-
-TRUNCATED = OUTCOME_NAMES.index("truncated")
-"""Outcome code of an episode cut at T_max."""
 
 
 class FireEvacTorchEnv(EnvBase):
@@ -127,9 +124,13 @@ class FireEvacTorchEnv(EnvBase):
         return TensorDict(obs, batch_size=[B], device=self.device)
 
     def _done_flags(self) -> dict[str, torch.Tensor]:
+        """The core's own end flags: truncated where the step limit cut a still-running episode
+        (whatever its outcome code: an intercepted evacuee may still be guided then, or another
+        evacuee still running), terminated for every other end.  An env stepped again after its end
+        (frozen, reward 0) reports terminated: nothing follows it."""
         s, B = self.sim.state, self.sim.num_envs
         done = s.done.copy()
-        trunc = done & (s.outcome == TRUNCATED)
+        trunc = done & s.truncated
         return {
             "done": torch.from_numpy(done.reshape(B, 1)),
             "terminated": torch.from_numpy((done & ~trunc).reshape(B, 1)),
