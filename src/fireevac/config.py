@@ -274,8 +274,3 @@ def _validate(cfg: SimConfig) -> None:
     need(cfg.hlr.fov_radius >= 0 and cfg.llr.fov_radius > 0, "fields of view must be non-negative")
     need(cfg.hlr.action_radius > 0 and cfg.llr.action_radius > 0, "action radii must be > 0")
     need(cfg.llr.capture_radius >= 0, "capture_radius must be >= 0")
-
-
-def config_to_dict(cfg: Any) -> dict[str, Any]:
-    """Plain-dict view of a config (for YAML, JSON, logging)."""
-    return dataclasses.asdict(cfg)

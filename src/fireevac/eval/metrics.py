@@ -43,9 +43,6 @@ from fireevac.core.outcome import CASUALTY, OUTCOME_NAMES, outcome_code
 from fireevac.eval.results import ConditionResult
 from fireevac.eval.scenarios import EvalError
 
-FATES = ("safe", "casualty", "not_safe")
-"""How an evaluation episode ends for the evacuee within the horizon."""
-
 STAT_METRICS = (
     "win_rate",
     "capture_time",

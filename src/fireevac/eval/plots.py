@@ -65,8 +65,8 @@ def distance_to_safety(cell: CellResult, city: CityMap, config: SimConfig | None
     cfg = config or SimConfig()
     H, W = city.shape
     acc = np.ascontiguousarray(access_mask(city, cfg.terrain, EVACUEE).ravel())
-    hk = np.zeros(8 * H * W + 8, dtype=np.float64)
-    hv = np.zeros(8 * H * W + 8, dtype=np.int64)
+    heap_keys = np.zeros(8 * H * W + 8, dtype=np.float64)
+    heap_vals = np.zeros(8 * H * W + 8, dtype=np.int64)
     fields: dict[tuple[int, int], np.ndarray] = {}
     out = {}
     for cond in CONDITIONS:
@@ -76,7 +76,7 @@ def distance_to_safety(cell: CellResult, city: CityMap, config: SimConfig | None
             g = (int(res.safe_zone[e, 0]), int(res.safe_zone[e, 1]))
             if g not in fields:
                 f = np.empty(H * W, dtype=np.float64)
-                grid.distance_field(acc, H, W, g[0], g[1], f, hk, hv)
+                grid.distance_field(acc, H, W, g[0], g[1], f, heap_keys, heap_vals)
                 fields[g] = f
             p = res.evac_pos[e].astype(np.int64)
             d[e] = fields[g][p[:, 0] * W + p[:, 1]]
@@ -208,7 +208,7 @@ def plot_sweep(cells: Sequence[CellResult], path: str | Path, cfg: PlotConfig | 
     ax.set_title(f"Env-{env}: impact of r ({policy} team)", fontsize=10)
     ax.set_xticks(r)
     ax.grid(alpha=0.3)
-    h1, l1 = ax.get_legend_handles_labels()
-    h2, l2 = ax2.get_legend_handles_labels()
-    ax.legend(h1 + h2, l1 + l2, loc="lower left", fontsize=8)
+    handles, labels = ax.get_legend_handles_labels()
+    handles2, labels2 = ax2.get_legend_handles_labels()
+    ax.legend(handles + handles2, labels + labels2, loc="lower left", fontsize=8)
     return _save(fig, path, cfg)

@@ -100,10 +100,6 @@ class Trajectories:
         """Number of recorded steps."""
         return int(self.is_init.size)
 
-    def full_grid(self, b: int, t: int) -> np.ndarray:
-        """The complete grid observation of env ``b`` at step ``t`` (terrain channels restored)."""
-        return np.concatenate([self.terrain, self.grid[b, t]], 0)
-
 
 def collect(
     sim_config: SimConfig,

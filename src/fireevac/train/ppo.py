@@ -334,9 +334,9 @@ class Trainer:
         t0, f0 = time.perf_counter(), self.frames
         try:
             while self.frames < cfg.total_frames:
-                tb = time.perf_counter()
+                iter_start = time.perf_counter()
                 stats, losses = self.iterate()
-                dt = time.perf_counter() - tb
+                dt = time.perf_counter() - iter_start
                 # ---- log ------------------------------------------------------------
                 summ = stats.summary()
                 for k, v in summ.items():

@@ -119,104 +119,104 @@ def _split(length: int, cfg: CityGenConfig, rng: np.random.Generator) -> list[tu
     return blocks
 
 
-def _fill_block(t: np.ndarray, r0: int, r1: int, c0: int, c1: int, kind: str, cfg, rng) -> None:
+def _fill_block(terrain: np.ndarray, r0: int, r1: int, c0: int, c1: int, kind: str, cfg, rng) -> None:
     """Write one structure into the block rows r0..r1-1, cols c0..c1-1."""
     h, w = r1 - r0, c1 - c0
-    blk = t[r0:r1, c0:c1]
+    block = terrain[r0:r1, c0:c1]
     if kind == "building":
-        blk[:] = TYPE_I
+        block[:] = TYPE_I
     elif kind == "indoor":
-        blk[:] = TYPE_I
+        block[:] = TYPE_I
         if h >= 3 and w >= 3:
-            blk[1:-1, 1:-1] = TYPE_IV
+            block[1:-1, 1:-1] = TYPE_IV
             side = int(rng.integers(4))  # a door in the middle of one side
             door = {0: (0, w // 2), 1: (h - 1, w // 2), 2: (h // 2, 0), 3: (h // 2, w - 1)}[side]
-            blk[door] = TYPE_IV
+            block[door] = TYPE_IV
         else:
-            blk[:] = TYPE_IV
+            block[:] = TYPE_IV
     elif kind == "alley":
-        blk[:] = TYPE_I
+        block[:] = TYPE_I
         if h >= w:
-            blk[:, int(rng.integers(w))] = TYPE_III
+            block[:, int(rng.integers(w))] = TYPE_III
             if h >= 5 and rng.random() < 0.5:
-                blk[int(rng.integers(1, h - 1)), :] = TYPE_III
+                block[int(rng.integers(1, h - 1)), :] = TYPE_III
         else:
-            blk[int(rng.integers(h)), :] = TYPE_III
+            block[int(rng.integers(h)), :] = TYPE_III
             if w >= 5 and rng.random() < 0.5:
-                blk[:, int(rng.integers(1, w - 1))] = TYPE_III
+                block[:, int(rng.integers(1, w - 1))] = TYPE_III
     elif kind == "trees":
-        blk[:] = np.where(rng.random((h, w)) < cfg.tree_density, TYPE_II, OPEN)
-        if not (blk == TYPE_II).any():
-            blk[int(rng.integers(h)), int(rng.integers(w))] = TYPE_II
+        block[:] = np.where(rng.random((h, w)) < cfg.tree_density, TYPE_II, OPEN)
+        if not (block == TYPE_II).any():
+            block[int(rng.integers(h)), int(rng.integers(w))] = TYPE_II
     else:  # plaza
-        blk[:] = np.where(rng.random((h, w)) < cfg.tree_density / 10, TYPE_II, OPEN)
+        block[:] = np.where(rng.random((h, w)) < cfg.tree_density / 10, TYPE_II, OPEN)
 
 
 def _layout(H: int, W: int, cfg: CityGenConfig, rng: np.random.Generator) -> np.ndarray | None:
     """One candidate map, repaired to the guarantees of the module, or None."""
-    t = np.full((H, W), OPEN, dtype=np.int8)
+    terrain = np.full((H, W), OPEN, dtype=np.int8)
     blocks = [(r0, r1, c0, c1) for r0, r1 in _split(H, cfg, rng) for c0, c1 in _split(W, cfg, rng)]
     weights = np.asarray(cfg.kind_weights, dtype=np.float64)
     weights = weights / weights.sum()
     for r0, r1, c0, c1 in blocks:
         kind = BLOCK_KINDS[int(rng.choice(4, p=weights))] if rng.random() < cfg.density else "plaza"
-        _fill_block(t, r0, r1, c0, c1, kind, cfg, rng)
-    _seal_unreachable(t)
+        _fill_block(terrain, r0, r1, c0, c1, kind, cfg, rng)
+    _seal_unreachable(terrain)
     in_block = np.zeros((H, W), dtype=np.bool_)
     for r0, r1, c0, c1 in blocks:
         in_block[r0:r1, c0:c1] = True
     for code in (TYPE_I, TYPE_II, TYPE_III, TYPE_IV):
-        if not (t == code).any() and not _place(t, code, in_block, rng):
+        if not (terrain == code).any() and not _place(terrain, code, in_block, rng):
             return None
-    return t if _valid(t) else None
+    return terrain if _valid(terrain) else None
 
 
-def _evacuee_access(t: np.ndarray) -> np.ndarray:
-    return TerrainTable().access_array()[EVACUEE][t]
+def _evacuee_access(terrain: np.ndarray) -> np.ndarray:
+    return TerrainTable().access_array()[EVACUEE][terrain]
 
 
-def _main_component(t: np.ndarray) -> tuple[np.ndarray, int]:
+def _main_component(terrain: np.ndarray) -> tuple[np.ndarray, int]:
     """Component labels of evacuee cells and the label of the open perimeter's (-1 if none)."""
     from fireevac.world.scenario import components, perimeter_cells
 
-    labels = components(_evacuee_access(t))
-    ring = [p for p in perimeter_cells(*t.shape) if t[p] == OPEN]
+    labels = components(_evacuee_access(terrain))
+    ring = [p for p in perimeter_cells(*terrain.shape) if terrain[p] == OPEN]
     if not ring:
         return labels, -1
     return labels, int(np.bincount([labels[p] for p in ring]).argmax())
 
 
-def _seal_unreachable(t: np.ndarray) -> None:
+def _seal_unreachable(terrain: np.ndarray) -> None:
     """Turn evacuee cells the open perimeter cannot reach into Type I."""
-    labels, main = _main_component(t)
-    t[(labels >= 0) & (labels != main)] = TYPE_I
+    labels, main = _main_component(terrain)
+    terrain[(labels >= 0) & (labels != main)] = TYPE_I
 
 
-def _valid(t: np.ndarray) -> bool:
+def _valid(terrain: np.ndarray) -> bool:
     """All four obstacle types, an open cell, every evacuee cell (open perimeter
     cells included) in one component."""
-    if not all((t == code).any() for code in (OPEN, TYPE_I, TYPE_II, TYPE_III, TYPE_IV)):
+    if not all((terrain == code).any() for code in (OPEN, TYPE_I, TYPE_II, TYPE_III, TYPE_IV)):
         return False
-    labels, main = _main_component(t)
+    labels, main = _main_component(terrain)
     if main < 0:
         return False
     return bool(((labels == main) | (labels < 0)).all())
 
 
-def _place(t: np.ndarray, code: int, in_block: np.ndarray, rng: np.random.Generator, tries: int = 200) -> bool:
+def _place(terrain: np.ndarray, code: int, in_block: np.ndarray, rng: np.random.Generator, tries: int = 200) -> bool:
     """Put one cell of terrain ``code`` inside a block without breaking validity."""
-    counts = np.bincount(t.ravel(), minlength=5)
-    cand = np.argwhere(in_block & (counts[t] > 1))
+    counts = np.bincount(terrain.ravel(), minlength=5)
+    cand = np.argwhere(in_block & (counts[terrain] > 1))
     if len(cand) == 0:
         return False
     for k in rng.permutation(len(cand))[:tries]:
         r, c = cand[k]
-        old = t[r, c]
-        t[r, c] = code
-        labels, main = _main_component(t)
+        old = terrain[r, c]
+        terrain[r, c] = code
+        labels, main = _main_component(terrain)
         if main >= 0 and ((labels == main) | (labels < 0)).all():
             return True
-        t[r, c] = old
+        terrain[r, c] = old
     return False
 
 

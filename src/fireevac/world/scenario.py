@@ -24,8 +24,6 @@ from fireevac.core.grid import distance_field
 from fireevac.world.maps import CityMap, MapError, load_map
 from fireevac.world.terrain import EVACUEE, HLR, LLR, OPEN, TerrainTable
 
-N_ORIGINS = 4
-"""Fire origins of a derived scenario (spec section 6)."""
 N_PAIRS = 40
 """Start/safe-zone pairs of a derived scenario (spec section 6)."""
 

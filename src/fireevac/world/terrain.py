@@ -12,8 +12,6 @@ OPEN, TYPE_I, TYPE_II, TYPE_III, TYPE_IV = 0, 1, 2, 3, 4
 TERRAIN_CHARS = {".": OPEN, "#": TYPE_I, "T": TYPE_II, "A": TYPE_III, "I": TYPE_IV}
 """Map-file character of each terrain code."""
 
-TERRAIN_NAMES = ("open", "Type I", "Type II", "Type III", "Type IV")
-
 HLR, LLR, EVACUEE = 0, 1, 2
 """Agent-kind rows of the terrain table."""
 
