@@ -76,7 +76,7 @@ def bench_trainer(cfg, iterations: int) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print a summary (or JSON)."""
-    from fireevac.train.ppo import TrainConfig
+    from fireevac.train.config import TrainConfig
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS, help="timed PPO iterations")

@@ -89,7 +89,8 @@ def run_train(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from fireevac.train.checkpoint import latest_checkpoint
-    from fireevac.train.ppo import TrainConfig, new_run_dir, resume, train, with_init_model
+    from fireevac.train.config import TrainConfig
+    from fireevac.train.ppo import new_run_dir, resume, train, with_init_model
 
     run_dir = None
     try:

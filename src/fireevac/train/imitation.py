@@ -169,7 +169,7 @@ class LabelledDriver:
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
         self.label = np.asarray(self.expert.act(obs, first), np.float32)
         if self.learner is None:
-            return self.label
+            return self.label.copy()  # the Sim's to read; the label stays as recorded
         mine = self.learner.act(obs, first)
         keep = self.rng.random(len(first)) < self.beta
         return np.where(keep[:, None], self.label, mine).astype(np.float32)
