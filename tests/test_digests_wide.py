@@ -1,0 +1,38 @@
+"""Wider digests of the policies' behaviour (issue 8): more episodes than ``test_digests.py``.
+
+``test_digests.py`` was recorded before the core redesign and covers 20 episodes of each
+policy; these cover 200 episodes of the scripted team in Env-IV at r = 5, recorded after
+the scripted team's belief took the core's own evacuee rules (issue 8, point 4), so that
+later refactors keep it bit-exact too.  ``python tests/test_digests_wide.py`` prints them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+
+import pytest
+
+from fireevac.eval.runner import EvalConfig, evaluate_cell
+
+EXPECTED = {
+    "scripted-IV": "98aed2637765a0fad07e63afaf443028e56f9a636e15e38425738f367f6a55db",
+}
+
+
+def digest(name: str) -> str:
+    policy, env = name.split("-")
+    cell = evaluate_cell(policy, env, 5.0, eval_config=EvalConfig(episodes=200, batch_size=100))
+    text = json.dumps({"records": cell.records, "summary": cell.summary}, sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@pytest.mark.parametrize("name", list(EXPECTED))
+def test_wide_digest_unchanged(name: str) -> None:
+    assert digest(name) == EXPECTED[name], f"behaviour of {name!r} changed (see this module's docstring)"
+
+
+if __name__ == "__main__":
+    for n in sys.argv[1:] or EXPECTED:
+        print(f'    "{n}": "{digest(n)}",')
