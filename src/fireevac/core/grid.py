@@ -23,11 +23,27 @@ DCOST = np.array([1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2, 1.0, SQRT2])
 DANG = np.arctan2(-DR.astype(np.float64), DC.astype(np.float64))
 
 
+TWO_PI = 2.0 * math.pi
+
+
 @njit(cache=True, inline="always")
 def angle_diff(a, b):
-    """Absolute difference of two angles, in [0, pi]."""
-    d = (a - b) % (2.0 * math.pi)
-    return 2.0 * math.pi - d if d > math.pi else d
+    """Absolute difference of two angles, in [0, pi].
+
+    ``(a - b) % 2 pi`` folded to [0, pi], with the floor modulo done by hand
+    when ``|a - b| < 2 pi`` (always, for angles in [-pi, pi]): there the
+    library's ``fmod`` returns its argument unchanged and the floor modulo
+    adds 2 pi to a negative remainder, so the result is the same float
+    without the costly call."""
+    d = a - b
+    if -TWO_PI < d < TWO_PI:
+        if d < 0.0:
+            d += TWO_PI
+        else:
+            d = abs(d)  # -0.0 % 2 pi is +0.0
+    else:
+        d = d % TWO_PI
+    return TWO_PI - d if d > math.pi else d
 
 
 @njit(cache=True, inline="always")
@@ -45,13 +61,45 @@ def can_step(passable, H, W, r, c, k):
     return True
 
 
+@njit(cache=True, inline="always")
+def moves(passable, H, W, r, c):
+    """The directions in which an agent may step from (r, c), as an 8-bit mask:
+    bit k is set exactly when ``can_step(passable, H, W, r, c, k)``.
+
+    Eight cell reads instead of ``can_step``'s sixteen: the four orthogonal
+    neighbours are read once and reused for the corner-cutting rule."""
+    v = r * W + c
+    east = c + 1 < W and passable[v + 1]
+    north = r > 0 and passable[v - W]
+    west = c > 0 and passable[v - 1]
+    south = r + 1 < H and passable[v + W]
+    m = 0
+    if east:
+        m |= 1
+        if north and passable[v - W + 1]:
+            m |= 2
+        if south and passable[v + W + 1]:
+            m |= 128
+    if north:
+        m |= 4
+    if west:
+        m |= 16
+        if north and passable[v - W - 1]:
+            m |= 8
+        if south and passable[v + W - 1]:
+            m |= 32
+    if south:
+        m |= 64
+    return m
+
+
 # ----------------------------------------------------------------------------
-# binary heap on (key, value) arrays; heap[0] holds the size in hsize[0]
+# binary min-heap on (key, value) arrays holding ``size`` entries
 # ----------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _heap_push(hk, hv, hsize, key, val):
-    i = hsize[0]
-    hsize[0] += 1
+def _heap_push(hk, hv, size, key, val):
+    """Insert (key, val) into the heap of ``size`` entries; returns the new size."""
+    i = size
     while i > 0:
         p = (i - 1) >> 1
         if hk[p] <= key:
@@ -61,13 +109,15 @@ def _heap_push(hk, hv, hsize, key, val):
         i = p
     hk[i] = key
     hv[i] = val
+    return size + 1
 
 
 @njit(cache=True, inline="always")
-def _heap_pop(hk, hv, hsize):
+def _heap_pop(hk, hv, size):
+    """Remove the entry with the smallest key from the heap of ``size > 0``
+    entries; returns (key, value, new size)."""
     key, val = hk[0], hv[0]
-    hsize[0] -= 1
-    n = hsize[0]
+    n = size - 1
     lk, lv = hk[n], hv[n]
     i = 0
     while True:
@@ -84,39 +134,88 @@ def _heap_pop(hk, hv, hsize):
     if n > 0:
         hk[i] = lk
         hv[i] = lv
-    return key, val
+    return key, val, n
 
 
 # ----------------------------------------------------------------------------
 # shortest paths (8-connected, octile costs, no corner cutting)
 # ----------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def _relax(dist, hk, hv, tail, u, nd):
+    """Lower ``dist[u]`` to ``nd`` if that is shorter (by more than 1e-9) and
+    append (nd, u) to the queue ending at ``tail``; returns the new tail."""
+    if nd < dist[u] - 1e-9:
+        dist[u] = nd
+        hk[tail] = nd
+        hv[tail] = u
+        return tail + 1
+    return tail
+
+
 @njit(cache=True)
 def distance_field(passable, H, W, gr, gc, dist, hk, hv):
     """Dijkstra distances from every cell to goal (gr, gc) over ``passable``.
 
     Moves are symmetric, so ``dist[x]`` is the shortest path length from x to
     the goal; unreachable cells (and all cells if the goal is impassable) are
-    inf.  The evacuee's v_opt and every time to safety use this field."""
-    for i in range(H * W):
+    inf.  The evacuee's v_opt and every time to safety use this field.
+
+    With only two edge costs the priority queue is two FIFO queues, one per
+    cost (``hk``/``hv`` hold keys and cells, at least ``8 * H * W + 2`` long:
+    the straight queue in the first half, the diagonal one in the second).
+    Cells leave in non-decreasing key order, so each queue receives its keys
+    in sorted order and the smaller of the two heads is always the minimum:
+    Dijkstra's order without a heap, O(1) per queue operation.  A cell's
+    value is fixed by the first pop of an optimal neighbour, and of those the
+    one with the smallest key comes first in either queue scheme, so the
+    distances are the same floats, bit for bit, as with a binary heap (the
+    tests compare both on random masks)."""
+    n = H * W
+    for i in range(n):
         dist[i] = INF
     g = gr * W + gc
     if not passable[g]:
         return
-    hsize = np.zeros(1, dtype=np.int64)
+    half = hk.shape[0] // 2  # each queue takes at most 4 pushes per settled cell, plus the goal
+    if half < 4 * n + 1 or hv.shape[0] < 2 * half:
+        raise ValueError("distance_field: hk and hv need at least 8 * H * W + 2 entries")
+    head1, tail1, head2, tail2 = 0, 1, half, half  # straight queue [head1, tail1), diagonal [head2, tail2)
     dist[g] = 0.0
-    _heap_push(hk, hv, hsize, 0.0, g)
-    while hsize[0] > 0:
-        d, v = _heap_pop(hk, hv, hsize)
+    hk[0] = 0.0
+    hv[0] = g
+    while head1 < tail1 or head2 < tail2:
+        if head2 == tail2 or (head1 < tail1 and hk[head1] <= hk[head2]):
+            d, v = hk[head1], hv[head1]
+            head1 += 1
+        else:
+            d, v = hk[head2], hv[head2]
+            head2 += 1
         if d > dist[v]:
-            continue
-        r, c = v // W, v % W
-        for k in range(8):
-            if can_step(passable, H, W, r, c, k):
-                u = (r + DR[k]) * W + (c + DC[k])
-                nd = d + DCOST[k]
-                if nd < dist[u] - 1e-9:
-                    dist[u] = nd
-                    _heap_push(hk, hv, hsize, nd, u)
+            continue  # superseded by a shorter path pushed later
+        # the eight moves of ``moves``, written out (the hottest loop of the core)
+        r = v // W
+        c = v - r * W
+        east = c + 1 < W and passable[v + 1]
+        north = r > 0 and passable[v - W]
+        west = c > 0 and passable[v - 1]
+        south = r + 1 < H and passable[v + W]
+        straight, diagonal = d + 1.0, d + SQRT2
+        if east:
+            tail1 = _relax(dist, hk, hv, tail1, v + 1, straight)
+            if north and passable[v - W + 1]:
+                tail2 = _relax(dist, hk, hv, tail2, v - W + 1, diagonal)
+            if south and passable[v + W + 1]:
+                tail2 = _relax(dist, hk, hv, tail2, v + W + 1, diagonal)
+        if west:
+            tail1 = _relax(dist, hk, hv, tail1, v - 1, straight)
+            if north and passable[v - W - 1]:
+                tail2 = _relax(dist, hk, hv, tail2, v - W - 1, diagonal)
+            if south and passable[v + W - 1]:
+                tail2 = _relax(dist, hk, hv, tail2, v + W - 1, diagonal)
+        if north:
+            tail1 = _relax(dist, hk, hv, tail1, v - W, straight)
+        if south:
+            tail1 = _relax(dist, hk, hv, tail1, v + W, straight)
 
 
 @njit(cache=True)
@@ -124,12 +223,13 @@ def descend(passable, H, W, dist, r, c):
     """Direction index of the next cell on a shortest path down ``dist`` from
     (r, c), or -1 if there is none.  Ties go to the lowest direction index."""
     best, bk = INF, -1
+    v = r * W + c
+    m = moves(passable, H, W, r, c)
     for k in range(8):
-        if can_step(passable, H, W, r, c, k):
-            u = (r + DR[k]) * W + (c + DC[k])
-            v = DCOST[k] + dist[u]
-            if v < best - 1e-9:
-                best, bk = v, k
+        if m >> k & 1:
+            x = DCOST[k] + dist[v + DR[k] * W + DC[k]]
+            if x < best - 1e-9:
+                best, bk = x, k
     return bk
 
 
@@ -164,28 +264,29 @@ def astar(passable, H, W, sr, sc, tr, tc, g, parent, stamp, closed, gen, hk, hv,
     closest to it (Euclidean), so an agent still moves toward its target.
     ``stamp``/``closed`` hold generation counters so nothing is cleared."""
     s, t = sr * W + sc, tr * W + tc
-    hsize = np.zeros(1, dtype=np.int64)
     stamp[s] = gen
     g[s] = 0.0
     parent[s] = -1
     dx, dy = abs(tc - sc), abs(tr - sr)
     h0 = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
-    _heap_push(hk, hv, hsize, h0, s)
+    size = _heap_push(hk, hv, 0, h0, s)
     best, best_e, best_g = s, (tr - sr) ** 2 + (tc - sc) ** 2, 0.0
-    while hsize[0] > 0:
-        _, v = _heap_pop(hk, hv, hsize)
+    while size > 0:
+        _, v, size = _heap_pop(hk, hv, size)
         if closed[v] == gen:
             continue
         closed[v] = gen
-        r, c = v // W, v % W
+        r = v // W
+        c = v - r * W
         e = (tr - r) ** 2 + (tc - c) ** 2
         if e < best_e or (e == best_e and g[v] < best_g):
             best, best_e, best_g = v, e, g[v]
         if v == t:
             break
+        m = moves(passable, H, W, r, c)
         for k in range(8):
-            if can_step(passable, H, W, r, c, k):
-                u = (r + DR[k]) * W + (c + DC[k])
+            if m >> k & 1:
+                u = v + DR[k] * W + DC[k]
                 if closed[u] == gen:
                     continue
                 ng = g[v] + DCOST[k]
@@ -193,9 +294,8 @@ def astar(passable, H, W, sr, sc, tr, tc, g, parent, stamp, closed, gen, hk, hv,
                     stamp[u] = gen
                     g[u] = ng
                     parent[u] = v
-                    ur, uc = u // W, u % W
-                    ex, ey = abs(tc - uc), abs(tr - ur)
-                    _heap_push(hk, hv, hsize, ng + max(ex, ey) + (SQRT2 - 1.0) * min(ex, ey), u)
+                    ex, ey = abs(tc - c - DC[k]), abs(tr - r - DR[k])
+                    size = _heap_push(hk, hv, size, ng + max(ex, ey) + (SQRT2 - 1.0) * min(ex, ey), u)
     n = 0
     v = best
     while v != s:

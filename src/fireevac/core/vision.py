@@ -68,23 +68,26 @@ def los_fov(
     """Mark in ``out`` the cells within ``radius`` and ``half_angle`` of
     ``heading`` whose Bresenham line from (r, c) crosses only viewable cells
     (the end cell itself may be opaque: it is seen, not seen through).
-    ``half_angle >= pi`` gives an all-around view (the evacuee)."""
+    ``half_angle >= pi`` gives an all-around view (the evacuee).  Cells are
+    only ever set, never cleared."""
     out[r * W + c] = True
+    cone = half_angle < math.pi
+    limit = half_angle + 1e-9
     for j in range(off_dr.shape[0]):
         if off_d[j] > radius:
             break  # offsets are sorted by distance
         nr, nc = r + off_dr[j], c + off_dc[j]
         if nr < 0 or nr >= H or nc < 0 or nc >= W:
             continue
-        if half_angle < math.pi and angle_diff(off_a[j], heading) > half_angle + 1e-9:
+        if cone and angle_diff(off_a[j], heading) > limit:
             continue
+        # the whole line without an early exit: lines are short (at most the
+        # radius) and a branch per cell costs more than the reads it saves
         clear = True
         for q in range(los_ptr[j], los_ptr[j + 1]):
-            if not viewable[(r + los_dr[q]) * W + (c + los_dc[q])]:
-                clear = False
-                break
-        if clear:
-            out[nr * W + nc] = True
+            clear &= viewable[(r + los_dr[q]) * W + (c + los_dc[q])]
+        i = nr * W + nc
+        out[i] = out[i] | clear
 
 
 @njit(cache=True)
