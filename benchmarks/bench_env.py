@@ -12,9 +12,17 @@ same seeds and the same per-environment action sequences, so the reference
 also checks that the interpreted core reproduces the compiled one step by
 step (``reference_agrees``).
 
+With ``--baseline [REF]``, also the same measurement of an older commit
+(by default :data:`BASELINE_REF`, the commit before issue 8), extracted with
+``git archive`` into a temporary folder: the baseline and the working tree
+each run in fresh subprocesses, alternately, ``--rounds`` times, and the
+ratio of their rates is reported (the median of the paired ratios, so that
+load from other processes on a shared machine cancels out as far as it can).
+
 Usage::
 
     python benchmarks/bench_env.py                  # B = 1024, 500 steps, reference 16 x 200
+    python benchmarks/bench_env.py --baseline       # ... and the ratio to the commit before issue 8
     python benchmarks/bench_env.py --json           # one JSON object
     python benchmarks/bench_env.py --help
 """
@@ -22,11 +30,13 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
 import platform
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 import warnings
@@ -45,6 +55,10 @@ DEFAULT_REFERENCE_STEPS = 200
 """Timed batched steps of the reference run (about 30 s on one core)."""
 DEFAULT_SEED = 0
 """Environment i starts with episode seed ``seed + i``; its actions come from ``default_rng([seed, i])``."""
+BASELINE_REF = "fcea0f4"
+"""The commit before issue 8 (``a991b9e^``), the default of ``--baseline``."""
+DEFAULT_ROUNDS = 3
+"""Alternating baseline / working-tree runs of ``--baseline``."""
 AGREEMENT_TOL = 1e-9
 """Largest reward difference allowed between the compiled and interpreted cores (libm rounding)."""
 
@@ -53,6 +67,7 @@ RESULT_KEYS = (
     "steps",
     "env_steps",
     "seconds",
+    "cpu_seconds",
     "env_steps_per_s",
     "batched_steps_per_s",
     "construct_s",
@@ -104,7 +119,10 @@ def kernels_from() -> str:
     from fireevac.core import kernels as K
 
     hits = misses = 0
-    for f in (K.distance_field, K.reset_kernel, K.write_obs, K.step_kernel):
+    for name in ("distance_field", "reset_kernel", "write_obs", "step_kernel"):
+        f = getattr(K, name, None)
+        if f is None:
+            continue
         stats = getattr(f, "stats", None)
         if stats is None:
             return "interpreted"
@@ -176,7 +194,7 @@ def measure(
         done.append((res.terminated[:k] | res.truncated[:k]).tolist())
 
     finished = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(1, steps + 1):
         res = sim.step(actions[i])
         finished += len(res.final_index)
@@ -184,12 +202,14 @@ def measure(
             rewards.append(res.reward[:k].tolist())
             done.append((res.terminated[:k] | res.truncated[:k]).tolist())
     seconds = time.perf_counter() - t0
+    cpu_seconds = time.process_time() - c0  # all threads of this process
 
     out: dict[str, Any] = {
         "num_envs": num_envs,
         "steps": steps,
         "env_steps": num_envs * steps,
         "seconds": seconds,
+        "cpu_seconds": cpu_seconds,
         "env_steps_per_s": num_envs * steps / seconds,
         "batched_steps_per_s": steps / seconds,
         "construct_s": construct_s,
@@ -247,6 +267,63 @@ def _reference_worker(num_envs: int, steps: int, seed: int, map: str) -> dict[st
     return out
 
 
+def _measure_subprocess(src: Path | None, num_envs: int, steps: int, seed: int, map: str) -> dict[str, Any]:
+    """:func:`measure` in a fresh Python process, importing ``fireevac`` from ``src``
+    (the working tree's package when None)."""
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(src), *filter(None, [env.get("PYTHONPATH")])])
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--_measure-worker", "--num-envs", str(num_envs),
+           "--steps", str(steps), "--seed", str(seed), "--map", map]  # fmt: skip
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"a measurement run failed (exit {proc.returncode}):\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def measure_baseline(
+    ref: str = BASELINE_REF,
+    num_envs: int = DEFAULT_NUM_ENVS,
+    steps: int = DEFAULT_STEPS,
+    seed: int = DEFAULT_SEED,
+    map: str = "default",
+    rounds: int = DEFAULT_ROUNDS,
+) -> dict[str, Any]:
+    """Rates of commit ``ref`` and of the working tree, measured alternately in the same run.
+
+    ``ref`` is extracted with ``git archive`` from the repository holding this file into a
+    temporary folder (its Numba cache lives there too, so its first run compiles; the warm-up
+    step is excluded as always).  Each round runs the baseline, then the working tree, each in
+    a fresh subprocess; ``ratio`` is the median over rounds of working tree / baseline
+    (``cpu_ratio`` the same for rates per CPU-second, steadier on a loaded machine)."""
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds}")
+    root = Path(__file__).resolve().parents[1]
+    git = subprocess.run(["git", "-C", str(root), "archive", "--format=tar", ref], capture_output=True, check=False)
+    if git.returncode != 0:
+        raise RuntimeError(f"git archive {ref} failed: {git.stderr.decode(errors='replace').strip()}")
+    base_rates, tree_rates, base_cpu, tree_cpu = [], [], [], []
+    with tempfile.TemporaryDirectory(prefix="fireevac-baseline-") as tmp:
+        with tarfile.open(fileobj=io.BytesIO(git.stdout)) as tar:
+            if hasattr(tarfile, "data_filter"):  # Python >= 3.11.4
+                tar.extractall(tmp, filter="data")
+            else:
+                tar.extractall(tmp)  # noqa: S202 (our own repository's archive)
+        for _ in range(rounds):
+            for src, rates, cpu in ((Path(tmp) / "src", base_rates, base_cpu), (None, tree_rates, tree_cpu)):
+                r = _measure_subprocess(src, num_envs, steps, seed, map)
+                rates.append(r["env_steps_per_s"])
+                cpu.append(r["env_steps"] / r["cpu_seconds"])
+    return {
+        "ref": ref,
+        "rounds": rounds,
+        "baseline_env_steps_per_s": base_rates,
+        "tree_env_steps_per_s": tree_rates,
+        "ratio": float(np.median(np.array(tree_rates) / np.array(base_rates))),
+        "cpu_ratio": float(np.median(np.array(tree_cpu) / np.array(base_cpu))),
+    }
+
+
 def compare(jit: dict[str, Any], ref: dict[str, Any]) -> dict[str, Any]:
     """Do the compiled and interpreted cores give the same rewards and episode ends?"""
     k = len(ref["rewards"][0])
@@ -272,9 +349,12 @@ def run(
     seed: int = DEFAULT_SEED,
     map: str = "default",
     cold_compile: bool = False,
+    baseline: str | None = None,
+    rounds: int = DEFAULT_ROUNDS,
 ) -> dict[str, Any]:
     """The whole benchmark: compiled run, pure-Python reference, ratio, machine
-    (and, with ``cold_compile``, the compile time from an empty cache)."""
+    (with ``cold_compile``, the compile time from an empty cache; with
+    ``baseline``, the ratio to that commit, see :func:`measure_baseline`)."""
     if reference_envs > num_envs or reference_steps > steps:
         raise ValueError("the reference replays the measured run's first envs and steps: it cannot be larger")
     jit = measure(num_envs, steps, seed, map, record_envs=reference_envs)
@@ -292,6 +372,8 @@ def run(
     }
     if cold_compile:
         out["cold_compile"] = measure_cold_compile(map)
+    if baseline is not None:
+        out["baseline"] = measure_baseline(baseline, num_envs, steps, seed, map, rounds)
     return out
 
 
@@ -319,6 +401,14 @@ def _report(r: dict[str, Any]) -> str:
             f"Numba compile from an empty cache: {c['compile_s']:.1f} s "
             f"(construct + reset {c['construct_s']:.1f} s, first step {c['warmup_s']:.1f} s)"
         )
+    if "baseline" in r:
+        bl = r["baseline"]
+        rates = ", ".join(f"{a:,.0f} / {b:,.0f}" for a, b in zip(bl["baseline_env_steps_per_s"],
+                                                              bl["tree_env_steps_per_s"], strict=True))  # fmt: skip
+        lines.append(
+            f"against {bl['ref']} (alternating fresh runs, baseline / this tree env-steps/s: {rates}): "
+            f"{bl['ratio']:.2f}x (median of {bl['rounds']} rounds; per CPU-second {bl['cpu_ratio']:.2f}x)"
+        )
     if p.get("warnings"):
         lines.append("warnings without the JIT (silenced in the timed loop; uint64 wrap-around is intended):")
         lines += [f"  {w}" for w in p["warnings"]]
@@ -340,7 +430,17 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--cold-compile", action="store_true", help="also time Numba compilation from an empty cache (slow)"
     )
+    ap.add_argument(
+        "--baseline",
+        nargs="?",
+        const=BASELINE_REF,
+        default=None,
+        metavar="REF",
+        help=f"also measure git commit REF (default {BASELINE_REF}, before issue 8) and report the ratio",
+    )
+    ap.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS, help="alternating runs of --baseline")
     ap.add_argument("--_reference-worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--_measure-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_cold-worker", action="store_true", help=argparse.SUPPRESS)
     return ap
 
@@ -348,19 +448,30 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
-    for name in ("num_envs", "steps", "reference_envs", "reference_steps"):
+    for name in ("num_envs", "steps", "reference_envs", "reference_steps", "rounds"):
         if getattr(args, name) < 1:
             print(f"error: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
     if args._reference_worker:
         print(json.dumps(_reference_worker(args.num_envs, args.steps, args.seed, args.map)))
         return 0
+    if args._measure_worker:
+        print(json.dumps(measure(args.num_envs, args.steps, args.seed, args.map)))
+        return 0
     if args._cold_worker:
         print(json.dumps(measure(2, 1, args.seed, args.map)))
         return 0
     try:
         result = run(
-            args.num_envs, args.steps, args.reference_envs, args.reference_steps, args.seed, args.map, args.cold_compile
+            args.num_envs,
+            args.steps,
+            args.reference_envs,
+            args.reference_steps,
+            args.seed,
+            args.map,
+            args.cold_compile,
+            args.baseline,
+            args.rounds,
         )
     except (ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)

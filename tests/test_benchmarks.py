@@ -80,3 +80,17 @@ def test_cold_compile_is_measured(bench):
     out = bench.measure_cold_compile()
     assert out["kernels_from"] == "compiled"
     assert _positive_finite(out["compile_s"])
+
+
+def test_baseline_of_an_unknown_commit_is_an_error(bench, capsys):
+    with pytest.raises(RuntimeError, match="git archive"):
+        bench.measure_baseline("no-such-ref-anywhere", num_envs=2, steps=1, rounds=1)
+    assert bench.main(["--rounds", "0"]) == 2
+
+
+@pytest.mark.slow
+def test_baseline_ratio_is_measured(bench):
+    out = bench.measure_baseline("HEAD", num_envs=2, steps=2, rounds=2)
+    assert out["ref"] == "HEAD" and out["rounds"] == 2
+    assert len(out["baseline_env_steps_per_s"]) == len(out["tree_env_steps_per_s"]) == 2
+    assert _positive_finite(out["ratio"]) and _positive_finite(out["cpu_ratio"])
