@@ -166,10 +166,14 @@ def distance_field(passable, H, W, gr, gc, dist, hk, hv):
     Cells leave in non-decreasing key order, so each queue receives its keys
     in sorted order and the smaller of the two heads is always the minimum:
     Dijkstra's order without a heap, O(1) per queue operation.  A cell's
-    value is fixed by the first pop of an optimal neighbour, and of those the
-    one with the smallest key comes first in either queue scheme, so the
-    distances are the same floats, bit for bit, as with a binary heap (the
-    tests compare both on random masks)."""
+    value is fixed by the first pop of an optimal neighbour (later ones only
+    tie, and a tie never replaces it); this scheme and a binary heap both
+    pop in key order, so that first neighbour has the same key either way
+    (equal keys give equal sums) and the distances are the same floats, bit
+    for bit, as with the heap Dijkstra the core used before
+    (``tests/test_grid.py`` compares them on random masks).  The argument
+    holds while distinct path lengths a + b sqrt 2 lie further apart than
+    1e-9 and the rounding error: for paths of fewer than about 10^5 cells."""
     n = H * W
     for i in range(n):
         dist[i] = INF
