@@ -69,6 +69,7 @@ RESULT_KEYS = (
     "steps",
     "env_steps",
     "seconds",
+    "cpu_seconds",
     "env_steps_per_s",
     "batched_steps_per_s",
     "construct_s",
@@ -120,7 +121,10 @@ def kernels_from() -> str:
     from fireevac.core import kernels as K
 
     hits = misses = 0
-    for f in (K.distance_field, K.reset_kernel, K.write_obs, K.step_kernel):
+    for name in ("distance_field", "reset_kernel", "write_obs", "step_kernel"):
+        f = getattr(K, name, None)
+        if f is None:
+            continue
         stats = getattr(f, "stats", None)
         if stats is None:
             return "interpreted"
@@ -181,22 +185,30 @@ def compare_baseline(
 ) -> dict[str, Any]:
     """This tree against commit ``rev``, measured in the same run: ``rounds`` alternating pairs of
     subprocesses (this tree, then the baseline, each warmed up and then timed like :func:`measure`)
-    on the same seeds and actions; ``ratio`` is the ratio of the median env-steps/s.  With
+    on the same seeds and actions; ``ratio`` is the median of the paired ratios of env-steps/s
+    (``cpu_ratio`` the same per CPU-second of all threads, steadier on a loaded machine).  With
     ``cold_compile`` both trees' compile times from an empty cache are measured too."""
     args = ["--_measure-worker", "--num-envs", str(num_envs), "--steps", str(steps), "--seed", str(seed)]
     args += ["--map", map]
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds}")
     with tempfile.TemporaryDirectory(prefix="fireevac-baseline-") as tmp:
         base_src = export_revision(rev, Path(tmp))
         trees = {"current": REPO / "src", "baseline": base_src}
         _worker(["--_cold-worker", "--map", map], base_src)  # fills the baseline's own Numba cache
         runs: dict[str, list[float]] = {"current": [], "baseline": []}
+        per_cpu: dict[str, list[float]] = {"current": [], "baseline": []}
         for _ in range(rounds):
             for name, src in trees.items():
-                runs[name].append(_worker(args, src)["env_steps_per_s"])
+                r = _worker(args, src)
+                runs[name].append(r["env_steps_per_s"])
+                per_cpu[name].append(r["env_steps"] / r["cpu_seconds"])
         out: dict[str, Any] = {"rev": rev, "rounds": rounds, "env_steps_per_s": runs}
-        med = {name: float(np.median(v)) for name, v in runs.items()}
-        out["current_env_steps_per_s"], out["baseline_env_steps_per_s"] = med["current"], med["baseline"]
-        out["ratio"] = med["current"] / med["baseline"]
+        out["current_env_steps_per_s"] = float(np.median(runs["current"]))
+        out["baseline_env_steps_per_s"] = float(np.median(runs["baseline"]))
+        # the median of the paired ratios: load from other processes cancels out as far as it can
+        out["ratio"] = float(np.median(np.array(runs["current"]) / np.array(runs["baseline"])))
+        out["cpu_ratio"] = float(np.median(np.array(per_cpu["current"]) / np.array(per_cpu["baseline"])))
         if cold_compile:
             out["cold_compile_s"] = {name: measure_cold_compile(map, src)["compile_s"] for name, src in trees.items()}
             out["cold_compile_ratio"] = out["cold_compile_s"]["current"] / out["cold_compile_s"]["baseline"]
@@ -250,7 +262,7 @@ def measure(
         done.append((res.terminated[:k] | res.truncated[:k]).tolist())
 
     finished = 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(1, steps + 1):
         res = sim.step(actions[i])
         finished += len(res.final_index)
@@ -258,12 +270,14 @@ def measure(
             rewards.append(res.reward[:k].tolist())
             done.append((res.terminated[:k] | res.truncated[:k]).tolist())
     seconds = time.perf_counter() - t0
+    cpu_seconds = time.process_time() - c0  # all threads of this process
 
     out: dict[str, Any] = {
         "num_envs": num_envs,
         "steps": steps,
         "env_steps": num_envs * steps,
         "seconds": seconds,
+        "cpu_seconds": cpu_seconds,
         "env_steps_per_s": num_envs * steps / seconds,
         "batched_steps_per_s": steps / seconds,
         "construct_s": construct_s,
@@ -403,7 +417,7 @@ def _report(r: dict[str, Any]) -> str:
         lines.append(
             f"against {b['rev']} (median of {b['rounds']} alternating rounds, same run): "
             f"{b['current_env_steps_per_s']:,.0f} vs {b['baseline_env_steps_per_s']:,.0f} env-steps/s, "
-            f"ratio {b['ratio']:.2f}x"
+            f"ratio {b['ratio']:.2f}x (per CPU-second {b['cpu_ratio']:.2f}x)"
         )
         if "cold_compile_s" in b:
             c = b["cold_compile_s"]

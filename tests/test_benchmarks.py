@@ -87,6 +87,7 @@ def test_unknown_baseline_is_refused_by_name(bench, capsys):
     argv = ["--num-envs", "2", "--steps", "1", "--reference-envs", "1", "--reference-steps", "1"]
     assert bench.main([*argv, "--baseline", "no-such-commit-xyz"]) == 1
     assert "no-such-commit-xyz" in capsys.readouterr().err
+    assert bench.main(["--rounds", "0"]) == 2
 
 
 @pytest.mark.slow
@@ -96,4 +97,4 @@ def test_baseline_comparison_measures_both_trees(bench, tmp_path):
     out = bench.compare_baseline("HEAD", num_envs=4, steps=3, rounds=1)
     assert out["rev"] == "HEAD" and out["rounds"] == 1
     assert len(out["env_steps_per_s"]["current"]) == len(out["env_steps_per_s"]["baseline"]) == 1
-    assert _positive_finite(out["ratio"])
+    assert _positive_finite(out["ratio"]) and _positive_finite(out["cpu_ratio"])
