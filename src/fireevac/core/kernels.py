@@ -237,7 +237,7 @@ def move_rescuers(S, P, T, w, actions, b):
     for e in range(N):
         S.captured[b, e] = False
     for i in range(H * W):
-        w.pass_llr[i] = T.acc_llr[i] and not S.burning[b, i]
+        w.pass_llr[i] = T.acc_llr[i] > S.burning[b, i]  # and not, without a branch
     for m in range(T.kinds.shape[0]):
         w.moved[m] = 0
         escorted = S.resc_escort[b, m]
@@ -305,7 +305,7 @@ def move_evacuees(S, P, T, w, b):
     H, W = T.terrain.shape
     N = S.evac_pos.shape[1]
     for i in range(H * W):
-        w.pass_true[i] = T.acc_evac[i] and not S.burning[b, i]
+        w.pass_true[i] = T.acc_evac[i] > S.burning[b, i]
     for e in range(N):
         w.snap_pos[e, 0], w.snap_pos[e, 1] = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
         w.snap_vel[e, 0], w.snap_vel[e, 1] = S.evac_vel[b, e, 0], S.evac_vel[b, e, 1]
@@ -401,7 +401,7 @@ def self_evacuation_move(S, P, T, w, b, e, z2, z4):
     d3 = 1.0 if fire_in_view else 0.0
     S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4) if P.panic_enabled else 0.0
     for i in range(H * W):
-        w.pass_known[i] = T.acc_evac[i] and not S.known_fire[b, e, i]
+        w.pass_known[i] = T.acc_evac[i] > S.known_fire[b, e, i]
     update_field(S, w, b, e, FIELD_OWN, w.pass_known, H, W, S.known_count[b, e])
     k = descend(w.pass_known, H, W, S.evac_dist[b, e], r, c)
     if k >= 0 and S.evac_dist[b, e, r * W + c] < INF:
@@ -421,7 +421,7 @@ def guided_move(S, T, w, b, e):
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
     stamp = -(S.t[b] + 1)  # the fire it knows of is the true fire: stamp by time step
     for i in range(H * W):
-        w.joint[i] = w.pass_true[i] and T.acc_llr[i]
+        w.joint[i] = w.pass_true[i] & T.acc_llr[i]
     k = -1
     if S.field_mode[b, e] != FIELD_TRUE:
         update_field(S, w, b, e, FIELD_JOINT, w.joint, H, W, stamp)
@@ -518,8 +518,7 @@ def rescuer_views(S, P, T, b):
                 T.sight_line_dc, f,
             )  # fmt: skip
         for i in range(H * W):
-            if f[i] and S.burning[b, i]:
-                S.seen_fire[b, i] = True
+            S.seen_fire[b, i] |= f[i] & S.burning[b, i]
 
 
 @njit(cache=True)
@@ -666,11 +665,34 @@ def on_llr_start(T, i):
 
 
 @njit(cache=True)
+def reaches_past_origin(T, w, dist, start, goal, origin, blocked):
+    """Can an evacuee at ``start`` reach ``goal`` with the fire's origin cell
+    burning?  Leaves in ``dist`` the distance field to ``goal`` without fire.
+    The field is computed once: if the descent from the start avoids the
+    origin it is exact with the origin blocked too, else the blocked field
+    decides and the fire-free one is computed again."""
+    H, W = T.terrain.shape
+    gr, gc = goal[0], goal[1]
+    distance_field(T.acc_evac, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+    blocked[origin] = False
+    if field_is_exact(blocked, H, W, dist, start[0], start[1], gr, gc):
+        reach = dist[start[0] * W + start[1]] < INF
+    else:
+        distance_field(blocked, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+        reach = dist[start[0] * W + start[1]] < INF
+        distance_field(T.acc_evac, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+    blocked[origin] = T.acc_evac[origin]
+    return reach
+
+
+@njit(cache=True)
 def draw_scenario(S, T, w, b, seed, starts, goals, blocked):
     """The fire origin and each evacuee's start/safe pair of episode ``seed``
     (spec section 6), drawn from the scenario stream; a draw whose start is
-    cut off from its safe zone (or from the LLR's start) is redrawn.  Writes
-    ``starts``/``goals`` and returns the origin cell."""
+    cut off from its safe zone (or whose origin is an LLR's start) is redrawn.
+    Writes ``starts``/``goals`` and each evacuee's distance field to its safe
+    zone (``S.evac_dist``); returns the origin cell and whether the draw
+    succeeded (else the scenario's own cells are used, without fields)."""
     H, W = T.terrain.shape
     N = S.evac_pos.shape[1]
     n_origins, n_pairs = T.origins.shape[0], T.pairs.shape[0]
@@ -697,23 +719,20 @@ def draw_scenario(S, T, w, b, seed, starts, goals, blocked):
             else:
                 # refuse a start cut off from its safe zone by the burning
                 # origin at t=0 (spec section 1; matters for randomised draws)
-                blocked[oi] = False
-                distance_field(blocked, H, W, goals[e, 0], goals[e, 1], S.evac_dist[b, e], w.heap_keys, w.heap_vals)
-                blocked[oi] = T.acc_evac[oi]
-                if S.evac_dist[b, e, si] == INF:
+                if not reaches_past_origin(T, w, S.evac_dist[b, e], starts[e], goals[e], oi, blocked):
                     ok = False
         if ok:
-            return orr, occ
+            return orr, occ, True
     # unreachable in practice: fall back to the scenario's own cells
     for e in range(N):
         p = e % n_pairs
         starts[e, 0], starts[e, 1] = T.pairs[p, 0], T.pairs[p, 1]
         goals[e, 0], goals[e, 1] = T.pairs[p, 2], T.pairs[p, 3]
-    return T.origins[0, 0], T.origins[0, 1]
+    return T.origins[0, 0], T.origins[0, 1], False
 
 
 @njit(cache=True)
-def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals):
+def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, have_fields):
     """The state of env b at t = 0 of episode ``seed``: the fire at its
     origin, the rescuers at their starts, the evacuees at theirs in panic
     ``panic_init`` with a random herd heading, and their first observation."""
@@ -744,7 +763,8 @@ def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals):
         for i in range(n):
             S.known_fire[b, e, i] = False
         S.known_count[b, e] = 0
-        distance_field(T.acc_evac, H, W, goals[e, 0], goals[e, 1], S.evac_dist[b, e], w.heap_keys, w.heap_vals)
+        if not have_fields:  # else draw_scenario computed them
+            distance_field(T.acc_evac, H, W, goals[e, 0], goals[e, 1], S.evac_dist[b, e], w.heap_keys, w.heap_vals)
         S.field_mode[b, e] = FIELD_OWN
         S.field_stamp[b, e] = 0
         S.intercepted[b, e] = False
@@ -774,8 +794,8 @@ def reset_kernel(idx, seeds, S, P, T):
         b, seed = idx[j], seeds[j]
         S.rng_fire[b] = derive_seed(seed, STREAM_FIRE)
         S.rng_evac[b] = derive_seed(seed, STREAM_EVACUEE)
-        orr, occ = draw_scenario(S, T, w, b, seed, starts, goals, blocked)
-        start_episode(S, P, T, w, b, seed, orr, occ, starts, goals)
+        orr, occ, drawn = draw_scenario(S, T, w, b, seed, starts, goals, blocked)
+        start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, drawn)
 
 
 # ----------------------------------------------------------------------------
@@ -815,9 +835,10 @@ def write_obs(idx, S, T, offsets, horizon, vec, grid):
                 for q in range(offsets.evacuee_stride):
                     vec[b, o + q] = 0.0
         vec[b, offsets.time_index] = min(1.0, S.t[b] / horizon)
-        for r in range(H):
-            for c in range(W):
-                i = r * W + c
-                for m in range(M):
-                    grid[b, offsets.fov_base + m, r, c] = S.fov[b, m, i]
-                grid[b, offsets.fire_channel, r, c] = S.seen_fire[b, i]
+        for m in range(M):  # one channel at a time, in memory order
+            channel = grid[b, offsets.fov_base + m].ravel()
+            for i in range(H * W):
+                channel[i] = S.fov[b, m, i]
+        channel = grid[b, offsets.fire_channel].ravel()
+        for i in range(H * W):
+            channel[i] = S.seen_fire[b, i]
