@@ -236,8 +236,10 @@ def move_rescuers(S, P, T, w, actions, b):
     N = S.evac_pos.shape[1]
     for e in range(N):
         S.captured[b, e] = False
+    # struct fields are read into locals before loops over cells (each access is a load)
+    acc_llr, burning, pass_llr = T.acc_llr, S.burning[b], w.pass_llr
     for i in range(H * W):
-        w.pass_llr[i] = T.acc_llr[i] > S.burning[b, i]  # and not, without a branch
+        pass_llr[i] = acc_llr[i] > burning[i]  # "and not", without a branch
     for m in range(T.kinds.shape[0]):
         w.moved[m] = 0
         escorted = S.resc_escort[b, m]
@@ -304,8 +306,9 @@ def move_evacuees(S, P, T, w, b):
     stay aligned across conditions (common random numbers)."""
     H, W = T.terrain.shape
     N = S.evac_pos.shape[1]
+    acc_evac, burning, pass_true = T.acc_evac, S.burning[b], w.pass_true
     for i in range(H * W):
-        w.pass_true[i] = T.acc_evac[i] > S.burning[b, i]
+        pass_true[i] = acc_evac[i] > burning[i]
     for e in range(N):
         w.snap_pos[e, 0], w.snap_pos[e, 1] = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
         w.snap_vel[e, 0], w.snap_vel[e, 1] = S.evac_vel[b, e, 0], S.evac_vel[b, e, 1]
@@ -336,19 +339,21 @@ def perceive(S, P, T, w, b, e):
     """Evacuee e's all-around field of view (into ``w.sight``); it learns of the
     fire it sees.  Returns whether fire is in view (d3)."""
     H, W = T.terrain.shape
-    for i in range(H * W):
-        w.sight[i] = False
+    sight, burning, known = w.sight, S.burning[b], S.known_fire[b, e]
+    sight[:] = False
     los_fov(
         S.evac_pos[b, e, 0], S.evac_pos[b, e, 1], 0.0, P.view_radius, math.pi, T.view_evac, H, W,
         T.sight_dr, T.sight_dc, T.sight_dist, T.sight_angle, T.sight_ptr, T.sight_line_dr, T.sight_line_dc, w.sight,
     )  # fmt: skip
     fire_in_view = False
+    new = 0
     for i in range(H * W):
-        if w.sight[i] and S.burning[b, i]:
+        if sight[i] and burning[i]:
             fire_in_view = True
-            if not S.known_fire[b, e, i]:
-                S.known_fire[b, e, i] = True
-                S.known_count[b, e] += 1
+            if not known[i]:
+                known[i] = True
+                new += 1
+    S.known_count[b, e] += new
     return fire_in_view
 
 
@@ -400,8 +405,9 @@ def self_evacuation_move(S, P, T, w, b, e, z2, z4):
     d1 = min(1.0, math.sqrt((r - S.goal[b, e, 0]) ** 2 + (c - S.goal[b, e, 1]) ** 2) / P.diagonal)
     d3 = 1.0 if fire_in_view else 0.0
     S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4) if P.panic_enabled else 0.0
+    acc_evac, known, pass_known = T.acc_evac, S.known_fire[b, e], w.pass_known
     for i in range(H * W):
-        w.pass_known[i] = T.acc_evac[i] > S.known_fire[b, e, i]
+        pass_known[i] = acc_evac[i] > known[i]
     update_field(S, w, b, e, FIELD_OWN, w.pass_known, H, W, S.known_count[b, e])
     k = descend(w.pass_known, H, W, S.evac_dist[b, e], r, c)
     if k >= 0 and S.evac_dist[b, e, r * W + c] < INF:
@@ -420,8 +426,9 @@ def guided_move(S, T, w, b, e):
     H, W = T.terrain.shape
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
     stamp = -(S.t[b] + 1)  # the fire it knows of is the true fire: stamp by time step
+    joint, pass_true, acc_llr = w.joint, w.pass_true, T.acc_llr
     for i in range(H * W):
-        w.joint[i] = w.pass_true[i] & T.acc_llr[i]
+        joint[i] = pass_true[i] & acc_llr[i]
     k = -1
     if S.field_mode[b, e] != FIELD_TRUE:
         update_field(S, w, b, e, FIELD_JOINT, w.joint, H, W, stamp)
@@ -506,8 +513,7 @@ def rescuer_views(S, P, T, b):
     H, W = T.terrain.shape
     for m in range(T.kinds.shape[0]):
         f = S.fov[b, m]
-        for i in range(H * W):
-            f[i] = False
+        f[:] = False
         r, c = S.resc_pos[b, m, 0], S.resc_pos[b, m, 1]
         if T.kinds[m] == KIND_HLR:
             square_fov(r, c, P.hlr_fov_radius, H, W, f)
@@ -517,8 +523,9 @@ def rescuer_views(S, P, T, b):
                 T.sight_dr, T.sight_dc, T.sight_dist, T.sight_angle, T.sight_ptr, T.sight_line_dr,
                 T.sight_line_dc, f,
             )  # fmt: skip
+        seen, burning = S.seen_fire[b], S.burning[b]
         for i in range(H * W):
-            S.seen_fire[b, i] |= f[i] & S.burning[b, i]
+            seen[i] |= f[i] & burning[i]
 
 
 @njit(cache=True)
@@ -737,12 +744,10 @@ def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, have_fields):
     origin, the rescuers at their starts, the evacuees at theirs in panic
     ``panic_init`` with a random herd heading, and their first observation."""
     H, W = T.terrain.shape
-    n = H * W
     S.episode_seed[b] = seed
     S.origin_cell[b, 0], S.origin_cell[b, 1] = orr, occ
-    for i in range(n):
-        S.burning[b, i] = False
-        S.seen_fire[b, i] = False
+    S.burning[b, :] = False
+    S.seen_fire[b, :] = False
     S.burning[b, orr * W + occ] = True
     S.t[b] = 0
     S.done[b] = False
@@ -760,8 +765,7 @@ def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, have_fields):
         S.panic[b, e] = P.panic_init if P.panic_enabled else 0.0
         S.mode[b, e] = SELF
         S.herd_angle[b, e] = (2.0 * rand_u01(S.rng_evac, b) - 1.0) * math.pi
-        for i in range(n):
-            S.known_fire[b, e, i] = False
+        S.known_fire[b, e, :] = False
         S.known_count[b, e] = 0
         if not have_fields:  # else draw_scenario computed them
             distance_field(T.acc_evac, H, W, goals[e, 0], goals[e, 1], S.evac_dist[b, e], w.heap_keys, w.heap_vals)
@@ -837,8 +841,9 @@ def write_obs(idx, S, T, offsets, horizon, vec, grid):
         vec[b, offsets.time_index] = min(1.0, S.t[b] / horizon)
         for m in range(M):  # one channel at a time, in memory order
             channel = grid[b, offsets.fov_base + m].ravel()
+            fov = S.fov[b, m]
             for i in range(H * W):
-                channel[i] = S.fov[b, m, i]
-        channel = grid[b, offsets.fire_channel].ravel()
+                channel[i] = fov[i]
+        channel, seen = grid[b, offsets.fire_channel].ravel(), S.seen_fire[b]
         for i in range(H * W):
-            channel[i] = S.seen_fire[b, i]
+            channel[i] = seen[i]
