@@ -97,43 +97,43 @@ def moves(passable, H, W, r, c):
 # binary min-heap on (key, value) arrays holding ``size`` entries
 # ----------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _heap_push(hk, hv, size, key, val):
+def _heap_push(keys, vals, size, key, val):
     """Insert (key, val) into the heap of ``size`` entries; returns the new size."""
     i = size
     while i > 0:
         p = (i - 1) >> 1
-        if hk[p] <= key:
+        if keys[p] <= key:
             break
-        hk[i] = hk[p]
-        hv[i] = hv[p]
+        keys[i] = keys[p]
+        vals[i] = vals[p]
         i = p
-    hk[i] = key
-    hv[i] = val
+    keys[i] = key
+    vals[i] = val
     return size + 1
 
 
 @njit(cache=True, inline="always")
-def _heap_pop(hk, hv, size):
+def _heap_pop(keys, vals, size):
     """Remove the entry with the smallest key from the heap of ``size > 0``
     entries; returns (key, value, new size)."""
-    key, val = hk[0], hv[0]
+    key, val = keys[0], vals[0]
     n = size - 1
-    lk, lv = hk[n], hv[n]
+    last_key, last_val = keys[n], vals[n]
     i = 0
     while True:
         c = 2 * i + 1
         if c >= n:
             break
-        if c + 1 < n and hk[c + 1] < hk[c]:
+        if c + 1 < n and keys[c + 1] < keys[c]:
             c += 1
-        if hk[c] >= lk:
+        if keys[c] >= last_key:
             break
-        hk[i] = hk[c]
-        hv[i] = hv[c]
+        keys[i] = keys[c]
+        vals[i] = vals[c]
         i = c
     if n > 0:
-        hk[i] = lk
-        hv[i] = lv
+        keys[i] = last_key
+        vals[i] = last_val
     return key, val, n
 
 
@@ -141,19 +141,19 @@ def _heap_pop(hk, hv, size):
 # shortest paths (8-connected, octile costs, no corner cutting)
 # ----------------------------------------------------------------------------
 @njit(cache=True, inline="always")
-def _relax(dist, hk, hv, tail, u, nd):
+def _relax(dist, keys, vals, tail, u, nd):
     """Lower ``dist[u]`` to ``nd`` if that is shorter (by more than 1e-9) and
     append (nd, u) to the queue ending at ``tail``; returns the new tail."""
     if nd < dist[u] - 1e-9:
         dist[u] = nd
-        hk[tail] = nd
-        hv[tail] = u
+        keys[tail] = nd
+        vals[tail] = u
         return tail + 1
     return tail
 
 
 @njit(cache=True)
-def distance_field(passable, H, W, gr, gc, dist, hk, hv):
+def distance_field(passable, H, W, gr, gc, dist, keys, vals):
     """Dijkstra distances from every cell to goal (gr, gc) over ``passable``.
 
     Moves are symmetric, so ``dist[x]`` is the shortest path length from x to
@@ -161,7 +161,7 @@ def distance_field(passable, H, W, gr, gc, dist, hk, hv):
     inf.  The evacuee's v_opt and every time to safety use this field.
 
     With only two edge costs the priority queue is two FIFO queues, one per
-    cost (``hk``/``hv`` hold keys and cells, at least ``8 * H * W + 2`` long:
+    cost (``keys``/``vals`` hold keys and cells, at least ``8 * H * W + 2`` long:
     the straight queue in the first half, the diagonal one in the second).
     Cells leave in non-decreasing key order, so each queue receives its keys
     in sorted order and the smaller of the two heads is always the minimum:
@@ -180,19 +180,19 @@ def distance_field(passable, H, W, gr, gc, dist, hk, hv):
     g = gr * W + gc
     if not passable[g]:
         return
-    half = hk.shape[0] // 2  # each queue takes at most 4 pushes per settled cell, plus the goal
-    if half < 4 * n + 1 or hv.shape[0] < 2 * half:
-        raise ValueError("distance_field: hk and hv need at least 8 * H * W + 2 entries")
+    half = keys.shape[0] // 2  # each queue takes at most 4 pushes per settled cell, plus the goal
+    if half < 4 * n + 1 or vals.shape[0] < 2 * half:
+        raise ValueError("distance_field: keys and vals need at least 8 * H * W + 2 entries")
     head1, tail1, head2, tail2 = 0, 1, half, half  # straight queue [head1, tail1), diagonal [head2, tail2)
     dist[g] = 0.0
-    hk[0] = 0.0
-    hv[0] = g
+    keys[0] = 0.0
+    vals[0] = g
     while head1 < tail1 or head2 < tail2:
-        if head2 == tail2 or (head1 < tail1 and hk[head1] <= hk[head2]):
-            d, v = hk[head1], hv[head1]
+        if head2 == tail2 or (head1 < tail1 and keys[head1] <= keys[head2]):
+            d, v = keys[head1], vals[head1]
             head1 += 1
         else:
-            d, v = hk[head2], hv[head2]
+            d, v = keys[head2], vals[head2]
             head2 += 1
         if d > dist[v]:
             continue  # superseded by a shorter path pushed later
@@ -205,21 +205,21 @@ def distance_field(passable, H, W, gr, gc, dist, hk, hv):
         south = r + 1 < H and passable[v + W]
         straight, diagonal = d + 1.0, d + SQRT2
         if east:
-            tail1 = _relax(dist, hk, hv, tail1, v + 1, straight)
+            tail1 = _relax(dist, keys, vals, tail1, v + 1, straight)
             if north and passable[v - W + 1]:
-                tail2 = _relax(dist, hk, hv, tail2, v - W + 1, diagonal)
+                tail2 = _relax(dist, keys, vals, tail2, v - W + 1, diagonal)
             if south and passable[v + W + 1]:
-                tail2 = _relax(dist, hk, hv, tail2, v + W + 1, diagonal)
+                tail2 = _relax(dist, keys, vals, tail2, v + W + 1, diagonal)
         if west:
-            tail1 = _relax(dist, hk, hv, tail1, v - 1, straight)
+            tail1 = _relax(dist, keys, vals, tail1, v - 1, straight)
             if north and passable[v - W - 1]:
-                tail2 = _relax(dist, hk, hv, tail2, v - W - 1, diagonal)
+                tail2 = _relax(dist, keys, vals, tail2, v - W - 1, diagonal)
             if south and passable[v + W - 1]:
-                tail2 = _relax(dist, hk, hv, tail2, v + W - 1, diagonal)
+                tail2 = _relax(dist, keys, vals, tail2, v + W - 1, diagonal)
         if north:
-            tail1 = _relax(dist, hk, hv, tail1, v - W, straight)
+            tail1 = _relax(dist, keys, vals, tail1, v - W, straight)
         if south:
-            tail1 = _relax(dist, hk, hv, tail1, v + W, straight)
+            tail1 = _relax(dist, keys, vals, tail1, v + W, straight)
 
 
 @njit(cache=True)
@@ -260,7 +260,7 @@ def field_is_exact(passable, H, W, dist, r, c, gr, gc):
 
 
 @njit(cache=True)
-def astar(passable, H, W, sr, sc, tr, tc, g, parent, stamp, closed, gen, hk, hv, path):
+def astar(passable, H, W, sr, sc, tr, tc, g, parent, stamp, closed, gen, keys, vals, path):
     """A* from (sr, sc) to (tr, tc) over ``passable`` (start always allowed).
 
     Writes the cells after the start into ``path`` and returns their count.
@@ -273,10 +273,10 @@ def astar(passable, H, W, sr, sc, tr, tc, g, parent, stamp, closed, gen, hk, hv,
     parent[s] = -1
     dx, dy = abs(tc - sc), abs(tr - sr)
     h0 = max(dx, dy) + (SQRT2 - 1.0) * min(dx, dy)
-    size = _heap_push(hk, hv, 0, h0, s)
+    size = _heap_push(keys, vals, 0, h0, s)
     best, best_e, best_g = s, (tr - sr) ** 2 + (tc - sc) ** 2, 0.0
     while size > 0:
-        _, v, size = _heap_pop(hk, hv, size)
+        _, v, size = _heap_pop(keys, vals, size)
         if closed[v] == gen:
             continue
         closed[v] = gen
@@ -299,7 +299,7 @@ def astar(passable, H, W, sr, sc, tr, tc, g, parent, stamp, closed, gen, hk, hv,
                     g[u] = ng
                     parent[u] = v
                     ex, ey = abs(tc - c - DC[k]), abs(tr - r - DR[k])
-                    size = _heap_push(hk, hv, size, ng + max(ex, ey) + (SQRT2 - 1.0) * min(ex, ey), u)
+                    size = _heap_push(keys, vals, size, ng + max(ex, ey) + (SQRT2 - 1.0) * min(ex, ey), u)
     n = 0
     v = best
     while v != s:

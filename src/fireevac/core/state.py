@@ -147,60 +147,11 @@ def allocate_state(B: int, H: int, W: int, M: int, N: int) -> State:
 # ----------------------------------------------------------------------------
 # parameters
 # ----------------------------------------------------------------------------
-Params = namedtuple(
-    "Params",
-    [
-        "hazard_radius",
-        "view_radius",
-        "panic_init",
-        "panic_enabled",
-        "d2_mean",
-        "d2_std",
-        "d4_mean",
-        "d4_std",
-        "herd_turn_std",
-        "freeze_speed",
-        "max_turn",
-        "herd_radius",
-        "discomfort_threshold",
-        "hlr_speed",
-        "hlr_fov_radius",
-        "hlr_action_radius",
-        "llr_speed",
-        "llr_fov_radius",
-        "llr_fov_half_angle",
-        "llr_action_radius",
-        "capture_radius",
-        "c0",
-        "c1",
-        "c2",
-        "c3",
-        "c_capture",
-        "alpha",
-        "diagonal",
-        "max_steps",
-        "stop_on_capture",
-    ],
-)
-Params.__doc__ = "The configuration's numbers the kernels use, by name (see :class:`fireevac.config.SimConfig`)."
-
-
-@structref.register
-class ParamsStruct(Struct):
-    """Numba type of :class:`KernelParams`."""
-
-
-class KernelParams(structref.StructRefProxy):
-    """The kernels' view of :class:`Params` (passed by reference)."""
-
-
-structref.define_proxy(KernelParams, ParamsStruct, list(Params._fields))
-
-
-def build_params(cfg: SimConfig, H: int, W: int) -> Params:
-    """The kernels' parameters of ``cfg`` on an H x W map."""
+def _param_values(cfg: SimConfig, H: int, W: int) -> dict[str, float | int | bool]:
+    """The kernels' parameters of ``cfg`` on an H x W map, by name (the one list of them:
+    :class:`Params` takes its fields from it)."""
     ev, rw = cfg.evacuee, cfg.reward
-    return Params(
+    return dict(
         hazard_radius=float(cfg.fire.hazard_radius),
         view_radius=float(ev.view_radius),
         panic_init=float(ev.panic_init),
@@ -232,6 +183,27 @@ def build_params(cfg: SimConfig, H: int, W: int) -> Params:
         max_steps=int(cfg.max_steps),
         stop_on_capture=bool(cfg.stop_on_capture),
     )
+
+
+Params = namedtuple("Params", list(_param_values(SimConfig(), 2, 2)))
+Params.__doc__ = "The configuration's numbers the kernels use, by name (see :class:`fireevac.config.SimConfig`)."
+
+
+def build_params(cfg: SimConfig, H: int, W: int) -> Params:
+    """The kernels' parameters of ``cfg`` on an H x W map."""
+    return Params(**_param_values(cfg, H, W))
+
+
+@structref.register
+class ParamsStruct(Struct):
+    """Numba type of :class:`KernelParams`."""
+
+
+class KernelParams(structref.StructRefProxy):
+    """The kernels' view of :class:`Params` (passed by reference)."""
+
+
+structref.define_proxy(KernelParams, ParamsStruct, list(Params._fields))
 
 
 # ----------------------------------------------------------------------------
