@@ -20,6 +20,7 @@ import math
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -38,8 +39,7 @@ def fire_step(burning, new, terrain, H, W, flam, p0, wind, wdir, neighbourhood, 
     per try, none once the neighbour has caught), which is that probability;
     the work is proportional to the fire front, not to the map."""
     nk = 8 if neighbourhood == 8 else 4
-    for i in range(H * W):
-        new[i] = burning[i]
+    new[:] = burning
     for r in range(H):
         for c in range(W):
             if not burning[r * W + c]:
@@ -50,7 +50,7 @@ def fire_step(burning, new, terrain, H, W, flam, p0, wind, wdir, neighbourhood, 
                 if nr < 0 or nr >= H or nc < 0 or nc >= W:
                     continue
                 j = nr * W + nc
-                if burning[j] or new[j]:
+                if new[j]:  # burning, or caught this step (new holds the old fire too)
                     continue
                 p = p0 * flam[terrain[j]]
                 if p <= 0.0:
@@ -62,16 +62,17 @@ def fire_step(burning, new, terrain, H, W, flam, p0, wind, wdir, neighbourhood, 
 
 
 @njit(cache=True, parallel=True)
-def fire_spread_batch(burning, active, terrain, H, W, flam, p0, wind, wdir, neighbourhood, rng):
-    """Equation 1 for every active env: ``burning[b]`` becomes B_{t+1}."""
+def fire_spread_batch(burning, active, terrain, H, W, flam, p0, wind, wdir, neighbourhood, rng, nchunks):
+    """Equation 1 for every active env: ``burning[b]`` becomes B_{t+1} (the batch split into
+    ``nchunks`` chunks across threads)."""
     B = burning.shape[0]
-    for b in prange(B):
-        if not active[b]:
-            continue
-        new = np.empty(H * W, dtype=np.bool_)
-        fire_step(burning[b], new, terrain, H, W, flam, p0, wind, wdir, neighbourhood, rng, b)
-        for i in range(H * W):
-            burning[b, i] = new[i]
+    chunks = min(B, nchunks)
+    for ch in prange(chunks):
+        new = np.empty(H * W, dtype=np.bool_)  # one buffer per chunk of envs
+        for b in range((ch * B) // chunks, ((ch + 1) * B) // chunks):
+            if active[b]:
+                fire_step(burning[b], new, terrain, H, W, flam, p0, wind, wdir, neighbourhood, rng, b)
+                burning[b, :] = new
 
 
 @runtime_checkable
@@ -105,6 +106,7 @@ class StochasticFire:
         fire_spread_batch(
             burning, active, self.terrain, self.H, self.W, self.flammability,
             self.p_fire, self.wind, self.wind_direction, self.neighbourhood, rng,
+            4 * numba.get_num_threads(),
         )  # fmt: skip
 
 

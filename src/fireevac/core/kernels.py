@@ -110,24 +110,25 @@ _new_work = (lambda _type: SimpleNamespace()) if numba.config.DISABLE_JIT else s
 def make_work(n, M, N):
     """Scratch buffers (:data:`WORK_TYPE`) for maps of ``n`` cells, M rescuers and N evacuees."""
     w = _new_work(WORK_TYPE)
-    w.pass_llr = np.zeros(n, dtype=np.bool_)
-    w.pass_known = np.zeros(n, dtype=np.bool_)
-    w.pass_true = np.zeros(n, dtype=np.bool_)
-    w.joint = np.zeros(n, dtype=np.bool_)
-    w.sight = np.zeros(n, dtype=np.bool_)
-    w.astar_g = np.zeros(n, dtype=np.float64)
-    w.astar_parent = np.zeros(n, dtype=np.int64)
-    w.astar_stamp = np.zeros(n, dtype=np.int64)
+    # written before they are read: left uninitialised
+    w.pass_llr = np.empty(n, dtype=np.bool_)
+    w.pass_known = np.empty(n, dtype=np.bool_)
+    w.pass_true = np.empty(n, dtype=np.bool_)
+    w.joint = np.empty(n, dtype=np.bool_)
+    w.sight = np.empty(n, dtype=np.bool_)
+    w.astar_g = np.empty(n, dtype=np.float64)
+    w.astar_parent = np.empty(n, dtype=np.int64)
+    w.astar_stamp = np.zeros(n, dtype=np.int64)  # generation stamps start below the first generation
     w.astar_closed = np.zeros(n, dtype=np.int64)
     w.astar_gen = np.zeros(1, dtype=np.int64)
-    w.heap_keys = np.zeros(8 * n + 8, dtype=np.float64)
-    w.heap_vals = np.zeros(8 * n + 8, dtype=np.int64)
-    w.path = np.zeros((n + 1, 2), dtype=np.int64)
-    w.snap_pos = np.zeros((N, 2), dtype=np.int64)
-    w.snap_vel = np.zeros((N, 2), dtype=np.float64)
-    w.snap_heading = np.zeros(N, dtype=np.float64)
-    w.snap_panic = np.zeros(N, dtype=np.float64)
-    w.snap_mode = np.zeros(N, dtype=np.int8)
+    w.heap_keys = np.empty(8 * n + 8, dtype=np.float64)
+    w.heap_vals = np.empty(8 * n + 8, dtype=np.int64)
+    w.path = np.empty((n + 1, 2), dtype=np.int64)
+    w.snap_pos = np.empty((N, 2), dtype=np.int64)
+    w.snap_vel = np.empty((N, 2), dtype=np.float64)
+    w.snap_heading = np.empty(N, dtype=np.float64)
+    w.snap_panic = np.empty(N, dtype=np.float64)
+    w.snap_mode = np.empty(N, dtype=np.int8)
     w.moved = np.zeros(M, dtype=np.int64)
     return w
 
@@ -631,14 +632,15 @@ def step_envs(phase, lo, hi, actions, S, P, T):
     """Phase 0 (rescuers, then evacuees move) or phase 1 (casualties,
     observation, reward, termination) of every running env in lo..hi-1."""
     H, W = T.terrain.shape
-    w = make_work(H * W, T.kinds.shape[0], S.evac_pos.shape[1])
+    if phase == 0:
+        w = make_work(H * W, T.kinds.shape[0], S.evac_pos.shape[1])
+        for b in range(lo, hi):
+            if not S.done[b]:
+                move_rescuers(S, P, T, w, actions, b)
+                move_evacuees(S, P, T, w, b)
+        return
     for b in range(lo, hi):
-        if S.done[b]:
-            continue
-        if phase == 0:
-            move_rescuers(S, P, T, w, actions, b)
-            move_evacuees(S, P, T, w, b)
-        else:
+        if not S.done[b]:
             t_before = S.t[b]
             casualties(S, T, b)
             S.t[b] = t_before + 1
