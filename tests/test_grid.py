@@ -14,20 +14,11 @@ import math
 
 import numpy as np
 import pytest
+from reference import DC, DR, can_step
 
 from fireevac.core import grid, vision
 
-DR = (0, -1, -1, -1, 0, 1, 1, 1)
-DC = (1, 1, 0, -1, -1, -1, 0, 1)
 COST = tuple(math.sqrt(2.0) if a and b else 1.0 for a, b in zip(DR, DC, strict=True))
-
-
-def ref_can_step(p: np.ndarray, r: int, c: int, k: int) -> bool:
-    H, W = p.shape
-    nr, nc = r + DR[k], c + DC[k]
-    if not (0 <= nr < H and 0 <= nc < W) or not p[nr, nc]:
-        return False
-    return not (DR[k] and DC[k] and (not p[nr, c] or not p[r, nc]))
 
 
 def ref_distance_field(p: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
@@ -42,7 +33,7 @@ def ref_distance_field(p: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
         if d > dist[r, c]:
             continue
         for k in range(8):
-            if ref_can_step(p, r, c, k):
+            if can_step(p, r, c, k):
                 u = (r + DR[k], c + DC[k])
                 nd = d + COST[k]
                 if nd < dist[u] - 1e-9:
@@ -54,7 +45,7 @@ def ref_distance_field(p: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
 def ref_descend(p: np.ndarray, dist: np.ndarray, r: int, c: int) -> int:
     best, bk = math.inf, -1
     for k in range(8):
-        if ref_can_step(p, r, c, k):
+        if can_step(p, r, c, k):
             v = COST[k] + dist[r + DR[k], c + DC[k]]
             if v < best - 1e-9:
                 best, bk = v, k
@@ -120,7 +111,7 @@ def ref_astar(p: np.ndarray, s: tuple[int, int], t: tuple[int, int]) -> list[tup
         if v == t:
             break
         for k in range(8):
-            if ref_can_step(p, r, c, k):
+            if can_step(p, r, c, k):
                 u = (r + DR[k], c + DC[k])
                 if u in closed:
                     continue
@@ -193,7 +184,7 @@ def test_moves_and_descend_agree_with_can_step():
             for c in range(W):
                 m = grid.moves(flat, H, W, r, c)
                 for k in range(8):
-                    assert bool(m >> k & 1) == ref_can_step(p, r, c, k) == grid.can_step(flat, H, W, r, c, k)
+                    assert bool(m >> k & 1) == can_step(p, r, c, k) == grid.can_step(flat, H, W, r, c, k)
                 assert grid.descend(flat, H, W, dist.ravel(), r, c) == ref_descend(p, dist, r, c)
 
 

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from reference import DC, DR, can_step
 
 from fireevac.config import SimConfig
 from fireevac.core import grid, outcome
@@ -31,8 +32,6 @@ FIXED_D = {"evacuee__panic_init": 0.5, "evacuee__d2_mean": 0.2, "evacuee__d2_std
 SELF, GUIDED, SAFE, CASUALTY = outcome.SELF, outcome.GUIDED, outcome.SAFE, outcome.CASUALTY
 HLR, LLR = 0, 1  # rescuer slots of the default team
 TABLE = TerrainTable()
-DR = (0, -1, -1, -1, 0, 1, 1, 1)
-DC = (1, 1, 0, -1, -1, -1, 0, 1)
 DCOST = tuple(math.hypot(a, b) for a, b in zip(DR, DC, strict=True))
 DANG = tuple(math.atan2(-a, b) for a, b in zip(DR, DC, strict=True))
 
@@ -401,14 +400,6 @@ def ref_view(viewable: np.ndarray, r: int, c: int, radius: float) -> np.ndarray:
     return out
 
 
-def _can_step(p: np.ndarray, r: int, c: int, k: int) -> bool:
-    H, W = p.shape
-    nr, nc = r + DR[k], c + DC[k]
-    if not (0 <= nr < H and 0 <= nc < W) or not p[nr, nc]:
-        return False
-    return not (DR[k] and DC[k] and (not p[nr, c] or not p[r, nc]))
-
-
 def _adiff(a: float, b: float) -> float:
     d = (a - b) % (2 * math.pi)
     return 2 * math.pi - d if d > math.pi else d
@@ -459,7 +450,7 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
     dist = field(pk, (gr, gc))
     best, bk = math.inf, -1
     for k in range(8):
-        if _can_step(pk, r, c, k) and DCOST[k] + dist[r + DR[k], c + DC[k]] < best - 1e-9:
+        if can_step(pk, r, c, k) and DCOST[k] + dist[r + DR[k], c + DC[k]] < best - 1e-9:
             best, bk = DCOST[k] + dist[r + DR[k], c + DC[k]], k
     ox, oy = (DC[bk] / DCOST[bk], -DR[bk] / DCOST[bk]) if bk >= 0 and dist[r, c] < math.inf else (0.0, 0.0)
     vx, vy = (1 - g) * ox + g * herd[0], (1 - g) * oy + g * herd[1]
@@ -469,7 +460,7 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
         free = acc & ~burning
         for k in range(8):
             ad = _adiff(DANG[k], va)
-            if ad <= cfg.max_turn + 1e-9 and ad < bd - 1e-12 and _can_step(free, r, c, k):
+            if ad <= cfg.max_turn + 1e-9 and ad < bd - 1e-12 and can_step(free, r, c, k):
                 bd, mk = ad, k
     pos = (r + DR[mk], c + DC[mk]) if mk >= 0 else (r, c)
     return pos, g, known, nh
