@@ -650,14 +650,17 @@ def step_envs(phase, lo, hi, actions, S, P, T):
 
 
 @njit(cache=True, parallel=True)
-def step_kernel(phase, nchunks, actions, S, P, T):
+def step_kernel(phase, actions, states, params, tables):
     """Run ``phase`` of the step for every env not done, the batch split into
-    chunks across threads (envs are independent: the result does not depend
-    on the thread count).  The fire model runs between phase 0 and phase 1."""
-    B = S.t.shape[0]
-    chunks = min(B, nchunks)
+    one chunk per entry of ``states`` across threads (envs are independent:
+    the result does not depend on the thread count).  The fire model runs
+    between phase 0 and phase 1.  Chunk ``ch`` works through its own views
+    ``states[ch]``, ``params[ch]``, ``tables[ch]`` of the same arrays, so that
+    threads do not share the reference counts every field access updates."""
+    B = states[0].t.shape[0]
+    chunks = min(B, len(states))
     for ch in prange(chunks):
-        step_envs(phase, (ch * B) // chunks, ((ch + 1) * B) // chunks, actions, S, P, T)
+        step_envs(phase, (ch * B) // chunks, ((ch + 1) * B) // chunks, actions, states[ch], params[ch], tables[ch])
 
 
 # ----------------------------------------------------------------------------

@@ -80,6 +80,11 @@ class Sim:
         self._kstate = kernel_view(self.state)
         self._kparams = kernel_view(self.params)
         self._ktables = kernel_view(self.tables)
+        # one set of views per chunk of the parallel step: each view holds its own reference counts
+        self._nchunks = 4 * numba.get_num_threads()
+        views = [(kernel_view(self.state), kernel_view(self.params), kernel_view(self.tables))
+                 for _ in range(self._nchunks)]  # fmt: skip
+        self._chunk_states, self._chunk_params, self._chunk_tables = (tuple(v) for v in zip(*views, strict=True))
         # observation and joint-action layout: all positions and bounds come from core/layout.py
         self.layout = layout = Layout.from_config(cfg)
         self.vector_size = layout.obs.vector_size
@@ -93,7 +98,6 @@ class Sim:
         self._joint_slots = layout.joint_slots
         self._obs_offsets = layout.obs.offsets()
         # end of layout
-        self._nchunks = 4 * numba.get_num_threads()
         self._serial = cfg.parallel_min_batch > B
         self._actions = np.zeros((B, M, 3), dtype=np.float64)
 
@@ -172,11 +176,9 @@ class Sim:
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         s = self.state
         running = ~s.done
-        K.step_kernel(0, self._nchunks, a, self._kstate, self._kparams, self._ktables)  # rescuers and evacuees move
+        K.step_kernel(0, a, self._chunk_states, self._chunk_params, self._chunk_tables)  # the agents move
         self.fire_model.spread(s.burning, running, s.rng_fire)
-        K.step_kernel(
-            1, self._nchunks, a, self._kstate, self._kparams, self._ktables
-        )  # casualties, observation, reward, end
+        K.step_kernel(1, a, self._chunk_states, self._chunk_params, self._chunk_tables)  # casualties ... the end
         s.reward[~running] = 0.0
         s.terminated[~running] = False
         s.truncated[~running] = False
