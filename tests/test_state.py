@@ -39,3 +39,25 @@ def test_sim_holds_structured_state_params_and_tables() -> None:
     before = sim.state.t.copy()
     sim.step(np.zeros((2, sim.action_size), dtype=np.float32))
     assert (sim.state.t == before + 1).all()
+
+
+def test_a_pickled_sim_continues_exactly() -> None:
+    """The kernels' struct views are rebuilt on unpickling (and by copy.deepcopy): the copies
+    share no array with the original and step exactly like it."""
+    import copy
+    import pickle
+
+    sim = Sim(3, config=SimConfig.from_kwargs(n_evacuees=2))
+    sim.reset(11)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(sim.action_low, sim.action_high, size=(12, 3, sim.action_size))
+    sim.step(actions[0])
+    twins = [pickle.loads(pickle.dumps(sim)), copy.deepcopy(sim)]
+    assert all(twin.state.burning is not sim.state.burning for twin in twins)
+    for a in actions[1:]:
+        results = [s.step(a) for s in (sim, *twins)]
+        for twin, res in zip(twins, results[1:], strict=True):
+            np.testing.assert_array_equal(res.reward, results[0].reward)
+            np.testing.assert_array_equal(twin.obs_vector, sim.obs_vector)
+            for name in sim.state._fields:
+                np.testing.assert_array_equal(getattr(twin.state, name), getattr(sim.state, name), err_msg=name)

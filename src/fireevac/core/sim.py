@@ -76,15 +76,8 @@ class Sim:
             raise TypeError("fire_model must implement spread(burning, active, rng) (see fireevac.core.fire)")
         self.state: State = allocate_state(B, H, W, M, N)
         """All per-environment state (:data:`fireevac.core.state.STATE_FIELDS`)."""
-        # the kernels' views of the same arrays (structs passed by reference)
-        self._kstate = kernel_view(self.state)
-        self._kparams = kernel_view(self.params)
-        self._ktables = kernel_view(self.tables)
-        # one set of views per chunk of the parallel step: each view holds its own reference counts
         self._nchunks = 4 * numba.get_num_threads()
-        views = [(kernel_view(self.state), kernel_view(self.params), kernel_view(self.tables))
-                 for _ in range(self._nchunks)]  # fmt: skip
-        self._chunk_states, self._chunk_params, self._chunk_tables = (tuple(v) for v in zip(*views, strict=True))
+        self._build_views()
         # observation and joint-action layout: all positions and bounds come from core/layout.py
         self.layout = layout = Layout.from_config(cfg)
         self.vector_size = layout.obs.vector_size
@@ -102,6 +95,27 @@ class Sim:
         self._actions = np.zeros((B, M, 3), dtype=np.float64)
 
     # ------------------------------------------------------------------
+    _VIEWS = ("_kstate", "_kparams", "_ktables", "_chunk_states", "_chunk_params", "_chunk_tables")
+
+    def _build_views(self) -> None:
+        """The kernels' views of the state, parameter and table arrays (structs passed by
+        reference), and one set per chunk of the parallel step, each holding its own reference
+        counts so that the threads do not share them."""
+        self._kstate = kernel_view(self.state)
+        self._kparams = kernel_view(self.params)
+        self._ktables = kernel_view(self.tables)
+        views = [(kernel_view(self.state), kernel_view(self.params), kernel_view(self.tables))
+                 for _ in range(self._nchunks)]  # fmt: skip
+        self._chunk_states, self._chunk_params, self._chunk_tables = (tuple(v) for v in zip(*views, strict=True))
+
+    def __getstate__(self) -> dict:
+        """Pickling (and ``copy.deepcopy``) keeps the arrays; the kernel views are rebuilt."""
+        return {k: v for k, v in self.__dict__.items() if k not in self._VIEWS}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._build_views()
+
     @contextlib.contextmanager
     def _threads(self) -> Iterator[None]:
         """Run the parallel kernels on the calling thread for small batches."""
