@@ -226,7 +226,7 @@ def update_field(S, w, b, e, field, passable, H, W, stamp_now):
 
 
 # ----------------------------------------------------------------------------
-# phase 1: rescuers move
+# step part 1: rescuers move (kernel phase 0)
 # ----------------------------------------------------------------------------
 @njit(cache=True)
 def move_rescuers(S, P, T, w, actions, b):
@@ -297,7 +297,7 @@ def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
 
 
 # ----------------------------------------------------------------------------
-# phase 2: evacuees move
+# step part 2: evacuees move (kernel phase 0)
 # ----------------------------------------------------------------------------
 @njit(cache=True)
 def move_evacuees(S, P, T, w, b):
@@ -489,7 +489,7 @@ def escort_follows(S, P, T, w, b, e, r, c):
 
 
 # ----------------------------------------------------------------------------
-# phase 4: casualties, observation, reward, termination (after the fire spread)
+# step part 4: casualties, observation, reward, termination (kernel phase 1, after the fire)
 # ----------------------------------------------------------------------------
 @njit(cache=True)
 def casualties(S, T, b):
