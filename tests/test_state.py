@@ -61,3 +61,25 @@ def test_a_pickled_sim_continues_exactly() -> None:
             np.testing.assert_array_equal(twin.obs_vector, sim.obs_vector)
             for name in sim.state._fields:
                 np.testing.assert_array_equal(getattr(twin.state, name), getattr(sim.state, name), err_msg=name)
+
+
+def test_sight_tables_stop_at_the_map_diagonal() -> None:
+    """Issue 15, point 2: a view radius beyond the map's diagonal sees the same cells as the
+    diagonal, so the line-of-sight table (and the scripted team's cone windows) stop there:
+    a radius of 1000 on the 25 x 25 map builds in moments and behaves exactly like 40."""
+    from fireevac.policies.scripted import ScriptedTeam
+
+    far = Sim(4, config=SimConfig.from_kwargs(llr__fov_radius=1e3, evacuee__view_radius=500.0))
+    near = Sim(4, config=SimConfig.from_kwargs(llr__fov_radius=40.0, evacuee__view_radius=40.0))
+    assert len(far.tables.sight_dr) == len(near.tables.sight_dr) <= 51 * 51
+    assert len(far.tables.sight_line_dr) == len(near.tables.sight_line_dr)
+    assert ScriptedTeam(far).cone.shape == ScriptedTeam(near).cone.shape
+    far.reset(3)
+    near.reset(3)
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        a = rng.uniform(far.action_low, far.action_high, size=(4, far.action_size))
+        far.step(a)
+        near.step(a)
+        np.testing.assert_array_equal(far.obs_grid, near.obs_grid)
+        np.testing.assert_array_equal(far.obs_vector, near.obs_vector)

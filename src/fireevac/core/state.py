@@ -280,7 +280,9 @@ def build_tables(cfg: SimConfig, city: CityMap, scenario: Scenario) -> Tables:
     terrain = np.ascontiguousarray(city.terrain.astype(np.int64))
     cell_types = terrain.ravel()
     access, view = cfg.terrain.access_array(), cfg.terrain.view_array()
-    sight = los_table(max(cfg.evacuee.view_radius, cfg.llr.fov_radius))
+    # only offsets that can land inside the map: a view radius beyond its diagonal sees the same
+    # cells, and the table (quadratic in the radius) stops growing there
+    sight = los_table(max(cfg.evacuee.view_radius, cfg.llr.fov_radius), (H, W))
     ring_dr, ring_dc = ring_table(H, W)
     acc_evac_grid = access_mask(city, cfg.terrain, EVACUEE)
     origins = scenario.fire_origins.astype(np.int64)

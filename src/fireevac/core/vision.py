@@ -36,11 +36,18 @@ def bresenham(r1: int, c1: int) -> list[tuple[int, int]]:
     return cells
 
 
-def los_table(radius: float) -> tuple[np.ndarray, ...]:
+def los_table(radius: float, shape: tuple[int, int] | None = None) -> tuple[np.ndarray, ...]:
     """Offsets within ``radius`` sorted by distance, with their angle and the
-    cells their line of sight crosses (CSR arrays), for ``kernels.los_fov``."""
-    R = int(math.ceil(radius))
-    offs = [(dr, dc) for dr in range(-R, R + 1) for dc in range(-R, R + 1) if (dr, dc) != (0, 0)]
+    cells their line of sight crosses (CSR arrays), for ``kernels.los_fov``.
+    With a map ``shape`` (H, W), only the offsets that can land inside such a
+    map (|dr| < H, |dc| < W): the others are never looked at, so the table
+    stops growing with the radius beyond the map's diagonal."""
+    if shape is None:
+        R_rows = R_cols = int(math.ceil(radius))
+    else:
+        R_rows = int(math.ceil(min(radius, shape[0] - 1)))
+        R_cols = int(math.ceil(min(radius, shape[1] - 1)))
+    offs = [(dr, dc) for dr in range(-R_rows, R_rows + 1) for dc in range(-R_cols, R_cols + 1) if (dr, dc) != (0, 0)]
     offs = [o for o in offs if math.hypot(*o) <= radius + 1e-9]
     offs.sort(key=lambda o: (math.hypot(*o), math.atan2(-o[0], o[1])))
     ptr, lr, lc = [0], [], []

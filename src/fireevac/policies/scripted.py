@@ -401,7 +401,8 @@ class ScriptedTeam:
         scfg = sim.config
         self.headings = np.linspace(-math.pi, math.pi, _N_HEADINGS, endpoint=False)
         # detection masks over the (2q+1)^2 window around each cell
-        q = self._cone_q = int(math.ceil(scfg.llr.fov_radius))
+        # the LLR sees no farther than the map's diagonal, whatever its radius
+        q = self._cone_q = int(math.ceil(min(scfg.llr.fov_radius, math.hypot(H - 1, W - 1))))
         wr, wc = np.divmod(np.arange((2 * q + 1) ** 2), 2 * q + 1)
         self._win_dr, self._win_dc = wr - q, wc - q
         cone = np.zeros((n, _N_HEADINGS, (2 * q + 1) ** 2), dtype=np.bool_)
