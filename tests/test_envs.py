@@ -364,6 +364,30 @@ def test_nan_and_inf_actions_are_refused() -> None:
     assert p.sim.state.t[0] == 0 and j.sim.state.t[0] == 0 and (v.sim.state.t == 0).all()
 
 
+def test_complex_actions_are_refused() -> None:
+    """Issue 15, point 10: complex actions were accepted with only NumPy's warning (the imaginary
+    part dropped); every interface refuses them like NaN, and the refused step changes nothing."""
+    import warnings
+
+    p = parallel_env()
+    p.reset(seed=0)
+    j = JointEnv()
+    j.reset(seed=0)
+    v = VectorEnv(2)
+    v.reset()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no ComplexWarning on the way to the refusal
+        with pytest.raises(ValueError, match=r"action for 'llr' must be real numbers"):
+            p.step({"hlr": np.zeros(2), "llr": np.array([1.0, 0.5j, 0.0])})
+        with pytest.raises(ValueError, match=r"must be real numbers"):
+            j.step(np.zeros(5, dtype=complex))
+        with pytest.raises(ValueError, match=r"actions must be real numbers"):
+            v.step(np.zeros((2, 5), dtype=np.complex64))
+        with pytest.raises(ValueError, match=r"actions must be real numbers"):
+            v.sim.step(np.zeros((2, 2, 3), dtype=complex))
+    assert p.sim.state.t[0] == 0 and j.sim.state.t[0] == 0 and (v.sim.state.t == 0).all()
+
+
 def test_wrong_action_shapes_are_refused() -> None:
     p = parallel_env()
     p.reset(seed=0)

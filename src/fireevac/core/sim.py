@@ -187,6 +187,8 @@ class Sim:
 
     def _step(self, actions: np.ndarray, auto_reset: bool) -> StepResult:
         a = np.asarray(actions)
+        if np.iscomplexobj(a):  # converting would silently drop the imaginary parts
+            raise ValueError("actions must be real numbers, got complex values")
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         s = self.state
         running = ~s.done

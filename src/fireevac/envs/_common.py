@@ -93,6 +93,8 @@ def copy_info(info: dict[str, Any]) -> dict[str, Any]:
 def check_action(action: Any, shape: tuple[int, ...], names: list[str], who: str) -> np.ndarray:
     """One action as a float64 array of ``shape``, refusing other shapes and NaN or
     infinite values with a message naming ``who`` and the component."""
+    if np.iscomplexobj(action):
+        raise ValueError(f"action for {who} must be real numbers ({', '.join(names)}), got complex values")
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as e:
