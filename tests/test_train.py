@@ -505,3 +505,20 @@ def test_thread_counts_never_exceed_the_cores():
 
     cores = len(os.sched_getaffinity(0))
     assert usable_threads(cores + 7) == cores and usable_threads(1) == 1 and usable_threads(0) == 1
+
+
+def test_keep_checkpoints_below_one_is_refused_and_the_newest_is_never_pruned(tmp_path):
+    """Issue 15, point 1: keep_checkpoints=0 trained to the end, pruned every checkpoint and left
+    no policy.  Values below 1 are refused up front, and pruning always keeps the newest."""
+    from fireevac.train.checkpoint import prune_checkpoints
+
+    with pytest.raises(ConfigError, match="keep_checkpoints must be >= 1"):
+        TrainConfig(keep_checkpoints=0)
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    for frames in (1024, 2048, 4096):
+        (folder / f"ckpt_{frames:010d}.pt").write_bytes(b"x")
+    prune_checkpoints(tmp_path, 0)
+    assert sorted(p.name for p in folder.iterdir()) == ["ckpt_0000004096.pt"]
+    prune_checkpoints(tmp_path, 3)
+    assert sorted(p.name for p in folder.iterdir()) == ["ckpt_0000004096.pt"]

@@ -106,8 +106,9 @@ def latest_checkpoint(run_dir: str | Path) -> Path | None:
 
 
 def prune_checkpoints(run_dir: str | Path, keep: int) -> None:
-    """Delete all but the ``keep`` newest periodic checkpoints."""
+    """Delete all but the ``keep`` newest periodic checkpoints; the newest is always kept (it is
+    the run's resume point and may be its policy)."""
     folder = Path(run_dir) / "checkpoints"
     found = sorted((int(m.group(1)), p) for p in folder.iterdir() if (m := CKPT_RE.match(p.name)))
-    for _, p in found[: max(0, len(found) - keep)]:
+    for _, p in found[: max(0, len(found) - max(keep, 1))]:
         p.unlink(missing_ok=True)

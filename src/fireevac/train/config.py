@@ -224,7 +224,7 @@ class TrainConfig:
     checkpoint_interval: int = 50_000
     """Frames between two checkpoints (a final one is always written)."""
     keep_checkpoints: int = 3
-    """Periodic checkpoints kept in the run folder (older ones are deleted)."""
+    """Periodic checkpoints kept in the run folder (older ones are deleted), at least 1."""
     torch_threads: int = 2
     """Threads PyTorch may use, at most the available cores (2: 1,217 against 1,012 frames/s with 1 on
     the 2-core development machine)."""
@@ -272,6 +272,7 @@ class TrainConfig:
         need(len(self.adam_betas) == 2, "adam_betas needs two values")
         need(self.reward_scale > 0, "reward_scale must be > 0")
         need(self.eval_episodes >= 1, "eval_episodes must be >= 1")
+        need(self.keep_checkpoints >= 1, f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
         need(self.torch_threads >= 1 and self.sim_threads >= 1, "thread counts must be >= 1")
         need(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or null")
         need(self.warm_start in WARM_STARTS, f"warm_start must be one of {', '.join(WARM_STARTS)}")
