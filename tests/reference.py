@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 DR = (0, -1, -1, -1, 0, 1, 1, 1)
@@ -17,3 +19,43 @@ def can_step(p: np.ndarray, r: int, c: int, k: int) -> bool:
     if not (0 <= nr < H and 0 <= nc < W) or not p[nr, nc]:
         return False
     return not (DR[k] and DC[k] and (not p[nr, c] or not p[r, nc]))
+
+
+def bresenham(r1: int, c1: int) -> list[tuple[int, int]]:
+    """Cells strictly between (0, 0) and (r1, c1) on Bresenham's line."""
+    cells, r, c = [], 0, 0
+    dr, dc = abs(r1), abs(c1)
+    sr, sc = (1 if r1 > 0 else -1), (1 if c1 > 0 else -1)
+    err = dc - dr
+    while (r, c) != (r1, c1):
+        e2 = 2 * err
+        if e2 > -dr:
+            err -= dr
+            c += sc
+        if e2 < dc:
+            err += dc
+            r += sr
+        if (r, c) != (r1, c1):
+            cells.append((r, c))
+    return cells
+
+
+def los_view(
+    viewable: np.ndarray, r: int, c: int, radius: float, heading: float = 0.0, half: float = math.pi
+) -> np.ndarray:
+    """(H, W) cells seen from (r, c): within ``radius`` and ``half`` of ``heading`` (all around at
+    ``half = pi``), with the Bresenham line crossing only viewable cells (the end cell may be opaque)."""
+    H, W = viewable.shape
+    out = np.zeros((H, W), dtype=bool)
+    out[r, c] = True
+    R = int(math.ceil(radius))
+    for dr in range(-R, R + 1):
+        for dc in range(-R, R + 1):
+            if (dr, dc) == (0, 0) or math.hypot(dr, dc) > radius or not (0 <= r + dr < H and 0 <= c + dc < W):
+                continue
+            d = (float(np.arctan2(-dr, dc)) - heading) % (2 * math.pi)
+            if half < math.pi and (2 * math.pi - d if d > math.pi else d) > half + 1e-9:
+                continue
+            if all(viewable[r + a, c + b] for a, b in bresenham(dr, dc)):
+                out[r + dr, c + dc] = True
+    return out

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import pytest
-from reference import DC, DR, can_step
+from reference import DC, DR, can_step, los_view
 
 from fireevac.core import grid, vision
 
@@ -250,23 +250,6 @@ def test_angle_diff_matches_the_floor_modulo_formula():
         assert (math.isnan(got) and math.isnan(want)) or np.float64(got).tobytes() == np.float64(want).tobytes()
 
 
-def ref_los_fov(viewable: np.ndarray, r: int, c: int, heading: float, radius: float, half: float) -> np.ndarray:
-    H, W = viewable.shape
-    out = np.zeros((H, W), dtype=bool)
-    out[r, c] = True
-    R = int(math.ceil(radius))
-    for dr in range(-R, R + 1):
-        for dc in range(-R, R + 1):
-            if (dr, dc) == (0, 0) or math.hypot(dr, dc) > radius or not (0 <= r + dr < H and 0 <= c + dc < W):
-                continue
-            d = (float(np.arctan2(-dr, dc)) - heading) % (2 * math.pi)
-            if half < math.pi and (2 * math.pi - d if d > math.pi else d) > half + 1e-9:
-                continue
-            if all(viewable[r + a, c + b] for a, b in vision.bresenham(dr, dc)):
-                out[r + dr, c + dc] = True
-    return out
-
-
 @pytest.mark.parametrize("radius, half", [(6.0, math.pi), (6.0, math.pi / 4), (3.5, math.pi / 2), (6.0, 0.3)])
 def test_los_fov_matches_reference(radius, half):
     geo = vision.los_table(6.0)
@@ -278,4 +261,4 @@ def test_los_fov_matches_reference(radius, half):
         heading = float(rng.choice([0.0, math.pi, -math.pi / 2, rng.uniform(-math.pi, math.pi)]))
         out = np.zeros(H * W, dtype=bool)
         vision.los_fov(r, c, heading, radius, half, np.ascontiguousarray(viewable.ravel()), H, W, *geo, out)
-        assert np.array_equal(out.reshape(H, W), ref_los_fov(viewable, r, c, heading, radius, half))
+        assert np.array_equal(out.reshape(H, W), los_view(viewable, r, c, radius, heading, half))

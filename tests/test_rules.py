@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import pytest
-from reference import DC, DR, can_step
+from reference import DC, DR, can_step, los_view
 
 from fireevac.config import SimConfig
 from fireevac.core import grid, outcome
@@ -368,38 +368,6 @@ def test_evacuee_replans_from_any_cell_once_it_has_seen_fire() -> None:
 # ----------------------------------------------------------------------------
 # the evacuee's step against an independent reference (section 3 and 7)
 # ----------------------------------------------------------------------------
-def _bresenham(r1: int, c1: int) -> list[tuple[int, int]]:
-    cells, r, c = [], 0, 0
-    dr, dc = abs(r1), abs(c1)
-    sr, sc = (1 if r1 > 0 else -1), (1 if c1 > 0 else -1)
-    err = dc - dr
-    while (r, c) != (r1, c1):
-        e2 = 2 * err
-        if e2 > -dr:
-            err -= dr
-            c += sc
-        if e2 < dc:
-            err += dc
-            r += sr
-        if (r, c) != (r1, c1):
-            cells.append((r, c))
-    return cells
-
-
-def ref_view(viewable: np.ndarray, r: int, c: int, radius: float) -> np.ndarray:
-    H, W = viewable.shape
-    out = np.zeros((H, W), dtype=bool)
-    out[r, c] = True
-    R = int(math.ceil(radius))
-    for dr in range(-R, R + 1):
-        for dc in range(-R, R + 1):
-            if (dr, dc) == (0, 0) or math.hypot(dr, dc) > radius + 1e-9:
-                continue
-            if 0 <= r + dr < H and 0 <= c + dc < W and all(viewable[r + a, c + b] for a, b in _bresenham(dr, dc)):
-                out[r + dr, c + dc] = True
-    return out
-
-
 def _adiff(a: float, b: float) -> float:
     d = (a - b) % (2 * math.pi)
     return 2 * math.pi - d if d > math.pi else d
@@ -415,7 +383,7 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
     view = TABLE.view_array()[2][sim.city.terrain]
     burning = pre["burning"][b].reshape(H, W)
     r, c = (int(v) for v in pre["evac_pos"][b, e])
-    fov = ref_view(view, r, c, cfg.view_radius)
+    fov = los_view(view, r, c, cfg.view_radius)
     known = pre["known_fire"][b, e].reshape(H, W) | (fov & burning)
     d3 = 1.0 if (fov & burning).any() else 0.0
     nh, hx, hy, nd, mv = 0, 0.0, 0.0, 0, np.zeros(2)
