@@ -95,15 +95,12 @@ class Sim:
         self._actions = np.zeros((B, M, 3), dtype=np.float64)
 
     # ------------------------------------------------------------------
-    _VIEWS = ("_kstate", "_kparams", "_ktables", "_chunk_states", "_chunk_params", "_chunk_tables")
+    _VIEWS = ("_chunk_states", "_chunk_params", "_chunk_tables")
 
     def _build_views(self) -> None:
         """The kernels' views of the state, parameter and table arrays (structs passed by
-        reference), and one set per chunk of the parallel step, each holding its own reference
-        counts so that the threads do not share them."""
-        self._kstate = kernel_view(self.state)
-        self._kparams = kernel_view(self.params)
-        self._ktables = kernel_view(self.tables)
+        reference): one set per chunk of the parallel step, each holding its own reference counts
+        so that the threads do not share them; the serial kernels use the first."""
         views = [(kernel_view(self.state), kernel_view(self.params), kernel_view(self.tables))
                  for _ in range(self._nchunks)]  # fmt: skip
         self._chunk_states, self._chunk_params, self._chunk_tables = (tuple(v) for v in zip(*views, strict=True))
@@ -167,7 +164,7 @@ class Sim:
         if seeds.shape != idx.shape:
             raise ValueError(f"need one seed per environment reset ({len(idx)}), got {seeds.shape}")
         s = self.state
-        K.reset_kernel(idx, seeds, self._kstate, self._kparams, self._ktables)
+        K.reset_kernel(idx, seeds, self._chunk_states[0], self._chunk_params[0], self._chunk_tables[0])
         s.reward[idx] = 0.0
         s.terminated[idx] = False
         s.truncated[idx] = False
@@ -175,7 +172,15 @@ class Sim:
 
     def _write_obs(self, idx: np.ndarray) -> None:
         horizon = float(self.config.obs_time_horizon or self.config.max_steps)
-        K.write_obs(idx, self._kstate, self._ktables, self._obs_offsets, horizon, self.obs_vector, self.obs_grid)
+        K.write_obs(
+            idx,
+            self._chunk_states[0],
+            self._chunk_tables[0],
+            self._obs_offsets,
+            horizon,
+            self.obs_vector,
+            self.obs_grid,
+        )
 
     def step(self, actions: np.ndarray, auto_reset: bool = True) -> StepResult:
         """Advance every running env by one step with ``(B, M, 3)`` or joint
