@@ -57,7 +57,6 @@ from fireevac.world.terrain import EVACUEE, HLR, LLR
 
 _U64 = np.uint64
 _M1, _M2, _GOLD = _U64(0xBF58476D1CE4E5B9), _U64(0x94D049BB133111EB), _U64(0x9E3779B97F4A7C15)
-_DR, _DC = DR, DC
 _N_HEADINGS = 16
 
 
@@ -341,11 +340,11 @@ class ScriptedTeam:
         acc = self.acc_evac
         nb = np.full((n, 8), -1, dtype=np.int64)
         for k in range(8):
-            rr, cc = self.rows + _DR[k], self.cols + _DC[k]
+            rr, cc = self.rows + DR[k], self.cols + DC[k]
             ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
             j = np.where(ok, rr * W + cc, 0)
             ok &= acc[j] & acc
-            if _DR[k] != 0 and _DC[k] != 0:
+            if DR[k] != 0 and DC[k] != 0:
                 a = np.where(ok, rr * W + self.cols, 0)
                 b = np.where(ok, self.rows * W + cc, 0)
                 ok &= acc[a] & acc[b]
@@ -371,8 +370,8 @@ class ScriptedTeam:
             nd = np.where(nb >= 0, DCOST[None, :] + dist[np.maximum(nb, 0)], np.inf)
             k = nd.argmin(1)
             ok = np.isfinite(nd[np.arange(n), k]) & np.isfinite(dist) & (np.arange(n) != cell)
-            ox[g] = np.where(ok, _DC[k] / DCOST[k], 0.0)
-            oy[g] = np.where(ok, -_DR[k] / DCOST[k], 0.0)
+            ox[g] = np.where(ok, DC[k] / DCOST[k], 0.0)
+            oy[g] = np.where(ok, -DR[k] / DCOST[k], 0.0)
         self.vopt_x, self.vopt_y = ox, oy
         gr, gc = goals // W, goals % W
         d = np.hypot(self.rows[:, None] - gr[None, :], self.cols[:, None] - gc[None, :])  # (n, G)
