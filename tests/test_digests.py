@@ -7,6 +7,14 @@ the order of two updates) fails here.  Changing behaviour on purpose means
 re-recording them (``python tests/test_digests.py`` prints the current ones)
 and saying so in the commit.
 
+Version 2 of the evacuee model (issue 9) changed the defaults on purpose.  Its new
+effects have switches that give the v1 model exactly (``V1``: the first
+implementation's herd and freezing values, panic-driven freezing off, rescuers
+unseen by the evacuee), so the rollouts keep their recorded digests under ``V1``:
+the v2 code is proved to add its effects without touching anything else.  The
+info keys that v2 added (``V2_INFO_KEYS``) are left out of those hashes.  The two
+policy cells run on the defaults and were re-recorded with the v2 model.
+
 The rollouts: ``VectorEnv`` with B = 8, 300 steps of seeded random actions with
 auto-reset, on the default map, on two generated maps and with a crowd
 (three evacuees, a second LLR); and one Table I cell
@@ -17,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import sys
 
 import numpy as np
@@ -28,6 +37,16 @@ from fireevac.world.generate import random_city
 
 STEPS = 300
 B = 8
+V1 = {
+    "evacuee__herd_turn_std": 3 * math.pi / 4,
+    "evacuee__freeze_speed": 0.75,
+    "evacuee__freeze_panic": 1.0,
+    "evacuee__rescuer_calm": 0.0,
+    "evacuee__rescuer_pull": 0.0,
+}
+"""The settings under which the v2 model is the v1 model the rollout digests were recorded on."""
+V2_INFO_KEYS: frozenset[str] = frozenset()
+"""Info keys added by the v2 model, not part of the v1 digests."""
 
 EXPECTED = {
     "default": "2550c7e0ca37f7b0c66541f5125ecea9ad95ce85c2015ba3578958d333d96a3d",
@@ -70,20 +89,24 @@ def rollout_digest(name: str) -> str:
     """SHA-256 over a 300-step B = 8 random-action rollout with auto-reset on map ``name``."""
     # beyond the paper's team: three evacuees (herd neighbours) and a second LLR
     crowd = {"n_evacuees": 3, "rescuers": ("hlr", "llr", "llr")} if name.startswith("crowd") else {}
-    env = VectorEnv(B, map=_map(name), seed=17, **crowd)
+    env = VectorEnv(B, map=_map(name), seed=17, **crowd, **V1)
     rng = np.random.default_rng(23)
     low, high = env.single_action_space.low, env.single_action_space.high
     h = hashlib.sha256()
     obs, info = env.reset()
     _update(h, "reset.obs", obs)
-    _update(h, "reset.info", info)
+    _update(h, "reset.info", _v1_info(info))
     for t in range(STEPS):
         actions = rng.uniform(low, high, size=(B, len(low))).astype(np.float32)
         obs, reward, terminated, truncated, info = env.step(actions)
         for key, value in (("obs", obs), ("reward", reward), ("terminated", terminated), ("truncated", truncated)):
             _update(h, f"{t}.{key}", value)
-        _update(h, f"{t}.info", info)
+        _update(h, f"{t}.info", _v1_info(info))
     return h.hexdigest()
+
+
+def _v1_info(info: dict) -> dict:
+    return {k: v for k, v in info.items() if k not in V2_INFO_KEYS}
 
 
 def cell_digest(policy: str) -> str:

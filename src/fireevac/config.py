@@ -61,20 +61,41 @@ class EvacueeConfig:
     """Mean of the discomfort factor d4 (one evacuee)."""
     d4_std: float = 0.1
     """Standard deviation of d4 (one evacuee)."""
-    herd_turn_std: float = 3 * math.pi / 4
-    """Standard deviation of the per-step turn of the exogenous herd heading, radians.
-    Calibrated (docs/evaluation.md, with freeze_speed) so that panic about doubles the
-    median time to safety (paper Q1); the spec's first value was pi/4."""
-    freeze_speed: float = 0.75
-    """If |v| is below this the evacuee freezes (hesitates) for the step.  Calibrated
-    (docs/evaluation.md): at the spec's first value, 0.3, |v| almost never drops
-    below it and panic only lengthened the median time to safety by ~4 %."""
+    herd_turn_std: float = math.pi / 4
+    """Standard deviation of the per-step turn of the exogenous herd heading, radians (spec
+    section 3).  The herd is a persistent social force: the lag-1 mean resultant length
+    exp(-std^2 / 2) of the heading is 0.73 at pi/4; the spec (v2) asks it to stay >= 0.5
+    (std <= 1.18).  The first implementation's 3 pi / 4 made it white noise (0.06)."""
+    freeze_speed: float = 0.3
+    """If |v| is below this the step direction is meaningless and the evacuee stays (spec
+    section 3)."""
+    freeze_panic: float = 0.25
+    """g_f of the panic-driven freezing (spec section 3, v2): each step the evacuee freezes
+    with probability p = clip((gamma - g_f) / (1 - g_f), 0, 1) ** freeze_exponent, so never
+    while gamma <= g_f.  1 switches panic-driven freezing off (the v1 model).  Calibrated,
+    with freeze_exponent, on the paper's Q1 ratio (docs/evaluation.md, "Calibration")."""
+    freeze_exponent: float = 1.0
+    """k of the panic-driven freezing probability (see freeze_panic); larger k freezes
+    less at moderate panic and about as much near gamma = 1."""
     max_turn: float = math.pi / 2
     """The evacuee only steps to a neighbour within this angle of v."""
     herd_radius: float = 4.0
     """With several evacuees: neighbours within this distance form the herd (section 7)."""
     discomfort_threshold: float = 0.5
     """With several evacuees: a neighbour with panic above this is in discomfort."""
+    rescuer_calm: float = 0.1
+    """A rescuer in the evacuee's view lowers the panic increment delta(t) = mean(d1..d4) by
+    this, clipped at 0 (spec section 3, v2; the paper: last known rescuer locations "feed
+    into both panic updates and path decisions").  0 gives the v1 model.  A modelling
+    choice, not calibrated (the paper gives no value): 0.1 is about half the increment of
+    the exit-distance and social factors on the default map."""
+    rescuer_pull: float = 0.3
+    """Weight of the unit vector toward the last known LLR position in the evacuee's herd
+    heading, v_herd = normalise((1 - w) herd + w toward), while that memory is younger
+    than rescuer_memory steps (spec section 3, v2).  0 gives the v1 model.  A modelling
+    choice (the paper gives no value): people drift toward a rescuer they saw."""
+    rescuer_memory: int = 10
+    """Steps for which the evacuee's memory of where it last saw an LLR pulls its heading."""
 
 
 @dataclass(frozen=True)
@@ -103,6 +124,9 @@ class LLRConfig:
     """R, the largest r of the polar action."""
     capture_radius: float = 0.5
     """r_capture: the LLR intercepts when its path passes within this distance."""
+    guide_fire_margin: float = 0.0
+    """Extra path cost of a cell next to a burning cell on the guided path (spec section 3,
+    v2): a guide keeps its evacuee away from the fire.  0 gives the v1 model."""
 
 
 @dataclass(frozen=True)
@@ -270,6 +294,14 @@ def _validate(cfg: SimConfig) -> None:
     need(0.0 <= cfg.fire.wind_strength <= 1.0, "fire wind_strength must lie in [0, 1]")
     need(0.0 <= cfg.evacuee.panic_init <= 1.0, "evacuee panic_init must lie in [0, 1]")
     need(cfg.evacuee.view_radius > 0, "evacuee view_radius must be > 0")
+    need(cfg.evacuee.herd_turn_std >= 0, "evacuee herd_turn_std must be >= 0")
+    need(cfg.evacuee.freeze_speed >= 0, "evacuee freeze_speed must be >= 0")
+    need(0.0 <= cfg.evacuee.freeze_panic <= 1.0, "evacuee freeze_panic must lie in [0, 1]")
+    need(cfg.evacuee.freeze_exponent > 0, "evacuee freeze_exponent must be > 0")
+    need(cfg.evacuee.rescuer_calm >= 0, "evacuee rescuer_calm must be >= 0")
+    need(0.0 <= cfg.evacuee.rescuer_pull <= 1.0, "evacuee rescuer_pull must lie in [0, 1]")
+    need(cfg.evacuee.rescuer_memory >= 0, "evacuee rescuer_memory must be >= 0")
+    need(cfg.llr.guide_fire_margin >= 0, "llr guide_fire_margin must be >= 0")
     need(cfg.hlr.speed >= 0 and cfg.llr.speed >= 1, "speeds must be >= 0 (HLR) and >= 1 (LLR)")
     need(cfg.hlr.fov_radius >= 0 and cfg.llr.fov_radius > 0, "fields of view must be non-negative")
     need(cfg.hlr.action_radius > 0 and cfg.llr.action_radius > 0, "action radii must be > 0")

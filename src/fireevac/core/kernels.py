@@ -168,9 +168,31 @@ def nearest_llr_distance(S, T, b, e):
 
 
 @njit(cache=True)
-def panic_update(gamma, d1, d2, d3, d4):
-    """Trivedi & Rao's panic recursion: gamma(t) = (gamma(t-1) + mean(d1..d4)) / 2 (spec section 3)."""
-    return 0.5 * (gamma + 0.25 * (d1 + d2 + d3 + d4))
+def panic_update(gamma, d1, d2, d3, d4, calm):
+    """Trivedi & Rao's panic recursion gamma(t) = (gamma(t-1) + delta(t)) / 2 with
+    delta(t) = mean(d1..d4), lowered by ``calm`` (clipped at 0) when a rescuer is in
+    view (spec section 3, v2; ``calm = 0`` is the v1 rule)."""
+    return 0.5 * (gamma + max(0.0, 0.25 * (d1 + d2 + d3 + d4) - calm))
+
+
+@njit(cache=True)
+def freeze_probability(gamma, freeze_panic, freeze_exponent):
+    """Probability that an evacuee with panic ``gamma`` freezes this step (spec section 3,
+    v2): ``clip((gamma - g_f) / (1 - g_f), 0, 1) ** k``, 0 while ``gamma <= g_f``."""
+    if gamma <= freeze_panic or freeze_panic >= 1.0:
+        return 0.0
+    return min(1.0, (gamma - freeze_panic) / (1.0 - freeze_panic)) ** freeze_exponent
+
+
+@njit(cache=True)
+def pulled_heading(hx, hy, tx, ty, pull):
+    """The herd heading (hx, hy) pulled toward the unit vector (tx, ty) to a remembered
+    rescuer with weight ``pull``, normalised (spec section 3, v2); (0, 0) if they cancel."""
+    x, y = (1.0 - pull) * hx + pull * tx, (1.0 - pull) * hy + pull * ty
+    norm = math.sqrt(x * x + y * y)
+    if norm <= 1e-9:
+        return 0.0, 0.0
+    return x / norm, y / norm
 
 
 @njit(cache=True)
@@ -405,7 +427,7 @@ def self_evacuation_move(S, P, T, w, b, e, z2, z4):
     d2, d4, herd_x, herd_y = herd_forces(S, P, w, b, e, z2, z4, W)
     d1 = min(1.0, math.sqrt((r - S.goal[b, e, 0]) ** 2 + (c - S.goal[b, e, 1]) ** 2) / P.diagonal)
     d3 = 1.0 if fire_in_view else 0.0
-    S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4) if P.panic_enabled else 0.0
+    S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4, 0.0) if P.panic_enabled else 0.0
     acc_evac, known, pass_known = T.acc_evac, S.known_fire[b, e], w.pass_known
     for i in range(H * W):
         pass_known[i] = acc_evac[i] > known[i]

@@ -244,7 +244,7 @@ def propagate_particles(
                 d2 = min(1.0, max(0.0, d2_mean + d2_std * z[b, P + p]))
                 d4 = min(1.0, max(0.0, d4_mean + d4_std * z[b, 2 * P + p]))
                 d3 = 1.0 if fire_near[b, c] else 0.0
-                gamma = panic_update(panic[b, p], np.float64(d1[g, c]), d2, d3, d4)
+                gamma = panic_update(panic[b, p], np.float64(d1[g, c]), d2, d3, d4, 0.0)
             vx, vy = mix_velocity(gamma, np.float64(vopt_x[g, c]), np.float64(vopt_y[g, c]), math.cos(heading),
                                   math.sin(heading))  # fmt: skip
             move = choose_move(passable, H, W, c // W, c % W, vx, vy, freeze_speed, max_turn)
