@@ -1,27 +1,50 @@
 """The scripted rescuer team (issue 2, point 7): valid actions, memory reset on
-``first``, no access to hidden state, a sound belief, and a clear win over
-random actions on the same seeds."""
+``first``, no access to hidden state or to the evaluation environment (issue 9,
+point 6), a sound belief, and a clear win over random actions on the same
+seeds."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from fireevac.config import SimConfig
+from fireevac.config import EvacueeConfig, SimConfig
 from fireevac.core.sim import Sim
 from fireevac.policies.base import RandomTeam, TeamPolicy
 from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam
+from fireevac.world.scenario import Scenario
+
+_HIDDEN = ("state", "scenario", "tables", "params", "fire_model", "info", "obs_vector", "obs_grid", "terrain")
+"""What a deployed team cannot read from a Sim: its state and everything derived from the
+scenario or the evaluation environment (``tables`` holds the pairs, origins and the cells within
+the randomisation radii), and the observation buffers (the team gets observations from ``act``)."""
+_EVALUATION = ("pair_radius", "fire_radius")
+"""The evaluation environment's settings in ``SimConfig``."""
+
+
+class _BlindConfig:
+    """A SimConfig whose evaluation-environment fields raise."""
+
+    def __init__(self, config: SimConfig):
+        self._config = config
+
+    def __getattr__(self, name):
+        if name in _EVALUATION:
+            raise AssertionError(f"the scripted team read sim.config.{name} (the evaluation environment)")
+        return getattr(self._config, name)
 
 
 class _Blind:
-    """A view of a Sim without its hidden state: ``.state`` raises."""
+    """A view of a Sim without its hidden state or the evaluation environment: reading one of
+    ``_HIDDEN`` or the config's ``_EVALUATION`` fields raises."""
 
     def __init__(self, sim: Sim):
         self._sim = sim
+        self.config = _BlindConfig(sim.config)
 
     def __getattr__(self, name):
-        if name == "state":
-            raise AssertionError("the scripted team read sim.state (hidden state)")
+        if name in _HIDDEN:
+            raise AssertionError(f"the scripted team read sim.{name} (hidden state or the scenario)")
         return getattr(self._sim, name)
 
 
@@ -132,11 +155,46 @@ def test_memory_resets_on_first():
         first[res.final_index] = True
 
 
+def test_blind_view_refuses_hidden_reads():
+    """The wrapper the tests build the team on does refuse what it must."""
+    blind = _Blind(Sim(1))
+    for name in _HIDDEN:
+        with pytest.raises(AssertionError, match=name):
+            getattr(blind, name)
+    for name in _EVALUATION:
+        with pytest.raises(AssertionError, match=name):
+            getattr(blind.config, name)
+    assert blind.config.evacuee == EvacueeConfig() and blind.city is blind._sim.city
+
+
+def test_actions_ignore_the_evaluation_environment():
+    """Issue 9, point 6 (spec section 6, v2): for the same observation stream the team acts
+    identically whatever randomisation radii (0, 5, 10, the whole map) or scenario (other pairs
+    and fire origins) the Sim it is built on is configured with."""
+    B = 4
+    source = Sim(B, config=SimConfig(pair_radius=5.0, fire_radius=5.0))  # Env-IV, r = 5
+    source.reset(seeds=700)
+    record = _rollout(source, ScriptedTeam(source), 70)
+    assert any(f.any() for _, f, _ in record[1:]), "the rollout should cross episode boundaries"
+    H, W = source.H, source.W
+    scn = source.scenario
+    other = Scenario(scn.fire_origins[:1], scn.pairs[::7].copy(), dict(scn.rescuer_starts))
+    whole = float(H + W)  # farther than the map's diagonal: anywhere
+    sims = [Sim(B, config=SimConfig(pair_radius=p, fire_radius=f)) for p, f in
+            [(0.0, 0.0), (5.0, 0.0), (0.0, 5.0), (10.0, 10.0), (whole, whole)]]  # fmt: skip
+    sims.append(Sim(B, scenario=other, config=SimConfig(pair_radius=2.0)))
+    teams = [ScriptedTeam(s) for s in sims]
+    for step, (obs, first, _) in enumerate(record):
+        actions = [team.act(obs, first) for team in teams]
+        for i, a in enumerate(actions[1:], start=1):
+            np.testing.assert_array_equal(a, actions[0], err_msg=f"team {i}, step {step}")
+
+
 def test_belief_never_excludes_the_evacuee():
-    """The set of cells the evacuee can be in (from what the rescuers saw)
-    always holds its true cell, and no particle sits on a cell a rescuer
-    looked at without seeing it."""
-    sim = Sim(16, config=SimConfig(pair_radius=3.0))
+    """In the training distribution (Env-I) the set of cells the evacuee can be
+    in (from what the rescuers saw) always holds its true cell, and no particle
+    sits on a cell a rescuer looked at without seeing it."""
+    sim = Sim(16)
     team = ScriptedTeam(sim)
     sim.reset(seeds=500)
     first = np.ones(16, dtype=bool)

@@ -1,12 +1,17 @@
 """A scripted rescuer team (no learning): belief-driven search and interception.
 
 Issue 2, point 7; spec sections 4-5.  The team keeps, per environment, a
-particle belief over where the evacuee is, built only from what the rescuers
-know: the static map and configuration, and the shared observations (fields of
-view, fire seen so far, the masked evacuee sighting).
+particle belief over where the evacuee is, built only from what a deployed team
+knows (spec section 6, v2; issue 9, point 6): the static map, its terrain
+table, the training distribution's geometry (the open perimeter), the evacuee
+model and the team's own configuration, and the shared observations (fields of
+view, fire seen so far, the masked evacuee sighting, its own positions).  It
+never reads the evaluation environment (``pair_radius``, ``fire_radius``), the
+scenario's pairs or origins, or any hidden state.
 
 - Belief (a particle filter).  Particles start on the open perimeter cells
-  (where evacuees start, widened by ``pair_radius``), each with a safe zone
+  (where the training distribution's evacuees start; ``start_margin`` widens
+  that by the team's own choice, 0 by default), each with a safe zone
   elsewhere on the perimeter, and move like the spec's evacuee (section 3,
   with the configured parameters: panic mixing the shortest path to the safe
   zone with a random-walk herd heading, one cell per step), by the core's own
@@ -18,6 +23,9 @@ view, fire seen so far, the masked evacuee sighting).
   onto the evacuee and favours safe zones consistent with its observed heading.
   The perimeter prior thus decays into the interior over time, and after a
   sighting the belief spreads from the last sighting along the likely path.
+  Off the training distribution (Env-II/IV, where the evacuee may start
+  inside the map) the prior is wrong, as it would be for a deployed team,
+  and until a sighting the belief can miss the evacuee's true region.
 - HLR: flies to the cell whose 9x9 view covers the most belief mass on cells it
   can see (open ground), discounted by the steps needed to get there: a sweep
   of unseen ground where the evacuee is likely to be, tracking it once seen.
@@ -52,7 +60,7 @@ from fireevac.core.grid import DC, DCOST, DR, INF, descend, distance_field
 from fireevac.core.kernels import choose_move, mix_velocity, panic_update
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
-from fireevac.core.vision import los_fov
+from fireevac.core.vision import los_fov, los_table
 from fireevac.world.terrain import EVACUEE, HLR, LLR
 
 _U64 = np.uint64
@@ -121,8 +129,10 @@ class ScriptedConfig:
     map diagonal from its start (the safe zone lies further round the
     perimeter, spec section 6; the rescuers never see the pairs)."""
     start_margin: float = 0.0
-    """Extra distance (cells) beyond ``pair_radius`` around the open perimeter
-    where the evacuee may start."""
+    """Distance (cells) from the open perimeter within which the prior places
+    the evacuee's start.  The training distribution's evacuees start on open
+    perimeter cells (spec section 6), hence 0; a design setting of the team,
+    never the evaluation's randomisation radius (spec section 6, v2)."""
     rejuvenate: float = 0.05
     """Share of particles redrawn each step uniformly over the cells the
     evacuee could have reached unseen (robustness to model error)."""
@@ -256,9 +266,12 @@ def propagate_particles(
 class ScriptedTeam:
     """Belief-driven HLR sweep plus LLR interception (issue 2, point 7).
 
-    Reads only ``sim.city``/``sim.terrain``, ``sim.config``, the layout and
-    action bounds (``sim.layout``), the static line-of-sight table, and the
-    observations passed to :meth:`act`; never ``sim.state``.  Supports the
+    Reads only ``sim.num_envs``, ``sim.city`` (the map), ``sim.config`` (the
+    team, terrain table and evacuee model; never ``pair_radius`` or
+    ``fire_radius``), the layout and action bounds (``sim.layout``), and the
+    observations passed to :meth:`act`; it builds its own line-of-sight table
+    (``vision.los_table``).  Never ``sim.state``, ``sim.scenario`` or
+    ``sim.tables`` (which hold the pairs, origins and randomised cells).  Supports the
     default team (one HLR, one LLR) and one evacuee.  Per-env memory, reset
     where ``first`` is True: ``t`` (steps into the episode), ``possible``
     (cells the evacuee can be in given everything seen), the targets the
@@ -298,7 +311,9 @@ class ScriptedTeam:
         # scratch heap of distance_field (keys and values)
         self._heap_keys = np.zeros(8 * n + 8, dtype=np.float64)
         self._heap_vals = np.zeros(8 * n + 8, dtype=np.int64)
-        self._build_evacuee_model(scfg.pair_radius)
+        # the core's line-of-sight table (vision.los_table) for the LLR's camera
+        self._sight = los_table(scfg.llr.fov_radius, (H, W))
+        self._build_evacuee_model()
         self._build_llr_tables(sim)
         self._alloc(self.B)
 
@@ -333,9 +348,12 @@ class ScriptedTeam:
         cell = (np.rint(vec[:, ev["row"]] * (H - 1)) * W + np.rint(vec[:, ev["col"]] * (W - 1))).astype(np.int64)
         return seen, cell
 
-    def _build_evacuee_model(self, pair_radius: float) -> None:
+    def _build_evacuee_model(self) -> None:
         """Neighbour table, candidate safe zones with their shortest-path
-        directions (the core's Dijkstra), and the start prior."""
+        directions (the core's Dijkstra), and the start prior: the open
+        perimeter, where the training distribution's evacuees start (spec
+        section 6), widened by the team's own ``start_margin``.  Nothing here
+        depends on the evaluation environment (its radii, pairs or origins)."""
         H, W, n = self.H, self.W, self.n
         acc = self.acc_evac
         nb = np.full((n, 8), -1, dtype=np.int64)
@@ -382,21 +400,18 @@ class ScriptedTeam:
         w[none] = d[none] / np.maximum(d[none].sum(1, keepdims=True), 1e-9)
         w = np.where(w.sum(1, keepdims=True) > 0, w, 1.0)
         self.goal_cdf = np.cumsum(w / w.sum(1, keepdims=True), axis=1)  # (n, G)
-        reach = pair_radius + self.cfg.start_margin
         open_perim = np.flatnonzero(perim & acc)
         dp = np.full(n, np.inf)
         for cell in open_perim:
             dp = np.minimum(dp, np.hypot(self.rows - cell // W, self.cols - cell % W))
-        start = acc & (dp <= reach + 1e-9)
+        start = acc & (dp <= self.cfg.start_margin + 1e-9)
         self.start_prior = start if start.any() else acc.copy()
 
     def _build_llr_tables(self, sim: Sim) -> None:
         """The LLR's detection mask for each accessible cell and each of 16
         headings (the core's line of sight)."""
         H, W, n = self.H, self.W, self.n
-        tables = sim.tables  # the core's line-of-sight table (vision.los_table)
-        sight = (tables.sight_dr, tables.sight_dc, tables.sight_dist, tables.sight_angle, tables.sight_ptr,
-                 tables.sight_line_dr, tables.sight_line_dc)  # fmt: skip
+        sight = self._sight
         scfg = sim.config
         self.headings = np.linspace(-math.pi, math.pi, _N_HEADINGS, endpoint=False)
         # detection masks over the (2q+1)^2 window around each cell
