@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from fireevac.config import EvacueeConfig, SimConfig
+from fireevac.core.grid import DC, DCOST, DR, descend, distance_field
 from fireevac.core.sim import Sim
 from fireevac.policies.base import RandomTeam, TeamPolicy
 from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam
+from fireevac.world.generate import random_city
 from fireevac.world.scenario import Scenario
 
 _HIDDEN = ("state", "scenario", "tables", "params", "fire_model", "info", "obs_vector", "obs_grid", "terrain")
@@ -228,3 +230,26 @@ def test_beats_random_on_the_same_seeds():
     random = _win_rate(lambda s: RandomTeam(s, seed=0), seeds)
     assert scripted >= 0.75, (scripted, random)
     assert scripted - random >= 0.4, (scripted, random)
+
+
+@pytest.mark.parametrize("city", [None, random_city(19, 23, seed=4)], ids=["default", "random-19x23-s4"])
+def test_vopt_table_follows_the_evacuees_descent(city):
+    """The particles' v_opt toward every candidate safe zone is the first step of the evacuee's
+    own rule, ``grid.descend`` down the zone's distance field (ties to the lowest direction
+    index), on every cell; 0 without a path and on the zone itself."""
+    sim = Sim(1) if city is None else Sim(1, map=city)
+    team = ScriptedTeam(sim)
+    H, W, n = team.H, team.W, team.n
+    acc = np.ascontiguousarray(team.acc_evac)
+    dist = np.zeros(n)
+    keys, vals = np.zeros(8 * n + 8), np.zeros(8 * n + 8, dtype=np.int64)
+    assert len(team.goals) > 1
+    for g, goal in enumerate(team.goals):
+        distance_field(acc, H, W, goal // W, goal % W, dist, keys, vals)
+        want_x, want_y = np.zeros(n, dtype=np.float32), np.zeros(n, dtype=np.float32)
+        for i in np.flatnonzero(np.isfinite(dist)):
+            k = descend(acc, H, W, dist, i // W, i % W)
+            if i != goal and k >= 0:
+                want_x[i], want_y[i] = DC[k] / DCOST[k], -DR[k] / DCOST[k]
+        np.testing.assert_array_equal(team.vopt_x[g], want_x, err_msg=f"goal {goal}")
+        np.testing.assert_array_equal(team.vopt_y[g], want_y, err_msg=f"goal {goal}")

@@ -15,7 +15,8 @@ scenario's pairs or origins, or any hidden state.
   elsewhere on the perimeter, and move like the spec's evacuee (section 3,
   with the configured parameters: panic mixing the shortest path to the safe
   zone with a random-walk herd heading, one cell per step), by the core's own
-  compiled rules (``kernels.panic_update``, ``mix_velocity``, ``choose_move``;
+  compiled rules (``kernels.panic_update``, ``mix_velocity``, ``choose_move``,
+  ``grid.descend`` for v_opt;
   see :func:`propagate_particles` for what the belief replaces because the
   team cannot know it).  Cells a rescuer
   looked at without seeing the evacuee, seen fire and cells it cannot have
@@ -230,6 +231,25 @@ def llr_waypoints(passable, dist, start, target, H, W, speed, radius, way, nxt):
 
 
 @njit(cache=True)
+def vopt_table(passable, H, W, goals, ox, oy, dist, keys, vals):
+    """``ox[g], oy[g]``: the evacuee's v_opt toward safe zone ``goals[g]`` from every cell over the
+    static ``passable`` cells, by the core's own rules: the unit vector of the first step
+    ``grid.descend`` takes down the goal's ``distance_field`` (ties to the lowest direction index,
+    as for the evacuee); 0 where there is no path and on the goal itself (the evacuee is safe)."""
+    n = H * W
+    for g in range(goals.shape[0]):
+        goal = goals[g]
+        distance_field(passable, H, W, goal // W, goal % W, dist, keys, vals)
+        for i in range(n):
+            ox[g, i], oy[g, i] = 0.0, 0.0
+            if i == goal or not dist[i] < INF:
+                continue
+            k = descend(passable, H, W, dist, i // W, i % W)
+            if k >= 0:
+                ox[g, i], oy[g, i] = DC[k] / DCOST[k], -DR[k] / DCOST[k]
+
+
+@njit(cache=True)
 def propagate_particles(
     cell, goal, herd, panic, z, fire, fire_near, acc_evac, vopt_x, vopt_y, d1, H, W, herd_turn_std, panic_enabled,
     d2_mean, d2_std, d4_mean, d4_std, freeze_speed, max_turn, new_cell, new_herd, new_panic,
@@ -349,24 +369,13 @@ class ScriptedTeam:
         return seen, cell
 
     def _build_evacuee_model(self) -> None:
-        """Neighbour table, candidate safe zones with their shortest-path
-        directions (the core's Dijkstra), and the start prior: the open
+        """Candidate safe zones with their shortest-path directions (the core's
+        Dijkstra and descent, :func:`vopt_table`), and the start prior: the open
         perimeter, where the training distribution's evacuees start (spec
         section 6), widened by the team's own ``start_margin``.  Nothing here
         depends on the evaluation environment (its radii, pairs or origins)."""
         H, W, n = self.H, self.W, self.n
-        acc = self.acc_evac
-        nb = np.full((n, 8), -1, dtype=np.int64)
-        for k in range(8):
-            rr, cc = self.rows + DR[k], self.cols + DC[k]
-            ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
-            j = np.where(ok, rr * W + cc, 0)
-            ok &= acc[j] & acc
-            if DR[k] != 0 and DC[k] != 0:
-                a = np.where(ok, rr * W + self.cols, 0)
-                b = np.where(ok, self.rows * W + cc, 0)
-                ok &= acc[a] & acc[b]
-            nb[:, k] = np.where(ok, j, -1)
+        acc = np.ascontiguousarray(self.acc_evac)
         perim = (self.rows == 0) | (self.rows == H - 1) | (self.cols == 0) | (self.cols == W - 1)
         goals = np.flatnonzero(perim & self.view_hlr & acc)
         if len(goals) == 0:
@@ -377,19 +386,9 @@ class ScriptedTeam:
             goals = goals[np.linspace(0, len(goals) - 1, self.cfg.max_goals).round().astype(np.int64)]
         self.goals = goals
         G = len(goals)
-        dist = np.zeros(n, dtype=np.float64)
         ox = np.zeros((G, n), dtype=np.float32)
         oy = np.zeros((G, n), dtype=np.float32)
-        # first step of a shortest path to each goal; between paths of equal length (up to float
-        # rounding) argmin takes the smaller sum where the evacuee's grid.descend takes the lowest
-        # direction index (issue 8 closing note: unifying them changes the scripted team's digest)
-        for g, cell in enumerate(goals):
-            distance_field(acc, H, W, cell // W, cell % W, dist, self._heap_keys, self._heap_vals)
-            nd = np.where(nb >= 0, DCOST[None, :] + dist[np.maximum(nb, 0)], np.inf)
-            k = nd.argmin(1)
-            ok = np.isfinite(nd[np.arange(n), k]) & np.isfinite(dist) & (np.arange(n) != cell)
-            ox[g] = np.where(ok, DC[k] / DCOST[k], 0.0)
-            oy[g] = np.where(ok, -DR[k] / DCOST[k], 0.0)
+        vopt_table(acc, H, W, goals.astype(np.int64), ox, oy, np.zeros(n), self._heap_keys, self._heap_vals)
         self.vopt_x, self.vopt_y = ox, oy
         gr, gc = goals // W, goals % W
         d = np.hypot(self.rows[:, None] - gr[None, :], self.cols[:, None] - gc[None, :])  # (n, G)
