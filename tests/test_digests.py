@@ -45,7 +45,7 @@ V1 = {
     "evacuee__rescuer_pull": 0.0,
 }
 """The settings under which the v2 model is the v1 model the rollout digests were recorded on."""
-V2_INFO_KEYS: frozenset[str] = frozenset()
+V2_INFO_KEYS = frozenset({"evacuee_rescuer_memory", "evacuee_rescuer_memory_step"})
 """Info keys added by the v2 model, not part of the v1 digests."""
 
 EXPECTED = {
@@ -106,7 +106,8 @@ def rollout_digest(name: str) -> str:
 
 
 def _v1_info(info: dict) -> dict:
-    return {k: v for k, v in info.items() if k not in V2_INFO_KEYS}
+    """``info`` (and its ``final_info``) without the keys the v2 model added."""
+    return {k: _v1_info(v) if isinstance(v, dict) else v for k, v in info.items() if k not in V2_INFO_KEYS}
 
 
 def cell_digest(policy: str) -> str:

@@ -200,7 +200,9 @@ def test_same_seed_same_fire_across_the_three_conditions() -> None:
 
 
 def test_panic_and_rescue_evacuees_coincide_until_interception() -> None:
-    cfg = scenario_config("IV", 5)
+    # with the v2 rescuer effects off the rescuers cannot touch the evacuee before they intercept
+    # it (with them on, until it first sees one: tests/test_evacuee_v2.py)
+    cfg = scenario_config("IV", 5, SimConfig.from_kwargs(evacuee__rescuer_calm=0.0, evacuee__rescuer_pull=0.0))
     seeds = np.arange(40, dtype=np.uint64)
     panic = run_condition("panic", condition_config("panic", cfg, HORIZON), "none", seeds, t_max=T_MAX)
     rescue = run_condition("rescue", condition_config("rescue", cfg, HORIZON), "random", seeds, t_max=T_MAX)

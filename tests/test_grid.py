@@ -21,8 +21,10 @@ from fireevac.core import grid, vision
 COST = tuple(math.sqrt(2.0) if a and b else 1.0 for a, b in zip(DR, DC, strict=True))
 
 
-def ref_distance_field(p: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
-    """Textbook Dijkstra with ``heapq`` and the core's update rule (shorter by more than 1e-9)."""
+def ref_distance_field(p: np.ndarray, goal: tuple[int, int], extra: np.ndarray | None = None) -> np.ndarray:
+    """Textbook Dijkstra with ``heapq`` and the core's update rule (shorter by more than 1e-9);
+    entering cell x costs ``extra[x]`` more if given (the guide's fire margin)."""
+    extra = np.zeros(p.shape) if extra is None else extra
     dist = np.full(p.shape, np.inf)
     if not p[goal]:
         return dist
@@ -35,7 +37,7 @@ def ref_distance_field(p: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
         for k in range(8):
             if can_step(p, r, c, k):
                 u = (r + DR[k], c + DC[k])
-                nd = d + COST[k]
+                nd = d + COST[k] + extra[r, c]  # the path from u enters (r, c)
                 if nd < dist[u] - 1e-9:
                     dist[u] = nd
                     heapq.heappush(heap, (nd, u))
@@ -157,6 +159,61 @@ def test_distance_field_is_bit_identical_to_heap_dijkstra():
         ref = ref_distance_field(p, goal)
         got = fast_field(p, goal)
         assert np.array_equal(got.view(np.int64), ref.view(np.int64)), (p.shape, goal)
+
+
+def weighted_field(p: np.ndarray, extra: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
+    H, W = p.shape
+    n = H * W
+    d = np.empty(n)
+    hk, hv = np.empty(8 * n + 8), np.empty(8 * n + 8, dtype=np.int64)
+    flat = np.ascontiguousarray(p.ravel())
+    grid.weighted_distance_field(flat, np.ascontiguousarray(extra.ravel()), H, W, goal[0], goal[1], d, hk, hv)
+    return d.reshape(H, W)
+
+
+def test_weighted_field_without_extra_cost_is_the_distance_field():
+    for rng, p in random_masks(5, 120):
+        H, W = p.shape
+        goal = (int(rng.integers(0, H)), int(rng.integers(0, W)))
+        got = weighted_field(p, np.zeros((H, W)), goal)
+        assert np.array_equal(got.view(np.int64), fast_field(p, goal).view(np.int64)), (p.shape, goal)
+
+
+def test_weighted_field_and_descent_match_reference_with_extra_costs():
+    for rng, p in random_masks(6, 120):
+        H, W = p.shape
+        goal = (int(rng.integers(0, H)), int(rng.integers(0, W)))
+        extra = np.where(rng.random((H, W)) < 0.3, rng.uniform(0.5, 4.0), 0.0)
+        ref = ref_distance_field(p, goal, extra)
+        got = weighted_field(p, extra, goal)
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
+        flat, ex = np.ascontiguousarray(p.ravel()), np.ascontiguousarray(extra.ravel())
+        for r, c in zip(*np.nonzero(p), strict=True):
+            k = grid.weighted_descend(flat, ex, H, W, got.ravel(), r, c)
+            if (r, c) == goal or not np.isfinite(got[r, c]):
+                continue
+            # the step taken is a cheapest one: step + extra + remaining distance = own distance
+            nr, nc = r + DR[k], c + DC[k]
+            assert k >= 0 and got[r, c] == pytest.approx(COST[k] + extra[nr, nc] + got[nr, nc], abs=1e-9)
+
+
+def test_fire_margin_takes_the_detour_when_it_pays():
+    """Two routes round a wall from (1, 0) to (1, 6): along row 0 (shorter) or row 3.  An
+    extra cost of 3 on a row-0 cell sends the path along row 3, 1 leaves it on row 0."""
+    p = np.ones((4, 7), dtype=bool)
+    p[1:3, 1:6] = False
+    flat = np.ascontiguousarray(p.ravel())
+
+    def first_step(cost: float) -> tuple[int, float]:
+        extra = np.zeros(p.shape)
+        extra[0, 3] = cost
+        d = weighted_field(p, extra, (1, 6))
+        k = grid.weighted_descend(flat, np.ascontiguousarray(extra.ravel()), 4, 7, d.ravel(), 1, 0)
+        return DR[k], d[1, 0]
+
+    (up0, d0), (up1, d1), (down, d3) = first_step(0.0), first_step(1.0), first_step(3.0)
+    assert up0 == -1 and up1 == -1 and down == 1
+    assert d1 == pytest.approx(d0 + 1.0) and d0 < d3 < d0 + 3.0
 
 
 def test_distance_field_values_are_octile_path_lengths():

@@ -18,6 +18,7 @@ from reference import DC, DR, can_step, los_view
 
 from fireevac.config import SimConfig
 from fireevac.core import grid, outcome
+from fireevac.core import rng as streams
 from fireevac.core.sim import Sim
 from fireevac.world.generate import random_city
 from fireevac.world.maps import parse_map
@@ -408,12 +409,48 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
         herd = (math.cos(s.herd_angle[b, e]), math.sin(s.herd_angle[b, e]))
     gr, gc = (int(v) for v in s.goal[b, e])
     d1 = min(1.0, math.hypot(r - gr, c - gc) / math.hypot(H - 1, W - 1))
+    # v2: the rescuers it sees (at their cells after their move) calm it; the LLR it saw
+    # last pulls its herd heading while the memory is young
+    t = int(pre["t"][b])
+    mem_pos, mem_step = pre["resc_memory_pos"][b, e].copy(), pre["resc_memory_step"][b, e].copy()
+    in_view = False
+    for m in range(sim.M):
+        rr, rc = (int(v) for v in s.resc_pos[b, m])
+        if fov[rr, rc]:
+            in_view = True
+            mem_pos[m], mem_step[m] = (rr, rc), t
+    np.testing.assert_array_equal(s.resc_memory_pos[b, e], mem_pos)
+    np.testing.assert_array_equal(s.resc_memory_step[b, e], mem_step)
+    llrs = [m for m in range(sim.M) if sim.config.rescuers[m] == "llr" and mem_step[m] >= 0]
+    llrs = [m for m in llrs if t - mem_step[m] < cfg.rescuer_memory]
+    if cfg.rescuer_pull > 0 and llrs:
+        m = max(llrs, key=lambda m: (mem_step[m], -m))
+        tx, ty = mem_pos[m][1] - c, -(mem_pos[m][0] - r)
+        if math.hypot(tx, ty) > 0:
+            tx, ty = tx / math.hypot(tx, ty), ty / math.hypot(tx, ty)
+            px, py = (
+                (1 - cfg.rescuer_pull) * herd[0] + cfg.rescuer_pull * tx,
+                (1 - cfg.rescuer_pull) * herd[1] + cfg.rescuer_pull * ty,
+            )
+            norm = math.hypot(px, py)
+            herd = (px / norm, py / norm) if norm > 1e-9 else (0.0, 0.0)
+    calm = cfg.rescuer_calm if in_view else 0.0
     if not cfg.panic_enabled:
         g = 0.0
     elif d2 is None or d4 is None:
         g = float(s.panic[b, e])  # random d2/d4: take the drawn gamma
     else:
-        g = (pre["panic"][b, e] + (d1 + d2 + d3 + d4) / 4) / 2
+        g = (pre["panic"][b, e] + max(0.0, (d1 + d2 + d3 + d4) / 4 - calm)) / 2
+    # v2: freezing with probability p_max * clip((g - g_f) / (1 - g_f), 0, 1) ** k, drawn
+    # after the evacuee's three normals (each evacuee draws 3 normals and 1 uniform a step)
+    frozen = False
+    if cfg.freeze_panic < 1:
+        words = pre["rng_evac"][b : b + 1].copy()
+        for _ in range(7 * e + 6):
+            streams.rand_u01(words, 0)
+        u = streams.rand_u01(words, 0)
+        x = min(1.0, (g - cfg.freeze_panic) / (1 - cfg.freeze_panic)) if g > cfg.freeze_panic else 0.0
+        frozen = g > cfg.freeze_panic and u < cfg.freeze_max * x**cfg.freeze_exponent
     pk = acc & ~known
     dist = field(pk, (gr, gc))
     best, bk = math.inf, -1
@@ -423,7 +460,7 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
     ox, oy = (DC[bk] / DCOST[bk], -DR[bk] / DCOST[bk]) if bk >= 0 and dist[r, c] < math.inf else (0.0, 0.0)
     vx, vy = (1 - g) * ox + g * herd[0], (1 - g) * oy + g * herd[1]
     mk = -1
-    if math.hypot(vx, vy) >= cfg.freeze_speed:
+    if not frozen and math.hypot(vx, vy) >= cfg.freeze_speed:
         va, bd = math.atan2(vy, vx), math.inf
         free = acc & ~burning
         for k in range(8):
@@ -434,7 +471,8 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
     return pos, g, known, nh
 
 
-PRE_FIELDS = ("evac_pos", "evac_vel", "evac_heading", "panic", "mode", "known_fire", "burning", "intercepted")
+PRE_FIELDS = ("evac_pos", "evac_vel", "evac_heading", "panic", "mode", "known_fire", "burning", "intercepted", "t",
+              "rng_evac", "resc_memory_pos", "resc_memory_step")  # fmt: skip
 
 
 def run_against_reference(sim: Sim, steps: int, seed: int) -> tuple[int, int]:
@@ -451,6 +489,8 @@ def run_against_reference(sim: Sim, steps: int, seed: int) -> tuple[int, int]:
         for b in range(sim.num_envs):
             if pre["mode"][b].min() > SELF or (s.intercepted[b] & ~pre["intercepted"][b]).any():
                 continue  # nothing to check, or a capture this step (guided moves are tested elsewhere)
+            if (pre["mode"][b] == GUIDED).any():
+                continue  # an escort moves after the evacuees saw it: the reference reads rescuers after the step
             for e in range(sim.N):
                 if pre["mode"][b, e] != SELF:
                     continue
@@ -515,7 +555,8 @@ def test_three_evacuees_d2_d4_herd_by_hand() -> None:
     # with nobody in view (a wall between them) d2 and d4 are the exogenous draws again
     text = open_map(H, W, {(r, 7): "#" for r in range(H - 1)})
     walled = build(text, (0, 13), [(8, 0, 8, 14)], hlr=(0, 14), llr=(0, 14), n_evacuees=2, evacuee__d2_std=0.0,
-                   evacuee__d4_std=0.0, evacuee__d2_mean=0.3, evacuee__d4_mean=0.1, **STILL)  # fmt: skip
+                   evacuee__d4_std=0.0, evacuee__d2_mean=0.3, evacuee__d4_mean=0.1, evacuee__rescuer_calm=0.0,
+                   **STILL)  # fmt: skip
     walled.reset(0)
     ws = walled.state
     ws.burning[0] = False

@@ -69,14 +69,19 @@ class EvacueeConfig:
     freeze_speed: float = 0.3
     """If |v| is below this the step direction is meaningless and the evacuee stays (spec
     section 3)."""
-    freeze_panic: float = 0.25
+    freeze_panic: float = 0.05
     """g_f of the panic-driven freezing (spec section 3, v2): each step the evacuee freezes
-    with probability p = clip((gamma - g_f) / (1 - g_f), 0, 1) ** freeze_exponent, so never
-    while gamma <= g_f.  1 switches panic-driven freezing off (the v1 model).  Calibrated,
-    with freeze_exponent, on the paper's Q1 ratio (docs/evaluation.md, "Calibration")."""
-    freeze_exponent: float = 1.0
-    """k of the panic-driven freezing probability (see freeze_panic); larger k freezes
-    less at moderate panic and about as much near gamma = 1."""
+    with probability p = freeze_max * clip((gamma - g_f) / (1 - g_f), 0, 1) ** freeze_exponent,
+    so never while gamma <= g_f and more the more it panics.  1 switches panic-driven
+    freezing off (the v1 model).  Calibrated with freeze_exponent and freeze_max on the
+    paper's Q1 ratio (docs/evaluation.md, "Calibration of the evacuee")."""
+    freeze_exponent: float = 0.1
+    """k of the panic-driven freezing probability (see freeze_panic).  Small k makes p rise
+    steeply just above g_f and then slowly (0.34 at gamma = 0.1, 0.42 at 0.5 with the
+    defaults); larger k concentrates freezing at high panic, which is where the fire is in
+    view: the calibration found that it kills more evacuees for the same Q1 ratio."""
+    freeze_max: float = 0.45
+    """p_max: the freezing probability never exceeds it (1 is the spec's example form)."""
     max_turn: float = math.pi / 2
     """The evacuee only steps to a neighbour within this angle of v."""
     herd_radius: float = 4.0
@@ -298,6 +303,7 @@ def _validate(cfg: SimConfig) -> None:
     need(cfg.evacuee.freeze_speed >= 0, "evacuee freeze_speed must be >= 0")
     need(0.0 <= cfg.evacuee.freeze_panic <= 1.0, "evacuee freeze_panic must lie in [0, 1]")
     need(cfg.evacuee.freeze_exponent > 0, "evacuee freeze_exponent must be > 0")
+    need(0.0 <= cfg.evacuee.freeze_max <= 1.0, "evacuee freeze_max must lie in [0, 1]")
     need(cfg.evacuee.rescuer_calm >= 0, "evacuee rescuer_calm must be >= 0")
     need(0.0 <= cfg.evacuee.rescuer_pull <= 1.0, "evacuee rescuer_pull must lie in [0, 1]")
     need(cfg.evacuee.rescuer_memory >= 0, "evacuee rescuer_memory must be >= 0")

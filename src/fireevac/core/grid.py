@@ -238,6 +238,53 @@ def descend(passable, H, W, dist, r, c):
 
 
 @njit(cache=True)
+def weighted_distance_field(passable, extra, H, W, gr, gc, dist, keys, vals):
+    """Dijkstra distances to goal (gr, gc) over ``passable`` where entering cell x costs
+    its step length plus ``extra[x]`` (>= 0): the guided path's fire margin (spec
+    section 3, v2).  A binary-heap Dijkstra (the two-queue scheme of
+    :func:`distance_field` needs only two edge costs); with ``extra`` all zero it
+    gives the same distances (``tests/test_grid.py``).  ``keys``/``vals`` as there."""
+    n = H * W
+    for i in range(n):
+        dist[i] = INF
+    g = gr * W + gc
+    if not passable[g]:
+        return
+    dist[g] = 0.0
+    size = _heap_push(keys, vals, 0, 0.0, g)
+    while size > 0:
+        d, v, size = _heap_pop(keys, vals, size)
+        if d > dist[v]:
+            continue
+        r = v // W
+        c = v - r * W
+        m = moves(passable, H, W, r, c)
+        for k in range(8):
+            if m >> k & 1:
+                u = v + DR[k] * W + DC[k]
+                nd = d + DCOST[k] + extra[v]  # the path from u enters v
+                if nd < dist[u] - 1e-9:  # the update rule of distance_field
+                    dist[u] = nd
+                    size = _heap_push(keys, vals, size, nd, u)
+
+
+@njit(cache=True)
+def weighted_descend(passable, extra, H, W, dist, r, c):
+    """:func:`descend` down a :func:`weighted_distance_field`: the next cell minimises its
+    step length plus its extra cost plus its distance.  Ties go to the lowest direction."""
+    best, bk = INF, -1
+    v = r * W + c
+    m = moves(passable, H, W, r, c)
+    for k in range(8):
+        if m >> k & 1:
+            u = v + DR[k] * W + DC[k]
+            x = DCOST[k] + extra[u] + dist[u]
+            if x < best - 1e-9:
+                best, bk = x, k
+    return bk
+
+
+@njit(cache=True)
 def field_is_exact(passable, H, W, dist, r, c, gr, gc):
     """True if the descent from (r, c) reaches the goal through passable cells
     with every step consistent with ``dist``.  Since cells only ever become

@@ -54,6 +54,8 @@ from fireevac.core.grid import (
     distance_field,
     field_is_exact,
     nearest_passable,
+    weighted_descend,
+    weighted_distance_field,
 )
 from fireevac.core.layout import (
     EVACUEE_COL,
@@ -99,6 +101,7 @@ WORK_TYPE = WorkStruct(
         ("snap_panic", _FLOATS),
         ("snap_mode", _INT8S),
         ("moved", _INTS),  # (M,) cells each rescuer moved this step
+        ("extra", _FLOATS),  # (cells,) extra path cost of cells next to fire (the guide's fire margin)
     ]
 )
 """Fields of the scratch buffers of one thread."""
@@ -130,6 +133,7 @@ def make_work(n, M, N):
     w.snap_panic = np.empty(N, dtype=np.float64)
     w.snap_mode = np.empty(N, dtype=np.int8)
     w.moved = np.zeros(M, dtype=np.int64)
+    w.extra = np.empty(n, dtype=np.float64)
     return w
 
 
@@ -176,12 +180,12 @@ def panic_update(gamma, d1, d2, d3, d4, calm):
 
 
 @njit(cache=True)
-def freeze_probability(gamma, freeze_panic, freeze_exponent):
+def freeze_probability(gamma, freeze_panic, freeze_exponent, freeze_max):
     """Probability that an evacuee with panic ``gamma`` freezes this step (spec section 3,
-    v2): ``clip((gamma - g_f) / (1 - g_f), 0, 1) ** k``, 0 while ``gamma <= g_f``."""
+    v2): ``p_max * clip((gamma - g_f) / (1 - g_f), 0, 1) ** k``, 0 while ``gamma <= g_f``."""
     if gamma <= freeze_panic or freeze_panic >= 1.0:
         return 0.0
-    return min(1.0, (gamma - freeze_panic) / (1.0 - freeze_panic)) ** freeze_exponent
+    return freeze_max * min(1.0, (gamma - freeze_panic) / (1.0 - freeze_panic)) ** freeze_exponent
 
 
 @njit(cache=True)
@@ -325,8 +329,9 @@ def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
 def move_evacuees(S, P, T, w, b):
     """Every evacuee of env b moves one cell or stays (spec section 3).  They
     update synchronously: neighbours are read from a snapshot.  Each draws
-    the same three normals every step whatever its mode, so that the streams
-    stay aligned across conditions (common random numbers)."""
+    the same three normals (and, with panic-driven freezing on, one uniform)
+    every step whatever its mode, so that the streams stay aligned across
+    conditions (common random numbers)."""
     H, W = T.terrain.shape
     N = S.evac_pos.shape[1]
     acc_evac, burning, pass_true = T.acc_evac, S.burning[b], w.pass_true
@@ -341,6 +346,8 @@ def move_evacuees(S, P, T, w, b):
         z4 = rand_normal(S.rng_evac, b)
         z_turn = rand_normal(S.rng_evac, b)
         S.herd_angle[b, e] += P.herd_turn_std * z_turn
+        # freeze_panic = 1 (freezing off) draws nothing: the v1 model's streams
+        u_freeze = rand_u01(S.rng_evac, b) if P.freeze_panic < 1.0 else 1.0
         mode = S.mode[b, e]
         if mode == SAFE or mode == CASUALTY:
             continue
@@ -351,9 +358,9 @@ def move_evacuees(S, P, T, w, b):
             S.evac_vel[b, e, 1] = 0.0
             continue
         if mode == SELF:
-            k = self_evacuation_move(S, P, T, w, b, e, z2, z4)
+            k = self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze)
         else:
-            k = guided_move(S, T, w, b, e)
+            k = guided_move(S, P, T, w, b, e)
         apply_evacuee_move(S, P, T, w, b, e, k, mode)
 
 
@@ -378,6 +385,40 @@ def perceive(S, P, T, w, b, e):
                 new += 1
     S.known_count[b, e] += new
     return fire_in_view
+
+
+@njit(cache=True)
+def remember_rescuers(S, T, w, b, e):
+    """Evacuee e remembers where it sees each rescuer (its cell in the evacuee's view,
+    ``w.sight``; spec section 3, v2).  Returns whether any rescuer is in view."""
+    W = T.terrain.shape[1]
+    any_in_view = False
+    for m in range(T.kinds.shape[0]):
+        r, c = S.resc_pos[b, m, 0], S.resc_pos[b, m, 1]
+        if w.sight[r * W + c]:
+            any_in_view = True
+            S.resc_memory_pos[b, e, m, 0], S.resc_memory_pos[b, e, m, 1] = r, c
+            S.resc_memory_step[b, e, m] = S.t[b]
+    return any_in_view
+
+
+@njit(cache=True)
+def toward_remembered_llr(S, P, T, b, e):
+    """Unit vector (x, y) from evacuee e toward the LLR it saw most recently, if that memory
+    is younger than ``rescuer_memory`` steps; else (0, 0, False)."""
+    best_m, best_step = -1, -1
+    for m in range(T.kinds.shape[0]):
+        step = S.resc_memory_step[b, e, m]
+        if T.kinds[m] == KIND_LLR and step > best_step and S.t[b] - step < P.rescuer_memory:
+            best_m, best_step = m, step
+    if best_m < 0:
+        return 0.0, 0.0, False
+    dx = S.resc_memory_pos[b, e, best_m, 1] - S.evac_pos[b, e, 1]
+    dy = -(S.resc_memory_pos[b, e, best_m, 0] - S.evac_pos[b, e, 0])
+    norm = math.sqrt(dx * dx + dy * dy)
+    if norm == 0.0:
+        return 0.0, 0.0, False
+    return dx / norm, dy / norm, True
 
 
 @njit(cache=True)
@@ -417,17 +458,28 @@ def herd_forces(S, P, w, b, e, z2, z4, W):
 
 
 @njit(cache=True)
-def self_evacuation_move(S, P, T, w, b, e, z2, z4):
-    """A self-evacuating evacuee perceives, updates its panic and picks its
-    move: v_opt (the shortest path around the fire it knows of) mixed with the
-    herd heading by its panic.  Returns the direction, or -1 to stay."""
+def self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze):
+    """A self-evacuating evacuee perceives (the fire and the rescuers in view),
+    updates its panic (calmed by a rescuer in view) and picks its move: it
+    freezes with a probability rising with its panic (uniform ``u_freeze``),
+    else v_opt (the shortest path around the fire it knows of) mixed with the
+    herd heading, pulled toward the LLR it last saw, by its panic.  Returns the
+    direction, or -1 to stay."""
     H, W = T.terrain.shape
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
     fire_in_view = perceive(S, P, T, w, b, e)
+    rescuer_in_view = remember_rescuers(S, T, w, b, e)
     d2, d4, herd_x, herd_y = herd_forces(S, P, w, b, e, z2, z4, W)
+    if P.rescuer_pull > 0.0:
+        tx, ty, remembered = toward_remembered_llr(S, P, T, b, e)
+        if remembered:
+            herd_x, herd_y = pulled_heading(herd_x, herd_y, tx, ty, P.rescuer_pull)
     d1 = min(1.0, math.sqrt((r - S.goal[b, e, 0]) ** 2 + (c - S.goal[b, e, 1]) ** 2) / P.diagonal)
     d3 = 1.0 if fire_in_view else 0.0
-    S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4, 0.0) if P.panic_enabled else 0.0
+    calm = P.rescuer_calm if rescuer_in_view else 0.0
+    S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4, calm) if P.panic_enabled else 0.0
+    if u_freeze < freeze_probability(S.panic[b, e], P.freeze_panic, P.freeze_exponent, P.freeze_max):
+        return -1  # frozen by panic
     acc_evac, known, pass_known = T.acc_evac, S.known_fire[b, e], w.pass_known
     for i in range(H * W):
         pass_known[i] = acc_evac[i] > known[i]
@@ -442,7 +494,7 @@ def self_evacuation_move(S, P, T, w, b, e, z2, z4):
 
 
 @njit(cache=True)
-def guided_move(S, T, w, b, e):
+def guided_move(S, P, T, w, b, e):
     """A guided evacuee follows the shortest path with full knowledge of the
     fire over cells its escort may also use, or, if there is none, over its
     own cells (the fallback then stays).  Returns the direction, or -1."""
@@ -452,6 +504,8 @@ def guided_move(S, T, w, b, e):
     joint, pass_true, acc_llr = w.joint, w.pass_true, T.acc_llr
     for i in range(H * W):
         joint[i] = pass_true[i] & acc_llr[i]
+    if P.guide_fire_margin > 0.0:
+        return guided_move_with_margin(S, P, T, w, b, e)
     k = -1
     if S.field_mode[b, e] != FIELD_TRUE:
         update_field(S, w, b, e, FIELD_JOINT, w.joint, H, W, stamp)
@@ -461,6 +515,32 @@ def guided_move(S, T, w, b, e):
         update_field(S, w, b, e, FIELD_TRUE, w.pass_true, H, W, stamp)
         if S.evac_dist[b, e, r * W + c] < INF:
             k = descend(w.pass_true, H, W, S.evac_dist[b, e], r, c)
+    return k
+
+
+@njit(cache=True)
+def guided_move_with_margin(S, P, T, w, b, e):
+    """:func:`guided_move` with the guide's fire margin (spec section 3, v2): a cell next
+    to a burning cell costs ``guide_fire_margin`` more, so the guided path keeps away
+    from the fire where a detour exists.  The weighted field is recomputed every step."""
+    H, W = T.terrain.shape
+    r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    gr, gc = S.goal[b, e, 0], S.goal[b, e, 1]
+    burning, extra = S.burning[b], w.extra
+    for i in range(H * W):
+        extra[i] = P.guide_fire_margin if near_fire(burning, H, W, i // W, i % W, 1.5) else 0.0
+    dist = S.evac_dist[b, e]
+    k = -1
+    if S.field_mode[b, e] != FIELD_TRUE:
+        weighted_distance_field(w.joint, extra, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+        S.field_mode[b, e] = FIELD_JOINT
+        if dist[r * W + c] < INF:
+            k = weighted_descend(w.joint, extra, H, W, dist, r, c)
+    if k < 0:
+        weighted_distance_field(w.pass_true, extra, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+        S.field_mode[b, e] = FIELD_TRUE
+        if dist[r * W + c] < INF:
+            k = weighted_descend(w.pass_true, extra, H, W, dist, r, c)
     return k
 
 
@@ -798,6 +878,9 @@ def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, have_fields):
             distance_field(T.acc_evac, H, W, goals[e, 0], goals[e, 1], S.evac_dist[b, e], w.heap_keys, w.heap_vals)
         S.field_mode[b, e] = FIELD_OWN
         S.field_stamp[b, e] = 0
+        for m in range(T.kinds.shape[0]):
+            S.resc_memory_step[b, e, m] = -1
+            S.resc_memory_pos[b, e, m, 0], S.resc_memory_pos[b, e, m, 1] = -1, -1
         S.intercepted[b, e] = False
         S.capture_step[b, e] = -1
         S.safe_step[b, e] = -1

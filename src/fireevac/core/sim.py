@@ -249,6 +249,9 @@ class Sim:
             "burning_cells": s.burning[i].sum(axis=-1),
             "rescuer_pos": s.resc_pos[i].copy(),
             "rescuer_heading": s.resc_heading[i].copy(),
+            # the evacuee's memory of the rescuers (spec section 3, v2): (N, M, 2) cells, -1 never seen
+            "evacuee_rescuer_memory": s.resc_memory_pos[i].copy(),
+            "evacuee_rescuer_memory_step": s.resc_memory_step[i].copy(),
         }
 
     def burning_grid(self, b: int = 0) -> np.ndarray:

@@ -73,6 +73,8 @@ STATE_FIELDS: dict[str, tuple[tuple[str, ...], type]] = {
     "evac_dist": (("B", "N", "cells"), np.float64),
     "field_mode": (("B", "N"), np.int8),
     "field_stamp": (("B", "N"), np.int64),
+    "resc_memory_pos": (("B", "N", "M", 2), np.int64),  # where the evacuee last saw each rescuer ...
+    "resc_memory_step": (("B", "N", "M"), np.int64),  # ... and when (-1: never)
     # interception, sightings and the clocks of the metrics
     "captured": (("B", "N"), np.bool_),
     "intercepted": (("B", "N"), np.bool_),
@@ -162,6 +164,13 @@ def _param_values(cfg: SimConfig, H: int, W: int) -> dict[str, float | int | boo
         d4_std=float(ev.d4_std),
         herd_turn_std=float(ev.herd_turn_std),
         freeze_speed=float(ev.freeze_speed),
+        freeze_panic=float(ev.freeze_panic),
+        freeze_exponent=float(ev.freeze_exponent),
+        freeze_max=float(ev.freeze_max),
+        rescuer_calm=float(ev.rescuer_calm),
+        rescuer_pull=float(ev.rescuer_pull),
+        rescuer_memory=int(ev.rescuer_memory),
+        guide_fire_margin=float(cfg.llr.guide_fire_margin),
         max_turn=float(ev.max_turn),
         herd_radius=float(ev.herd_radius),
         discomfort_threshold=float(ev.discomfort_threshold),
