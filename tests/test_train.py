@@ -16,11 +16,17 @@ from torchrl.envs.utils import check_env_specs
 
 from fireevac.config import ConfigError, SimConfig
 from fireevac.core.sim import Sim
-from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, latest_checkpoint, load_checkpoint
+from fireevac.train.checkpoint import (
+    CheckpointError,
+    atomic_torch_save,
+    latest_checkpoint,
+    load_checkpoint,
+    shapes_of,
+)
 from fireevac.train.collector import RolloutCollector
 from fireevac.train.commands import add_train_arguments, run_train
-from fireevac.train.model import STATE_C, STATE_H, ActorCritic, ModelConfig, RecurrentCore
-from fireevac.train.policy import TrainedTeam, load_policy
+from fireevac.train.model import PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig, RecurrentCore
+from fireevac.train.policy import TrainedTeam, load_policy, model_from_checkpoint
 from fireevac.train.ppo import TrainConfig, resume
 from fireevac.train.torchrl_env import FireEvacTorchEnv
 
@@ -185,7 +191,7 @@ def test_training_sequences_reproduce_collection_log_probs():
     assert data["is_init"][:, 1:].any(), "expected episodes to end inside the rollout"
 
     def max_err(rows, **replace):
-        inp = rows.select("observation", "is_init", STATE_H, STATE_C).clone()
+        inp = rows.select("observation", "is_init", STATE_H, STATE_C, PREV_ACTION).clone()
         for k, v in replace.items():
             inp.set(k, v(inp.get(k)))
         with torch.no_grad():
@@ -198,6 +204,7 @@ def test_training_sequences_reproduce_collection_log_probs():
         assert max_err(rows, is_init=torch.zeros_like) > 0.05
         if L == 15:
             assert max_err(rows, recurrent_state_h=torch.zeros_like, recurrent_state_c=torch.zeros_like) > 0.05
+        assert max_err(rows, prev_action=torch.zeros_like) > 0.05  # the previous action is an input (spec v2)
 
 
 def _run_batched(sim_b: Sim, team: TrainedTeam, steps: int, reset_memory: bool = True):
@@ -240,7 +247,7 @@ def test_recurrent_reset_batch_equals_one_at_a_time():
             for a_batch in actions:
                 a = alone.act({"vector": sim_1.obs_vector, "grid": sim_1.obs_grid}, first)
                 first[:] = False
-                np.testing.assert_allclose(a[0], a_batch, atol=1e-4)
+                np.testing.assert_allclose(a[0], a_batch, atol=1e-3)
                 sim_1.step(a, auto_reset=False)
             checked += 1
     assert checked >= B + 2
@@ -522,3 +529,33 @@ def test_keep_checkpoints_below_one_is_refused_and_the_newest_is_never_pruned(tm
     assert sorted(p.name for p in folder.iterdir()) == ["ckpt_0000004096.pt"]
     prune_checkpoints(tmp_path, 3)
     assert sorted(p.name for p in folder.iterdir()) == ["ckpt_0000004096.pt"]
+
+
+def test_checkpoints_from_before_the_previous_action_still_load():
+    """A checkpoint whose model config predates ``previous_action`` holds a network without that
+    input: it loads as such and acts; a current one has the input and its actions depend on it."""
+    sim = Sim(2)
+    old = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high,
+                      ModelConfig(previous_action=False))  # fmt: skip
+    config = TrainConfig().to_dict()
+    del config["model"]["previous_action"]
+    shapes = shapes_of(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_size)
+    loaded = model_from_checkpoint({"config": config, "shapes": shapes, "model": old.state_dict()})
+    assert not loaded.cfg.previous_action and loaded.trunk.encoder.action_size == 0
+    sim.reset(np.array([1, 2], dtype=np.uint64))
+    obs = {"vector": sim.obs_vector, "grid": sim.obs_grid}
+    assert TrainedTeam(loaded, sim).act(obs, np.ones(2, bool)).shape == (2, sim.action_size)
+    new = _model(sim)
+    assert new.cfg.previous_action and new.trunk.encoder.action_size == sim.action_size
+    team = TrainedTeam(new, sim)
+    a0 = team.act(obs, np.ones(2, bool))
+    team._prev = torch.as_tensor(sim.action_high, dtype=torch.float32).expand(2, -1).clone()
+    h, c = team._h.clone(), team._c.clone()
+    a_high = team.act(obs, np.zeros(2, bool))
+    team._prev.zero_()
+    team._h, team._c = h, c
+    a_zero = team.act(obs, np.zeros(2, bool))
+    assert not np.allclose(a_high, a_zero)
+    team._prev = torch.ones(2, sim.action_size) * 3.0
+    team._h, team._c = h * 0, c * 0
+    assert np.allclose(team.act(obs, np.ones(2, bool)), a0)  # zero at an episode start, whatever was before

@@ -1,9 +1,10 @@
 """Batches of recurrent-policy experience from TorchRL's ``Collector``.
 
 The environment is wrapped with a ``TensorDictPrimer`` for the LSTM state
-(``recurrent_state_h/c``, zeroed on reset), so the collector carries each
-environment's state from step to step (the trunk writes it to
-``("next", ...)``) and stores at every step the state the policy read.
+(``recurrent_state_h/c``) and the previous action (``prev_action``), zeroed on
+reset, so the collector carries each environment's state from step to step
+(the trunk and ``ActionMemory`` write it to ``("next", ...)``) and stores at
+every step the state the policy read.
 ``is_init`` comes from the environment itself.  Finished environments are
 reset through TorchRL's partial ``"_reset"`` protocol.
 
@@ -27,10 +28,12 @@ from torchrl.collectors import Collector
 from torchrl.data import Unbounded
 from torchrl.envs import TensorDictPrimer, TransformedEnv
 
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, STATE_C, STATE_H, ActorCritic
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActionMemory, ActorCritic
 from fireevac.train.torchrl_env import FireEvacTorchEnv
 
-STORED_ROOT = (OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, "action", "action_log_prob", "state_value")
+STORED_ROOT = (
+    OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION, "action", "action_log_prob", "state_value",
+)  # fmt: skip
 """Root keys kept per step."""
 STORED_NEXT = ("reward", "done", "terminated", "truncated")
 """``"next"`` keys kept per step."""
@@ -79,10 +82,12 @@ class EpisodeStats:
 
 
 def recurrent_primer(env: FireEvacTorchEnv, model: ActorCritic) -> TensorDictPrimer:
-    """Primer that adds the zero-initialised LSTM state to the env's observations."""
+    """Primer that adds the zero-initialised LSTM state and previous action to the env's observations."""
     B = env.batch_size[0]
     shape = (B, model.trunk.core.num_layers, model.trunk.core.hidden_size)
-    return TensorDictPrimer({STATE_H: Unbounded(shape=shape), STATE_C: Unbounded(shape=shape)}, expand_specs=False)
+    specs = {STATE_H: Unbounded(shape=shape), STATE_C: Unbounded(shape=shape)}
+    specs[PREV_ACTION] = Unbounded(shape=(B, model.action_size))
+    return TensorDictPrimer(specs, expand_specs=False)
 
 
 class RolloutCollector:
@@ -95,7 +100,7 @@ class RolloutCollector:
         self.env, self.model = env, model
         self.num_envs, self.steps = B, frames_per_batch // B
         self.frames_per_batch = frames_per_batch
-        policy = TensorDictSequential(model.actor, model.critic)
+        policy = TensorDictSequential(model.actor, ActionMemory(), model.critic)
         self._collector = Collector(
             TransformedEnv(env, recurrent_primer(env, model)),
             policy,
@@ -115,7 +120,7 @@ class RolloutCollector:
         batch = data.select(*STORED_ROOT)
         batch.set("next", data.get("next").select(*STORED_NEXT))
         batch.set("valid", torch.ones(*batch.shape, 1, dtype=torch.bool))
-        last = data[:, -1].get("next").select(OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C).clone()
+        last = data[:, -1].get("next").select(OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION).clone()
         self.model.trunk(last)
         self.model.critic(last)
         tail = batch[:, -1:].clone()

@@ -64,7 +64,7 @@ from fireevac.policies.scripted import ScriptedTeam
 from fireevac.rollout import Step, rollout
 from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
 from fireevac.train.config import ImitationConfig, TrainConfig, configure_threads, make_optimizer, usable_threads
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, ActorCritic
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, ActorCritic
 from fireevac.train.policy import TrainedTeam
 
 
@@ -88,6 +88,9 @@ class Trajectories:
     """True on the first observation of an episode (the pre-step done flag), bool ``[B, T]``."""
     action: np.ndarray
     """The scripted team's action for that observation, physical units, float32 ``[B, T, D]``."""
+    prev_action: np.ndarray
+    """The action the driver took at the step before (zero at an episode start): the network's
+    ``prev_action`` input (spec section 8, v2), float32 ``[B, T, D]``."""
     reward: np.ndarray
     """Team reward of the step, float32 ``[B, T]``."""
     done: np.ndarray
@@ -132,6 +135,7 @@ def collect(
         terrain=sim.obs_grid[0, :TERRAIN_CHANNELS].copy(),
         is_init=np.zeros((B, T), np.bool_),
         action=np.zeros((B, T, sim.action_size), np.float32),
+        prev_action=np.zeros((B, T, sim.action_size), np.float32),
         reward=np.zeros((B, T), np.float32),
         done=np.zeros((B, T), np.bool_),
         won=[],
@@ -143,6 +147,9 @@ def collect(
         out.grid[:, t] = step.obs["grid"][:, TERRAIN_CHANNELS:]
         out.is_init[:, t] = step.first
         out.action[:, t] = labelled.label
+        if t + 1 < T:
+            ended = step.result.terminated | step.result.truncated
+            out.prev_action[:, t + 1] = np.where(ended[:, None], 0.0, step.actions)
         out.reward[:, t] = step.result.reward
         out.done[step.result.final_index, t] = True
         out.won.extend(np.asarray(step.result.final_info["intercepted"]).any(-1).tolist())
@@ -194,6 +201,8 @@ class Demonstrations:
     """Static terrain channels, uint8 ``[4, H, W]``."""
     action: torch.Tensor
     """Scripted actions, float32 ``[F, D]``."""
+    prev_action: torch.Tensor
+    """The driver's previous actions (zero at episode starts), float32 ``[F, D]``."""
     ret: torch.Tensor
     """Discounted return from each step (``reward_scale`` units), float32 ``[F]``."""
     start: torch.Tensor
@@ -233,6 +242,7 @@ class Demonstrations:
             grid=torch.from_numpy(traj.grid.reshape(F, *traj.grid.shape[2:]).copy()),
             terrain=torch.from_numpy(traj.terrain.copy()),
             action=torch.from_numpy(traj.action.reshape(F, -1).copy()),
+            prev_action=torch.from_numpy(traj.prev_action.reshape(F, -1).copy()),
             ret=torch.from_numpy(ret.astype(np.float32)),
             start=torch.from_numpy(flat_start.astype(np.int64)),
             length=torch.from_numpy(length.astype(np.int64)),
@@ -248,6 +258,7 @@ class Demonstrations:
             grid=torch.cat([self.grid, other.grid]),
             terrain=self.terrain,
             action=torch.cat([self.action, other.action]),
+            prev_action=torch.cat([self.prev_action, other.prev_action]),
             ret=torch.cat([self.ret, other.ret]),
             start=torch.cat([self.start, other.start + self.frames]),
             length=torch.cat([self.length, other.length]),
@@ -292,6 +303,7 @@ class Demonstrations:
                 OBS_VECTOR: self.vector[idx],
                 OBS_GRID: grid,
                 "is_init": is_init,
+                PREV_ACTION: self.prev_action[idx],
                 "target": self.action[idx],
                 "ret": self.ret[idx],
                 "mask": mask,
@@ -329,7 +341,7 @@ def logprob_targets(
 
 def imitation_losses(model: ActorCritic, batch: TensorDict, cfg: ImitationConfig) -> dict[str, torch.Tensor]:
     """Masked actor and critic losses of one padded ``[n, L]`` minibatch (see module docstring)."""
-    td = batch.select(OBS_VECTOR, OBS_GRID, "is_init")
+    td = batch.select(OBS_VECTOR, OBS_GRID, "is_init", PREV_ACTION)
     dist = model.actor.get_dist(td)
     low, high = model.action_low, model.action_high
     span = high - low

@@ -2,7 +2,8 @@
 
 One network acts for both rescuers: a small convolutional net over the grid
 channels and an MLP over the vector part feed an LSTM that encodes the
-observation history; an actor head gives a Tanh-Normal over the D = 5 joint
+observation and action history (v2 of the spec: the previous joint action
+``prev_action`` is an input, zero at an episode start); an actor head gives a Tanh-Normal over the D = 5 joint
 action numbers (HLR r, theta; LLR r, theta, psi) rescaled to the action
 bounds, and a critic head gives the state value.
 
@@ -45,6 +46,10 @@ OBS_GRID = ("observation", "grid")
 """Key of the grid observation (channels x H x W)."""
 STATE_H, STATE_C = "recurrent_state_h", "recurrent_state_c"
 """Keys of the LSTM state fed to a step (shape ``[B, layers, hidden]``)."""
+PREV_ACTION = "prev_action"
+"""Key of the previous joint action ``a_{t-1}`` (physical units, ``[B, D]``; spec section 8, v2).  It
+travels like the LSTM state: the collector and ``TrainedTeam`` feed the last action taken, and the
+trunk zeroes it where ``is_init`` (and when the key is absent)."""
 EMBED = "embed"
 """Key of the trunk output (LSTM output, and the encoder output with the skip connection) that the
 actor and critic heads share."""
@@ -54,6 +59,10 @@ actor and critic heads share."""
 class ModelConfig:
     """Sizes of the recurrent actor-critic (all configurable, spec section 8)."""
 
+    previous_action: bool = True
+    """Feed the previous joint action (rescaled to [-1, 1], zero at an episode start) to the vector MLP
+    (spec section 8, v2: the paper's history is observations and actions).  Checkpoints written before
+    it existed load with False."""
     relative_features: bool = True
     """Append to the vector, per rescuer and evacuee, the evacuee's offset from the rescuer in polar and
     Cartesian form (zero while it is unseen).  A fixed function of the observation vector that saves the
@@ -126,7 +135,7 @@ class RelativeFeatures(nn.Module):
 class GridVectorEncoder(nn.Module):
     """CNN over the grid + MLP over the vector, concatenated (input of the LSTM)."""
 
-    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int], cfg: ModelConfig):
+    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int], cfg: ModelConfig, action_size: int = 0):
         super().__init__()
         if not (len(cfg.cnn_channels) == len(cfg.cnn_kernels) == len(cfg.cnn_strides)) or not cfg.cnn_channels:
             raise ValueError("cnn_channels, cnn_kernels and cnn_strides must be non-empty and of equal length")
@@ -145,11 +154,13 @@ class GridVectorEncoder(nn.Module):
             raise ValueError(f"the convolutions reduce the {grid_shape[1]}x{grid_shape[2]} grid to nothing")
         self.grid_fc = nn.Sequential(nn.Linear(n_flat, cfg.cnn_out), nn.ReLU())
         self.relative = RelativeFeatures(vector_size, grid_shape) if cfg.relative_features else None
-        n_vec = vector_size + (self.relative.size if self.relative is not None else 0)
+        self.action_size = action_size if cfg.previous_action else 0
+        n_vec = vector_size + (self.relative.size if self.relative is not None else 0) + self.action_size
         self.vec_fc = nn.Sequential(nn.Linear(n_vec, cfg.vector_hidden), nn.ReLU())
         self.out_size = cfg.cnn_out + cfg.vector_hidden
 
-    def forward(self, vector: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    def forward(self, vector: torch.Tensor, grid: torch.Tensor, prev: torch.Tensor | None = None) -> torch.Tensor:
+        """Encode a step (or ``[N, T]`` steps); ``prev`` is the previous action rescaled to [-1, 1]."""
         lead = vector.shape[:-1]
         g = grid.reshape(-1, *grid.shape[-3:])[:, self.first_channel :].float()
         g = self.cnn(g)
@@ -157,6 +168,8 @@ class GridVectorEncoder(nn.Module):
         v = vector.reshape(-1, vector.shape[-1])
         if self.relative is not None:
             v = torch.cat([v, self.relative(v)], -1)
+        if self.action_size:
+            v = torch.cat([v, prev.reshape(-1, self.action_size)], -1)
         v = self.vec_fc(v)
         return torch.cat([g, v], -1).reshape(*lead, self.out_size)
 
@@ -209,13 +222,26 @@ class RecurrentTrunk(TensorDictModuleBase):
     """Encoder + LSTM as a TensorDict module writing ``"embed"`` (and, in step
     mode, the next recurrent state)."""
 
-    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int], cfg: ModelConfig):
+    def __init__(
+        self,
+        vector_size: int,
+        grid_shape: tuple[int, int, int],
+        cfg: ModelConfig,
+        action_low: torch.Tensor | None = None,
+        action_high: torch.Tensor | None = None,
+    ):
         super().__init__()
-        self.encoder = GridVectorEncoder(vector_size, grid_shape, cfg)
+        D = 0 if action_low is None else int(torch.as_tensor(action_low).numel())
+        self.encoder = GridVectorEncoder(vector_size, grid_shape, cfg, D)
+        if self.encoder.action_size:
+            low = torch.as_tensor(action_low, dtype=torch.float32)
+            high = torch.as_tensor(action_high, dtype=torch.float32)
+            self.register_buffer("prev_mid", (high + low) / 2)
+            self.register_buffer("prev_half", (high - low) / 2)
         self.core = RecurrentCore(self.encoder.out_size, cfg.lstm_hidden, cfg.lstm_layers)
         self.skip = cfg.skip_connection
         self.embed_size = cfg.lstm_hidden + (self.encoder.out_size if self.skip else 0)
-        self.in_keys = [OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C]
+        self.in_keys = [OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION]
         self.out_keys = [EMBED, ("next", STATE_H), ("next", STATE_C)]
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
@@ -234,7 +260,7 @@ class RecurrentTrunk(TensorDictModuleBase):
             h0, c0 = self.initial_state(n, vector.device)
             h = h0 if bd == 1 else h0.unsqueeze(1).expand(n, lead[1], *h0.shape[1:])
             c = c0 if bd == 1 else c0.unsqueeze(1).expand(n, lead[1], *c0.shape[1:])
-        x = self.encoder(vector, grid)
+        x = self.encoder(vector, grid, self._previous_action(tensordict, vector))
         if bd == 1:
             y, h1, c1 = self.core.step(x, is_init, h, c)
             tensordict.set(EMBED, torch.cat([y, x], -1) if self.skip else y)
@@ -245,6 +271,31 @@ class RecurrentTrunk(TensorDictModuleBase):
             tensordict.set(EMBED, torch.cat([y, x], -1) if self.skip else y)
         else:
             raise ValueError(f"the trunk takes a [B] step or [N, T] sequences, got batch size {tuple(lead)}")
+        return tensordict
+
+    def _previous_action(self, tensordict: TensorDictBase, vector: torch.Tensor) -> torch.Tensor | None:
+        """The previous action rescaled to [-1, 1], zero where ``is_init`` or where none is given."""
+        if not self.encoder.action_size:
+            return None
+        prev = tensordict.get(PREV_ACTION, None)
+        shape = (*vector.shape[:-1], self.encoder.action_size)
+        if prev is None:
+            return vector.new_zeros(shape)
+        keep = ~tensordict.get("is_init").reshape(*vector.shape[:-1], 1)
+        return ((prev.reshape(shape) - self.prev_mid) / self.prev_half) * keep
+
+
+class ActionMemory(TensorDictModuleBase):
+    """Writes the action just taken as the next step's ``prev_action`` (``("next", "prev_action")``),
+    so a collector carries it like the LSTM state."""
+
+    def __init__(self):
+        super().__init__()
+        self.in_keys = ["action"]
+        self.out_keys = [("next", PREV_ACTION)]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(("next", PREV_ACTION), tensordict.get("action").detach().clone())
         return tensordict
 
 
@@ -282,7 +333,7 @@ class ActorCritic(nn.Module):
         self.register_buffer("action_low", low)
         self.register_buffer("action_high", high)
         self.vector_size, self.grid_shape, self.action_size = vector_size, tuple(grid_shape), low.numel()
-        self.trunk = RecurrentTrunk(vector_size, self.grid_shape, cfg)
+        self.trunk = RecurrentTrunk(vector_size, self.grid_shape, cfg, low, high)
         self.actor_head = _head(self.trunk.embed_size, cfg.head_hidden, 2 * self.action_size, gain=0.01)
         self.critic_head = _head(self.trunk.embed_size, cfg.head_hidden, 1, gain=1.0)
         params = TensorDictModule(

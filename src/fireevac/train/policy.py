@@ -13,6 +13,7 @@ The policy registry loads checkpoints with this module through
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -24,12 +25,15 @@ from fireevac.core.sim import Sim
 from fireevac.policies.registry import SHIPPED_POLICY, shipped_policy_path
 from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, check_shapes, load_checkpoint, shapes_of
 from fireevac.train.config import TrainConfig
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, STATE_C, STATE_H, ActorCritic, ModelConfig
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig
 
 
 def model_from_checkpoint(ckpt: dict) -> ActorCritic:
     """Rebuild the network of a loaded checkpoint (see :func:`load_checkpoint`)."""
     cfg = TrainConfig.from_dict(ckpt["config"])
+    if "previous_action" not in ckpt["config"].get("model", {}):
+        # written before the previous action was an input (spec v2): the network it holds has none
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, previous_action=False))
     sh = ckpt["shapes"]
     low, high = ckpt["model"]["action_low"], ckpt["model"]["action_high"]
     model = ActorCritic(sh["vector"][0], tuple(sh["grid"]), low, high, cfg.model)
@@ -60,6 +64,7 @@ class TrainedTeam:
         self.deterministic = deterministic
         self.num_envs = sim.num_envs
         self._h, self._c = model.initial_state(sim.num_envs)
+        self._prev = torch.zeros(sim.num_envs, model.action_size)
         self._gen = torch.Generator().manual_seed(seed) if seed is not None else None
 
     @classmethod
@@ -73,6 +78,7 @@ class TrainedTeam:
         """Forget every env's history."""
         self._h.zero_()
         self._c.zero_()
+        self._prev.zero_()
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
@@ -84,7 +90,14 @@ class TrainedTeam:
             raise ValueError(f"this policy was built for {self._h.shape[0]} environments, got observations for {B}")
         first_t = torch.as_tensor(np.asarray(first, dtype=np.bool_).reshape(B, 1))
         td = TensorDict(
-            {OBS_VECTOR: vector, OBS_GRID: grid, "is_init": first_t, STATE_H: self._h, STATE_C: self._c},
+            {
+                OBS_VECTOR: vector,
+                OBS_GRID: grid,
+                "is_init": first_t,
+                STATE_H: self._h,
+                STATE_C: self._c,
+                PREV_ACTION: self._prev,
+            },  # fmt: skip
             batch_size=[B],
         )
         mode = InteractionType.DETERMINISTIC if self.deterministic else InteractionType.RANDOM
@@ -96,6 +109,7 @@ class TrainedTeam:
                     torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self._gen)))
                     self.model.actor(td)
         self._h, self._c = td.get(("next", STATE_H)), td.get(("next", STATE_C))
+        self._prev = td.get("action").clone()
         action = td.get("action").numpy().astype(np.float32)
         return np.clip(action, self.model.action_low.numpy(), self.model.action_high.numpy())
 

@@ -51,7 +51,7 @@ from fireevac.train.checkpoint import (
 from fireevac.train.collector import EpisodeStats, RolloutCollector
 from fireevac.train.config import TrainConfig, configure_threads, make_optimizer, usable_threads
 from fireevac.train.evaluation import evaluate_checkpoint
-from fireevac.train.model import ActorCritic
+from fireevac.train.model import PREV_ACTION, ActorCritic
 from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 
@@ -88,7 +88,7 @@ def make_loss(cfg: TrainConfig, model: ActorCritic) -> ClipPPOLoss:
 def compute_values(model: ActorCritic, batch: TensorDictBase) -> None:
     """Write ``state_value`` and ``("next", "state_value")`` of a ``[B, T + 1]``
     batch with the current critic (one sequence pass; zero after a done)."""
-    seq = batch.select("observation", "is_init", "recurrent_state_h", "recurrent_state_c")
+    seq = batch.select("observation", "is_init", "recurrent_state_h", "recurrent_state_c", PREV_ACTION)
     model.trunk(seq)
     v = model.critic_head(seq.get("embed"))
     done = batch.get(("next", "done"))[:, :-1]
@@ -392,6 +392,7 @@ LOSS_INPUTS = (
     "is_init",
     "recurrent_state_h",
     "recurrent_state_c",
+    PREV_ACTION,
     "action",
     "action_log_prob",
     "advantage",
