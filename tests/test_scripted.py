@@ -1,18 +1,22 @@
 """The scripted rescuer team (issue 2, point 7): valid actions, memory reset on
 ``first``, no access to hidden state or to the evaluation environment (issue 9,
-point 6), a sound belief, and a clear win over random actions on the same
-seeds."""
+point 6), a sound belief whose particles follow the core's evacuee rules
+(panic-driven freezing included), and a clear win over random actions on the
+same seeds."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 
 from fireevac.config import EvacueeConfig, SimConfig
 from fireevac.core.grid import DC, DCOST, DR, descend, distance_field
+from fireevac.core.kernels import freeze_probability, panic_update
 from fireevac.core.sim import Sim
 from fireevac.policies.base import RandomTeam, TeamPolicy
-from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam
+from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam, propagate_particles
 from fireevac.world.generate import random_city
 from fireevac.world.scenario import Scenario
 
@@ -253,3 +257,57 @@ def test_vopt_table_follows_the_evacuees_descent(city):
                 want_x[i], want_y[i] = DC[k] / DCOST[k], -DR[k] / DCOST[k]
         np.testing.assert_array_equal(team.vopt_x[g], want_x, err_msg=f"goal {goal}")
         np.testing.assert_array_equal(team.vopt_y[g], want_y, err_msg=f"goal {goal}")
+
+
+def _propagate_one_cell(P, panic, u, *, freeze_panic=1.0, freeze_exponent=1.0, freeze_max=1.0):
+    """``propagate_particles`` for P particles on the centre of an open 9x9 map whose v_opt and
+    herd heading both point east (so a particle steps east unless frozen), with d1 = 0.25,
+    d2 = d4 = 0.2 and no fire.  Returns (new cell, new panic) and the centre cell."""
+    H = W = 9
+    n, c0 = H * W, 4 * W + 4
+    z = np.zeros((1, 3 * P))
+    cell, goal = np.full((1, P), c0, dtype=np.int64), np.zeros((1, P), dtype=np.int64)
+    herd = np.zeros((1, P))
+    no_fire = np.zeros((1, n), dtype=np.bool_)
+    ox, oy = np.ones((1, n), dtype=np.float32), np.zeros((1, n), dtype=np.float32)
+    d1 = np.full((1, n), 0.25, dtype=np.float32)
+    new_cell, new_herd, new_panic = np.empty_like(cell), np.empty_like(herd), np.empty_like(herd)
+    propagate_particles(
+        cell, goal, herd, np.asarray(panic, dtype=np.float64).reshape(1, P), z,
+        np.asarray(u, dtype=np.float64).reshape(1, P), no_fire, no_fire, np.ones(n, dtype=np.bool_), ox, oy, d1, H,
+        W, 0.0, True, 0.2, 0.0, 0.2, 0.0, 0.3, freeze_panic, freeze_exponent, freeze_max, math.pi / 2, new_cell,
+        new_herd, new_panic,
+    )  # fmt: skip
+    return new_cell[0], new_panic[0], c0
+
+
+def test_particles_freeze_with_the_cores_panic_rule():
+    """Spec section 3, v2: a particle freezes exactly when its uniform falls below
+    ``kernels.freeze_probability`` of its updated panic, and otherwise steps as before;
+    ``freeze_panic = 1`` (freezing off) ignores the uniforms."""
+    P = 400
+    rng = np.random.default_rng(0)
+    panic, u = rng.uniform(0, 1, P), rng.uniform(0, 1, P)
+    for fp, fe, fm in [(0.25, 1.0, 1.0), (0.4, 2.0, 1.0), (0.0, 0.5, 0.45)]:
+        cell, gamma, c0 = _propagate_one_cell(P, panic, u, freeze_panic=fp, freeze_exponent=fe, freeze_max=fm)
+        np.testing.assert_array_equal(gamma, [panic_update(g, 0.25, 0.2, 0.0, 0.2, 0.0) for g in panic])
+        frozen = u < np.array([freeze_probability(g, fp, fe, fm) for g in gamma])
+        assert 0 < frozen.sum() < P
+        np.testing.assert_array_equal(cell, np.where(frozen, c0, c0 + 1))
+    cell, _, c0 = _propagate_one_cell(P, panic, u, freeze_panic=1.0)
+    np.testing.assert_array_equal(cell, np.full(P, c0 + 1))
+
+
+def test_team_particles_freeze_as_configured():
+    """The team's belief takes its freezing from the evacuee config: with a freezing
+    probability of about 1 at any panic almost no particle moves in the one-step prediction;
+    with freezing off most do."""
+    moved = {}
+    for name, kw in {"always": dict(freeze_panic=0.0, freeze_max=1.0, freeze_exponent=1e-9),
+                     "off": dict(freeze_panic=1.0)}.items():  # fmt: skip
+        sim = Sim(4, config=SimConfig.from_kwargs(**{f"evacuee__{k}": v for k, v in kw.items()}))
+        team = ScriptedTeam(sim)
+        sim.reset(seeds=800)
+        team.act(_obs(sim), np.ones(4, dtype=bool))
+        moved[name] = float(np.mean(team.n_cell != team.p_cell))
+    assert moved["always"] < 0.01 and moved["off"] > 0.3, moved

@@ -13,20 +13,31 @@ scenario's pairs or origins, or any hidden state.
   (where the training distribution's evacuees start; ``start_margin`` widens
   that by the team's own choice, 0 by default), each with a safe zone
   elsewhere on the perimeter, and move like the spec's evacuee (section 3,
-  with the configured parameters: panic mixing the shortest path to the safe
-  zone with a random-walk herd heading, one cell per step), by the core's own
-  compiled rules (``kernels.panic_update``, ``mix_velocity``, ``choose_move``,
-  ``grid.descend`` for v_opt;
-  see :func:`propagate_particles` for what the belief replaces because the
-  team cannot know it).  Cells a rescuer
-  looked at without seeing the evacuee, seen fire and cells it cannot have
-  reached since the last sighting remove particles; a sighting collapses them
-  onto the evacuee and favours safe zones consistent with its observed heading.
-  The perimeter prior thus decays into the interior over time, and after a
+  v2, with the configured parameters: panic mixing the shortest path to the
+  safe zone with a random-walk herd heading, one cell per step, freezing with
+  a probability rising with panic), by the core's own compiled rules
+  (``kernels.panic_update``, ``freeze_probability``, ``mix_velocity``,
+  ``choose_move``, ``grid.descend``).  Cells a rescuer looked at without
+  seeing the evacuee, seen fire and cells it cannot have reached since the
+  last sighting remove particles; a sighting collapses them onto the evacuee
+  and favours safe zones consistent with its observed heading.  The
+  perimeter prior thus decays into the interior over time, and after a
   sighting the belief spreads from the last sighting along the likely path.
   Off the training distribution (Env-II/IV, where the evacuee may start
   inside the map) the prior is wrong, as it would be for a deployed team,
   and until a sighting the belief can miss the evacuee's true region.
+- What the belief replaces because the team cannot know it, or leaves out
+  (:func:`propagate_particles`): the fire is the fire seen so far; d3 is
+  seen fire near the particle, not fire in the evacuee's view; v_opt is the
+  static shortest path, not one around the fire the evacuee knows of; the
+  random draws are the team's own; and the evacuee's response to the
+  rescuers it sees (``rescuer_calm``, ``rescuer_pull``) is ignored.  The
+  team knows where its rescuers are, so it could calm a particle that has a
+  rescuer in view and pull it toward the LLR it last saw.  With the rescuers
+  where the team last observed them, that belief won 94.8 % of 1000 Env-I
+  episodes (calm alone 94.9 %, pull alone 96.0 %) against 95.9 % without it
+  (same seeds, on the v2 core of commit dfd1d5c; issue 9): no gain, so the
+  simpler belief stays.
 - HLR: flies to the cell whose 9x9 view covers the most belief mass on cells it
   can see (open ground), discounted by the steps needed to get there: a sweep
   of unseen ground where the evacuee is likely to be, tracking it once seen.
@@ -58,7 +69,7 @@ import numpy as np
 from numba import njit
 
 from fireevac.core.grid import DC, DCOST, DR, INF, descend, distance_field
-from fireevac.core.kernels import choose_move, mix_velocity, panic_update
+from fireevac.core.kernels import choose_move, freeze_probability, mix_velocity, panic_update
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
 from fireevac.core.vision import los_fov, los_table
@@ -251,16 +262,20 @@ def vopt_table(passable, H, W, goals, ox, oy, dist, keys, vals):
 
 @njit(cache=True)
 def propagate_particles(
-    cell, goal, herd, panic, z, fire, fire_near, acc_evac, vopt_x, vopt_y, d1, H, W, herd_turn_std, panic_enabled,
-    d2_mean, d2_std, d4_mean, d4_std, freeze_speed, max_turn, new_cell, new_herd, new_panic,
+    cell, goal, herd, panic, z, u, fire, fire_near, acc_evac, vopt_x, vopt_y, d1, H, W, herd_turn_std, panic_enabled,
+    d2_mean, d2_std, d4_mean, d4_std, freeze_speed, freeze_panic, freeze_exponent, freeze_max, max_turn, new_cell,
+    new_herd, new_panic,
 ):  # fmt: skip
     """One step of the evacuee model for particles ``(k, P)`` (cell, safe-zone index, herd heading,
-    panic), with the core's compiled rules (``kernels.panic_update``, ``mix_velocity``,
-    ``choose_move``).  What the team cannot know is replaced explicitly: the fire is the fire seen
-    so far (``fire``, rows of (k, n)); d3 is seen fire near the cell (``fire_near``) instead of fire
-    in the evacuee's own view; v_opt is the static shortest path to the particle's safe zone
-    (``vopt_x/vopt_y`` (G, n)), not one around the fire the evacuee knows of; the normals ``z``
-    (k, 3P: herd turns, d2, d4) come from the team's own random stream."""
+    panic), with the core's compiled rules in the core's order: the panic is updated
+    (``kernels.panic_update``), the particle freezes with ``freeze_probability`` of it or else
+    steps by ``mix_velocity`` and ``choose_move``.  What the team cannot know is replaced
+    explicitly: the fire is the fire seen so far (``fire``, rows of (k, n)); d3 is seen fire near
+    the cell (``fire_near``) instead of fire in the evacuee's own view; v_opt is the static
+    shortest path to the particle's safe zone (``vopt_x/vopt_y`` (G, n)), not one around the fire
+    the evacuee knows of; the normals ``z`` (k, 3P: herd turns, d2, d4) and the freezing uniforms
+    ``u`` (k, P) come from the team's own random stream.  Rescuers neither calm nor pull a
+    particle (see the module docstring)."""
     k, P = cell.shape
     passable = np.empty(H * W, dtype=np.bool_)
     for b in range(k):
@@ -275,9 +290,11 @@ def propagate_particles(
                 d4 = min(1.0, max(0.0, d4_mean + d4_std * z[b, 2 * P + p]))
                 d3 = 1.0 if fire_near[b, c] else 0.0
                 gamma = panic_update(panic[b, p], np.float64(d1[g, c]), d2, d3, d4, 0.0)
-            vx, vy = mix_velocity(gamma, np.float64(vopt_x[g, c]), np.float64(vopt_y[g, c]), math.cos(heading),
-                                  math.sin(heading))  # fmt: skip
-            move = choose_move(passable, H, W, c // W, c % W, vx, vy, freeze_speed, max_turn)
+            move = -1
+            if not u[b, p] < freeze_probability(gamma, freeze_panic, freeze_exponent, freeze_max):
+                vx, vy = mix_velocity(gamma, np.float64(vopt_x[g, c]), np.float64(vopt_y[g, c]), math.cos(heading),
+                                      math.sin(heading))  # fmt: skip
+                move = choose_move(passable, H, W, c // W, c % W, vx, vy, freeze_speed, max_turn)
             new_cell[b, p] = c if move < 0 else c + DR[move] * W + DC[move]
             new_herd[b, p] = heading
             new_panic[b, p] = gamma
@@ -460,19 +477,25 @@ class ScriptedTeam:
     # ------------------------------------------------------------------
     # randomness: counter-based, per env and step
     # ------------------------------------------------------------------
-    def _uniform(self, idx: np.ndarray, stream: int, size: int) -> np.ndarray:
-        """(len(idx), size) uniforms in [0, 1) from (key, step, stream, counter)."""
+    def _hashes(self, idx: np.ndarray, stream: int, size: int) -> np.ndarray:
+        """(len(idx), size) 64-bit hashes of (key, step, stream, counter 1..size)."""
         base = _mix(self.key[idx] ^ _mix(self.t[idx].astype(np.uint64) * _GOLD + _U64(stream)))
         ctr = np.arange(1, size + 1, dtype=np.uint64) * _GOLD
-        z = _mix(base[:, None] + ctr[None, :])
+        return _mix(base[:, None] + ctr[None, :])
+
+    @staticmethod
+    def _to_uniform(z: np.ndarray) -> np.ndarray:
+        """Uniforms in [0, 1) from the top 53 bits of hashes."""
         return (z >> _U64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
 
-    def _normal(self, idx: np.ndarray, stream: int, size: int) -> np.ndarray:
-        """Standard normal draws by inverse-CDF lookup of 12 hash bits."""
-        base = _mix(self.key[idx] ^ _mix(self.t[idx].astype(np.uint64) * _GOLD + _U64(stream)))
-        ctr = np.arange(1, size + 1, dtype=np.uint64) * _GOLD
-        z = _mix(base[:, None] + ctr[None, :])
+    @staticmethod
+    def _to_normal(z: np.ndarray) -> np.ndarray:
+        """Standard normals by inverse-CDF lookup of the top 12 bits of hashes."""
         return _NORMAL_TABLE[(z >> _U64(52)).astype(np.intp)]
+
+    def _uniform(self, idx: np.ndarray, stream: int, size: int) -> np.ndarray:
+        """(len(idx), size) uniforms in [0, 1) from (key, step, stream, counter)."""
+        return self._to_uniform(self._hashes(idx, stream, size))
 
     def _episode_key(self, vec: np.ndarray, grid: np.ndarray) -> np.ndarray:
         """Hash of the seed and an episode's first observation."""
@@ -517,15 +540,18 @@ class ScriptedTeam:
 
     def _propagate(self, cell, goal, herd, panic, fire, fire_near, idx, stream):
         """One step of the spec's evacuee model (section 3) for particles, by the core's own
-        compiled rules (:func:`propagate_particles`)."""
-        ev = self.ev
-        z = self._normal(idx, stream, 3 * cell.shape[1])
+        compiled rules (:func:`propagate_particles`).  Each particle draws three normals and one
+        uniform (freezing) per step from the team's stream."""
+        ev, P = self.ev, cell.shape[1]
+        h = self._hashes(idx, stream, 4 * P)
+        z, u = self._to_normal(h[:, : 3 * P]), self._to_uniform(h[:, 3 * P :])
         new_cell, new_herd, new_panic = np.empty_like(cell), np.empty_like(herd), np.empty_like(panic)
         c = np.ascontiguousarray
         propagate_particles(
-            c(cell), c(goal), c(herd), c(panic), z, c(fire), c(fire_near), self.acc_evac, self.vopt_x, self.vopt_y,
+            c(cell), c(goal), c(herd), c(panic), z, u, c(fire), c(fire_near), self.acc_evac, self.vopt_x, self.vopt_y,
             self.d1, self.H, self.W, ev.herd_turn_std, ev.panic_enabled, ev.d2_mean, ev.d2_std, ev.d4_mean, ev.d4_std,
-            ev.freeze_speed, ev.max_turn, new_cell, new_herd, new_panic,
+            ev.freeze_speed, ev.freeze_panic, ev.freeze_exponent, ev.freeze_max, ev.max_turn, new_cell, new_herd,
+            new_panic,
         )  # fmt: skip
         return new_cell, new_herd, new_panic
 
