@@ -129,9 +129,12 @@ class LLRConfig:
     """R, the largest r of the polar action."""
     capture_radius: float = 0.5
     """r_capture: the LLR intercepts when its path passes within this distance."""
-    guide_fire_margin: float = 0.0
+    guide_fire_margin: float = 4.0
     """Extra path cost of a cell next to a burning cell on the guided path (spec section 3,
-    v2): a guide keeps its evacuee away from the fire.  0 gives the v1 model."""
+    v2): a guide keeps its evacuee away from the fire.  0 gives the v1 model.  Chosen by
+    measurement (docs/evaluation.md, "The guide's fire margin"): over 800 scripted episodes
+    (Env-I..IV, r = 5) 4 saved the most guided evacuees (94 of 731 died guided, against 109
+    at 0) and lengthened rescues by 0.2 %; values from 1 to 8 were within two lives."""
 
 
 @dataclass(frozen=True)
