@@ -237,10 +237,11 @@ def describe_episode(ep: Any) -> str:
 
 def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: str) -> int:
     from fireevac.core.sim import Sim
+    from fireevac.eval.scenarios import expand_all_radii
     from fireevac.render import RenderConfig, run_episode, write_gif
 
     out = check_output_path(args.out, ".gif")
-    cfg = build_config(overrides)
+    cfg = build_config(expand_all_radii(overrides, args.map))  # pair_radius=all, fire_radius=all: the whole map
     try:
         render_cfg = RenderConfig() if args.cell_px is None else RenderConfig(cell_px=args.cell_px)
     except ValueError as exc:
@@ -296,7 +297,8 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
         default=[],
         metavar="KEY=VALUE",
         help="override a simulation setting; KEY is a SimConfig field or section__field (e.g. fire__p_fire=0.2, "
-        "evacuee__panic_enabled=false, llr__speed=3, rescuers=[hlr,llr]); VALUE is read as YAML; repeatable",
+        "evacuee__panic_enabled=false, llr__speed=3, rescuers=[hlr,llr]; pair_radius=all and fire_radius=all draw "
+        "over the whole map); VALUE is read as YAML; repeatable",
     )
 
 
@@ -329,12 +331,13 @@ register_command(
 )
 register_command(
     "evaluate",
-    "measure a policy over many episodes in Env-I..IV: a Table I row (or --json) and per-episode records",
+    "measure a policy over many episodes in Env-I..IV: a Table I row (or --json), per-episode records with --records",
     "fireevac.eval.commands:add_evaluate_arguments",
     "fireevac.eval.commands:run_evaluate",
     description="Run N episodes of a rescuer-team policy in one evaluation environment (Env-I..IV at radius r) "
     "under three conditions on the same seeds (rational, panic without rescuers, panic with rescuers), print "
-    "the Table I metrics and the times to safety as mean ± standard error, and write one CSV row per episode. "
+    "the Table I metrics and the times to safety as mean ± standard error, and, with --records, write one CSV row per "
+    "episode. "
     "Metric definitions: docs/evaluation.md.",
 )
 register_command(
@@ -342,7 +345,7 @@ register_command(
     "regenerate the paper's Section V: Q1, Table I, the capture/improvement scatter, the radius sweep, report.md",
     "fireevac.eval.commands:add_reproduce_arguments",
     "fireevac.eval.commands:run_reproduce",
-    description="Run Table I (Env-I..IV at r = 5) and the Env-IV sweep over r = 0..10 with one policy, then "
+    description="Run Table I (Env-I..IV at r = 5) and the Env-IV sweep over r = 0..10 and all with one policy, then "
     "write the Q1 figure, Table I as Markdown and CSV, the scatter, the sweep figure, every episode's record "
     "and report.md (each result beside the paper's) into --out.",
 )

@@ -4,8 +4,10 @@ Each command is a pair ``add_*_arguments(parser)`` / ``run_*(args) -> exit code`
 for the command-line registry of :mod:`fireevac.cli` (which imports this
 module on use; the helpers both need are in :mod:`fireevac.cliutil`).  Bad
 input (unknown policy or environment, a missing checkpoint, an unwritable
-output) raises the command line's ``UsageError``: ``fireevac: error:
-<message>``, exit code 2.
+output, a full disk) raises the command line's ``UsageError``: ``fireevac:
+error: <message>``, exit code 2.  ``evaluate`` writes a file only when asked
+(``--records PATH``); ``reproduce`` builds its output folder beside ``--out``
+and moves it into place whole (:func:`fireevac.eval.reproduce.reproduce`).
 """
 
 from __future__ import annotations
@@ -19,7 +21,14 @@ from typing import Any
 
 from fireevac.cliutil import UsageError, add_policy_argument, check_output_path, non_negative_int, positive_int
 from fireevac.eval.runner import CONDITIONS, EvalConfig
-from fireevac.eval.scenarios import ENVIRONMENTS, EvalError, check_radius, env_radius, parse_env
+from fireevac.eval.scenarios import (
+    ENVIRONMENTS,
+    EvalError,
+    check_radius,
+    env_radius,
+    format_radius,
+    parse_env,
+)
 from fireevac.policies.registry import PolicyError, check_policy, policy_label
 
 _DEFAULTS = EvalConfig()
@@ -101,35 +110,42 @@ def add_evaluate_arguments(parser: argparse.ArgumentParser) -> None:
         "--radius",
         type=_radius_arg,
         default=_DEFAULTS.radius,
-        metavar="R",
-        help="position randomisation radius r in cells, for Env-II..IV (default: %(default)g)",
+        metavar="{R,all}",
+        help="position randomisation radius r in cells, for Env-II..IV; 'all': drawn over the whole map "
+        "(default: %(default)g)",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table row")
     parser.add_argument(
         "--records",
         default=None,
         metavar="PATH",
-        help="CSV file for the per-episode records (default: evaluate_<policy>_env<ENV>_r<R>_seed<S>.csv)",
+        help="write the per-episode records to this CSV file (default: none are written)",
     )
 
 
-def default_records_path(policy: str, env: str, radius: float, seed: int) -> str:
-    """``evaluate_<policy>_env<ENV>_r<R>_seed<S>.csv`` in the current directory."""
-    return f"evaluate_{policy_label(policy)}_env{env}_r{radius:g}_seed{seed}.csv"
+def write_records_or_fail(records: list[dict], path: Path) -> None:
+    """The per-episode CSV, atomically; a failed write (full disk, ...) is a ``UsageError`` naming
+    ``path`` and leaves any previous file whole."""
+    from fireevac.eval.tables import write_records
+
+    try:
+        write_records(records, path)
+    except OSError as exc:
+        raise UsageError(f"cannot write {str(path)!r}: {exc.strerror or exc}") from None
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
-    """``fireevac evaluate``: the three conditions on N seeds, a Table I row (or JSON), and the records."""
+    """``fireevac evaluate``: the three conditions on N seeds, a Table I row (or JSON), and, with
+    ``--records``, the per-episode records."""
     from fireevac.eval.metrics import json_summary
     from fireevac.eval.runner import evaluate_cell
-    from fireevac.eval.tables import table1_row_text, write_records
+    from fireevac.eval.tables import table1_row_text
 
     _check_inputs(args)
     radius = env_radius(args.env, args.radius)
-    path = args.records or default_records_path(args.policy, args.env, radius, args.seed)
-    out = check_output_path(path, ".csv")
+    out = check_output_path(args.records, ".csv") if args.records is not None else None
     ec = EvalConfig(episodes=args.episodes, seed=args.seed, batch_size=args.batch_size)
-    bar = _progress_bar(len(CONDITIONS) * args.episodes, f"Env-{args.env} r={radius:g}", args.no_progress)
+    bar = _progress_bar(len(CONDITIONS) * args.episodes, f"Env-{args.env} r={format_radius(radius)}", args.no_progress)
     try:
         cell = evaluate_cell(args.policy, args.env, args.radius, eval_config=ec, map=args.map,
                              scenario=args.scenario, progress=bar.update)  # fmt: skip
@@ -137,20 +153,24 @@ def run_evaluate(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     finally:
         bar.close()
-    write_records(cell.records, out)
+    if out is not None:
+        write_records_or_fail(cell.records, out)
     s = cell.summary
+    wrote = f"wrote {out} ({len(cell.records)} episodes)" if out is not None else None
     if args.json:
         obj = json_summary(s, policy=args.policy, env=args.env, radius=radius, episodes=args.episodes, seed=args.seed)
         print(json.dumps(obj, indent=2, allow_nan=False))
-        print(f"wrote {out} ({len(cell.records)} episodes)", file=sys.stderr)
+        if wrote:
+            print(wrote, file=sys.stderr)
         return 0
     print(
-        f"fireevac evaluate: {cell.policy} team, Env-{args.env} (r = {radius:g}), {args.episodes} episodes "
-        f"(seeds {args.seed}..{args.seed + args.episodes - 1})"
+        f"fireevac evaluate: {cell.policy} team, Env-{args.env} (r = {format_radius(radius)}), {args.episodes} "
+        f"episodes (seeds {args.seed}..{args.seed + args.episodes - 1})"
     )
     print(table1_row_text(cell))
     print(summary_text(s, cell.horizon))
-    print(f"wrote {out} ({len(cell.records)} episodes)")
+    if wrote:
+        print(wrote)
     return 0
 
 
@@ -161,21 +181,34 @@ def _st(st: Any, scale: float = 1.0, unit: str = "") -> str:
     return f"{st.mean * scale:.2f}{se}{unit} (n={st.n})"
 
 
+def _share(st: Any) -> str:
+    if st.mean is None:
+        return "undefined (n=0)"
+    return f"{_count(st)} of {st.n} ({100 * st.mean:.1f} %)"
+
+
+def _count(st: Any) -> int:
+    return 0 if st.mean is None else round(st.mean * st.n)
+
+
 def summary_text(s: dict[str, Any], horizon: int) -> str:
     """The metrics beyond Table I, as a few lines of text."""
-    ratio = s["panic_ratio_median"]
-    ratio_txt = "undefined" if ratio is None or not math.isfinite(ratio) else f"{ratio:.2f}"
-    n = s["episodes"]
+    med = s["panic_ratio_median"]
+    med_txt = "undefined" if med is None or not math.isfinite(med) else f"{med:.2f}"
     return "\n".join(
         [
             f"time to safety (steps): rational {_st(s['time_to_safety_rational'])}, "
             f"panic {_st(s['time_to_safety_panic'])}, rescue {_st(s['time_to_safety_rescue'])}",
-            f"never safe within {horizon} steps: rational {s['never_safe_rational']}, panic {s['never_safe_panic']}, "
-            f"rescue {s['never_safe_rescue']} of {n}",
-            f"percent improvement {_st(s['percent_improvement'], 100, ' %')}; median panic ratio "
-            f"T_panic/T_rational {ratio_txt} (n={s['panic_ratio_n']})",
-            f"casualty rate {_st(s['casualty_rate'], 100, ' %')} with rescuers ({s['casualties_panic']} of {n} "
-            f"without, {s['casualties_rational']} rational); hazard-zone time {_st(s['hazard_time'], 1, ' steps')}",
+            f"panic ratio mean(T_panic)/mean(T_rational) {_st(s['panic_ratio'])} over the episodes safe in both "
+            f"(median of per-episode ratios {med_txt})",
+            f"panicking evacuee never safe within {horizon} steps: {_share(s['panic_never_safe'])}",
+            f"casualties: rational {_share(s['rational_casualty'])}, panic {_share(s['panic_casualty'])}, "
+            f"rescue {_share(s['rescue_casualty'])}",
+            f"percent improvement {_st(s['percent_improvement'], 100, ' %')} (intercepted, safe in all three "
+            f"conditions)",
+            f"intercepted evacuees never safe while guided: {_share(s['guided_never_safe'])}; dead while guided: "
+            f"{_share(s['guided_casualty'])}, {_count(s['guided_harm'])} of whom survive unaided (panic condition)",
+            f"hazard-zone time {_st(s['hazard_time'], 1, ' steps')} (rescue condition)",
         ]
     )
 
@@ -190,27 +223,21 @@ def add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
         "--out",
         default="reproduce",
         metavar="DIR",
-        help="directory for the figures, tables and report.md (created if missing; default: %(default)s)",
+        help="directory for the figures, tables and report.md, replaced whole at the end (built beside it, then "
+        "moved into place); it must be missing, empty or an earlier run's output (default: %(default)s)",
     )
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
     """``fireevac reproduce``: Q1, Table I, the scatter and the radius sweep, with report.md."""
-    import os
-
-    from fireevac.eval.reproduce import ARTEFACTS, reproduce
+    from fireevac.eval.reproduce import ARTEFACTS, prepare_out_dir, reproduce
     from fireevac.eval.scenarios import effective_radii
 
     _check_inputs(args)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"output directory {str(out)!r} exists and is not a directory")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UsageError(f"cannot create output directory {str(out)!r}: {exc.strerror or exc}") from None
-    if not os.access(out, os.W_OK | os.X_OK):
-        raise UsageError(f"cannot write into {str(out)!r}: permission denied")
+        prepare_out_dir(args.out)  # before any simulation; reproduce() checks again when it moves the run in
+    except EvalError as exc:
+        raise UsageError(str(exc)) from None
     ec = EvalConfig(episodes=args.episodes, seed=args.seed, batch_size=args.batch_size)
     radii = {effective_radii(e, ec.radius) for e in ENVIRONMENTS} | {effective_radii("IV", r) for r in ec.sweep_radii}
     bar = _progress_bar(len(radii) * len(CONDITIONS) * args.episodes, "reproduce", args.no_progress)
@@ -220,7 +247,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
         bar.update(n)
 
     try:
-        res = reproduce(args.policy, out, ec, map=args.map, scenario=args.scenario, progress=progress)
+        res = reproduce(args.policy, args.out, ec, map=args.map, scenario=args.scenario, progress=progress)
     except (EvalError, PolicyError) as exc:
         raise UsageError(str(exc)) from None
     finally:

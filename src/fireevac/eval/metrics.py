@@ -1,4 +1,4 @@
-"""Metrics of spec section 6 (paper Section V), per episode and as mean +- standard error.
+"""Metrics of spec section 6 (version 2; paper Section V), per episode and as mean +- standard error.
 
 Per-episode records come from the three conditions of one cell run on the same
 seeds (:mod:`fireevac.eval.runner`).  Definitions (``T_max`` = 100, the training
@@ -19,15 +19,29 @@ episode; ``H`` = 200, the evaluation horizon):
   by common random numbers, the panic episode: its rescue values are the panic
   run's.  Time-to-safety means are over the episodes safe in that condition;
   never-safe episodes are counted separately.
-- ``panic_ratio``: ``t_panic / t_rational``, a never-safe panic time counted as H
-  (so the ratio is a lower bound and ranks above the episodes that got out);
-  undefined if the rational evacuee is never safe.
-- ``percent_improvement``: ``(t_panic - t_rescue) / (t_panic - t_rational)`` on
-  intercepted episodes, never-safe panic or rescue times counted as H;
-  undefined if not intercepted, if the rational evacuee is never safe, or if
-  ``t_panic <= t_rational`` (panic cost no time: nothing to improve on).
-- ``casualty`` and ``hazard_time`` (steps within distance 2 of fire, over the
-  whole evaluation episode) in each condition.
+- ``panic_ratio`` (Q1, v2): the ratio of *mean* times, ``mean(t_panic) /
+  mean(t_rational)``, over the episodes in which both the rational and the
+  panicking evacuee reach safety (n = their number); its standard error is the
+  delta method's for a ratio of paired means, see :func:`ratio_of_means`.  The
+  per-episode column ``panic_ratio`` is ``t_panic / t_rational`` on those same
+  episodes; ``panic_ratio_median`` is its median, reported beside the ratio of
+  means, never instead of it.
+- ``panic_never_safe``: share of all episodes in which the panicking evacuee
+  (panic condition) does not reach safety within H; within it
+  ``panic_casualty``, those that die; the rest are neither safe nor dead at H.
+  ``rational_casualty``, ``rescue_casualty``: the casualty shares of the other
+  two conditions (all episodes).
+- ``percent_improvement`` (v2): ``(t_panic - t_rescue) / (t_panic - t_rational)``
+  on intercepted episodes in which the evacuee reaches safety in all three
+  conditions; undefined otherwise, and if ``t_panic <= t_rational`` (panic cost
+  no time: nothing to improve on).  ``percent_improvement_median`` beside it.
+- ``guided_never_safe``, ``guided_casualty``, ``guided_harm``: over intercepted
+  episodes, the share whose guided evacuee never reaches safety within H, the
+  share that dies while guided, and, within the latter, the share that dies
+  guided although the same episode's panicking evacuee without rescuers does
+  not die (the harm a guide does).
+- ``hazard_time`` (steps within distance 2 of fire, over the whole evaluation
+  episode) in each condition; the summary's is the rescue condition's.
 """
 
 from __future__ import annotations
@@ -41,7 +55,7 @@ import numpy as np
 
 from fireevac.core.outcome import CASUALTY, OUTCOME_NAMES, outcome_code
 from fireevac.eval.results import ConditionResult
-from fireevac.eval.scenarios import EvalError
+from fireevac.eval.scenarios import EvalError, check_radius, radius_value
 
 STAT_METRICS = (
     "win_rate",
@@ -51,8 +65,15 @@ STAT_METRICS = (
     "time_to_safety_rational",
     "time_to_safety_panic",
     "time_to_safety_rescue",
+    "panic_ratio",
+    "panic_never_safe",
+    "rational_casualty",
+    "panic_casualty",
+    "rescue_casualty",
     "percent_improvement",
-    "casualty_rate",
+    "guided_never_safe",
+    "guided_casualty",
+    "guided_harm",
     "hazard_time",
 )
 """Metrics reported as mean +- standard error, in the order of ``evaluate --json``."""
@@ -65,18 +86,25 @@ _STAT_COLUMNS = {
     "time_to_safety_rational": "t_rational",
     "time_to_safety_panic": "t_panic",
     "time_to_safety_rescue": "t_rescue",
+    "rescue_casualty": "casualty_rescue",
     "percent_improvement": "percent_improvement",
-    "casualty_rate": "casualty_rescue",
+    "guided_never_safe": "guided_never_safe",
+    "guided_casualty": "guided_casualty",
+    "guided_harm": "guided_harm",
     "hazard_time": "hazard_rescue",
 }
-"""Record column each summary metric averages (over the rows where it is not None)."""
+"""Record column each summary metric averages (over the rows where it is not None); the Q1 metrics
+(``panic_ratio``, a ratio of two means, and the panic and rational shares) come from
+:func:`panic_statistics`."""
 
 RECORD_COLUMNS = (
     "policy", "env", "radius", "pair_radius", "fire_radius", "seed", "outcome",
     "intercepted", "capture_time", "first_seen", "seen", "episode_steps", "fov_steps", "fov_time",
     "fate_rational", "fate_panic", "fate_rescue", "t_rational", "t_panic", "t_rescue",
+    "never_safe_rational", "never_safe_panic", "never_safe_rescue",
     "casualty_rational", "casualty_panic", "casualty_rescue",
     "hazard_rational", "hazard_panic", "hazard_rescue", "panic_ratio", "percent_improvement",
+    "guided_never_safe", "guided_casualty", "guided_harm",
     "start_row", "start_col", "safe_row", "safe_col", "fire_row", "fire_col",
 )  # fmt: skip
 """Columns of the per-episode table, one row per episode."""
@@ -106,6 +134,27 @@ def mean_se(values: Iterable[float | int | bool | None]) -> Stat:
     return Stat(float(x.mean()), se, n)
 
 
+def ratio_of_means(x: Sequence[float], y: Sequence[float]) -> Stat:
+    """``mean(x) / mean(y)`` over paired samples ``(x_i, y_i)``, with the delta method's standard
+    error of a ratio estimator:
+
+        R = xbar / ybar,   se(R) = sqrt( sum_i (x_i - R y_i)^2 / (n (n - 1)) ) / ybar,
+
+    which equals ``sqrt((s_x^2 - 2 R s_xy + R^2 s_y^2) / n) / ybar`` with the sample (ddof = 1)
+    variances and covariance.  ``n`` is the number of pairs; se is None for n < 2, mean None for
+    n = 0 or ``ybar = 0``."""
+    xa, ya = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if xa.shape != ya.shape or xa.ndim != 1:
+        raise ValueError(f"ratio_of_means needs two paired 1-d samples, got shapes {xa.shape} and {ya.shape}")
+    n = len(xa)
+    if n == 0 or ya.mean() == 0:
+        return Stat(None, None, n)
+    ybar = float(ya.mean())
+    r = float(xa.mean()) / ybar
+    se = float(math.sqrt(float(((xa - r * ya) ** 2).sum()) / (n * (n - 1))) / abs(ybar)) if n > 1 else None
+    return Stat(r, se, n)
+
+
 def fate(safe_step: int, mode: int) -> str:
     """``safe``, ``casualty`` or ``not_safe`` from the core's ``safe_step`` and final mode."""
     if safe_step > 0:
@@ -133,7 +182,6 @@ def episode_records(
     rescue: ConditionResult,
     *,
     t_max: int,
-    horizon: int,
     meta: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """One record per episode (columns :data:`RECORD_COLUMNS`) from the three conditions run
@@ -157,27 +205,32 @@ def episode_records(
         f_pan = fate(int(panic.safe_step[i]), int(panic.mode[i]))
         f_res = fate(int(res.safe_step[i]), int(res.mode[i]))
         t_rat, t_pan, t_res = _opt(rational.safe_step[i]), _opt(panic.safe_step[i]), _opt(res.safe_step[i])
-        ratio = improvement = None
-        if t_rat is not None:
-            tp = t_pan if t_pan is not None else horizon
-            ratio = tp / t_rat
-            if intercepted and tp > t_rat:
-                tr = t_res if t_res is not None else horizon
-                improvement = (tp - tr) / (tp - t_rat)
+        both_safe = t_rat is not None and t_pan is not None
+        ratio = t_pan / t_rat if both_safe else None
+        improvement = None
+        if intercepted and both_safe and t_res is not None and t_pan > t_rat:
+            improvement = (t_pan - t_res) / (t_pan - t_rat)
+        guided = {k: None for k in ("guided_never_safe", "guided_casualty", "guided_harm")}
+        if intercepted:
+            guided["guided_never_safe"] = int(f_res != "safe")
+            guided["guided_casualty"] = int(f_res == "casualty")
+            guided["guided_harm"] = int(f_res == "casualty" and f_pan != "casualty")
         row = {
-            "policy": meta.get("policy"), "env": meta.get("env"), "radius": meta.get("radius"),
-            "pair_radius": meta.get("pair_radius"), "fire_radius": meta.get("fire_radius"),
+            "policy": meta.get("policy"), "env": meta.get("env"), "radius": radius_value(meta.get("radius")),
+            "pair_radius": radius_value(meta.get("pair_radius")), "fire_radius": radius_value(meta.get("fire_radius")),
             "seed": int(rescue.seeds[i]), "outcome": outcome,
             "intercepted": int(intercepted), "capture_time": cap if intercepted else None,
             "first_seen": first if seen else None, "seen": int(seen), "episode_steps": t_end,
             "fov_steps": fov_steps, "fov_time": fov_steps / t_end if seen else None,
             "fate_rational": f_rat, "fate_panic": f_pan, "fate_rescue": f_res,
             "t_rational": t_rat, "t_panic": t_pan, "t_rescue": t_res,
+            "never_safe_rational": int(f_rat != "safe"), "never_safe_panic": int(f_pan != "safe"),
+            "never_safe_rescue": int(f_res != "safe"),
             "casualty_rational": int(f_rat == "casualty"), "casualty_panic": int(f_pan == "casualty"),
             "casualty_rescue": int(f_res == "casualty"),
             "hazard_rational": int(rational.hazard_time[i]), "hazard_panic": int(panic.hazard_time[i]),
             "hazard_rescue": int(res.hazard_time[i]),
-            "panic_ratio": ratio, "percent_improvement": improvement,
+            "panic_ratio": ratio, "percent_improvement": improvement, **guided,
         }  # fmt: skip
         for name, arr in (("start", rescue.start), ("safe", rescue.safe_zone), ("fire", rescue.fire_origin)):
             row[f"{name}_row"] = int(arr[i, 0]) if arr is not None else None
@@ -186,31 +239,67 @@ def episode_records(
     return rows
 
 
+def panic_statistics(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Q1 statistics of records with ``t_rational``, ``t_panic`` (None where never safe),
+    ``fate_rational`` and ``fate_panic``: ``panic_ratio`` (:func:`ratio_of_means` of the times
+    over the episodes safe in both conditions), ``panic_ratio_median`` (median of the per-episode
+    ratios over the same episodes), the mean times over them (``t_rational_both``,
+    ``t_panic_both``), and the shares over all episodes ``panic_never_safe``, ``panic_casualty``,
+    ``panic_stranded`` (neither safe nor dead at the horizon), ``rational_never_safe`` and
+    ``rational_casualty``, each a :class:`Stat`."""
+    both = [
+        (r["t_panic"], r["t_rational"]) for r in records if r["t_panic"] is not None and r["t_rational"] is not None
+    ]
+    tp = [p for p, _ in both]
+    tr = [q for _, q in both]
+    ratios = [p / q for p, q in both]
+    return {
+        "panic_ratio": ratio_of_means(tp, tr),
+        "panic_ratio_median": float(np.median(ratios)) if ratios else None,
+        "t_panic_both": mean_se(tp),
+        "t_rational_both": mean_se(tr),
+        "panic_never_safe": mean_se(r["fate_panic"] != "safe" for r in records),
+        "panic_casualty": mean_se(r["fate_panic"] == "casualty" for r in records),
+        "panic_stranded": mean_se(r["fate_panic"] == "not_safe" for r in records),
+        "rational_never_safe": mean_se(r["fate_rational"] != "safe" for r in records),
+        "rational_casualty": mean_se(r["fate_rational"] == "casualty" for r in records),
+    }
+
+
 def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """Summary of per-episode records: each of :data:`STAT_METRICS` as a :class:`Stat`, plus
-    ``panic_ratio_median`` (and its ``panic_ratio_n``), ``percent_improvement_median`` (robust to
-    the rare episodes where T_panic - T_rational is tiny), never-safe and casualty counts per
-    condition and ``episodes``."""
+    """Summary of per-episode records: each of :data:`STAT_METRICS` as a :class:`Stat`; the other
+    :func:`panic_statistics`; ``panic_ratio_median``; ``percent_improvement_median`` (robust to
+    the rare episodes where T_panic - T_rational is tiny); never-safe and casualty counts per
+    condition (``never_safe_<cond>``, ``casualties_<cond>``); ``intercepted`` (count) and
+    ``episodes``."""
     out: dict[str, Any] = {m: mean_se(r[col] for r in records) for m, col in _STAT_COLUMNS.items()}
-    ratios = [r["panic_ratio"] for r in records if r["panic_ratio"] is not None]
-    out["panic_ratio_median"] = float(np.median(ratios)) if ratios else None
-    out["panic_ratio_n"] = len(ratios)
+    out.update(panic_statistics(records))
     pis = [r["percent_improvement"] for r in records if r["percent_improvement"] is not None]
     out["percent_improvement_median"] = float(np.median(pis)) if pis else None
     for cond in ("rational", "panic", "rescue"):
         out[f"never_safe_{cond}"] = sum(r[f"fate_{cond}"] != "safe" for r in records)
         out[f"casualties_{cond}"] = sum(r[f"fate_{cond}"] == "casualty" for r in records)
+    out["intercepted"] = sum(r["intercepted"] for r in records)
     out["episodes"] = len(records)
-    return out
+    return {k: out[k] for k in (*STAT_METRICS, *(k for k in out if k not in STAT_METRICS))}
 
 
-def json_summary(summary: dict[str, Any], *, policy: str, env: str, radius: float, episodes: int, seed: int) -> dict:
-    """The ``evaluate --json`` object: exactly policy, env, radius, episodes, seed, every metric of
-    :data:`STAT_METRICS` as ``{"mean", "se", "n"}``, and ``panic_ratio_median``."""
-    obj: dict[str, Any] = {"policy": policy, "env": env, "radius": radius, "episodes": episodes, "seed": seed}
+JSON_EXTRAS = ("panic_ratio_median", "percent_improvement_median")
+"""Plain numbers of ``evaluate --json`` after the metrics (medians; null where undefined)."""
+
+
+def json_summary(
+    summary: dict[str, Any], *, policy: str, env: str, radius: float | str, episodes: int, seed: int
+) -> dict:
+    """The ``evaluate --json`` object: exactly policy, env, radius (a number or ``"all"``),
+    episodes, seed, every metric of :data:`STAT_METRICS` as ``{"mean", "se", "n"}``, then
+    :data:`JSON_EXTRAS`."""
+    obj: dict[str, Any] = {"policy": policy, "env": env, "radius": radius_value(check_radius(radius)),
+                           "episodes": episodes, "seed": seed}  # fmt: skip
     for m in STAT_METRICS:
         obj[m] = summary[m].to_dict()
-    obj["panic_ratio_median"] = summary["panic_ratio_median"]
+    for k in JSON_EXTRAS:
+        obj[k] = summary[k]
     return obj
 
 

@@ -5,7 +5,9 @@
   one-standard-deviation bands, interception points in red);
 - :func:`plot_scatter`: capture time against percent improvement (Env-IV, r = 5);
 - :func:`plot_sweep`: intercepted share (left axis) and mean percent
-  improvement (right axis) against the randomisation radius r (Env-IV).
+  improvement (right axis) against the randomisation radius r (Env-IV); r = all
+  is drawn as a separate point after the largest finite radius, its tick
+  labelled "all".
 
 Figures are built on ``matplotlib.figure.Figure`` with an Agg canvas, never
 pyplot, so no global backend or figure state is touched.
@@ -26,6 +28,7 @@ from fireevac.core import grid
 from fireevac.eval.metrics import mean_se
 from fireevac.eval.results import CellResult
 from fireevac.eval.runner import CONDITIONS
+from fireevac.eval.scenarios import RADIUS_ALL, format_radius
 from fireevac.eval.tables import write_bytes
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import access_mask
@@ -48,6 +51,8 @@ class PlotConfig:
     """Reference level (percent) drawn in the scatter: the paper's "most exceed 60 %"."""
     improvement_floor: float = -100.0
     """Scatter points below this percent improvement (tiny T_panic - T_rational) are drawn at it."""
+    all_gap: float = 2.0
+    """Sweep figure: distance on the r axis from the largest finite radius to the point r = all."""
 
 
 def _save(fig: Figure, path: str | Path, cfg: PlotConfig) -> Path:
@@ -171,7 +176,7 @@ def plot_scatter(cell: CellResult, path: str | Path, cfg: PlotConfig | None = No
     ax.set_ylabel("percent improvement (%)")
     share = 100.0 * n_int / max(len(rec), 1)
     ax.set_title(
-        f"Env-{cell.env}, r = {cell.radius:g} ({cell.policy} team): intercepted {n_int} of {len(rec)} "
+        f"Env-{cell.env}, r = {format_radius(cell.radius)} ({cell.policy} team): intercepted {n_int} of {len(rec)} "
         f"episodes ({share:.0f} %), {len(pts)} plotted",
         fontsize=10,
     )
@@ -179,34 +184,53 @@ def plot_scatter(cell: CellResult, path: str | Path, cfg: PlotConfig | None = No
     return _save(fig, path, cfg)
 
 
+def sweep_positions(radii: Sequence[float], all_gap: float = 2.0) -> np.ndarray:
+    """x positions of sorted sweep radii: finite ones at their value, r = all (:data:`RADIUS_ALL`)
+    ``all_gap`` after the largest finite radius (at 0 if there is none)."""
+    finite = [r for r in radii if r != RADIUS_ALL]
+    where_all = (max(finite) if finite else -all_gap) + all_gap
+    return np.array([where_all if r == RADIUS_ALL else r for r in radii], dtype=np.float64)
+
+
 def plot_sweep(cells: Sequence[CellResult], path: str | Path, cfg: PlotConfig | None = None) -> Path:
     """Intercepted share (left axis) and mean percent improvement (right axis) against r."""
     cfg = cfg or PlotConfig()
     cells = sorted(cells, key=lambda c: c.radius)
-    r = np.array([c.radius for c in cells])
+    r = sweep_positions([c.radius for c in cells], cfg.all_gap)
     win = [c.summary["win_rate"] for c in cells]
     imp = [c.summary["percent_improvement"] for c in cells]
 
     def arr(stats, attr):
         return np.array([np.nan if getattr(s, attr) is None else 100.0 * getattr(s, attr) for s in stats])
 
+    fin = np.array([c.radius != RADIUS_ALL for c in cells], dtype=bool)
+
+    def draw(axis, stats, color, marker, label):
+        """Finite radii joined by a line; r = all a separate point (it is not on the radius scale)."""
+        mean, se = arr(stats, "mean"), arr(stats, "se")
+        if fin.any():
+            axis.errorbar(r[fin], mean[fin], yerr=se[fin], color=color, marker=marker, capsize=3, label=label)
+        if (~fin).any():
+            axis.errorbar(r[~fin], mean[~fin], yerr=se[~fin], color=color, marker=marker, capsize=3, ls="none",
+                          label=None if fin.any() else label)  # fmt: skip
+
     fig = Figure(figsize=(cfg.width, cfg.height))
     ax = fig.add_subplot(1, 1, 1)
-    ax.errorbar(r, arr(win, "mean"), yerr=arr(win, "se"), color="tab:red", marker="o", capsize=3,
-                label="intercepted (%)")  # fmt: skip
+    draw(ax, win, "tab:red", "o", "intercepted (%)")
     ax.set_xlabel("position randomisation radius r")
     ax.set_ylabel("episodes intercepted (%)", color="tab:red")
     ax.set_ylim(0, 105)
     ax2 = ax.twinx()
-    ax2.errorbar(r, arr(imp, "mean"), yerr=arr(imp, "se"), color="tab:blue", marker="s", capsize=3,
-                 label="mean percent improvement (%)")  # fmt: skip
+    draw(ax2, imp, "tab:blue", "s", "mean percent improvement (%)")
     ax2.set_ylabel("mean percent improvement (%)", color="tab:blue")
     lo = np.nanmin(np.append(arr(imp, "mean") - np.nan_to_num(arr(imp, "se")), 0.0))
     ax2.set_ylim(min(0.0, lo - 5), 105)
     env = cells[0].env if cells else "IV"
     policy = cells[0].policy if cells else ""
     ax.set_title(f"Env-{env}: impact of r ({policy} team)", fontsize=10)
-    ax.set_xticks(r)
+    ax.set_xticks(r, [format_radius(c.radius) for c in cells])
+    if fin.any() and not fin.all():
+        ax.axvline(r[-1] - cfg.all_gap / 2, color="gray", ls=":", lw=1)
     ax.grid(alpha=0.3)
     handles, labels = ax.get_legend_handles_labels()
     handles2, labels2 = ax2.get_legend_handles_labels()

@@ -1,10 +1,19 @@
 """Regenerate every table and figure of the paper's Section V in one call (issue 3, point 5).
 
 Cells (a policy in one environment at one radius) are run once each: Table I
-(Env-I..IV at r = 5) and the Env-IV sweep r = 0..10 share the cells whose
+(Env-I..IV at r = 5) and the Env-IV sweep r = 0..10, all share the cells whose
 randomisation radii coincide (Env-IV at r = 0 is Env-I; Env-IV at r = 5 is in
 both).  Every cell uses the same episode seeds, so environments differ only by
 what the radius randomises.
+
+The output folder is written whole or not at all (issue 15, point 8): the
+artefacts go into a fresh hidden folder beside it (``.<name>.<random>.tmp``),
+which then takes the folder's place by renames (an earlier run's folder is moved
+aside first and removed after).  A failed write (a full disk) removes the
+temporary folder and leaves the earlier folder as it was; a kill leaves at most
+the hidden temporary folder (or, in the instant between the two renames, the
+earlier run under ``.<name>.old.<random>``) and never a folder mixing two runs.
+A folder holding files this module did not write is refused, never replaced.
 """
 
 from __future__ import annotations
@@ -12,7 +21,9 @@ from __future__ import annotations
 import json
 import os
 import platform
+import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,7 +36,7 @@ from fireevac.config import SimConfig
 from fireevac.eval import plots
 from fireevac.eval.metrics import Stat, json_summary
 from fireevac.eval.runner import CONDITIONS, CellResult, EvalConfig, evaluate_cell, relabel
-from fireevac.eval.scenarios import ENVIRONMENTS, effective_radii, env_radius
+from fireevac.eval.scenarios import ENVIRONMENTS, RADIUS_ALL, EvalError, effective_radii, env_radius, format_radius
 from fireevac.eval.tables import (
     TABLE_I_CSV_COLUMNS,
     csv_text,
@@ -100,11 +111,69 @@ def machine_description() -> str:
     )
 
 
-def _fmt(st: Stat, scale: float = 1.0, digits: int = 1) -> str:
+def _fmt(st: Stat, scale: float = 1.0, digits: int = 1, unit: str = "") -> str:
     if st.mean is None:
         return "undefined (n = 0)"
     se = "" if st.se is None else f" ± {st.se * scale:.{digits}f}"
-    return f"{st.mean * scale:.{digits}f}{se} (n = {st.n})"
+    return f"{st.mean * scale:.{digits}f}{se}{unit} (n = {st.n})"
+
+
+def _foreign_entries(folder: Path) -> list[str]:
+    """Entries of ``folder`` that are not artefacts of :data:`ARTEFACTS` (plain files)."""
+    names = set(ARTEFACTS.values())
+    return sorted(e.name for e in os.scandir(folder) if e.name not in names or not e.is_file(follow_symlinks=False))
+
+
+def prepare_out_dir(out: str | Path) -> Path:
+    """Check, before any work, that the run can be moved into ``out``: it is missing, empty or an
+    earlier run's output (only :data:`ARTEFACTS`), and its parent can be created and written.
+    Returns the real path (symbolic links resolved) the run goes to; raises :class:`EvalError`."""
+    out_dir = Path(out)
+    real = out_dir.resolve() if out_dir.is_symlink() else Path(os.path.abspath(out_dir))
+    if real.exists() and not real.is_dir():
+        raise EvalError(f"output directory {str(out)!r} exists and is not a directory")
+    if real.is_dir():
+        try:
+            foreign = _foreign_entries(real)
+        except OSError as exc:
+            raise EvalError(f"cannot read output directory {str(out)!r}: {exc.strerror or exc}") from None
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+            raise EvalError(
+                f"output directory {str(out)!r} holds files reproduce did not write ({shown}); reproduce replaces "
+                "its output folder whole, so choose a new or empty directory"
+            )
+    try:
+        real.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise EvalError(f"cannot create output directory {str(out)!r}: {exc.strerror or exc}") from None
+    if not os.access(real.parent, os.W_OK | os.X_OK):
+        raise EvalError(f"cannot write {str(out)!r}: permission denied in {str(real.parent)!r}")
+    return real
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _move_into_place(stage: Path, real: Path) -> None:
+    """Put the complete folder ``stage`` at ``real`` by renames; an earlier run there is moved aside
+    and then removed."""
+    os.chmod(stage, 0o777 & ~_umask())
+    if not real.exists() or not any(os.scandir(real)):
+        os.replace(stage, real)  # onto a missing or empty directory: one rename
+        return
+    prepare_out_dir(real)  # still only an earlier run's files
+    old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old.", dir=real.parent))
+    os.replace(real, old)
+    try:
+        os.replace(stage, real)
+    except BaseException:
+        os.replace(old, real)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
 
 
 def reproduce(
@@ -119,12 +188,12 @@ def reproduce(
 ) -> ReproduceResult:
     """Run Table I (Env-I..IV at ``eval_config.radius``) and the Env-IV sweep over
     ``eval_config.sweep_radii``, then write Q1, Table I (md, csv), the scatter, the sweep,
-    the per-episode table, a JSON summary and ``report.md`` into ``out``.  ``progress(label,
-    n)`` is called as episodes finish."""
+    the per-episode table, a JSON summary and ``report.md`` into a fresh folder that replaces
+    ``out`` whole (see the module docstring; a failed write raises :class:`EvalError` naming the
+    file).  ``progress(label, n)`` is called as episodes finish."""
     ec = eval_config or EvalConfig()
     base = base or SimConfig()
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    real = prepare_out_dir(out)
     t0 = time.perf_counter()
     wanted = [(e, ec.radius) for e in ENVIRONMENTS] + [("IV", r) for r in ec.sweep_radii]
     cache: dict[tuple[float, float], CellResult] = {}
@@ -132,7 +201,7 @@ def reproduce(
     def cell(env: str, radius: float) -> CellResult:
         key = effective_radii(env, radius)
         if key not in cache:
-            label = f"Env-{env} r={env_radius(env, radius):g}"
+            label = f"Env-{env} r={format_radius(env_radius(env, radius))}"
             cb = (lambda n: progress(label, n)) if progress is not None else None
             cache[key] = evaluate_cell(policy, env, radius, eval_config=ec, base=base, map=map, scenario=scenario,
                                        progress=cb)  # fmt: skip
@@ -145,27 +214,59 @@ def reproduce(
     run_s = time.perf_counter() - t0
 
     city, _ = resolve(map, scenario, base.terrain)
-    files = {k: out_dir / v for k, v in ARTEFACTS.items()}
-    env1 = table1[0]
-    iv5 = cells[("IV", env_radius("IV", ec.radius))]
-    plots.plot_q1(env1, city, files["q1"])
-    write_text(files["table1_md"], table1_markdown(table1))
-    write_text(files["table1_csv"], csv_text(table1_rows(table1), TABLE_I_CSV_COLUMNS))
-    plots.plot_scatter(iv5, files["scatter"])
-    plots.plot_sweep(sweep, files["sweep"])
-    write_records([r for c in cells.values() for r in c.records], files["episodes"])
-    summary = {
-        f"Env-{c.env} r={c.radius:g}": json_summary(
-            c.summary, policy=c.policy, env=c.env, radius=c.radius, episodes=len(c.records), seed=ec.seed
-        )
-        for c in cells.values()
-    }
-    write_text(files["summary"], json.dumps(summary, indent=2) + "\n")
-    wall_s = time.perf_counter() - t0
-    res = ReproduceResult(out_dir, files, table1, sweep, wall_s, len(cache), {"run_s": run_s})
-    write_text(files["report"], report_markdown(res, policy=policy, eval_config=ec, map_name=city.name))
+    files = {k: Path(out) / v for k, v in ARTEFACTS.items()}
+    stage = Path(tempfile.mkdtemp(prefix=f".{real.name}.", suffix=".tmp", dir=real.parent))
+    staged = {k: stage / v for k, v in ARTEFACTS.items()}
+    writing = files["q1"]
+    try:
+
+        def put(key: str, write: Callable[[Path], object]) -> None:
+            nonlocal writing
+            writing = files[key]
+            write(staged[key])
+
+        env1 = table1[0]
+        iv5 = cells[("IV", env_radius("IV", ec.radius))]
+        put("q1", lambda p: plots.plot_q1(env1, city, p))
+        put("table1_md", lambda p: write_text(p, table1_markdown(table1)))
+        put("table1_csv", lambda p: write_text(p, csv_text(table1_rows(table1), TABLE_I_CSV_COLUMNS)))
+        put("scatter", lambda p: plots.plot_scatter(iv5, p))
+        put("sweep", lambda p: plots.plot_sweep(sweep, p))
+        put("episodes", lambda p: write_records([r for c in cells.values() for r in c.records], p))
+        summary = {
+            f"Env-{c.env} r={format_radius(c.radius)}": json_summary(
+                c.summary, policy=c.policy, env=c.env, radius=c.radius, episodes=len(c.records), seed=ec.seed
+            )
+            for c in cells.values()
+        }
+        put("summary", lambda p: write_text(p, json.dumps(summary, indent=2, allow_nan=False) + "\n"))
+        res = ReproduceResult(Path(out), files, table1, sweep, time.perf_counter() - t0, len(cache), {"run_s": run_s})
+        put("report", lambda p: write_text(p, report_markdown(res, policy=policy, eval_config=ec, map_name=city.name)))
+        writing = Path(out)
+        _move_into_place(stage, real)
+    except OSError as exc:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise EvalError(f"cannot write {str(writing)!r}: {exc.strerror or exc}") from None
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
     res.wall_s = time.perf_counter() - t0
     return res
+
+
+def _share(st: Stat) -> str:
+    """``"12 of 100 (12.0 ± 3.3 %)"``: a share as a count and a percentage with its standard error."""
+    if st.mean is None:
+        return "undefined (n = 0)"
+    se = "" if st.se is None else f" ± {100 * st.se:.1f}"
+    return f"{round(st.mean * st.n)} of {st.n} ({100 * st.mean:.1f}{se} %)"
+
+
+def _ratio(st: Stat) -> str:
+    if st.mean is None:
+        return "undefined (n = 0)"
+    se = "" if st.se is None else f" ± {st.se:.2f}"
+    return f"{st.mean:.2f}{se} (n = {st.n})"
 
 
 def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfig, map_name: str) -> str:
@@ -185,8 +286,9 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         f"(the same seeds in every environment and condition: common random numbers).",
         f"- Conditions per episode: {', '.join(CONDITIONS)}; T_max = {env1.t_max} steps for the rescuers' "
         f"mission (win = interception within it), evaluation horizon {ec.horizon} steps for time to safety.",
-        f"- Cells run: {res.cells_run} (Table I at r = {ec.radius:g} and the Env-IV sweep over r = "
-        f"{', '.join(f'{r:g}' for r in ec.sweep_radii)}; cells with identical radii are shared).",
+        f"- Cells run: {res.cells_run} (Table I at r = {format_radius(ec.radius)} and the Env-IV sweep over r = "
+        f"{', '.join(format_radius(r) for r in ec.sweep_radii)}; cells with identical radii are shared; "
+        "r = all draws over the whole map).",
         f"- Machine: {machine_description()}.",
         f"- Wall time: {res.extra.get('run_s', res.wall_s):.0f} s of simulation, {res.wall_s:.0f} s in all "
         f"(fireevac {__version__}, {sys.platform}).",
@@ -203,8 +305,14 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         "",
         "| | this run (Env-I) | paper |",
         "|---|---|---|",
-        f"| median T_panic / T_rational | {_num(s1['panic_ratio_median'], 2)} (n = {s1['panic_ratio_n']}) "
+        f"| panic ratio mean(T_panic) / mean(T_rational), episodes safe in both | {_ratio(s1['panic_ratio'])} "
         f"| {PAPER_CLAIMS['q1_ratio']} |",
+        f"| median of the per-episode ratios T_panic / T_rational (same episodes) | "
+        f"{_num(s1['panic_ratio_median'], 2)} | not reported |",
+        f"| panicking evacuee never safe within {ec.horizon} steps | {_share(s1['panic_never_safe'])} | not reported |",
+        f"| casualties, rational | {_share(s1['rational_casualty'])} | not reported |",
+        f"| casualties, panic without rescuers | {_share(s1['panic_casualty'])} | not reported |",
+        f"| casualties, panic with rescuers | {_share(s1['rescue_casualty'])} | not reported |",
         f"| steps to interception | {_fmt(s1['capture_time'])} | {PAPER_CLAIMS['q1_engage']} |",
         f"| time to safety, rational | {_fmt(s1['time_to_safety_rational'])} | green curve |",
         f"| time to safety, panic | {_fmt(s1['time_to_safety_panic'])} | black curve |",
@@ -212,9 +320,12 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         f"| never safe within {ec.horizon} steps (rational / panic / rescued) | {s1['never_safe_rational']} / "
         f"{s1['never_safe_panic']} / {s1['never_safe_rescue']} of {s1['episodes']} | not reported |",
         "",
-        "Times to safety are means over the episodes safe in that condition.  The figure's left panel",
-        "shows the episodes intercepted within T_max whose evacuee reaches safety in all three conditions",
-        "(the same episodes everywhere); its right panel, the share of all episodes safe by each step.",
+        "The panic ratio is the ratio of the mean times over the episodes in which both the rational and the",
+        "panicking evacuee reach safety (± its delta-method standard error); the times to safety below it are",
+        "means over the episodes safe in each condition.  Casualty shares are over all episodes; the rescued",
+        "evacuee's shows the lives the rescuers save.  The figure's left panel shows the episodes intercepted",
+        "within T_max whose evacuee reaches safety in all three conditions (the same episodes everywhere); its",
+        "right panel, the share of all episodes safe by each step.",
         "",
         "## Table I",
         "",
@@ -232,16 +343,14 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         fr = "5" if env in ("III", "IV") else "0"
         vals = " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in row.values())
         L.append(f"| {env} ({r}, {fr}) | {vals} |")
-    n_int = sum(r["intercepted"] for r in iv5.records)
+    n_int = s5["intercepted"]
     pis = [r["percent_improvement"] for r in iv5.records if r["percent_improvement"] is not None]
     above = sum(p > 0.6 for p in pis)
-    last = max(res.sweep, key=lambda c: c.radius)
-    sl = last.summary
     L += [
         "",
         f"Table I files: `{f['table1_md']}`, `{f['table1_csv']}`.",
         "",
-        f"## Capture time against percent improvement (Env-IV, r = {ec.radius:g})",
+        f"## Capture time against percent improvement (Env-IV, r = {format_radius(ec.radius)})",
         "",
         f"![scatter]({f['scatter']})",
         "",
@@ -250,26 +359,42 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         f"| intercepted share | {n_int} of {len(iv5.records)} ({100 * n_int / max(len(iv5.records), 1):.0f} %) "
         f"| {PAPER_CLAIMS['scatter_share']} |",
         f"| intercepted episodes with improvement > 60 % | {above} of {len(pis)} | {PAPER_CLAIMS['scatter_above']} |",
-        f"| mean percent improvement | {_fmt(s5['percent_improvement'], 100)} % | not reported |",
+        f"| mean percent improvement | {_fmt(s5['percent_improvement'], 100, unit=' %')} | not reported |",
         f"| median percent improvement | {_pct(s5['percent_improvement_median'])} | not reported |",
+        f"| intercepted evacuees never safe while guided | {_share(s5['guided_never_safe'])} | not reported |",
+        f"| intercepted evacuees dead while guided | {_share(s5['guided_casualty'])} | not reported |",
+        f"| of them, alive unaided (panic condition, same seed) | {_share(s5['guided_harm'])} | not reported |",
+        "",
+        "Percent improvement is defined on the intercepted episodes whose evacuee reaches safety in all three",
+        "conditions (and whose panic cost time); the guided shares are over all intercepted episodes.  An",
+        "evacuee that dies guided but not unaided is harm the guide did; guidance should not fail.",
         "",
         "## Radius sweep (Env-IV)",
         "",
         f"![sweep]({f['sweep']})",
         "",
-        "| r | intercepted (%) | mean percent improvement (%) | median percent improvement |",
-        "|---:|---|---|---:|",
+        "| r | intercepted (%) | mean percent improvement (%) | median percent improvement | never safe while guided |",
+        "|---:|---|---|---:|---|",
     ]
     for c in res.sweep:
         cs = c.summary
         L.append(
-            f"| {c.radius:g} | {_fmt(cs['win_rate'], 100)} | {_fmt(cs['percent_improvement'], 100)} "
-            f"| {_pct(cs['percent_improvement_median'])} |"
+            f"| {format_radius(c.radius)} | {_fmt(cs['win_rate'], 100)} | {_fmt(cs['percent_improvement'], 100)} "
+            f"| {_pct(cs['percent_improvement_median'])} | {_share(cs['guided_never_safe'])} |"
         )
+    finite = [c for c in res.sweep if c.radius != RADIUS_ALL]
+    compared = ([max(finite, key=lambda c: c.radius)] if finite else []) + [
+        c for c in res.sweep if c.radius == RADIUS_ALL
+    ]
+    this_run = "; ".join(
+        f"r = {format_radius(c.radius)}: intercepted {_fmt(c.summary['win_rate'], 100, unit=' %')}, mean "
+        f"improvement {_fmt(c.summary['percent_improvement'], 100, unit=' %')}"
+        for c in compared
+    )
     L += [
         "",
-        f"Paper: {PAPER_CLAIMS['sweep_r10']}. This run at r = {last.radius:g}: intercepted "
-        f"{_fmt(sl['win_rate'], 100)} %, mean improvement {_fmt(sl['percent_improvement'], 100)} %.",
+        f'Paper: {PAPER_CLAIMS["sweep_r10"]}; it reads r = 10 as "any grid point to any other", which on this',
+        "map is r = all. This run: " + this_run + ".",
         "",
         "Percent improvement is a ratio whose denominator, T_panic - T_rational, is small in the episodes",
         "where panic cost little time; one such episode can move a cell's mean a long way (the median is",

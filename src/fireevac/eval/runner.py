@@ -33,14 +33,24 @@ import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core.sim import Sim
-from fireevac.eval.metrics import episode_records, summarize
+from fireevac.eval.metrics import Stat, episode_records, fate, panic_statistics, summarize
 from fireevac.eval.results import CellResult, ConditionResult
-from fireevac.eval.scenarios import EvalError, effective_radii, env_radius, parse_env, scenario_config
+from fireevac.eval.scenarios import (
+    RADIUS_ALL,
+    EvalError,
+    check_radius,
+    effective_radii,
+    env_radius,
+    format_radius,
+    parse_env,
+    radius_value,
+    scenario_config,
+)
 from fireevac.policies.base import TeamPolicy
 from fireevac.policies.registry import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
 from fireevac.rollout import Step, rollout
 from fireevac.train import loaders
-from fireevac.world.maps import CityMap
+from fireevac.world.maps import CityMap, load_map
 from fireevac.world.scenario import Scenario
 
 CONDITIONS = ("rational", "panic", "rescue")
@@ -64,9 +74,10 @@ class EvalConfig:
     policy_seed: int = 0
     """Seed of the policy's own randomness (scripted particles, random actions)."""
     radius: float = 5.0
-    """Default position randomisation radius r."""
-    sweep_radii: tuple[float, ...] = tuple(float(r) for r in range(11))
-    """Radii of the Env-IV sweep (paper: r = 0..10)."""
+    """Default position randomisation radius r (Table I)."""
+    sweep_radii: tuple[float, ...] = (*(float(r) for r in range(11)), RADIUS_ALL)
+    """Radii of the Env-IV sweep: the paper's r = 0..10, then r = all (spec section 6, v2:
+    :data:`~fireevac.eval.scenarios.RADIUS_ALL`, the whole map)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.episodes, int) or self.episodes < 1:
@@ -77,6 +88,8 @@ class EvalConfig:
             raise EvalError(f"batch_size must be a positive integer, got {self.batch_size!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise EvalError(f"seed must be a non-negative integer, got {self.seed!r}")
+        object.__setattr__(self, "radius", check_radius(self.radius))
+        object.__setattr__(self, "sweep_radii", tuple(check_radius(r) for r in self.sweep_radii))
 
     def seeds(self) -> np.ndarray:
         """The episode seeds of one cell."""
@@ -218,7 +231,7 @@ def evaluate_cell(
     t_max = base.max_steps
     if ec.horizon < t_max:
         raise EvalError(f"evaluation horizon ({ec.horizon}) must be at least T_max ({t_max})")
-    cfg = scenario_config(env, radius, base)
+    cfg = scenario_config(env, radius, base, _map_shape(map, env, radius))
     seeds = ec.seeds() if seeds is None else np.asarray(seeds, dtype=np.uint64)
     if len(seeds) == 0:
         raise EvalError("need at least one episode seed")
@@ -237,7 +250,7 @@ def evaluate_cell(
     cell = CellResult(policy_label(policy), env, env_radius(env, radius), t_max, ec.horizon, results)
     if set(CONDITIONS) <= set(results):
         cell.records = episode_records(
-            results["rational"], results["panic"], results["rescue"], t_max=t_max, horizon=ec.horizon,
+            results["rational"], results["panic"], results["rescue"], t_max=t_max,
             meta={"policy": cell.policy, "env": env, "radius": cell.radius,
                   "pair_radius": cell.pair_radius, "fire_radius": cell.fire_radius},
         )  # fmt: skip
@@ -245,36 +258,78 @@ def evaluate_cell(
     return cell
 
 
+def _map_shape(map: str | Path | CityMap, env: str, radius: float | str) -> tuple[int, int] | None:
+    """The map's shape where ``r = all`` needs it (loading the map only then), else None."""
+    if RADIUS_ALL not in effective_radii(env, radius):
+        return None
+    return (map if isinstance(map, CityMap) else load_map(map)).shape
+
+
 def relabel(cell: CellResult, env: str, radius: float) -> CellResult:
     """The same results under another name whose randomisation radii are identical (e.g. Env-IV
     at r = 0 is Env-I); refuses a relabel that would change the radii."""
     env = parse_env(env)
     if effective_radii(env, radius) != (cell.pair_radius, cell.fire_radius):
-        raise EvalError(f"Env-{env} at r={radius:g} is not the same environment as Env-{cell.env} at r={cell.radius:g}")
+        raise EvalError(
+            f"Env-{env} at r={format_radius(check_radius(radius))} is not the same environment as Env-{cell.env} "
+            f"at r={format_radius(cell.radius)}"
+        )
     new = replace(cell, env=env, radius=env_radius(env, radius))
     new.records = [
-        {**r, "env": env, "radius": new.radius, "pair_radius": new.pair_radius, "fire_radius": new.fire_radius}
+        {**r, "env": env, "radius": radius_value(new.radius), "pair_radius": radius_value(new.pair_radius),
+         "fire_radius": radius_value(new.fire_radius)}
         for r in cell.records
-    ]
+    ]  # fmt: skip
     return new
 
 
 @dataclass(frozen=True)
 class PanicRatio:
-    """Calibration of the human model (issue 3, point 6): T_panic / T_rational over episodes."""
+    """Calibration statistics of the human model (spec section 3 v2, issue 9 point 5): Q1 as the
+    paper measures it, and what a slower evacuee costs in lives.  Shares are fractions of
+    :attr:`episodes`; definitions in :mod:`fireevac.eval.metrics`."""
 
-    median: float | None
-    """Median ratio, a never-safe panic episode counted at the horizon (the reported number)."""
-    median_both_safe: float | None
-    """Median over the episodes safe in both conditions only (survivors)."""
-    n: int
-    """Episodes with a rational time to safety (where the ratio is defined)."""
-    never_safe_rational: int
-    """Episodes the rational evacuee never gets out of within the horizon."""
-    never_safe_panic: int
-    """Episodes the panicking evacuee never gets out of within the horizon."""
+    panic_ratio: Stat
+    """mean(T_panic) / mean(T_rational) over the episodes where both reach safety (n: their number),
+    se by the delta method (:func:`fireevac.eval.metrics.ratio_of_means`).  Target 1.7 to 2.1."""
+    panic_ratio_median: float | None
+    """Median of the per-episode ratios over the same episodes (beside the ratio, never instead)."""
+    t_rational: Stat
+    """Mean rational time to safety over the episodes where both reach safety."""
+    t_panic: Stat
+    """Mean panic time to safety over the same episodes."""
+    panic_never_safe: Stat
+    """Share of episodes in which the panicking evacuee does not reach safety within the horizon."""
+    panic_casualty: Stat
+    """Share of episodes in which the panicking evacuee dies (part of ``panic_never_safe``)."""
+    panic_stranded: Stat
+    """Share neither safe nor dead at the horizon: ``panic_never_safe - panic_casualty`` (target < 5 %)."""
+    rational_never_safe: Stat
+    """Share of episodes in which the rational evacuee does not reach safety."""
+    rational_casualty: Stat
+    """Share of episodes in which the rational evacuee dies."""
     episodes: int
     """Episodes run."""
+
+    def to_dict(self) -> dict:
+        """Every field, statistics as ``{"mean", "se", "n"}`` (for JSON)."""
+        return {k: (v.to_dict() if isinstance(v, Stat) else v) for k, v in self.__dict__.items()}
+
+
+def panic_records(rational: ConditionResult, panic: ConditionResult) -> list[dict]:
+    """Per episode: ``seed``, ``t_rational``, ``t_panic`` (None where never safe), ``fate_rational``,
+    ``fate_panic``, as in :func:`fireevac.eval.metrics.episode_records`."""
+    if not np.array_equal(rational.seeds, panic.seeds):
+        raise EvalError("the rational and panic conditions were not run on the same seeds")
+    rows = []
+    for i in range(len(rational)):
+        row = {"seed": int(rational.seeds[i])}
+        for name, res in (("rational", rational), ("panic", panic)):
+            t = int(res.safe_step[i])
+            row[f"t_{name}"] = t if t > 0 else None
+            row[f"fate_{name}"] = fate(t, int(res.mode[i]))
+        rows.append(row)
+    return rows
 
 
 def measure_panic_ratio(
@@ -286,11 +341,11 @@ def measure_panic_ratio(
     map: str | Path | CityMap = "default",
     scenario: str | Path | Scenario = "default",
 ) -> PanicRatio:
-    """Median of T_panic / T_rational over ``eval_config.episodes`` episodes (rational and panic
-    conditions only, no rescuers), defined as in :mod:`fireevac.eval.metrics`."""
+    """Q1 statistics over ``eval_config.episodes`` episodes of the rational and panic conditions
+    (no rescuers) on common random numbers: :class:`PanicRatio`."""
     ec = eval_config or EvalConfig()
     base = base or SimConfig()
-    cfg = scenario_config(env, radius, base)
+    cfg = scenario_config(env, radius, base, _map_shape(map, env, radius))
     seeds = ec.seeds()
     runs = {
         c: run_condition(
@@ -305,15 +360,16 @@ def measure_panic_ratio(
         )  # fmt: skip
         for c in ("rational", "panic")
     }
-    t_rat, t_pan = runs["rational"].safe_step.astype(float), runs["panic"].safe_step.astype(float)
-    ok = t_rat > 0
-    ratio = np.where(t_pan > 0, t_pan, ec.horizon)[ok] / t_rat[ok]
-    both = ok & (t_pan > 0)
+    st = panic_statistics(panic_records(runs["rational"], runs["panic"]))
     return PanicRatio(
-        median=float(np.median(ratio)) if ok.any() else None,
-        median_both_safe=float(np.median(t_pan[both] / t_rat[both])) if both.any() else None,
-        n=int(ok.sum()),
-        never_safe_rational=int((~ok).sum()),
-        never_safe_panic=int((t_pan <= 0).sum()),
+        panic_ratio=st["panic_ratio"],
+        panic_ratio_median=st["panic_ratio_median"],
+        t_rational=st["t_rational_both"],
+        t_panic=st["t_panic_both"],
+        panic_never_safe=st["panic_never_safe"],
+        panic_casualty=st["panic_casualty"],
+        panic_stranded=st["panic_stranded"],
+        rational_never_safe=st["rational_never_safe"],
+        rational_casualty=st["rational_casualty"],
         episodes=len(seeds),
     )

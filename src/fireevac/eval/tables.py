@@ -15,7 +15,7 @@ from typing import Any
 from fireevac.atomic import atomic_write
 from fireevac.eval.metrics import RECORD_COLUMNS, TABLE_I, Stat, format_stat, summarize
 from fireevac.eval.results import CellResult
-from fireevac.eval.scenarios import env_label
+from fireevac.eval.scenarios import env_label, radius_value
 
 
 def write_text(path: str | Path, text: str) -> Path:
@@ -77,8 +77,8 @@ def table1_rows(cells: Sequence[CellResult]) -> list[dict[str, Any]]:
     for c in cells:
         s = c.summary or summarize(c.records)
         row: dict[str, Any] = {
-            "env": c.env, "label": env_label(c.env, c.radius), "pair_radius": c.pair_radius,
-            "fire_radius": c.fire_radius, "policy": c.policy, "episodes": s["episodes"],
+            "env": c.env, "label": env_label(c.env, c.radius), "pair_radius": radius_value(c.pair_radius),
+            "fire_radius": radius_value(c.fire_radius), "policy": c.policy, "episodes": s["episodes"],
         }  # fmt: skip
         for key, _, scale in TABLE_I:
             st: Stat = s[key]
