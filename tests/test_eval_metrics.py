@@ -127,16 +127,17 @@ def test_episode_records_by_hand() -> None:
     assert r4["fov_time"] == pytest.approx(5 / 5)
     assert r5["fov_time"] == pytest.approx(1 / 8)
     assert (r6["fov_time"], r7["fov_time"], r8["fov_time"]) == pytest.approx((8 / 9, 2 / 20, 6 / 6))
-    # time to safety, fates; not intercepted within T_max -> the panic run's values
+    # time to safety, fates: the rescue run's in every episode (episode 2, intercepted after T_max,
+    # is still guided at the end of its run: not safe, where the panic run's evacuee died)
     assert [r["t_rational"] for r in rows] == [25, 20, 30, 20, None, 22, 18, 30, 20]
     assert [r["t_panic"] for r in rows] == [60, 40, None, None, 30, 22, None, 90, 40]
     assert [r["t_rescue"] for r in rows] == [30, 40, None, None, 15, 20, None, None, 28]
-    assert [r["fate_rescue"] for r in rows] == ["safe", "safe", "casualty", "casualty", "safe", "safe", "casualty",
+    assert [r["fate_rescue"] for r in rows] == ["safe", "safe", "not_safe", "casualty", "safe", "safe", "casualty",
                                                 "not_safe", "safe"]  # fmt: skip
     assert r3["fate_panic"] == "not_safe" and r2["fate_panic"] == "casualty" and r4["fate_rational"] == "casualty"
-    assert [r["casualty_rescue"] for r in rows] == [0, 0, 1, 1, 0, 0, 1, 0, 0]
+    assert [r["casualty_rescue"] for r in rows] == [0, 0, 0, 1, 0, 0, 1, 0, 0]
     assert [r["never_safe_panic"] for r in rows] == [0, 0, 1, 1, 0, 0, 1, 0, 0]
-    assert [r["hazard_rescue"] for r in rows] == [1, 0, 7, 6, 0, 0, 10, 3, 0]  # episode 2 from the panic run
+    assert [r["hazard_rescue"] for r in rows] == [1, 0, 5, 6, 0, 0, 10, 3, 0]
     # per-episode ratio: only where both the rational and the panicking evacuee reach safety
     assert [r["panic_ratio"] for r in rows] == pytest.approx([60 / 25, 2.0, None, None, None, 1.0, None, 3.0, 2.0])
     # percent improvement: intercepted, safe in all three conditions, panic slower than rational
@@ -202,7 +203,7 @@ def test_summary_by_hand() -> None:
     assert s["panic_casualty"].mean == pytest.approx(2 / 9)  # 2 and 6; 3 is alive at the horizon
     assert s["panic_stranded"].mean == pytest.approx(1 / 9)
     assert s["rational_casualty"].mean == pytest.approx(1 / 9) and s["rational_casualty"].n == 9
-    assert s["rescue_casualty"].mean == pytest.approx(3 / 9)  # 2 (panic run), 3, 6
+    assert s["rescue_casualty"].mean == pytest.approx(2 / 9)  # 3, 6 (2 is still guided at the end of its run)
     # percent improvement: episodes 0 and 8 only
     pi = [30 / 35, 12 / 20]
     assert s["percent_improvement"].mean == pytest.approx(np.mean(pi)) and s["percent_improvement"].n == 2
@@ -212,7 +213,7 @@ def test_summary_by_hand() -> None:
     assert (s["guided_never_safe"].mean, s["guided_never_safe"].n) == (pytest.approx(3 / 7), 7)  # 3, 6, 7
     assert (s["guided_casualty"].mean, s["guided_casualty"].n) == (pytest.approx(2 / 7), 7)  # 3, 6
     assert (s["guided_harm"].mean, s["guided_harm"].n) == (pytest.approx(1 / 7), 7)  # 3
-    assert s["hazard_time"].mean == pytest.approx(np.mean([1, 0, 7, 6, 0, 0, 10, 3, 0]))
+    assert s["hazard_time"].mean == pytest.approx(np.mean([1, 0, 5, 6, 0, 0, 10, 3, 0]))
     assert (s["never_safe_rational"], s["never_safe_panic"], s["never_safe_rescue"]) == (1, 3, 4)
     assert (s["intercepted"], s["episodes"]) == (7, 9)
     obj = json_summary(s, policy="p", env="I", radius=0.0, episodes=9, seed=0)
@@ -277,8 +278,8 @@ def test_panic_and_rescue_evacuees_coincide_until_interception() -> None:
     # it (with them on, until it first sees one: tests/test_evacuee_v2.py)
     cfg = scenario_config("IV", 5, SimConfig.from_kwargs(evacuee__rescuer_calm=0.0, evacuee__rescuer_pull=0.0))
     seeds = np.arange(40, dtype=np.uint64)
-    panic = run_condition("panic", condition_config("panic", cfg, HORIZON), "none", seeds, t_max=T_MAX)
-    rescue = run_condition("rescue", condition_config("rescue", cfg, HORIZON), "random", seeds, t_max=T_MAX)
+    panic = run_condition("panic", condition_config("panic", cfg, HORIZON), "none", seeds)
+    rescue = run_condition("rescue", condition_config("rescue", cfg, HORIZON), "random", seeds)
     n_cap = n_alone = 0
     for e in range(len(seeds)):
         cap = int(rescue.capture_step[e])
@@ -442,7 +443,7 @@ def test_measure_panic_ratio_matches_a_direct_computation() -> None:
     ec = EvalConfig(episodes=60, batch_size=60, seed=300)
     pr = measure_panic_ratio("I", eval_config=ec)
     cfg = scenario_config("I", 0)
-    runs = {c: run_condition(c, condition_config(c, cfg, HORIZON), "none", ec.seeds(), t_max=T_MAX)
+    runs = {c: run_condition(c, condition_config(c, cfg, HORIZON), "none", ec.seeds())
             for c in ("rational", "panic")}  # fmt: skip
     tr, tp = runs["rational"].safe_step, runs["panic"].safe_step
     both = (tr > 0) & (tp > 0)

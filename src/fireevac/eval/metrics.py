@@ -15,9 +15,12 @@ episode; ``H`` = 200, the evaluation horizon):
   either field of view; defined on the same episodes as ``first_seen``.
 - ``t_rational``, ``t_panic``, ``t_rescue``: step at which the evacuee reaches
   the safe zone in each condition; undefined (never safe) if it becomes a
-  casualty or is still out at H.  An episode not intercepted within T_max is,
-  by common random numbers, the panic episode: its rescue values are the panic
-  run's.  Time-to-safety means are over the episodes safe in that condition;
+  casualty or is still out at H.  The rescue values are the rescue run's in
+  every episode: the team acts up to H, and the v2 evacuee reacts to the
+  rescuers it sees before any interception, so an episode not intercepted
+  within T_max is not the panic episode (it was, by common random numbers,
+  under the v1 model).  An interception after T_max is not a win, but the
+  guidance that follows counts in ``t_rescue``.  Time-to-safety means are over the episodes safe in that condition;
   never-safe episodes are counted separately.
 - ``panic_ratio`` (Q1, v2): the ratio of *mean* times, ``mean(t_panic) /
   mean(t_rational)``, over the episodes in which both the rational and the
@@ -200,7 +203,7 @@ def episode_records(
         # what happened within the mission: it ends at the interception
         died = rescue.mode[i] == CASUALTY and rescue.steps[i] <= t_max and not intercepted
         outcome = OUTCOME_NAMES[outcome_code(died, intercepted, safe_alone, True)]
-        res = rescue if intercepted else panic
+        res = rescue
         f_rat = fate(int(rational.safe_step[i]), int(rational.mode[i]))
         f_pan = fate(int(panic.safe_step[i]), int(panic.mode[i]))
         f_res = fate(int(res.safe_step[i]), int(res.mode[i]))

@@ -122,8 +122,6 @@ def _run_batch(
     out: ConditionResult,
     lo: int,
     *,
-    t_max: int,
-    early_stop: bool,
     progress: ProgressFn | None,
 ) -> None:
     """Run the episodes ``seeds`` together in ``sim`` and write them into rows ``lo..`` of ``out``."""
@@ -141,14 +139,7 @@ def _run_batch(
         if progress is not None and len(step.result.final_index):
             progress(len(step.result.final_index))
 
-    def mission_over(k: int) -> bool:
-        """Past T_max with no running episode intercepted within it: the rest is the panic run's."""
-        if not early_stop or k < t_max:
-            return False
-        cap = s.capture_step[:, 0]
-        return not (~s.done & (cap >= 1) & (cap <= t_max)).any()
-
-    k = rollout(sim, team, on_step=record, stop=mission_over)
+    k = rollout(sim, team, on_step=record)
     pos[:, k + 1 :] = pos[:, k : k + 1]
     if progress is not None and not s.done.all():
         progress(int((~s.done).sum()))
@@ -171,7 +162,6 @@ def run_condition(
     policy: str,
     seeds: Sequence[int] | np.ndarray,
     *,
-    t_max: int,
     map: str | Path | CityMap = "default",
     scenario: str | Path | Scenario = "default",
     batch_size: int = 100,
@@ -180,14 +170,14 @@ def run_condition(
 ) -> ConditionResult:
     """Run ``len(seeds)`` episodes of ``config`` with ``policy``, ``batch_size`` at a time.
 
-    With ``stop_on_capture=False`` (the rescue condition) the batch stops
-    stepping once ``t_max`` steps have passed and no running episode was
-    intercepted within them (their later steps are the panic run's)."""
+    Every episode runs until it ends or reaches the horizon ``config.max_steps``: in the rescue
+    condition the team acts throughout, since the evacuee of the v2 model reacts to the rescuers it
+    sees (spec section 3) and an episode not intercepted within ``t_max`` is no longer the panic
+    run's.  The records decide what counts as a win (an interception within T_max)."""
     seeds = np.asarray(seeds, dtype=np.uint64)
     E, T = len(seeds), config.max_steps
     if config.n_evacuees != 1:
         raise EvalError(f"the evaluation harness measures one evacuee, got n_evacuees={config.n_evacuees}")
-    early_stop = not config.stop_on_capture and config.rescuers != ()
     out = ConditionResult(
         condition=condition, seeds=seeds.copy(), steps=np.zeros(E, np.int64), outcome=np.zeros(E, np.int8),
         mode=np.zeros(E, np.int8), capture_step=np.full(E, -1, np.int64), safe_step=np.full(E, -1, np.int64),
@@ -204,7 +194,7 @@ def run_condition(
         if sim is None or sim.num_envs != B:
             sim = Sim(B, map=map, scenario=scenario, config=config)
             team = make_policy(policy, sim, seed=policy_seed)
-        _run_batch(sim, team, seeds[lo:hi], out, lo, t_max=t_max, early_stop=early_stop, progress=progress)
+        _run_batch(sim, team, seeds[lo:hi], out, lo, progress=progress)
     return out
 
 
@@ -244,7 +234,7 @@ def evaluate_cell(
     for cond in conditions:
         pol = policy if cond == "rescue" else "none"
         results[cond] = run_condition(
-            cond, condition_config(cond, cfg, ec.horizon, policy), pol, seeds, t_max=t_max, map=map,
+            cond, condition_config(cond, cfg, ec.horizon, policy), pol, seeds, map=map,
             scenario=scenario, batch_size=ec.batch_size, policy_seed=ec.policy_seed, progress=progress,
         )  # fmt: skip
     cell = CellResult(policy_label(policy), env, env_radius(env, radius), t_max, ec.horizon, results)
@@ -353,7 +343,6 @@ def measure_panic_ratio(
             condition_config(c, cfg, ec.horizon),
             "none",
             seeds,
-            t_max=base.max_steps,
             map=map,
             scenario=scenario,
             batch_size=ec.batch_size,
