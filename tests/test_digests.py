@@ -10,7 +10,7 @@ and saying so in the commit.
 Version 2 of the evacuee model (issue 9) changed the defaults on purpose.  Its new
 effects have switches that give the v1 model exactly (``V1``: the first
 implementation's herd and freezing values, panic-driven freezing off, rescuers
-unseen by the evacuee), so the rollouts keep their recorded digests under ``V1``:
+unseen by the evacuee, no fire margin on the guided path), so the rollouts keep their recorded digests under ``V1``:
 the v2 code is proved to add its effects without touching anything else.  The
 info keys that v2 added (``V2_INFO_KEYS``) are left out of those hashes.  The two
 policy cells run on the defaults and were re-recorded with the v2 model.
@@ -43,6 +43,7 @@ V1 = {
     "evacuee__freeze_panic": 1.0,
     "evacuee__rescuer_calm": 0.0,
     "evacuee__rescuer_pull": 0.0,
+    "llr__guide_fire_margin": 0.0,
 }
 """The settings under which the v2 model is the v1 model the rollout digests were recorded on."""
 V2_INFO_KEYS = frozenset({"evacuee_rescuer_memory", "evacuee_rescuer_memory_step"})
