@@ -15,6 +15,7 @@ from fireevac.config import EvacueeConfig, SimConfig
 from fireevac.core.grid import DC, DCOST, DR, descend, distance_field
 from fireevac.core.kernels import freeze_probability, panic_update
 from fireevac.core.sim import Sim
+from fireevac.eval.scenarios import whole_map_radius
 from fireevac.policies.base import RandomTeam, TeamPolicy
 from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam, propagate_particles
 from fireevac.world.generate import random_city
@@ -185,7 +186,7 @@ def test_actions_ignore_the_evaluation_environment():
     H, W = source.H, source.W
     scn = source.scenario
     other = Scenario(scn.fire_origins[:1], scn.pairs[::7].copy(), dict(scn.rescuer_starts))
-    whole = float(H + W)  # farther than the map's diagonal: anywhere
+    whole = whole_map_radius((H, W))  # r = all
     sims = [Sim(B, config=SimConfig(pair_radius=p, fire_radius=f)) for p, f in
             [(0.0, 0.0), (5.0, 0.0), (0.0, 5.0), (10.0, 10.0), (whole, whole)]]  # fmt: skip
     sims.append(Sim(B, scenario=other, config=SimConfig(pair_radius=2.0)))
