@@ -152,22 +152,42 @@ def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: i
     )
 
 
+MAX_CELL_INDEX = 2**31 - 1
+"""Largest row or column a scenario file may name: far beyond any map (spec section 1), and small
+enough for the int64 arrays of the core; a cell off the map is refused by :func:`validate_scenario`."""
+
+
 def _cell(value, where: str, path) -> tuple[int, int]:
     if (
         not isinstance(value, list | tuple)
         or len(value) != 2
         or not all(isinstance(v, int) and not isinstance(v, bool) for v in value)
     ):
-        raise MapError(f"{where} must be a [row, col] pair of integers, got {value!r}", path)
+        raise MapError(f"{where} must be a [row, col] pair of integers, got {_short(value)}", path)
+    if not all(abs(v) <= MAX_CELL_INDEX for v in value):
+        raise MapError(f"{where} = {_short(value)} is off any map (rows and columns are at most {MAX_CELL_INDEX})",
+                       path)  # fmt: skip
     return int(value[0]), int(value[1])
 
 
+def _short(value, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a scenario entry may be huge)."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        return "a deeply nested value"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def parse_scenario(text: str, path: str | Path = "<string>") -> Scenario:
-    """Parse scenario JSON; structural problems raise :class:`MapError`."""
+    """Parse scenario JSON; structural problems raise :class:`MapError` (so do integers beyond the
+    core's range and nesting deeper than Python's JSON parser follows)."""
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise MapError(f"invalid JSON: {exc.msg}", path, exc.lineno, exc.colno) from None
+    except RecursionError:
+        raise MapError("invalid scenario: JSON nested too deeply (a scenario is three levels deep)", path) from None
     if not isinstance(data, dict):
         raise MapError("a scenario file holds a JSON object", path)
     unknown = set(data) - {"fire_origins", "pairs", "rescuer_starts", "map"}
@@ -186,9 +206,12 @@ def parse_scenario(text: str, path: str | Path = "<string>") -> Scenario:
             raise MapError(f"pairs[{i}] must be an object with keys 'start' and 'safe'", path)
         p.append((*_cell(v["start"], f"pairs[{i}].start", path), *_cell(v["safe"], f"pairs[{i}].safe", path)))
     starts = {}
-    for kind, v in (data.get("rescuer_starts") or {}).items():
+    given = data.get("rescuer_starts")
+    if given is not None and not isinstance(given, dict):
+        raise MapError(f"'rescuer_starts' must be an object like {{\"hlr\": [r, c]}}, got {_short(given)}", path)
+    for kind, v in (given or {}).items():
         if kind not in ("hlr", "llr"):
-            raise MapError(f"rescuer_starts has unknown kind {kind!r} (use 'hlr' or 'llr')", path)
+            raise MapError(f"rescuer_starts has unknown kind {_short(kind)} (use 'hlr' or 'llr')", path)
         starts[kind] = _cell(v, f"rescuer_starts.{kind}", path)
     return Scenario(
         fire_origins=np.array(o, dtype=np.int64),
@@ -257,6 +280,8 @@ def read_scenario(path: str | Path) -> Scenario:
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise MapError(f"not UTF-8 text ({exc.reason})", p) from None
     except OSError as exc:
         raise MapError(f"cannot read scenario: {exc.strerror}", p) from None
     return parse_scenario(text, p)
