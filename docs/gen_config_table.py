@@ -1,4 +1,4 @@
-"""Print the Markdown table of every configuration key, its default and its docstring.
+"""Print the Markdown table of every configuration key, its default, its allowed values and its docstring.
 
 The table in ``docs/model.md`` is this script's output; rerun it after changing
 ``src/fireevac/config.py`` or ``src/fireevac/world/terrain.py``::
@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from fireevac import config as config_module
-from fireevac.config import SimConfig
+from fireevac.config import SimConfig, allowed_range
 from fireevac.world import terrain as terrain_module
 
 MODEL_MD = Path(__file__).with_name("model.md")
@@ -85,8 +85,17 @@ def show(value: Any) -> str:
     return f"`{value!r}`"
 
 
-def rows() -> list[tuple[str, str, str, str]]:
-    """(key, default, spec section, meaning) for every configuration key."""
+def allowed(obj: Any, name: str) -> str:
+    """The allowed values of a field, as ``check_numbers`` states them (empty for a non-number)."""
+    declared = allowed_range(obj, name)
+    if declared is None:
+        return ""
+    text = declared.describe().replace("a finite number in ", "").replace("an integer ", "integer ")
+    return f"{text} (each)" if isinstance(getattr(obj, name), tuple) else text
+
+
+def rows() -> list[tuple[str, str, str, str, str]]:
+    """(key, default, allowed values, spec section, meaning) for every configuration key."""
     docs = field_docs(config_module)
     docs.update(field_docs(terrain_module))
     default = SimConfig()
@@ -98,7 +107,7 @@ def rows() -> list[tuple[str, str, str, str]]:
             if not doc:
                 missing.append(f.name)
             sec = SPEC_OVERRIDES.get(f.name) or spec_section(doc)
-            out.append((f"`{f.name}`", show(getattr(default, f.name)), sec, doc))
+            out.append((f"`{f.name}`", show(getattr(default, f.name)), allowed(default, f.name), sec, doc))
             continue
         section = getattr(default, f.name)
         cls = type(section)
@@ -109,7 +118,7 @@ def rows() -> list[tuple[str, str, str, str]]:
             if not sub_doc:
                 missing.append(key)
             sec = SPEC_OVERRIDES.get(key) or spec_section(sub_doc, cls_doc)
-            out.append((f"`{key}`", show(getattr(section, sub.name)), sec, sub_doc))
+            out.append((f"`{key}`", show(getattr(section, sub.name)), allowed(section, sub.name), sec, sub_doc))
     if missing:
         raise SystemExit(f"configuration fields without a docstring: {', '.join(missing)}")
     return out
@@ -117,9 +126,10 @@ def rows() -> list[tuple[str, str, str, str]]:
 
 def table() -> str:
     """The Markdown table."""
-    lines = ["| key | default | spec | meaning |", "|---|---|---|---|"]
-    for key, value, sec, doc in rows():
-        lines.append(f"| {key} | {value} | {'§' + sec if sec else ''} | {doc.replace('|', chr(92) + '|')} |")
+    lines = ["| key | default | allowed | spec | meaning |", "|---|---|---|---|---|"]
+    for key, value, values, sec, doc in rows():
+        cells = [key, value, values, "§" + sec if sec else "", doc.replace("|", chr(92) + "|")]
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -99,9 +99,9 @@ def test_malformed_map_prints_file_line_column_without_traceback(tmp_path, capsy
     [
         (["--set", "fire__p_fyre=0.2"], ["unknown configuration key 'fire__p_fyre'", "fire__p_fire"]),
         (["--set", "nonsense=1"], ["unknown configuration key 'nonsense'"]),
-        (["--set", "fire__p_fire=abc"], ["fire__p_fire", "expected a number"]),
-        (["--set", "fire__p_fire=3"], ["p_fire must lie in [0, 1]"]),
-        (["--set", "max_steps=2.5"], ["max_steps", "expected an integer"]),
+        (["--set", "fire__p_fire=abc"], ["fire__p_fire", "expected a finite number in [0, 1]"]),
+        (["--set", "fire__p_fire=3"], ["fire__p_fire must be a finite number in [0, 1], got 3.0"]),
+        (["--set", "max_steps=2.5"], ["max_steps", "expected an integer >= 1 and <= 1000000000"]),
         (["--set", "max_steps"], ["expects key=value"]),
         (["--set", "fire__p_fire=["], ["cannot read '['"]),
         (["--set", "rescuers=[hlr,ufo]"], ["rescuers must be 'hlr' or 'llr'"]),

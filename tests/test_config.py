@@ -18,10 +18,10 @@ def test_sections_and_double_underscore_keys():
     [
         ({"p_fir": 0.1}, "unknown configuration key 'p_fir'"),
         ({"fire__p_fir": 0.1}, "did you mean fire__p_fire"),
-        ({"fire__p_fire": "abc"}, "fire__p_fire must be of type float"),
-        ({"max_steps": 1.5}, "max_steps must be of type int"),
+        ({"fire__p_fire": "abc"}, r"fire__p_fire must be a finite number in \[0, 1\], got 'abc'"),
+        ({"max_steps": 1.5}, r"max_steps must be an integer >= 1 and <= 1000000000, got 1.5"),
         ({"stop_on_capture": 1}, "stop_on_capture must be of type bool"),
-        ({"fire__p_fire": 1.5}, "p_fire must lie in"),
+        ({"fire__p_fire": 1.5}, r"fire__p_fire must be a finite number in \[0, 1\], got 1.5"),
         ({"rescuers": ("hlr", "ufo")}, "rescuers must be"),
     ],
 )

@@ -512,7 +512,7 @@ def test_keep_checkpoints_below_one_is_refused_and_the_newest_is_never_pruned(tm
     no policy.  Values below 1 are refused up front, and pruning always keeps the newest."""
     from fireevac.train.checkpoint import prune_checkpoints
 
-    with pytest.raises(ConfigError, match="keep_checkpoints must be >= 1"):
+    with pytest.raises(ConfigError, match="keep_checkpoints must be an integer >= 1"):
         TrainConfig(keep_checkpoints=0)
     folder = tmp_path / "checkpoints"
     folder.mkdir()

@@ -8,8 +8,9 @@ a ``"module:function"`` string so that heavy imports (torch, ...) happen only
 when that subcommand runs.
 
 Mistakes in user input (a malformed map, an unknown ``--set`` key, a bad
-value, an unwritable output path, a missing file) print ``fireevac: error:
-<message>`` on stderr, without a traceback, and exit with code 2.  Output files
+value, an unwritable output path, a missing file) and writes that fail (a
+full disk) print ``fireevac: error: <message>`` on stderr, without a
+traceback, and exit with code 2.  Output files
 are written atomically (temporary file, then ``os.replace``).
 """
 
@@ -31,7 +32,9 @@ from fireevac.cliutil import (
     add_policy_argument,
     add_world_arguments,
     check_output_path,
+    described_range,
     non_negative_int,
+    parse_number,
     positive_float,
     positive_int,
 )
@@ -146,10 +149,14 @@ def _coerce(key: str, value: Any, current: Any) -> Any:
     """Check a ``--set`` value against the type of the setting it replaces (ints are accepted for floats)."""
 
     def bad(kind: str) -> UsageError:
-        return UsageError(f"--set {key}={value!r}: expected {kind}")
+        return UsageError(f"--set {key}={value!r}: expected {described_range(key) or kind}")
 
     if current is _MISSING or current is None or value is None and current is None:
         return value
+    if isinstance(value, str) and isinstance(current, int | float) and not isinstance(current, bool):
+        value = parse_number(value)  # YAML 1.1 reads 1e3 as a string
+    if isinstance(current, int) and isinstance(value, float) and value.is_integer():
+        value = int(value)  # 2e2 for an integer setting; the range check sees its true size
     if isinstance(current, bool):
         if not isinstance(value, bool):
             raise bad("true or false")
@@ -399,6 +406,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return error(str(exc))
     except FileNotFoundError as exc:
         return error(f"no such file: {exc.filename or exc}")
+    except OSError as exc:  # a write that failed: a full or read-only disk
+        return error(f"{exc.filename}: {exc.strerror}" if exc.filename else str(exc.strerror or exc))
     except KeyboardInterrupt:
         print("fireevac: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -35,6 +35,30 @@ def check_output_path(path: str | Path, suffix: str | None = None) -> Path:
     return p
 
 
+def parse_number(text: str) -> int | float | str:
+    """``text`` as the int or float it spells (``"12"``, ``"1e3"``, ``"-2.5"``), else unchanged."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def described_range(key: str) -> str | None:
+    """The allowed values of the simulation setting ``key`` (``llr__speed``), as a message gives
+    them (``an integer >= 1 and <= 1024``), or None for a key without a declared range."""
+    from fireevac.config import SimConfig, allowed_range
+
+    try:
+        allowed = allowed_range(SimConfig(), tuple(key.split("__", 1)))
+    except AttributeError:
+        return None
+    return allowed.describe() if allowed is not None else None
+
+
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     try:

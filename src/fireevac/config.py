@@ -4,6 +4,10 @@ Each field's docstring names the section of ``model-spec.md`` (and of the
 paper) it comes from.  ``SimConfig.from_kwargs`` turns the ``**config``
 keyword arguments of the environment constructors into a validated config and
 refuses unknown keys with a message that suggests the closest valid one.
+:func:`check_numbers` refuses every number of a configuration dataclass that is
+not finite or lies outside the :class:`Range` declared for its field (here for
+the simulation, next to their classes for the trainer, the evaluation, the
+scripted team, the map generator and the renderer).
 """
 
 from __future__ import annotations
@@ -19,7 +23,18 @@ from fireevac.world.terrain import TerrainTable
 
 
 class ConfigError(ValueError):
-    """A configuration key or value is invalid."""
+    """A configuration key or value is invalid; ``key`` is the setting it names, when there is one."""
+
+    def __init__(self, message: str, key: str | None = None):
+        super().__init__(message)
+        self.key = key
+
+    def within(self, prefix: str) -> ConfigError:
+        """The same error for a setting nested under ``prefix`` (``"sim."``, ``"imitation."``): a
+        message that starts with its key gets the prefix."""
+        if self.key is None or not str(self).startswith(self.key):
+            return self
+        return ConfigError(prefix + str(self), prefix + self.key)
 
 
 @dataclass(frozen=True)
@@ -279,30 +294,211 @@ def _validate(cfg: SimConfig) -> None:
         if not cond:
             raise ConfigError(msg)
 
+    check_numbers(cfg)  # every number: finite and within its range (declared at the end of this module)
     _check_types(cfg)
 
-    need(isinstance(cfg.max_steps, int) and cfg.max_steps >= 1, "max_steps must be an integer >= 1")
-    need(isinstance(cfg.n_evacuees, int) and 1 <= cfg.n_evacuees <= 64, "n_evacuees must be in 1..64")
     need(all(k in ("hlr", "llr") for k in cfg.rescuers), f"rescuers must be 'hlr' or 'llr', got {cfg.rescuers}")
     need(len(cfg.rescuers) <= 16, "at most 16 rescuers")
-    need(cfg.obs_time_horizon is None or cfg.obs_time_horizon >= 1, "obs_time_horizon must be >= 1 or None")
-    need(cfg.pair_radius >= 0 and cfg.fire_radius >= 0, "randomisation radii must be >= 0")
-    need(0.0 <= cfg.fire.p_fire <= 1.0, "fire p_fire must lie in [0, 1]")
-    need(cfg.fire.neighbourhood in (4, 8), "fire neighbourhood must be 4 or 8")
     need(len(cfg.fire.flammability) == 5, "fire flammability needs 5 values (open, I, II, III, IV)")
-    need(all(f >= 0.0 for f in cfg.fire.flammability), "fire flammability must be >= 0")
-    need(0.0 <= cfg.fire.wind_strength <= 1.0, "fire wind_strength must lie in [0, 1]")
-    need(0.0 <= cfg.evacuee.panic_init <= 1.0, "evacuee panic_init must lie in [0, 1]")
-    need(cfg.evacuee.view_radius > 0, "evacuee view_radius must be > 0")
-    need(cfg.evacuee.herd_turn_std >= 0, "evacuee herd_turn_std must be >= 0")
-    need(cfg.evacuee.freeze_speed >= 0, "evacuee freeze_speed must be >= 0")
-    need(0.0 <= cfg.evacuee.freeze_panic <= 1.0, "evacuee freeze_panic must lie in [0, 1]")
-    need(cfg.evacuee.freeze_exponent > 0, "evacuee freeze_exponent must be > 0")
-    need(cfg.evacuee.rescuer_calm >= 0, "evacuee rescuer_calm must be >= 0")
-    need(0.0 <= cfg.evacuee.rescuer_pull <= 1.0, "evacuee rescuer_pull must lie in [0, 1]")
-    need(cfg.evacuee.rescuer_memory >= 0, "evacuee rescuer_memory must be >= 0")
-    need(cfg.llr.guide_fire_margin >= 0, "llr guide_fire_margin must be >= 0")
-    need(cfg.hlr.speed >= 0 and cfg.llr.speed >= 1, "speeds must be >= 0 (HLR) and >= 1 (LLR)")
-    need(cfg.hlr.fov_radius >= 0 and cfg.llr.fov_radius > 0, "fields of view must be non-negative")
-    need(cfg.hlr.action_radius > 0 and cfg.llr.action_radius > 0, "action radii must be > 0")
-    need(cfg.llr.capture_radius >= 0, "capture_radius must be >= 0")
+
+
+# ----------------------------------------------------------------------------
+# numeric ranges (issue 15, point 4): one walker for every configuration dataclass
+# ----------------------------------------------------------------------------
+MAX_STEPS = 1_000_000_000
+"""Largest step count a setting may hold (``max_steps``, ``obs_time_horizon``, ...): far beyond
+any episode, and clocks that stay exact in the core's int64 and float64 arrays."""
+MAX_DISTANCE = 1024
+"""Largest distance, cells, a radius or a speed may hold: twice the side of the largest map the
+spec accepts (512 x 512, section 1, whose diagonal is 724 cells).  A radius beyond the map's
+diagonal sees or reaches nothing more (the sight tables stop there, docs/model.md)."""
+MAX_WEIGHT = 1e6
+"""Largest magnitude of a weight or multiplier without a natural bound (reward weights,
+flammability, extra path costs): sums over an episode stay far from float overflow."""
+MAX_SEED = 2**32 - 1
+"""Largest seed a setting may hold: 32 bits, so that the seeds derived from it (episode seed
+offsets, per-iteration seeds) stay within 64 bits."""
+INT64 = (-(2**63), 2**63 - 1)
+"""Integers outside this range are refused everywhere, ranged or not (the core's arrays are int64)."""
+
+
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric setting may take: from ``lo`` to ``hi``, each end included unless
+    ``lo_open`` / ``hi_open``; ``integer`` asks for an int (never a bool or a float), ``optional``
+    also allows None.  Declared per dataclass with :func:`declare_ranges`."""
+
+    lo: float
+    hi: float
+    integer: bool = False
+    lo_open: bool = False
+    hi_open: bool = False
+    optional: bool = False
+    choices: tuple[int, ...] = ()
+    """If given, the only allowed values (integers between ``lo`` and ``hi``)."""
+
+    def admits(self, value: Any) -> bool:
+        """Whether ``value`` is an allowed value."""
+        if value is None:
+            return self.optional
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            return False
+        if self.integer and not isinstance(value, numbers.Integral):
+            return False
+        if isinstance(value, numbers.Integral):
+            if not INT64[0] <= value <= INT64[1]:
+                return False
+        elif not math.isfinite(value):
+            return False
+        above = value > self.lo if self.lo_open else value >= self.lo
+        below = value < self.hi if self.hi_open else value <= self.hi
+        return above and below and (not self.choices or value in self.choices)
+
+    def describe(self) -> str:
+        """The range as a message gives it: ``an integer >= 1 and <= 64``, ``a finite number in (0, 1]``."""
+        if self.choices:
+            text = ", ".join(map(str, self.choices[:-1])) + f" or {self.choices[-1]}"
+        elif self.integer:
+            text = f"an integer >= {_show(self.lo)} and <= {_show(self.hi)}"
+        else:
+            text = f"a finite number in {'(' if self.lo_open else '['}{_show(self.lo)}, {_show(self.hi)}"
+            text += ")" if self.hi_open else "]"
+        return text + (" or None" if self.optional else "")
+
+
+def _show(x: float) -> str:
+    """A range end as a reader wants it: ints as they are, multiples of pi/4 by name, else ``%g``."""
+    if isinstance(x, int):
+        return str(x)
+    quarters = x / (math.pi / 4)
+    if x != 0 and abs(quarters - round(quarters)) < 1e-12 and abs(quarters) <= 16:
+        from fractions import Fraction
+
+        f = Fraction(round(quarters), 4)
+        num = {1: "", -1: "-"}.get(f.numerator, str(f.numerator))
+        return f"{num}pi" + ("" if f.denominator == 1 else f"/{f.denominator}")
+    return f"{x:g}"
+
+
+_RANGES: dict[type, dict[str, Range]] = {}
+
+
+def declare_ranges(cls: type, ranges: dict[str, Range]) -> None:
+    """Declare the :class:`Range` of numeric fields of the dataclass ``cls`` (a tuple field's range
+    holds for each element); :func:`check_numbers` enforces them.  Unknown field names are refused."""
+    unknown = set(ranges) - {f.name for f in fields(cls)}
+    if unknown:
+        raise ValueError(f"{cls.__name__} has no fields {', '.join(sorted(unknown))}")
+    _RANGES.setdefault(cls, {}).update(ranges)
+
+
+def allowed_range(obj: Any, path: tuple[str, ...] | str) -> Range | None:
+    """The declared range of the field at ``path`` (field names from ``obj`` down) or None."""
+    path = (path,) if isinstance(path, str) else path
+    for name in path[:-1]:
+        obj = getattr(obj, name)
+    return _RANGES.get(type(obj), {}).get(path[-1])
+
+
+def check_numbers(obj: Any, prefix: str = "", sep: str = "__") -> None:
+    """Refuse every number of the dataclass ``obj``, sections (nested dataclasses) and tuples included,
+    that is NaN or infinite, an integer beyond int64, or outside the range declared for its field
+    (:func:`declare_ranges`; a ranged field also refuses a non-number, and a fraction where it wants
+    an integer).  The message names the key as the user spells it (``prefix`` and the field names
+    joined by ``sep``: ``llr__fov_radius``, ``model.lstm_hidden``) and the allowed range."""
+    ranges = _RANGES.get(type(obj), {})
+    for f in fields(obj):
+        value = getattr(obj, f.name)
+        key = prefix + f.name
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            check_numbers(value, key + sep, sep)
+        else:
+            _check_number(key, value, ranges.get(f.name))
+
+
+def _check_number(key: str, value: Any, allowed: Range | None) -> None:
+    if isinstance(value, tuple | list):
+        for i, v in enumerate(value):
+            _check_number(f"{key}[{i}]", v, allowed)
+        return
+    if allowed is not None:
+        if not allowed.admits(value):
+            raise ConfigError(f"{key} must be {allowed.describe()}, got {value!r}", key)
+        return
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return
+    if isinstance(value, numbers.Integral) and not INT64[0] <= value <= INT64[1]:
+        raise ConfigError(f"{key} must be an integer within int64, got {value!r}", key)
+    if not isinstance(value, numbers.Integral) and not math.isfinite(value):
+        raise ConfigError(f"{key} must be a finite number, got {value!r}", key)
+
+
+declare_ranges(
+    SimConfig,
+    {
+        "max_steps": Range(1, MAX_STEPS, integer=True),
+        "n_evacuees": Range(1, 64, integer=True),
+        "obs_time_horizon": Range(1, MAX_STEPS, integer=True, optional=True),
+        "pair_radius": Range(0, MAX_DISTANCE),
+        "fire_radius": Range(0, MAX_DISTANCE),
+        "parallel_min_batch": Range(0, MAX_STEPS, integer=True),
+    },
+)
+declare_ranges(
+    FireConfig,
+    {
+        "p_fire": Range(0, 1),
+        "neighbourhood": Range(4, 8, integer=True, choices=(4, 8)),
+        "flammability": Range(0, MAX_WEIGHT),
+        "wind_strength": Range(0, 1),
+        "wind_direction": Range(-2 * math.pi, 2 * math.pi),
+        "hazard_radius": Range(0, MAX_DISTANCE),
+    },
+)
+declare_ranges(
+    EvacueeConfig,
+    {
+        "view_radius": Range(0, MAX_DISTANCE, lo_open=True),
+        "panic_init": Range(0, 1),
+        "d2_mean": Range(0, 1),
+        "d2_std": Range(0, 1),
+        "d4_mean": Range(0, 1),
+        "d4_std": Range(0, 1),
+        "herd_turn_std": Range(0, 2 * math.pi),
+        "freeze_speed": Range(0, 2),  # |v| <= 1: above 1 the evacuee never steps (a test's frozen evacuee)
+        "freeze_panic": Range(0, 1),
+        "freeze_exponent": Range(0, 100, lo_open=True),
+        "max_turn": Range(0, math.pi),
+        "herd_radius": Range(0, MAX_DISTANCE),
+        "discomfort_threshold": Range(0, 1),
+        "rescuer_calm": Range(0, 1),
+        "rescuer_pull": Range(0, 1),
+        "rescuer_memory": Range(0, MAX_STEPS, integer=True),
+    },
+)
+declare_ranges(
+    HLRConfig,
+    {
+        "speed": Range(0, MAX_DISTANCE, integer=True),
+        "fov_radius": Range(0, MAX_DISTANCE, integer=True),
+        "action_radius": Range(0, MAX_DISTANCE, lo_open=True),
+    },
+)
+declare_ranges(
+    LLRConfig,
+    {
+        "speed": Range(1, MAX_DISTANCE, integer=True),
+        "fov_radius": Range(0, MAX_DISTANCE, lo_open=True),
+        "fov_half_angle": Range(0, math.pi),
+        "action_radius": Range(0, MAX_DISTANCE, lo_open=True),
+        "capture_radius": Range(0, MAX_DISTANCE),
+        "guide_fire_margin": Range(0, MAX_WEIGHT),
+    },
+)
+declare_ranges(
+    RewardConfig,
+    {
+        **{name: Range(-MAX_WEIGHT, MAX_WEIGHT) for name in ("c0", "c1", "c2", "c3", "c_capture")},
+        "alpha": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
+    },
+)

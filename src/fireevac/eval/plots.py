@@ -21,7 +21,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from fireevac.config import SimConfig
+from fireevac.config import Range, SimConfig, check_numbers, declare_ranges
 from fireevac.core import grid
 from fireevac.eval.metrics import mean_se
 from fireevac.eval.results import CellResult
@@ -48,6 +48,21 @@ class PlotConfig:
     """Reference level (percent) drawn in the scatter: the paper's "most exceed 60 %"."""
     improvement_floor: float = -100.0
     """Scatter points below this percent improvement (tiny T_panic - T_rational) are drawn at it."""
+
+    def __post_init__(self) -> None:
+        check_numbers(self, sep=".")  # the ranges declared below the class
+
+
+declare_ranges(
+    PlotConfig,
+    {
+        "dpi": Range(10, 1200, integer=True),
+        "width": Range(0, 100, lo_open=True),
+        "height": Range(0, 100, lo_open=True),
+        "improvement_line": Range(-1000, 1000),
+        "improvement_floor": Range(-1000, 1000),
+    },
+)
 
 
 def _save(fig: Figure, path: str | Path, cfg: PlotConfig) -> Path:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fireevac.config import SimConfig
+from fireevac.config import MAX_DISTANCE, MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
 from fireevac.core.sim import Sim
 from fireevac.eval.metrics import episode_records, summarize
 from fireevac.eval.results import CellResult, ConditionResult
@@ -69,18 +69,25 @@ class EvalConfig:
     """Radii of the Env-IV sweep (paper: r = 0..10)."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.episodes, int) or self.episodes < 1:
-            raise EvalError(f"episodes must be a positive integer, got {self.episodes!r}")
-        if not isinstance(self.horizon, int) or self.horizon < 1:
-            raise EvalError(f"horizon must be a positive integer, got {self.horizon!r}")
-        if not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise EvalError(f"batch_size must be a positive integer, got {self.batch_size!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise EvalError(f"seed must be a non-negative integer, got {self.seed!r}")
+        check_numbers(self, sep=".")  # the ranges declared below the class (a ConfigError names the key)
 
     def seeds(self) -> np.ndarray:
         """The episode seeds of one cell."""
         return np.arange(self.seed, self.seed + self.episodes, dtype=np.uint64)
+
+
+declare_ranges(
+    EvalConfig,
+    {
+        "episodes": Range(1, MAX_STEPS, integer=True),
+        "horizon": Range(1, MAX_STEPS, integer=True),
+        "batch_size": Range(1, 65536, integer=True),
+        "seed": Range(0, MAX_SEED, integer=True),
+        "policy_seed": Range(0, MAX_SEED, integer=True),
+        "radius": Range(0, MAX_DISTANCE),
+        "sweep_radii": Range(0, MAX_DISTANCE),
+    },
+)
 
 
 ProgressFn = Callable[[int], None]

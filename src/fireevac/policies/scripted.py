@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from fireevac.config import MAX_DISTANCE, MAX_SEED, MAX_WEIGHT, Range, check_numbers, declare_ranges
 from fireevac.core.grid import DC, DCOST, DR, INF, descend, distance_field
 from fireevac.core.kernels import choose_move, mix_velocity, panic_update
 from fireevac.core.layout import EVACUEE_FIELDS
@@ -156,6 +157,34 @@ class ScriptedConfig:
     strike_slack: float = 1e-6
     """The LLR goes straight for the evacuee's cell when its path there is at
     most speed * sqrt(2) + slack long (reachable this step)."""
+
+    def __post_init__(self) -> None:
+        check_numbers(self, sep=".")  # the ranges declared below the class
+
+
+declare_ranges(
+    ScriptedConfig,
+    {
+        "seed": Range(0, MAX_SEED, integer=True),
+        "particles": Range(1, 65536, integer=True),
+        "max_goals": Range(1, 4096, integer=True),
+        "goal_min_distance": Range(0, 1),
+        "start_margin": Range(0, MAX_DISTANCE),
+        "rejuvenate": Range(0, 1),
+        "heading_sharpness": Range(0, 100),
+        "fire_view_radius": Range(0, MAX_DISTANCE, integer=True),
+        "hlr_discount": Range(0, 1),
+        "hlr_keep": Range(0, 1),
+        "llr_discount": Range(0, 1),
+        "llr_search_radius": Range(0, MAX_DISTANCE, integer=True),
+        "hidden_bonus": Range(0, MAX_WEIGHT),
+        "llr_keep": Range(0, 1),
+        "chase_mass": Range(0, 1),
+        "lookahead": Range(0, 1000, integer=True),
+        "lookahead_particles": Range(1, 65536, integer=True),
+        "strike_slack": Range(0, MAX_DISTANCE),
+    },
+)
 
 
 def _mix(z: np.ndarray) -> np.ndarray:
@@ -270,15 +299,13 @@ class ScriptedTeam:
     name = "scripted"
 
     def __init__(self, sim: Sim, config: ScriptedConfig | None = None):
-        self.cfg = cfg = config or ScriptedConfig()
+        self.cfg = config or ScriptedConfig()
         scfg = sim.config
         if tuple(scfg.rescuers) != ("hlr", "llr") or scfg.n_evacuees != 1:
             raise ValueError(
                 "the scripted team needs rescuers=('hlr', 'llr') and n_evacuees=1, "
                 f"got rescuers={scfg.rescuers} and n_evacuees={scfg.n_evacuees}"
             )
-        if cfg.particles < 1:
-            raise ValueError(f"ScriptedConfig.particles must be >= 1, got {cfg.particles}")
         self.B = sim.num_envs
         self.H, self.W = H, W = sim.city.shape
         self.n = n = H * W

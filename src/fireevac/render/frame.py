@@ -21,6 +21,7 @@ from functools import lru_cache
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from fireevac.config import Range, check_numbers, declare_ranges
 from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
 from fireevac.core.sim import Sim
 
@@ -33,7 +34,7 @@ class RenderConfig:
     docstring says they are a fraction of a cell."""
 
     cell_px: int = 24
-    """Side of one map cell."""
+    """Side of one map cell (at least 6, to draw the agent symbols)."""
     margin_px: int = 8
     """Blank border around the map, the legend and the status line."""
     legend_width_px: int = 150
@@ -96,19 +97,11 @@ class RenderConfig:
     """Line width of the safe-zone circle."""
 
     def __post_init__(self) -> None:
-        if self.cell_px < 6:
-            raise ValueError(f"cell_px must be >= 6 to draw the agent symbols, got {self.cell_px}")
-        if not 0.0 <= self.fov_alpha <= 1.0:
-            raise ValueError(f"fov_alpha must lie in [0, 1], got {self.fov_alpha}")
-        for name in ("margin_px", "legend_width_px", "legend_row_px", "grid_line_px", "safe_zone_line_px"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        if self.font_size < 1:
-            raise ValueError(f"font_size must be >= 1, got {self.font_size}")
+        check_numbers(self, sep=".")  # the ranges declared below the class, colour components included
         if self.grid_line_px * 2 >= self.cell_px:
             raise ValueError(f"grid_line_px ({self.grid_line_px}) must be less than half of cell_px ({self.cell_px})")
         for f in fields(self):
-            if f.name.endswith(("_colour", "_tint")) or f.name == "background":
+            if f.name.endswith(_COLOUR_FIELDS):
                 _check_rgb(f.name, getattr(self, f.name))
         if len(self.terrain_colours) != 5:
             raise ValueError("terrain_colours needs 5 colours (open, Type I, II, III, IV)")
@@ -116,9 +109,34 @@ class RenderConfig:
             _check_rgb(f"terrain_colours[{i}]", c)
 
 
+_COLOUR_FIELDS = ("_colour", "_tint", "background")
+"""Endings of the names of the (r, g, b) fields of :class:`RenderConfig`."""
+
+
 def _check_rgb(name: str, c: object) -> None:
-    if not (isinstance(c, tuple | list) and len(c) == 3 and all(isinstance(v, int) and 0 <= v <= 255 for v in c)):
+    if not (isinstance(c, tuple | list) and len(c) == 3):  # the components' range: RENDER_RANGES
         raise ValueError(f"{name} must be an (r, g, b) triple of integers in 0..255, got {c!r}")
+
+
+_COLOUR = Range(0, 255, integer=True)
+declare_ranges(
+    RenderConfig,
+    {
+        "cell_px": Range(6, 128, integer=True),  # 6: the smallest cell the agent symbols fit in
+        "margin_px": Range(0, 1000, integer=True),
+        "legend_width_px": Range(0, 4096, integer=True),
+        "legend_row_px": Range(0, 1000, integer=True),
+        "font_size": Range(1, 200, integer=True),
+        "grid_line_px": Range(0, 64, integer=True),
+        "fov_alpha": Range(0, 1),
+        "hlr_size": Range(0, 1),
+        "llr_size": Range(0, 1),
+        "evacuee_size": Range(0, 1),
+        "safe_zone_radius": Range(0, 1),
+        "safe_zone_line_px": Range(0, 64, integer=True),
+        **{f.name: _COLOUR for f in fields(RenderConfig) if f.name.endswith(_COLOUR_FIELDS + ("_colours",))},
+    },
+)
 
 
 @dataclass(frozen=True)

@@ -4,8 +4,9 @@
 creates ``runs/<name>__<seed>__<time>/`` with the resolved ``config.yaml``,
 TensorBoard scalars, ``scalars.csv`` (frames, wall time, tag, value),
 periodic Env-I evaluations and ``checkpoints/``.  ``--resume`` continues a
-run from its newest checkpoint to the same total; there ``--set`` may only
-change ``total_frames``.
+run from its newest intact checkpoint to the same total; there ``--set`` may
+only change ``total_frames``.  A bad setting, checkpoint or run folder, and a
+write that fails (a full disk), print ``fireevac: error: ...`` and exit 2.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from pathlib import Path
 
+from fireevac.cliutil import UsageError, parse_number
 from fireevac.config import ConfigError
 from fireevac.train.checkpoint import CheckpointError
 
@@ -36,9 +39,10 @@ def field_docs(cls: type) -> dict[str, str]:
 
 
 def settings_help() -> str:
-    """Every training setting with its default and docstring, for ``--help``."""
+    """Every training setting with its default, its allowed values and its docstring, for ``--help``."""
     import dataclasses
 
+    from fireevac.config import allowed_range
     from fireevac.train.config import IMITATION_SHARED as shared
     from fireevac.train.config import ImitationConfig, TrainConfig
     from fireevac.train.model import ModelConfig
@@ -52,7 +56,8 @@ def settings_help() -> str:
             if f.name in ("model", "imitation") or (prefix == "imitation." and f.name in shared):
                 continue
             value = getattr(obj, f.name)
-            lines.append(f"  {prefix}{f.name} = {value!r}")
+            allowed = allowed_range(obj, f.name)
+            lines.append(f"  {prefix}{f.name} = {value!r}" + (f"  ({allowed.describe()})" if allowed else ""))
             lines.append(f"      {docs.get(f.name, '')}")
     lines.append("  sim.<key> = ...")
     lines.append("      any SimConfig.from_kwargs key, e.g. sim.max_steps=100 or sim.fire__p_fire=0.2")
@@ -72,7 +77,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="override one setting, e.g. --set total_frames=20480 --set model.lstm_hidden=128 (repeatable)",
     )
-    parser.add_argument("--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its newest checkpoint")
+    parser.add_argument(
+        "--resume", metavar="RUN_DIR", help="continue the run in RUN_DIR from its newest intact checkpoint"
+    )
     parser.add_argument(
         "--init",
         metavar="CHECKPOINT",
@@ -84,10 +91,26 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--print-config", action="store_true", help="print the resolved config as YAML and exit")
 
 
-def run_train(args: argparse.Namespace) -> int:
-    """Run ``fireevac train``; returns the exit status (2 on a bad config or checkpoint)."""
-    from pathlib import Path
+def check_run_dir(run_dir: Path, create: bool) -> None:
+    """Refuse, before any training, a run folder that cannot be written (a read-only or full disk, a
+    path through a file); ``create`` makes it (a new run), else it must exist (``--resume``)."""
+    import tempfile
 
+    try:
+        if create:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        elif not run_dir.is_dir():
+            raise UsageError(f"no run folder {run_dir} to resume")
+        with tempfile.TemporaryFile(dir=run_dir):
+            pass
+    except OSError as e:
+        raise UsageError(f"cannot write the run folder {run_dir}: {e.strerror or e}") from None
+
+
+def run_train(args: argparse.Namespace) -> int:
+    """Run ``fireevac train``; returns the exit status: 2 (``fireevac: error: ...``) on a bad config,
+    checkpoint or run folder, or a failed write (a full disk), 130 when interrupted."""
+    from fireevac.config import allowed_range
     from fireevac.train.checkpoint import latest_checkpoint
     from fireevac.train.config import TrainConfig
     from fireevac.train.ppo import new_run_dir, resume, train, with_init_model
@@ -102,8 +125,14 @@ def run_train(args: argparse.Namespace) -> int:
                 key, _, value = item.partition("=")
                 if key.strip() != "total_frames":
                     raise ConfigError(f"--resume only accepts --set total_frames=N, got --set {item}")
-                total = int(value)
+                total = parse_number(value.strip())
+                if isinstance(total, float) and total.is_integer():
+                    total = int(total)
+                allowed = allowed_range(TrainConfig(), "total_frames")
+                if not allowed.admits(total):
+                    raise ConfigError(f"total_frames must be {allowed.describe()}, got {value.strip()!r}")
             run_dir = Path(args.resume)
+            check_run_dir(run_dir, create=False)
             run_dir, final = resume(run_dir, total_frames=total)
         else:
             cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
@@ -114,10 +143,12 @@ def run_train(args: argparse.Namespace) -> int:
                 print(cfg.to_yaml(), end="")
                 return 0
             run_dir = Path(args.run_dir) if args.run_dir else new_run_dir(cfg)
+            check_run_dir(run_dir, create=True)
             run_dir, final = train(cfg, run_dir)
-    except (ConfigError, CheckpointError, ValueError) as e:
-        print(f"fireevac train: error: {e}", file=sys.stderr)
-        return 2
+    except (UsageError, ConfigError, CheckpointError, ValueError) as e:
+        return _error(str(e))
+    except OSError as e:  # a write that failed mid-run: a full disk, a folder made read-only
+        return _error(f"{e.filename}: {e.strerror}" if e.filename else str(e.strerror or e))
     except KeyboardInterrupt:
         last = latest_checkpoint(run_dir) if run_dir is not None else None
         hint = f"; continue from {last.name} with: fireevac train --resume {run_dir}" if last else ""
@@ -135,6 +166,12 @@ def run_train(args: argparse.Namespace) -> int:
         )
     print(msg)
     return 0
+
+
+def _error(message: str) -> int:
+    """Report a user-facing error the way every ``fireevac`` command does (exit status 2)."""
+    print(f"fireevac: error: {message}", file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:

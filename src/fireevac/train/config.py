@@ -21,7 +21,17 @@ from typing import Any
 import torch
 import yaml
 
-from fireevac.config import ConfigError, SimConfig
+from fireevac.cliutil import parse_number
+from fireevac.config import (
+    MAX_SEED,
+    MAX_STEPS,
+    MAX_WEIGHT,
+    ConfigError,
+    Range,
+    SimConfig,
+    check_numbers,
+    declare_ranges,
+)
 from fireevac.train.model import ActorCritic, ModelConfig
 
 WARM_STARTS = ("imitation", "none")
@@ -98,24 +108,17 @@ class ImitationConfig:
         self.validate()
 
     def validate(self) -> None:
-        """Refuse inconsistent values with a message naming the key."""
-
-        def need(cond: bool, msg: str) -> None:
-            if not cond:
-                raise ConfigError(msg)
-
-        need(self.frames >= self.num_envs >= 1, "frames must be >= num_envs >= 1")
-        need(self.epochs >= 1 and self.dagger_epochs >= 1, "epochs and dagger_epochs must be >= 1")
-        need(self.batch_frames >= 1, "batch_frames must be >= 1")
-        need(self.lr > 0 and 0 <= self.lr_final <= self.lr, "need lr > 0 and 0 <= lr_final <= lr")
-        need(self.max_grad_norm > 0, "max_grad_norm must be > 0")
-        need(0 < self.action_margin < 0.5, "action_margin must lie in (0, 0.5)")
-        need(min(self.logprob_coef, self.mse_coef, self.critic_coef) >= 0, "loss coefficients must be >= 0")
-        need(self.logprob_coef + self.mse_coef > 0, "logprob_coef or mse_coef must be > 0")
-        need(0 < self.gamma <= 1 and self.reward_scale > 0, "need 0 < gamma <= 1 and reward_scale > 0")
-        need(self.dagger_rounds >= 0 and self.dagger_frames >= self.num_envs, "bad dagger_rounds / dagger_frames")
-        need(0 <= self.dagger_beta <= 1, "dagger_beta must lie in [0, 1]")
-        need(self.torch_threads >= 1, "torch_threads must be >= 1")
+        """Refuse non-finite and out-of-range numbers (the ranges declared below) and inconsistent
+        values, with a message naming the key."""
+        check_numbers(self, sep=".")
+        _need(self.frames >= self.num_envs, "frames", f"frames ({self.frames}) must be >= num_envs ({self.num_envs})")
+        _need(self.lr_final <= self.lr, "lr_final", f"lr_final ({self.lr_final}) must be <= lr ({self.lr})")
+        _need(self.logprob_coef + self.mse_coef > 0, "logprob_coef", "logprob_coef or mse_coef must be > 0")
+        _need(
+            self.dagger_frames >= self.num_envs,
+            "dagger_frames",
+            f"dagger_frames ({self.dagger_frames}) must be >= num_envs ({self.num_envs})",
+        )
 
     def with_overrides(self, items: dict[str, Any]) -> ImitationConfig:
         """A copy with ``{field: value}`` applied (unknown fields refused with the valid ones)."""
@@ -222,7 +225,7 @@ class TrainConfig:
     """The run's policy (``policy.pt``) is its best-evaluated checkpoint (highest Env-I win rate on the
     validation seeds, kept up to date during the run) rather than the last one."""
     checkpoint_interval: int = 50_000
-    """Frames between two checkpoints (a final one is always written)."""
+    """Frames between two checkpoints (0: none but the final one, which is always written)."""
     keep_checkpoints: int = 3
     """Periodic checkpoints kept in the run folder (older ones are deleted), at least 1."""
     torch_threads: int = 2
@@ -242,47 +245,55 @@ class TrainConfig:
             self.model = _dataclass_from_dict(ModelConfig, self.model, "model.")
         if isinstance(self.imitation, dict):
             self.imitation = _dataclass_from_dict(ImitationConfig, self.imitation, "imitation.")
-        self.adam_betas = tuple(float(b) for b in self.adam_betas)
+        if isinstance(self.adam_betas, list | tuple):
+            self.adam_betas = tuple(float(b) if isinstance(b, int) and not isinstance(b, bool) else b
+                                    for b in self.adam_betas)  # fmt: skip
         self.validate()
 
     def validate(self) -> None:
-        """Refuse inconsistent values with a message naming the key."""
-
-        def need(cond: bool, msg: str) -> None:
-            if not cond:
-                raise ConfigError(msg)
-
-        need(self.total_frames >= 1, "total_frames must be >= 1")
-        need(self.num_envs >= 1, "num_envs must be >= 1")
-        need(self.frames_per_batch % self.num_envs == 0, "frames_per_batch must be a multiple of num_envs")
+        """Refuse non-finite and out-of-range numbers (the ranges declared below, the model's and the imitation
+        section's included), inconsistent values and a bad ``sim`` section, with a message naming the key."""
+        _need(
+            isinstance(self.adam_betas, tuple) and len(self.adam_betas) == 2,
+            "adam_betas",
+            f"adam_betas needs two values, got {self.adam_betas!r}",
+        )
+        for section, cls in (("model", ModelConfig), ("imitation", ImitationConfig)):
+            given = getattr(self, section)
+            _need(isinstance(given, cls), section, f"{section} must be a mapping of {cls.__name__} fields, got {given}")
+        check_numbers(self, sep=".")
         T = self.frames_per_batch // self.num_envs
         L = self.seq_len or T
-        need(L >= 1 and T % L == 0, f"seq_len ({self.seq_len}) must divide frames_per_batch / num_envs ({T})")
-        need(
+        _need(
+            self.frames_per_batch % self.num_envs == 0,
+            "frames_per_batch",
+            f"frames_per_batch ({self.frames_per_batch}) must be a multiple of num_envs ({self.num_envs})",
+        )
+        _need(T % L == 0, "seq_len", f"seq_len ({self.seq_len}) must divide frames_per_batch / num_envs ({T})")
+        _need(
             self.sub_batch_size % L == 0 and self.frames_per_batch % self.sub_batch_size == 0,
+            "sub_batch_size",
             f"sub_batch_size ({self.sub_batch_size}) must be a multiple of seq_len ({L}) and divide "
             f"frames_per_batch ({self.frames_per_batch})",
         )
-        need(self.num_epochs >= 1, "num_epochs must be >= 1")
-        need(0 < self.gamma <= 1 and 0 <= self.gae_lambda <= 1, "gamma must lie in (0, 1], gae_lambda in [0, 1]")
-        need(self.clip_epsilon > 0, "clip_epsilon must be > 0")
-        need(self.loss_critic_type in ("smooth_l1", "l2", "l1"), "loss_critic_type must be smooth_l1, l2 or l1")
-        need(self.lr > 0, "lr must be > 0")
-        need(self.lr_schedule in ("constant", "linear"), "lr_schedule must be 'constant' or 'linear'")
-        need(len(self.adam_betas) == 2, "adam_betas needs two values")
-        need(self.reward_scale > 0, "reward_scale must be > 0")
-        need(self.eval_episodes >= 1, "eval_episodes must be >= 1")
-        need(self.keep_checkpoints >= 1, f"keep_checkpoints must be >= 1, got {self.keep_checkpoints}")
-        need(self.torch_threads >= 1 and self.sim_threads >= 1, "thread counts must be >= 1")
-        need(self.max_grad_norm is None or self.max_grad_norm > 0, "max_grad_norm must be > 0 or null")
-        need(self.warm_start in WARM_STARTS, f"warm_start must be one of {', '.join(WARM_STARTS)}")
-        need(self.warm_start_lr is None or self.warm_start_lr > 0, "warm_start_lr must be > 0 or null")
+        for key, value, choices in (
+            ("loss_critic_type", self.loss_critic_type, ("smooth_l1", "l2", "l1")),
+            ("lr_schedule", self.lr_schedule, ("constant", "linear")),
+            ("warm_start", self.warm_start, WARM_STARTS),
+        ):
+            _need(value in choices, key, f"{key} must be one of {', '.join(choices)}, got {value!r}")
         plain = ImitationConfig()
         for name in IMITATION_SHARED:
-            need(
+            _need(
                 getattr(self.imitation, name) == getattr(plain, name),
+                f"imitation.{name}",
                 f"imitation.{name} follows the training config's {name}; set that instead",
             )
+        _need(isinstance(self.sim, dict), "sim", f"sim must be a mapping of simulation settings, got {self.sim!r}")
+        try:
+            self.sim_config()
+        except ConfigError as e:
+            raise e.within("sim.") from None
 
     @property
     def warm_started(self) -> bool:
@@ -356,7 +367,12 @@ class TrainConfig:
                 _check_key(parts[1], d[parts[0]].keys(), parts[0] + ".")
                 d[parts[0]][parts[1]] = value
             elif len(parts) == 2 and parts[0] == "sim":
-                SimConfig.from_kwargs(**{parts[1]: value})  # validates the key
+                if isinstance(value, str):
+                    value = parse_number(value)  # YAML 1.1 reads 1e3 as a string
+                try:
+                    SimConfig.from_kwargs(**{parts[1]: value})  # validates the key and the value
+                except ConfigError as e:
+                    raise e.within("sim.") from None
                 d["sim"][parts[1]] = value
             else:
                 raise ConfigError(
@@ -374,17 +390,15 @@ def _check_key(key: str, valid: typing.Iterable[str], prefix: str) -> None:
 
 
 def _coerce(key: str, value: Any, hint: Any) -> Any:
-    """Numbers given as strings (YAML reads ``5e-5`` as one) become the field's type."""
+    """Numbers given as strings (YAML reads ``5e-5`` as one) become numbers, ints for an int field
+    when they are whole (``2e4``); anything else is left to the range check, which names the key."""
     text = str(hint)
-    if isinstance(value, str) and value not in ("", "null", "None"):
-        try:
-            if text in ("float", "float | None", "<class 'float'>"):
-                return float(value)
-            if text in ("int", "<class 'int'>"):
-                return int(value)
-        except ValueError:
-            raise ConfigError(f"setting {key!r} needs a number, got {value!r}") from None
-    if text in ("float", "<class 'float'>") and isinstance(value, int) and not isinstance(value, bool):
+    number = text in ("float", "float | None", "<class 'float'>", "int", "<class 'int'>", "int | None")
+    if number and isinstance(value, str) and value not in ("", "null", "None"):
+        value = parse_number(value)
+    if "int" in text and isinstance(value, float) and value.is_integer():
+        return int(value)
+    if "float" in text and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     return value
 
@@ -403,6 +417,104 @@ def _dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str) -> Any:
         return cls(**kwargs)
     except TypeError as e:
         raise ConfigError(f"bad training config: {e}") from None
+    except ConfigError as e:
+        raise e.within(prefix) from None
+
+
+def _need(cond: bool, key: str, message: str) -> None:
+    """Refuse with ``message``, which starts with the setting ``key`` (so a section can prefix it)."""
+    if not cond:
+        raise ConfigError(message, key)
+
+
+# ----------------------------------------------------------------------------
+# the allowed values of every number (issue 15, point 4; the walker: fireevac.config.check_numbers)
+# ----------------------------------------------------------------------------
+MAX_FRAMES = 10**12
+"""Largest frame count a setting may hold (``total_frames``, intervals): 30 years at 1,000 frames/s."""
+MAX_BATCH = 2**24
+"""Largest batch a setting may hold (frames per batch or per gradient step, sequence length)."""
+MAX_ENVS = 65536
+"""Largest number of environments simulated together."""
+MAX_WIDTH = 65536
+"""Largest width of a network layer."""
+MAX_EPOCHS = 10**6
+"""Largest number of passes over a batch or a data set."""
+MAX_THREADS = 1024
+"""Largest thread count (``usable_threads`` cuts a count to the cores anyway)."""
+
+declare_ranges(
+    TrainConfig,
+    {
+        "seed": Range(0, MAX_SEED, integer=True),
+        "total_frames": Range(1, MAX_FRAMES, integer=True),
+        "num_envs": Range(1, MAX_ENVS, integer=True),
+        "frames_per_batch": Range(1, MAX_BATCH, integer=True),
+        "sub_batch_size": Range(1, MAX_BATCH, integer=True),
+        "seq_len": Range(0, MAX_BATCH, integer=True),
+        "num_epochs": Range(1, MAX_EPOCHS, integer=True),
+        "gamma": Range(0, 1, lo_open=True),
+        "gae_lambda": Range(0, 1),
+        "clip_epsilon": Range(0, 1, lo_open=True),
+        "critic_coef": Range(0, MAX_WEIGHT),
+        "entropy_coef": Range(0, MAX_WEIGHT),
+        "lr": Range(0, 1, lo_open=True),
+        "adam_betas": Range(0, 1, hi_open=True),
+        "adam_eps": Range(0, 1, lo_open=True),
+        "weight_decay": Range(0, 1),
+        "max_grad_norm": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
+        "reward_scale": Range(0, MAX_WEIGHT, lo_open=True),
+        "warm_start_lr": Range(0, 1, lo_open=True, optional=True),
+        "eval_interval": Range(0, MAX_FRAMES, integer=True),
+        "eval_episodes": Range(1, MAX_STEPS, integer=True),
+        "eval_seed": Range(0, MAX_SEED, integer=True),
+        "checkpoint_interval": Range(0, MAX_FRAMES, integer=True),
+        "keep_checkpoints": Range(1, 10**6, integer=True),
+        "torch_threads": Range(1, MAX_THREADS, integer=True),
+        "sim_threads": Range(1, MAX_THREADS, integer=True),
+    },
+)
+declare_ranges(
+    ModelConfig,
+    {
+        "cnn_channels": Range(1, 4096, integer=True),
+        "cnn_kernels": Range(1, 512, integer=True),
+        "cnn_strides": Range(1, 512, integer=True),
+        "cnn_out": Range(1, MAX_WIDTH, integer=True),
+        "vector_hidden": Range(1, MAX_WIDTH, integer=True),
+        "lstm_hidden": Range(1, MAX_WIDTH, integer=True),
+        "lstm_layers": Range(1, 64, integer=True),
+        "head_hidden": Range(1, MAX_WIDTH, integer=True),
+        "loc_bound": Range(0, 100, lo_open=True),
+        "scale_min": Range(0, 1, lo_open=True),
+    },
+)
+declare_ranges(
+    ImitationConfig,
+    {
+        "frames": Range(1, MAX_FRAMES, integer=True),
+        "num_envs": Range(1, MAX_ENVS, integer=True),
+        "seed": Range(0, MAX_SEED, integer=True),
+        "seed_offset": Range(0, 2**62, integer=True),
+        "epochs": Range(1, MAX_EPOCHS, integer=True),
+        "batch_frames": Range(1, MAX_BATCH, integer=True),
+        "lr": Range(0, 1, lo_open=True),
+        "lr_final": Range(0, 1),
+        "max_grad_norm": Range(0, MAX_WEIGHT, lo_open=True),
+        "action_margin": Range(0, 0.5, lo_open=True, hi_open=True),
+        "logprob_coef": Range(0, MAX_WEIGHT),
+        "mse_coef": Range(0, MAX_WEIGHT),
+        "critic_coef": Range(0, MAX_WEIGHT),
+        "gamma": Range(0, 1, lo_open=True),
+        "reward_scale": Range(0, MAX_WEIGHT, lo_open=True),
+        "dagger_rounds": Range(0, 10**4, integer=True),
+        "dagger_frames": Range(1, MAX_FRAMES, integer=True),
+        "dagger_epochs": Range(1, MAX_EPOCHS, integer=True),
+        "dagger_beta": Range(0, 1),
+        "torch_threads": Range(1, MAX_THREADS, integer=True),
+        "log_every": Range(0, MAX_STEPS, integer=True),
+    },
+)
 
 
 # ----------------------------------------------------------------------------

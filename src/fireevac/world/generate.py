@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fireevac.config import MAX_WEIGHT, ConfigError, Range, check_numbers, declare_ranges
 from fireevac.world.maps import MAX_SIZE, MIN_SIZE, CityMap, MapError
 from fireevac.world.terrain import EVACUEE, OPEN, TYPE_I, TYPE_II, TYPE_III, TYPE_IV, TerrainTable
 
@@ -55,18 +56,25 @@ class CityGenConfig:
     """Only return maps whose derived scenario validates (so ``Sim(map=...)`` runs as is)."""
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.density <= 1.0:
-            raise ValueError(f"density must lie in [0, 1], got {self.density}")
-        if not 0.0 <= self.tree_density <= 1.0:
-            raise ValueError(f"tree_density must lie in [0, 1], got {self.tree_density}")
-        if self.block_min < 1 or self.block_max < self.block_min:
-            raise ValueError(f"need 1 <= block_min <= block_max, got {self.block_min}, {self.block_max}")
-        if self.street_width < 1:
-            raise ValueError(f"street_width must be >= 1, got {self.street_width}")
-        if len(self.kind_weights) != 4 or min(self.kind_weights) < 0 or sum(self.kind_weights) <= 0:
-            raise ValueError(f"kind_weights needs 4 non-negative weights, not all zero, got {self.kind_weights}")
-        if self.max_attempts < 1:
-            raise ValueError(f"max_attempts must be >= 1, got {self.max_attempts}")
+        check_numbers(self, sep=".")  # the ranges declared below the class
+        if self.block_max < self.block_min:
+            raise ConfigError(f"need 1 <= block_min <= block_max, got {self.block_min}, {self.block_max}")
+        if not isinstance(self.kind_weights, tuple) or len(self.kind_weights) != 4 or sum(self.kind_weights) <= 0:
+            raise ConfigError(f"kind_weights needs 4 non-negative weights, not all zero, got {self.kind_weights}")
+
+
+declare_ranges(
+    CityGenConfig,
+    {
+        "density": Range(0, 1),
+        "block_min": Range(1, MAX_SIZE, integer=True),
+        "block_max": Range(1, MAX_SIZE, integer=True),
+        "street_width": Range(1, MAX_SIZE, integer=True),
+        "kind_weights": Range(0, MAX_WEIGHT),
+        "tree_density": Range(0, 1),
+        "max_attempts": Range(1, 10**6, integer=True),
+    },
+)
 
 
 def random_city(
