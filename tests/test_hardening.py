@@ -4,13 +4,23 @@ killed writes never leave a torn file)."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import errno
 import json
 import math
+import os
+import pickle
 import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 
 from fireevac import cli
 from fireevac.config import ConfigError, SimConfig
@@ -118,6 +128,306 @@ def test_set_numbers_in_exponent_notation_are_numbers(tmp_path) -> None:
     assert cli.build_config(cli.parse_overrides(["max_steps=2e2"])).max_steps == 200
     with pytest.raises(cli.UsageError, match=r"max_steps.*an integer >= 1 and <= 1000000000"):
         cli.build_config(cli.parse_overrides(["max_steps=2.5"]))
+
+
+# ----------------------------------------------------------------------------
+# point 3: checkpoints that are not what they claim; point 5: the unsafe-checkpoint message
+# ----------------------------------------------------------------------------
+SHIPPED = ROOT / "src/fireevac/data/policies/trained.pt"
+
+
+def _shipped() -> dict:
+    return torch.load(SHIPPED, map_location="cpu", weights_only=True)
+
+
+def _evaluate(policy: Path, tmp_path: Path) -> list[str]:
+    return ["evaluate", "--policy", str(policy), "--episodes", "2", "--no-progress",
+            "--records", str(tmp_path / "records.csv")]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [
+        ({"shapes": "vector"}, "shapes"),
+        ({"shapes": {"vector": "14", "grid": [7, 25, 25], "action": [5]}}, "shapes"),
+        ({"frames": "many"}, "frames"),
+        ({"config": [1, 2]}, "config"),
+        ({"model": {"x": 1}}, "model"),
+    ],
+)
+def test_malformed_checkpoint_entries_are_refused_naming_the_file(tmp_path, capsys, change, words) -> None:
+    from fireevac.train.checkpoint import CheckpointError, load_checkpoint
+
+    path = tmp_path / "odd.pt"
+    torch.save({**_shipped(), **change}, path)
+    with pytest.raises(CheckpointError, match="odd.pt") as exc:
+        load_checkpoint(path)
+    assert words in str(exc.value)
+    rc = cli.main(_evaluate(path, tmp_path))
+    _user_error(rc, capsys.readouterr().err, "odd.pt", words)
+
+
+def test_checkpoint_with_non_finite_weights_is_refused(tmp_path, capsys) -> None:
+    from fireevac.train.checkpoint import CheckpointError, load_checkpoint
+
+    ckpt = _shipped()
+    for k in ckpt["model"]:
+        if k.endswith("vec_fc.0.bias"):
+            ckpt["model"][k][3] = float("nan")
+    path = tmp_path / "diverged.pt"
+    torch.save(ckpt, path)
+    with pytest.raises(CheckpointError, match=r"diverged\.pt holds NaN or infinite weights .*vec_fc\.0\.bias"):
+        load_checkpoint(path)
+    rc = cli.main(["simulate", "--policy", str(path), "--out", str(tmp_path / "x.gif")])
+    _user_error(rc, capsys.readouterr().err, "diverged.pt", "NaN or infinite weights")
+
+
+def _nan_policy(path: Path) -> Path:
+    """The shipped policy with finite weights that overflow to inf - inf = NaN in the actor."""
+    ckpt = _shipped()
+    for k, v in ckpt["model"].items():
+        if k.endswith("vec_fc.0.bias"):
+            v.fill_(1e30)
+        if k.endswith(("actor_head.0.weight", "actor.module.1.module.0.0.weight")):
+            v[:, 0::2] = 3e38
+            v[:, 1::2] = -3e38
+    assert all(torch.isfinite(v).all() for v in ckpt["model"].values() if v.is_floating_point())
+    torch.save(ckpt, path)
+    return path
+
+
+def test_policy_producing_invalid_actions_is_named(tmp_path, capsys) -> None:
+    """A checkpoint whose (finite) weights produce NaN actions: the error says the policy produced
+    invalid actions and names the file (it was the core's 'actions contain NaN')."""
+    from fireevac.core.sim import Sim
+    from fireevac.policies.registry import PolicyError, make_policy
+    from fireevac.train import loaders
+    from fireevac.train.policy import load_policy
+
+    path = _nan_policy(tmp_path / "overflow.pt")
+    sim = Sim(2)
+    sim.reset(0)
+    obs, first = {"vector": sim.obs_vector, "grid": sim.obs_grid}, np.ones(2, bool)
+    assert np.isnan(load_policy(path, sim).act(obs, first)).any()  # the premise
+    loaders.register()
+    team = make_policy(str(path), sim)
+    with pytest.raises(PolicyError, match=r"overflow\.pt produced invalid actions \(NaN"):
+        team.act(obs, first)
+    rc = cli.main(_evaluate(path, tmp_path))
+    _user_error(rc, capsys.readouterr().err, "overflow.pt", "produced invalid actions")
+    rc = cli.main(["simulate", "--policy", str(path), "--out", str(tmp_path / "x.gif")])
+    _user_error(rc, capsys.readouterr().err, "overflow.pt", "produced invalid actions")
+
+
+class _Payload:
+    """Unpickling this runs ``open(path, 'w')``: a file appears if a loader executed the pickle."""
+
+    def __init__(self, path: Path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def _malicious_files(tmp_path: Path) -> tuple[Path, list[Path]]:
+    marker = tmp_path / "PAYLOAD_RAN"
+    plain = tmp_path / "plain_pickle.pt"
+    plain.write_bytes(pickle.dumps({"format": "fireevac-ppo-checkpoint", "x": _Payload(marker)}, protocol=2))
+    zipped = tmp_path / "torch_zip.pt"
+    torch.save({**_shipped(), "extra": _Payload(marker)}, zipped)
+    assert not marker.exists()
+    return marker, [plain, zipped]
+
+
+def test_unsafe_checkpoint_message_is_whole_and_gives_no_unsafe_advice(tmp_path) -> None:
+    """Point 5: the refusal was cut at 300 characters and repeated torch's advice to set
+    weights_only=False.  It now says plainly what the file is not."""
+    from fireevac.train.checkpoint import CheckpointError, load_checkpoint
+
+    marker, files = _malicious_files(tmp_path)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(SHIPPED.read_bytes()[:5000])
+    text = tmp_path / "text.pt"
+    text.write_text("hello")
+    for path in [*files, truncated, text]:
+        with pytest.raises(CheckpointError) as exc:
+            load_checkpoint(path)
+        msg = str(exc.value)
+        assert msg.startswith(f"{path} is not a fireevac checkpoint"), msg
+        assert "False" not in msg and "trusted source" not in msg and "file an issue" not in msg.lower(), msg
+        assert msg.endswith(")") and "\n" not in msg, msg
+    for path in files:
+        with pytest.raises(CheckpointError, match="Python objects other than tensors"):
+            load_checkpoint(path)
+    for path in (truncated, text):
+        with pytest.raises(CheckpointError, match="not a readable torch file"):
+            load_checkpoint(path)
+    assert not marker.exists()
+
+
+def test_malicious_pickle_never_executes(tmp_path, capsys) -> None:
+    """The probe's positive finding, kept: a pickle whose loading would create a file, given to
+    evaluate --policy, train --init and train --resume, is refused and never runs."""
+    marker, files = _malicious_files(tmp_path)
+    for path in files:
+        rc = cli.main(_evaluate(path, tmp_path))
+        _user_error(rc, capsys.readouterr().err, path.name, "not a fireevac checkpoint")
+        rc = cli.main(["train", "--init", str(path), "--set", "progress=false", "--run-dir", str(tmp_path / "r")])
+        _user_error(rc, capsys.readouterr().err, path.name, "not a fireevac checkpoint")
+        run = tmp_path / f"run_{path.stem}"
+        (run / "checkpoints").mkdir(parents=True)
+        (run / "checkpoints" / "ckpt_0000001024.pt").write_bytes(path.read_bytes())
+        rc = cli.main(["train", "--resume", str(run)])
+        _user_error(rc, capsys.readouterr().err, "ckpt_0000001024.pt", "not a fireevac checkpoint")
+    assert not marker.exists()
+    assert not (tmp_path / "r").exists()
+
+
+# ----------------------------------------------------------------------------
+# point 3: run folders that cannot be written; points 6 and 7: resume
+# ----------------------------------------------------------------------------
+TINY = [
+    "frames_per_batch=256", "sub_batch_size=128", "num_envs=8", "num_epochs=1", "eval_episodes=2",
+    "eval_interval=0", "checkpoint_interval=256", "progress=false", "warm_start=none",
+]  # fmt: skip
+"""A PPO run of a few seconds per 256 frames, no warm start."""
+
+
+def _train_argv(*sets: str) -> list[str]:
+    return ["train", *(a for s in (*TINY, *sets) for a in ("--set", s))]
+
+
+def test_run_dir_that_cannot_be_created_is_refused_up_front(tmp_path, capsys, monkeypatch) -> None:
+    """A read-only place (OSError 30) or a path through a file: exit 2 before any training."""
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    rc = cli.main(_train_argv("total_frames=256") + ["--run-dir", str(blocker / "run")])
+    _user_error(rc, capsys.readouterr().err, "cannot write the run folder", str(blocker / "run"))
+    real_mkdir = os.mkdir
+    readonly = tmp_path / "readonly"
+
+    def mkdir(path, *args, **kwargs):
+        if str(path).startswith(str(readonly)):
+            raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+        return real_mkdir(path, *args, **kwargs)
+
+    monkeypatch.setattr(os, "mkdir", mkdir)
+    rc = cli.main(_train_argv("total_frames=256") + ["--run-dir", str(readonly / "run")])
+    _user_error(rc, capsys.readouterr().err, "cannot write the run folder", "Read-only file system")
+
+
+def test_disk_full_during_training_is_an_error_not_a_traceback(tmp_path, capsys, monkeypatch) -> None:
+    """A write that fails mid-run (OSError 28, which names no file): exit 2 naming the file, and the
+    temporary file of the failed write removed."""
+
+    def full(obj, f):
+        f.write(b"partial")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(torch, "save", full)
+    run = tmp_path / "run"
+    rc = cli.main(_train_argv("total_frames=256") + ["--run-dir", str(run)])
+    _user_error(rc, capsys.readouterr().err, "No space left on device", str(run / "checkpoints/ckpt_0000000256.pt"))
+    assert not list(run.rglob("*.pt*"))
+
+
+def test_a_failed_write_names_the_file_and_leaves_no_temporary(tmp_path) -> None:
+    from fireevac.atomic import atomic_write
+
+    target = tmp_path / "table.csv"
+
+    def full(f):
+        f.write(b"half")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # a real full disk names no file
+
+    with pytest.raises(OSError) as exc:
+        atomic_write(target, full)
+    assert exc.value.errno == errno.ENOSPC and exc.value.filename == str(target)
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(PermissionError) as exc:  # the subclass survives
+        atomic_write(target, lambda f: (_ for _ in ()).throw(OSError(errno.EACCES, "Permission denied")))
+    assert exc.value.filename == str(target)
+
+
+def test_evaluate_records_on_a_full_disk_is_an_error_not_a_traceback(tmp_path, capsys, monkeypatch) -> None:
+    import fireevac.atomic
+
+    records = tmp_path / "records.csv"
+    real = os.replace
+
+    def replace(src, dst):
+        if str(dst) == str(records):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(src, dst)
+
+    monkeypatch.setattr(fireevac.atomic.os, "replace", replace)
+    argv = ["evaluate", "--policy", "random", "--episodes", "2", "--no-progress", "--records", str(records)]
+    _user_error(cli.main(argv), capsys.readouterr().err, f"{records}: No space left on device")
+    assert list(tmp_path.iterdir()) == []
+
+
+def _rows(run: Path) -> list[tuple[int, str]]:
+    with open(run / "scalars.csv", newline="") as f:
+        return [(int(r["frames"]), r["tag"]) for r in csv.DictReader(f)]
+
+
+def test_resume_cleans_litter_drops_logged_rows_past_the_checkpoint_and_skips_a_corrupt_one(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    """Points 6 and 7.  A run killed at 768 frames, its last checkpoint (512) written and a newer
+    one (768) torn, temporary files of interrupted writes beside them, scalars logged up to 768: resume
+    removes the temporaries, moves the torn checkpoint aside and says so, continues from 512, and
+    no (frames, tag) pair is logged twice, in scalars.csv or in TensorBoard's event files."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from fireevac.train.checkpoint import latest_checkpoint, load_checkpoint
+    from fireevac.train.ppo import Trainer
+
+    real = Trainer.iterate
+    calls = {"n": 0}
+
+    def iterate(self):
+        calls["n"] += 1
+        if calls["n"] == 4:  # after the rows of 768 frames were logged
+            raise KeyboardInterrupt
+        return real(self)
+
+    run = tmp_path / "run"
+    monkeypatch.setattr(Trainer, "iterate", iterate)
+    argv = _train_argv("total_frames=1024", "checkpoint_interval=512") + ["--run-dir", str(run)]
+    assert cli.main(argv) == 130
+    monkeypatch.setattr(Trainer, "iterate", real)
+    ckpts = run / "checkpoints"
+    assert [p.name for p in ckpts.iterdir()] == ["ckpt_0000000512.pt"]
+    (ckpts / "ckpt_0000000768.pt").write_bytes((ckpts / "ckpt_0000000512.pt").read_bytes()[:1000])
+    litter = [ckpts / ".ckpt_0000001024.pt.k2j3h4.tmp", run / ".policy.pt.abc123.tmp"]
+    for p in litter:
+        p.write_bytes(b"partial")
+    assert max(f for f, _ in _rows(run)) == 768
+    capsys.readouterr()
+
+    assert cli.main(["train", "--resume", str(run)]) == 0
+    err = capsys.readouterr().err
+    assert "ckpt_0000000768.pt" in err and "not a fireevac checkpoint" in err and "ckpt_0000000512.pt" in err
+    assert not any(p.exists() for p in litter)
+    assert not list(run.rglob("*.tmp"))
+    assert (ckpts / "ckpt_0000000768.pt.corrupt").is_file()
+    assert load_checkpoint(latest_checkpoint(run))["frames"] == 1024
+    rows = _rows(run)
+    assert len(rows) == len(set(rows)), [r for r in rows if rows.count(r) > 1][:5]
+    assert [f for f, t in rows if t == "charts/SPS"] == [256, 512, 768, 1024]
+    events = EventAccumulator(str(run))
+    events.Reload()
+    assert [e.step for e in events.Scalars("charts/SPS")] == [256, 512, 768, 1024]
+
+
+def test_resume_without_an_intact_checkpoint_says_why(tmp_path, capsys) -> None:
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "ckpt_0000000512.pt").write_bytes(SHIPPED.read_bytes()[:2000])
+    (run / "checkpoints" / "ckpt_0000000256.pt").write_text("junk")
+    rc = cli.main(["train", "--resume", str(run)])
+    _user_error(rc, capsys.readouterr().err, "no intact checkpoint", "ckpt_0000000512.pt", "ckpt_0000000256.pt")
 
 
 # ----------------------------------------------------------------------------
@@ -284,3 +594,51 @@ def test_training_settings_from_the_probe_are_refused(tmp_path, capsys) -> None:
     _user_error(rc, capsys.readouterr().err, "total_frames must be an integer")
     rc = cli.main(["train", "--set", "num_envs=abc"])
     _user_error(rc, capsys.readouterr().err, "num_envs")
+
+
+# ----------------------------------------------------------------------------
+# the probe's positive finding: kill -9 never leaves a torn file
+# ----------------------------------------------------------------------------
+def _complete(path: Path) -> None:
+    """Raise unless ``path`` is a whole file of its kind."""
+    data = path.read_bytes()
+    if path.suffix == ".png":
+        from PIL import Image
+
+        with Image.open(path) as im:
+            im.load()
+        assert data.endswith(b"IEND\xaeB`\x82")
+    elif path.suffix == ".json":
+        json.loads(data)
+    elif path.suffix == ".csv":
+        rows = list(csv.reader(data.decode().splitlines()))
+        assert rows and all(len(r) == len(rows[0]) for r in rows) and data.endswith(b"\n")
+    else:
+        assert data.endswith(b"\n") and data.strip()
+
+
+@pytest.mark.slow  # four runs of reproduce: about 45 s on 2 cores
+def test_kill_9_during_reproduce_never_leaves_a_torn_file(tmp_path) -> None:
+    """Runs of ``fireevac reproduce`` into the folder of an earlier run, each killed with SIGKILL at
+    a random point of its second half (where the files are written): every file that carries its
+    final name is whole (temporary files of a killed write may remain, under their hidden names)."""
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "fireevac", "reproduce", "--policy", "scripted", "--episodes", "2",
+            "--batch-size", "2", "--no-progress", "--out", str(out)]  # fmt: skip
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src")}
+    t0 = time.monotonic()
+    subprocess.run(argv, env=env, check=True, capture_output=True, timeout=300)
+    full = time.monotonic() - t0
+    rng = np.random.default_rng(15)
+    for _ in range(3):
+        proc = subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(float(rng.uniform(0.5, 1.0)) * full)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=60)
+        files = [p for p in tmp_path.rglob("*") if p.is_file() and not p.name.endswith(".tmp")]
+        assert files
+        for p in files:
+            try:
+                _complete(p)
+            except Exception as exc:  # noqa: BLE001 - any failure to read it whole
+                pytest.fail(f"{p} is torn after kill -9: {exc!r}")

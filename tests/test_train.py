@@ -302,7 +302,7 @@ def test_loading_refuses_non_checkpoints(tmp_path):
         load_checkpoint(other)
     evil = tmp_path / "evil.pt"
     torch.save({"format": "fireevac-ppo-checkpoint", "obj": argparse.Namespace(a=1)}, evil)
-    with pytest.raises(CheckpointError, match="weights_only"):
+    with pytest.raises(CheckpointError, match="Python objects other than tensors"):
         load_checkpoint(evil)
     with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")

@@ -25,10 +25,16 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], None], fsync: boo
 
     The new file gets the usual permissions (0666 less the umask; ``mkstemp``
     alone would leave 0600).  ``fsync``: flush to disk before the move (for
-    checkpoints that must survive a power cut)."""
+    checkpoints that must survive a power cut).  An ``OSError`` with an errno (a full or read-only
+    disk) names ``path``."""
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=parent)
+    except OSError as exc:
+        if exc.errno is None:
+            raise
+        raise _naming(exc, p) from exc
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
@@ -37,7 +43,15 @@ def atomic_write(path: str | Path, write: Callable[[BinaryIO], None], fsync: boo
                 os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, p)
-    except BaseException:
+    except BaseException as exc:
         Path(tmp).unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.errno is not None:
+            raise _naming(exc, p) from exc
         raise
     return p
+
+
+def _naming(exc: OSError, path: Path) -> OSError:
+    """The same error (errno, and so its subclass) naming ``path``, the file the caller asked for,
+    rather than the temporary one or none (a write to a full disk names no file)."""
+    return OSError(exc.errno, exc.strerror or str(exc), str(path))

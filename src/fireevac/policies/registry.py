@@ -19,6 +19,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 from fireevac.core.sim import Sim
 from fireevac.policies.base import NoRescuers, RandomTeam, TeamPolicy
 from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam
@@ -118,8 +120,35 @@ def make_policy(spec: str, sim: Sim, seed: int = 0) -> TeamPolicy:
     path = _checkpoint_path(spec)
     loader = _loader_for(spec)
     try:
-        return loader(path, sim, seed)
+        team = loader(path, sim, seed)
     except PolicyError:
         raise
     except (OSError, ValueError, KeyError, RuntimeError) as exc:  # a file the loader cannot read
         raise PolicyError(f"cannot load checkpoint {str(path)!r}: {exc}") from exc
+    return CheckedTeam(team, path)
+
+
+class CheckedTeam:
+    """A policy loaded from a file, with its actions checked: NaN or infinite ones (weights that
+    overflow, or were corrupted) raise :class:`PolicyError` naming the file, rather than the core's
+    refusal of the actions.  Everything else is the loaded policy's (``reset``, ``model``, ...)."""
+
+    def __init__(self, team: TeamPolicy, path: Path):
+        self.team, self.path = team, path
+        self.name = getattr(team, "name", policy_label(str(path)))
+
+    def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
+        """The loaded policy's joint actions, refused unless every one is a finite number."""
+        actions = self.team.act(obs, first)
+        values = np.asarray(actions)
+        if values.dtype.kind in "fc" and not np.isfinite(values).all():
+            raise PolicyError(
+                f"policy {self.path} produced invalid actions (NaN or infinite values: its weights overflow or are "
+                "corrupt), which the rescuers cannot carry out"
+            )
+        return actions
+
+    def __getattr__(self, name: str):
+        if name == "team":  # not set yet (a copy being built): no recursion
+            raise AttributeError(name)
+        return getattr(self.team, name)

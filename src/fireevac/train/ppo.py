@@ -40,11 +40,10 @@ from fireevac.train.checkpoint import (
     FORMAT,
     FORMAT_VERSION,
     POLICY_FILE,
-    CheckpointError,
     atomic_torch_save,
     check_shapes,
-    latest_checkpoint,
     load_checkpoint,
+    prepare_resume,
     prune_checkpoints,
     shapes_of,
 )
@@ -152,7 +151,8 @@ class Trainer:
         (self.run_dir / "config.yaml").write_text(cfg.to_yaml())
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(str(self.run_dir))
+        # on resume, TensorBoard hides the events logged past the checkpoint (they are logged again)
+        self.writer = SummaryWriter(str(self.run_dir), purge_step=self.frames + 1 if resume else None)
         self._csv_path = self.run_dir / "scalars.csv"
         new_csv = not self._csv_path.exists()
         self._csv = open(self._csv_path, "a", newline="")  # noqa: SIM115 - closed in close()
@@ -437,10 +437,7 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None) -> tuple[Path, di
 def resume(run_dir: str | Path, total_frames: int | None = None) -> tuple[Path, dict[str, float]]:
     """Continue ``run_dir`` from its newest checkpoint to the same total (or ``total_frames``)."""
     run_dir = Path(run_dir)
-    path = latest_checkpoint(run_dir)
-    if path is None:
-        raise CheckpointError(f"{run_dir} holds no checkpoint to resume from (looked in {run_dir / 'checkpoints'})")
-    ckpt = load_checkpoint(path)
+    ckpt = prepare_resume(run_dir)  # the newest intact checkpoint; litter and later scalar rows removed
     cfg = TrainConfig.from_dict(ckpt["config"])
     if total_frames is not None:
         cfg = dataclasses.replace(cfg, total_frames=int(total_frames))
