@@ -309,7 +309,7 @@ def test_loading_refuses_non_checkpoints(tmp_path):
         load_checkpoint(other)
     evil = tmp_path / "evil.pt"
     torch.save({"format": "fireevac-ppo-checkpoint", "obj": argparse.Namespace(a=1)}, evil)
-    with pytest.raises(CheckpointError, match="weights_only"):
+    with pytest.raises(CheckpointError, match="Python objects other than tensors"):
         load_checkpoint(evil)
     with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
@@ -519,7 +519,7 @@ def test_keep_checkpoints_below_one_is_refused_and_the_newest_is_never_pruned(tm
     no policy.  Values below 1 are refused up front, and pruning always keeps the newest."""
     from fireevac.train.checkpoint import prune_checkpoints
 
-    with pytest.raises(ConfigError, match="keep_checkpoints must be >= 1"):
+    with pytest.raises(ConfigError, match="keep_checkpoints must be an integer >= 1"):
         TrainConfig(keep_checkpoints=0)
     folder = tmp_path / "checkpoints"
     folder.mkdir()

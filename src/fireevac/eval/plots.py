@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from fireevac.config import SimConfig
+from fireevac.config import Range, SimConfig, check_numbers, declare_ranges
 from fireevac.core import grid
 from fireevac.eval.metrics import mean_se
 from fireevac.eval.results import CellResult
@@ -53,6 +53,22 @@ class PlotConfig:
     """Scatter points below this percent improvement (tiny T_panic - T_rational) are drawn at it."""
     all_gap: float = 2.0
     """Sweep figure: distance on the r axis from the largest finite radius to the point r = all."""
+
+    def __post_init__(self) -> None:
+        check_numbers(self, sep=".")  # the ranges declared below the class
+
+
+declare_ranges(
+    PlotConfig,
+    {
+        "dpi": Range(10, 1200, integer=True),
+        "width": Range(0, 100, lo_open=True),
+        "height": Range(0, 100, lo_open=True),
+        "improvement_line": Range(-1000, 1000),
+        "improvement_floor": Range(-1000, 1000),
+        "all_gap": Range(0, 100, lo_open=True),
+    },
+)
 
 
 def _save(fig: Figure, path: str | Path, cfg: PlotConfig) -> Path:

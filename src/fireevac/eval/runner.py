@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fireevac.config import SimConfig
+from fireevac.config import MAX_DISTANCE, MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
 from fireevac.core.sim import Sim
 from fireevac.eval.metrics import Stat, episode_records, fate, panic_statistics, summarize
 from fireevac.eval.results import CellResult, ConditionResult
@@ -59,6 +59,11 @@ CONDITIONS = ("rational", "panic", "rescue")
 loaders.register()  # the trainer's checkpoints ("trained", PATH) load through the registry; no torch until used
 
 
+def _all_as_inf(radius: object) -> object:
+    """``"all"`` (any case) as :data:`RADIUS_ALL`; anything else as it is (the ranges check it)."""
+    return RADIUS_ALL if isinstance(radius, str) and radius.strip().lower() == "all" else radius
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     """Numbers of the evaluation protocol (spec section 6)."""
@@ -80,20 +85,34 @@ class EvalConfig:
     :data:`~fireevac.eval.scenarios.RADIUS_ALL`, the whole map)."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.episodes, int) or self.episodes < 1:
-            raise EvalError(f"episodes must be a positive integer, got {self.episodes!r}")
-        if not isinstance(self.horizon, int) or self.horizon < 1:
-            raise EvalError(f"horizon must be a positive integer, got {self.horizon!r}")
-        if not isinstance(self.batch_size, int) or self.batch_size < 1:
-            raise EvalError(f"batch_size must be a positive integer, got {self.batch_size!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise EvalError(f"seed must be a non-negative integer, got {self.seed!r}")
-        object.__setattr__(self, "radius", check_radius(self.radius))
-        object.__setattr__(self, "sweep_radii", tuple(check_radius(r) for r in self.sweep_radii))
+        object.__setattr__(self, "radius", _all_as_inf(self.radius))
+        object.__setattr__(self, "sweep_radii", tuple(_all_as_inf(r) for r in self.sweep_radii))
+        # every number within its declared range (a ConfigError names the key); r = all stands in
+        # the radii as RADIUS_ALL (infinite), checked apart from the finite ones
+        finite = {
+            "radius": 0.0 if self.radius == RADIUS_ALL else self.radius,
+            "sweep_radii": tuple(0.0 if r == RADIUS_ALL else r for r in self.sweep_radii),
+        }
+        check_numbers(replace(self, **finite) if RADIUS_ALL in (self.radius, *self.sweep_radii)
+                      else self, sep=".")  # fmt: skip
 
     def seeds(self) -> np.ndarray:
         """The episode seeds of one cell."""
         return np.arange(self.seed, self.seed + self.episodes, dtype=np.uint64)
+
+
+declare_ranges(
+    EvalConfig,
+    {
+        "episodes": Range(1, MAX_STEPS, integer=True),
+        "horizon": Range(1, MAX_STEPS, integer=True),
+        "batch_size": Range(1, 65536, integer=True),
+        "seed": Range(0, MAX_SEED, integer=True),
+        "policy_seed": Range(0, MAX_SEED, integer=True),
+        "radius": Range(0, MAX_DISTANCE),
+        "sweep_radii": Range(0, MAX_DISTANCE),
+    },
+)
 
 
 ProgressFn = Callable[[int], None]
