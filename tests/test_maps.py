@@ -142,7 +142,7 @@ def test_random_city_refuses_bad_arguments() -> None:
     with pytest.raises(ValueError, match="height"):
         random_city(4, 10, 0)
     with pytest.raises(ValueError, match="width"):
-        random_city(10, 129, 0)
+        random_city(10, 513, 0)
     with pytest.raises(ValueError, match="density"):
         random_city(10, 10, 0, density=1.5)
     with pytest.raises(ValueError, match="block_min"):
@@ -192,7 +192,7 @@ def test_comments_and_blank_lines_are_ignored() -> None:
         ("; header\n.....\n..X..\n.....\n.....\n.....\n", 3, 3, "unknown map character"),
         (".....\n.....\n.. ..\n.....\n.....\n", 3, 3, "unknown map character"),
         ("....\n....\n....\n....\n", None, None, "4x4"),
-        ("." * 129 + "\n" + ("." * 129 + "\n") * 5, None, None, "6x129"),
+        ("." * 513 + "\n" + ("." * 513 + "\n") * 5, None, None, "6x513"),
         (("#####\n") * 5, None, None, "no open cell"),
         ("; only a comment\n\n", None, None, "no rows"),
     ],
@@ -262,3 +262,15 @@ def test_bad_scenario_files_raise_map_error(tmp_path) -> None:
         with pytest.raises(MapError, match=words) as info:
             resolve(city, path)
         assert str(path) in str(info.value)
+
+
+def test_maps_up_to_512_cells_a_side_run() -> None:
+    """Spec section 1 (v2): sides up to 512 (real-city imports), not only 128."""
+    city = random_city(512, 300, seed=1)
+    assert city.shape == (512, 300)
+    sim = Sim(2, map=city)
+    sim.reset(np.arange(2))
+    res = sim.step(np.zeros((2, sim.action_size)))
+    assert res.reward.shape == (2,) and sim.obs_grid.shape[-2:] == (512, 300)
+    text = "\n".join(["." * 512] * 512) + "\n"
+    assert parse_map(text).shape == (512, 512)

@@ -88,7 +88,7 @@ def random_city(
 
     ``density`` (share of blocks holding a structure) overrides the config's.
     The same arguments always give the same map.  Raises ``ValueError`` for a
-    size outside 5..128 and ``MapError`` if no valid layout is found (only
+    size outside 5..512 and ``MapError`` if no valid layout is found (only
     with extreme configurations)."""
     cfg = config or CityGenConfig()
     if density is not None:

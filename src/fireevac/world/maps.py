@@ -12,7 +12,7 @@ from fireevac.world.terrain import TERRAIN_CHARS
 
 MIN_SIZE = 5
 """Smallest accepted map side, cells (spec section 1)."""
-MAX_SIZE = 128
+MAX_SIZE = 512
 """Largest accepted map side, cells (spec section 1)."""
 
 
