@@ -2,8 +2,9 @@
 
 ``test_digests.py`` was recorded before the core redesign and covers 20 episodes of each
 policy; these cover 200 episodes of the scripted team in Env-IV at r = 5, recorded after
-the scripted team's belief took the core's own evacuee rules (issue 8, point 4), so that
-later refactors keep it bit-exact too.  ``python tests/test_digests_wide.py`` prints them.
+the scripted team's belief took the core's own evacuee rules (issue 8, point 4), and re-recorded for the v2 evacuee
+model and the scripted team without privileged knowledge (issue 9), so that later
+refactors keep it bit-exact too.  ``python tests/test_digests_wide.py`` prints them.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import pytest
 from fireevac.eval.runner import EvalConfig, evaluate_cell
 
 EXPECTED = {
-    "scripted-IV": "98aed2637765a0fad07e63afaf443028e56f9a636e15e38425738f367f6a55db",
+    "scripted-IV": "96343713607c9524e7050447a567170dc0489bec29cef6b0636f1a09c01b9473",
 }
 
 
