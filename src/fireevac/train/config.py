@@ -81,10 +81,11 @@ class ImitationConfig:
     reward_scale: float = 0.1
     """Multiplier of the rewards in the return targets (PPO's ``reward_scale``: the critic then
     predicts the values PPO sees)."""
-    dagger_rounds: int = 4
+    dagger_rounds: int = 8
     """DAgger rounds after the first fit: the network drives, the scripted team labels, the data is
-    aggregated and the fit continues.  The network-driven (sampled) win rate rose 0.42, 0.50, 0.65 over
-    3 rounds."""
+    aggregated and the fit continues.  With the v1 evacuee the network-driven (sampled) win rate rose
+    0.42, 0.50, 0.65 over 3 rounds; with the v2 evacuee (issue 9) 0.17, 0.25, 0.42, 0.51 over 4 and
+    still rising, so 8 (docs/training.md, "The shipped policy")."""
     dagger_frames: int = 50_000
     """Frames collected per DAgger round."""
     dagger_epochs: int = 5
