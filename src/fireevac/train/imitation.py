@@ -35,8 +35,10 @@ It is the first stage of ``fireevac train`` (``TrainConfig.warm_start``);
 it alone: collects, fits, writes the checkpoint and evaluates it on Env-I.
 Measured on 2 CPU cores with the default model: 100k scripted frames and 3
 DAgger rounds of 50k, 317 s, won 78.5 % of 200 deterministic Env-I episodes
-(seeds from 1e6); with 4 rounds (the default), 305 s inside ``fireevac
-train`` with 2 threads, 85.0 % of 500; without DAgger, 100k frames gave 22.5 %.
+(seeds from 1e6); with 4 rounds, 305 s inside ``fireevac train`` with 2
+threads, 85.0 % of 500; without DAgger, 100k frames gave 22.5 % (v1 evacuee).
+With the v2 evacuee (issue 9): 4 rounds 67.0 % of 500, 8 rounds (the default)
+89.0 %, 429 s.
 """
 
 from __future__ import annotations
