@@ -365,6 +365,15 @@ register_command(
     "runs/<name>__<seed>__<time>/ with the resolved config, TensorBoard scalars and a CSV of them, periodic "
     "Env-I evaluations and atomic checkpoints; --resume continues a run. Details: docs/training.md.",
 )
+register_command(
+    "plot-runs",
+    "plot training runs' evaluation win rate against frames and wall-clock time (mean ± se per group)",
+    "fireevac.train.curves:add_plot_runs_arguments",
+    "fireevac.train.curves:run_plot_runs",
+    description="Read the scalars.csv (or scalars.csv.gz) of training run folders, group the runs by a config "
+    "setting (default: name, so the seeds of one recipe form a group) and draw the Env-I evaluation win rate "
+    "as mean ± standard error across each group's runs against frames and against wall-clock time.",
+)
 
 
 # ----------------------------------------------------------------------------

@@ -1,0 +1,161 @@
+"""Learning curves of training runs: ``fireevac plot-runs RUN_DIR... --out curves.png`` (issue 10, point 3).
+
+Reads each run folder's ``scalars.csv`` (or ``scalars.csv.gz``, as ``records/runs/`` keeps them) and
+``config.yaml``, groups the runs (by default by the run's ``name`` setting: the seeds of one recipe
+form a group) and draws the evaluation win rate (``eval/win_rate``, deterministic Env-I episodes on
+the validation seeds) as mean ± standard error across the runs of each group, against frames and
+against wall-clock time.  Wall-clock time counts from the start of the run: a warm start's own
+duration (``imitation/wall_time``) is added before its first PPO frame.
+
+Runs of a group are put on a common axis by carrying each run's last value forward (a step
+function) and dropping it beyond its last evaluation; the standard error needs two runs or more.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import gzip
+import io
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from fireevac.cliutil import check_output_path
+from fireevac.config import ConfigError
+
+METRIC = "eval/win_rate"
+"""The scalar the curves show by default."""
+
+
+@dataclass
+class RunCurve:
+    """One run's curve: ``frames`` and ``wall`` (seconds since the run started) of each value."""
+
+    path: Path
+    group: str
+    frames: np.ndarray
+    wall: np.ndarray
+    values: np.ndarray
+
+
+def _read_scalars(run: Path) -> list[dict[str, str]]:
+    plain, packed = run / "scalars.csv", run / "scalars.csv.gz"
+    if plain.is_file():
+        text = plain.read_text(encoding="utf-8")
+    elif packed.is_file():
+        text = gzip.decompress(packed.read_bytes()).decode("utf-8")
+    else:
+        raise ConfigError(f"{run}: not a training run folder (no scalars.csv or scalars.csv.gz)")
+    rows = list(csv.DictReader(io.StringIO(text)))
+    if rows and not {"frames", "wall_time", "tag", "value"} <= set(rows[0]):
+        raise ConfigError(f"{run}: scalars.csv lacks the columns frames, wall_time, tag, value")
+    return rows
+
+
+def load_run(run: str | Path, metric: str = METRIC, group_by: str = "name") -> RunCurve:
+    """The curve of ``metric`` in run folder ``run``; its group is the config's ``group_by`` setting."""
+    run = Path(run)
+    if not run.is_dir():
+        raise ConfigError(f"{run}: no such run folder")
+    rows = _read_scalars(run)
+    config: dict = {}
+    if (run / "config.yaml").is_file():
+        try:
+            config = yaml.safe_load((run / "config.yaml").read_text(encoding="utf-8")) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{run / 'config.yaml'}: not valid YAML ({e})") from None
+    group = str(config.get(group_by, run.name.split("__")[0]))
+    try:
+        times = [float(r["wall_time"]) for r in rows]
+        warm = sum(float(r["value"]) for r in rows if r["tag"] == "imitation/wall_time")
+        picked = [(int(r["frames"]), float(r["wall_time"]), float(r["value"])) for r in rows if r["tag"] == metric]
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"{run}: unreadable scalars.csv ({e})") from None
+    if not picked:
+        raise ConfigError(f"{run}: no {metric!r} values (was the run evaluated? eval_interval > 0)")
+    # a resumed run logs a checkpoint's frames again: keep the last value per frame count
+    by_frames = {f: (w, v) for f, w, v in picked}
+    frames = np.array(sorted(by_frames), dtype=np.int64)
+    start = min(times) - warm
+    wall = np.array([by_frames[f][0] - start for f in frames])
+    values = np.array([by_frames[f][1] for f in frames])
+    return RunCurve(run, group, frames, wall, values)
+
+
+def group_stats(curves: list[RunCurve], axis: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(x, mean, standard error, runs) of curves on the union of their x values (``axis``: ``frames``
+    or ``wall``), each run's value carried forward up to its last point; se is NaN with one run."""
+    xs = np.unique(np.concatenate([getattr(c, axis) for c in curves]).astype(np.float64))
+    vals = np.full((len(curves), len(xs)), np.nan)
+    for i, c in enumerate(curves):
+        x = getattr(c, axis).astype(np.float64)
+        idx = np.searchsorted(x, xs, side="right") - 1
+        ok = (idx >= 0) & (xs <= x[-1])
+        vals[i, ok] = c.values[idx[ok]]
+    n = np.sum(~np.isnan(vals), axis=0)
+    mean = np.nanmean(np.where(n > 0, vals, 0.0), axis=0)
+    with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)  # columns with one run: no spread
+        sd = np.nanstd(vals, axis=0, ddof=1) if len(curves) > 1 else np.full(len(xs), np.nan)
+        se = np.where(n >= 2, sd / np.sqrt(np.maximum(n, 1)), np.nan)
+    return xs, mean, se, n
+
+
+def plot_runs(curves: list[RunCurve], out: str | Path, metric: str = METRIC, target: float | None = 0.71) -> Path:
+    """Draw ``metric`` of ``curves`` grouped (mean ± se) against frames and wall-clock time into ``out``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[str, list[RunCurve]] = defaultdict(list)
+    for c in curves:
+        groups[c.group].append(c)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), dpi=120, sharey=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (name, members) in enumerate(groups.items()):
+        color = colors[i % len(colors)]
+        for ax, axis, scale in ((axes[0], "frames", 1e-6), (axes[1], "wall", 1 / 60)):
+            x, mean, se, _ = group_stats(members, axis)
+            ax.step(x * scale, mean, where="post", color=color, label=f"{name} ({len(members)} run(s))")
+            if len(members) > 1:
+                ax.fill_between(x * scale, mean - se, mean + se, step="post", color=color, alpha=0.25, lw=0)
+    for ax, label in ((axes[0], "frames (millions)"), (axes[1], "wall-clock time (minutes)")):
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+        if target is not None:
+            ax.axhline(target, color="grey", ls=":", lw=1)
+    axes[0].set_ylabel(f"{metric} (mean ± se across runs)")
+    axes[0].legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    out = Path(out)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def add_plot_runs_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="training run folders (runs/<name>__<seed>__<time>)")
+    p.add_argument("--out", default="curves.png", help="image to write (default: curves.png)")
+    p.add_argument("--metric", default=METRIC, help=f"scalar tag to plot (default: {METRIC})")
+    p.add_argument("--group-by", default="name",
+                   help="config setting whose value groups the runs into one line each (default: name)")  # fmt: skip
+    p.add_argument("--target", type=float, default=0.71,
+                   help="draw a horizontal line at this value (default: 0.71, the paper's Env-I win rate)")  # fmt: skip
+
+
+def run_plot_runs(args: argparse.Namespace) -> int:
+    out = check_output_path(args.out, ".png")
+    curves = [load_run(r, args.metric, args.group_by) for r in args.runs]
+    plot_runs(curves, out, args.metric, args.target)
+    for c in curves:
+        best = int(np.argmax(c.values))
+        print(f"{c.path}: group {c.group!r}, {len(c.values)} values, best {c.values[best]:.3f} at "
+              f"{c.frames[best]:,} frames, last {c.values[-1]:.3f} at {c.frames[-1]:,}")  # fmt: skip
+    print(f"wrote {out}")
+    return 0
