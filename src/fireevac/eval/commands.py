@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from fireevac.cliutil import UsageError, add_policy_argument, check_output_path, non_negative_int, positive_int
+from fireevac.eval.metrics import format_share
 from fireevac.eval.runner import CONDITIONS, EvalConfig
 from fireevac.eval.scenarios import (
     ENVIRONMENTS,
@@ -181,12 +182,6 @@ def _st(st: Any, scale: float = 1.0, unit: str = "") -> str:
     return f"{st.mean * scale:.2f}{se}{unit} (n={st.n})"
 
 
-def _share(st: Any) -> str:
-    if st.mean is None:
-        return "undefined (n=0)"
-    return f"{_count(st)} of {st.n} ({100 * st.mean:.1f} %)"
-
-
 def _count(st: Any) -> int:
     return 0 if st.mean is None else round(st.mean * st.n)
 
@@ -201,13 +196,14 @@ def summary_text(s: dict[str, Any], horizon: int) -> str:
             f"panic {_st(s['time_to_safety_panic'])}, rescue {_st(s['time_to_safety_rescue'])}",
             f"panic ratio mean(T_panic)/mean(T_rational) {_st(s['panic_ratio'])} over the episodes safe in both "
             f"(median of per-episode ratios {med_txt})",
-            f"panicking evacuee never safe within {horizon} steps: {_share(s['panic_never_safe'])}",
-            f"casualties: rational {_share(s['rational_casualty'])}, panic {_share(s['panic_casualty'])}, "
-            f"rescue {_share(s['rescue_casualty'])}",
+            f"panicking evacuee never safe within {horizon} steps: {format_share(s['panic_never_safe'])}",
+            f"casualties: rational {format_share(s['rational_casualty'])}, panic {format_share(s['panic_casualty'])}, "
+            f"rescue {format_share(s['rescue_casualty'])}",
             f"percent improvement {_st(s['percent_improvement'], 100, ' %')} (intercepted, safe in all three "
             f"conditions)",
-            f"intercepted evacuees never safe while guided: {_share(s['guided_never_safe'])}; dead while guided: "
-            f"{_share(s['guided_casualty'])}, {_count(s['guided_harm'])} of whom survive unaided (panic condition)",
+            f"intercepted evacuees never safe while guided: {format_share(s['guided_never_safe'])}; "
+            f"dead while guided: {format_share(s['guided_casualty'])}, {_count(s['guided_harm'])} of whom "
+            "survive unaided (panic condition)",
             f"hazard-zone time {_st(s['hazard_time'], 1, ' steps')} (rescue condition)",
         ]
     )

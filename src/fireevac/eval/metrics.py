@@ -314,6 +314,14 @@ def format_stat(stat: Stat, scale: float = 1.0, digits: int = 2) -> str:
     return f"{stat.mean * scale:.{digits}f} ± {se}"
 
 
+def format_share(stat: Stat) -> str:
+    """``"12 of 100 (12.0 ± 3.3 %)"``: a share as a count and a percentage with its standard error."""
+    if stat.mean is None:
+        return "undefined (n = 0)"
+    se = "" if stat.se is None else f" ± {100 * stat.se:.1f}"
+    return f"{round(stat.mean * stat.n)} of {stat.n} ({100 * stat.mean:.1f}{se} %)"
+
+
 TABLE_I = (
     ("win_rate", "Win rate (%)", 100.0),
     ("capture_time", "Capture time", 1.0),

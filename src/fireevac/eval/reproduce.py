@@ -34,7 +34,7 @@ import numba
 from fireevac import __version__
 from fireevac.config import SimConfig
 from fireevac.eval import plots
-from fireevac.eval.metrics import Stat, json_summary
+from fireevac.eval.metrics import Stat, format_share, json_summary
 from fireevac.eval.runner import CONDITIONS, CellResult, EvalConfig, evaluate_cell, relabel
 from fireevac.eval.scenarios import ENVIRONMENTS, RADIUS_ALL, EvalError, effective_radii, env_radius, format_radius
 from fireevac.eval.tables import (
@@ -254,14 +254,6 @@ def reproduce(
     return res
 
 
-def _share(st: Stat) -> str:
-    """``"12 of 100 (12.0 ± 3.3 %)"``: a share as a count and a percentage with its standard error."""
-    if st.mean is None:
-        return "undefined (n = 0)"
-    se = "" if st.se is None else f" ± {100 * st.se:.1f}"
-    return f"{round(st.mean * st.n)} of {st.n} ({100 * st.mean:.1f}{se} %)"
-
-
 def _ratio(st: Stat) -> str:
     if st.mean is None:
         return "undefined (n = 0)"
@@ -309,10 +301,11 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         f"| {PAPER_CLAIMS['q1_ratio']} |",
         f"| median of the per-episode ratios T_panic / T_rational (same episodes) | "
         f"{_num(s1['panic_ratio_median'], 2)} | not reported |",
-        f"| panicking evacuee never safe within {ec.horizon} steps | {_share(s1['panic_never_safe'])} | not reported |",
-        f"| casualties, rational | {_share(s1['rational_casualty'])} | not reported |",
-        f"| casualties, panic without rescuers | {_share(s1['panic_casualty'])} | not reported |",
-        f"| casualties, panic with rescuers | {_share(s1['rescue_casualty'])} | not reported |",
+        f"| panicking evacuee never safe within {ec.horizon} steps | {format_share(s1['panic_never_safe'])} "
+        "| not reported |",
+        f"| casualties, rational | {format_share(s1['rational_casualty'])} | not reported |",
+        f"| casualties, panic without rescuers | {format_share(s1['panic_casualty'])} | not reported |",
+        f"| casualties, panic with rescuers | {format_share(s1['rescue_casualty'])} | not reported |",
         f"| steps to interception | {_fmt(s1['capture_time'])} | {PAPER_CLAIMS['q1_engage']} |",
         f"| time to safety, rational | {_fmt(s1['time_to_safety_rational'])} | green curve |",
         f"| time to safety, panic | {_fmt(s1['time_to_safety_panic'])} | black curve |",
@@ -361,9 +354,9 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         f"| intercepted episodes with improvement > 60 % | {above} of {len(pis)} | {PAPER_CLAIMS['scatter_above']} |",
         f"| mean percent improvement | {_fmt(s5['percent_improvement'], 100, unit=' %')} | not reported |",
         f"| median percent improvement | {_pct(s5['percent_improvement_median'])} | not reported |",
-        f"| intercepted evacuees never safe while guided | {_share(s5['guided_never_safe'])} | not reported |",
-        f"| intercepted evacuees dead while guided | {_share(s5['guided_casualty'])} | not reported |",
-        f"| of them, alive unaided (panic condition, same seed) | {_share(s5['guided_harm'])} | not reported |",
+        f"| intercepted evacuees never safe while guided | {format_share(s5['guided_never_safe'])} | not reported |",
+        f"| intercepted evacuees dead while guided | {format_share(s5['guided_casualty'])} | not reported |",
+        f"| of them, alive unaided (panic condition, same seed) | {format_share(s5['guided_harm'])} | not reported |",
         "",
         "Percent improvement is defined on the intercepted episodes whose evacuee reaches safety in all three",
         "conditions (and whose panic cost time); the guided shares are over all intercepted episodes.  An",
@@ -380,7 +373,7 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         cs = c.summary
         L.append(
             f"| {format_radius(c.radius)} | {_fmt(cs['win_rate'], 100)} | {_fmt(cs['percent_improvement'], 100)} "
-            f"| {_pct(cs['percent_improvement_median'])} | {_share(cs['guided_never_safe'])} |"
+            f"| {_pct(cs['percent_improvement_median'])} | {format_share(cs['guided_never_safe'])} |"
         )
     finite = [c for c in res.sweep if c.radius != RADIUS_ALL]
     compared = ([max(finite, key=lambda c: c.radius)] if finite else []) + [
