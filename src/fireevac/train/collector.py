@@ -1,19 +1,25 @@
-"""Batches of recurrent-policy experience from TorchRL's ``Collector``.
+"""Batches of recurrent-policy experience from the TorchRL environment, collected on a lean path.
 
-The environment is wrapped with a ``TensorDictPrimer`` for the LSTM state
-(``recurrent_state_h/c``) and the previous action (``prev_action``), zeroed on
-reset, so the collector carries each environment's state from step to step
-(the trunk and ``ActionMemory`` write it to ``("next", ...)``) and stores at
-every step the state the policy read.
-``is_init`` comes from the environment itself.  Finished environments are
-reset through TorchRL's partial ``"_reset"`` protocol.
+The collector steps ``FireEvacTorchEnv`` through its tensor methods
+(``step_tensors``, ``done_tensors``, ``observation_tensors``, ``reset_where``:
+the same transitions as its ``_step``/``_reset``, which are built on them) and
+the policy through ``ActorCritic.act`` (the actor and critic modules' numbers,
+one ``lstm_cell`` step, no TensorDict per step).  TorchRL's ``Collector`` over
+the same environment did the same work at a quarter of the speed: the
+TensorDict bookkeeping of ``EnvBase.step`` and of the policy modules cost
+about 8 ms of the 10 ms of a 64-env step (docs/training.md, "Throughput").
+
+Each environment carries its LSTM state and previous action from step to
+step; ``is_init`` (True on the first observation of an episode) makes the
+policy restart from zeros, and finished environments are reset at once with
+a fresh seed.  Stored at every step: the observation, ``is_init``, the state
+and previous action the policy read, the action, its log-probability and the
+critic's value, the reward and the end flags.
 
 One batch is returned as a TensorDict of shape ``[B, T + 1]``: the T
 transitions, then a tail column holding the observation and LSTM state after
 the last transition (``"valid"`` is False there), whose value bootstraps the
 advantages and which the per-epoch value recomputation continues into.
-(``benchmarks/bench_train.py`` measured this collector at the speed of a
-hand-written loop over the same environment, so no lean loop is used.)
 """
 
 from __future__ import annotations
@@ -22,21 +28,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
-from torchrl.data import Unbounded
-from torchrl.envs import TensorDictPrimer, TransformedEnv
+from tensordict import TensorDict, TensorDictBase
 
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActionMemory, ActorCritic
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic
 from fireevac.train.torchrl_env import FireEvacTorchEnv
-
-STORED_ROOT = (
-    OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION, "action", "action_log_prob", "state_value",
-)  # fmt: skip
-"""Root keys kept per step."""
-STORED_NEXT = ("reward", "done", "terminated", "truncated")
-"""``"next"`` keys kept per step."""
 
 
 @dataclass
@@ -66,28 +61,14 @@ class EpisodeStats:
             out["capture_time"] = float(np.mean(self.capture_steps))
         return out
 
-    @classmethod
-    def from_batch(cls, batch: TensorDictBase) -> EpisodeStats:
-        """The episodes that ended in a collected ``[B, T]`` batch."""
-        done = batch.get(("next", "done")).squeeze(-1)
-        info = batch.get(("next", "info"))[done]
-        won = info.get("intercepted").any(-1)
-        cap = info.get("capture_step").masked_fill(~info.get("intercepted"), 1 << 30).min(-1).values
-        return cls(
-            returns=info.get("episode_return").squeeze(-1).tolist(),
-            lengths=info.get("episode_length").squeeze(-1).tolist(),
-            intercepted=won.tolist(),
-            capture_steps=cap[won].tolist(),
-        )
-
-
-def recurrent_primer(env: FireEvacTorchEnv, model: ActorCritic) -> TensorDictPrimer:
-    """Primer that adds the zero-initialised LSTM state and previous action to the env's observations."""
-    B = env.batch_size[0]
-    shape = (B, model.trunk.core.num_layers, model.trunk.core.hidden_size)
-    specs = {STATE_H: Unbounded(shape=shape), STATE_C: Unbounded(shape=shape)}
-    specs[PREV_ACTION] = Unbounded(shape=(B, model.action_size))
-    return TensorDictPrimer(specs, expand_specs=False)
+    def add(self, info: dict[str, torch.Tensor], idx: np.ndarray) -> None:
+        """Record the episodes of the envs ``idx`` that just ended (``info``: ``info_tensors()``)."""
+        won = info["intercepted"][idx].any(-1)
+        cap = info["capture_step"][idx].masked_fill(~info["intercepted"][idx], 1 << 30).min(-1).values
+        self.returns += info["episode_return"][idx].reshape(-1).tolist()
+        self.lengths += info["episode_length"][idx].reshape(-1).tolist()
+        self.intercepted += won.tolist()
+        self.capture_steps += cap[won].tolist()
 
 
 class RolloutCollector:
@@ -100,34 +81,59 @@ class RolloutCollector:
         self.env, self.model = env, model
         self.num_envs, self.steps = B, frames_per_batch // B
         self.frames_per_batch = frames_per_batch
-        policy = TensorDictSequential(model.actor, ActionMemory(), model.critic)
-        self._collector = Collector(
-            TransformedEnv(env, recurrent_primer(env, model)),
-            policy,
-            frames_per_batch=frames_per_batch,
-            total_frames=-1,
-            split_trajs=False,
-        )
-        self._iter = iter(self._collector)
+        self._is_init = torch.from_numpy(env.reset_where(None))
+        self._vector, self._grid = env.observation_tensors()
+        self._h, self._c = model.initial_state(B)
+        self._prev = torch.zeros(B, model.action_size)
 
     @torch.no_grad()
     def collect(self) -> tuple[TensorDictBase, EpisodeStats]:
         """Run T steps of every env with the current (sampling) policy."""
-        data = next(self._iter)
-        if data.batch_size != (self.num_envs, self.steps):
-            raise RuntimeError(f"collector returned a batch of shape {tuple(data.batch_size)}")
-        stats = EpisodeStats.from_batch(data)
-        batch = data.select(*STORED_ROOT)
-        batch.set("next", data.get("next").select(*STORED_NEXT))
-        batch.set("valid", torch.ones(*batch.shape, 1, dtype=torch.bool))
-        last = data[:, -1].get("next").select(OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION).clone()
-        self.model.trunk(last)
-        self.model.critic(last)
-        tail = batch[:, -1:].clone()
-        tail.update(last.select(*STORED_ROOT, strict=False).unsqueeze(1))
-        tail.set("valid", torch.zeros(self.num_envs, 1, 1, dtype=torch.bool))
-        return torch.cat([batch, tail], 1), stats
+        env, model, B, T = self.env, self.model, self.num_envs, self.steps
+        vector = torch.empty(B, T + 1, *self._vector.shape[1:])
+        grid = torch.empty(B, T + 1, *self._grid.shape[1:], dtype=self._grid.dtype)
+        is_init = torch.zeros(B, T + 1, 1, dtype=torch.bool)
+        h = torch.empty(B, T + 1, *self._h.shape[1:])
+        c = torch.empty(B, T + 1, *self._c.shape[1:])
+        prev = torch.empty(B, T + 1, model.action_size)
+        action = torch.zeros(B, T + 1, model.action_size)
+        log_prob = torch.zeros(B, T + 1)
+        value = torch.empty(B, T + 1, 1)
+        flags = {k: torch.zeros(B, T + 1, 1, dtype=torch.bool) for k in ("done", "terminated", "truncated")}
+        reward = torch.zeros(B, T + 1, 1)
+        stats = EpisodeStats()
+        for t in range(T + 1):
+            vector[:, t], grid[:, t], is_init[:, t, 0] = self._vector, self._grid, self._is_init
+            h[:, t], c[:, t], prev[:, t] = self._h, self._c, self._prev
+            a, lp, v, h1, c1 = model.act(self._vector, self._grid, self._is_init, self._h, self._c, self._prev)
+            value[:, t] = v
+            if t == T:
+                break  # the tail column: only the value of the state after the last transition
+            action[:, t], log_prob[:, t] = a, lp
+            reward[:, t, 0] = env.step_tensors(a)
+            done = env.done_tensors()
+            for k, f in flags.items():
+                f[:, t, 0] = done[k]
+            ended = done["done"].numpy()
+            if ended.any():
+                idx = np.flatnonzero(ended)
+                stats.add(env.info_tensors(), idx)
+                self._is_init = torch.from_numpy(env.reset_where(ended))
+            else:
+                self._is_init = torch.zeros(B, dtype=torch.bool)
+            self._vector, self._grid = env.observation_tensors()
+            self._h, self._c, self._prev = h1, c1, a
+        valid = torch.ones(B, T + 1, 1, dtype=torch.bool)
+        valid[:, T] = False
+        batch = TensorDict(
+            {
+                OBS_VECTOR: vector, OBS_GRID: grid, "is_init": is_init, STATE_H: h, STATE_C: c, PREV_ACTION: prev,
+                "action": action, "action_log_prob": log_prob, "state_value": value, "valid": valid,
+                "next": TensorDict({"reward": reward, **flags}, batch_size=[B, T + 1]),
+            },
+            batch_size=[B, T + 1],
+        )  # fmt: skip
+        return batch, stats
 
     def shutdown(self) -> None:
-        """Release the collector."""
-        self._collector.shutdown()
+        """Nothing to release (kept for the trainer's life cycle)."""

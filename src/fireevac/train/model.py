@@ -39,6 +39,7 @@ from torch import nn
 from torchrl.modules import TanhNormal
 
 from fireevac.core.layout import EVACUEE_FIELDS, RESCUER_FIELDS, TERRAIN_CHANNELS, ObservationLayout, record_slice
+from fireevac.train.distribution import SquashedNormal
 
 OBS_VECTOR = ("observation", "vector")
 """Key of the flat observation vector."""
@@ -187,10 +188,15 @@ class RecurrentCore(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step: ``x [B, F]``, ``is_init [B]``, state ``[B, layers, H]``."""
         keep = (~is_init).to(x.dtype).view(-1, 1, 1)
-        h0 = (h * keep).transpose(0, 1).contiguous()
-        c0 = (c * keep).transpose(0, 1).contiguous()
-        y, (h1, c1) = self.lstm(x.unsqueeze(1), (h0, c0))
-        return y.squeeze(1), h1.transpose(0, 1), c1.transpose(0, 1)
+        h, c = h * keep, c * keep
+        hs, cs = [], []
+        for layer in range(self.num_layers):
+            # one cell step with the LSTM's own weights: about 2.5x faster than nn.LSTM on a 1-step sequence
+            weights = [getattr(self.lstm, f"{w}_l{layer}") for w in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")]
+            x, c_l = torch.lstm_cell(x, (h[:, layer], c[:, layer]), *weights)
+            hs.append(x)
+            cs.append(c_l)
+        return x, torch.stack(hs, 1), torch.stack(cs, 1)
 
     def sequence(self, x: torch.Tensor, is_init: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         """Outputs for ``x [N, T, F]`` with resets ``is_init [N, T]`` and the
@@ -260,28 +266,58 @@ class RecurrentTrunk(TensorDictModuleBase):
             h0, c0 = self.initial_state(n, vector.device)
             h = h0 if bd == 1 else h0.unsqueeze(1).expand(n, lead[1], *h0.shape[1:])
             c = c0 if bd == 1 else c0.unsqueeze(1).expand(n, lead[1], *c0.shape[1:])
-        x = self.encoder(vector, grid, self._previous_action(tensordict, vector))
+        prev = tensordict.get(PREV_ACTION, None)
         if bd == 1:
-            y, h1, c1 = self.core.step(x, is_init, h, c)
-            tensordict.set(EMBED, torch.cat([y, x], -1) if self.skip else y)
+            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev)
+            tensordict.set(EMBED, embed)
             tensordict.set(("next", STATE_H), h1)
             tensordict.set(("next", STATE_C), c1)
         elif bd == 2:
-            y = self.core.sequence(x, is_init, h[:, 0], c[:, 0])
-            tensordict.set(EMBED, torch.cat([y, x], -1) if self.skip else y)
+            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev))
         else:
             raise ValueError(f"the trunk takes a [B] step or [N, T] sequences, got batch size {tuple(lead)}")
         return tensordict
 
-    def _previous_action(self, tensordict: TensorDictBase, vector: torch.Tensor) -> torch.Tensor | None:
+    def embed_step(
+        self,
+        vector: torch.Tensor,
+        grid: torch.Tensor,
+        is_init: torch.Tensor,
+        h: torch.Tensor,
+        c: torch.Tensor,
+        prev: torch.Tensor | None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step of B environments: ``(embed, h1, c1)`` from the observation, ``is_init [B]``, the
+        state ``[B, layers, hidden]`` and the previous action in physical units (None: zeros)."""
+        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector))
+        y, h1, c1 = self.core.step(x, is_init, h, c)
+        return (torch.cat([y, x], -1) if self.skip else y), h1, c1
+
+    def embed_sequence(
+        self,
+        vector: torch.Tensor,
+        grid: torch.Tensor,
+        is_init: torch.Tensor,
+        h0: torch.Tensor,
+        c0: torch.Tensor,
+        prev: torch.Tensor | None,
+    ) -> torch.Tensor:
+        """``embed [N, T, E]`` of N sequences of T steps (``is_init [N, T]``; ``h0, c0 [N, layers, hidden]``
+        the state before each row's first step)."""
+        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector))
+        y = self.core.sequence(x, is_init, h0, c0)
+        return torch.cat([y, x], -1) if self.skip else y
+
+    def _previous_action(
+        self, prev: torch.Tensor | None, is_init: torch.Tensor, vector: torch.Tensor
+    ) -> torch.Tensor | None:
         """The previous action rescaled to [-1, 1], zero where ``is_init`` or where none is given."""
         if not self.encoder.action_size:
             return None
-        prev = tensordict.get(PREV_ACTION, None)
         shape = (*vector.shape[:-1], self.encoder.action_size)
         if prev is None:
             return vector.new_zeros(shape)
-        keep = ~tensordict.get("is_init").reshape(*vector.shape[:-1], 1)
+        keep = ~is_init.reshape(*vector.shape[:-1], 1)
         return ((prev.reshape(shape) - self.prev_mid) / self.prev_half) * keep
 
 
@@ -357,6 +393,49 @@ class ActorCritic(nn.Module):
         )
         self.actor = ProbabilisticTensorDictSequential(self.trunk, params, dist)
         self.critic = TensorDictModule(self.critic_head, in_keys=[EMBED], out_keys=["state_value"])
+        self.dist = SquashedNormal(low, high, cfg.loc_bound, cfg.scale_min)
+
+    @torch.no_grad()
+    def act(
+        self,
+        vector: torch.Tensor,
+        grid: torch.Tensor,
+        is_init: torch.Tensor,
+        h: torch.Tensor,
+        c: torch.Tensor,
+        prev: torch.Tensor | None,
+        deterministic: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step of B environments without TensorDicts (the collector's fast path; the same numbers as
+        ``actor`` then ``critic``): ``(action, log_prob, value [B, 1], h1, c1)``."""
+        embed, h1, c1 = self.trunk.embed_step(vector, grid, is_init, h, c, prev)
+        loc, scale = self.dist.params(self.actor_head(embed))
+        if deterministic:
+            action = self.dist.deterministic(loc)
+            log_prob = self.dist.log_prob(action, loc, scale)
+        else:
+            action, log_prob = self.dist.sample(loc, scale)
+        return action, log_prob, self.critic_head(embed), h1, c1
+
+    def evaluate(
+        self,
+        vector: torch.Tensor,
+        grid: torch.Tensor,
+        is_init: torch.Tensor,
+        h0: torch.Tensor,
+        c0: torch.Tensor,
+        prev: torch.Tensor | None,
+        value_only: bool = False,
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
+        """N sequences of T steps (see ``RecurrentTrunk.embed_sequence``): ``(loc, scale, value [N, T, 1])``
+        of the pre-tanh Normal and the critic, one trunk pass for both (``(None, None, value)`` with
+        ``value_only``)."""
+        embed = self.trunk.embed_sequence(vector, grid, is_init, h0, c0, prev)
+        value = self.critic_head(embed)
+        if value_only:
+            return None, None, value
+        loc, scale = self.dist.params(self.actor_head(embed))
+        return loc, scale, value
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
         """Zero LSTM state for ``batch`` environments."""

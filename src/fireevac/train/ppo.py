@@ -3,9 +3,11 @@
 The configuration (``TrainConfig``, every hyperparameter with the paper's
 value as default) lives in :mod:`fireevac.train.config`.  Read this module
 top to bottom: the builders, then ``train`` whose loop has one banner per
-phase: collect, advantages, update, log, evaluate, checkpoint.  The PPO pieces are TorchRL's: ``ClipPPOLoss`` (clipped
-surrogate, smooth-L1 critic loss, entropy bonus), ``GAE``, and a
-``ReplayBuffer`` that serves the sub-batches.  Sub-batches are whole time
+phase: collect, advantages, update, log, evaluate, checkpoint.  The PPO pieces
+are TorchRL's numbers on a lean path: the loss is ``ClipPPOLoss``'s (clipped
+surrogate, smooth-L1 critic loss, entropy bonus), written on plain tensors in
+:mod:`fireevac.train.loss` and tested equal to it; the advantages are TorchRL's
+functional ``generalized_advantage_estimate``.  Sub-batches are whole time
 slices ``[rows, seq_len]`` of the collected ``[B, T]`` trajectories, each
 row starting from the LSTM state stored at its first step, so the LSTM is
 trained on sequences.
@@ -30,10 +32,7 @@ from typing import Any
 import numpy as np
 import torch
 from tensordict import TensorDictBase
-from torchrl.data import ReplayBuffer, TensorStorage
-from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
-from torchrl.objectives import ClipPPOLoss
-from torchrl.objectives.value import GAE
+from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 import fireevac
 from fireevac.train.checkpoint import (
@@ -49,8 +48,10 @@ from fireevac.train.checkpoint import (
 )
 from fireevac.train.collector import EpisodeStats, RolloutCollector
 from fireevac.train.config import TrainConfig, configure_threads, make_optimizer, usable_threads
+from fireevac.train.diagnostics import rescuer_motion
 from fireevac.train.evaluation import evaluate_checkpoint
-from fireevac.train.model import PREV_ACTION, ActorCritic
+from fireevac.train.loss import LossSettings, ppo_loss
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic
 from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 
@@ -68,41 +69,35 @@ def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
     return ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, cfg.model)
 
 
-def make_loss(cfg: TrainConfig, model: ActorCritic) -> ClipPPOLoss:
-    """TorchRL's clipped PPO loss; the critic reuses the trunk output of the actor pass (see ``ActorCritic``)."""
-    return ClipPPOLoss(
-        model.actor,
-        model.critic,
-        clip_epsilon=cfg.clip_epsilon,
-        entropy_bonus=cfg.entropy_coef > 0,
-        entropy_coeff=cfg.entropy_coef,
-        critic_coeff=cfg.critic_coef,
-        loss_critic_type=cfg.loss_critic_type,
-        normalize_advantage=cfg.normalize_advantage,
-        functional=False,
-    )
+def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
+    """The ``[B, T + 1]`` tensors of a collected batch under the names of :data:`fireevac.train.loss.SUB_BATCH_KEYS`
+    (the per-step LSTM states ``h``, ``c``; the rewards, flags and collection values beside them)."""
+    return {
+        "vector": batch.get(OBS_VECTOR), "grid": batch.get(OBS_GRID), "is_init": batch.get("is_init").squeeze(-1),
+        "h": batch.get(STATE_H), "c": batch.get(STATE_C), "prev_action": batch.get(PREV_ACTION),
+        "action": batch.get("action"), "log_prob": batch.get("action_log_prob"),
+        "value": batch.get("state_value"), "reward": batch.get(("next", "reward")),
+        "done": batch.get(("next", "done")), "terminated": batch.get(("next", "terminated")),
+    }  # fmt: skip
 
 
 @torch.no_grad()
-def compute_values(model: ActorCritic, batch: TensorDictBase) -> None:
-    """Write ``state_value`` and ``("next", "state_value")`` of a ``[B, T + 1]``
-    batch with the current critic (one sequence pass; zero after a done)."""
-    seq = batch.select("observation", "is_init", "recurrent_state_h", "recurrent_state_c", PREV_ACTION)
-    model.trunk(seq)
-    v = model.critic_head(seq.get("embed"))
-    done = batch.get(("next", "done"))[:, :-1]
-    batch.get("state_value")[:] = v
-    batch.get(("next", "state_value"))[:, :-1] = torch.where(done, torch.zeros_like(v[:, 1:]), v[:, 1:])
+def compute_values(model: ActorCritic, b: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The current critic's values ``[B, T + 1, 1]`` of a batch (one sequence pass from the stored first states)."""
+    return model.evaluate(
+        b["vector"], b["grid"], b["is_init"], b["h"][:, 0], b["c"][:, 0], b["prev_action"], value_only=True
+    )[2]
 
 
-def _iteration_values(batch: TensorDictBase) -> TensorDictBase:
-    """Values of the collection pass, shifted into ``("next", "state_value")``."""
-    v = batch.get("state_value")
-    nv = torch.zeros_like(v)
-    done = batch.get(("next", "done"))[:, :-1]
-    nv[:, :-1] = torch.where(done, torch.zeros_like(v[:, 1:]), v[:, 1:])
-    batch.set(("next", "state_value"), nv)
-    return batch
+def advantages(cfg: TrainConfig, b: dict[str, torch.Tensor], value: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE advantages and value targets ``[B, T, 1]`` of a batch with values ``[B, T + 1, 1]``; the value
+    after an episode's end is zero (the cut at ``T_max`` is observed through ``t / T_max``)."""
+    done = b["done"][:, :-1]
+    next_value = torch.where(done, torch.zeros_like(value[:, 1:]), value[:, 1:])
+    return generalized_advantage_estimate(
+        cfg.gamma, cfg.gae_lambda, value[:, :-1], next_value, b["reward"][:, :-1] * cfg.reward_scale, done,
+        b["terminated"][:, :-1],
+    )  # fmt: skip
 
 
 def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> TrainConfig:
@@ -133,8 +128,8 @@ class Trainer:
             check_shapes(init, shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size))
             self.model.load_state_dict(init["model"])
         self.shapes = shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size)
-        self.loss = make_loss(cfg, self.model)
-        self.gae = GAE(gamma=cfg.gamma, lmbda=cfg.gae_lambda, value_network=None, average_gae=False)
+        self.loss_settings = LossSettings.from_config(cfg)
+        self.params = [p for p in self.model.parameters() if p.requires_grad]
         self.optim = make_optimizer(cfg, self.model)
         if resume:
             check_shapes(resume, self.shapes)
@@ -264,51 +259,52 @@ class Trainer:
             torch.set_num_threads(usable_threads(cfg.torch_threads))
         # ---- collect --------------------------------------------------------
         batch, stats = self.collector.collect()
-        batch.get(("next", "reward")).mul_(cfg.reward_scale)
-        _iteration_values(batch)
+        b = batch_tensors(batch)
         self.frames += cfg.frames_per_batch
         for g in self.optim.param_groups:
             g["lr"] = self._lr()
-        sums: dict[str, float] = {}
+        T, L, R = cfg.rollout_len, self.seq_len, self.rows
+
+        def as_rows(x: torch.Tensor) -> torch.Tensor:  # [B, T, ...] -> [B * T / L, L, ...]
+            return x[:, :T].reshape(R, L, *x.shape[2:])
+
+        # the time slices of the batch, made once; each row starts from the state stored at its first step
+        rows = {k: as_rows(b[k]) for k in ("vector", "grid", "is_init", "prev_action", "action", "log_prob")}
+        rows["h0"], rows["c0"] = as_rows(b["h"])[:, 0], as_rows(b["c"])[:, 0]
+        sums: dict[str, torch.Tensor] = {}
         n = 0
-        B, T, L = cfg.num_envs, cfg.rollout_len, self.seq_len
+        value = b["value"]
         for epoch in range(cfg.num_epochs):
             # ---- advantages (GAE over the time dimension of [B, T]) -------------
             if cfg.recompute_advantage and epoch > 0:
-                compute_values(model, batch)
-            data = batch[:, :-1]
-            self.gae(data)
-            if epoch == 0:
-                # the time slices of the batch, copied once; a replay buffer over them (no copy)
-                rows = data.select(*LOSS_INPUTS).reshape(B, T // L, L).reshape(self.rows, L).contiguous()
-                buffer = ReplayBuffer(
-                    storage=TensorStorage(rows),
-                    sampler=SamplerWithoutReplacement(drop_last=True),
-                    batch_size=self.sub_rows,
-                )
-            else:
-                # only the advantages and targets change from one epoch to the next
-                for key in ("advantage", "value_target"):
-                    rows.get(key).copy_(data.get(key).reshape(self.rows, L, -1))
+                value = compute_values(model, b)
+            adv, target = advantages(cfg, b, value)
+            rows["advantage"], rows["value_target"] = as_rows(adv), as_rows(target)
             # ---- update ---------------------------------------------------------
-            for _ in range(self.rows // self.sub_rows):
-                sub = buffer.sample()
-                out = self.loss(sub)
+            order = torch.randperm(R)
+            for i in range(R // self.sub_rows):
+                idx = order[i * self.sub_rows : (i + 1) * self.sub_rows]
+                out = ppo_loss(model, {k: v[idx] for k, v in rows.items()}, self.loss_settings)
                 loss = out["loss_objective"] + out["loss_critic"]
                 if "loss_entropy" in out:
                     loss = loss + out["loss_entropy"]
                 self.optim.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.max_grad_norm is not None:
-                    gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
-                    sums["grad_norm"] = sums.get("grad_norm", 0.0) + float(gn)
+                    out["grad_norm"] = torch.nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm, foreach=True)
                 self.optim.step()
                 for k in LOSS_LOGS:
                     if k in out:
-                        sums[k] = sums.get(k, 0.0) + float(out[k].detach().float().mean())
+                        sums[k] = sums.get(k, 0.0) + out[k].detach()
                 n += 1
         self.iteration += 1
-        losses = {k: v / max(n, 1) for k, v in sums.items()}
+        losses = {k: float(v) / max(n, 1) for k, v in sums.items() if v.numel() == 1}
+        names = self.env.sim.layout.action_names
+        for name, v in zip(names, sums.get("action_scale", torch.zeros(0)).tolist(), strict=False):
+            losses[f"action_scale/{name}"] = v / max(n, 1)
+        moved = rescuer_motion(b["vector"], b["is_init"], self.model.grid_shape)
+        for name, v in zip(self.env.sim.layout.rescuer_names, moved.tolist(), strict=True):
+            losses[f"moved/{name}"] = v
         return stats, losses
 
     # -- the loop -----------------------------------------------------------
@@ -387,19 +383,6 @@ class Trainer:
             self._csv.close()
 
 
-LOSS_INPUTS = (
-    "observation",
-    "is_init",
-    "recurrent_state_h",
-    "recurrent_state_c",
-    PREV_ACTION,
-    "action",
-    "action_log_prob",
-    "advantage",
-    "value_target",
-)
-"""The entries of a sub-batch that ``ClipPPOLoss`` reads (the rest of a batch stays out of the buffer)."""
-
 LOSS_LOGS = (
     "loss_objective",
     "loss_critic",
@@ -408,8 +391,11 @@ LOSS_LOGS = (
     "kl_approx",
     "clip_fraction",
     "explained_variance",
+    "grad_norm",
+    "action_scale",
 )
-"""Outputs of ``ClipPPOLoss`` averaged over an iteration and logged as ``losses/<name>``."""
+"""Outputs of ``ppo_loss`` (and the gradient norm before clipping) averaged over an iteration and logged as
+``losses/<name>``."""
 
 
 def _next_multiple(frames: int, interval: int) -> int:

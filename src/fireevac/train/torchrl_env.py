@@ -98,28 +98,28 @@ class FireEvacTorchEnv(EnvBase):
         )
 
     # ------------------------------------------------------------------
+    def observation_tensors(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The current observation ``(vector [B, V] float32, grid [B, C, H, W] uint8)``, copied."""
+        return torch.from_numpy(self.sim.obs_vector.copy()), torch.from_numpy(self.sim.obs_grid.copy())
+
+    def info_tensors(self) -> dict[str, torch.Tensor]:
+        """The hidden truth of ``("info", ...)`` (see the module docstring), copied."""
+        s, B = self.sim.state, self.sim.num_envs
+        return {
+            "intercepted": torch.from_numpy(s.intercepted.copy()),
+            "capture_step": torch.from_numpy(s.capture_step.copy()),
+            "outcome": torch.from_numpy(s.outcome.astype(np.int64).reshape(B, 1)),
+            "episode_return": torch.from_numpy(self._ep_return.astype(np.float32).reshape(B, 1)),
+            "episode_length": torch.from_numpy(s.t.copy().reshape(B, 1)),
+        }
+
     def _observation(self, is_init: np.ndarray) -> TensorDict:
-        sim, s = self.sim, self.sim.state
-        B = sim.num_envs
+        B = self.sim.num_envs
+        vector, grid = self.observation_tensors()
         obs = {
-            "observation": TensorDict(
-                {
-                    "vector": torch.from_numpy(sim.obs_vector.copy()),
-                    "grid": torch.from_numpy(sim.obs_grid.copy()),
-                },
-                batch_size=[B],
-            ),
+            "observation": TensorDict({"vector": vector, "grid": grid}, batch_size=[B]),
             "is_init": torch.from_numpy(is_init.reshape(B, 1)),
-            "info": TensorDict(
-                {
-                    "intercepted": torch.from_numpy(s.intercepted.copy()),
-                    "capture_step": torch.from_numpy(s.capture_step.copy()),
-                    "outcome": torch.from_numpy(s.outcome.astype(np.int64).reshape(B, 1)),
-                    "episode_return": torch.from_numpy(self._ep_return.astype(np.float32).reshape(B, 1)),
-                    "episode_length": torch.from_numpy(s.t.copy().reshape(B, 1)),
-                },
-                batch_size=[B],
-            ),
+            "info": TensorDict(self.info_tensors(), batch_size=[B]),
         }
         return TensorDict(obs, batch_size=[B], device=self.device)
 
@@ -138,28 +138,46 @@ class FireEvacTorchEnv(EnvBase):
         }
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action")
-        a = action.detach().to("cpu", torch.float64).numpy()
-        res = self.sim.step(a, auto_reset=False)
-        self._ep_return += res.reward
+        reward = self.step_tensors(tensordict.get("action"))
         out = self._observation(np.zeros(self.sim.num_envs, dtype=np.bool_))
-        out.set("reward", torch.from_numpy(res.reward.astype(np.float32).reshape(-1, 1)))
+        out.set("reward", reward.reshape(-1, 1))
         out.update(self._done_flags())
         return out
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         B = self.sim.num_envs
         mask = None if tensordict is None else tensordict.get("_reset", None)
-        idx = np.arange(B) if mask is None else np.flatnonzero(mask.reshape(B, -1).any(-1).cpu().numpy())
+        is_init = self.reset_where(None if mask is None else mask.reshape(B, -1).any(-1).cpu().numpy())
+        out = self._observation(is_init)
+        out.update(self._done_flags())
+        return out
+
+    # -- the lean path of the trainer's collector: the same transitions, without TensorDicts ----------
+    def step_tensors(self, action: torch.Tensor) -> torch.Tensor:
+        """Step every env with ``action [B, D]`` (physical units); returns the reward ``[B]`` (float32).
+        The observation, flags and info are then read with ``observation_tensors``, ``done_tensors`` and
+        ``info_tensors``; ``_step`` is this plus those."""
+        a = action.detach().to("cpu", torch.float64).numpy()
+        res = self.sim.step(a, auto_reset=False)
+        self._ep_return += res.reward
+        return torch.from_numpy(res.reward.astype(np.float32))
+
+    def done_tensors(self) -> dict[str, torch.Tensor]:
+        """``done``, ``terminated``, ``truncated`` as ``[B]`` bool tensors (see ``_done_flags``)."""
+        return {k: v.reshape(-1) for k, v in self._done_flags().items()}
+
+    def reset_where(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """Reset the envs where ``mask [B]`` is True (all with None), each with a fresh seed drawn from the
+        env's generator; returns ``is_init [B]`` (True where reset)."""
+        B = self.sim.num_envs
+        idx = np.arange(B) if mask is None else np.flatnonzero(mask)
         if len(idx):
             seeds = self._rng.integers(0, 2**63 - 1, size=len(idx), dtype=np.int64).astype(np.uint64)
             self.sim.reset(seeds, idx)
             self._ep_return[idx] = 0.0
         is_init = np.zeros(B, dtype=np.bool_)
         is_init[idx] = True
-        out = self._observation(is_init)
-        out.update(self._done_flags())
-        return out
+        return is_init
 
     def _set_seed(self, seed: int | None) -> None:
         """Seed the generator of episode seeds (each reset draws one per env)."""

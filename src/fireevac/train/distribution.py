@@ -1,0 +1,90 @@
+"""The policy's action distribution as plain tensor functions: TorchRL's ``TanhNormal``, made lean.
+
+The actor's TorchRL form (``ActorCritic.actor``: ``NormalParamExtractor`` then
+``TanhNormal(tanh_loc=True, upscale=loc_bound, low, high)``) stays the policy's
+public face (``TrainedTeam``, ``ClipPPOLoss``).  Building that distribution
+object costs more than the network itself for a 256-frame sub-batch, so
+collection and the PPO update (:mod:`fireevac.train.loss`) compute the same
+numbers here, from the actor head's output; ``tests/test_ppo_loss.py`` checks
+that they equal TorchRL's to 1e-5 (log-probabilities, the entropy estimate,
+the loss and its gradients).
+
+The distribution (TorchRL 0.15's definitions, followed exactly):
+
+- head output ``[..., 2D]`` split into ``raw_loc`` and ``raw_scale``;
+- ``scale = max(softplus(raw_scale + softplus^-1(1 - 0.01)) + 0.01, scale_min)``
+  (``biased_softplus_1.0``);
+- ``loc = upscale * tanh(raw_loc / upscale) + mid`` with ``mid = (high + low) / 2``:
+  TorchRL shifts the pre-tanh location by the middle of the bounds (so for
+  ``r`` in [0, 6] the untrained policy's r is near 6, see docs/training.md);
+- ``u ~ Normal(loc, scale)``, ``action = mid + half * tanh(u)`` with
+  ``half = (high - low) / 2`` and tanh clamped to +-(1 - 1e-6);
+- ``log p(action) = sum_d [log N(u; loc, scale) - log(1 - tanh(u)^2) - log half]``,
+  ``u = atanh(clamp((action - mid) / half))``.
+
+The entropy has no closed form; as in ``ClipPPOLoss`` it is estimated by
+``-log p`` of one reparameterised draw scored at its exact pre-image.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+_TANH_LIM = 1.0 - torch.finfo(torch.float32).resolution
+_SCALE_FLOOR = 0.01
+_SCALE_BIAS = math.log(math.expm1(1.0 - _SCALE_FLOOR))  # softplus^-1(bias - min_val) of biased_softplus_1.0
+
+
+class SquashedNormal:
+    """The bounded action distribution of ``ActorCritic`` (see the module docstring)."""
+
+    def __init__(self, low: torch.Tensor, high: torch.Tensor, upscale: float, scale_min: float):
+        self.mid = (high + low) / 2
+        self.half = (high - low) / 2
+        self.log_half = self.half.log()
+        self.upscale = float(upscale)
+        self.scale_min = float(scale_min)
+
+    def params(self, head_out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loc, scale)`` of the pre-tanh Normal from the actor head's output."""
+        raw_loc, raw_scale = head_out.chunk(2, -1)
+        scale = (F.softplus(raw_scale + _SCALE_BIAS) + _SCALE_FLOOR).clamp_min(self.scale_min)
+        loc = (raw_loc / self.upscale).tanh() * self.upscale + self.mid
+        return loc, scale
+
+    def _score(self, u: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """``log p`` of the action whose pre-image is ``u`` (summed over the action numbers)."""
+        normal = -((u - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI
+        ladj = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u)) + self.log_half
+        return (normal - ladj).sum(-1)
+
+    def log_prob(self, action: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """``log p(action)`` of actions in physical units (the stored, sampled ones)."""
+        y = ((action - self.mid) / self.half).clamp(-_TANH_LIM, _TANH_LIM)
+        return self._score(y.atanh(), loc, scale)
+
+    def squash(self, u: torch.Tensor) -> torch.Tensor:
+        """The action of the pre-image ``u``."""
+        return self.mid + self.half * u.tanh().clamp(-_TANH_LIM, _TANH_LIM)
+
+    def sample(
+        self, loc: torch.Tensor, scale: torch.Tensor, generator: torch.Generator | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """A draw (no gradient) and its log-probability, scored at its exact pre-image."""
+        u = torch.normal(loc, scale, generator=generator)
+        return self.squash(u), self._score(u, loc, scale)
+
+    def deterministic(self, loc: torch.Tensor) -> torch.Tensor:
+        """The deterministic action: the squashed location."""
+        return self.squash(loc)
+
+    def entropy(self, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """One-draw estimate ``-log p(a)``, ``a`` reparameterised (``ClipPPOLoss``'s estimate of a
+        distribution without an analytic entropy; the same random numbers in the same order)."""
+        eps = torch.empty((1, *loc.shape), dtype=loc.dtype).normal_()
+        u = loc + eps * scale
+        return -self._score(u, loc, scale).mean(0)

@@ -1,0 +1,127 @@
+"""The hand-written PPO loss and action distribution equal TorchRL's (issue 10, point 5)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.objectives import ClipPPOLoss
+
+from fireevac.core.sim import Sim
+from fireevac.train.loss import LossSettings, ppo_loss
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic
+
+N, T = 6, 8
+
+
+@pytest.fixture(scope="module")
+def sim() -> Sim:
+    return Sim(1)
+
+
+def _model(sim: Sim, seed: int = 0) -> ActorCritic:
+    torch.manual_seed(seed)
+    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high)
+    with torch.no_grad():  # away from the initialisation, so every head and gate matters
+        for p in m.parameters():
+            p.add_(0.2 * torch.randn_like(p))
+    return m
+
+
+def _batch(sim: Sim, model: ActorCritic, seed: int = 1) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    low, high = torch.as_tensor(sim.action_low), torch.as_tensor(sim.action_high)
+    L, H = model.trunk.core.num_layers, model.trunk.core.hidden_size
+    vector = torch.rand(N, T, sim.vector_size, generator=g)
+    grid = (torch.rand(N, T, sim.grid_channels, sim.H, sim.W, generator=g) < 0.3).to(torch.uint8)
+    is_init = torch.rand(N, T, generator=g) < 0.2
+    h0, c0 = torch.randn(N, L, H, generator=g), torch.randn(N, L, H, generator=g)
+    prev = low + (high - low) * torch.rand(N, T, low.numel(), generator=g)
+    with torch.no_grad():
+        loc, scale, _ = model.evaluate(vector, grid, is_init, h0, c0, prev)
+        u = loc + scale * torch.randn(loc.shape, generator=g)
+        action = model.dist.squash(u)
+        log_prob = model.dist.log_prob(action, loc, scale) + 0.3 * torch.randn(N, T, generator=g)
+    return {
+        "vector": vector, "grid": grid, "is_init": is_init, "h0": h0, "c0": c0, "prev_action": prev,
+        "action": action, "log_prob": log_prob,
+        "advantage": torch.randn(N, T, 1, generator=g), "value_target": 2 * torch.randn(N, T, 1, generator=g),
+    }  # fmt: skip
+
+
+def _as_tensordict(b: dict[str, torch.Tensor]) -> TensorDict:
+    return TensorDict(
+        {
+            OBS_VECTOR: b["vector"], OBS_GRID: b["grid"], "is_init": b["is_init"].unsqueeze(-1),
+            STATE_H: b["h0"].unsqueeze(1).expand(N, T, *b["h0"].shape[1:]),
+            STATE_C: b["c0"].unsqueeze(1).expand(N, T, *b["c0"].shape[1:]),
+            PREV_ACTION: b["prev_action"], "action": b["action"], "action_log_prob": b["log_prob"],
+            "advantage": b["advantage"], "value_target": b["value_target"],
+        },
+        batch_size=[N, T],
+    )  # fmt: skip
+
+
+def _grads(model: ActorCritic, loss: torch.Tensor) -> dict[str, torch.Tensor]:
+    model.zero_grad(set_to_none=True)
+    loss.backward()
+    return {k: p.grad.clone() for k, p in model.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize("critic", ["smooth_l1", "l2"])
+def test_hand_written_loss_equals_clip_ppo_loss(sim, critic):
+    model = _model(sim)
+    b = _batch(sim, model)
+    s = LossSettings(clip_epsilon=0.2, entropy_coef=0.05, critic_coef=0.5, loss_critic_type=critic)
+    ref_loss = ClipPPOLoss(
+        model.actor, model.critic, clip_epsilon=0.2, entropy_bonus=True, entropy_coeff=0.05, critic_coeff=0.5,
+        loss_critic_type=critic, normalize_advantage=True, functional=False,
+    )  # fmt: skip
+    torch.manual_seed(7)
+    ref = ref_loss(_as_tensordict(b))
+    ref_total = ref["loss_objective"] + ref["loss_entropy"] + ref["loss_critic"]
+    ref_grads = _grads(model, ref_total)
+    torch.manual_seed(7)
+    mine = ppo_loss(model, b, s)
+    total = mine["loss_objective"] + mine["loss_entropy"] + mine["loss_critic"]
+    grads = _grads(model, total)
+    for k in ("loss_objective", "loss_entropy", "loss_critic"):
+        assert torch.allclose(mine[k], ref[k], rtol=1e-5, atol=1e-5), (k, float(mine[k]), float(ref[k]))
+    assert float(ref["clip_fraction"]) > 0  # the clipping is exercised
+    assert set(grads) == set(ref_grads) and len(grads) > 10
+    for k, g in grads.items():
+        assert torch.allclose(g, ref_grads[k], rtol=1e-4, atol=1e-5), (k, float((g - ref_grads[k]).abs().max()))
+    # the test has teeth: another entropy draw or an unnormalised advantage changes the numbers
+    torch.manual_seed(8)
+    assert not torch.allclose(ppo_loss(model, b, s)["loss_entropy"], ref["loss_entropy"], atol=1e-5)
+    raw = ppo_loss(model, b, LossSettings(0.2, 0.05, 0.5, critic, normalize_advantage=False))
+    assert not torch.allclose(raw["loss_objective"], ref["loss_objective"], atol=1e-5)
+
+
+def test_lean_log_prob_and_step_equal_torchrl_actor(sim):
+    model = _model(sim, seed=3)
+    b = _batch(sim, model, seed=4)
+    td = _as_tensordict(b)
+    with torch.no_grad():
+        ref = model.actor.get_dist(td).log_prob(b["action"])
+        loc, scale, _ = model.evaluate(b["vector"], b["grid"], b["is_init"], b["h0"], b["c0"], b["prev_action"])
+        mine = model.dist.log_prob(b["action"], loc, scale)
+    assert torch.allclose(mine, ref, atol=1e-5)
+    # one collection step: the same state update and value as the TensorDict modules, and the deterministic
+    # action TrainedTeam takes
+    step = TensorDict(
+        {k: v[:, 0] for k, v in td.items(include_nested=True, leaves_only=True)}, batch_size=[N]
+    )  # fmt: skip
+    from tensordict.nn import InteractionType, set_interaction_type
+
+    with torch.no_grad(), set_interaction_type(InteractionType.DETERMINISTIC):
+        model.actor(step)
+        model.critic(step)
+        a, lp, v, h1, c1 = model.act(
+            b["vector"][:, 0], b["grid"][:, 0], b["is_init"][:, 0], b["h0"], b["c0"], b["prev_action"][:, 0],
+            deterministic=True,
+        )  # fmt: skip
+    assert torch.allclose(h1, step["next", STATE_H], atol=1e-6) and torch.allclose(c1, step["next", STATE_C], atol=1e-6)
+    assert torch.allclose(v, step["state_value"], atol=1e-6)
+    assert torch.allclose(a, step["action"], atol=1e-5)
+    assert torch.allclose(lp, model.actor.get_dist(step).log_prob(a), atol=1e-4)
