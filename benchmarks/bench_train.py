@@ -1,4 +1,4 @@
-"""Training throughput of recurrent PPO: frames per second including the PPO updates (issue 4, point 8).
+"""Training throughput of recurrent PPO: frames per second including the PPO updates (issues 4 and 10).
 
 Runs ``Trainer.iterate`` (collect ``frames_per_batch`` frames, then
 ``num_epochs`` passes of sub-batch updates, the paper's hyperparameters) for
@@ -6,14 +6,28 @@ a few iterations after a warm-up one, without evaluations or checkpoints, and
 reports:
 
 - ``frames_per_s``: frames / wall time of whole iterations (the headline);
-- ``collect_frames_per_s`` and ``update_s_per_batch``: the two phases
-  (collection is TorchRL's ``Collector`` over the batched environment);
+- ``collect_frames_per_s`` and ``update_s_per_batch``: the two phases;
 - the load average before and after, since the machine is shared.
+
+In the same run (issue 10, point 5), unless ``--baseline none`` /
+``--sb3 none``, in subprocesses alternating with this tree so that all three
+see the same machine load:
+
+- the same benchmark of the commit before issue 10 (``BASELINE_REV``, checked
+  out with ``git archive`` into a temporary folder: TorchRL's ``Collector`` and
+  ``ClipPPOLoss``);
+- SB3-contrib's ``RecurrentPPO`` (``MultiInputLstmPolicy``) on
+  ``fireevac.JointEnv`` with the same batch settings: 64 envs x 16 steps per
+  1024-frame batch, sub-batches of 256, 10 epochs, the paper's gamma, lambda,
+  clip, coefficients and learning rate (extra ``[bench]``: ``pip install -e
+  ".[bench]"``).
+
+The printed ratios are of the medians over the rounds.
 
 Usage::
 
-    python benchmarks/bench_train.py                   # defaults of TrainConfig, 5 iterations
-    python benchmarks/bench_train.py --iterations 10 --set num_envs=16 --json
+    python benchmarks/bench_train.py                   # this tree, the baseline and SB3, 2 rounds
+    python benchmarks/bench_train.py --baseline none --sb3 none --iterations 10 --set num_envs=32 --json
 """
 
 from __future__ import annotations
@@ -22,15 +36,24 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
 
 DEFAULT_ITERATIONS = 5
 """Timed PPO iterations (after one warm-up iteration)."""
+BASELINE_REV = "f388ae2"
+"""The commit measured against by default: the last one before issue 10 (TorchRL's collector and loss)."""
+DEFAULT_ROUNDS = 2
+"""Alternating rounds (this tree, the baseline, SB3) of the comparison."""
+SB3_ITERATIONS = 2
+"""Timed 1024-frame iterations of SB3's RecurrentPPO (after a warm-up one; it is slow)."""
+HERE = Path(__file__).resolve().parent
 
 
 def _loadavg() -> float | None:
@@ -74,6 +97,73 @@ def bench_trainer(cfg, iterations: int) -> dict[str, Any]:
     }
 
 
+def bench_sb3(iterations: int = SB3_ITERATIONS, num_envs: int = 64, frames_per_batch: int = 1024) -> dict[str, Any]:
+    """SB3-contrib's RecurrentPPO on ``fireevac.JointEnv`` with the paper's batch settings: frames/s of
+    ``learn`` (collection and updates), after a warm-up iteration."""
+    from sb3_contrib import RecurrentPPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    import fireevac
+
+    torch.set_num_threads(2)
+    env = DummyVecEnv([lambda: fireevac.JointEnv() for _ in range(num_envs)])
+    model = RecurrentPPO(
+        "MultiInputLstmPolicy", env, n_steps=frames_per_batch // num_envs, batch_size=256, n_epochs=10,
+        gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.005, vf_coef=0.5, learning_rate=3e-4,
+        max_grad_norm=1.0, verbose=0, seed=0, device="cpu",
+    )  # fmt: skip
+    model.learn(frames_per_batch)  # warm-up
+    t0 = time.perf_counter()
+    model.learn(iterations * frames_per_batch, reset_num_timesteps=False)
+    seconds = time.perf_counter() - t0
+    return {
+        "frames": iterations * frames_per_batch,
+        "seconds": seconds,
+        "frames_per_s": iterations * frames_per_batch / seconds,
+    }
+
+
+def _subprocess_json(cmd: list[str], src: Path | None = None) -> dict[str, Any]:
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(src), *filter(None, [env.get("PYTHONPATH")])])
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout[proc.stdout.index("{") :])
+
+
+def compare(iterations: int, rounds: int, baseline: str | None, sb3: bool) -> dict[str, Any]:
+    """This tree, commit ``baseline`` and SB3, each in its own subprocess, alternating for ``rounds``."""
+    sys.path.insert(0, str(HERE))
+    from bench_env import export_revision
+
+    runs: dict[str, list[float]] = {"current": []}
+    with tempfile.TemporaryDirectory(prefix="fireevac-train-baseline-") as tmp:
+        cmds: dict[str, tuple[list[str], Path | None]] = {
+            "current": ([sys.executable, str(Path(__file__).resolve()), "--_worker", "--iterations", str(iterations)],
+                        None),
+        }  # fmt: skip
+        if baseline:
+            src = export_revision(baseline, Path(tmp))
+            cmds["baseline"] = ([sys.executable, str(Path(tmp) / "benchmarks" / "bench_train.py"), "--json",
+                                 "--iterations", str(iterations)], src)  # fmt: skip
+        if sb3:
+            cmds["sb3"] = ([sys.executable, str(Path(__file__).resolve()), "--_sb3-worker"], None)
+        for _ in range(rounds):
+            for name, (cmd, src) in cmds.items():
+                runs.setdefault(name, []).append(_subprocess_json(cmd, src)["frames_per_s"])
+    import statistics
+
+    out: dict[str, Any] = {"rounds": rounds, "frames_per_s": runs, "baseline_rev": baseline}
+    med = {k: statistics.median(v) for k, v in runs.items()}
+    out["median_frames_per_s"] = med
+    for name in ("baseline", "sb3"):
+        if name in med:
+            out[f"ratio_to_{name}"] = med["current"] / med[name]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print a summary (or JSON)."""
     from fireevac.train.config import TrainConfig
@@ -82,8 +172,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--iterations", type=int, default=DEFAULT_ITERATIONS, help="timed PPO iterations")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="TrainConfig override, as for fireevac train")  # fmt: skip
+    p.add_argument("--baseline", default=BASELINE_REV, metavar="REV",
+                   help=f"commit to compare with in the same run (default {BASELINE_REV}, the last one before "
+                        "issue 10); 'none' to skip")  # fmt: skip
+    p.add_argument(
+        "--sb3",
+        default="yes",
+        choices=("yes", "none"),
+        help="compare with SB3-contrib's RecurrentPPO on JointEnv (needs the [bench] extra)",
+    )
+    p.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS, help="alternating rounds of the comparison")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--_worker", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--_sb3-worker", dest="sb3_worker", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.sb3_worker:
+        print(json.dumps(bench_sb3()))
+        return 0
     cfg = TrainConfig(progress=False, eval_interval=0, checkpoint_interval=0).with_overrides(args.overrides)
     load0 = _loadavg()
     res: dict[str, Any] = {
@@ -97,6 +202,20 @@ def main(argv: list[str] | None = None) -> int:
         "sim_threads": cfg.sim_threads,
     }
     res.update(bench_trainer(cfg, args.iterations))
+    if args._worker:
+        print(json.dumps(res))
+        return 0
+    baseline = None if args.baseline == "none" else args.baseline
+    sb3 = args.sb3 == "yes"
+    if sb3:
+        try:
+            import sb3_contrib  # noqa: F401
+        except ImportError:
+            print('bench_train: SB3-contrib is not installed (pip install -e ".[bench]"); skipping it',
+                  file=sys.stderr)  # fmt: skip
+            sb3 = False
+    if baseline or sb3:
+        res["comparison"] = compare(args.iterations, args.rounds, baseline, sb3)
     res.update({
         "loadavg_before": load0,
         "loadavg_after": _loadavg(),
@@ -106,14 +225,25 @@ def main(argv: list[str] | None = None) -> int:
     })  # fmt: skip
     if args.json:
         print(json.dumps(res, indent=1))
-    else:
-        print(
-            f"recurrent PPO, {cfg.num_envs} envs, {cfg.frames_per_batch} frames/batch, {cfg.num_epochs} epochs of "
-            f"{cfg.sub_batch_size}-frame sub-batches: {res['frames_per_s']:.0f} frames/s including updates\n"
-            f"  collection {res['collect_frames_per_s']:.0f} frames/s ({res['collect_s_per_batch']:.3f} s/batch), "
-            f"update {res['update_s_per_batch']:.3f} s/batch"
-        )
-        print(f"  load average {load0} -> {res['loadavg_after']} on {res['cpu_count']} CPUs (shared machine)")
+        return 0
+    print(
+        f"recurrent PPO, {cfg.num_envs} envs, {cfg.frames_per_batch} frames/batch, {cfg.num_epochs} epochs of "
+        f"{cfg.sub_batch_size}-frame sub-batches: {res['frames_per_s']:.0f} frames/s including updates\n"
+        f"  collection {res['collect_frames_per_s']:.0f} frames/s ({res['collect_s_per_batch']:.3f} s/batch), "
+        f"update {res['update_s_per_batch']:.3f} s/batch"
+    )
+    cmp_ = res.get("comparison")
+    if cmp_:
+        med = cmp_["median_frames_per_s"]
+        print(f"  in the same run, medians of {cmp_['rounds']} alternating rounds (each in its own process):")
+        print(f"    this tree            {med['current']:8.0f} frames/s")
+        if "baseline" in med:
+            print(f"    commit {baseline:<13} {med['baseline']:8.0f} frames/s  (this tree: "
+                  f"{cmp_['ratio_to_baseline']:.2f}x)")  # fmt: skip
+        if "sb3" in med:
+            print(f"    SB3-contrib RecurrentPPO on JointEnv {med['sb3']:8.0f} frames/s  (this tree: "
+                  f"{cmp_['ratio_to_sb3']:.1f}x)")  # fmt: skip
+    print(f"  load average {load0} -> {res['loadavg_after']} on {res['cpu_count']} CPUs (shared machine)")
     return 0
 
 

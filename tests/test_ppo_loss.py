@@ -125,3 +125,41 @@ def test_lean_log_prob_and_step_equal_torchrl_actor(sim):
     assert torch.allclose(v, step["state_value"], atol=1e-6)
     assert torch.allclose(a, step["action"], atol=1e-5)
     assert torch.allclose(lp, model.actor.get_dist(step).log_prob(a), atol=1e-4)
+
+
+def test_init_scale_sets_the_untrained_policys_scale(sim):
+    from fireevac.train.model import ModelConfig
+
+    for init in (1.0, 0.3):
+        torch.manual_seed(0)
+        m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high,
+                        ModelConfig(init_scale=init))  # fmt: skip
+        embed = torch.randn(50, m.trunk.embed_size)
+        with torch.no_grad():
+            _, scale = m.dist.params(m.actor_head(embed))
+        assert abs(float(scale.mean()) - init) < 0.02 * init + 0.01
+
+
+def test_rescuer_motion_counts_moves_inside_episodes(sim):
+    from fireevac.core.layout import ObservationLayout
+    from fireevac.train.diagnostics import rescuer_motion
+
+    layout = ObservationLayout.from_shapes(sim.vector_size, sim.grid_channels)
+    T = 5
+    v = torch.zeros(1, T, sim.vector_size)
+    row = layout.rescuer_index(0, "row")
+    # rescuer 0 moves on the transitions 0->1 and 1->2; 2->3 starts a new episode (not counted); then it stays
+    v[0, :, row] = torch.tensor([0.0, 1.0, 2.0, 5.0, 5.0]) / (sim.H - 1)
+    is_init = torch.tensor([[True, False, False, True, False]])
+    moved = rescuer_motion(v, is_init, (sim.grid_channels, sim.H, sim.W))
+    assert moved.shape == (layout.n_rescuers,)
+    assert torch.allclose(moved, torch.tensor([2 / 3, 0.0]))
+
+
+def test_first_steps_reports_what_the_team_does():
+    from fireevac.train.diagnostics import first_steps
+
+    rows = first_steps("scripted", episodes=4, steps=3)
+    assert [r["step"] for r in rows] == [1, 2, 3]
+    assert rows[0]["moved_llr"] == 1.0 and rows[0]["running"] == 1.0  # the scripted LLR sets off at once
+    assert all(0 <= r["evacuee_seen"] <= 1 and r["llr_distance"] > 0 for r in rows)

@@ -488,6 +488,7 @@ declare_ranges(
         "head_hidden": Range(1, MAX_WIDTH, integer=True),
         "loc_bound": Range(0, 100, lo_open=True),
         "scale_min": Range(0, 1, lo_open=True),
+        "init_scale": Range(0.01, 100, lo_open=True),
     },
 )
 declare_ranges(

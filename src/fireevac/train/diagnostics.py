@@ -29,3 +29,47 @@ def rescuer_motion(vector: torch.Tensor, is_init: torch.Tensor, grid_shape: tupl
     moved = (cells[:, 1:] != cells[:, :-1]).any(-1)  # [B, T, M]
     inside = ~is_init[:, 1:]
     return (moved & inside.unsqueeze(-1)).sum((0, 1)) / inside.sum().clamp_min(1)
+
+
+def first_steps(policy: str, episodes: int = 200, steps: int = 20, seed: int = 1_000_000) -> list[dict[str, float]]:
+    """What a team does in the first ``steps`` steps of ``episodes`` Env-I episodes (validation seeds
+    from ``seed``), per step averaged over the episodes still running: the share in which each rescuer
+    moved, the share with the evacuee in view, the LLR's distance to the evacuee (hidden truth, for the
+    analysis only) and the share already intercepted.  ``policy`` is a ``make_policy`` spec (a
+    checkpoint path, ``trained``, ``scripted``, ...), run deterministically as in evaluation."""
+    import numpy as np
+
+    from fireevac.core.sim import Sim
+    from fireevac.policies.registry import make_policy
+    from fireevac.train.loaders import register
+
+    register()  # the checkpoint loader of --policy PATH
+    sim = Sim(episodes)
+    sim.reset(np.arange(seed, seed + episodes, dtype=np.uint64))
+    team = make_policy(policy, sim)
+    if hasattr(team, "reset"):
+        team.reset()
+    names = sim.layout.rescuer_names
+    llr = names.index("llr") if "llr" in names else None
+    first = np.ones(episodes, dtype=bool)
+    rows = []
+    for t in range(steps):
+        s = sim.state
+        running = ~s.done
+        before = s.resc_pos.copy()
+        a = team.act({"vector": sim.obs_vector, "grid": sim.obs_grid}, first)
+        sim.step(a, auto_reset=False)
+        first[:] = False
+        s = sim.state
+        row: dict[str, float] = {"step": t + 1, "running": float(running.mean())}
+        moved = (s.resc_pos != before).any(-1)  # [B, M]
+        for m, name in enumerate(names):
+            row[f"moved_{name}"] = float(moved[running, m].mean()) if running.any() else float("nan")
+        visible = sim.obs_vector[:, sim.layout.obs.evacuee_index(0, "visible")] > 0
+        row["evacuee_seen"] = float(visible[running].mean()) if running.any() else float("nan")
+        if llr is not None:
+            d = np.abs(s.resc_pos[:, llr] - s.evac_pos[:, 0]).max(-1)
+            row["llr_distance"] = float(d[running].mean()) if running.any() else float("nan")
+        row["intercepted"] = float(s.intercepted.any(-1).mean())
+        rows.append(row)
+    return rows

@@ -95,6 +95,10 @@ class ModelConfig:
     off the saturated ends where log-probabilities cannot be recomputed accurately in float32."""
     scale_min: float = 1e-3
     """Lower bound of the Normal's scale before the tanh, keeps log-probs finite."""
+    init_scale: float = 1.0
+    """The Normal's scale before the tanh of the untrained network (its head's bias is set so that a zero
+    input gives it); 1.0 is TorchRL's ``biased_softplus_1.0`` default.  Only the initialisation: a loaded
+    checkpoint keeps its weights."""
 
 
 class RelativeFeatures(nn.Module):
@@ -335,6 +339,14 @@ class ActionMemory(TensorDictModuleBase):
         return tensordict
 
 
+def initial_scale_bias(scale: float) -> float:
+    """The pre-activation that ``biased_softplus_1.0`` (``softplus(x + softplus^-1(0.99)) + 0.01``) maps to
+    ``scale``."""
+    if not scale > 0.01:
+        raise ValueError(f"init_scale must be > 0.01, got {scale}")
+    return math.log(math.expm1(scale - 0.01)) - math.log(math.expm1(0.99))
+
+
 def _head(n_in: int, hidden: int, n_out: int, gain: float) -> nn.Sequential:
     out = nn.Linear(hidden, n_out)
     nn.init.orthogonal_(out.weight, gain)
@@ -371,6 +383,9 @@ class ActorCritic(nn.Module):
         self.vector_size, self.grid_shape, self.action_size = vector_size, tuple(grid_shape), low.numel()
         self.trunk = RecurrentTrunk(vector_size, self.grid_shape, cfg, low, high)
         self.actor_head = _head(self.trunk.embed_size, cfg.head_hidden, 2 * self.action_size, gain=0.01)
+        if cfg.init_scale != 1.0:
+            with torch.no_grad():
+                self.actor_head[-1].bias[self.action_size :] = initial_scale_bias(cfg.init_scale)
         self.critic_head = _head(self.trunk.embed_size, cfg.head_hidden, 1, gain=1.0)
         params = TensorDictModule(
             nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min)),
