@@ -95,6 +95,12 @@ class ModelConfig:
     off the saturated ends where log-probabilities cannot be recomputed accurately in float32."""
     scale_min: float = 1e-3
     """Lower bound of the Normal's scale before the tanh, keeps log-probs finite."""
+    centre_actions: bool = False
+    """Initialise the actor head's location bias so that the untrained network's deterministic action is
+    the middle of every bound (r = R / 2, angles 0).  TorchRL's ``TanhNormal`` adds the middle of the bounds
+    to the location before the tanh, so without this r starts at tanh(3): saturated, r = 5.98 of 6 whatever
+    the input, with 1 % of the gradient of the tanh's centre (docs/training.md, "From scratch").  Only the
+    initialisation: a loaded checkpoint keeps its weights."""
     init_scale: float = 1.0
     """The Normal's scale before the tanh of the untrained network (its head's bias is set so that a zero
     input gives it); 1.0 is TorchRL's ``biased_softplus_1.0`` default.  Only the initialisation: a loaded
@@ -383,9 +389,13 @@ class ActorCritic(nn.Module):
         self.vector_size, self.grid_shape, self.action_size = vector_size, tuple(grid_shape), low.numel()
         self.trunk = RecurrentTrunk(vector_size, self.grid_shape, cfg, low, high)
         self.actor_head = _head(self.trunk.embed_size, cfg.head_hidden, 2 * self.action_size, gain=0.01)
-        if cfg.init_scale != 1.0:
-            with torch.no_grad():
+        with torch.no_grad():
+            if cfg.init_scale != 1.0:
                 self.actor_head[-1].bias[self.action_size :] = initial_scale_bias(cfg.init_scale)
+            if cfg.centre_actions:
+                # loc = upscale * tanh(raw / upscale) + mid = 0 before the tanh: the middle of the bounds
+                mid = ((high + low) / 2).clamp(-0.99 * cfg.loc_bound, 0.99 * cfg.loc_bound)
+                self.actor_head[-1].bias[: self.action_size] = cfg.loc_bound * torch.atanh(-mid / cfg.loc_bound)
         self.critic_head = _head(self.trunk.embed_size, cfg.head_hidden, 1, gain=1.0)
         params = TensorDictModule(
             nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min)),
