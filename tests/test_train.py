@@ -438,6 +438,24 @@ def test_paper_recipe_without_warm_start(tmp_path):
         assert torch.equal(v, policy["model"][k]), k
 
 
+def test_target_kl_stops_the_epochs_of_a_batch(tmp_path):
+    """With a tiny target_kl a batch stops after its first gradient step; without one it runs every epoch;
+    the diagnostics of the batch are logged."""
+    from fireevac.train.ppo import Trainer
+
+    base = TrainConfig(frames_per_batch=256, sub_batch_size=128, num_envs=8, num_epochs=3, progress=False,
+                       eval_interval=0, checkpoint_interval=0, warm_start="none")  # fmt: skip
+    full = Trainer(base, tmp_path / "full")
+    _, losses = full.iterate()
+    full.close()
+    assert losses["updates"] == 3 * 2
+    assert 0 <= losses["moved/llr"] <= 1 and losses["action_scale/llr.r"] > 0
+    early = Trainer(TrainConfig(**{**base.__dict__, "target_kl": 1e-9}), tmp_path / "early")
+    _, losses = early.iterate()
+    early.close()
+    assert losses["updates"] <= 2  # the first step starts from the collecting policy itself (KL ~0)
+
+
 def test_relative_features_match_hand_computed_offsets():
     from fireevac.train.model import RelativeFeatures
 

@@ -192,6 +192,11 @@ class TrainConfig:
     normalize_advantage: bool = True
     """Standardise the advantages of each sub-batch (the paper does not say).  Without it the policy's
     entropy collapsed within 150k frames and the gradient norm grew past 100 (docs/training.md)."""
+    target_kl: float | None = None
+    """Stop a batch's epochs early once a sub-batch's KL divergence from the collecting policy (the k3
+    estimator) exceeds 1.5 x this (SB3's ``target_kl``; the paper does not say; None: always ``num_epochs``).
+    From scratch the per-update KL grew from 0.03 to 0.17 within 1 M frames (docs/training.md, "From
+    scratch")."""
     recompute_advantage: bool = True
     """Recompute values and advantages with the current critic at each epoch (Algorithm 1)."""
     reward_scale: float = 0.1
@@ -465,6 +470,7 @@ declare_ranges(
         "weight_decay": Range(0, 1),
         "max_grad_norm": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
         "reward_scale": Range(0, MAX_WEIGHT, lo_open=True),
+        "target_kl": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
         "warm_start_lr": Range(0, 1, lo_open=True, optional=True),
         "eval_interval": Range(0, MAX_FRAMES, integer=True),
         "eval_episodes": Range(1, MAX_STEPS, integer=True),

@@ -14,7 +14,8 @@ pass (``ActorCritic.evaluate``) and :class:`fireevac.train.distribution.Squashed
 
 ``tests/test_ppo_loss.py`` checks every loss and every parameter gradient
 against ``ClipPPOLoss`` on a fixed batch (to 1e-5).  The logged statistics
-(``entropy``, ``kl_approx``, ``clip_fraction``, ``explained_variance``, and
+(``entropy``, ``kl_approx`` (TorchRL's), ``kl`` (the k3 estimator, never
+negative: what ``target_kl`` reads), ``clip_fraction``, ``explained_variance``, and
 ``action_scale``, the mean pre-tanh scale per action number) are computed over
 the whole sub-batch.
 """
@@ -90,6 +91,7 @@ def ppo_loss(model: ActorCritic, sub: dict[str, torch.Tensor], s: LossSettings) 
         out["entropy"] = entropy.mean()
         out["action_scale"] = scale.reshape(-1, scale.shape[-1]).mean(0)
         out["kl_approx"] = (-log_weight).mean()
+        out["kl"] = (log_weight.exp() - 1 - log_weight).mean()  # never negative (Schulman's k3 estimator)
         out["clip_fraction"] = (clipped != log_weight).float().mean()
         out["explained_variance"] = 1.0 - (target - value).var(correction=0) / (
             target.var(correction=0) + torch.finfo(target.dtype).eps

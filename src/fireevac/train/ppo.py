@@ -274,6 +274,7 @@ class Trainer:
         sums: dict[str, torch.Tensor] = {}
         n = 0
         value = b["value"]
+        stopped = False
         for epoch in range(cfg.num_epochs):
             # ---- advantages (GAE over the time dimension of [B, T]) -------------
             if cfg.recompute_advantage and epoch > 0:
@@ -297,6 +298,11 @@ class Trainer:
                     if k in out:
                         sums[k] = sums.get(k, 0.0) + out[k].detach()
                 n += 1
+                if cfg.target_kl is not None and float(out["kl"]) > 1.5 * cfg.target_kl:
+                    stopped = True
+                    break
+            if stopped:
+                break
         self.iteration += 1
         losses = {k: float(v) / max(n, 1) for k, v in sums.items() if v.numel() == 1}
         names = self.env.sim.layout.action_names
@@ -305,6 +311,7 @@ class Trainer:
         moved = rescuer_motion(b["vector"], b["is_init"], self.model.grid_shape)
         for name, v in zip(self.env.sim.layout.rescuer_names, moved.tolist(), strict=True):
             losses[f"moved/{name}"] = v
+        losses["updates"] = float(n)
         return stats, losses
 
     # -- the loop -----------------------------------------------------------
@@ -389,6 +396,7 @@ LOSS_LOGS = (
     "loss_entropy",
     "entropy",
     "kl_approx",
+    "kl",
     "clip_fraction",
     "explained_variance",
     "grad_norm",
