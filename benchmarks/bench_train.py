@@ -50,7 +50,7 @@ DEFAULT_ITERATIONS = 5
 BASELINE_REV = "f388ae2"
 """The commit measured against by default: the last one before issue 10 (TorchRL's collector and loss)."""
 DEFAULT_ROUNDS = 2
-"""Alternating rounds (this tree, the baseline, SB3) of the comparison."""
+"""Alternating rounds (this tree, the baseline) of the comparison; SB3 runs in the first only."""
 SB3_ITERATIONS = 2
 """Timed 1024-frame iterations of SB3's RecurrentPPO (after a warm-up one; it is slow)."""
 HERE = Path(__file__).resolve().parent
@@ -108,7 +108,8 @@ def bench_sb3(iterations: int = SB3_ITERATIONS, num_envs: int = 64, frames_per_b
     torch.set_num_threads(2)
     env = DummyVecEnv([lambda: fireevac.JointEnv() for _ in range(num_envs)])
     model = RecurrentPPO(
-        "MultiInputLstmPolicy", env, n_steps=frames_per_batch // num_envs, batch_size=256, n_epochs=10,
+        "MultiInputLstmPolicy", env, n_steps=frames_per_batch // num_envs, batch_size=min(256, frames_per_batch),
+        n_epochs=10,
         gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.005, vf_coef=0.5, learning_rate=3e-4,
         max_grad_norm=1.0, verbose=0, seed=0, device="cpu",
     )  # fmt: skip
@@ -150,8 +151,10 @@ def compare(iterations: int, rounds: int, baseline: str | None, sb3: bool) -> di
                                  "--iterations", str(iterations)], src)  # fmt: skip
         if sb3:
             cmds["sb3"] = ([sys.executable, str(Path(__file__).resolve()), "--_sb3-worker"], None)
-        for _ in range(rounds):
+        for r in range(rounds):
             for name, (cmd, src) in cmds.items():
+                if name == "sb3" and r > 0:
+                    continue  # one round: it is slow, and its ratio is far from the noise
                 runs.setdefault(name, []).append(_subprocess_json(cmd, src)["frames_per_s"])
     import statistics
 
