@@ -439,6 +439,8 @@ def _configs() -> list[tuple[str, object, str]]:
     from fireevac.eval.runner import EvalConfig
     from fireevac.policies.scripted import ScriptedConfig
     from fireevac.render import RenderConfig
+    from fireevac.render.replay import ReplayConfig
+    from fireevac.render.viewer import ViewerConfig
     from fireevac.train.config import ImitationConfig, TrainConfig
     from fireevac.world.generate import CityGenConfig
 
@@ -451,6 +453,8 @@ def _configs() -> list[tuple[str, object, str]]:
         ("CityGenConfig", CityGenConfig(), "."),
         ("RenderConfig", RenderConfig(), "."),
         ("PlotConfig", PlotConfig(), "."),
+        ("ReplayConfig", ReplayConfig(), "."),
+        ("ViewerConfig", ViewerConfig(), "."),
     ]
 
 

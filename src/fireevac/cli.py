@@ -208,6 +208,16 @@ def _add_episode_arguments(p: argparse.ArgumentParser, out_default: str) -> None
         "(default: %(default)s)"
     )  # fmt: skip
     p.add_argument("--cell-px", type=positive_int, default=None, metavar="N", help="pixels per map cell (default: 24)")
+    p.add_argument(
+        "--record", default=None, metavar="PATH", help="also write the episode's replay, a JSON file that "
+        "`fireevac replay` turns into an interactive HTML player (schema: docs/replay.md; default: none)"
+    )  # fmt: skip
+    p.add_argument(
+        "--until-safe", action="store_true", help="do not stop at the interception: keep going, the evacuee "
+        "guided by its escort, until every evacuee is safe or a casualty (stop_on_capture=false), up to the "
+        "evaluation horizon of `fireevac evaluate` unless the step limit is set (the observed time then keeps the "
+        "training scale, as evaluate runs it); the GIF and the replay both show the rescue"
+    )  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
@@ -226,7 +236,11 @@ def describe_episode(ep: Any) -> str:
         seen = f"first seen at step {first}" if first >= 0 else "never seen by the rescuers"
         if info["intercepted"][n]:
             cap = int(info["capture_step"][n])
-            lines.append(f"{who}intercepted by the LLR at step {cap} ({seen}; time to capture {cap} steps)")
+            after = {
+                "safe": f", then guided to the safe zone by step {int(info['safe_step'][n])}",
+                "casualty": ", then became a casualty while guided",
+            }.get(MODE_NAMES[int(info["mode"][n])], "")
+            lines.append(f"{who}intercepted by the LLR at step {cap} ({seen}; time to capture {cap} steps){after}")
         else:
             mode = MODE_NAMES[int(info["mode"][n])]
             fate = {
@@ -248,6 +262,11 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
     from fireevac.render import RenderConfig, run_episode, write_gif
 
     out = check_output_path(args.out, ".gif")
+    record = check_output_path(args.record, ".json") if args.record is not None else None
+    if record is not None and record.resolve() == out.resolve():
+        raise UsageError(f"--record and --out name the same file {str(out)!r}")
+    if args.until_safe:
+        overrides = {**overrides, **until_safe_overrides(overrides)}
     cfg = build_config(expand_all_radii(overrides, args.map))  # pair_radius=all, fire_radius=all: the whole map
     try:
         render_cfg = RenderConfig() if args.cell_px is None else RenderConfig(cell_px=args.cell_px)
@@ -269,14 +288,40 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
         f"fireevac {label}: {args.policy} team, map {sim.city.name} ({sim.H}x{sim.W}), "
         f"scenario {sim.scenario.name}, seed {args.seed}"
     )
-    ep = run_episode(sim, policy, args.seed, record=True, render_config=render_cfg, progress=progress)
+    from fireevac.policies.registry import policy_label
+
+    meta = {"command": label, "policy": policy_label(args.policy), "until_safe": bool(args.until_safe)}
+    ep = run_episode(sim, policy, args.seed, record=True, render_config=render_cfg, progress=progress,
+                     replay=record is not None, replay_meta=meta)  # fmt: skip
     print(describe_episode(ep))
     try:
         write_gif(ep.frames, out, fps=args.fps, progress=progress)
     except OSError as exc:
         raise UsageError(f"cannot write {str(out)!r}: {exc.strerror or exc}") from None
     print(f"wrote {out} ({len(ep.frames)} frames at {args.fps:g} fps)")
+    if record is not None and ep.replay is not None:
+        from fireevac.render.replay import write_replay
+
+        try:
+            write_replay(ep.replay, record)
+        except OSError as exc:
+            raise UsageError(f"cannot write {str(record)!r}: {exc.strerror or exc}") from None
+        print(f"wrote {record} (replay of {ep.steps} steps; `fireevac replay {record}` makes its HTML player)")
     return 0
+
+
+def until_safe_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
+    """The settings ``--until-safe`` adds to ``overrides``: no stop at the interception and, unless
+    ``overrides`` sets the step limit, the evaluation horizon, the observed time on the training
+    scale (``fireevac.eval.runner.condition_config`` runs the rescue condition so)."""
+    from fireevac.eval.runner import EvalConfig
+
+    extra: dict[str, Any] = {"stop_on_capture": False}
+    if "max_steps" not in overrides:
+        extra["max_steps"] = EvalConfig().horizon
+        if "obs_time_horizon" not in overrides:
+            extra["obs_time_horizon"] = SimConfig().max_steps
+    return extra
 
 
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
@@ -335,6 +380,16 @@ register_command(
     run_simulate,
     description="Run one episode of a rescuer-team policy on a map and scenario of your choice, with any "
     "simulation setting overridden by --set, print its outcome and write the animation.",
+)
+register_command(
+    "replay",
+    "turn a recorded replay (simulate --record, evaluate --record-dir) into one self-contained HTML player",
+    "fireevac.render.viewer:add_replay_arguments",
+    "fireevac.render.viewer:run_replay",
+    description="Write one HTML file that plays a replay in any browser, offline: play/pause, step, scrubber, "
+    "speed, layer toggles (terrain, fire, seen fire, fields of view, belief, paths, hidden truth), the step's "
+    "numbers and small plots of panic and reward. Keys: space plays or pauses, left/right step, up/down change "
+    "the speed. Schema of the replay and a tour of the player: docs/replay.md.",
 )
 register_command(
     "evaluate",

@@ -255,45 +255,36 @@ def update_field(S, w, b, e, field, passable, H, W, stamp_now):
 # step part 1: rescuers move (kernel phase 0)
 # ----------------------------------------------------------------------------
 @njit(cache=True)
-def move_rescuers(S, P, T, w, actions, b):
-    """Every rescuer of env b moves up to its speed along an A* path to its
-    target: the polar action's cell, or its evacuee's cell for an escort left
-    behind.  An escort standing on its evacuee waits to move with it."""
-    H, W = T.terrain.shape
-    N = S.evac_pos.shape[1]
-    for e in range(N):
-        S.captured[b, e] = False
-    # struct fields are read into locals before loops over cells (each access is a load)
-    acc_llr, burning, pass_llr = T.acc_llr, S.burning[b], w.pass_llr
-    for i in range(H * W):
-        pass_llr[i] = acc_llr[i] > burning[i]  # "and not", without a branch
-    for m in range(T.kinds.shape[0]):
-        w.moved[m] = 0
-        escorted = S.resc_escort[b, m]
-        r0, c0 = S.resc_pos[b, m, 0], S.resc_pos[b, m, 1]
-        if escorted >= 0:
-            if r0 == S.evac_pos[b, escorted, 0] and c0 == S.evac_pos[b, escorted, 1]:
-                continue
-            # left behind (its evacuee crossed cells it cannot use): catch up at its speed
-            tr, tc = S.evac_pos[b, escorted, 0], S.evac_pos[b, escorted, 1]
-        elif T.kinds[m] == KIND_HLR:
-            tr, tc = polar_target(r0, c0, actions[b, m, 0], actions[b, m, 1], P.hlr_action_radius, H, W)
-        else:
-            tr, tc = polar_target(r0, c0, actions[b, m, 0], actions[b, m, 1], P.llr_action_radius, H, W)
-        move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted)
+def llr_cells(acc_llr, burning, out):
+    """``out``: the cells an LLR may enter this step, its accessible cells without the fire."""
+    for i in range(acc_llr.shape[0]):
+        out[i] = acc_llr[i] > burning[i]  # "and not", without a branch
 
 
 @njit(cache=True)
-def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
-    """Rescuer m of env b moves toward (tr, tc) (the nearest cell it may enter
-    if it may not enter that one).  An LLR intercepts every self-evacuating
-    evacuee on its way, its start cell included; it turns its camera to the
-    action's psi unless it was escorting (``escorted >= 0``) at the start."""
+def rescuer_target(S, P, T, actions, b, m):
+    """The cell rescuer m of env b heads for this step: the polar action's cell, or its
+    evacuee's cell for an escort left behind; (-1, -1) for an escort standing on its evacuee
+    (it waits to move with it)."""
     H, W = T.terrain.shape
-    N = S.evac_pos.shape[1]
-    hlr = T.kinds[m] == KIND_HLR
-    passable = T.acc_hlr if hlr else w.pass_llr  # the HLR flies over fire
+    escorted = S.resc_escort[b, m]
     r0, c0 = S.resc_pos[b, m, 0], S.resc_pos[b, m, 1]
+    if escorted >= 0:
+        if r0 == S.evac_pos[b, escorted, 0] and c0 == S.evac_pos[b, escorted, 1]:
+            return -1, -1
+        # left behind (its evacuee crossed cells it cannot use): catch up at its speed
+        return S.evac_pos[b, escorted, 0], S.evac_pos[b, escorted, 1]
+    if T.kinds[m] == KIND_HLR:
+        return polar_target(r0, c0, actions[b, m, 0], actions[b, m, 1], P.hlr_action_radius, H, W)
+    return polar_target(r0, c0, actions[b, m, 0], actions[b, m, 1], P.llr_action_radius, H, W)
+
+
+@njit(cache=True)
+def rescuer_path(passable, T, w, r0, c0, tr, tc):
+    """The A* path of a rescuer at (r0, c0) over ``passable`` toward (tr, tc), or toward the
+    nearest cell it may enter if it may not enter that one: the cells after its own are
+    ``w.path[:n]``.  Returns n and the cell it aims at."""
+    H, W = T.terrain.shape
     if not passable[tr * W + tc]:
         tr, tc = nearest_passable(passable, H, W, tr, tc, T.ring_dr, T.ring_dc)
         if tr < 0:
@@ -303,6 +294,37 @@ def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
         passable, H, W, r0, c0, tr, tc, w.astar_g, w.astar_parent, w.astar_stamp, w.astar_closed,
         w.astar_gen[0], w.heap_keys, w.heap_vals, w.path,
     )  # fmt: skip
+    return plen, tr, tc
+
+
+@njit(cache=True)
+def move_rescuers(S, P, T, w, actions, b):
+    """Every rescuer of env b moves up to its speed along an A* path to its
+    target (:func:`rescuer_target`).  An escort standing on its evacuee waits
+    to move with it."""
+    N = S.evac_pos.shape[1]
+    for e in range(N):
+        S.captured[b, e] = False
+    llr_cells(T.acc_llr, S.burning[b], w.pass_llr)
+    for m in range(T.kinds.shape[0]):
+        w.moved[m] = 0
+        tr, tc = rescuer_target(S, P, T, actions, b, m)
+        if tr < 0:
+            continue
+        move_rescuer(S, P, T, w, actions, b, m, tr, tc, S.resc_escort[b, m])
+
+
+@njit(cache=True)
+def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
+    """Rescuer m of env b moves toward (tr, tc) along :func:`rescuer_path`.  An
+    LLR intercepts every self-evacuating evacuee on its way, its start cell
+    included; it turns its camera to the action's psi unless it was escorting
+    (``escorted >= 0``) at the start."""
+    N = S.evac_pos.shape[1]
+    hlr = T.kinds[m] == KIND_HLR
+    passable = T.acc_hlr if hlr else w.pass_llr  # the HLR flies over fire
+    r0, c0 = S.resc_pos[b, m, 0], S.resc_pos[b, m, 1]
+    plen, _, _ = rescuer_path(passable, T, w, r0, c0, tr, tc)
     steps = min(plen, P.hlr_speed if hlr else P.llr_speed)
     w.moved[m] = steps
     r, c = r0, c0
@@ -320,6 +342,27 @@ def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
         S.resc_heading[b, m] = actions[b, m, 2]
     S.resc_pos[b, m, 0] = r
     S.resc_pos[b, m, 1] = c
+
+
+@njit(cache=True)
+def plan_paths(b, actions, S, P, T, paths, lengths, targets):
+    """The paths the rescuers of env b will follow in the coming step with ``actions``, as
+    :func:`move_rescuers` computes them, moving nobody: rescuer m's whole A* path (of which it
+    moves up to its speed) is ``paths[m, :lengths[m]]`` (flat cells after its own), the cell it
+    aims at ``targets[m]`` (-1 for an escort waiting on its evacuee, with an empty path)."""
+    H, W = T.terrain.shape
+    w = make_work(H * W, T.kinds.shape[0], S.evac_pos.shape[1])
+    llr_cells(T.acc_llr, S.burning[b], w.pass_llr)
+    for m in range(T.kinds.shape[0]):
+        lengths[m], targets[m] = 0, -1
+        tr, tc = rescuer_target(S, P, T, actions, b, m)
+        if tr < 0:
+            continue
+        passable = T.acc_hlr if T.kinds[m] == KIND_HLR else w.pass_llr
+        plen, ar, ac = rescuer_path(passable, T, w, S.resc_pos[b, m, 0], S.resc_pos[b, m, 1], tr, tc)
+        for j in range(plen):
+            paths[m, j] = w.path[j, 0] * W + w.path[j, 1]
+        lengths[m], targets[m] = plen, ar * W + ac
 
 
 # ----------------------------------------------------------------------------
@@ -348,6 +391,7 @@ def move_evacuees(S, P, T, w, b):
         S.herd_angle[b, e] += P.herd_turn_std * z_turn
         # freeze_panic = 1 (freezing off) draws nothing: the v1 model's streams
         u_freeze = rand_u01(S.rng_evac, b) if P.freeze_panic < 1.0 else 1.0
+        S.panic_factors[b, e, :] = np.nan  # set by this step's panic update, if there is one
         mode = S.mode[b, e]
         if mode == SAFE or mode == CASUALTY:
             continue
@@ -478,6 +522,8 @@ def self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze):
     d3 = 1.0 if fire_in_view else 0.0
     calm = P.rescuer_calm if rescuer_in_view else 0.0
     S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4, calm) if P.panic_enabled else 0.0
+    f = S.panic_factors[b, e]
+    f[0], f[1], f[2], f[3], f[4] = d1, d2, d3, d4, calm
     if u_freeze < freeze_probability(S.panic[b, e], P.freeze_panic, P.freeze_exponent, P.freeze_max):
         return -1  # frozen by panic
     acc_evac, known, pass_known = T.acc_evac, S.known_fire[b, e], w.pass_known
@@ -871,6 +917,7 @@ def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, have_fields):
         S.evac_vel[b, e, 1] = 0.0
         S.panic[b, e] = P.panic_init if P.panic_enabled else 0.0
         S.mode[b, e] = SELF
+        S.panic_factors[b, e, :] = np.nan
         S.herd_angle[b, e] = (2.0 * rand_u01(S.rng_evac, b) - 1.0) * math.pi
         S.known_fire[b, e, :] = False
         S.known_count[b, e] = 0

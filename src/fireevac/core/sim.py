@@ -254,6 +254,24 @@ class Sim:
             "evacuee_rescuer_memory_step": s.resc_memory_step[i].copy(),
         }
 
+    def planned_paths(self, actions: np.ndarray, b: int = 0) -> tuple[list[np.ndarray], np.ndarray]:
+        """The paths the rescuers of env ``b`` will follow in the next step with ``actions`` (as
+        :meth:`step` takes them), computed by the step's own rules (``kernels.plan_paths``) without
+        moving anyone: per rescuer its whole A* path, an ``(L, 2)`` array of the cells after its
+        own (it moves up to its speed along it), and the ``(M, 2)`` cells they aim at (``-1`` for
+        an escort that waits on its evacuee)."""
+        if not 0 <= b < self.num_envs:
+            raise IndexError(f"env index {b} out of range for a batch of {self.num_envs}")
+        a = np.asarray(actions)
+        a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
+        M, W = self.M, self.W
+        paths = np.zeros((M, self.H * W + 1), dtype=np.int64)
+        lengths, targets = np.zeros(M, dtype=np.int64), np.zeros(M, dtype=np.int64)
+        K.plan_paths(b, a, self._chunk_states[0], self._chunk_params[0], self._chunk_tables[0], paths, lengths, targets)
+        cells = [np.stack([p[:n] // W, p[:n] % W], axis=1) for p, n in zip(paths, lengths, strict=True)]
+        aims = np.where(targets[:, None] >= 0, np.stack([targets // W, targets % W], axis=1), -1)
+        return cells, aims
+
     def burning_grid(self, b: int = 0) -> np.ndarray:
         """(H, W) boolean map of the true fire in env ``b``."""
         return self.state.burning[b].reshape(self.H, self.W)

@@ -65,6 +65,7 @@ STATE_FIELDS: dict[str, tuple[tuple[str, ...], type]] = {
     "evac_heading": (("B", "N"), np.float64),
     "evac_vel": (("B", "N", 2), np.float64),
     "panic": (("B", "N"), np.float64),
+    "panic_factors": (("B", "N", 5), np.float64),  # d1..d4 and the calm of this step's panic update (NaN: none)
     "mode": (("B", "N"), np.int8),
     "goal": (("B", "N", 2), np.int64),
     "herd_angle": (("B", "N"), np.float64),

@@ -122,6 +122,63 @@ def add_evaluate_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="PATH",
         help="write the per-episode records to this CSV file (default: none are written)",
     )
+    parser.add_argument(
+        "--record-dir",
+        default=None,
+        metavar="DIR",
+        help="write replays of chosen episodes of the rescue condition (the team acting, the evacuee guided "
+        "after an interception until it is safe) into DIR as episode-SEED.json, recorded as they run in "
+        "the evaluation; `fireevac replay` turns one into an HTML player (DIR is created if missing; "
+        "default: none are written)",
+    )
+    parser.add_argument(
+        "--record-seeds",
+        type=_seed_list,
+        default=None,
+        metavar="S[,S...]",
+        help="episode seeds to record with --record-dir, comma-separated, among the seeds evaluated "
+        "(default: the first, --seed)",
+    )
+
+
+def _seed_list(text: str) -> tuple[int, ...]:
+    """argparse type: comma-separated non-negative integers."""
+    seeds = []
+    for part in text.split(","):
+        try:
+            seeds.append(non_negative_int(part.strip()))
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated episode seeds, got {text!r}") from None
+    return tuple(seeds)
+
+
+def check_record_dir(path: str) -> Path:
+    """Refuse, before any episode runs, a replay folder that cannot be written or created."""
+    import os
+
+    d = Path(path)
+    if d.exists() and not d.is_dir():
+        raise UsageError(f"--record-dir {str(d)!r} is not a directory")
+    where = d if d.is_dir() else (d.parent if str(d.parent) else Path("."))
+    if not where.is_dir():
+        raise UsageError(f"cannot create {str(d)!r}: directory {str(where)!r} does not exist")
+    if not os.access(where, os.W_OK | os.X_OK):
+        raise UsageError(f"cannot write into {str(where)!r}: permission denied")
+    return d
+
+
+def write_replays_or_fail(replays: dict[int, dict], folder: Path) -> list[Path]:
+    """Each replay as ``folder/episode-SEED.json``, atomically (the folder created if missing)."""
+    from fireevac.render.replay import write_replay
+
+    written = []
+    try:
+        folder.mkdir(exist_ok=True)
+        for seed in sorted(replays):
+            written.append(write_replay(replays[seed], folder / f"episode-{seed}.json"))
+    except OSError as exc:
+        raise UsageError(f"cannot write replays into {str(folder)!r}: {exc.strerror or exc}") from None
+    return written
 
 
 def write_records_or_fail(records: list[dict], path: Path) -> None:
@@ -145,11 +202,21 @@ def run_evaluate(args: argparse.Namespace) -> int:
     _check_inputs(args)
     radius = env_radius(args.env, args.radius)
     out = check_output_path(args.records, ".csv") if args.records is not None else None
+    if args.record_seeds is not None and args.record_dir is None:
+        raise UsageError("--record-seeds needs --record-dir (the folder the replays go to)")
+    record_dir = check_record_dir(args.record_dir) if args.record_dir is not None else None
+    record_seeds: tuple[int, ...] = ()
+    if record_dir is not None:
+        record_seeds = args.record_seeds if args.record_seeds is not None else (args.seed,)
+        last = args.seed + args.episodes - 1
+        outside = [v for v in record_seeds if not args.seed <= v <= last]
+        if outside:
+            raise UsageError(f"--record-seeds {outside[0]} is not among the seeds evaluated ({args.seed}..{last})")
     ec = EvalConfig(episodes=args.episodes, seed=args.seed, batch_size=args.batch_size)
     bar = _progress_bar(len(CONDITIONS) * args.episodes, f"Env-{args.env} r={format_radius(radius)}", args.no_progress)
     try:
         cell = evaluate_cell(args.policy, args.env, args.radius, eval_config=ec, map=args.map,
-                             scenario=args.scenario, progress=bar.update)  # fmt: skip
+                             scenario=args.scenario, progress=bar.update, record_seeds=record_seeds)  # fmt: skip
     except (EvalError, PolicyError) as exc:
         raise UsageError(str(exc)) from None
     finally:
@@ -157,12 +224,17 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if out is not None:
         write_records_or_fail(cell.records, out)
     s = cell.summary
-    wrote = f"wrote {out} ({len(cell.records)} episodes)" if out is not None else None
+    lines = [f"wrote {out} ({len(cell.records)} episodes)"] if out is not None else []
+    if record_dir is not None:
+        replays = cell.results["rescue"].replays
+        for path in write_replays_or_fail(replays, record_dir):
+            steps = len(replays[int(path.stem.split("-")[1])]["frames"]) - 1
+            lines.append(f"wrote {path} (replay of {steps} steps)")
     if args.json:
         obj = json_summary(s, policy=args.policy, env=args.env, radius=radius, episodes=args.episodes, seed=args.seed)
         print(json.dumps(obj, indent=2, allow_nan=False))
-        if wrote:
-            print(wrote, file=sys.stderr)
+        for line in lines:
+            print(line, file=sys.stderr)
         return 0
     print(
         f"fireevac evaluate: {cell.policy} team, Env-{args.env} (r = {format_radius(radius)}), {args.episodes} "
@@ -170,8 +242,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     )
     print(table1_row_text(cell))
     print(summary_text(s, cell.horizon))
-    if wrote:
-        print(wrote)
+    for line in lines:
+        print(line)
     return 0
 
 

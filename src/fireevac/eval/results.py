@@ -39,6 +39,8 @@ class ConditionResult:
     safe_zone: np.ndarray | None = None
     fire_origin: np.ndarray | None = None
     burning_cells: np.ndarray | None = None
+    replays: dict[int, dict] = field(default_factory=dict)
+    """Replays (:mod:`fireevac.render.replay`) of the episodes asked for, by episode seed."""
 
     def __len__(self) -> int:
         return len(self.seeds)

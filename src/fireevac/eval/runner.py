@@ -25,7 +25,7 @@ episodes remain (the metrics take them from the panic run).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -142,8 +142,13 @@ def _run_batch(
     lo: int,
     *,
     progress: ProgressFn | None,
+    record_seeds: Collection[int] = (),
+    record_meta: dict | None = None,
 ) -> None:
-    """Run the episodes ``seeds`` together in ``sim`` and write them into rows ``lo..`` of ``out``."""
+    """Run the episodes ``seeds`` together in ``sim`` and write them into rows ``lo..`` of ``out``;
+    the episodes whose seed is in ``record_seeds`` are recorded as replays into ``out.replays``."""
+    from fireevac.render.replay import RecordingTeam, ReplayRecorder
+
     s = sim.state
     hi = lo + len(seeds)
     sim.reset(seeds)
@@ -151,14 +156,23 @@ def _run_batch(
     view[:, 0] = s.in_view[:, 0]
     pos[:, 0] = s.evac_pos[:, 0]
     out.start[lo:hi] = s.evac_pos[:, 0]
+    wanted = {int(v) for v in record_seeds}
+    recorders = {int(seed): ReplayRecorder(sim, b, meta=record_meta) for b, seed in enumerate(seeds)
+                 if int(seed) in wanted}  # fmt: skip
+    for rec in recorders.values():
+        rec.start()
+    acting = RecordingTeam(team, list(recorders.values())) if recorders else team
 
     def record(step: Step) -> None:
         view[:, step.index] = s.in_view[:, 0] & step.running
         pos[:, step.index] = s.evac_pos[:, 0]
+        for rec in recorders.values():
+            rec.after_step(step)
         if progress is not None and len(step.result.final_index):
             progress(len(step.result.final_index))
 
-    k = rollout(sim, team, on_step=record)
+    k = rollout(sim, acting, on_step=record)
+    out.replays.update({seed: rec.to_dict() for seed, rec in recorders.items()})
     pos[:, k + 1 :] = pos[:, k : k + 1]
     if progress is not None and not s.done.all():
         progress(int((~s.done).sum()))
@@ -186,13 +200,17 @@ def run_condition(
     batch_size: int = 100,
     policy_seed: int = 0,
     progress: ProgressFn | None = None,
+    record_seeds: Collection[int] = (),
+    record_meta: dict | None = None,
 ) -> ConditionResult:
     """Run ``len(seeds)`` episodes of ``config`` with ``policy``, ``batch_size`` at a time.
 
     Every episode runs until it ends or reaches the horizon ``config.max_steps``: in the rescue
     condition the team acts throughout, since the evacuee of the v2 model reacts to the rescuers it
     sees (spec section 3) and an episode not intercepted within ``t_max`` is no longer the panic
-    run's.  The records decide what counts as a win (an interception within T_max)."""
+    run's.  The records decide what counts as a win (an interception within T_max).  The episodes
+    whose seed is in ``record_seeds`` are recorded, as they run in their batch, into
+    ``replays`` (with ``record_meta`` in each replay's ``episode`` section)."""
     seeds = np.asarray(seeds, dtype=np.uint64)
     E, T = len(seeds), config.max_steps
     if config.n_evacuees != 1:
@@ -213,7 +231,8 @@ def run_condition(
         if sim is None or sim.num_envs != B:
             sim = Sim(B, map=map, scenario=scenario, config=config)
             team = make_policy(policy, sim, seed=policy_seed)
-        _run_batch(sim, team, seeds[lo:hi], out, lo, progress=progress)
+        _run_batch(sim, team, seeds[lo:hi], out, lo, progress=progress, record_seeds=record_seeds,
+                   record_meta=record_meta)  # fmt: skip
     return out
 
 
@@ -229,10 +248,13 @@ def evaluate_cell(
     scenario: str | Path | Scenario = "default",
     conditions: Sequence[str] = CONDITIONS,
     progress: ProgressFn | None = None,
+    record_seeds: Collection[int] = (),
 ) -> CellResult:
     """Evaluate ``policy`` in environment ``env`` at ``radius``: the three conditions on the
     same seeds (``eval_config.seeds()`` unless ``seeds`` is given), then per-episode records
-    and their summary (:mod:`fireevac.eval.metrics`).  ``T_max`` is ``base.max_steps``."""
+    and their summary (:mod:`fireevac.eval.metrics`).  ``T_max`` is ``base.max_steps``.  The
+    rescue-condition episodes whose seed is in ``record_seeds`` are recorded as replays
+    (``cell.results["rescue"].replays``)."""
     ec = eval_config or EvalConfig()
     env = parse_env(env)
     check_policy(policy)
@@ -249,12 +271,20 @@ def evaluate_cell(
         raise EvalError(f"unknown condition {unknown[0]!r}: choose from {', '.join(CONDITIONS)}")
     if policy not in POLICY_NAMES and "rescue" in conditions:  # a checkpoint: fail before any episode runs
         make_policy(policy, Sim(1, map=map, scenario=scenario, config=condition_config("rescue", cfg, ec.horizon)))
+    missing = sorted({int(v) for v in record_seeds} - {int(v) for v in seeds})
+    if missing:
+        raise EvalError(f"cannot record episode seed {missing[0]}: this evaluation runs seeds {int(seeds[0])}.."
+                        f"{int(seeds[-1])}")  # fmt: skip
+    meta = {"command": "evaluate", "policy": policy_label(policy), "env": env, "radius": radius_value(
+        env_radius(env, radius)), "condition": "rescue", "until_safe": True}  # fmt: skip
     results = {}
     for cond in conditions:
         pol = policy if cond == "rescue" else "none"
+        rec = record_seeds if cond == "rescue" else ()
         results[cond] = run_condition(
             cond, condition_config(cond, cfg, ec.horizon, policy), pol, seeds, map=map,
             scenario=scenario, batch_size=ec.batch_size, policy_seed=ec.policy_seed, progress=progress,
+            record_seeds=rec, record_meta=meta,
         )  # fmt: skip
     cell = CellResult(policy_label(policy), env, env_radius(env, radius), t_max, ec.horizon, results)
     if set(CONDITIONS) <= set(results):

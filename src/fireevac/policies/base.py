@@ -6,6 +6,12 @@ configuration (``sim.config``), the action bounds and the observations it is
 given; never the hidden state (``sim.state``).  ``first[b]`` is True when
 ``obs`` is the first observation of a new episode in env ``b`` (the pre-step
 done flag): recurrent and stateful policies reset their memory there.
+
+A policy may also have ``replay_extras(b) -> dict``: what it believed or
+estimated in env ``b`` at its last ``act`` (the scripted team's belief over the
+evacuee and its goals, a learned policy's value estimate), which replays
+record (:mod:`fireevac.render.replay`; a ``"belief"`` entry is a flat array of
+probabilities over the cells).
 """
 
 from __future__ import annotations

@@ -720,6 +720,10 @@ class ScriptedTeam:
             self.llr_target[chase] = -1
         strike = seen & (llr_dist[allb, evac_cell] <= self.llr_speed * math.sqrt(2.0) + self.cfg.strike_slack)
         llr_goal = np.where(strike, evac_cell, llr_goal)
+        self.last_goals = np.stack([hlr_goal, llr_goal], axis=1)
+        self.last_llr_mode = np.zeros(B, dtype=np.int8)
+        self.last_llr_mode[chase] = 1
+        self.last_llr_mode[strike] = 2
         way, nxt = self._llr_waypoints(llr_cell, llr_goal, llr_dist, passable)
 
         # ---------------- headings and polar actions ----------------
@@ -744,6 +748,23 @@ class ScriptedTeam:
         psi = np.where(seen & (evac_cell != nxt), self._angle(nxt, evac_cell), psi)
         out[:, self.llr_psi] = psi
         return np.clip(out, self.low, self.high).astype(np.float32)
+
+    LLR_MODES = ("search", "chase", "strike")
+    """What the LLR did at the last :meth:`act` (``last_llr_mode``): searched, chased the predicted
+    evacuee or struck at its cell."""
+
+    def replay_extras(self, b: int) -> dict:
+        """What the team believed and intended in env ``b`` at its last :meth:`act` (for replays,
+        :mod:`fireevac.render.replay`): ``belief``, the share of its particles on each cell (flat,
+        after this step's observation); ``particles``; the cells the HLR and the LLR headed for
+        (``hlr_goal``, ``llr_goal``, flat) and the LLR's mode (:data:`LLR_MODES`)."""
+        return {
+            "belief": np.bincount(self.p_cell[b], minlength=self.n) / self.cfg.particles,
+            "particles": int(self.cfg.particles),
+            "hlr_goal": int(self.last_goals[b, 0]),
+            "llr_goal": int(self.last_goals[b, 1]),
+            "llr_mode": self.LLR_MODES[int(self.last_llr_mode[b])],
+        }
 
     def _intercept(self, idx: np.ndarray, llr_dist: np.ndarray, llr_cell: np.ndarray) -> np.ndarray:
         """LLR targets for envs ``idx``: the most likely evacuee cell k steps

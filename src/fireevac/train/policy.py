@@ -25,7 +25,7 @@ from fireevac.core.sim import Sim
 from fireevac.policies.registry import SHIPPED_POLICY, shipped_policy_path
 from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, check_shapes, load_checkpoint, shapes_of
 from fireevac.train.config import TrainConfig
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig
+from fireevac.train.model import EMBED, OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig
 
 
 def model_from_checkpoint(ckpt: dict) -> ActorCritic:
@@ -65,6 +65,7 @@ class TrainedTeam:
         self.num_envs = sim.num_envs
         self._h, self._c = model.initial_state(sim.num_envs)
         self._prev = torch.zeros(sim.num_envs, model.action_size)
+        self._embed: torch.Tensor | None = None
         self._gen = torch.Generator().manual_seed(seed) if seed is not None else None
 
     @classmethod
@@ -109,9 +110,19 @@ class TrainedTeam:
                     torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self._gen)))
                     self.model.actor(td)
         self._h, self._c = td.get(("next", STATE_H)), td.get(("next", STATE_C))
+        self._embed = td.get(EMBED)  # what the critic reads: replay_extras evaluates it on demand
         self._prev = td.get("action").clone()
         action = td.get("action").numpy().astype(np.float32)
         return np.clip(action, self.model.action_low.numpy(), self.model.action_high.numpy())
+
+    @torch.no_grad()
+    def replay_extras(self, b: int) -> dict:
+        """The critic's estimate of the state value of env ``b`` at the last :meth:`act` (for
+        replays, :mod:`fireevac.render.replay`), in the units PPO trained it in: discounted
+        returns of the rewards times the training's ``reward_scale``."""
+        if self._embed is None:
+            return {}
+        return {"value": float(self.model.critic_head(self._embed[b : b + 1]).reshape(-1)[0])}
 
 
 def load_policy(path: str | Path, sim: Sim, deterministic: bool = True) -> TrainedTeam:
