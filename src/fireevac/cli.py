@@ -37,6 +37,7 @@ from fireevac.cliutil import (
     parse_number,
     positive_float,
     positive_int,
+    resolve_policy,
 )
 from fireevac.config import ConfigError, SimConfig
 from fireevac.policies.registry import PolicyError
@@ -207,7 +208,14 @@ def _add_episode_arguments(p: argparse.ArgumentParser, out_default: str) -> None
         "--fps", type=positive_float, default=4.0, help="frames (simulation steps) per second of the GIF "
         "(default: %(default)s)"
     )  # fmt: skip
-    p.add_argument("--cell-px", type=positive_int, default=None, metavar="N", help="pixels per map cell (default: 24)")
+    p.add_argument(
+        "--cell-px",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="pixels per map cell (default: 24, less on a map "
+        "larger than 33 cells a side, so that the map is at most 800 pixels wide)",
+    )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
@@ -249,12 +257,11 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
 
     out = check_output_path(args.out, ".gif")
     cfg = build_config(expand_all_radii(overrides, args.map))  # pair_radius=all, fire_radius=all: the whole map
-    try:
-        render_cfg = RenderConfig() if args.cell_px is None else RenderConfig(cell_px=args.cell_px)
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
     from fireevac.policies.registry import needs_rescuers
 
+    args.policy, note = resolve_policy(args.policy, args.map)
+    if note:
+        print(f"fireevac: note: {note}", file=sys.stderr)
     if not needs_rescuers(args.policy):
         cfg = SimConfig.from_kwargs(cfg, rescuers=())
     try:
@@ -263,6 +270,12 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
         raise
     except (TypeError, ValueError) as exc:  # a setting that passed validation but the core cannot use
         raise UsageError(f"cannot build the simulation with these settings: {exc}") from None
+    try:
+        render_cfg = (
+            RenderConfig().for_map(sim.H, sim.W) if args.cell_px is None else RenderConfig(cell_px=args.cell_px)
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     policy = make_policy(args.policy, sim, args.seed)
     progress = False if args.no_progress else None
     print(
@@ -364,6 +377,18 @@ register_command(
     description="Train the centralized recurrent (LSTM) PPO team policy of paper Appendix A. Writes "
     "runs/<name>__<seed>__<time>/ with the resolved config, TensorBoard scalars and a CSV of them, periodic "
     "Env-I evaluations and atomic checkpoints; --resume continues a run. Details: docs/training.md.",
+)
+register_command(
+    "import-osm",
+    "convert an OpenStreetMap extract (.osm or .osm.pbf) into a map file and its scenario (needs the [osm] extra)",
+    "fireevac.world.osm:add_import_osm_arguments",
+    "fireevac.world.osm:run_import_osm",
+    description="Read an OpenStreetMap extract (.osm XML or .osm.pbf), cut it to --bbox, project it to metres and "
+    "rasterise it at --cell-size: buildings and water become Type I, trees and woods Type II, narrow alleys and "
+    "covered footways Type III, malls, stations, covered markets and building passages Type IV, the rest open "
+    "ground (the tag table, replaceable with --tags). Writes the map, with the source and the OpenStreetMap "
+    "attribution in its comment lines, and its scenario next to it. Needs the optional extra: "
+    'pip install -e ".[osm]". Details: docs/osm.md.',
 )
 register_command(
     "plot-runs",

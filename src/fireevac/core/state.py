@@ -269,18 +269,18 @@ def candidates(centres: np.ndarray, radius: float, allowed: np.ndarray) -> tuple
     H, W = allowed.shape
     ptr, cells = [0], []
     for r, c in centres:
+        r, c = int(r), int(c)
         if radius <= 0:
-            cells.append((r, c))
+            cells.append(np.array([[r, c]], dtype=np.int64))
         else:
             R = int(math.floor(radius))
-            for rr in range(max(0, r - R), min(H, r + R + 1)):
-                for cc in range(max(0, c - R), min(W, c + R + 1)):
-                    if (rr - r) ** 2 + (cc - c) ** 2 <= radius * radius + 1e-9 and allowed[rr, cc]:
-                        cells.append((rr, cc))
-            if len(cells) == ptr[-1]:
-                cells.append((r, c))
-        ptr.append(len(cells))
-    return np.array(ptr, dtype=np.int64), np.array(cells, dtype=np.int64).reshape(-1, 2)
+            rows, cols = np.mgrid[max(0, r - R) : min(H, r + R + 1), max(0, c - R) : min(W, c + R + 1)]
+            keep = ((rows - r) ** 2 + (cols - c) ** 2 <= radius * radius + 1e-9) & allowed[rows, cols]
+            found = np.column_stack([rows[keep], cols[keep]]).astype(np.int64)  # row-major, as the box is read
+            cells.append(found if len(found) else np.array([[r, c]], dtype=np.int64))
+        ptr.append(ptr[-1] + len(cells[-1]))
+    out = np.concatenate(cells) if cells else np.zeros((0, 2), dtype=np.int64)
+    return np.array(ptr, dtype=np.int64), out.reshape(-1, 2)
 
 
 def build_tables(cfg: SimConfig, city: CityMap, scenario: Scenario) -> Tables:

@@ -19,7 +19,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from fireevac.cliutil import UsageError, add_policy_argument, check_output_path, non_negative_int, positive_int
+from fireevac.cliutil import (
+    UsageError,
+    add_policy_argument,
+    check_output_path,
+    non_negative_int,
+    positive_int,
+    resolve_policy,
+)
 from fireevac.eval.metrics import format_share
 from fireevac.eval.runner import CONDITIONS, EvalConfig
 from fireevac.eval.scenarios import (
@@ -84,6 +91,11 @@ def _progress_bar(total: int, desc: str, disabled: bool):
 
 
 def _check_inputs(args: argparse.Namespace) -> None:
+    from fireevac.world.maps import load_map
+
+    args.policy, note = resolve_policy(args.policy, load_map(args.map))  # a bad map fails here too
+    if note:
+        print(f"fireevac: note: {note}", file=sys.stderr)
     try:
         check_policy(args.policy)
     except PolicyError as exc:

@@ -126,6 +126,29 @@ def _normal_table(bits: int = 12) -> np.ndarray:
 _NORMAL_TABLE = _normal_table()
 
 
+@njit(cache=True)
+def cone_table(
+    cells, headings, radius, half_angle, viewable, H, W, q, off_dr, off_dc, off_d, off_a, los_ptr, los_dr, los_dc, cone
+):
+    """The LLR's detection masks: ``cone[cell, a, k]`` is whether an LLR on ``cell`` facing
+    ``headings[a]`` detects the evacuee on the k-th cell of the ``(2q + 1)^2`` window around it (row-major
+    offsets -q..q): the core's line of sight (:func:`fireevac.core.vision.los_fov`) and a viewable cell."""
+    n = H * W
+    out = np.zeros(n, dtype=np.bool_)
+    side = 2 * q + 1
+    for cell in cells:
+        r, c = cell // W, cell % W
+        for a in range(headings.shape[0]):
+            los_fov(r, c, headings[a], radius, half_angle, viewable, H, W, off_dr, off_dc, off_d, off_a, los_ptr,
+                    los_dr, los_dc, out)  # fmt: skip
+            for k in range(side * side):
+                rr, cc = r + k // side - q, c + k % side - q
+                if 0 <= rr < H and 0 <= cc < W:
+                    j = rr * W + cc
+                    cone[cell, a, k] = out[j] and viewable[j]
+                    out[j] = False
+
+
 @dataclass(frozen=True)
 class ScriptedConfig:
     """Tunable numbers of :class:`ScriptedTeam` (issue 2, point 7)."""
@@ -445,8 +468,12 @@ class ScriptedTeam:
         self.goal_cdf = np.cumsum(w / w.sum(1, keepdims=True), axis=1)  # (n, G)
         open_perim = np.flatnonzero(perim & acc)
         dp = np.full(n, np.inf)
+        # a cell farther from the map's edge than start_margin is farther than that from every
+        # perimeter cell: only the band along the edge needs its distances
+        edge = np.minimum(np.minimum(self.rows, H - 1 - self.rows), np.minimum(self.cols, W - 1 - self.cols))
+        band = np.flatnonzero(edge <= self.cfg.start_margin + 1e-9)
         for cell in open_perim:
-            dp = np.minimum(dp, np.hypot(self.rows - cell // W, self.cols - cell % W))
+            dp[band] = np.minimum(dp[band], np.hypot(self.rows[band] - cell // W, self.cols[band] - cell % W))
         start = acc & (dp <= self.cfg.start_margin + 1e-9)
         self.start_prior = start if start.any() else acc.copy()
 
@@ -463,17 +490,9 @@ class ScriptedTeam:
         wr, wc = np.divmod(np.arange((2 * q + 1) ** 2), 2 * q + 1)
         self._win_dr, self._win_dc = wr - q, wc - q
         cone = np.zeros((n, _N_HEADINGS, (2 * q + 1) ** 2), dtype=np.bool_)
-        out = np.zeros(n, dtype=np.bool_)
         viewable = np.ascontiguousarray(self.view_llr)
-        for cell in np.flatnonzero(self.acc_llr):
-            r, c = divmod(int(cell), W)
-            rr, cc = r + self._win_dr, c + self._win_dc
-            inside = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
-            j = np.where(inside, rr * W + cc, 0)
-            for a, h in enumerate(self.headings):
-                los_fov(r, c, h, scfg.llr.fov_radius, scfg.llr.fov_half_angle, viewable, H, W, *sight, out)
-                cone[cell, a] = inside & out[j] & self.view_llr[j]
-                out[j] = False
+        cone_table(np.flatnonzero(self.acc_llr).astype(np.int64), self.headings, float(scfg.llr.fov_radius),
+                   float(scfg.llr.fov_half_angle), viewable, H, W, q, *sight, cone)  # fmt: skip
         self.cone = cone
 
     # ------------------------------------------------------------------

@@ -34,7 +34,13 @@ class RenderConfig:
     docstring says they are a fraction of a cell."""
 
     cell_px: int = 24
-    """Side of one map cell (at least 6, to draw the agent symbols)."""
+    """Side of one map cell; :meth:`for_map` makes it smaller for a large map."""
+    max_map_px: int = 800
+    """Largest side of the map, pixels, in the configuration :meth:`for_map` gives a large map (the
+    cell shrinks to fit, to 1 pixel for a 512-cell side): maps up to 33 cells a side keep 24-pixel cells."""
+    min_symbol_px: int = 10
+    """Smallest size of an agent symbol (its half-diagonal or tip-to-centre length) and of the safe
+    zone's radius, pixels: on small cells the symbols are drawn larger than a cell, to stay visible."""
     margin_px: int = 8
     """Blank border around the map, the legend and the status line."""
     legend_width_px: int = 150
@@ -108,6 +114,14 @@ class RenderConfig:
         for i, c in enumerate(self.terrain_colours):
             _check_rgb(f"terrain_colours[{i}]", c)
 
+    def for_map(self, H: int, W: int) -> RenderConfig:
+        """This configuration with the cell size for an ``H x W`` map: ``cell_px``, or less so that the
+        map is at most ``max_map_px`` pixels a side; below 12-pixel cells no grid lines are drawn."""
+        px = max(1, min(self.cell_px, self.max_map_px // max(H, W, 1)))
+        if px == self.cell_px:
+            return self
+        return replace(self, cell_px=px, grid_line_px=self.grid_line_px if px >= 12 else 0)
+
 
 _COLOUR_FIELDS = ("_colour", "_tint", "background")
 """Endings of the names of the (r, g, b) fields of :class:`RenderConfig`."""
@@ -122,7 +136,9 @@ _COLOUR = Range(0, 255, integer=True)
 declare_ranges(
     RenderConfig,
     {
-        "cell_px": Range(6, 128, integer=True),  # 6: the smallest cell the agent symbols fit in
+        "cell_px": Range(1, 128, integer=True),
+        "max_map_px": Range(1, 100_000, integer=True),
+        "min_symbol_px": Range(0, 1000, integer=True),
         "margin_px": Range(0, 1000, integer=True),
         "legend_width_px": Range(0, 4096, integer=True),
         "legend_row_px": Range(0, 1000, integer=True),
@@ -346,9 +362,13 @@ def render_frame(sim: Sim, b: int = 0, cell_px: int | None = None, config: Rende
     def centre(r: int, c: int) -> tuple[float, float]:
         return lay.map_x + (c + 0.5) * px, lay.map_y + (r + 0.5) * px
 
+    def size(fraction: float) -> float:
+        """A symbol's size in pixels: ``fraction`` of a cell, at least ``min_symbol_px``."""
+        return max(fraction * px, float(cfg.min_symbol_px)) if fraction > 0 else 0.0
+
     for n in range(sim.N):  # safe zones under everything else
         cx, cy = centre(*s.goal[b, n])
-        rad = cfg.safe_zone_radius * px
+        rad = size(cfg.safe_zone_radius)
         draw.ellipse(
             (cx - rad, cy - rad, cx + rad, cy + rad), outline=cfg.safe_zone_colour, width=cfg.safe_zone_line_px
         )
@@ -356,16 +376,16 @@ def render_frame(sim: Sim, b: int = 0, cell_px: int | None = None, config: Rende
     for m, kind in enumerate(kinds):  # the HLR flies above: its big diamond goes below the others' symbols
         if kind == "hlr":
             cx, cy = centre(*s.resc_pos[b, m])
-            draw.polygon(_diamond(cx, cy, cfg.hlr_size * px), fill=cfg.hlr_colour, outline=cfg.outline_colour)
+            draw.polygon(_diamond(cx, cy, size(cfg.hlr_size)), fill=cfg.hlr_colour, outline=cfg.outline_colour)
     for n in range(sim.N):
         cx, cy = centre(*s.evac_pos[b, n])
         colour = cfg.casualty_colour if MODE_NAMES[int(s.mode[b, n])] == "casualty" else cfg.evacuee_colour
-        tri = _triangle(cx, cy, float(s.evac_heading[b, n]), cfg.evacuee_size * px)
+        tri = _triangle(cx, cy, float(s.evac_heading[b, n]), size(cfg.evacuee_size))
         draw.polygon(tri, fill=colour, outline=cfg.outline_colour)
     for m, kind in enumerate(kinds):
         if kind == "llr":
             cx, cy = centre(*s.resc_pos[b, m])
-            tri = _triangle(cx, cy, float(s.resc_heading[b, m]), cfg.llr_size * px)
+            tri = _triangle(cx, cy, float(s.resc_heading[b, m]), size(cfg.llr_size))
             draw.polygon(tri, fill=cfg.llr_colour, outline=cfg.outline_colour)
     _draw_legend(draw, sim, lay, cfg)
     return np.array(img, dtype=np.uint8)

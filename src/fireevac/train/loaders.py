@@ -28,6 +28,15 @@ def load_trained_policy(path: Path, sim: Sim, seed: int = 0) -> TeamPolicy:
     return load_policy(path, sim, deterministic=True)
 
 
+def checkpoint_map_shape(path: Path) -> tuple[int, int]:
+    """(H, W) of the maps a checkpoint file or run folder was made for (its grid observation's);
+    a file that is not a checkpoint raises ``CheckpointError`` (a ``ValueError``)."""
+    from fireevac.train.checkpoint import load_checkpoint
+
+    grid = load_checkpoint(path)["shapes"]["grid"]
+    return int(grid[-2]), int(grid[-1])
+
+
 def register() -> None:
     """Register :func:`load_trained_policy` for ``.pt`` files and run folders (again: no change)."""
     register_checkpoint_loader(".pt", load_trained_policy)

@@ -15,14 +15,16 @@ t = 0.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from fireevac.config import ConfigError, Range, check_numbers, declare_ranges
 from fireevac.core.grid import distance_field
 from fireevac.world.maps import CityMap, MapError, load_map
-from fireevac.world.terrain import EVACUEE, HLR, LLR, OPEN, TerrainTable
+from fireevac.world.terrain import EVACUEE, HLR, LLR, OPEN, TYPE_I, TerrainTable
 
 N_PAIRS = 40
 """Start/safe-zone pairs of a derived scenario (spec section 6)."""
@@ -150,6 +152,212 @@ def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: i
         rescuer_starts=starts,
         name=f"{city.name} (derived)",
     )
+
+
+# ----------------------------------------------------------------------------
+# the scenario of a real district (imported maps, issue 12)
+# ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DistrictScenarioConfig:
+    """Numbers of :func:`district_scenario`, the scenario ``fireevac import-osm`` writes next to an
+    imported map.  Lengths are in cells (the core's unit: the evacuee walks one cell a step)."""
+
+    n_pairs: int = N_PAIRS
+    """Start/safe-zone pairs (spec section 6: 40, as in a derived scenario)."""
+    n_origins: int = 4
+    """Fire origins, each on a building cell at the street (a facade cell) near the centre."""
+    origin_offset: float = 0.125
+    """The origins are the facade cells nearest to ``centre + (+-origin_offset * H, +-origin_offset * W)``:
+    near the centre, where the rescuers start, a quarter of the map apart."""
+    route_min: float = 30.0
+    """Shortest route (evacuee moves, diagonal steps sqrt 2, every origin burning) from a start to its
+    safe zone: the default map's pairs are 25 to 48 cells apart."""
+    route_max: float = 90.0
+    """Longest such route: a panicking evacuee takes about 1.8 times the shortest route (docs/evaluation.md),
+    so that it can reach safety within the evaluation horizon (200 steps)."""
+    snap_radius: float = 5.0
+    """A safe zone given off the evacuee's street network (an assembly point inside a building or a closed
+    courtyard) moves to the nearest cell of the network within this distance; beyond it, it is not placed."""
+
+    def __post_init__(self) -> None:
+        check_numbers(self, sep=".")  # the ranges declared below the class
+        if self.route_min > self.route_max:
+            raise ConfigError(f"need route_min <= route_max, got {self.route_min:g} and {self.route_max:g}")
+
+
+declare_ranges(
+    DistrictScenarioConfig,
+    {
+        "n_pairs": Range(1, 10_000, integer=True),
+        "n_origins": Range(1, 1_000, integer=True),
+        "origin_offset": Range(0, 0.5),
+        "route_min": Range(0, 4 * 512),
+        "route_max": Range(0, 4 * 512),
+        "snap_radius": Range(0, 1024),
+    },
+)
+
+
+def _route_lengths(passable: np.ndarray, r: int, c: int) -> np.ndarray:
+    """(H, W) shortest route lengths to (r, c) over ``passable`` (the core's distance field)."""
+    H, W = passable.shape
+    dist = np.empty(H * W, dtype=np.float64)
+    keys = np.empty(8 * H * W + 8, dtype=np.float64)
+    vals = np.empty(8 * H * W + 8, dtype=np.int64)
+    distance_field(np.ascontiguousarray(passable.ravel()), H, W, r, c, dist, keys, vals)
+    return dist.reshape(H, W)
+
+
+def street_network(city: CityMap, table: TerrainTable | None = None) -> np.ndarray:
+    """(H, W) mask of the evacuee's main region: the connected evacuee cells that hold the most open
+    perimeter cells (the largest region if no perimeter cell is open).  Closed courtyards and other
+    pockets the evacuee cannot reach from there are outside it."""
+    table = table or TerrainTable()
+    acc = access_mask(city, table, EVACUEE)
+    labels = components(acc)
+    if labels.max() < 0:
+        return np.zeros_like(acc)
+    ring = [p for p in perimeter_cells(*city.shape) if city.terrain[p] == OPEN and labels[p] >= 0]
+    counts = np.bincount([labels[p] for p in ring]) if ring else np.bincount(labels[labels >= 0])
+    return labels == int(np.argmax(counts))
+
+
+def facade_cells(city: CityMap, network: np.ndarray) -> np.ndarray:
+    """(H, W) mask of the Type I cells with a 4-neighbour in ``network`` (a building's street side)."""
+    building = city.terrain == TYPE_I
+    near = np.zeros_like(network)
+    near[1:] |= network[:-1]
+    near[:-1] |= network[1:]
+    near[:, 1:] |= network[:, :-1]
+    near[:, :-1] |= network[:, 1:]
+    return building & near
+
+
+def district_scenario(
+    city: CityMap,
+    table: TerrainTable | None = None,
+    safe_zones: list[tuple[int, int]] | None = None,
+    config: DistrictScenarioConfig | None = None,
+) -> tuple[Scenario, list[str]]:
+    """The scenario of a real district (issue 12): fire in buildings near the centre, evacuees
+    starting on the open perimeter and walking to a safe zone, the rescuers at the centre.
+
+    - Fire origins: ``n_origins`` facade cells (:func:`facade_cells` of the :func:`street_network`)
+      nearest to the points ``centre + (+-origin_offset * H, +-origin_offset * W)``, in distinct
+      buildings where there are enough.
+    - Safe zones: ``safe_zones`` (e.g. the cells of the extract's ``emergency=assembly_point``s),
+      each moved to the nearest cell of the street network within ``snap_radius``; if none is
+      given or none can be placed, the open perimeter cells, as in :func:`derive_scenario`.
+    - Starts: the open perimeter cells of the street network (where the training distribution's
+      evacuees start), pair ``i`` in the ``i``-th of ``n_pairs`` equal shares of them in clockwise
+      order (as :func:`derive_scenario` spaces them).  Pair ``i`` goes to the safe zone whose route from
+      the start (every origin burning) is nearest to ``route_min + ((3 i) mod 5) / 4 * (route_max -
+      route_min)``, five lengths interleaved; its start is the first cell of its share with a safe
+      zone at a route length within ``route_min..route_max`` (the first cell if none has one).
+    - Rescuers: the HLR at the centre; the LLR on the cell nearest the centre of the largest region
+      it can travel in.
+
+    Returns the scenario (validated, :func:`validate_scenario`) and notes, one line each, on what
+    could not be placed as asked (too few facade cells, assembly points off the network, routes
+    outside ``route_min..route_max``).  Raises :class:`MapError` when no scenario is possible: no
+    building at the street, or fewer than two open perimeter cells on the network."""
+    table = table or TerrainTable()
+    cfg = config or DistrictScenarioConfig()
+    where = city.path if city.path else city.name
+    H, W = city.shape
+    notes: list[str] = []
+    network = street_network(city, table)
+    # fire origins: facade cells near the centre, one per building while there are buildings left
+    facade = facade_cells(city, network)
+    if not facade.any():
+        raise MapError("no building (Type I) borders the evacuee's street network: no fire origin can be placed", where)
+    buildings = components(city.terrain == TYPE_I)
+    cr, cc = (H - 1) / 2, (W - 1) / 2
+    dr, dc = cfg.origin_offset * H, cfg.origin_offset * W
+    targets = [(cr + sr * dr, cc + sc * dc) for sr, sc in ((-1, -1), (-1, 1), (1, -1), (1, 1))]
+    targets = [targets[k % 4] for k in range(cfg.n_origins)]
+    origins: list[tuple[int, int]] = []
+    free = facade.copy()
+    for tr, tc in targets:
+        if not free.any():
+            break
+        used = {int(buildings[o]) for o in origins}
+        other = free & ~np.isin(buildings, list(used)) if used else free
+        origins.append(_nearest(other if other.any() else free, tr, tc))
+        free[origins[-1]] = False
+    if len(origins) < cfg.n_origins:
+        notes.append(f"fire origins: only {len(origins)} building cells border the street network "
+                     f"({cfg.n_origins} asked)")  # fmt: skip
+    # the evacuee's cells with every origin burning (origins are Type I: nothing changes today,
+    # but a terrain table where the evacuee may enter buildings is allowed)
+    acc = access_mask(city, table, EVACUEE) & network
+    for o in origins:
+        acc[o] = False
+    labels = components(acc)
+    ring = [p for p in perimeter_cells(H, W) if city.terrain[p] == OPEN and acc[p]]
+    if ring:
+        counts = np.bincount([labels[p] for p in ring])
+        best = int(np.argmax(counts))
+        ring = [p for p in ring if labels[p] == best]
+        region = labels == best
+    if len(ring) < 2:
+        raise MapError("a district scenario needs two open perimeter cells on the evacuee's street network", where)
+    # safe zones: the given cells snapped to the region, else the perimeter
+    safe: list[tuple[int, int]] = []
+    for r, c in safe_zones or ():
+        if 0 <= r < H and 0 <= c < W and region[r, c]:
+            cell = (int(r), int(c))
+        else:
+            cell = _nearest(region, r, c)
+            if math.hypot(cell[0] - r, cell[1] - c) > cfg.snap_radius:
+                notes.append(f"safe zone at ({r}, {c}) not placed: no cell of the street network within "
+                             f"{cfg.snap_radius:g} cells")  # fmt: skip
+                continue
+        if cell not in safe:
+            safe.append(cell)
+    if safe_zones and not safe:
+        notes.append("no given safe zone could be placed: the open perimeter cells are the safe zones")
+    if not safe:
+        safe = ring
+    safe_arr = np.array(safe, dtype=np.int64)
+    n = len(ring)
+    pairs = []
+    outside = []
+    for i in range(cfg.n_pairs):
+        target = cfg.route_min + ((3 * i) % 5) / 4 * (cfg.route_max - cfg.route_min)
+        lo, hi = (i * n) // cfg.n_pairs, max(((i + 1) * n) // cfg.n_pairs, (i * n) // cfg.n_pairs + 1)
+        best = None  # (outside the range?, |length - target|, start, safe zone index, length)
+        for s in ring[lo:hi]:  # the pair's share of the ring: its first start with a route in range
+            dist = _route_lengths(region, *s)[safe_arr[:, 0], safe_arr[:, 1]]
+            dist[(safe_arr[:, 0] == s[0]) & (safe_arr[:, 1] == s[1])] = np.inf
+            if not np.isfinite(dist).any():
+                continue
+            k = int(np.argmin(np.abs(dist - target)))
+            cand = (not cfg.route_min <= dist[k] <= cfg.route_max, abs(dist[k] - target), s, k, float(dist[k]))
+            if best is None or cand[:2] < best[:2]:
+                best = cand
+            if not cand[0]:
+                break
+        if best is None:
+            continue  # no safe zone reachable from this share of the ring (one region: cannot happen)
+        if best[0]:
+            outside.append(best[4])
+        pairs.append((*best[2], *safe[best[3]]))
+    if outside:
+        notes.append(f"{len(outside)} of {len(pairs)} pairs have no safe zone at a route length of "
+                     f"{cfg.route_min:g}..{cfg.route_max:g} cells from their start: the nearest length was "
+                     f"taken ({min(outside):.1f}..{max(outside):.1f} cells)")  # fmt: skip
+    starts = {"hlr": _nearest(access_mask(city, table, HLR), cr, cc)}
+    llr = components(access_mask(city, table, LLR))
+    if llr.max() >= 0:
+        starts["llr"] = _nearest(llr == int(np.argmax(np.bincount(llr[llr >= 0]))), cr, cc)
+    scn = Scenario(
+        fire_origins=np.array(origins, dtype=np.int64),
+        pairs=np.array(pairs, dtype=np.int64),
+        rescuer_starts=starts,
+        name=f"{city.name} (district)",
+    )
+    return validate_scenario(scn, city, table), notes
 
 
 MAX_CELL_INDEX = 2**31 - 1
