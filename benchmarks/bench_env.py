@@ -18,11 +18,17 @@ another commit, by default the last one before the core redesign of issue 8
 archive`` and measured in subprocesses alternating with this tree, so that
 the printed ratio compares the two under the same machine load.
 
+Also in the same run (unless ``--maps none``), the compiled core on larger maps (issue 12): the
+shipped real district ``helsinki`` (80 x 80, imported from OpenStreetMap) and a generated 256 x 256
+city (``random-256x256-s0``: :func:`fireevac.world.generate.random_city` with seed 0), with a
+smaller batch (``--map-envs``, observations grow with the map) and fewer steps.
+
 Usage::
 
     python benchmarks/bench_env.py                  # B = 1024, 500 steps, reference 16 x 200, vs fcea0f4
     python benchmarks/bench_env.py --cold-compile   # and the compile times from an empty Numba cache
     python benchmarks/bench_env.py --baseline none  # without the comparison with the baseline commit
+    python benchmarks/bench_env.py --maps helsinki  # larger maps: only the shipped district
     python benchmarks/bench_env.py --json           # one JSON object
     python benchmarks/bench_env.py --help
 """
@@ -61,6 +67,12 @@ BASELINE_REV = "fcea0f4"
 """The commit measured against by default: the last one before the core redesign (issue 8)."""
 DEFAULT_ROUNDS = 3
 """Alternating rounds (this tree, then the baseline) of the comparison; the ratio is of the medians."""
+DEFAULT_MAPS = ("helsinki", "random-256x256-s0")
+"""The larger maps measured besides the default one: the shipped district and a generated 256 x 256 city."""
+DEFAULT_MAP_ENVS = 256
+"""B on the larger maps (at most ``--num-envs``): a 256 x 256 map's observations take 0.5 MB per env."""
+DEFAULT_MAP_STEPS = 100
+"""Timed batched steps on the larger maps (at most ``--steps``)."""
 REPO = Path(__file__).resolve().parents[1]
 """The repository this benchmark belongs to (its ``src/`` is the tree measured)."""
 
@@ -215,6 +227,19 @@ def compare_baseline(
     return out
 
 
+def bench_map(spec: str):
+    """A map for the benchmark: ``random-HxW-sS`` is :func:`fireevac.world.generate.random_city` (H, W,
+    seed S); anything else is a shipped map name or a map file path, as the simulation takes it."""
+    import re
+
+    m = re.fullmatch(r"random-(\d+)x(\d+)-s(\d+)", spec)
+    if m is None:
+        return spec
+    from fireevac.world.generate import random_city
+
+    return random_city(int(m.group(1)), int(m.group(2)), seed=int(m.group(3)))
+
+
 def draw_actions(low: np.ndarray, high: np.ndarray, num_envs: int, steps: int, seed: int) -> np.ndarray:
     """Uniform joint actions ``(steps, num_envs, D)`` inside the bounds.
 
@@ -246,8 +271,9 @@ def measure(
 
     if num_envs < 1 or steps < 1:
         raise ValueError(f"num_envs and steps must be >= 1, got {num_envs} and {steps}")
+    city = bench_map(map)
     t0 = time.perf_counter()
-    sim = Sim(num_envs, map=map)
+    sim = Sim(num_envs, map=city)
     sim.reset(seed)
     construct_s = time.perf_counter() - t0
     actions = draw_actions(sim.action_low, sim.action_high, num_envs, steps + 1, seed)
@@ -285,6 +311,8 @@ def measure(
         "episodes_finished": finished,
         "jit_disabled": bool(numba.config.DISABLE_JIT),
         "kernels_from": kernels_from(),
+        "map": map,
+        "map_shape": [sim.H, sim.W],
     }
     if k:
         out["rewards"] = rewards
@@ -325,7 +353,7 @@ def _reference_worker(num_envs: int, steps: int, seed: int, map: str) -> dict[st
         warnings.simplefilter("default")
         from fireevac.core.sim import Sim
 
-        sim = Sim(1, map=map)
+        sim = Sim(1, map=bench_map(map))
         sim.reset(seed)
         sim.step(np.zeros((1, sim.action_size)))
     seen = sorted({f"{Path(w.filename).name}:{w.lineno}: {w.category.__name__}: {w.message}" for w in caught})
@@ -362,10 +390,14 @@ def run(
     cold_compile: bool = False,
     baseline: str | None = None,
     rounds: int = DEFAULT_ROUNDS,
+    maps: tuple[str, ...] = (),
+    map_envs: int = DEFAULT_MAP_ENVS,
+    map_steps: int = DEFAULT_MAP_STEPS,
 ) -> dict[str, Any]:
     """The whole benchmark: compiled run, pure-Python reference, ratio, machine (with
     ``cold_compile``, the compile time from an empty cache; with ``baseline``, the comparison
-    with that commit, :func:`compare_baseline`)."""
+    with that commit, :func:`compare_baseline`; with ``maps``, :func:`measure` on each of them with
+    ``min(num_envs, map_envs)`` envs and ``min(steps, map_steps)`` steps)."""
     if reference_envs > num_envs or reference_steps > steps:
         raise ValueError("the reference replays the measured run's first envs and steps: it cannot be larger")
     jit = measure(num_envs, steps, seed, map, record_envs=reference_envs)
@@ -385,6 +417,8 @@ def run(
         out["cold_compile"] = measure_cold_compile(map)
     if baseline:
         out["baseline"] = compare_baseline(baseline, num_envs, steps, seed, map, rounds, cold_compile)
+    if maps:
+        out["maps"] = [measure(min(num_envs, map_envs), min(steps, map_steps), seed, m) for m in maps]
     return out
 
 
@@ -425,6 +459,13 @@ def _report(r: dict[str, Any]) -> str:
                 f"  compile from an empty cache: {c['current']:.1f} s vs {c['baseline']:.1f} s "
                 f"(ratio {b['cold_compile_ratio']:.2f})"
             )
+    for mr in r.get("maps", ()):
+        h, w = mr["map_shape"]
+        lines.append(
+            f"map {mr['map']} ({h}x{w}), B={mr['num_envs']}: {mr['env_steps_per_s']:,.0f} env-steps/s "
+            f"({mr['steps']} steps in {mr['seconds']:.2f} s, {mr['episodes_finished']} episodes finished; "
+            f"construct + reset {mr['construct_s']:.2f} s)"
+        )
     if p.get("warnings"):
         lines.append("warnings without the JIT (silenced in the timed loop; uint64 wrap-around is intended):")
         lines += [f"  {w}" for w in p["warnings"]]
@@ -454,6 +495,15 @@ def build_parser() -> argparse.ArgumentParser:
         f"(default {BASELINE_REV}, the last commit before the core redesign; 'none' skips it)",
     )
     ap.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS, help="alternating rounds of the baseline comparison")
+    ap.add_argument(
+        "--maps",
+        default=",".join(DEFAULT_MAPS),
+        metavar="MAP[,MAP...]",
+        help="larger maps also measured (names, paths or random-HxW-sS for a generated city; 'none' skips them; "
+        f"default {','.join(DEFAULT_MAPS)})",
+    )
+    ap.add_argument("--map-envs", type=int, default=DEFAULT_MAP_ENVS, help="batch size on the larger maps (at most B)")
+    ap.add_argument("--map-steps", type=int, default=DEFAULT_MAP_STEPS, help="timed steps on the larger maps")
     ap.add_argument("--_reference-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_measure-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_cold-worker", action="store_true", help=argparse.SUPPRESS)
@@ -463,7 +513,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
-    for name in ("num_envs", "steps", "reference_envs", "reference_steps", "rounds"):
+    for name in ("num_envs", "steps", "reference_envs", "reference_steps", "rounds", "map_envs", "map_steps"):
         if getattr(args, name) < 1:
             print(f"error: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
@@ -477,10 +527,11 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(measure(args.num_envs, args.steps, args.seed, args.map)))
         return 0
     baseline = None if args.baseline.lower() == "none" else args.baseline
+    maps = () if args.maps.lower() == "none" else tuple(m.strip() for m in args.maps.split(",") if m.strip())
     try:
         result = run(
             args.num_envs, args.steps, args.reference_envs, args.reference_steps, args.seed, args.map,
-            args.cold_compile, baseline, args.rounds,
+            args.cold_compile, baseline, args.rounds, maps, args.map_envs, args.map_steps,
         )  # fmt: skip
     except (ValueError, RuntimeError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -47,7 +47,7 @@ def test_actions_of_an_env_do_not_depend_on_batch_or_length(bench):
 
 def test_json_run_with_reference(bench, capsys):
     argv = ["--num-envs", "4", "--steps", "3", "--reference-envs", "2", "--reference-steps", "2", "--json"]
-    argv += ["--baseline", "none"]
+    argv += ["--baseline", "none", "--maps", "none"]
     assert bench.main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert {"machine", "jit", "reference", "speedup", "reference_agrees", "max_reward_diff"} <= set(out)
@@ -63,6 +63,16 @@ def test_json_run_with_reference(bench, capsys):
         assert key in out["machine"]
     # the interpreted core replays the compiled one exactly on the same seeds and actions
     assert out["reference_agrees"] is True
+
+
+def test_larger_maps_are_measured(bench, capsys):
+    argv = ["--num-envs", "3", "--steps", "2", "--reference-envs", "1", "--reference-steps", "1", "--baseline", "none"]
+    argv += ["--maps", "helsinki,random-40x48-s1", "--map-envs", "2", "--map-steps", "1"]
+    assert bench.main(argv) == 0
+    text = capsys.readouterr().out
+    assert "map helsinki (80x80), B=2:" in text and "map random-40x48-s1 (40x48), B=2:" in text
+    r = bench.measure(num_envs=2, steps=1, map="random-40x48-s1")
+    assert r["map_shape"] == [40, 48] and _positive_finite(r["env_steps_per_s"])
 
 
 def test_help_and_bad_sizes(bench, capsys):

@@ -37,7 +37,6 @@ from fireevac.cliutil import (
     parse_number,
     positive_float,
     positive_int,
-    resolve_policy,
 )
 from fireevac.config import ConfigError, SimConfig
 from fireevac.policies.registry import PolicyError
@@ -258,6 +257,7 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
     out = check_output_path(args.out, ".gif")
     cfg = build_config(expand_all_radii(overrides, args.map))  # pair_radius=all, fire_radius=all: the whole map
     from fireevac.policies.registry import needs_rescuers
+    from fireevac.train.loaders import resolve_policy
 
     args.policy, note = resolve_policy(args.policy, args.map)
     if note:

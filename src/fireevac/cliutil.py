@@ -18,7 +18,7 @@ class UsageError(Exception):
 
 class DefaultPolicy(str):
     """The value ``--policy`` takes when it is not given: equal to the name it holds, and marked so that a
-    command can tell it from the same name given explicitly (:func:`resolve_policy`)."""
+    command can tell it from the same name given explicitly (``fireevac.train.loaders.resolve_policy``)."""
 
 
 DEFAULT_POLICY = DefaultPolicy("trained")
@@ -26,36 +26,6 @@ DEFAULT_POLICY = DefaultPolicy("trained")
 (on a map the shipped trained policy does not fit, :data:`FALLBACK_POLICY`)."""
 FALLBACK_POLICY = "scripted"
 """The team those commands run by default on a map of another size than the trained policy's."""
-
-
-def resolve_policy(spec: str, map: object) -> tuple[str, str | None]:
-    """The policy a command runs, and a note to print if it is not the one asked for.
-
-    The shipped trained policy's network reads the grid of the map it was trained on (25x25), so it
-    cannot act on a map of another size.  When ``--policy`` was not given (``spec`` is the
-    :data:`DEFAULT_POLICY` object) and ``map`` (a name, a path or a ``CityMap``) has another size, the
-    scripted team runs instead, with a note saying why; an explicit ``--policy trained`` is kept (and
-    refused with the checkpoint's own message)."""
-    if not isinstance(spec, DefaultPolicy):
-        return spec, None
-    from fireevac.policies.registry import shipped_policy_path
-    from fireevac.train.loaders import checkpoint_map_shape
-    from fireevac.world.maps import CityMap, load_map
-
-    path = shipped_policy_path()
-    if not path.is_file():
-        return str(spec), None  # the registry's own message says it is missing
-    try:
-        trained = checkpoint_map_shape(path)
-    except (ValueError, OSError):
-        return str(spec), None  # the registry's own message says what is wrong with it
-    city = map if isinstance(map, CityMap) else load_map(map)  # type: ignore[arg-type]
-    if trained == city.shape:
-        return str(spec), None
-    note = (f"the shipped trained policy acts on {trained[0]}x{trained[1]} maps (the map it was trained on), not "
-            f"on the {city.shape[0]}x{city.shape[1]} map {city.name}: running the {FALLBACK_POLICY} team instead "
-            "(choose one with --policy)")  # fmt: skip
-    return FALLBACK_POLICY, note
 
 
 def check_output_path(path: str | Path, suffix: str | None = None) -> Path:

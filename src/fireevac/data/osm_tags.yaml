@@ -43,7 +43,7 @@ rules:
     layer: 10
   - name: park with canopy
     geometry: area
-    tags: {leisure: [park, garden], "tree_cover": "*"}
+    tags: {leisure: [park, garden], leaf_type: "*"}
     terrain: II
     layer: 10
   # --- water: impassable, like Type I (the only terrain the evacuee cannot enter) ---

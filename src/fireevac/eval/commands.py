@@ -25,7 +25,6 @@ from fireevac.cliutil import (
     check_output_path,
     non_negative_int,
     positive_int,
-    resolve_policy,
 )
 from fireevac.eval.metrics import format_share
 from fireevac.eval.runner import CONDITIONS, EvalConfig
@@ -91,6 +90,7 @@ def _progress_bar(total: int, desc: str, disabled: bool):
 
 
 def _check_inputs(args: argparse.Namespace) -> None:
+    from fireevac.train.loaders import resolve_policy
     from fireevac.world.maps import load_map
 
     args.policy, note = resolve_policy(args.policy, load_map(args.map))  # a bad map fails here too

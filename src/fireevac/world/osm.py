@@ -42,8 +42,14 @@ import yaml
 
 from fireevac.config import ConfigError, Range, check_numbers, declare_ranges
 from fireevac.world.maps import MAX_SIZE, MIN_SIZE, CityMap, MapError, parse_map
-from fireevac.world.scenario import DistrictScenarioConfig, Scenario, district_scenario, street_network
-from fireevac.world.terrain import OPEN, TERRAIN_CHARS, TYPE_I, TYPE_II, TYPE_III, TYPE_IV
+from fireevac.world.scenario import (
+    DistrictScenarioConfig,
+    Scenario,
+    access_mask,
+    district_scenario,
+    street_network,
+)
+from fireevac.world.terrain import EVACUEE, OPEN, TERRAIN_CHARS, TYPE_I, TYPE_II, TYPE_III, TYPE_IV, TerrainTable
 
 OSM_EXTRA = 'pip install -e ".[osm]"'
 """How to install what :func:`import_osm` needs (from a clone; ``pip install "fireevac[osm]"`` otherwise)."""
@@ -52,6 +58,8 @@ ATTRIBUTION = "Map data (c) OpenStreetMap contributors, ODbL 1.0 (https://www.op
 TERRAIN_NAMES = {"open": OPEN, "I": TYPE_I, "II": TYPE_II, "III": TYPE_III, "IV": TYPE_IV}
 """Terrain names of a tag table, with the map characters accepted as well (``#``, ``T``, ...)."""
 TERRAIN_LABELS = ("open", "Type I", "Type II", "Type III", "Type IV")
+DEFAULT_TAGS = "default (fireevac/data/osm_tags.yaml)"
+"""How the shipped tag table is named in reports and map files."""
 GEOMETRIES = ("area", "line", "point")
 """What a tag rule is drawn from: assembled areas, ways, nodes."""
 
@@ -295,7 +303,7 @@ def default_tags_text() -> str:
 
 def default_tag_table() -> TagTable:
     """The shipped tag table (``fireevac/data/osm_tags.yaml``)."""
-    return TagTable.from_dict(yaml.safe_load(default_tags_text()), "default")
+    return TagTable.from_dict(yaml.safe_load(default_tags_text()), DEFAULT_TAGS)
 
 
 # ----------------------------------------------------------------------------
@@ -456,6 +464,23 @@ def _near(obj: Any, bbox: BBox | None) -> bool:
     return False
 
 
+def read_header(path: Path) -> tuple[BBox | None, str | None]:
+    """The box a file's header says it covers (None if it gives none) and its replication timestamp;
+    a file osmium cannot open is an :class:`OSMError`."""
+    osmium = require_osm()[0]
+    try:
+        reader = osmium.io.Reader(str(path), osmium.osm.osm_entity_bits.NOTHING)
+        header = reader.header()
+        reader.close()
+    except RuntimeError as exc:
+        raise _format_error(path, exc) from None
+    box, extent = header.box(), None
+    if box.valid():
+        w, s, e, n = box.bottom_left.lon, box.bottom_left.lat, box.top_right.lon, box.top_right.lat
+        extent = BBox(w, s, e, n) if w < e and s < n else None
+    return extent, header.get("osmosis_replication_timestamp") or None
+
+
 def read_extract(path: Path, table: TagTable, bbox: BBox | None, progress: bool | None = False) -> Extract:
     """Every object of ``path`` that a rule of ``table`` matches (inside ``bbox``, when given), as
     lon/lat geometry, with the file's extent and its assembly points."""
@@ -463,19 +488,8 @@ def read_extract(path: Path, table: TagTable, bbox: BBox | None, progress: bool 
     from tqdm import tqdm
 
     out = Extract()
-    try:
-        reader = osmium.io.Reader(str(path), osmium.osm.osm_entity_bits.NOTHING)
-        header = reader.header()
-        reader.close()
-    except RuntimeError as exc:
-        raise _format_error(path, exc) from None
-    box = header.box()
-    if box.valid():
-        out.extent = BBox(box.bottom_left.lon, box.bottom_left.lat, box.top_right.lon, box.top_right.lat)
-        out.header_box = out.extent.west < out.extent.east and out.extent.south < out.extent.north
-        if not out.header_box:
-            out.extent = None
-    out.timestamp = header.get("osmosis_replication_timestamp") or None
+    out.extent, out.timestamp = read_header(path)
+    out.header_box = out.extent is not None
     wkb = osmium.geom.WKBFactory()
     keys = table.keys() | {"emergency", "building"}
     lon_min = lat_min = math.inf
@@ -689,6 +703,9 @@ def import_osm(
         raise OSMError(f"cell size must be from {cfg.min_cell_size:g} to {cfg.max_cell_size:g} m, got {size!r}")
     table = tags if isinstance(tags, TagTable) else default_tag_table() if tags is None else TagTable.from_yaml(tags)
     box = BBox.parse(bbox) if isinstance(bbox, str) else bbox.checked() if bbox is not None else None
+    header_box, _ = read_header(p)
+    if box is not None or header_box is not None:  # a map size out of range fails before the file is read
+        plan_grid(box or header_box, float(size), require_osm()[2])
     ex = read_extract(p, table, box, progress)
     if ex.extent is None:
         raise OSMError("the file holds no located node: it is empty or not an OSM extract", p)
@@ -725,7 +742,7 @@ def import_osm(
     scenario, scn_notes = district_scenario(city, safe_zones=safe or None, config=scfg)
     notes += scn_notes
     network = street_network(city)
-    evac = np.isin(terrain, (OPEN, TYPE_II, TYPE_III, TYPE_IV))
+    evac = access_mask(city, TerrainTable(), EVACUEE)
     pockets = int((evac & ~network).sum())
     if pockets:
         notes.append(f"{pockets} cells the evacuee may enter ({pockets / evac.sum():.1%}) are cut off from the street "
@@ -742,6 +759,11 @@ def import_osm(
             "narrow gaps (alleys)": drawn.get(-1, 0),
         },
         "unreachable_cells": pockets,
+        "safe_zones": (
+            f"{len(set(map(tuple, scenario.pairs[:, 2:].tolist())))} cells of {len(safe)} assembly points"
+            if safe and not any(n.startswith("no given safe zone") for n in scn_notes)
+            else "the open perimeter"
+        ),  # fmt: skip
         "timestamp": ex.timestamp,
         "sha256": _sha256(p),
     }
@@ -769,7 +791,7 @@ def map_file_text(res: ImportResult, date: _dt.date | None = None) -> str:
         f"terrain: {shares}",
         ". open  # Type I (building, water)  T Type II (trees)  A Type III (alley)  I Type IV (indoor)",
     ]
-    lines += [f"not placed: {n}" for n in res.notes]
+    lines += [f"note: {n}" for n in res.notes]
     return "".join(f"; {line}\n" for line in lines) + res.city.to_text()
 
 
@@ -871,14 +893,9 @@ def run_import_osm(args: argparse.Namespace, report: Callable[[str], None] = pri
     report(f"read {res.stats['objects']} objects, {res.stats['features']} matched the tag table ({res.table.source}); "
            f"cells drawn per rule: {drawn}")  # fmt: skip
     s = res.scenario
-    ap = res.stats["assembly_points_in_map"]
-    safe = (
-        f"{ap} assembly points"
-        if ap and not any("no given safe zone" in n for n in res.notes)
-        else "the open perimeter"
-    )
+    safe = res.stats["safe_zones"]
     report(f"scenario {scn_out}: {len(s.fire_origins)} fire origins in buildings near the centre, {len(s.pairs)} "
            f"start/safe pairs (safe zones: {safe}), rescuers at {s.rescuer_starts}")  # fmt: skip
     for n in res.notes:
-        report(f"not placed: {n}")
+        report(f"note: {n}")
     return 0
