@@ -16,8 +16,16 @@ class UsageError(Exception):
     """A mistake in the user's input: printed as ``fireevac: error: <message>``, exit code 2."""
 
 
-DEFAULT_POLICY = "trained"
-"""The team ``demo``, ``simulate``, ``evaluate`` and ``reproduce`` run unless ``--policy`` says otherwise."""
+class DefaultPolicy(str):
+    """The value ``--policy`` takes when it is not given: equal to the name it holds, and marked so that a
+    command can tell it from the same name given explicitly (``fireevac.train.loaders.resolve_policy``)."""
+
+
+DEFAULT_POLICY = DefaultPolicy("trained")
+"""The team ``demo``, ``simulate``, ``evaluate`` and ``reproduce`` run unless ``--policy`` says otherwise
+(on a map the shipped trained policy does not fit, :data:`FALLBACK_POLICY`)."""
+FALLBACK_POLICY = "scripted"
+"""The team those commands run by default on a map of another size than the trained policy's."""
 
 
 def check_output_path(path: str | Path, suffix: str | None = None) -> Path:
@@ -117,7 +125,8 @@ def add_policy_argument(p: argparse.ArgumentParser, default: str | None = None) 
     choices = "; ".join(f"{k}: {h}" for k, h in POLICY_NAMES.items())
     p.add_argument(
         "--policy",
-        default=default or DEFAULT_POLICY,
+        default=DefaultPolicy(default) if default else DEFAULT_POLICY,
         metavar="{" + ",".join(POLICY_NAMES) + ",PATH}",
-        help=f"rescuer-team controller. {choices}; or PATH, a training checkpoint or run folder (default: %(default)s)",
+        help=f"rescuer-team controller. {choices}; or PATH, a training checkpoint or run folder (default: %(default)s; "
+        f"{FALLBACK_POLICY} on a map of another size than the one the trained policy was trained on)",
     )
