@@ -236,7 +236,7 @@ class TrainConfig:
     """Periodic checkpoints kept in the run folder (older ones are deleted), at least 1."""
     torch_threads: int = 2
     """Threads PyTorch may use, at most the available cores (2: 1,217 against 1,012 frames/s with 1 on
-    the 2-core development machine)."""
+    the 2-core development machine, measured before issue 10's lean trainer)."""
     sim_threads: int = 2
     """Threads the Numba kernels of the simulation may use, at most the available cores (collection and
     updates alternate, so both phases can use every core)."""
