@@ -331,20 +331,6 @@ class RecurrentTrunk(TensorDictModuleBase):
         return ((prev.reshape(shape) - self.prev_mid) / self.prev_half) * keep
 
 
-class ActionMemory(TensorDictModuleBase):
-    """Writes the action just taken as the next step's ``prev_action`` (``("next", "prev_action")``),
-    so a collector carries it like the LSTM state."""
-
-    def __init__(self):
-        super().__init__()
-        self.in_keys = ["action"]
-        self.out_keys = [("next", PREV_ACTION)]
-
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(("next", PREV_ACTION), tensordict.get("action").detach().clone())
-        return tensordict
-
-
 def initial_scale_bias(scale: float) -> float:
     """The pre-activation that ``biased_softplus_1.0`` (``softplus(x + softplus^-1(0.99)) + 0.01``) maps to
     ``scale``."""
