@@ -366,6 +366,17 @@ register_command(
     "Env-I evaluations and atomic checkpoints; --resume continues a run. Details: docs/training.md.",
 )
 register_command(
+    "sweep",
+    "run a grid of training runs and evaluation cells on Ray (a local Ray, or a cluster with --address)",
+    "fireevac.distributed.commands:add_sweep_arguments",
+    "fireevac.distributed.commands:run_sweep_command",
+    description="Run every cell of a sweep file (training runs: settings x seeds; evaluation cells: policies x "
+    "environments x radii x seeds) as Ray tasks on this machine's cores or on a Ray cluster, show progress as cells "
+    "finish, and merge the results into results.csv and results.md (mean ± standard error across seeds). Cells "
+    'already done in --out are not run again. Needs the ray extra (pip install -e ".[ray]"); file format and '
+    "cluster recipe: docs/scaling.md.",
+)
+register_command(
     "plot-runs",
     "plot training runs' evaluation win rate against frames and wall-clock time (mean ± se per group)",
     "fireevac.train.curves:add_plot_runs_arguments",

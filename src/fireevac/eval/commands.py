@@ -222,32 +222,52 @@ def add_reproduce_arguments(parser: argparse.ArgumentParser) -> None:
         help="directory for the figures, tables and report.md, replaced whole at the end (built beside it, then "
         "moved into place); it must be missing, empty or an earlier run's output (default: %(default)s)",
     )
+    from fireevac.distributed.cluster import add_ray_arguments
+
+    parser.add_argument(
+        "--ray",
+        action="store_true",
+        help="run the cells as Ray tasks, on a local Ray or a cluster (--address); the tables are the serial "
+        'run\'s, number for number (needs the ray extra: pip install -e ".[ray]")',
+    )
+    add_ray_arguments(parser, only_with="--ray")
 
 
 def run_reproduce(args: argparse.Namespace) -> int:
     """``fireevac reproduce``: Q1, Table I, the scatter and the radius sweep, with report.md."""
-    from fireevac.eval.reproduce import ARTEFACTS, prepare_out_dir, reproduce
-    from fireevac.eval.scenarios import effective_radii
+    from contextlib import nullcontext
 
+    from fireevac.eval.reproduce import ARTEFACTS, prepare_out_dir, reproduce, reproduce_cells
+
+    ray_args = getattr(args, "address", None) is not None or getattr(args, "num_cpus", None) is not None
+    if ray_args and not getattr(args, "ray", False):
+        raise UsageError("--address and --num-cpus go with --ray")
     _check_inputs(args)
     try:
         prepare_out_dir(args.out)  # before any simulation; reproduce() checks again when it moves the run in
     except EvalError as exc:
         raise UsageError(str(exc)) from None
     ec = EvalConfig(episodes=args.episodes, seed=args.seed, batch_size=args.batch_size)
-    radii = {effective_radii(e, ec.radius) for e in ENVIRONMENTS} | {effective_radii("IV", r) for r in ec.sweep_radii}
-    bar = _progress_bar(len(radii) * len(CONDITIONS) * args.episodes, "reproduce", args.no_progress)
+    session, run_cells = nullcontext(), None
+    if getattr(args, "ray", False):
+        from fireevac.distributed.cluster import RayConfig, ray_cell_runner, ray_session
 
-    def progress(label: str, n: int) -> None:
-        bar.set_description(label, refresh=False)
-        bar.update(n)
+        ray_cfg = RayConfig(address=args.address, num_cpus=args.num_cpus)
+        session, run_cells = ray_session(ray_cfg, "reproduce --ray"), ray_cell_runner(ray_cfg)
+    with session:
+        bar = _progress_bar(len(reproduce_cells(ec)) * len(CONDITIONS) * args.episodes, "reproduce", args.no_progress)
 
-    try:
-        res = reproduce(args.policy, args.out, ec, map=args.map, scenario=args.scenario, progress=progress)
-    except (EvalError, PolicyError) as exc:
-        raise UsageError(str(exc)) from None
-    finally:
-        bar.close()
+        def progress(label: str, n: int) -> None:
+            bar.set_description(label, refresh=False)
+            bar.update(n)
+
+        try:
+            res = reproduce(args.policy, args.out, ec, map=args.map, scenario=args.scenario, progress=progress,
+                            run_cells=run_cells)  # fmt: skip
+        except (EvalError, PolicyError) as exc:
+            raise UsageError(str(exc)) from None
+        finally:
+            bar.close()
     print(
         f"fireevac reproduce: {policy_label(args.policy)} team, {args.episodes} episodes per cell, "
         f"{res.cells_run} cells in {res.wall_s:.0f} s"

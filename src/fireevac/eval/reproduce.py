@@ -176,6 +176,50 @@ def _move_into_place(stage: Path, real: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+CellJob = tuple[str, float]
+"""One cell to run: environment name and radius."""
+CellRunner = Callable[..., list[CellResult]]
+"""``run(policy, jobs, *, eval_config, base, map, scenario, progress) -> results``, one
+:class:`CellResult` per job in the order given (see :func:`run_cells_serially`)."""
+
+
+def cell_label(env: str, radius: float) -> str:
+    """``"Env-IV r=5"``: how progress, errors and ``summary.json`` name a cell."""
+    return f"Env-{env} r={format_radius(env_radius(env, radius))}"
+
+
+def reproduce_cells(eval_config: EvalConfig | None = None) -> list[CellJob]:
+    """The distinct cells of a reproduction, in order: Table I (Env-I..IV at ``radius``), then the
+    Env-IV sweep radii whose randomisation radii no earlier cell has (Env-IV at r = 0 is Env-I)."""
+    ec = eval_config or EvalConfig()
+    wanted = [(e, ec.radius) for e in ENVIRONMENTS] + [("IV", r) for r in ec.sweep_radii]
+    jobs: dict[tuple[float, float], CellJob] = {}
+    for env, radius in wanted:
+        jobs.setdefault(effective_radii(env, radius), (env, radius))
+    return list(jobs.values())
+
+
+def run_cells_serially(
+    policy: str,
+    jobs: list[CellJob],
+    *,
+    eval_config: EvalConfig,
+    base: SimConfig,
+    map: str = "default",
+    scenario: str = "default",
+    progress: Callable[[str, int], None] | None = None,
+) -> list[CellResult]:
+    """Evaluate the cells ``jobs`` one after the other in this process (the :data:`CellRunner` of
+    a plain ``fireevac reproduce``)."""
+    out = []
+    for env, radius in jobs:
+        label = cell_label(env, radius)
+        cb = (lambda n, label=label: progress(label, n)) if progress is not None else None
+        out.append(evaluate_cell(policy, env, radius, eval_config=eval_config, base=base, map=map, scenario=scenario,
+                                 progress=cb))  # fmt: skip
+    return out
+
+
 def reproduce(
     policy: str = "scripted",
     out: str | Path = "reproduce",
@@ -185,27 +229,27 @@ def reproduce(
     map: str = "default",
     scenario: str = "default",
     progress: Callable[[str, int], None] | None = None,
+    run_cells: CellRunner | None = None,
 ) -> ReproduceResult:
     """Run Table I (Env-I..IV at ``eval_config.radius``) and the Env-IV sweep over
     ``eval_config.sweep_radii``, then write Q1, Table I (md, csv), the scatter, the sweep,
     the per-episode table, a JSON summary and ``report.md`` into a fresh folder that replaces
     ``out`` whole (see the module docstring; a failed write raises :class:`EvalError` naming the
-    file).  ``progress(label, n)`` is called as episodes finish."""
+    file).  ``progress(label, n)`` is called as episodes finish.  ``run_cells`` runs the distinct
+    cells (:func:`reproduce_cells`): :func:`run_cells_serially` by default, or on Ray
+    (:func:`fireevac.distributed.cluster.ray_cell_runner`); the results do not depend on which."""
     ec = eval_config or EvalConfig()
     base = base or SimConfig()
     real = prepare_out_dir(out)
     t0 = time.perf_counter()
     wanted = [(e, ec.radius) for e in ENVIRONMENTS] + [("IV", r) for r in ec.sweep_radii]
-    cache: dict[tuple[float, float], CellResult] = {}
+    jobs = reproduce_cells(ec)
+    runner = run_cells or run_cells_serially
+    results = runner(policy, jobs, eval_config=ec, base=base, map=map, scenario=scenario, progress=progress)
+    cache = {effective_radii(e, r): c for (e, r), c in zip(jobs, results, strict=True)}
 
     def cell(env: str, radius: float) -> CellResult:
-        key = effective_radii(env, radius)
-        if key not in cache:
-            label = f"Env-{env} r={format_radius(env_radius(env, radius))}"
-            cb = (lambda n: progress(label, n)) if progress is not None else None
-            cache[key] = evaluate_cell(policy, env, radius, eval_config=ec, base=base, map=map, scenario=scenario,
-                                       progress=cb)  # fmt: skip
-        c = cache[key]
+        c = cache[effective_radii(env, radius)]
         return c if (c.env, c.radius) == (env, env_radius(env, radius)) else relabel(c, env, radius)
 
     cells = {(e, env_radius(e, r)): cell(e, r) for e, r in wanted}

@@ -36,6 +36,8 @@ from fireevac.train.model import ActorCritic, ModelConfig
 
 WARM_STARTS = ("imitation", "none")
 """Values of ``TrainConfig.warm_start``."""
+COLLECTORS = ("local", "ray")
+"""Values of ``TrainConfig.collector``."""
 IMITATION_SHARED = ("seed", "gamma", "reward_scale", "map", "scenario", "torch_threads", "verbose")
 """Fields of the imitation section taken from the training config (see ``TrainConfig.imitation_config``)."""
 
@@ -235,6 +237,15 @@ class TrainConfig:
     sim_threads: int = 2
     """Threads the Numba kernels of the simulation may use, at most the available cores (collection and
     updates alternate, so both phases can use every core)."""
+    collector: str = "local"
+    """Where experience is collected: "local" (in this process) or "ray" (``num_collectors`` Ray actors on
+    this machine or a cluster feed this learner, ``fireevac.train.ray_collect``; needs the ray extra)."""
+    num_collectors: int = 2
+    """Ray actors collecting with collector=ray, one CPU each, each simulating num_envs / num_collectors of
+    the environments (it must divide num_envs and frames_per_batch)."""
+    ray_address: str | None = None
+    """Ray cluster of the collectors with collector=ray: "auto" (the one started on this machine with ray
+    start), HOST:PORT, or None: $RAY_ADDRESS if set, else a new local Ray on this machine's cores."""
     runs_dir: str = "runs"
     """Folder under which run folders are created."""
     progress: bool = True
@@ -281,8 +292,16 @@ class TrainConfig:
             ("loss_critic_type", self.loss_critic_type, ("smooth_l1", "l2", "l1")),
             ("lr_schedule", self.lr_schedule, ("constant", "linear")),
             ("warm_start", self.warm_start, WARM_STARTS),
+            ("collector", self.collector, COLLECTORS),
         ):
             _need(value in choices, key, f"{key} must be one of {', '.join(choices)}, got {value!r}")
+        if self.collector == "ray":
+            _need(
+                self.num_envs % self.num_collectors == 0,
+                "num_collectors",
+                f"num_collectors ({self.num_collectors}) must divide num_envs ({self.num_envs}): each Ray collector "
+                "simulates the same number of environments",
+            )
         plain = ImitationConfig()
         for name in IMITATION_SHARED:
             _need(
@@ -473,6 +492,7 @@ declare_ranges(
         "keep_checkpoints": Range(1, 10**6, integer=True),
         "torch_threads": Range(1, MAX_THREADS, integer=True),
         "sim_threads": Range(1, MAX_THREADS, integer=True),
+        "num_collectors": Range(1, MAX_ENVS, integer=True),
     },
 )
 declare_ranges(

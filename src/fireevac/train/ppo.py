@@ -142,7 +142,12 @@ class Trainer:
             self.optim.load_state_dict(resume["optimizer"])
             if "torch_rng" in resume:
                 torch.set_rng_state(resume["torch_rng"])
-        self.collector = RolloutCollector(self.env, self.model, cfg.frames_per_batch)
+        if cfg.collector == "ray":  # Ray actors collect, this process learns (issue 13)
+            from fireevac.train.ray_collect import RayRolloutCollector
+
+            self.collector = RayRolloutCollector(cfg, self.model, seed=run_seed)
+        else:
+            self.collector = RolloutCollector(self.env, self.model, cfg.frames_per_batch)
         L = cfg.seq_len or cfg.rollout_len
         self.seq_len = L
         self.rows = cfg.frames_per_batch // L
