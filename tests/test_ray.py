@@ -133,7 +133,7 @@ def test_sweep_merges_evaluations_and_training_and_resumes(local_ray, tmp_path, 
     assert (out / "results.csv").read_text() == before
     # one more seed: only its cells run
     _write(path, spec.replace("seeds: [0, 10]", "seeds: [0, 10, 20]"))
-    report = run_sweep(load_sweep(path, out), out)
+    report = run_sweep(load_sweep(path), out)
     assert (report.ran, report.skipped, report.failures) == (4, 9, [])
 
 
@@ -165,7 +165,7 @@ def test_a_killed_worker_is_retried_and_a_failing_cell_is_reported_while_the_oth
     for env, r in (("I", 0), ("IV", 5)):
         assert f"cell failed: eval broken Env-{env} r={r} seed=0: PolicyError: cannot" in captured.err
     # the healthy cells finished with the results of an undisturbed run (here, in this process)
-    sweep = load_sweep(path, out)
+    sweep = load_sweep(path)
     expected = {c.name: real(*c.args) for c in sweep.cells if c.meta["policy"] == "scripted"}
     for v in expected.values():
         v.pop("wall_s")
@@ -174,7 +174,7 @@ def test_a_killed_worker_is_retried_and_a_failing_cell_is_reported_while_the_oth
     assert "## Cells without a result" in (out / "results.md").read_text()
     # run again: only the failed cells run; without retries, the worker's death fails its cell by name
     marker.unlink()
-    report = run_sweep(load_sweep(path, out), out, RayConfig(max_retries=0))
+    report = run_sweep(load_sweep(path), out, RayConfig(max_retries=0))
     assert (report.ran, report.skipped) == (2, 2)
     errors = sorted(f.error for f in report.failures)
     assert errors[0].startswith("PolicyError: cannot") and errors[1].startswith("its worker process was lost 1 times")

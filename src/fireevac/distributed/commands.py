@@ -44,7 +44,7 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
     require_ray("fireevac sweep")
     out = Path(args.out) if args.out else default_out_dir(args.sweep)
-    sweep = load_sweep(args.sweep, out)
+    sweep = load_sweep(args.sweep)
     cfg = RayConfig(address=args.address, num_cpus=args.num_cpus, cpus_per_task=sweep.ray.cpus_per_task,
                     max_retries=sweep.ray.max_retries)  # fmt: skip
     bar = None

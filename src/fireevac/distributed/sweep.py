@@ -166,7 +166,7 @@ def _show(value: Any) -> str:
     return yaml.safe_dump(value, default_flow_style=True, width=1 << 20).strip().removesuffix("...").strip()
 
 
-def _train_cells(section: dict, path: Path, out_key: Callable[[str], str]) -> list[Cell]:
+def _train_cells(section: dict, path: Path) -> list[Cell]:
     from fireevac.train.config import TrainConfig
 
     section = _mapping(section, path, "train", TRAIN_KEYS)
@@ -215,7 +215,7 @@ def _train_cells(section: dict, path: Path, out_key: Callable[[str], str]) -> li
             cid = f"train__{_slug(group)}__seed={seed}__{digest}"
             explicit = {k: v for k, v in threads.items() if k in settings or k in grid}
             cells.append(Cell("train", f"train {group} seed={seed}", cid, group, seed, "train_cell_task",
-                              (cfg_d, out_key(cid), explicit), {}))  # fmt: skip
+                              (cfg_d, explicit), {}))  # fmt: skip
     return cells
 
 
@@ -317,7 +317,7 @@ def _file_digest(spec: str) -> str:
     return f"{st.st_size}-{st.st_mtime_ns}"
 
 
-def load_sweep(path: str | Path, out_dir: Path | None = None) -> Sweep:
+def load_sweep(path: str | Path) -> Sweep:
     """Read and validate a sweep file (see the module docstring); raises :class:`SweepError`."""
     path = Path(path)
     try:
@@ -341,10 +341,9 @@ def load_sweep(path: str | Path, out_dir: Path | None = None) -> Sweep:
         ray_cfg = RayConfig(**ray_section)
     except ConfigError as exc:
         raise SweepError(f"{_where(path, 'ray')}: {exc}") from None
-    out = out_dir or default_out_dir(path)
     cells: list[Cell] = []
     if data.get("train"):
-        cells += _train_cells(data["train"], path, lambda cid: str(Path(os.path.abspath(out)) / "runs" / cid))
+        cells += _train_cells(data["train"], path)
     if data.get("evaluate"):
         cells += _eval_cells(data["evaluate"], path)
     name = data.get("name") or path.stem
@@ -371,7 +370,7 @@ def eval_cell_task(policy: str, env: str, radius: float, eval_config: Any, base:
     return {"summary": summary, "records": cell.records, "wall_s": time.perf_counter() - t0}
 
 
-def train_cell_task(config: dict, run_dir: str, explicit_threads: dict, cpus: int) -> dict:
+def train_cell_task(config: dict, explicit_threads: dict, run_dir: str, cpus: int) -> dict:
     """One training run into ``run_dir``; after a lost worker it continues from the run's newest
     checkpoint.  Its thread counts are the task's ``cpus`` unless the sweep file set them."""
     from fireevac.distributed.cluster import local_cores
@@ -489,7 +488,7 @@ def result_rows(out: Path, cells: list[Cell], done: dict[str, dict]) -> list[dic
                 row[key] = None if v is None else v * scale
             row["frames"] = res.get("frames")
             row["policy_frames"] = _num(final.get("policy_frames"))
-            row["run_dir"] = os.path.relpath(c.args[1], out)
+            row["run_dir"] = f"runs/{c.id}"
         rows.append(row)
     return rows
 
@@ -606,8 +605,14 @@ def run_sweep(
     if on_start is not None:
         on_start(len(todo), len(sweep.cells) - len(todo))
     by_name = {c.name: c for c in todo}
-    # a training run's threads follow the CPUs its task reserves
-    tasks = [Task(c.name, globals()[c.fn], c.args + ((cfg.cpus_per_task,) if c.kind == "train" else ())) for c in todo]
+    runs = Path(os.path.abspath(out)) / "runs"
+
+    def task(c: Cell) -> Task:
+        # a training run gets its run folder, and threads for the CPUs its task reserves
+        extra = (str(runs / c.id), cfg.cpus_per_task) if c.kind == "train" else ()
+        return Task(c.name, globals()[c.fn], c.args + extra)
+
+    tasks = [task(c) for c in todo]
 
     def saved(task: Task, value: dict) -> None:
         cell = by_name[task.name]
