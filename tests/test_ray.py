@@ -261,3 +261,12 @@ def test_training_collects_on_ray_actors(local_ray, tmp_path):
     assert "charts/episodic_return" in logged  # episodes that finished on the actors are counted
     with pytest.raises(ConfigError, match="num_collectors"):
         cfg.with_overrides(["num_collectors=3"])  # it must divide num_envs
+
+
+def test_an_address_nothing_listens_on_is_refused_at_once():
+    from fireevac.cliutil import UsageError
+    from fireevac.distributed.cluster import _check_reachable
+
+    with pytest.raises(UsageError, match="cannot reach the Ray cluster at '127.0.0.1:1'"):
+        _check_reachable("127.0.0.1:1")
+    _check_reachable("auto")  # Ray finds that one itself

@@ -134,6 +134,8 @@ def start_ray(config: RayConfig | None = None, what: str = "this command") -> bo
             f"--num-cpus sets the size of a new local Ray; the cluster at {address!r} is joined as it is "
             "(give each node its CPUs with ray start --num-cpus)"
         )
+    if address:
+        _check_reachable(address)
     kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": logging.WARNING}
     if address:
         kwargs["address"] = address
@@ -145,6 +147,28 @@ def start_ray(config: RayConfig | None = None, what: str = "this command") -> bo
         where = f"the Ray cluster at {address!r}" if address else "a local Ray"
         raise UsageError(f"cannot start or join {where}: {str(exc).splitlines()[0] if str(exc) else exc!r}") from None
     return True
+
+
+CONNECT_TIMEOUT_S = 10.0
+"""Seconds to wait for a cluster's head node (``HOST:PORT``) to accept a connection before Ray is asked
+to join it (Ray itself would keep trying for minutes)."""
+
+
+def _check_reachable(address: str) -> None:
+    """Refuse at once a ``HOST:PORT`` (or ``ray://HOST:PORT``) nothing listens on."""
+    import re
+    import socket
+
+    m = re.fullmatch(r"(?:ray://)?\[?([^\]]+?)\]?:(\d+)", address.strip())
+    if m is None:
+        return  # "auto", or a form Ray reads itself
+    try:
+        socket.create_connection((m.group(1), int(m.group(2))), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise UsageError(
+            f"cannot reach the Ray cluster at {address!r}: {exc.strerror or exc} (is `ray start --head` running "
+            "there, and is this its address?)"
+        ) from None
 
 
 def cluster_cpus() -> int:

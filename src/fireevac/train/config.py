@@ -242,7 +242,7 @@ class TrainConfig:
     this machine or a cluster feed this learner, ``fireevac.train.ray_collect``; needs the ray extra)."""
     num_collectors: int = 2
     """Ray actors collecting with collector=ray, one CPU each, each simulating num_envs / num_collectors of
-    the environments (it must divide num_envs and frames_per_batch)."""
+    the environments (it must divide num_envs)."""
     ray_address: str | None = None
     """Ray cluster of the collectors with collector=ray: "auto" (the one started on this machine with ray
     start), HOST:PORT, or None: $RAY_ADDRESS if set, else a new local Ray on this machine's cores."""

@@ -43,16 +43,15 @@ def actor_seed(seed: int, index: int) -> int:
 class CollectorActor:
     """What one Ray actor holds: ``num_envs`` environments, a copy of the network, a local collector."""
 
-    def __init__(self, config: dict, num_envs: int, frames_per_batch: int, seed: int):
+    def __init__(self, config: dict, model: Any, num_envs: int, frames_per_batch: int, seed: int):
         from fireevac.train.config import configure_threads
-        from fireevac.train.ppo import make_model
         from fireevac.train.torchrl_env import FireEvacTorchEnv
 
         cfg = TrainConfig.from_dict(config)
         configure_threads(1, 1)  # the actor reserved one CPU
         torch.manual_seed(seed)
         env = FireEvacTorchEnv(num_envs, cfg.map, cfg.scenario, cfg.sim_config(), seed=seed)
-        self.model = make_model(cfg, env)
+        self.model = model  # a copy of the learner's network (the weights follow before every batch)
         self.collector = RolloutCollector(env, self.model, frames_per_batch)
 
     def collect(self, weights: dict[str, torch.Tensor]) -> tuple[TensorDictBase, EpisodeStats]:
@@ -87,9 +86,10 @@ class RayRolloutCollector:
                 "lower num_collectors or add nodes"
             )
         remote = ray.remote(num_cpus=1, max_restarts=0)(CollectorActor)
-        config = cfg.to_dict()
+        config, net = cfg.to_dict(), ray.put(model)
         self._actors = [
-            remote.remote(config, cfg.num_envs // n, cfg.frames_per_batch // n, actor_seed(seed, i)) for i in range(n)
+            remote.remote(config, net, cfg.num_envs // n, cfg.frames_per_batch // n, actor_seed(seed, i))
+            for i in range(n)
         ]
 
     @torch.no_grad()
