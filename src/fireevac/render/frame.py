@@ -108,11 +108,11 @@ class RenderConfig:
             raise ValueError(f"grid_line_px ({self.grid_line_px}) must be less than half of cell_px ({self.cell_px})")
         for f in fields(self):
             if f.name.endswith(_COLOUR_FIELDS):
-                _check_rgb(f.name, getattr(self, f.name))
+                check_rgb(f.name, getattr(self, f.name))
         if len(self.terrain_colours) != 5:
             raise ValueError("terrain_colours needs 5 colours (open, Type I, II, III, IV)")
         for i, c in enumerate(self.terrain_colours):
-            _check_rgb(f"terrain_colours[{i}]", c)
+            check_rgb(f"terrain_colours[{i}]", c)
 
     def for_map(self, H: int, W: int) -> RenderConfig:
         """This configuration with the cell size for an ``H x W`` map: ``cell_px``, or less so that the
@@ -127,7 +127,8 @@ _COLOUR_FIELDS = ("_colour", "_tint", "background")
 """Endings of the names of the (r, g, b) fields of :class:`RenderConfig`."""
 
 
-def _check_rgb(name: str, c: object) -> None:
+def check_rgb(name: str, c: object) -> None:
+    """Refuse a colour that is not an (r, g, b) triple (the components' range is declared separately)."""
     if not (isinstance(c, tuple | list) and len(c) == 3):  # the components' range: RENDER_RANGES
         raise ValueError(f"{name} must be an (r, g, b) triple of integers in 0..255, got {c!r}")
 

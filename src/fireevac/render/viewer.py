@@ -22,7 +22,7 @@ from typing import Any
 
 from fireevac.atomic import atomic_write
 from fireevac.config import Range, check_numbers, declare_ranges
-from fireevac.render.frame import RenderConfig
+from fireevac.render.frame import RenderConfig, check_rgb
 from fireevac.render.replay import REPLAY_FORMAT, REPLAY_VERSION, ReplayError, load_replay, replay_json
 
 RGB = tuple[int, int, int]
@@ -72,9 +72,7 @@ class ViewerConfig:
             raise ValueError(f"min_cell_px ({self.min_cell_px}) must not exceed max_cell_px ({self.max_cell_px})")
         for f in fields(self):
             if f.name.endswith("_colour"):
-                c = getattr(self, f.name)
-                if not (isinstance(c, tuple | list) and len(c) == 3):
-                    raise ValueError(f"{f.name} must be an (r, g, b) triple of integers in 0..255, got {c!r}")
+                check_rgb(f.name, getattr(self, f.name))
 
 
 _COLOUR = Range(0, 255, integer=True)
