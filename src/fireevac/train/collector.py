@@ -30,7 +30,16 @@ import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic
+from fireevac.train.model import (
+    MEMORY_GRID,
+    MEMORY_VECTOR,
+    OBS_GRID,
+    OBS_VECTOR,
+    PREV_ACTION,
+    STATE_C,
+    STATE_H,
+    ActorCritic,
+)
 from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 
@@ -85,6 +94,8 @@ class RolloutCollector:
         self._vector, self._grid = env.observation_tensors()
         self._h, self._c = model.initial_state(B)
         self._prev = torch.zeros(B, model.action_size)
+        self._memory = model.make_memory()
+        self._mem = self._memory.update(self._vector, self._grid, self._is_init) if self._memory is not None else None
 
     @torch.no_grad()
     def collect(self) -> tuple[TensorDictBase, EpisodeStats]:
@@ -101,11 +112,19 @@ class RolloutCollector:
         value = torch.empty(B, T + 1, 1)
         flags = {k: torch.zeros(B, T + 1, 1, dtype=torch.bool) for k in ("done", "terminated", "truncated")}
         reward = torch.zeros(B, T + 1, 1)
+        mem = self._mem
+        if mem is not None:
+            mem_vector = torch.empty(B, T + 1, *mem[0].shape[1:])
+            mem_grid = torch.empty(B, T + 1, *mem[1].shape[1:])
         stats = EpisodeStats()
         for t in range(T + 1):
             vector[:, t], grid[:, t], is_init[:, t, 0] = self._vector, self._grid, self._is_init
             h[:, t], c[:, t], prev[:, t] = self._h, self._c, self._prev
-            a, lp, v, h1, c1 = model.act(self._vector, self._grid, self._is_init, self._h, self._c, self._prev)
+            if mem is not None:
+                mem_vector[:, t], mem_grid[:, t] = mem
+            a, lp, v, h1, c1 = model.act(
+                self._vector, self._grid, self._is_init, self._h, self._c, self._prev, memory=mem
+            )
             value[:, t] = v
             if t == T:
                 break  # the tail column: only the value of the state after the last transition
@@ -123,6 +142,8 @@ class RolloutCollector:
                 self._is_init = torch.zeros(B, dtype=torch.bool)
             self._vector, self._grid = env.observation_tensors()
             self._h, self._c, self._prev = h1, c1, a
+            if self._memory is not None:
+                mem = self._mem = self._memory.update(self._vector, self._grid, self._is_init)
         valid = torch.ones(B, T + 1, 1, dtype=torch.bool)
         valid[:, T] = False
         batch = TensorDict(
@@ -133,6 +154,9 @@ class RolloutCollector:
             },
             batch_size=[B, T + 1],
         )  # fmt: skip
+        if mem is not None:
+            batch.set(MEMORY_VECTOR, mem_vector)
+            batch.set(MEMORY_GRID, mem_grid)
         return batch, stats
 
     def shutdown(self) -> None:

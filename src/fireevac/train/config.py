@@ -307,6 +307,11 @@ class TrainConfig:
                 f"num_collectors ({self.num_collectors}) must divide num_envs ({self.num_envs}): each Ray collector "
                 "simulates the same number of environments",
             )
+        _need(
+            not (self.model.memory and self.warm_start == "imitation"),
+            "model.memory",
+            "model.memory is not supported by the imitation warm start; use it with warm_start=none",
+        )
         plain = ImitationConfig()
         for name in IMITATION_SHARED:
             _need(
@@ -515,6 +520,8 @@ declare_ranges(
         "loc_bound": Range(0, 100, lo_open=True),
         "scale_min": Range(0, 1, lo_open=True),
         "init_scale": Range(0.01, 100, lo_open=True),
+        "memory_horizon": Range(0, MAX_FRAMES, lo_open=True),
+        "memory_spread": Range(0, 100),
     },
 )
 declare_ranges(

@@ -34,7 +34,7 @@ SUB_BATCH_KEYS = (
     "vector", "grid", "is_init", "h0", "c0", "prev_action", "action", "log_prob", "advantage", "value_target",
 )  # fmt: skip
 """What a sub-batch holds: ``[N, T, ...]`` tensors, but the states ``h0, c0 [N, layers, hidden]`` before
-each row's first step."""
+each row's first step; with the observation memory also ``mem_vector``, ``mem_grid``."""
 
 
 @dataclass(frozen=True)
@@ -71,8 +71,9 @@ def ppo_loss(model: ActorCritic, sub: dict[str, torch.Tensor], s: LossSettings) 
     if s.normalize_advantage and adv.numel() > 1:
         adv = (adv - adv.mean()) / adv.std().clamp_min(torch.finfo(torch.float32).resolution)
     loc, scale, value = model.evaluate(
-        sub["vector"], sub["grid"], sub["is_init"], sub["h0"], sub["c0"], sub["prev_action"]
-    )
+        sub["vector"], sub["grid"], sub["is_init"], sub["h0"], sub["c0"], sub["prev_action"],
+        memory=(sub["mem_vector"], sub["mem_grid"]) if "mem_vector" in sub else None,
+    )  # fmt: skip
     log_prob = model.dist.log_prob(sub["action"], loc, scale)
     log_weight = (log_prob - sub["log_prob"]).unsqueeze(-1)
     gain1 = log_weight.exp() * adv

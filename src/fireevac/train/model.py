@@ -40,6 +40,7 @@ from torchrl.modules import TanhNormal
 
 from fireevac.core.layout import EVACUEE_FIELDS, RESCUER_FIELDS, TERRAIN_CHANNELS, ObservationLayout, record_slice
 from fireevac.train.distribution import SquashedNormal
+from fireevac.train.memory import MEMORY_CHANNELS, ObservationMemory, memory_vector_size
 
 OBS_VECTOR = ("observation", "vector")
 """Key of the flat observation vector."""
@@ -51,6 +52,8 @@ PREV_ACTION = "prev_action"
 """Key of the previous joint action ``a_{t-1}`` (physical units, ``[B, D]``; spec section 8, v2).  It
 travels like the LSTM state: the collector and ``TrainedTeam`` feed the last action taken, and the
 trunk zeroes it where ``is_init`` (and when the key is absent)."""
+MEMORY_VECTOR, MEMORY_GRID = "memory_vector", "memory_grid"
+"""Keys of the observation memory's features (``fireevac.train.memory``; only with ``ModelConfig.memory``)."""
 EMBED = "embed"
 """Key of the trunk output (LSTM output, and the encoder output with the skip connection) that the
 actor and critic heads share."""
@@ -105,6 +108,16 @@ class ModelConfig:
     """The Normal's scale before the tanh of the untrained network (its head's bias is set so that a zero
     input gives it); 1.0 is TorchRL's ``biased_softplus_1.0`` default.  Only the initialisation: a loaded
     checkpoint keeps its weights."""
+    memory: bool = False
+    """Add the observation memory (``fireevac.train.memory``: where each evacuee was last seen and how long
+    ago every cell was last in a field of view, computed from the observations only) to the encoder's
+    input: 2 grid channels and a vector.  Off by default (the paper's input); docs/training.md, "From
+    scratch"."""
+    memory_horizon: float = 50.0
+    """Steps after which the memory's staleness of an unviewed cell, and the time since a sighting, saturate at 1."""
+    memory_spread: float = 0.5
+    """Growth, cells per step since the sighting, of the width of the memory's last-sighting blob (the
+    evacuee walks at most one cell per step)."""
 
 
 class RelativeFeatures(nn.Module):
@@ -152,7 +165,11 @@ class GridVectorEncoder(nn.Module):
             raise ValueError("cnn_channels, cnn_kernels and cnn_strides must be non-empty and of equal length")
         layers: list[nn.Module] = []
         self.first_channel = 0 if cfg.terrain_channels else TERRAIN_CHANNELS
-        c_in = n_in = grid_shape[0] - self.first_channel
+        self.memory_vector = 0
+        if cfg.memory:
+            layout = ObservationLayout.from_shapes(vector_size, grid_shape[0])
+            self.memory_vector = memory_vector_size(layout.n_rescuers, layout.n_evacuees)
+        c_in = n_in = grid_shape[0] - self.first_channel + (MEMORY_CHANNELS if cfg.memory else 0)
         if n_in < 1:
             raise ValueError(f"the grid has {grid_shape[0]} channels, none left after the terrain channels")
         for c_out, k, s in zip(cfg.cnn_channels, cfg.cnn_kernels, cfg.cnn_strides, strict=True):
@@ -167,13 +184,26 @@ class GridVectorEncoder(nn.Module):
         self.relative = RelativeFeatures(vector_size, grid_shape) if cfg.relative_features else None
         self.action_size = action_size if cfg.previous_action else 0
         n_vec = vector_size + (self.relative.size if self.relative is not None else 0) + self.action_size
+        n_vec += self.memory_vector
         self.vec_fc = nn.Sequential(nn.Linear(n_vec, cfg.vector_hidden), nn.ReLU())
         self.out_size = cfg.cnn_out + cfg.vector_hidden
 
-    def forward(self, vector: torch.Tensor, grid: torch.Tensor, prev: torch.Tensor | None = None) -> torch.Tensor:
-        """Encode a step (or ``[N, T]`` steps); ``prev`` is the previous action rescaled to [-1, 1]."""
+    def forward(
+        self,
+        vector: torch.Tensor,
+        grid: torch.Tensor,
+        prev: torch.Tensor | None = None,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """Encode a step (or ``[N, T]`` steps); ``prev`` is the previous action rescaled to [-1, 1], ``memory``
+        the ``(vector, grid)`` features of :class:`fireevac.train.memory.ObservationMemory` (needed when
+        ``ModelConfig.memory`` is on)."""
         lead = vector.shape[:-1]
         g = grid.reshape(-1, *grid.shape[-3:])[:, self.first_channel :].float()
+        if self.memory_vector:
+            if memory is None:
+                raise ValueError("this network reads the observation memory (model.memory): pass its features")
+            g = torch.cat([g, memory[1].reshape(-1, MEMORY_CHANNELS, *grid.shape[-2:])], 1)
         g = self.cnn(g)
         g = self.grid_fc(g)
         v = vector.reshape(-1, vector.shape[-1])
@@ -181,6 +211,8 @@ class GridVectorEncoder(nn.Module):
             v = torch.cat([v, self.relative(v)], -1)
         if self.action_size:
             v = torch.cat([v, prev.reshape(-1, self.action_size)], -1)
+        if self.memory_vector:
+            v = torch.cat([v, memory[0].reshape(-1, self.memory_vector)], -1)
         v = self.vec_fc(v)
         return torch.cat([g, v], -1).reshape(*lead, self.out_size)
 
@@ -258,6 +290,8 @@ class RecurrentTrunk(TensorDictModuleBase):
         self.skip = cfg.skip_connection
         self.embed_size = cfg.lstm_hidden + (self.encoder.out_size if self.skip else 0)
         self.in_keys = [OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION]
+        if self.encoder.memory_vector:
+            self.in_keys += [MEMORY_VECTOR, MEMORY_GRID]
         self.out_keys = [EMBED, ("next", STATE_H), ("next", STATE_C)]
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
@@ -277,13 +311,16 @@ class RecurrentTrunk(TensorDictModuleBase):
             h = h0 if bd == 1 else h0.unsqueeze(1).expand(n, lead[1], *h0.shape[1:])
             c = c0 if bd == 1 else c0.unsqueeze(1).expand(n, lead[1], *c0.shape[1:])
         prev = tensordict.get(PREV_ACTION, None)
+        memory = None
+        if self.encoder.memory_vector:
+            memory = (tensordict.get(MEMORY_VECTOR), tensordict.get(MEMORY_GRID))
         if bd == 1:
-            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev)
+            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev, memory)
             tensordict.set(EMBED, embed)
             tensordict.set(("next", STATE_H), h1)
             tensordict.set(("next", STATE_C), c1)
         elif bd == 2:
-            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev))
+            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev, memory))
         else:
             raise ValueError(f"the trunk takes a [B] step or [N, T] sequences, got batch size {tuple(lead)}")
         return tensordict
@@ -296,10 +333,12 @@ class RecurrentTrunk(TensorDictModuleBase):
         h: torch.Tensor,
         c: torch.Tensor,
         prev: torch.Tensor | None,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of B environments: ``(embed, h1, c1)`` from the observation, ``is_init [B]``, the
-        state ``[B, layers, hidden]`` and the previous action in physical units (None: zeros)."""
-        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector))
+        state ``[B, layers, hidden]``, the previous action in physical units (None: zeros) and the
+        observation memory's features (with ``ModelConfig.memory``)."""
+        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory)
         y, h1, c1 = self.core.step(x, is_init, h, c)
         return (torch.cat([y, x], -1) if self.skip else y), h1, c1
 
@@ -311,10 +350,11 @@ class RecurrentTrunk(TensorDictModuleBase):
         h0: torch.Tensor,
         c0: torch.Tensor,
         prev: torch.Tensor | None,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """``embed [N, T, E]`` of N sequences of T steps (``is_init [N, T]``; ``h0, c0 [N, layers, hidden]``
         the state before each row's first step)."""
-        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector))
+        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory)
         y = self.core.sequence(x, is_init, h0, c0)
         return torch.cat([y, x], -1) if self.skip else y
 
@@ -416,10 +456,11 @@ class ActorCritic(nn.Module):
         c: torch.Tensor,
         prev: torch.Tensor | None,
         deterministic: bool = False,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of B environments without TensorDicts (the collector's fast path; the same numbers as
         ``actor`` then ``critic``): ``(action, log_prob, value [B, 1], h1, c1)``."""
-        embed, h1, c1 = self.trunk.embed_step(vector, grid, is_init, h, c, prev)
+        embed, h1, c1 = self.trunk.embed_step(vector, grid, is_init, h, c, prev, memory)
         loc, scale = self.dist.params(self.actor_head(embed))
         if deterministic:
             action = self.dist.deterministic(loc)
@@ -437,11 +478,12 @@ class ActorCritic(nn.Module):
         c0: torch.Tensor,
         prev: torch.Tensor | None,
         value_only: bool = False,
+        memory: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
         """N sequences of T steps (see ``RecurrentTrunk.embed_sequence``): ``(loc, scale, value [N, T, 1])``
         of the pre-tanh Normal and the critic, one trunk pass for both (``(None, None, value)`` with
         ``value_only``)."""
-        embed = self.trunk.embed_sequence(vector, grid, is_init, h0, c0, prev)
+        embed = self.trunk.embed_sequence(vector, grid, is_init, h0, c0, prev, memory)
         value = self.critic_head(embed)
         if value_only:
             return None, None, value
@@ -451,3 +493,15 @@ class ActorCritic(nn.Module):
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
         """Zero LSTM state for ``batch`` environments."""
         return self.trunk.initial_state(batch, device)
+
+    @property
+    def uses_memory(self) -> bool:
+        """Whether the network reads the observation memory's features."""
+        return bool(self.trunk.encoder.memory_vector)
+
+    def make_memory(self) -> ObservationMemory | None:
+        """A fresh :class:`fireevac.train.memory.ObservationMemory` for this network's input (None without
+        ``ModelConfig.memory``)."""
+        if not self.uses_memory:
+            return None
+        return ObservationMemory(self.vector_size, self.grid_shape, self.cfg.memory_horizon, self.cfg.memory_spread)

@@ -25,7 +25,18 @@ from fireevac.core.sim import Sim
 from fireevac.policies.registry import SHIPPED_POLICY, shipped_policy_path
 from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, check_shapes, load_checkpoint, shapes_of
 from fireevac.train.config import TrainConfig
-from fireevac.train.model import EMBED, OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig
+from fireevac.train.model import (
+    EMBED,
+    MEMORY_GRID,
+    MEMORY_VECTOR,
+    OBS_GRID,
+    OBS_VECTOR,
+    PREV_ACTION,
+    STATE_C,
+    STATE_H,
+    ActorCritic,
+    ModelConfig,
+)
 
 
 def model_from_checkpoint(ckpt: dict) -> ActorCritic:
@@ -65,6 +76,7 @@ class TrainedTeam:
         self.num_envs = sim.num_envs
         self._h, self._c = model.initial_state(sim.num_envs)
         self._prev = torch.zeros(sim.num_envs, model.action_size)
+        self._memory = model.make_memory()
         self._embed: torch.Tensor | None = None
         self._gen = torch.Generator().manual_seed(seed) if seed is not None else None
 
@@ -80,6 +92,8 @@ class TrainedTeam:
         self._h.zero_()
         self._c.zero_()
         self._prev.zero_()
+        if self._memory is not None:
+            self._memory.reset(self.num_envs)
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
@@ -101,6 +115,10 @@ class TrainedTeam:
             },  # fmt: skip
             batch_size=[B],
         )
+        if self._memory is not None:
+            mem_vector, mem_grid = self._memory.update(vector, grid, first_t.reshape(B))
+            td.set(MEMORY_VECTOR, mem_vector)
+            td.set(MEMORY_GRID, mem_grid)
         mode = InteractionType.DETERMINISTIC if self.deterministic else InteractionType.RANDOM
         with set_interaction_type(mode):
             if self.deterministic or self._gen is None:

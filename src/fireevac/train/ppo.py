@@ -51,7 +51,16 @@ from fireevac.train.config import TrainConfig, configure_threads, make_optimizer
 from fireevac.train.diagnostics import rescuer_motion
 from fireevac.train.evaluation import evaluate_checkpoint
 from fireevac.train.loss import LossSettings, ppo_loss
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic
+from fireevac.train.model import (
+    MEMORY_GRID,
+    MEMORY_VECTOR,
+    OBS_GRID,
+    OBS_VECTOR,
+    PREV_ACTION,
+    STATE_C,
+    STATE_H,
+    ActorCritic,
+)
 from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 
@@ -71,8 +80,12 @@ def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
 
 def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     """The ``[B, T + 1]`` tensors of a collected batch under the names of :data:`fireevac.train.loss.SUB_BATCH_KEYS`
-    (the per-step LSTM states ``h``, ``c``; the rewards, flags and collection values beside them)."""
-    return {
+    (the per-step LSTM states ``h``, ``c``; the rewards, flags and collection values beside them; the
+    observation memory's ``mem_vector``, ``mem_grid`` when the network reads them)."""
+    memory = {}
+    if MEMORY_VECTOR in batch:
+        memory = {"mem_vector": batch.get(MEMORY_VECTOR), "mem_grid": batch.get(MEMORY_GRID)}
+    return memory | {
         "vector": batch.get(OBS_VECTOR), "grid": batch.get(OBS_GRID), "is_init": batch.get("is_init").squeeze(-1),
         "h": batch.get(STATE_H), "c": batch.get(STATE_C), "prev_action": batch.get(PREV_ACTION),
         "action": batch.get("action"), "log_prob": batch.get("action_log_prob"),
@@ -85,8 +98,20 @@ def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
 def compute_values(model: ActorCritic, b: dict[str, torch.Tensor]) -> torch.Tensor:
     """The current critic's values ``[B, T + 1, 1]`` of a batch (one sequence pass from the stored first states)."""
     return model.evaluate(
-        b["vector"], b["grid"], b["is_init"], b["h"][:, 0], b["c"][:, 0], b["prev_action"], value_only=True
+        b["vector"],
+        b["grid"],
+        b["is_init"],
+        b["h"][:, 0],
+        b["c"][:, 0],
+        b["prev_action"],
+        value_only=True,
+        memory=memory_of(b),
     )[2]
+
+
+def memory_of(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The observation memory's features of a batch or sub-batch (None when it holds none)."""
+    return (b["mem_vector"], b["mem_grid"]) if "mem_vector" in b else None
 
 
 def advantages(cfg: TrainConfig, b: dict[str, torch.Tensor], value: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -274,7 +299,8 @@ class Trainer:
             return x[:, :T].reshape(R, L, *x.shape[2:])
 
         # the time slices of the batch, made once; each row starts from the state stored at its first step
-        rows = {k: as_rows(b[k]) for k in ("vector", "grid", "is_init", "prev_action", "action", "log_prob")}
+        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid")
+        rows = {k: as_rows(b[k]) for k in keys if k in b}
         rows["h0"], rows["c0"] = as_rows(b["h"])[:, 0], as_rows(b["c"])[:, 0]
         sums: dict[str, torch.Tensor] = {}
         n = 0
