@@ -157,12 +157,15 @@ def run_train(args: argparse.Namespace) -> int:
     win = final.get("win_rate")
     cap = final.get("capture_time")
     msg = f"run folder: {run_dir}\nfinal Env-I evaluation: win rate {win:.3f}"
+    if "rescued_share" in final:  # several evacuees
+        msg += f", rescued share {final['rescued_share']:.3f}"
     if cap is not None:
         msg += f", capture time {cap:.1f} steps"
     if "policy_frames" in final:
+        metric = "win_rate" if "policy_win_rate" in final else "rescued_share"
         msg += (
-            f"\npolicy: {run_dir / 'policy.pt'} (Env-I win rate {final['policy_win_rate']:.3f} on the validation"
-            f" seeds, after {int(final['policy_frames'])} PPO frames)"
+            f"\npolicy: {run_dir / 'policy.pt'} (Env-I {metric.replace('_', ' ')} {final['policy_' + metric]:.3f} on"
+            f" the validation seeds, after {int(final['policy_frames'])} PPO frames)"
         )
     print(msg)
     return 0

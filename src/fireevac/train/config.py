@@ -33,11 +33,15 @@ from fireevac.config import (
     declare_ranges,
 )
 from fireevac.train.model import ActorCritic, ModelConfig
+from fireevac.train.team_model import ARCHITECTURES
 
 WARM_STARTS = ("imitation", "none")
 """Values of ``TrainConfig.warm_start``."""
 COLLECTORS = ("local", "ray")
 """Values of ``TrainConfig.collector``."""
+TEAM_KEYS = ("rescuers", "n_evacuees")
+"""Simulation settings that ``--set`` also takes without the ``sim.`` prefix (``--set rescuers=hlr,llr,llr
+--set n_evacuees=4``, as in every command)."""
 IMITATION_SHARED = ("seed", "gamma", "reward_scale", "map", "scenario", "torch_threads", "verbose")
 """Fields of the imitation section taken from the training config (see ``TrainConfig.imitation_config``)."""
 
@@ -294,6 +298,7 @@ class TrainConfig:
             f"frames_per_batch ({self.frames_per_batch})",
         )
         for key, value, choices in (
+            ("model.architecture", self.model.architecture, ARCHITECTURES),
             ("loss_critic_type", self.loss_critic_type, ("smooth_l1", "l2", "l1")),
             ("lr_schedule", self.lr_schedule, ("constant", "linear")),
             ("warm_start", self.warm_start, WARM_STARTS),
@@ -384,6 +389,10 @@ class TrainConfig:
             key, raw = item.split("=", 1)
             key = key.strip()
             value = yaml.safe_load(raw) if raw.strip() else ""
+            if key in TEAM_KEYS:
+                key = f"sim.{key}"
+            if key == "sim.rescuers" and isinstance(value, str):
+                value = [k.strip() for k in value.split(",") if k.strip()]  # hlr,llr,llr
             parts = key.split(".")
             if len(parts) == 1:
                 _check_key(key, d.keys(), "")
@@ -398,7 +407,7 @@ class TrainConfig:
                     SimConfig.from_kwargs(**{parts[1]: value})  # validates the key and the value
                 except ConfigError as e:
                     raise e.within("sim.") from None
-                d["sim"][parts[1]] = value
+                d["sim"][parts[1]] = list(value) if isinstance(value, tuple) else value
             else:
                 raise ConfigError(
                     f"unknown configuration key {key!r} (nested keys: model.<field>, imitation.<field>, sim.<field>)"

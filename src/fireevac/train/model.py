@@ -105,6 +105,12 @@ class ModelConfig:
     """The Normal's scale before the tanh of the untrained network (its head's bias is set so that a zero
     input gives it); 1.0 is TorchRL's ``biased_softplus_1.0`` default.  Only the initialisation: a loaded
     checkpoint keeps its weights."""
+    architecture: str = "auto"
+    """"joint": this module's ``ActorCritic``, one head over the whole joint action (the paper's network);
+    "team": ``fireevac.train.team_model.TeamActorCritic``, a head shared by the rescuers of one kind over a
+    permutation-equivariant encoding of the rescuers and the sighted evacuees (any team); "auto": "joint"
+    for the default team (1 HLR + 1 LLR, 1 evacuee), "team" for any other.  A run records the resolved
+    value; checkpoints written before it existed load as "joint"."""
 
 
 class RelativeFeatures(nn.Module):

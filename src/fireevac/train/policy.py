@@ -26,6 +26,7 @@ from fireevac.policies.registry import SHIPPED_POLICY, shipped_policy_path
 from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, check_shapes, load_checkpoint, shapes_of
 from fireevac.train.config import TrainConfig
 from fireevac.train.model import EMBED, OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig
+from fireevac.train.team_model import build_actor_critic
 
 
 def model_from_checkpoint(ckpt: dict) -> ActorCritic:
@@ -34,9 +35,15 @@ def model_from_checkpoint(ckpt: dict) -> ActorCritic:
     if "previous_action" not in ckpt["config"].get("model", {}):
         # written before the previous action was an input (spec v2): the network it holds has none
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, previous_action=False))
+    if "architecture" not in ckpt["config"].get("model", {}):
+        # written before the architecture was a setting (issue 11): the joint network
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture="joint"))
     sh = ckpt["shapes"]
     low, high = ckpt["model"]["action_low"], ckpt["model"]["action_high"]
-    model = ActorCritic(sh["vector"][0], tuple(sh["grid"]), low, high, cfg.model)
+    try:
+        model = build_actor_critic(sh["vector"][0], tuple(sh["grid"]), low, high, cfg.model, cfg.sim_config().rescuers)
+    except ValueError as e:
+        raise CheckpointError(f"checkpoint {ckpt.get('path', '')} does not fit its own config: {e}") from None
     try:
         model.load_state_dict(ckpt["model"])
     except RuntimeError as e:
@@ -54,6 +61,12 @@ class TrainedTeam:
             {"shapes": shapes_of(model.vector_size, model.grid_shape, model.action_size)},
             shapes_of(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_size),
         )
+        kinds = getattr(model, "rescuers", None)  # a team network knows its rescuers' kinds
+        if kinds is not None and tuple(kinds) != tuple(sim.layout.rescuers):
+            raise CheckpointError(
+                f"policy was trained for the rescuers {','.join(kinds)}, but this simulation has "
+                f"{','.join(sim.layout.rescuers)} (set rescuers to the policy's team)"
+            )
         low, high = np.asarray(sim.action_low), np.asarray(sim.action_high)
         if not (np.allclose(model.action_low.numpy(), low) and np.allclose(model.action_high.numpy(), high)):
             raise CheckpointError(

@@ -64,9 +64,13 @@ def make_env(cfg: TrainConfig, seed: int | None = None) -> FireEvacTorchEnv:
 
 
 def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
-    """The actor-critic sized for ``env``'s observations and actions."""
+    """The actor-critic sized for ``env``'s observations and actions (``model.architecture``'s network for
+    the env's team: ``ActorCritic`` or ``fireevac.train.team_model.TeamActorCritic``)."""
+    from fireevac.train.team_model import build_actor_critic
+
     sim = env.sim
-    return ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, cfg.model)
+    grid = (sim.grid_channels, sim.H, sim.W)
+    return build_actor_critic(sim.vector_size, grid, sim.action_low, sim.action_high, cfg.model, sim.layout.rescuers)
 
 
 def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -105,7 +109,20 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
     if not cfg.init_checkpoint:
         return cfg
     init = init if init is not None else load_checkpoint(cfg.init_checkpoint)
-    return dataclasses.replace(cfg, model=TrainConfig.from_dict(init["config"]).model)
+    model = TrainConfig.from_dict(init["config"]).model
+    if "architecture" not in init["config"].get("model", {}):  # written before the option: the joint network
+        model = dataclasses.replace(model, architecture="joint")
+    return dataclasses.replace(cfg, model=model)
+
+
+def with_resolved_architecture(cfg: TrainConfig) -> TrainConfig:
+    """``cfg`` with ``model.architecture`` resolved for its team ("auto" becomes "joint" or "team"), as a
+    run records it in ``config.yaml`` and its checkpoints."""
+    from fireevac.train.team_model import resolve_architecture
+
+    sim = cfg.sim_config()
+    arch = resolve_architecture(cfg.model.architecture, sim.rescuers, sim.n_evacuees)
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture=arch))
 
 
 class Trainer:
@@ -122,6 +139,7 @@ class Trainer:
         if cfg.init_checkpoint and not resume:
             init = load_checkpoint(cfg.init_checkpoint)
             cfg = self.cfg = with_init_model(cfg, init)
+        cfg = self.cfg = with_resolved_architecture(cfg)
         self.env = make_env(cfg, seed=run_seed)
         self.model = make_model(cfg, self.env)
         if init is not None:
@@ -217,11 +235,18 @@ class Trainer:
             if k != "episodes":
                 self.log(f"eval/{k}", v)
         self.last_eval = res
-        win = res.get("win_rate")
-        if self.cfg.select_best and win is not None and win > self.best.get("win_rate", -1.0):
-            self.best = {"win_rate": float(win), "frames": float(self.frames)}
+        metric = self.selection_metric
+        score = res.get(metric)
+        if self.cfg.select_best and score is not None and score > self.best.get(metric, -1.0):
+            self.best = {metric: float(score), "frames": float(self.frames)}
             self.export(path)
         return res
+
+    @property
+    def selection_metric(self) -> str:
+        """The evaluation metric ``select_best`` maximises: the win rate, or with several evacuees the
+        rescued share (``fireevac.train.evaluation.evaluate_team``)."""
+        return "win_rate" if self.cfg.sim_config().n_evacuees == 1 else "rescued_share"
 
     @property
     def policy_path(self) -> Path:
@@ -378,7 +403,8 @@ class Trainer:
             path = self.checkpoint()  # records the final evaluation
             if not cfg.select_best or not self.policy_path.exists():
                 self.export(path)
-                self.best = {"win_rate": float(final.get("win_rate", float("nan"))), "frames": float(self.frames)}
+                metric = self.selection_metric
+                self.best = {metric: float(final.get(metric, float("nan"))), "frames": float(self.frames)}
             final = {**final, **{f"policy_{k}": v for k, v in self.best.items()}}
         finally:
             if bar is not None:
@@ -439,6 +465,8 @@ def resume(run_dir: str | Path, total_frames: int | None = None) -> tuple[Path, 
     run_dir = Path(run_dir)
     ckpt = prepare_resume(run_dir)  # the newest intact checkpoint; litter and later scalar rows removed
     cfg = TrainConfig.from_dict(ckpt["config"])
+    if "architecture" not in ckpt["config"].get("model", {}):  # written before the option: the joint network
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture="joint"))
     if total_frames is not None:
         cfg = dataclasses.replace(cfg, total_frames=int(total_frames))
     trainer = Trainer(cfg, run_dir, resume=ckpt)

@@ -1,0 +1,367 @@
+"""The learned team of any size: a recurrent actor-critic over a permutation-equivariant encoding of the
+rescuers and the sighted evacuees (issue 11, point 5; ``model.architecture = "team"``).
+
+The paper's network (:class:`fireevac.train.model.ActorCritic`, ``"joint"``) reads the observation
+vector as one flat list and gives the D joint action numbers from one head: its weights are tied to
+one team, and nothing in it says that two LLRs are alike.  This one reads the same observation
+(``fireevac.core.layout``'s records) as sets:
+
+- one row per rescuer: its record (row, col, cos, sin), its kind (one-hot HLR / LLR) and its own part
+  of the previous joint action (``r, theta, psi`` rescaled to [-1, 1], zero-padded for an HLR, zero at
+  an episode start);
+- one row per evacuee: its record (visible, row, col, cos, sin), all zero while unseen;
+- per (rescuer, evacuee) pair the evacuee's offset from the rescuer (``RelativeFeatures``, the same six
+  numbers as the joint network's, zero while unseen).
+
+Each rescuer's token is an MLP of its row and of the mean, over the evacuees in view, of an MLP of the
+pair (its row, the evacuee's row, their offset): what this rescuer sees of the sighted crowd.  The
+tokens are pooled (mean and max), the evacuees in view pooled (mean of an MLP of their rows, and their
+share), and together with the time and the grid CNN (the terrain channels when configured, the union
+of the fields of view, the fire seen so far: channels that do not depend on the team size) they make
+the LSTM's input, as in the joint network.  A head shared by the rescuers of one kind reads a
+rescuer's token, the LSTM output and (``skip_connection``) the pooled encoding, and gives that
+rescuer's ``loc, scale`` (2 numbers for an HLR: r, theta; 3 for an LLR: r, theta, psi); they are put
+in the joint order of the layout.  The critic reads the LSTM output and the pooled encoding.
+
+So permuting the rescuers of one kind (their records, fields of view and previous actions) permutes
+their actions and leaves the value unchanged, and the number of weights does not depend on the team
+size.  The module keeps :class:`~fireevac.train.model.ActorCritic`'s interface (``actor``, ``critic``,
+``act``, ``evaluate``, ``actor_head`` and ``critic_head`` over the trunk output ``"embed"``,
+``dist``), so the collector, the PPO loss, the imitation warm start and ``TrainedTeam`` use it
+unchanged.  The trunk output is ``[LSTM output, encoder output (skip), the M tokens]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+from tensordict.nn import (
+    InteractionType,
+    NormalParamExtractor,
+    ProbabilisticTensorDictModule,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    TensorDictModuleBase,
+)
+from torch import nn
+from torchrl.modules import TanhNormal
+
+from fireevac.core.layout import (
+    ACTION_COMPONENTS,
+    EVACUEE_FIELDS,
+    RESCUER_ACTION,
+    RESCUER_KINDS,
+    TERRAIN_CHANNELS,
+    ObservationLayout,
+)
+from fireevac.train.distribution import SquashedNormal
+from fireevac.train.model import (
+    EMBED,
+    OBS_GRID,
+    OBS_VECTOR,
+    PREV_ACTION,
+    STATE_C,
+    STATE_H,
+    ActorCritic,
+    ModelConfig,
+    RecurrentCore,
+    RecurrentTrunk,
+    RelativeFeatures,
+    _head,
+    initial_scale_bias,
+)
+
+ARCHITECTURES = ("auto", "joint", "team")
+"""Values of ``ModelConfig.architecture``."""
+DEFAULT_TEAM = (("hlr", "llr"), 1)
+"""The paper's team (rescuer kinds, number of evacuees), for which "auto" is "joint"."""
+
+
+def resolve_architecture(architecture: str, rescuers: tuple[str, ...] | list[str], n_evacuees: int) -> str:
+    """The network a ``model.architecture`` setting builds for a team: "auto" is "joint" for the default
+    team (1 HLR + 1 LLR, 1 evacuee) and "team" for any other; "joint" and "team" are themselves."""
+    if architecture not in ARCHITECTURES:
+        raise ValueError(f"model.architecture must be one of {', '.join(ARCHITECTURES)}, got {architecture!r}")
+    if architecture != "auto":
+        return architecture
+    return "joint" if (tuple(rescuers), int(n_evacuees)) == DEFAULT_TEAM else "team"
+
+
+def build_actor_critic(
+    vector_size: int,
+    grid_shape: tuple[int, int, int],
+    action_low: torch.Tensor,
+    action_high: torch.Tensor,
+    cfg: ModelConfig,
+    rescuers: tuple[str, ...] | list[str],
+) -> ActorCritic:
+    """The network ``cfg.architecture`` names for a team of ``rescuers`` (kinds in team order); its
+    ``cfg`` holds the resolved architecture."""
+    n_evacuees = ObservationLayout.from_shapes(vector_size, grid_shape[0]).n_evacuees
+    cfg = dataclasses.replace(cfg, architecture=resolve_architecture(cfg.architecture, rescuers, n_evacuees))
+    if cfg.architecture == "joint":
+        return ActorCritic(vector_size, grid_shape, action_low, action_high, cfg)
+    return TeamActorCritic(vector_size, grid_shape, action_low, action_high, cfg, rescuers)
+
+
+class TeamEncoder(nn.Module):
+    """The set encoder (see the module docstring): ``(x [.., out_size], tokens [.., M, token_size])``."""
+
+    def __init__(
+        self,
+        vector_size: int,
+        grid_shape: tuple[int, int, int],
+        cfg: ModelConfig,
+        rescuers: tuple[str, ...],
+        action_size: int = 0,
+    ):
+        super().__init__()
+        if not (len(cfg.cnn_channels) == len(cfg.cnn_kernels) == len(cfg.cnn_strides)) or not cfg.cnn_channels:
+            raise ValueError("cnn_channels, cnn_kernels and cnn_strides must be non-empty and of equal length")
+        channels, H, W = grid_shape
+        self.layout = layout = ObservationLayout.from_shapes(vector_size, channels)
+        self.M, self.N = M, N = layout.n_rescuers, layout.n_evacuees
+        if M < 1 or N < 1:
+            raise ValueError(f"vector of {vector_size} and grid of {channels} channels hold no rescuer or no evacuee")
+        if len(rescuers) != M or any(k not in RESCUER_KINDS for k in rescuers):
+            raise ValueError(f"rescuers {tuple(rescuers)} do not fit an observation of {M} rescuers")
+        # grid: terrain (optional), the union of the fields of view, the fire seen so far
+        self.terrain = cfg.terrain_channels
+        n_in = c_in = (TERRAIN_CHANNELS if self.terrain else 0) + 2
+        layers: list[nn.Module] = []
+        for c_out, k, s in zip(cfg.cnn_channels, cfg.cnn_kernels, cfg.cnn_strides, strict=True):
+            layers += [nn.Conv2d(c_in, c_out, k, stride=s), nn.ReLU()]
+            c_in = c_out
+        self.cnn = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            n_flat = self.cnn(torch.zeros(1, n_in, H, W)).shape[-1]
+        if n_flat == 0:
+            raise ValueError(f"the convolutions reduce the {H}x{W} grid to nothing")
+        self.grid_fc = nn.Sequential(nn.Linear(n_flat, cfg.cnn_out), nn.ReLU())
+        # rows
+        self.relative = RelativeFeatures(vector_size, grid_shape) if cfg.relative_features else None
+        pair_extra = self.relative.size // (M * N) if self.relative is not None else 0
+        self.register_buffer(
+            "kind", torch.tensor([[float(k == kind) for kind in RESCUER_KINDS] for k in rescuers])
+        )  # [M, kinds]
+        self.action_size = action_size if cfg.previous_action else 0
+        if self.action_size:
+            # rescuer m's (r, theta, psi) of the previous joint action; index action_size reads a zero pad
+            joint = {}
+            o = 0
+            for m, k in enumerate(rescuers):
+                for c in ACTION_COMPONENTS[k]:
+                    joint[(m, RESCUER_ACTION.index(c))] = o
+                    o += 1
+            if o != action_size:
+                raise ValueError(f"rescuers {tuple(rescuers)} have {o} action numbers, the bounds {action_size}")
+            gather = [joint.get((m, q), action_size) for m in range(M) for q in range(len(RESCUER_ACTION))]
+            self.register_buffer("prev_gather", torch.tensor(gather))
+        r_in = layout.rescuer_stride + len(RESCUER_KINDS) + (len(RESCUER_ACTION) if self.action_size else 0)
+        e_in = layout.evacuee_stride
+        d = self.token_size = cfg.vector_hidden
+        self.visible = EVACUEE_FIELDS.index("visible")
+        self.rescuer_fc = nn.Sequential(nn.Linear(r_in, d), nn.ReLU())
+        self.pair_fc = nn.Sequential(nn.Linear(r_in + e_in + pair_extra, d), nn.ReLU())
+        self.token_fc = nn.Sequential(nn.Linear(2 * d, d), nn.ReLU())
+        self.evacuee_fc = nn.Sequential(nn.Linear(e_in, d), nn.ReLU())
+        self.global_fc = nn.Sequential(nn.Linear(1 + 3 * d + 1, cfg.vector_hidden), nn.ReLU())
+        self.out_size = cfg.cnn_out + cfg.vector_hidden
+
+    def forward(
+        self, vector: torch.Tensor, grid: torch.Tensor, prev: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encode a step (or ``[N, T]`` steps); ``prev`` is the previous joint action rescaled to [-1, 1]."""
+        lead = vector.shape[:-1]
+        M, N, layout = self.M, self.N, self.layout
+        g = grid.reshape(-1, *grid.shape[-3:])
+        fov = g[:, layout.fov_channels].amax(1, keepdim=True)
+        fire = g[:, layout.fire_channel : layout.fire_channel + 1]
+        parts = [g[:, layout.terrain_channels]] if self.terrain else []
+        g = self.grid_fc(self.cnn(torch.cat([*parts, fov, fire], 1).float()))
+        v = vector.reshape(-1, vector.shape[-1])
+        n = v.shape[0]
+        rows = [v[:, layout.rescuer_block].reshape(n, M, layout.rescuer_stride), self.kind.expand(n, M, -1)]
+        if self.action_size:
+            p = torch.cat([prev.reshape(n, self.action_size), v.new_zeros(n, 1)], -1)
+            rows.append(p[:, self.prev_gather].reshape(n, M, len(RESCUER_ACTION)))
+        r = torch.cat(rows, -1)  # [n, M, r_in]
+        evac = v[:, layout.evacuee_block].reshape(n, N, layout.evacuee_stride)
+        vis = evac[..., self.visible : self.visible + 1]  # [n, N, 1]
+        pair = [r.unsqueeze(2).expand(n, M, N, r.shape[-1]), evac.unsqueeze(1).expand(n, M, N, evac.shape[-1])]
+        if self.relative is not None:
+            pair.append(self.relative(v).reshape(n, M, N, -1))
+        count = vis.sum(1)  # [n, 1]: evacuees in view
+        denom = count.clamp_min(1.0)
+        seen = (self.pair_fc(torch.cat(pair, -1)) * vis.unsqueeze(1)).sum(2) / denom.unsqueeze(1)  # [n, M, d]
+        tokens = self.token_fc(torch.cat([self.rescuer_fc(r), seen], -1))
+        crowd = (self.evacuee_fc(evac) * vis).sum(1) / denom
+        time = v[:, layout.time_index : layout.time_index + 1]
+        pooled = torch.cat([time, tokens.mean(1), tokens.amax(1), crowd, count / N], -1)
+        x = torch.cat([g, self.global_fc(pooled)], -1)
+        return x.reshape(*lead, self.out_size), tokens.reshape(*lead, M, self.token_size)
+
+
+class TeamTrunk(RecurrentTrunk):
+    """The set encoder + the LSTM (``RecurrentTrunk``'s modes and keys); ``"embed"`` is the LSTM output,
+    the encoder output (with the skip connection) and the M rescuer tokens, flattened."""
+
+    def __init__(
+        self,
+        vector_size: int,
+        grid_shape: tuple[int, int, int],
+        cfg: ModelConfig,
+        rescuers: tuple[str, ...],
+        action_low: torch.Tensor,
+        action_high: torch.Tensor,
+    ):
+        TensorDictModuleBase.__init__(self)
+        low = torch.as_tensor(action_low, dtype=torch.float32)
+        high = torch.as_tensor(action_high, dtype=torch.float32)
+        self.encoder = TeamEncoder(vector_size, grid_shape, cfg, rescuers, int(low.numel()))
+        if self.encoder.action_size:
+            self.register_buffer("prev_mid", (high + low) / 2)
+            self.register_buffer("prev_half", (high - low) / 2)
+        self.core = RecurrentCore(self.encoder.out_size, cfg.lstm_hidden, cfg.lstm_layers)
+        self.skip = cfg.skip_connection
+        self.global_size = cfg.lstm_hidden + (self.encoder.out_size if self.skip else 0)
+        self.token_size = self.encoder.token_size
+        self.embed_size = self.global_size + self.encoder.M * self.token_size
+        self.in_keys = [OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION]
+        self.out_keys = [EMBED, ("next", STATE_H), ("next", STATE_C)]
+
+    def _embed(self, y: torch.Tensor, x: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        return torch.cat([y, x, tokens.flatten(-2)] if self.skip else [y, tokens.flatten(-2)], -1)
+
+    def embed_step(self, vector, grid, is_init, h, c, prev):
+        """One step of B environments: ``(embed, h1, c1)`` (see ``RecurrentTrunk.embed_step``)."""
+        x, tokens = self.encoder(vector, grid, self._previous_action(prev, is_init, vector))
+        y, h1, c1 = self.core.step(x, is_init, h, c)
+        return self._embed(y, x, tokens), h1, c1
+
+    def embed_sequence(self, vector, grid, is_init, h0, c0, prev):
+        """``embed [N, T, E]`` of N sequences of T steps (see ``RecurrentTrunk.embed_sequence``)."""
+        x, tokens = self.encoder(vector, grid, self._previous_action(prev, is_init, vector))
+        y = self.core.sequence(x, is_init, h0, c0)
+        return self._embed(y, x, tokens)
+
+
+class TeamActorHead(nn.Module):
+    """Per rescuer, the head of its kind over ``[its token, the trunk's global part]``; returns the raw
+    ``[loc | scale]`` of the D joint action numbers in the layout's order (the joint head's output)."""
+
+    def __init__(self, global_size: int, token_size: int, rescuers: tuple[str, ...], hidden: int, gain: float):
+        super().__init__()
+        self.global_size, self.token_size, self.M = global_size, token_size, len(rescuers)
+        self.kinds = [k for k in RESCUER_KINDS if k in rescuers]
+        self.heads = nn.ModuleDict(
+            {k: _head(token_size + global_size, hidden, 2 * len(ACTION_COMPONENTS[k]), gain) for k in self.kinds}
+        )
+        starts, o = [], 0
+        for k in rescuers:
+            starts.append(o)
+            o += len(ACTION_COMPONENTS[k])
+        grouped = []  # joint index of each number in the heads' order (kind by kind, rescuer by rescuer)
+        for k in self.kinds:
+            members = [m for m, kind in enumerate(rescuers) if kind == k]
+            self.register_buffer(f"members_{k}", torch.tensor(members))
+            grouped += [starts[m] + i for m in members for i in range(len(ACTION_COMPONENTS[k]))]
+        self.register_buffer("order", torch.argsort(torch.tensor(grouped)))  # heads' order -> joint order
+
+    def forward(self, embed: torch.Tensor) -> torch.Tensor:
+        glob = embed[..., : self.global_size]
+        tokens = embed[..., self.global_size :].unflatten(-1, (self.M, self.token_size))
+        locs, scales = [], []
+        for k in self.kinds:
+            t = tokens.index_select(-2, getattr(self, f"members_{k}"))
+            out = self.heads[k](torch.cat([t, glob.unsqueeze(-2).expand(*t.shape[:-1], self.global_size)], -1))
+            n = len(ACTION_COMPONENTS[k])
+            locs.append(out[..., :n].flatten(-2))
+            scales.append(out[..., n:].flatten(-2))
+        return torch.cat([torch.cat(locs, -1)[..., self.order], torch.cat(scales, -1)[..., self.order]], -1)
+
+
+class _Leading(nn.Module):
+    """The first ``n`` numbers of the last dimension (the critic reads the trunk's global part)."""
+
+    def __init__(self, n: int):
+        super().__init__()
+        self.n = n
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x[..., : self.n]
+
+
+class TeamActorCritic(ActorCritic):
+    """The team's recurrent actor-critic for any team (see the module docstring); ``ActorCritic``'s
+    interface and methods (``act``, ``evaluate``, ``initial_state``), its own trunk and heads."""
+
+    def __init__(
+        self,
+        vector_size: int,
+        grid_shape: tuple[int, int, int],
+        action_low: torch.Tensor,
+        action_high: torch.Tensor,
+        cfg: ModelConfig | None = None,
+        rescuers: tuple[str, ...] | list[str] = ("hlr", "llr"),
+    ):
+        nn.Module.__init__(self)
+        cfg = cfg or ModelConfig()
+        self.cfg = cfg = dataclasses.replace(cfg, architecture="team")
+        self.rescuers = rescuers = tuple(rescuers)
+        low = torch.as_tensor(action_low, dtype=torch.float32)
+        high = torch.as_tensor(action_high, dtype=torch.float32)
+        if low.ndim != 1 or low.shape != high.shape or not bool((high > low).all()):
+            raise ValueError("action bounds must be 1-D, of equal length, with high > low")
+        self.register_buffer("action_low", low)
+        self.register_buffer("action_high", high)
+        self.vector_size, self.grid_shape, self.action_size = vector_size, tuple(grid_shape), low.numel()
+        self.trunk = TeamTrunk(vector_size, self.grid_shape, cfg, rescuers, low, high)
+        G = self.trunk.global_size
+        self.actor_head = TeamActorHead(G, self.trunk.token_size, rescuers, cfg.head_hidden, gain=0.01)
+        with torch.no_grad():
+            for k in self.actor_head.kinds:
+                n = len(ACTION_COMPONENTS[k])
+                bias = self.actor_head.heads[k][-1].bias
+                if cfg.init_scale != 1.0:
+                    bias[n:] = initial_scale_bias(cfg.init_scale)
+                if cfg.centre_actions:  # as ActorCritic: the deterministic action starts mid-bounds
+                    m = rescuers.index(k)
+                    start = sum(len(ACTION_COMPONENTS[kind]) for kind in rescuers[:m])
+                    mid = ((high + low) / 2)[start : start + n].clamp(-0.99 * cfg.loc_bound, 0.99 * cfg.loc_bound)
+                    bias[:n] = cfg.loc_bound * torch.atanh(-mid / cfg.loc_bound)
+        self.critic_head = nn.Sequential(_Leading(G), *_head(G, cfg.head_hidden, 1, gain=1.0))
+        params = TensorDictModule(
+            nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min)),
+            in_keys=[EMBED],
+            out_keys=["loc", "scale"],
+        )
+        dist = ProbabilisticTensorDictModule(
+            in_keys=["loc", "scale"],
+            out_keys=["action"],
+            distribution_class=TanhNormal,
+            distribution_kwargs={
+                "low": self.action_low,
+                "high": self.action_high,
+                "tanh_loc": True,
+                "upscale": cfg.loc_bound,
+            },
+            return_log_prob=True,
+            log_prob_key="action_log_prob",
+            default_interaction_type=InteractionType.RANDOM,
+        )
+        self.actor = ProbabilisticTensorDictSequential(self.trunk, params, dist)
+        self.critic = TensorDictModule(self.critic_head, in_keys=[EMBED], out_keys=["state_value"])
+        self.dist = SquashedNormal(low, high, cfg.loc_bound, cfg.scale_min)
+
+
+__all__ = [
+    "ARCHITECTURES",
+    "TeamActorCritic",
+    "TeamActorHead",
+    "TeamEncoder",
+    "TeamTrunk",
+    "build_actor_critic",
+    "resolve_architecture",
+]
