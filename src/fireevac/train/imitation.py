@@ -557,8 +557,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     configure_threads(cfg.torch_threads, tcfg.sim_threads)
     torch.manual_seed(tcfg.seed)
+    from fireevac.train.ppo import with_resolved_architecture
+    from fireevac.train.team_model import build_actor_critic
+
+    tcfg = with_resolved_architecture(tcfg)  # the checkpoint records the network it holds
     sim = Sim(1, tcfg.map, tcfg.scenario, tcfg.sim_config())
-    model = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, tcfg.model)
+    grid = (sim.grid_channels, sim.H, sim.W)
+    model = build_actor_critic(sim.vector_size, grid, sim.action_low, sim.action_high, tcfg.model, sim.layout.rescuers)
     metrics = warm_start(model, tcfg.sim_config(), cfg)
     path = save_checkpoint(model, tcfg, args.out, metrics)
     summary: dict[str, Any] = {"checkpoint": str(path), "imitation": dataclasses.asdict(cfg), **metrics}
