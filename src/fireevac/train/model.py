@@ -118,6 +118,12 @@ class ModelConfig:
     memory_spread: float = 0.5
     """Growth, cells per step since the sighting, of the width of the memory's last-sighting blob (the
     evacuee walks at most one cell per step)."""
+    architecture: str = "auto"
+    """"joint": this module's ``ActorCritic``, one head over the whole joint action (the paper's network);
+    "team": ``fireevac.train.team_model.TeamActorCritic``, a head shared by the rescuers of one kind over a
+    permutation-equivariant encoding of the rescuers and the sighted evacuees (any team); "auto": "joint"
+    for the default team (1 HLR + 1 LLR, 1 evacuee), "team" for any other.  A run records the resolved
+    value; checkpoints written before it existed load as "joint"."""
 
 
 class RelativeFeatures(nn.Module):
@@ -423,6 +429,12 @@ class ActorCritic(nn.Module):
                 mid = ((high + low) / 2).clamp(-0.99 * cfg.loc_bound, 0.99 * cfg.loc_bound)
                 self.actor_head[-1].bias[: self.action_size] = cfg.loc_bound * torch.atanh(-mid / cfg.loc_bound)
         self.critic_head = _head(self.trunk.embed_size, cfg.head_hidden, 1, gain=1.0)
+        self._wire(cfg)
+
+    def _wire(self, cfg: ModelConfig) -> None:
+        """The TensorDict modules over ``trunk``, ``actor_head`` and ``critic_head``: ``actor`` (trunk,
+        actor head, Tanh-Normal rescaled to the action bounds) and ``critic``; and the plain-tensor
+        distribution ``dist`` of the lean path."""
         params = TensorDictModule(
             nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min)),
             in_keys=[EMBED],
@@ -444,7 +456,7 @@ class ActorCritic(nn.Module):
         )
         self.actor = ProbabilisticTensorDictSequential(self.trunk, params, dist)
         self.critic = TensorDictModule(self.critic_head, in_keys=[EMBED], out_keys=["state_value"])
-        self.dist = SquashedNormal(low, high, cfg.loc_bound, cfg.scale_min)
+        self.dist = SquashedNormal(self.action_low, self.action_high, cfg.loc_bound, cfg.scale_min)
 
     @torch.no_grad()
     def act(
