@@ -23,6 +23,12 @@ shipped real district ``helsinki`` (80 x 80, imported from OpenStreetMap) and a 
 city (``random-256x256-s0``: :func:`fireevac.world.generate.random_city` with seed 0), with a
 smaller batch (``--map-envs``, observations grow with the map) and fewer steps.
 
+With ``--scale`` (issue 11, point 8) it measures crowds and teams instead: env-steps/s and
+agent-steps/s (env-steps times N + M) for N evacuees in :data:`SCALE_N` and M rescuers in
+:data:`SCALE_M` (one HLR and M - 1 LLRs) on the default map and on a generated 64 x 64 city, B = 256,
+random actions; the two targets of the issue (:data:`SCALE_TARGETS`); and a profile of the largest
+case, a table of where a step's time goes (:func:`profile_step`).
+
 Usage::
 
     python benchmarks/bench_env.py                  # B = 1024, 500 steps, reference 16 x 200, vs fcea0f4
@@ -30,6 +36,7 @@ Usage::
     python benchmarks/bench_env.py --baseline none  # without the comparison with the baseline commit
     python benchmarks/bench_env.py --maps helsinki  # larger maps: only the shipped district
     python benchmarks/bench_env.py --json           # one JSON object
+    python benchmarks/bench_env.py --scale          # crowds and teams: N x M grid, targets, profile
     python benchmarks/bench_env.py --help
 """
 
@@ -73,6 +80,22 @@ DEFAULT_MAP_ENVS = 256
 """B on the larger maps (at most ``--num-envs``): a 256 x 256 map's observations take 0.5 MB per env."""
 DEFAULT_MAP_STEPS = 100
 """Timed batched steps on the larger maps (at most ``--steps``)."""
+SCALE_N = (1, 8, 32, 64)
+"""Evacuee counts N of ``--scale``."""
+SCALE_M = (2, 4, 8)
+"""Rescuer counts M of ``--scale``: one HLR and M - 1 LLRs (the crowd study's teams)."""
+SCALE_MAPS = ("default", "random-64x64-s0")
+"""Maps of ``--scale``: the shipped 25 x 25 map and a generated 64 x 64 city."""
+SCALE_ENVS = 256
+"""B of ``--scale``."""
+SCALE_STEPS = 40
+"""Timed batched steps per case of ``--scale`` (after one warm-up step)."""
+SCALE_TARGETS = (("random-40x40-s0", 4, 4, 20_000.0), ("random-64x64-s0", 64, 8, 4_000.0))
+"""The targets of issue 11 on 2 cores: (map, N, M, env-steps/s)."""
+PROFILE_CASE = ("random-64x64-s0", 64, 8)
+"""The case ``--scale`` profiles: the largest (map, N, M)."""
+PROFILE_STEPS = 30
+"""Timed batched steps of the profile."""
 REPO = Path(__file__).resolve().parents[1]
 """The repository this benchmark belongs to (its ``src/`` is the tree measured)."""
 
@@ -259,21 +282,24 @@ def measure(
     seed: int = DEFAULT_SEED,
     map: str = "default",
     record_envs: int = 0,
+    settings: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Time ``steps`` batched steps of B = ``num_envs`` environments after one warm-up step.
+    """Time ``steps`` batched steps of B = ``num_envs`` environments after one warm-up step
+    (``settings``: ``SimConfig`` keys, e.g. ``n_evacuees`` and ``rescuers``; the defaults without).
 
     Returns the keys of :data:`RESULT_KEYS`; with ``record_envs > 0`` also
     ``rewards`` and ``done`` (lists ``[steps + 1][record_envs]``, warm-up step
     first) of the first environments, for the reference comparison."""
     import numba
 
+    from fireevac.config import SimConfig
     from fireevac.core.sim import Sim
 
     if num_envs < 1 or steps < 1:
         raise ValueError(f"num_envs and steps must be >= 1, got {num_envs} and {steps}")
     city = bench_map(map)
     t0 = time.perf_counter()
-    sim = Sim(num_envs, map=city)
+    sim = Sim(num_envs, map=city, config=SimConfig.from_kwargs(**settings) if settings else None)
     sim.reset(seed)
     construct_s = time.perf_counter() - t0
     actions = draw_actions(sim.action_low, sim.action_high, num_envs, steps + 1, seed)
@@ -318,6 +344,247 @@ def measure(
         out["rewards"] = rewards
         out["done"] = done
     return out
+
+
+def team(M: int) -> tuple[str, ...]:
+    """The team of M rescuers of ``--scale``: one HLR and M - 1 LLRs."""
+    if M < 2:
+        raise ValueError(f"a team needs at least one HLR and one LLR, got M = {M}")
+    return ("hlr",) + ("llr",) * (M - 1)
+
+
+def measure_case(map: str, N: int, M: int, num_envs: int, steps: int, seed: int = DEFAULT_SEED) -> dict[str, Any]:
+    """:func:`measure` of N evacuees and the team of M rescuers (:func:`team`) on ``map``, with
+    ``agent_steps_per_s`` (env-steps/s times N + M) and ``cpu_env_steps_per_s`` (env-steps per
+    CPU-second of all threads: what the step costs, less sensitive than wall time to other load)."""
+    r = measure(num_envs, steps, seed, map, settings={"n_evacuees": N, "rescuers": team(M)})
+    r.update(n_evacuees=N, n_rescuers=M)
+    r["agent_steps_per_s"] = r["env_steps_per_s"] * (N + M)
+    r["cpu_env_steps_per_s"] = r["env_steps"] / r["cpu_seconds"]
+    return r
+
+
+PROFILE_ROWS = (
+    ("rescuers", "rescuers: A* paths, moves, interceptions"),
+    ("evacuee_fields", "evacuees: path fields (distance fields, descent)"),
+    ("evacuee_rest", "evacuees: perception, panic, herd, moves"),
+    ("fire", "fire spread (the fire model)"),
+    ("observe", "observation: fields of view, sightings, fire map"),
+    ("encode", "observation encoding (vector and grid)"),
+    ("outcome", "casualties, reward, termination"),
+    ("reset", "episode resets (auto-reset)"),
+    ("other", "Python around the kernels (actions, results)"),
+)
+"""Rows of the profile table (:func:`profile_step`): key and description."""
+
+
+def _profile_kernels():
+    """The profile's own Numba driver of one kernel phase (compiled on first use): the phases of
+    ``kernels.step_envs`` for every env of the batch, on one thread, with the cycle counter
+    (``kernels.cycles``) read between the named parts.  ``clock``: rescuers, evacuees, their path
+    fields (``kernels.WORK_TYPE.clock``), casualties/reward/termination, observation."""
+    from numba import njit
+
+    from fireevac.core import kernels as K
+
+    @njit(cache=True)
+    def profiled_phase(phase, actions, S, P, T, clock):
+        H, W = T.terrain.shape
+        if phase == 0:
+            w = K.make_work(H * W, T.kinds.shape[0], S.evac_pos.shape[1])
+            for b in range(S.t.shape[0]):
+                if not S.done[b]:
+                    t0 = K.cycles()
+                    K.move_rescuers(S, P, T, w, actions, b)
+                    t1 = K.cycles()
+                    K.move_evacuees(S, P, T, w, b)
+                    clock[0] += t1 - t0
+                    clock[1] += K.cycles() - t1
+            clock[2] += w.clock[0]
+            return
+        for b in range(S.t.shape[0]):
+            if not S.done[b]:
+                t0 = K.cycles()
+                t_before = S.t[b]
+                K.casualties(S, T, b)
+                S.t[b] = t_before + 1
+                t1 = K.cycles()
+                K.observe(S, P, T, b, True)
+                t2 = K.cycles()
+                K.reward(S, P, T, b, t_before)
+                K.terminate(S, P, b)
+                clock[3] += (t1 - t0) + (K.cycles() - t2)
+                clock[4] += t2 - t1
+
+    return profiled_phase
+
+
+def profile_step(
+    map: str = PROFILE_CASE[0],
+    N: int = PROFILE_CASE[1],
+    M: int = PROFILE_CASE[2],
+    num_envs: int = SCALE_ENVS,
+    steps: int = PROFILE_STEPS,
+    seed: int = DEFAULT_SEED,
+) -> dict[str, Any]:
+    """Where a step's time goes, on one thread: ``Sim.step`` with random actions, its fire model,
+    observation encoding and resets timed from Python (wall clock), and its two kernel phases run by
+    :func:`_profile_kernels` and split between their parts by the cycle counter.  Returns
+    ``seconds`` (the timed loop), ``env_steps`` and ``parts``: per :data:`PROFILE_ROWS` key the wall
+    seconds (``other`` is the loop less every timed part).  The run gives the same states as
+    ``Sim.step`` (``tests/test_benchmarks.py``).  Without a cycle counter (not x86-64) the kernel
+    phases are not split (their parts are 0 and ``split`` is False)."""
+    import numba
+
+    from fireevac.config import SimConfig
+    from fireevac.core import kernels as K
+    from fireevac.core.sim import Sim
+
+    driver = _profile_kernels()
+    cfg = SimConfig.from_kwargs(n_evacuees=N, rescuers=team(M))
+    sim = Sim(num_envs, map=bench_map(map), config=cfg)
+    actions = draw_actions(sim.action_low, sim.action_high, num_envs, steps + 1, seed)
+    wall = dict.fromkeys(("phase0", "phase1", "fire", "encode", "reset"), 0.0)
+    clock = np.zeros(5, dtype=np.int64)
+
+    def timed(key, fn):
+        def call(*args):
+            t = time.perf_counter()
+            out = fn(*args)
+            wall[key] += time.perf_counter() - t
+            return out
+
+        return call
+
+    real_kernel, fire = K.step_kernel, sim.fire_model
+
+    def step_kernel(phase, a, states, params, tables):
+        t = time.perf_counter()
+        driver(phase, a, states[0], params[0], tables[0], clock)
+        wall[f"phase{phase}"] += time.perf_counter() - t
+
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        sim.reset(seed)
+        K.step_kernel = step_kernel
+        sim.step(actions[0])  # warm-up: compiles the driver (or loads it from the cache)
+        sim.fire_model = type("TimedFire", (), {"spread": staticmethod(timed("fire", fire.spread))})()
+        sim._write_obs = timed("encode", sim._write_obs)
+        reset = sim._reset
+
+        def timed_reset(*args):  # less the observation encoding inside it (timed as "encode")
+            t, e = time.perf_counter(), wall["encode"]
+            reset(*args)
+            wall["reset"] += time.perf_counter() - t - (wall["encode"] - e)
+
+        sim._reset = timed_reset
+        for key in wall:
+            wall[key] = 0.0
+        clock[:] = 0
+        t0 = time.perf_counter()
+        for i in range(1, steps + 1):
+            sim.step(actions[i])
+        seconds = time.perf_counter() - t0
+    finally:
+        K.step_kernel = real_kernel
+        numba.set_num_threads(threads)
+    c = clock.astype(np.float64)
+    split = bool(c[0] + c[1] > 0 and c[3] + c[4] > 0)
+    p0 = wall["phase0"] / (c[0] + c[1]) if split else 0.0
+    p1 = wall["phase1"] / (c[3] + c[4]) if split else 0.0
+    parts = {
+        "rescuers": p0 * c[0],
+        "evacuee_fields": p0 * c[2],
+        "evacuee_rest": p0 * (c[1] - c[2]) if split else wall["phase0"],
+        "fire": wall["fire"],
+        "observe": p1 * c[4],
+        "encode": wall["encode"],
+        "outcome": p1 * c[3] if split else wall["phase1"],
+        "reset": wall["reset"],
+    }
+    parts["other"] = max(0.0, seconds - sum(parts.values()))
+    return {
+        "map": map, "map_shape": [sim.H, sim.W], "n_evacuees": N, "n_rescuers": M, "num_envs": num_envs,
+        "steps": steps, "env_steps": num_envs * steps, "seconds": seconds, "parts": parts, "split": split,
+    }  # fmt: skip
+
+
+def run_scale(
+    maps: tuple[str, ...] = SCALE_MAPS,
+    ns: tuple[int, ...] = SCALE_N,
+    ms: tuple[int, ...] = SCALE_M,
+    num_envs: int = SCALE_ENVS,
+    steps: int = SCALE_STEPS,
+    seed: int = DEFAULT_SEED,
+    targets: tuple[tuple[str, int, int, float], ...] = SCALE_TARGETS,
+    profile: tuple[str, int, int] | None = PROFILE_CASE,
+    profile_steps: int = PROFILE_STEPS,
+) -> dict[str, Any]:
+    """``--scale``: :func:`measure_case` for every map, N and M, then each target case of
+    ``targets`` (measured anew, with its goal), then :func:`profile_step` of ``profile``."""
+    out: dict[str, Any] = {"machine": machine_info(), "load_before": os.getloadavg()}
+    out["cases"] = [measure_case(m, N, M, num_envs, steps, seed) for m in maps for N in ns for M in ms]
+    out["targets"] = []
+    for m, N, M, goal in targets:
+        r = measure_case(m, N, M, num_envs, steps, seed)
+        r["target_env_steps_per_s"] = goal
+        out["targets"].append(r)
+    if profile is not None:
+        out["profile"] = profile_step(*profile, num_envs=num_envs, steps=profile_steps, seed=seed)
+    out["load_after"] = os.getloadavg()
+    out["machine"] = machine_info()
+    return out
+
+
+def _report_scale(r: dict[str, Any]) -> str:
+    m = r["machine"]
+    load = (
+        ", ".join(f"{x:.1f}" for x in r["load_before"]) + " before; " + ", ".join(f"{x:.1f}" for x in r["load_after"])
+    )
+    lines = [
+        f"machine: {m['cpu_model']}, {m['cpu_count']} cores ({m['usable_cores']} usable), numba {m['numba']} with "
+        f"{m['numba_threads']} threads ({m['numba_threading_layer']}); load average {load} after",
+        "team: one HLR and M - 1 LLRs; random actions, full observations, auto-reset; "
+        "agent-steps = env-steps x (N + M);",
+        "cpu: env-steps per CPU-second of all threads (the step's cost, less sensitive to other load than wall time)",
+        "",
+        "| map | N | M | B | env-steps/s | agent-steps/s | cpu env-steps/s | episodes ended |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for c in r["cases"]:
+        h, w = c["map_shape"]
+        lines.append(
+            f"| {c['map']} ({h}x{w}) | {c['n_evacuees']} | {c['n_rescuers']} | {c['num_envs']} | "
+            f"{c['env_steps_per_s']:,.0f} | {c['agent_steps_per_s']:,.0f} | {c['cpu_env_steps_per_s']:,.0f} | "
+            f"{c['episodes_finished']} |"
+        )
+    if r["targets"]:
+        lines += ["", "targets (issue 11, on 2 cores):"]
+    for t in r["targets"]:
+        h, w = t["map_shape"]
+        lines.append(
+            f"  N={t['n_evacuees']}, M={t['n_rescuers']} on {t['map']} ({h}x{w}): {t['env_steps_per_s']:,.0f} "
+            f"env-steps/s (cpu {t['cpu_env_steps_per_s']:,.0f}), target {t['target_env_steps_per_s']:,.0f}"
+        )
+    if "profile" in r:
+        p = r["profile"]
+        h, w = p["map_shape"]
+        total = p["seconds"]
+        lines += [
+            "",
+            f"where a step's time goes: N={p['n_evacuees']}, M={p['n_rescuers']} on {p['map']} ({h}x{w}), "
+            f"B={p['num_envs']}, {p['steps']} steps on one thread ({p['env_steps'] / total:,.0f} env-steps/s)",
+            "",
+            "| part | share | us per env-step |",
+            "|---|---:|---:|",
+        ]
+        for key, label in PROFILE_ROWS:
+            sec = p["parts"][key]
+            lines.append(f"| {label} | {100 * sec / total:.1f} % | {1e6 * sec / p['env_steps']:.1f} |")
+        if not p["split"]:
+            lines.append("(no cycle counter on this machine: the kernel phases are not split)")
+    return "\n".join(lines)
 
 
 def measure_reference(num_envs: int, steps: int, seed: int = DEFAULT_SEED, map: str = "default") -> dict[str, Any]:
@@ -504,6 +771,41 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--map-envs", type=int, default=DEFAULT_MAP_ENVS, help="batch size on the larger maps (at most B)")
     ap.add_argument("--map-steps", type=int, default=DEFAULT_MAP_STEPS, help="timed steps on the larger maps")
+    ap.add_argument(
+        "--scale",
+        action="store_true",
+        help="measure crowds and teams instead (issue 11): N evacuees x M rescuers on the default map and a "
+        "generated 64x64 city, the issue's two targets and a profile of the largest case",
+    )
+    ap.add_argument(
+        "--scale-envs", type=int, default=SCALE_ENVS, help=f"batch size B of --scale (default {SCALE_ENVS})"
+    )
+    ap.add_argument(
+        "--scale-steps", type=int, default=SCALE_STEPS, help=f"timed steps per case of --scale (default {SCALE_STEPS})"
+    )
+    ap.add_argument(
+        "--scale-n",
+        default=",".join(map(str, SCALE_N)),
+        metavar="N[,N...]",
+        help=f"evacuee counts of --scale (default {','.join(map(str, SCALE_N))})",
+    )
+    ap.add_argument(
+        "--scale-m",
+        default=",".join(map(str, SCALE_M)),
+        metavar="M[,M...]",
+        help=f"rescuer counts of --scale, one HLR and M - 1 LLRs (default {','.join(map(str, SCALE_M))})",
+    )
+    ap.add_argument(
+        "--scale-maps",
+        default=",".join(SCALE_MAPS),
+        metavar="MAP[,MAP...]",
+        help=f"maps of --scale ('none': only the targets and the profile; default {','.join(SCALE_MAPS)})",
+    )
+    ap.add_argument(
+        "--profile-steps", type=int, default=PROFILE_STEPS, help=f"timed steps of the profile (default {PROFILE_STEPS})"
+    )
+    ap.add_argument("--no-targets", action="store_true", help="--scale without the target cases")
+    ap.add_argument("--no-profile", action="store_true", help="--scale without the profile")
     ap.add_argument("--_reference-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_measure-worker", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--_cold-worker", action="store_true", help=argparse.SUPPRESS)
@@ -513,7 +815,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point; returns the exit status."""
     args = build_parser().parse_args(argv)
-    for name in ("num_envs", "steps", "reference_envs", "reference_steps", "rounds", "map_envs", "map_steps"):
+    for name in ("num_envs", "steps", "reference_envs", "reference_steps", "rounds", "map_envs", "map_steps",
+                 "scale_envs", "scale_steps", "profile_steps"):  # fmt: skip
         if getattr(args, name) < 1:
             print(f"error: --{name.replace('_', '-')} must be >= 1", file=sys.stderr)
             return 2
@@ -525,6 +828,21 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args._measure_worker:
         print(json.dumps(measure(args.num_envs, args.steps, args.seed, args.map)))
+        return 0
+    if args.scale:
+        try:
+            ns = tuple(int(x) for x in args.scale_n.split(","))
+            ms = tuple(int(x) for x in args.scale_m.split(","))
+            scale_maps = tuple(x.strip() for x in args.scale_maps.split(",") if x.strip() and x.strip() != "none")
+            result = run_scale(
+                scale_maps, ns, ms, args.scale_envs, args.scale_steps, args.seed,
+                () if args.no_targets else SCALE_TARGETS, None if args.no_profile else PROFILE_CASE,
+                args.profile_steps,
+            )  # fmt: skip
+        except (ValueError, RuntimeError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        print(json.dumps(result) if args.json else _report_scale(result))
         return 0
     baseline = None if args.baseline.lower() == "none" else args.baseline
     maps = () if args.maps.lower() == "none" else tuple(m.strip() for m in args.maps.split(",") if m.strip())

@@ -108,3 +108,42 @@ def test_baseline_comparison_measures_both_trees(bench, tmp_path):
     assert out["rev"] == "HEAD" and out["rounds"] == 1
     assert len(out["env_steps_per_s"]["current"]) == len(out["env_steps_per_s"]["baseline"]) == 1
     assert _positive_finite(out["ratio"]) and _positive_finite(out["cpu_ratio"])
+
+
+def test_profiled_step_gives_the_states_of_the_real_step(bench, monkeypatch):
+    """The profile's driver (``--scale``) runs the step's phases as ``kernels.step_envs`` does."""
+    import numpy as np
+
+    from fireevac.config import SimConfig
+    from fireevac.core import kernels as K
+    from fireevac.core.sim import Sim
+
+    cfg = SimConfig.from_kwargs(n_evacuees=4, rescuers=bench.team(3))
+    sims = [Sim(4, config=cfg) for _ in range(2)]
+    for sim in sims:
+        sim.reset(5)
+    actions = bench.draw_actions(sims[0].action_low, sims[0].action_high, 4, 40, seed=2)
+    driver, clock = bench._profile_kernels(), np.zeros(5, dtype=np.int64)
+    real = K.step_kernel
+    for a in actions:
+        sims[0].step(a)
+        monkeypatch.setattr(K, "step_kernel", lambda phase, x, st, pa, ta: driver(phase, x, st[0], pa[0], ta[0], clock))
+        sims[1].step(a)
+        monkeypatch.setattr(K, "step_kernel", real)
+    for name in sims[0].state._fields:
+        assert np.array_equal(getattr(sims[0].state, name), getattr(sims[1].state, name), equal_nan=True), name
+    assert np.array_equal(sims[0].obs_grid, sims[1].obs_grid)
+    assert (clock >= 0).all() and clock[1] >= clock[2]
+
+
+def test_scale_run_reports_every_case(bench):
+    r = bench.run_scale(("default",), (1, 3), (2, 3), num_envs=2, steps=2, targets=(), profile=None)
+    assert [(c["n_evacuees"], c["n_rescuers"]) for c in r["cases"]] == [(1, 2), (1, 3), (3, 2), (3, 3)]
+    for c in r["cases"]:
+        assert _positive_finite(c["env_steps_per_s"]) and _positive_finite(c["agent_steps_per_s"])
+        assert c["agent_steps_per_s"] == pytest.approx(c["env_steps_per_s"] * (c["n_evacuees"] + c["n_rescuers"]))
+    p = bench.profile_step("default", 3, 3, num_envs=2, steps=3)
+    assert set(p["parts"]) == {key for key, _ in bench.PROFILE_ROWS}
+    assert all(v >= 0 for v in p["parts"].values())
+    assert sum(p["parts"].values()) == pytest.approx(p["seconds"], rel=1e-6) or p["parts"]["other"] == 0.0
+    assert "where a step's time goes" in bench._report_scale({**r, "profile": p})

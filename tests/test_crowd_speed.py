@@ -93,3 +93,16 @@ if __name__ == "__main__":
     print(json.dumps(digests, indent=2))
     if "--record" in sys.argv[1:]:
         DATA.write_text(json.dumps(digests, indent=2) + "\n")
+
+
+def test_fire_margin_costs_are_the_near_fire_rule():
+    """The guide's margin costs, computed once per env and step by dilation, are ``near_fire`` with radius 1.5."""
+    from fireevac.core import kernels as K
+
+    rng = np.random.default_rng(3)
+    H, W = 9, 11
+    burning = rng.random(H * W) < 0.08
+    extra = np.empty(H * W)
+    K.fire_margin_costs(burning, H, W, 4.0, extra)
+    expected = [4.0 if K.near_fire(burning, H, W, i // W, i % W, 1.5) else 0.0 for i in range(H * W)]
+    assert extra.tolist() == expected

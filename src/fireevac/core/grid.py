@@ -307,6 +307,30 @@ def field_is_exact(passable, H, W, dist, r, c, gr, gc):
 
 
 @njit(cache=True)
+def weighted_field_is_exact(passable, extra, H, W, dist, r, c, gr, gc):
+    """:func:`field_is_exact` for a :func:`weighted_distance_field`: True if the descent from (r, c)
+    (:func:`weighted_descend`) reaches the goal through passable cells with every step consistent
+    with ``dist`` under the costs ``extra``.  Since cells only ever become impassable and extra
+    costs only grow (fire grows), this proves ``dist[r, c]`` and that descent still exact."""
+    if dist[r * W + c] == INF:
+        return True  # stays unreachable: distances never decrease
+    for _ in range(H * W):
+        if r == gr and c == gc:
+            return True
+        if not passable[r * W + c]:
+            return False
+        k = weighted_descend(passable, extra, H, W, dist, r, c)
+        if k < 0:
+            return False
+        nr, nc = r + DR[k], c + DC[k]
+        u = nr * W + nc
+        if abs(dist[r * W + c] - DCOST[k] - extra[u] - dist[u]) > 1e-6:
+            return False
+        r, c = nr, nc
+    return False
+
+
+@njit(cache=True)
 def astar(passable, H, W, sr, sc, tr, tc, g, parent, stamp, closed, gen, keys, vals, path):
     """A* from (sr, sc) to (tr, tc) over ``passable`` (start always allowed).
 

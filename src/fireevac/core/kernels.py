@@ -33,13 +33,17 @@ Grids are flattened: cell ``(r, c)`` is index ``r * W + c``.  Angles use
 from __future__ import annotations
 
 import math
+import platform
 from types import SimpleNamespace
 
 import numba
 import numpy as np
+from llvmlite import ir as llvmir
 from numba import njit, prange
+from numba.core import cgutils
 from numba.core import types as nbtypes
 from numba.experimental import structref
+from numba.extending import intrinsic
 
 from fireevac.core.grid import (
     DANG,
@@ -56,6 +60,7 @@ from fireevac.core.grid import (
     nearest_passable,
     weighted_descend,
     weighted_distance_field,
+    weighted_field_is_exact,
 )
 from fireevac.core.layout import (
     EVACUEE_COL,
@@ -86,7 +91,9 @@ WORK_TYPE = WorkStruct(
         ("pass_known", _BOOLS),  # (cells,) the evacuee's cells without the fire it knows of
         ("pass_true", _BOOLS),  # (cells,) the evacuee's cells without the true fire
         ("joint", _BOOLS),  # (cells,) cells both the evacuee and the LLR may use, without fire
-        ("sight", _BOOLS),  # (cells,) the evacuee's field of view
+        ("sight", _BOOLS),  # (cells,) the evacuee's field of view (False outside the box sight_box)
+        ("sight_box", _INTS),  # (4,) rows r0..r1-1, cols c0..c1-1 of the last field of view (all it may hold)
+        ("extra_env", _INTS),  # (1,) the env whose guide's fire margin ``extra`` holds this step (-1: none)
         ("astar_g", _FLOATS),  # A* cost, parent, generation stamps (nothing is cleared between searches)
         ("astar_parent", _INTS),
         ("astar_stamp", _INTS),
@@ -102,6 +109,8 @@ WORK_TYPE = WorkStruct(
         ("snap_mode", _INT8S),
         ("moved", _INTS),  # (M,) cells each rescuer moved this step
         ("extra", _FLOATS),  # (cells,) extra path cost of cells next to fire (the guide's fire margin)
+        ("clock", _INTS),  # (1,) cycles spent on the evacuees' path fields (the benchmark's profile)
+        ("fresh", _INTS),  # (N,) the field each evacuee computed anew this step (FIELD_*), 0: none (shared_field)
     ]
 )
 """Fields of the scratch buffers of one thread."""
@@ -118,7 +127,9 @@ def make_work(n, M, N):
     w.pass_known = np.empty(n, dtype=np.bool_)
     w.pass_true = np.empty(n, dtype=np.bool_)
     w.joint = np.empty(n, dtype=np.bool_)
-    w.sight = np.empty(n, dtype=np.bool_)
+    w.sight = np.zeros(n, dtype=np.bool_)  # cleared once: perceive then clears only the box it used
+    w.sight_box = np.zeros(4, dtype=np.int64)
+    w.extra_env = np.full(1, -1, dtype=np.int64)
     w.astar_g = np.empty(n, dtype=np.float64)
     w.astar_parent = np.empty(n, dtype=np.int64)
     w.astar_stamp = np.zeros(n, dtype=np.int64)  # generation stamps start below the first generation
@@ -134,7 +145,36 @@ def make_work(n, M, N):
     w.snap_mode = np.empty(N, dtype=np.int8)
     w.moved = np.zeros(M, dtype=np.int64)
     w.extra = np.empty(n, dtype=np.float64)
+    w.clock = np.zeros(1, dtype=np.int64)
+    w.fresh = np.zeros(N, dtype=np.int64)
     return w
+
+
+@intrinsic
+def _read_cycle_counter(typingctx):
+    """LLVM's ``readcyclecounter`` (the time-stamp counter on x86-64)."""
+
+    def codegen(context, builder, signature, args):
+        fnty = llvmir.FunctionType(llvmir.IntType(64), [])
+        return builder.call(cgutils.get_or_insert_function(builder.module, fnty, "llvm.readcyclecounter"), [])
+
+    return nbtypes.int64(), codegen
+
+
+@njit(cache=True, inline="always")
+def _no_cycle_counter():
+    """0: no cycle counter on this platform (or without the JIT)."""
+    return 0
+
+
+cycles = (
+    _read_cycle_counter
+    if platform.machine() in ("x86_64", "AMD64") and not numba.config.DISABLE_JIT
+    else (_no_cycle_counter)
+)
+"""A cycle counter for profiles (``benchmarks/bench_env.py --scale``): its differences count the
+CPU's time-stamp ticks on x86-64, and are 0 elsewhere and without the JIT.  Reading it costs a few
+nanoseconds, so the core reads it around the evacuees' path fields (``WORK_TYPE.clock``) always."""
 
 
 # ----------------------------------------------------------------------------
@@ -240,15 +280,51 @@ def update_field(S, w, b, e, field, passable, H, W, stamp_now):
     gr, gc = S.goal[b, e, 0], S.goal[b, e, 1]
     dist = S.evac_dist[b, e]
     if S.field_mode[b, e] != field:
-        distance_field(passable, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+        shared_field(S, w, b, e, field, passable, w.extra, False, H, W)
         S.field_mode[b, e] = field
         S.field_stamp[b, e] = stamp_now
     elif S.field_stamp[b, e] != stamp_now:
         # The check proves dist exact only along the descent from (r, c): keep
         # the old stamp so that the next step, from another cell, checks again.
         if not field_is_exact(passable, H, W, dist, r, c, gr, gc):
-            distance_field(passable, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+            shared_field(S, w, b, e, field, passable, w.extra, False, H, W)
             S.field_stamp[b, e] = stamp_now
+
+
+@njit(cache=True)
+def shared_field(S, w, b, e, field, passable, extra, weighted, H, W):
+    """Compute evacuee e's distance field to its safe zone anew over ``passable`` (with the
+    guide's ``extra`` costs if ``weighted``), or copy it from an evacuee of the same env that
+    computed the same field this step: one with the same safe zone and the same ``field``, and for
+    ``FIELD_OWN`` the same known fire (the mask is then the same, so the copy is bit for bit the
+    field it would compute).  ``w.fresh`` records who computed what this step."""
+    gr, gc = S.goal[b, e, 0], S.goal[b, e, 1]
+    dist = S.evac_dist[b, e]
+    for o in range(S.evac_pos.shape[1]):
+        if o == e or w.fresh[o] != field or S.goal[b, o, 0] != gr or S.goal[b, o, 1] != gc:
+            continue
+        if field == FIELD_OWN and not same_knowledge(S, b, e, o):
+            continue
+        dist[:] = S.evac_dist[b, o]
+        w.fresh[e] = field
+        return
+    if weighted:
+        weighted_distance_field(passable, extra, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+    else:
+        distance_field(passable, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+    w.fresh[e] = field
+
+
+@njit(cache=True)
+def same_knowledge(S, b, e, o):
+    """Do evacuees e and o of env b know of the same burning cells?"""
+    if S.known_count[b, e] != S.known_count[b, o]:
+        return False
+    a, z = S.known_fire[b, e], S.known_fire[b, o]
+    for i in range(a.shape[0]):
+        if a[i] != z[i]:
+            return False
+    return True
 
 
 # ----------------------------------------------------------------------------
@@ -380,6 +456,7 @@ def move_evacuees(S, P, T, w, b):
     acc_evac, burning, pass_true = T.acc_evac, S.burning[b], w.pass_true
     for i in range(H * W):
         pass_true[i] = acc_evac[i] > burning[i]
+    w.fresh[:] = 0  # no field computed for env b yet (shared_field)
     for e in range(N):
         w.snap_pos[e, 0], w.snap_pos[e, 1] = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
         w.snap_vel[e, 0], w.snap_vel[e, 1] = S.evac_vel[b, e, 0], S.evac_vel[b, e, 1]
@@ -404,7 +481,9 @@ def move_evacuees(S, P, T, w, b):
         if mode == SELF:
             k = self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze)
         else:
+            t0 = cycles()
             k = guided_move(S, P, T, w, b, e)
+            w.clock[0] += cycles() - t0
         apply_evacuee_move(S, P, T, w, b, e, k, mode)
 
 
@@ -413,20 +492,27 @@ def perceive(S, P, T, w, b, e):
     """Evacuee e's all-around field of view (into ``w.sight``); it learns of the
     fire it sees.  Returns whether fire is in view (d3)."""
     H, W = T.terrain.shape
-    sight, burning, known = w.sight, S.burning[b], S.known_fire[b, e]
-    sight[:] = False
+    sight, burning, known, box = w.sight, S.burning[b], S.known_fire[b, e], w.sight_box
+    # A view marks cells within its radius only: clearing and scanning the box around the evacuee
+    # instead of the whole map gives the same result, at a cost that does not grow with the map.
+    for rr in range(box[0], box[1]):
+        sight[rr * W + box[2] : rr * W + box[3]] = False
+    r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    R = int(math.ceil(min(P.view_radius, max(H, W))))
+    box[0], box[1], box[2], box[3] = max(0, r - R), min(H, r + R + 1), max(0, c - R), min(W, c + R + 1)
     los_fov(
-        S.evac_pos[b, e, 0], S.evac_pos[b, e, 1], 0.0, P.view_radius, math.pi, T.view_evac, H, W,
+        r, c, 0.0, P.view_radius, math.pi, T.view_evac, H, W,
         T.sight_dr, T.sight_dc, T.sight_dist, T.sight_angle, T.sight_ptr, T.sight_line_dr, T.sight_line_dc, w.sight,
     )  # fmt: skip
     fire_in_view = False
     new = 0
-    for i in range(H * W):
-        if sight[i] and burning[i]:
-            fire_in_view = True
-            if not known[i]:
-                known[i] = True
-                new += 1
+    for rr in range(box[0], box[1]):
+        for i in range(rr * W + box[2], rr * W + box[3]):
+            if sight[i] and burning[i]:
+                fire_in_view = True
+                if not known[i]:
+                    known[i] = True
+                    new += 1
     S.known_count[b, e] += new
     return fire_in_view
 
@@ -526,11 +612,15 @@ def self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze):
     f[0], f[1], f[2], f[3], f[4] = d1, d2, d3, d4, calm
     if u_freeze < freeze_probability(S.panic[b, e], P.freeze_panic, P.freeze_exponent, P.freeze_max):
         return -1  # frozen by panic
-    acc_evac, known, pass_known = T.acc_evac, S.known_fire[b, e], w.pass_known
-    for i in range(H * W):
-        pass_known[i] = acc_evac[i] > known[i]
-    update_field(S, w, b, e, FIELD_OWN, w.pass_known, H, W, S.known_count[b, e])
-    k = descend(w.pass_known, H, W, S.evac_dist[b, e], r, c)
+    t0 = cycles()
+    acc_evac, known, passable = T.acc_evac, S.known_fire[b, e], T.acc_evac
+    if S.known_count[b, e] > 0:  # else its cells without the fire it knows of are all its cells
+        passable = w.pass_known
+        for i in range(H * W):
+            passable[i] = acc_evac[i] > known[i]
+    update_field(S, w, b, e, FIELD_OWN, passable, H, W, S.known_count[b, e])
+    k = descend(passable, H, W, S.evac_dist[b, e], r, c)
+    w.clock[0] += cycles() - t0
     if k >= 0 and S.evac_dist[b, e, r * W + c] < INF:
         opt_x, opt_y = DC[k] / DCOST[k], -DR[k] / DCOST[k]
     else:
@@ -568,26 +658,51 @@ def guided_move(S, P, T, w, b, e):
 def guided_move_with_margin(S, P, T, w, b, e):
     """:func:`guided_move` with the guide's fire margin (spec section 3, v2): a cell next
     to a burning cell costs ``guide_fire_margin`` more, so the guided path keeps away
-    from the fire where a detour exists.  The weighted field is recomputed every step."""
+    from the fire where a detour exists.
+
+    The weighted field is kept exact as the fire grows: with this margin every guided field is a
+    weighted one, so a field of the mode ``S.field_mode`` (joint or true) is last step's, or an
+    earlier one, over a smaller fire; it is computed again only when the descent from the evacuee's
+    cell no longer proves it exact (:func:`~fireevac.core.grid.weighted_field_is_exact`), which
+    gives the same moves as computing it every step.  The extra costs are computed once per env
+    and step (:func:`fire_margin_costs`)."""
     H, W = T.terrain.shape
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
     gr, gc = S.goal[b, e, 0], S.goal[b, e, 1]
-    burning, extra = S.burning[b], w.extra
-    for i in range(H * W):
-        extra[i] = P.guide_fire_margin if near_fire(burning, H, W, i // W, i % W, 1.5) else 0.0
+    extra = w.extra
+    if w.extra_env[0] != b:
+        fire_margin_costs(S.burning[b], H, W, P.guide_fire_margin, extra)
+        w.extra_env[0] = b
     dist = S.evac_dist[b, e]
     k = -1
     if S.field_mode[b, e] != FIELD_TRUE:
-        weighted_distance_field(w.joint, extra, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+        if S.field_mode[b, e] != FIELD_JOINT or not weighted_field_is_exact(w.joint, extra, H, W, dist, r, c, gr, gc):
+            shared_field(S, w, b, e, FIELD_JOINT, w.joint, extra, True, H, W)
         S.field_mode[b, e] = FIELD_JOINT
         if dist[r * W + c] < INF:
             k = weighted_descend(w.joint, extra, H, W, dist, r, c)
     if k < 0:
-        weighted_distance_field(w.pass_true, extra, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+        fresh = S.field_mode[b, e] != FIELD_TRUE  # the joint field failed this step: compute the true one
+        if fresh or not weighted_field_is_exact(w.pass_true, extra, H, W, dist, r, c, gr, gc):
+            shared_field(S, w, b, e, FIELD_TRUE, w.pass_true, extra, True, H, W)
         S.field_mode[b, e] = FIELD_TRUE
         if dist[r * W + c] < INF:
             k = weighted_descend(w.pass_true, extra, H, W, dist, r, c)
     return k
+
+
+@njit(cache=True)
+def fire_margin_costs(burning, H, W, margin, extra):
+    """``extra``: ``margin`` for every cell within distance 1.5 of a burning cell (its own cell and
+    its 8 neighbours: :func:`near_fire` with radius 1.5), else 0; work proportional to the map once
+    plus the fire, not to nine times the map."""
+    extra[:] = 0.0
+    for r in range(H):
+        for c in range(W):
+            if burning[r * W + c]:
+                for rr in range(max(0, r - 1), min(H, r + 2)):
+                    for cc in range(max(0, c - 1), min(W, c + 2)):
+                        extra[rr * W + cc] = margin
 
 
 @njit(cache=True)
@@ -825,15 +940,17 @@ def on_llr_start(T, i):
 
 
 @njit(cache=True)
-def reaches_past_origin(T, w, dist, start, goal, origin, blocked):
+def reaches_past_origin(T, w, dist, start, goal, origin, blocked, have_field):
     """Can an evacuee at ``start`` reach ``goal`` with the fire's origin cell
-    burning?  Leaves in ``dist`` the distance field to ``goal`` without fire.
-    The field is computed once: if the descent from the start avoids the
-    origin it is exact with the origin blocked too, else the blocked field
-    decides and the fire-free one is computed again."""
+    burning?  Leaves in ``dist`` the distance field to ``goal`` without fire
+    (already there with ``have_field``: an evacuee with the same safe zone
+    computed it).  The field is computed once: if the descent from the start
+    avoids the origin it is exact with the origin blocked too, else the
+    blocked field decides and the fire-free one is computed again."""
     H, W = T.terrain.shape
     gr, gc = goal[0], goal[1]
-    distance_field(T.acc_evac, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+    if not have_field:
+        distance_field(T.acc_evac, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
     blocked[origin] = False
     if field_is_exact(blocked, H, W, dist, start[0], start[1], gr, gc):
         reach = dist[start[0] * W + start[1]] < INF
@@ -858,7 +975,9 @@ def draw_scenario(S, T, w, b, seed, starts, goals, blocked):
     n_origins, n_pairs = T.origins.shape[0], T.pairs.shape[0]
     scenario_rng = np.zeros(1, dtype=np.uint64)
     scenario_rng[0] = derive_seed(seed, STREAM_SCENARIO)
+    computed = np.zeros(N, dtype=np.bool_)  # evacuees whose fire-free field this draw computed
     for _attempt in range(200):
+        computed[:] = False
         k = rand_int(scenario_rng, 0, n_origins)
         q = T.origin_ptr[k] + rand_int(scenario_rng, 0, T.origin_ptr[k + 1] - T.origin_ptr[k])
         orr, occ = T.origin_cells[q, 0], T.origin_cells[q, 1]
@@ -879,8 +998,16 @@ def draw_scenario(S, T, w, b, seed, starts, goals, blocked):
             else:
                 # refuse a start cut off from its safe zone by the burning
                 # origin at t=0 (spec section 1; matters for randomised draws)
-                if not reaches_past_origin(T, w, S.evac_dist[b, e], starts[e], goals[e], oi, blocked):
+                # evacuees heading for the same safe zone share the fire-free field: computed once
+                have = False
+                for o in range(e):
+                    if computed[o] and goals[o, 0] == goals[e, 0] and goals[o, 1] == goals[e, 1]:
+                        S.evac_dist[b, e, :] = S.evac_dist[b, o]
+                        have = True
+                        break
+                if not reaches_past_origin(T, w, S.evac_dist[b, e], starts[e], goals[e], oi, blocked, have):
                     ok = False
+                computed[e] = True
         if ok:
             return orr, occ, True
     # unreachable in practice: fall back to the scenario's own cells
