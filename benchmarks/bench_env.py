@@ -364,6 +364,9 @@ def measure_case(map: str, N: int, M: int, num_envs: int, steps: int, seed: int 
     return r
 
 
+K: Any = None
+"""``fireevac.core.kernels`` once :func:`_profile_kernels` has imported it (lazily, like every fireevac import here)."""
+
 PROFILE_ROWS = (
     ("rescuers", "rescuers: A* paths, moves, interceptions"),
     ("evacuee_fields", "evacuees: path fields (distance fields, descent)"),
@@ -383,6 +386,7 @@ def _profile_kernels():
     ``kernels.step_envs`` for every env of the batch, on one thread, with the cycle counter
     (``kernels.cycles``) read between the named parts.  ``clock``: rescuers, evacuees, their path
     fields (``kernels.WORK_TYPE.clock``), casualties/reward/termination, observation."""
+    global K  # a global, not a closure variable: Numba's cache hashes closure variables
     from numba import njit
 
     from fireevac.core import kernels as K
