@@ -17,7 +17,7 @@ from fireevac.core.kernels import freeze_probability, panic_update
 from fireevac.core.sim import Sim
 from fireevac.eval.scenarios import whole_map_radius
 from fireevac.policies.base import RandomTeam, TeamPolicy
-from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam, propagate_particles
+from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam, greedy_assign, propagate_particles
 from fireevac.world.generate import random_city
 from fireevac.world.scenario import Scenario
 
@@ -92,9 +92,7 @@ def test_protocol_and_unsupported_teams():
     team = ScriptedTeam(sim)
     assert isinstance(team, TeamPolicy) and team.name == "scripted"
     with pytest.raises(ValueError, match="rescuers"):
-        ScriptedTeam(Sim(1, config=SimConfig(rescuers=("hlr",))))
-    with pytest.raises(ValueError, match="n_evacuees"):
-        ScriptedTeam(Sim(1, config=SimConfig(n_evacuees=3)))
+        ScriptedTeam(Sim(1, config=SimConfig(rescuers=())))
     with pytest.raises(ValueError, match="particles"):
         ScriptedTeam(sim, ScriptedConfig(particles=0))
     sim.reset(seeds=0)
@@ -312,3 +310,106 @@ def test_team_particles_freeze_as_configured():
         team.act(_obs(sim), np.ones(4, dtype=bool))
         moved[name] = float(np.mean(team.n_cell != team.p_cell))
     assert moved["always"] < 0.01 and moved["off"] > 0.3, moved
+
+
+# ----------------------------------------------------------------------------
+# any team and crowd (issue 11, point 4)
+# ----------------------------------------------------------------------------
+_CROWD = SimConfig(rescuers=("hlr", "llr", "hlr", "llr", "llr"), n_evacuees=5)
+"""A mixed team (kinds interleaved) and a crowd."""
+
+
+def test_any_team_and_crowd_acts_within_bounds_from_observations_only():
+    """A mixed team with a crowd: finite actions inside the bounds; replaying the recorded
+    observations to a team built on the blind view (no hidden state, no evaluation environment)
+    reproduces every action; an env alone acts as inside the batch."""
+    sim = Sim(3, config=_CROWD)
+    sim.reset(seeds=900)
+    record = _rollout(sim, ScriptedTeam(sim), 110)
+    assert any(f.any() for _, f, _ in record[1:]), "the rollout should cross episode boundaries"
+    for _, _, a in record:
+        assert a.shape == (3, sim.action_size) and np.isfinite(a).all()
+        assert (a >= sim.action_low).all() and (a <= sim.action_high).all()
+    replay = ScriptedTeam(_Blind(sim))
+    for obs, first, a in record:
+        np.testing.assert_array_equal(replay.act(obs, first), a)
+    one = Sim(1, config=_CROWD)
+    one.reset(seeds=np.array([901]))
+    alone = np.stack([a for _, _, a in _rollout(one, ScriptedTeam(one), 40)])
+    np.testing.assert_array_equal(alone[:, 0], np.stack([a for _, _, a in record[:40]])[:, 1])
+
+
+def test_crowd_beliefs_never_exclude_their_evacuees():
+    """One belief per evacuee, from observations only: in Env-I every evacuee's true cell stays
+    possible in its own track while it is still out (self-evacuating)."""
+    sim = Sim(4, config=SimConfig(rescuers=("hlr", "llr", "llr"), n_evacuees=6))
+    team = ScriptedTeam(sim)
+    sim.reset(seeds=950)
+    first = np.ones(4, dtype=bool)
+    W = sim.W
+    assert team.possible.shape == (4 * 6, sim.H * W) and team.p_cell.shape == (24, team.cfg.crowd_particles)
+    for _ in range(60):
+        a = team.act(_obs(sim), first)
+        info = sim.info()
+        cell = (info["evacuee_pos"][..., 0] * W + info["evacuee_pos"][..., 1]).ravel()
+        out = (info["mode"] == 0).ravel()  # SELF
+        assert team.possible[np.flatnonzero(out), cell[out]].all()
+        res = sim.step(a)
+        first = np.zeros(4, dtype=bool)
+        first[res.final_index] = True
+
+
+def test_greedy_assignment_on_path_length():
+    """The closest (LLR, evacuee) pair first, each at most once; busy LLRs and closed evacuees
+    are skipped; unreachable pairs (inf) are matched last."""
+    inf = np.inf
+    cost = np.array([[[5.0, 1.0, 9.0], [2.0, 3.0, 4.0], [inf, inf, inf]]])
+    out = np.empty((1, 3), dtype=np.int64)
+    greedy_assign(cost, np.ones((1, 3), bool), np.ones((1, 3), bool), out)
+    assert out.tolist() == [[1, 0, 2]]
+    greedy_assign(cost, np.array([[True, False, True]]), np.array([[True, True, False]]), out)
+    assert out.tolist() == [[1, -1, 0]]
+    greedy_assign(cost, np.ones((1, 3), bool), np.zeros((1, 3), bool), out)
+    assert out.tolist() == [[-1, -1, -1]]
+
+
+def test_llrs_chase_different_evacuees_and_escorts_are_known():
+    """With several evacuees in view, free LLRs chase different ones; an evacuee the team saw
+    intercepted is counted as rescued, and the LLR believed to escort it is the core's escort."""
+    sim = Sim(8, config=SimConfig(rescuers=("hlr", "llr", "llr", "llr"), n_evacuees=8))
+    team = ScriptedTeam(sim)
+    sim.reset(seeds=1200)
+    first = np.ones(8, dtype=bool)
+    most, agree, disagree = 0, 0, 0
+    for _ in range(100):
+        a = team.act(_obs(sim), first)
+        chasing = (team.last_llr_mode == 1) | (team.last_llr_mode == 2)
+        most = max(most, int(chasing.sum(1).max()))
+        info = sim.info()
+        # every evacuee the team counts as rescued was intercepted (the team's inference is sound)
+        assert not (team.rescued & ~info["intercepted"]).any()
+        for b, j in zip(*np.nonzero(team.escort >= 0), strict=True):
+            core = sim.state.resc_escort[b, team.llr_ids[j]]
+            if core >= 0:
+                agree += int(core == team.escort[b, j])
+                disagree += int(core != team.escort[b, j])
+        sim.step(a, auto_reset=False)
+        first[:] = False
+        if sim.state.done.all():
+            break
+    assert most >= 2 and agree > 0 and agree >= 3 * disagree, (most, agree, disagree)
+
+
+@pytest.mark.slow
+def test_more_llrs_rescue_more_of_a_crowd():
+    """Issue 11, point 4: with 16 evacuees on the same seeds, four LLRs intercept a larger share
+    than one (measured in docs/evaluation.md)."""
+    from fireevac.eval.metrics import crowd_summary
+    from fireevac.eval.runner import condition_config, run_condition
+
+    seeds = np.arange(0, 12)
+    share = {}
+    for k in (1, 4):
+        cfg = condition_config("rescue", SimConfig(rescuers=("hlr",) + ("llr",) * k, n_evacuees=16), 200)
+        share[k] = crowd_summary(run_condition("rescue", cfg, "scripted", seeds, batch_size=12), t_max=100)
+    assert share[4]["rescued_share"].mean > share[1]["rescued_share"].mean + 0.1, share

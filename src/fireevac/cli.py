@@ -425,6 +425,16 @@ register_command(
     "and report.md (each result beside the paper's) into --out.",
 )
 register_command(
+    "crowd-study",
+    "rescued and casualty shares of the scripted team (and a trained one) over crowd sizes and LLR counts",
+    "fireevac.eval.crowd:add_crowd_study_arguments",
+    "fireevac.eval.crowd:run_crowd_study",
+    description="Run the rescue condition (panic on, the team acting, intercepted evacuees guided to safety) for "
+    "crowds of N in --crowds evacuees and teams of one HLR and L in --llrs LLRs on the same seeds, plus the "
+    "no-rescuer baseline per N, and write a table (CSV, Markdown) and a figure of the rescued and casualty shares "
+    "against team size into --out.",
+)
+register_command(
     "train",
     "train the rescuer team with recurrent PPO (TorchRL, the paper's hyperparameters); a run folder under runs/",
     "fireevac.train.commands:add_train_arguments",

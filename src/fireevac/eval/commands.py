@@ -243,7 +243,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
             steps = len(replays[int(path.stem.split("-")[1])]["frames"]) - 1
             lines.append(f"wrote {path} (replay of {steps} steps)")
     if args.json:
-        obj = json_summary(s, policy=args.policy, env=args.env, radius=radius, episodes=args.episodes, seed=args.seed)
+        obj = json_summary(s, policy=args.policy, env=args.env, radius=radius, episodes=args.episodes, seed=args.seed,
+                           crowd=cell.crowd)  # fmt: skip
         print(json.dumps(obj, indent=2, allow_nan=False))
         for line in lines:
             print(line, file=sys.stderr)

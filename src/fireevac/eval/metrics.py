@@ -188,26 +188,33 @@ def episode_records(
     meta: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """One record per episode (columns :data:`RECORD_COLUMNS`) from the three conditions run
-    on the same seeds; ``meta`` fills the leading columns (policy, env, radii)."""
+    on the same seeds; ``meta`` fills the leading columns (policy, env, radii).  With N > 1
+    evacuees, one record per evacuee of each episode, in episode order, evacuee 0 first (the
+    rows of an episode share its seed): each evacuee is a trial of the one-evacuee metrics, and
+    the episode's ``outcome`` column tells that evacuee's fate within the mission."""
     _check_aligned([rational, panic, rescue])
     meta = meta or {}
     rows = []
-    for i in range(len(rescue)):
-        cap = int(rescue.capture_step[i])
+    N = rescue.n_evacuees
+    for e, i in ((e, i) for i in range(len(rescue)) for e in range(N)):
+        # the episode's evacuee e: its own arrays (evacuee 0's fields for one evacuee)
+        rat = {k: rational.evacuee(k, e) for k in ("safe_step", "mode", "hazard_time")}
+        pan = {k: panic.evacuee(k, e) for k in ("safe_step", "mode", "hazard_time")}
+        res = {k: rescue.evacuee(k, e) for k in ("capture_step", "first_seen", "safe_step", "mode", "hazard_time")}
+        cap = int(res["capture_step"][i])
         intercepted = 1 <= cap <= t_max
         t_end = cap if intercepted else min(int(rescue.steps[i]), t_max)
-        first = int(rescue.first_seen[i])
+        first = int(res["first_seen"][i])
         seen = 0 <= first <= t_end
-        fov_steps = int(rescue.in_view[i, 1 : t_end + 1].sum())
-        safe_alone = 1 <= int(rescue.safe_step[i]) <= t_max
+        fov_steps = int(rescue.evacuee("in_view", e)[i, 1 : t_end + 1].sum())
+        safe_alone = 1 <= int(res["safe_step"][i]) <= t_max
         # what happened within the mission: it ends at the interception
-        died = rescue.mode[i] == CASUALTY and rescue.steps[i] <= t_max and not intercepted
+        died = res["mode"][i] == CASUALTY and rescue.steps[i] <= t_max and not intercepted
         outcome = OUTCOME_NAMES[outcome_code(died, intercepted, safe_alone, True)]
-        res = rescue
-        f_rat = fate(int(rational.safe_step[i]), int(rational.mode[i]))
-        f_pan = fate(int(panic.safe_step[i]), int(panic.mode[i]))
-        f_res = fate(int(res.safe_step[i]), int(res.mode[i]))
-        t_rat, t_pan, t_res = _opt(rational.safe_step[i]), _opt(panic.safe_step[i]), _opt(res.safe_step[i])
+        f_rat = fate(int(rat["safe_step"][i]), int(rat["mode"][i]))
+        f_pan = fate(int(pan["safe_step"][i]), int(pan["mode"][i]))
+        f_res = fate(int(res["safe_step"][i]), int(res["mode"][i]))
+        t_rat, t_pan, t_res = _opt(rat["safe_step"][i]), _opt(pan["safe_step"][i]), _opt(res["safe_step"][i])
         both_safe = t_rat is not None and t_pan is not None
         ratio = t_pan / t_rat if both_safe else None
         improvement = None
@@ -231,11 +238,14 @@ def episode_records(
             "never_safe_rescue": int(f_res != "safe"),
             "casualty_rational": int(f_rat == "casualty"), "casualty_panic": int(f_pan == "casualty"),
             "casualty_rescue": int(f_res == "casualty"),
-            "hazard_rational": int(rational.hazard_time[i]), "hazard_panic": int(panic.hazard_time[i]),
-            "hazard_rescue": int(res.hazard_time[i]),
+            "hazard_rational": int(rat["hazard_time"][i]), "hazard_panic": int(pan["hazard_time"][i]),
+            "hazard_rescue": int(res["hazard_time"][i]),
             "panic_ratio": ratio, "percent_improvement": improvement, **guided,
         }  # fmt: skip
-        for name, arr in (("start", rescue.start), ("safe", rescue.safe_zone), ("fire", rescue.fire_origin)):
+        cells = (("start", rescue.start), ("safe", rescue.safe_zone))
+        if N > 1:
+            cells = (("start", rescue.per_evacuee["start"][:, e]), ("safe", rescue.per_evacuee["safe_zone"][:, e]))
+        for name, arr in (*cells, ("fire", rescue.fire_origin)):
             row[f"{name}_row"] = int(arr[i, 0]) if arr is not None else None
             row[f"{name}_col"] = int(arr[i, 1]) if arr is not None else None
         rows.append(row)
@@ -287,22 +297,68 @@ def summarize(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return {k: out[k] for k in (*STAT_METRICS, *(k for k in out if k not in STAT_METRICS))}
 
 
+CROWD_METRICS = ("rescued_share", "safe_share", "casualty_share")
+"""Crowd metrics of the rescue condition, any N (:func:`crowd_summary`), each a :class:`Stat` over
+episodes, in the order of ``evaluate --json`` (after :data:`JSON_EXTRAS`, then ``evacuees`` and
+``time_to_safety``)."""
+
+
+def crowd_summary(rescue: ConditionResult, *, t_max: int) -> dict[str, Any]:
+    """The rescue condition's crowd metrics (issue 11, point 6), for any number N of evacuees.
+    Per episode: ``rescued_share``, the share of its N evacuees intercepted within the mission
+    (``1 <= capture step <= t_max``, the win of the one-evacuee metrics); ``safe_share``, the
+    share that reach safety by any means (alone, or guided after an interception) within the
+    evaluation horizon; ``casualty_share``, the share that die.  Each is a :class:`Stat` over the
+    episodes (n = episodes).  ``time_to_safety``: per evacuee e, a :class:`Stat` of the step it
+    reaches safety, over the episodes in which it does; ``evacuees``: N.  With one evacuee the
+    three shares equal ``win_rate``, ``1 - never_safe_rescue / episodes`` and ``rescue_casualty``,
+    and ``time_to_safety[0]`` is ``time_to_safety_rescue``."""
+    N = rescue.n_evacuees
+    cap = np.stack([rescue.evacuee("capture_step", e) for e in range(N)], axis=1)
+    safe = np.stack([rescue.evacuee("safe_step", e) for e in range(N)], axis=1)
+    mode = np.stack([rescue.evacuee("mode", e) for e in range(N)], axis=1)
+    shares = {
+        "rescued_share": ((cap >= 1) & (cap <= t_max)).mean(1),
+        "safe_share": (safe > 0).mean(1),
+        "casualty_share": (safe <= 0) & (mode == CASUALTY),
+    }
+    shares["casualty_share"] = shares["casualty_share"].mean(1)
+    out: dict[str, Any] = {k: mean_se(v.tolist()) for k, v in shares.items()}
+    out["evacuees"] = N
+    out["time_to_safety"] = [mean_se(int(t) if t > 0 else None for t in safe[:, e]) for e in range(N)]
+    return out
+
+
 JSON_EXTRAS = ("panic_ratio_median", "percent_improvement_median")
 """Plain numbers of ``evaluate --json`` after the metrics (medians; null where undefined)."""
 
 
 def json_summary(
-    summary: dict[str, Any], *, policy: str, env: str, radius: float | str, episodes: int, seed: int
+    summary: dict[str, Any],
+    *,
+    policy: str,
+    env: str,
+    radius: float | str,
+    episodes: int,
+    seed: int,
+    crowd: dict[str, Any] | None = None,
 ) -> dict:
     """The ``evaluate --json`` object: exactly policy, env, radius (a number or ``"all"``),
     episodes, seed, every metric of :data:`STAT_METRICS` as ``{"mean", "se", "n"}``, then
-    :data:`JSON_EXTRAS`."""
+    :data:`JSON_EXTRAS`; with ``crowd`` (:func:`crowd_summary`), then each of :data:`CROWD_METRICS`
+    as ``{"mean", "se", "n"}``, ``evacuees`` (N) and ``time_to_safety`` (a list of N
+    ``{"mean", "se", "n"}``, one per evacuee)."""
     obj: dict[str, Any] = {"policy": policy, "env": env, "radius": radius_value(check_radius(radius)),
                            "episodes": episodes, "seed": seed}  # fmt: skip
     for m in STAT_METRICS:
         obj[m] = summary[m].to_dict()
     for k in JSON_EXTRAS:
         obj[k] = summary[k]
+    if crowd:
+        for m in CROWD_METRICS:
+            obj[m] = crowd[m].to_dict()
+        obj["evacuees"] = crowd["evacuees"]
+        obj["time_to_safety"] = [st.to_dict() for st in crowd["time_to_safety"]]
     return obj
 
 

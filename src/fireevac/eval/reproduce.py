@@ -25,7 +25,7 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -118,29 +118,31 @@ def _fmt(st: Stat, scale: float = 1.0, digits: int = 1, unit: str = "") -> str:
     return f"{st.mean * scale:.{digits}f}{se}{unit} (n = {st.n})"
 
 
-def _foreign_entries(folder: Path) -> list[str]:
-    """Entries of ``folder`` that are not artefacts of :data:`ARTEFACTS` (plain files)."""
-    names = set(ARTEFACTS.values())
+def _foreign_entries(folder: Path, artefacts: Collection[str] | None = None) -> list[str]:
+    """Entries of ``folder`` that are not artefacts (plain files named in ``artefacts``,
+    :data:`ARTEFACTS` by default)."""
+    names = set(ARTEFACTS.values() if artefacts is None else artefacts)
     return sorted(e.name for e in os.scandir(folder) if e.name not in names or not e.is_file(follow_symlinks=False))
 
 
-def prepare_out_dir(out: str | Path) -> Path:
+def prepare_out_dir(out: str | Path, artefacts: Collection[str] | None = None, command: str = "reproduce") -> Path:
     """Check, before any work, that the run can be moved into ``out``: it is missing, empty or an
-    earlier run's output (only :data:`ARTEFACTS`), and its parent can be created and written.
-    Returns the real path (symbolic links resolved) the run goes to; raises :class:`EvalError`."""
+    earlier run's output (only ``artefacts``, file names; :data:`ARTEFACTS` by default), and its
+    parent can be created and written.  Returns the real path (symbolic links resolved) the run
+    goes to; raises :class:`EvalError` (naming ``command``)."""
     out_dir = Path(out)
     real = out_dir.resolve() if out_dir.is_symlink() else Path(os.path.abspath(out_dir))
     if real.exists() and not real.is_dir():
         raise EvalError(f"output directory {str(out)!r} exists and is not a directory")
     if real.is_dir():
         try:
-            foreign = _foreign_entries(real)
+            foreign = _foreign_entries(real, artefacts)
         except OSError as exc:
             raise EvalError(f"cannot read output directory {str(out)!r}: {exc.strerror or exc}") from None
         if foreign:
             shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
             raise EvalError(
-                f"output directory {str(out)!r} holds files reproduce did not write ({shown}); reproduce replaces "
+                f"output directory {str(out)!r} holds files {command} did not write ({shown}); {command} replaces "
                 "its output folder whole, so choose a new or empty directory"
             )
     try:
@@ -158,14 +160,14 @@ def _umask() -> int:
     return mask
 
 
-def _move_into_place(stage: Path, real: Path) -> None:
-    """Put the complete folder ``stage`` at ``real`` by renames; an earlier run there is moved aside
-    and then removed."""
+def _move_into_place(stage: Path, real: Path, artefacts: Collection[str] | None = None) -> None:
+    """Put the complete folder ``stage`` at ``real`` by renames; an earlier run there (only
+    ``artefacts``, :data:`ARTEFACTS` by default) is moved aside and then removed."""
     os.chmod(stage, 0o777 & ~_umask())
     if not real.exists() or not any(os.scandir(real)):
         os.replace(stage, real)  # onto a missing or empty directory: one rename
         return
-    prepare_out_dir(real)  # still only an earlier run's files
+    prepare_out_dir(real, artefacts)  # still only an earlier run's files
     old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old.", dir=real.parent))
     os.replace(real, old)
     try:

@@ -41,9 +41,26 @@ class ConditionResult:
     burning_cells: np.ndarray | None = None
     replays: dict[int, dict] = field(default_factory=dict)
     """Replays (:mod:`fireevac.render.replay`) of the episodes asked for, by episode seed."""
+    per_evacuee: dict[str, np.ndarray] = field(default_factory=dict)
+    """Every evacuee's results (the fields above are evacuee 0's): ``capture_step``,
+    ``safe_step``, ``mode``, ``first_seen``, ``hazard_time`` (E, N), ``start`` and ``safe_zone``
+    (E, N, 2) cells, ``in_view`` (E, T + 1, N); empty where the runner did not record them."""
 
     def __len__(self) -> int:
         return len(self.seeds)
+
+    @property
+    def n_evacuees(self) -> int:
+        """N, the evacuees per episode (1 where :attr:`per_evacuee` is empty)."""
+        return int(self.per_evacuee["mode"].shape[1]) if "mode" in self.per_evacuee else 1
+
+    def evacuee(self, name: str, e: int) -> np.ndarray:
+        """Evacuee e's values of field ``name`` over the episodes (``in_view``: (E, T + 1))."""
+        if name in self.per_evacuee:
+            return self.per_evacuee[name][:, :, e] if name == "in_view" else self.per_evacuee[name][:, e]
+        if e != 0:
+            raise IndexError(f"condition {self.condition!r} holds evacuee 0 only, asked for evacuee {e}")
+        return getattr(self, name)
 
 
 @dataclass
@@ -58,6 +75,8 @@ class CellResult:
     results: dict[str, ConditionResult]
     records: list[dict] = field(default_factory=list)
     summary: dict = field(default_factory=dict)
+    crowd: dict = field(default_factory=dict)
+    """The crowd metrics of the rescue condition, any N (:func:`fireevac.eval.metrics.crowd_summary`)."""
 
     @property
     def pair_radius(self) -> float:

@@ -33,7 +33,7 @@ import numpy as np
 
 from fireevac.config import MAX_DISTANCE, MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
 from fireevac.core.sim import Sim
-from fireevac.eval.metrics import Stat, episode_records, fate, panic_statistics, summarize
+from fireevac.eval.metrics import Stat, crowd_summary, episode_records, fate, panic_statistics, summarize
 from fireevac.eval.results import CellResult, ConditionResult
 from fireevac.eval.scenarios import (
     RADIUS_ALL,
@@ -155,7 +155,10 @@ def _run_batch(
     view, pos = out.in_view[lo:hi], out.evac_pos[lo:hi]
     view[:, 0] = s.in_view[:, 0]
     pos[:, 0] = s.evac_pos[:, 0]
+    view_all = out.per_evacuee["in_view"][lo:hi]
+    view_all[:, 0] = s.in_view
     out.start[lo:hi] = s.evac_pos[:, 0]
+    out.per_evacuee["start"][lo:hi] = s.evac_pos
     wanted = {int(v) for v in record_seeds}
     recorders = {int(seed): ReplayRecorder(sim, b, meta=record_meta) for b, seed in enumerate(seeds)
                  if int(seed) in wanted}  # fmt: skip
@@ -165,6 +168,7 @@ def _run_batch(
 
     def record(step: Step) -> None:
         view[:, step.index] = s.in_view[:, 0] & step.running
+        view_all[:, step.index] = s.in_view & step.running[:, None]
         pos[:, step.index] = s.evac_pos[:, 0]
         for rec in recorders.values():
             rec.after_step(step)
@@ -187,6 +191,9 @@ def _run_batch(
     out.safe_zone[lo:hi] = info["safe_zone"][:, 0]
     out.fire_origin[lo:hi] = info["fire_origin"]
     out.burning_cells[lo:hi] = info["burning_cells"]
+    per = out.per_evacuee
+    for name in ("capture_step", "safe_step", "mode", "first_seen", "hazard_time", "safe_zone"):
+        per[name][lo:hi] = info[name]
 
 
 def run_condition(
@@ -213,8 +220,6 @@ def run_condition(
     ``replays`` (with ``record_meta`` in each replay's ``episode`` section)."""
     seeds = np.asarray(seeds, dtype=np.uint64)
     E, T = len(seeds), config.max_steps
-    if config.n_evacuees != 1:
-        raise EvalError(f"the evaluation harness measures one evacuee, got n_evacuees={config.n_evacuees}")
     out = ConditionResult(
         condition=condition, seeds=seeds.copy(), steps=np.zeros(E, np.int64), outcome=np.zeros(E, np.int8),
         mode=np.zeros(E, np.int8), capture_step=np.full(E, -1, np.int64), safe_step=np.full(E, -1, np.int64),
@@ -223,6 +228,13 @@ def run_condition(
         safe_zone=np.zeros((E, 2), np.int64), fire_origin=np.zeros((E, 2), np.int64),
         burning_cells=np.zeros(E, np.int64),
     )  # fmt: skip
+    N = config.n_evacuees
+    out.per_evacuee = {
+        "capture_step": np.full((E, N), -1, np.int64), "safe_step": np.full((E, N), -1, np.int64),
+        "mode": np.zeros((E, N), np.int8), "first_seen": np.full((E, N), -1, np.int64),
+        "hazard_time": np.zeros((E, N), np.int64), "start": np.zeros((E, N, 2), np.int64),
+        "safe_zone": np.zeros((E, N, 2), np.int64), "in_view": np.zeros((E, T + 1, N), bool),
+    }  # fmt: skip
     sim: Sim | None = None
     team: TeamPolicy | None = None
     for lo in range(0, E, batch_size):
@@ -294,6 +306,8 @@ def evaluate_cell(
                   "pair_radius": cell.pair_radius, "fire_radius": cell.fire_radius},
         )  # fmt: skip
         cell.summary = summarize(cell.records)
+    if "rescue" in results:
+        cell.crowd = crowd_summary(results["rescue"], t_max=t_max)
     return cell
 
 

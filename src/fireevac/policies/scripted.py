@@ -51,6 +51,23 @@ scenario's pairs or origins, or any hidden state.
   direction of travel, or the evacuee when seen; at rest it faces the
   direction where its camera covers the most belief.
 
+Any team and crowd (issue 11, point 4).  With N evacuees the team keeps one such
+belief per evacuee (a *track*), each fed only with the observation's record of
+that evacuee (its own sightings) and the shared fields of view and fire; the
+beliefs of the evacuees still out are summed into the expected number of
+evacuees per cell.  The HLRs share the search: one after the other, each picks
+its target as above over the belief its predecessors' views at their targets
+leave.  The LLRs are matched to the evacuees worth chasing (in view, or with a
+belief concentrated just after a sighting) greedily on path length
+(:func:`greedy_assign`), afresh every step as sightings change; an LLR
+without a match searches as above over the belief of the evacuees nobody
+chases, each leaving the mass around its target to the next.  An evacuee seen
+within capture range of an LLR has been intercepted (the core's rule,
+:func:`sighted_captures`): the team counts it as rescued and the LLR as its
+escort (its actions do not count) until that evacuee is out of sight (safe or
+dead).  With one HLR, one LLR and one evacuee every step is the one-evacuee
+team's, number for number.
+
 Actions are polar (r, theta) from each rescuer's own cell: the HLR aims at its
 target (or the point at distance R toward it); the LLR aims at the farthest
 cell within R on a shortest path to its target, so the environment's A*
@@ -70,7 +87,7 @@ from numba import njit
 
 from fireevac.config import MAX_DISTANCE, MAX_SEED, MAX_WEIGHT, Range, check_numbers, declare_ranges
 from fireevac.core.grid import DC, DCOST, DR, INF, descend, distance_field
-from fireevac.core.kernels import choose_move, freeze_probability, mix_velocity, panic_update
+from fireevac.core.kernels import captures, choose_move, freeze_probability, mix_velocity, panic_update
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
 from fireevac.core.vision import los_fov, los_table
@@ -156,7 +173,10 @@ class ScriptedConfig:
     seed: int = 0
     """Seed of the policy's own randomness (particle motion and resampling)."""
     particles: int = 256
-    """Particles per environment in the belief over the evacuee's position."""
+    """Particles per environment in the belief over the evacuee's position (one evacuee)."""
+    crowd_particles: int = 64
+    """Particles per evacuee when there are several (one belief per evacuee; fewer than for one
+    evacuee so that a crowd of 64 stays affordable)."""
     max_goals: int = 96
     """At most this many perimeter cells (evenly spaced) serve as candidate
     safe zones of the particles (bounds memory on large maps)."""
@@ -212,6 +232,7 @@ declare_ranges(
     {
         "seed": Range(0, MAX_SEED, integer=True),
         "particles": Range(1, 65536, integer=True),
+        "crowd_particles": Range(1, 65536, integer=True),
         "max_goals": Range(1, 4096, integer=True),
         "goal_min_distance": Range(0, 1),
         "start_margin": Range(0, MAX_DISTANCE),
@@ -352,34 +373,87 @@ def propagate_particles(
             new_panic[b, p] = gamma
 
 
-class ScriptedTeam:
-    """Belief-driven HLR sweep plus LLR interception (issue 2, point 7).
+@njit(cache=True)
+def sighted_captures(seen, evac_cell, llr_cell, W, radius, out):
+    """``out[b, e, j]``: evacuee e of env b is seen this step within the core's capture range
+    (:func:`fireevac.core.kernels.captures`) of the team's j-th LLR, so the core has intercepted it
+    (an LLR intercepts every self-evacuating evacuee it ends its move in range of, and an evacuee
+    stepping into range of an LLR is intercepted): what the team infers from its observation."""
+    for b in range(seen.shape[0]):
+        for e in range(seen.shape[1]):
+            for j in range(llr_cell.shape[1]):
+                c, lc = evac_cell[b, e], llr_cell[b, j]
+                out[b, e, j] = seen[b, e] and captures(lc // W, lc % W, c // W, c % W, radius)
 
-    Reads only ``sim.num_envs``, ``sim.city`` (the map), ``sim.config`` (the
-    team, terrain table and evacuee model; never ``pair_radius`` or
-    ``fire_radius``), the layout and action bounds (``sim.layout``), and the
-    observations passed to :meth:`act`; it builds its own line-of-sight table
-    (``vision.los_table``).  Never ``sim.state``, ``sim.scenario`` or
-    ``sim.tables`` (which hold the pairs, origins and randomised cells).  Supports the
-    default team (one HLR, one LLR) and one evacuee.  Per-env memory, reset
-    where ``first`` is True: ``t`` (steps into the episode), ``possible``
-    (cells the evacuee can be in given everything seen), the targets the
-    rescuers keep while they score well (``hlr_target``, ``llr_target``, -1
-    if none) and the particles ``p_cell``, ``p_goal``, ``p_herd``,
-    ``p_panic``.
+
+@njit(cache=True)
+def greedy_assign(cost, free_llr, open_track, out):
+    """Greedy assignment on path length: per env b, repeatedly the (LLR j, evacuee e) pair of
+    least ``cost[b, j, e]`` among free LLRs and open evacuees (unreachable pairs, cost inf, come
+    last; ties to the lowest indices) is matched, until either side runs out.  ``out[b, j]``: the
+    evacuee LLR j chases, -1 if none."""
+    B, L, N = cost.shape
+    for b in range(B):
+        used_j = np.zeros(L, dtype=np.bool_)
+        used_e = np.zeros(N, dtype=np.bool_)
+        for j in range(L):
+            out[b, j] = -1
+        while True:
+            best, bj, be = np.inf, -1, -1
+            for j in range(L):
+                if used_j[j] or not free_llr[b, j]:
+                    continue
+                for e in range(N):
+                    if used_e[e] or not open_track[b, e]:
+                        continue
+                    if bj < 0 or cost[b, j, e] < best:
+                        best, bj, be = cost[b, j, e], j, e
+            if bj < 0:
+                break
+            out[b, bj] = be
+            used_j[bj] = True
+            used_e[be] = True
+
+
+class ScriptedTeam:
+    """Belief-driven HLR sweep plus LLR interception (issue 2, point 7), for any team and crowd
+    (issue 11, point 4).
+
+    Reads only ``sim.num_envs``, ``sim.city`` (the map), ``sim.config`` (the team, terrain table,
+    evacuee model and capture radius; never ``pair_radius`` or ``fire_radius``), the layout and
+    action bounds (``sim.layout``), and the observations passed to :meth:`act`; it builds its own
+    line-of-sight table (``vision.los_table``).  Never ``sim.state``, ``sim.scenario`` or
+    ``sim.tables`` (which hold the pairs, origins and randomised cells).
+
+    Any team of HLRs and LLRs (``sim.config.rescuers``, at least one rescuer) and any number N of
+    evacuees: the team keeps one particle filter per evacuee (a *track*; track ``b * N + e`` is
+    evacuee e of env b), each fed only with the observation's record of that evacuee and the
+    shared fields of view and fire.  Per-track memory, reset where ``first`` is True: ``t`` (steps
+    into the episode), ``possible`` (cells the evacuee can be in given everything seen) and the
+    particles ``p_cell``, ``p_goal``, ``p_herd``, ``p_panic`` (``(B * N, ...)``; ``(B, ...)`` for
+    one evacuee).  Per env: the targets each HLR and LLR keeps while they score well
+    (``hlr_target``, ``llr_target``, ``(B, count)``, -1 if none), the evacuees it knows are
+    intercepted (``rescued``, ``(B, N)``) and which LLR it believes escorts which (``escort``,
+    ``(B, LLRs)``, -1 if free).
     """
 
     name = "scripted"
 
+    LLR_MODES = ("search", "chase", "strike", "escort")
+    """What an LLR did at the last :meth:`act` (``last_llr_mode``): searched, chased the predicted
+    evacuee, struck at its cell, or escorts an evacuee it intercepted (its actions are the core's
+    to ignore until that evacuee is safe or dead)."""
+
     def __init__(self, sim: Sim, config: ScriptedConfig | None = None):
         self.cfg = config or ScriptedConfig()
         scfg = sim.config
-        if tuple(scfg.rescuers) != ("hlr", "llr") or scfg.n_evacuees != 1:
-            raise ValueError(
-                "the scripted team needs rescuers=('hlr', 'llr') and n_evacuees=1, "
-                f"got rescuers={scfg.rescuers} and n_evacuees={scfg.n_evacuees}"
-            )
+        self.kinds = tuple(scfg.rescuers)
+        if not self.kinds:
+            raise ValueError("the scripted team needs at least one rescuer, got rescuers=()")
+        self.N = int(scfg.n_evacuees)
+        self.P = self.cfg.particles if self.N == 1 else self.cfg.crowd_particles
         self.B = sim.num_envs
+        self.T = self.B * self.N
         self.H, self.W = H, W = sim.city.shape
         self.n = n = H * W
         self._read_layout(sim)
@@ -388,6 +462,7 @@ class ScriptedTeam:
         self.hlr_speed, self.llr_speed = scfg.hlr.speed, scfg.llr.speed
         self.hlr_fov = scfg.hlr.fov_radius
         self.R_hlr, self.R_llr = scfg.hlr.action_radius, scfg.llr.action_radius
+        self.capture_radius = float(scfg.llr.capture_radius)
         terrain = np.asarray(sim.city.terrain, dtype=np.int64)
         terrain_flat = terrain.ravel()
         access, view = scfg.terrain.access_array(), scfg.terrain.view_array()
@@ -411,29 +486,34 @@ class ScriptedTeam:
         """Where the team reads its observations and writes its actions (``sim.layout``)."""
         layout = sim.layout
         obs = layout.obs
-        self.hlr_index, self.llr_index = sim.config.rescuers.index("hlr"), sim.config.rescuers.index("llr")
+        kinds, N = self.kinds, self.N
+        self.hlr_ids = [m for m, k in enumerate(kinds) if k == "hlr"]
+        self.llr_ids = [m for m, k in enumerate(kinds) if k == "llr"]
         self.fire_channel = obs.fire_channel
-        self.fov_channel_hlr, self.fov_channel_llr = obs.fov_channel(self.hlr_index), obs.fov_channel(self.llr_index)
-        self.rescuer_rows = [obs.rescuer_index(m, "row") for m in (self.hlr_index, self.llr_index)]
-        self.rescuer_cols = [obs.rescuer_index(m, "col") for m in (self.hlr_index, self.llr_index)]
-        self.evacuee_field = {f: obs.evacuee_index(0, f) for f in EVACUEE_FIELDS}
+        self.fov_channels_hlr = [obs.fov_channel(m) for m in self.hlr_ids]
+        self.fov_channels_llr = [obs.fov_channel(m) for m in self.llr_ids]
+        self.rescuer_rows = [obs.rescuer_index(m, "row") for m in range(len(kinds))]
+        self.rescuer_cols = [obs.rescuer_index(m, "col") for m in range(len(kinds))]
+        self.evacuee_field = {f: np.array([obs.evacuee_index(e, f) for e in range(N)]) for f in EVACUEE_FIELDS}
         self.action_size = layout.action_size
-        self.hlr_r, self.hlr_theta = (
-            layout.action_index(self.hlr_index, "r"),
-            layout.action_index(self.hlr_index, "theta"),
-        )
-        self.llr_r, self.llr_theta = (
-            layout.action_index(self.llr_index, "r"),
-            layout.action_index(self.llr_index, "theta"),
-        )
-        self.llr_psi = layout.action_index(self.llr_index, "psi")
+        self.act_r = [layout.action_index(m, "r") for m in range(len(kinds))]
+        self.act_theta = [layout.action_index(m, "theta") for m in range(len(kinds))]
+        self.act_psi = [layout.action_index(m, "psi") for m in self.llr_ids]
+
+    def _tracks(self, envs: np.ndarray) -> np.ndarray:
+        """The track indices (``b * N + e``) of envs ``envs``, env-major."""
+        return (np.asarray(envs, dtype=np.int64)[:, None] * self.N + np.arange(self.N)[None, :]).ravel()
+
+    def _per_track(self, x: np.ndarray) -> np.ndarray:
+        """A per-env array repeated for each of the env's N tracks (itself for one evacuee)."""
+        return x if self.N == 1 else np.repeat(x, self.N, axis=0)
 
     def _sighting(self, vec: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(B,) is the evacuee in view, and its cell (meaningless where not)."""
+        """(B * N,) is the evacuee of each track in view, and its cell (meaningless where not)."""
         H, W, ev = self.H, self.W, self.evacuee_field
-        seen = vec[:, ev["visible"]] > 0.5
+        seen = (vec[:, ev["visible"]] > 0.5).reshape(-1)
         cell = (np.rint(vec[:, ev["row"]] * (H - 1)) * W + np.rint(vec[:, ev["col"]] * (W - 1))).astype(np.int64)
-        return seen, cell
+        return seen, cell.reshape(-1)
 
     def _build_evacuee_model(self) -> None:
         """Candidate safe zones with their shortest-path directions (the core's
@@ -499,26 +579,33 @@ class ScriptedTeam:
     # per-environment memory
     # ------------------------------------------------------------------
     def _alloc(self, B: int) -> None:
-        P, n = self.cfg.particles, self.n
-        self.key = np.zeros(B, dtype=np.uint64)
-        self.t = np.zeros(B, dtype=np.int64)
-        self.p_cell = np.zeros((B, P), dtype=np.int64)
-        self.p_goal = np.zeros((B, P), dtype=np.int64)
-        self.p_herd = np.zeros((B, P), dtype=np.float64)
-        self.p_panic = np.zeros((B, P), dtype=np.float64)
+        P, n, T, N = self.P, self.n, self.T, self.N
+        self.key = np.zeros(T, dtype=np.uint64)
+        self.t = np.zeros(T, dtype=np.int64)
+        self.p_cell = np.zeros((T, P), dtype=np.int64)
+        self.p_goal = np.zeros((T, P), dtype=np.int64)
+        self.p_herd = np.zeros((T, P), dtype=np.float64)
+        self.p_panic = np.zeros((T, P), dtype=np.float64)
         self.n_cell, self.n_herd, self.n_panic = self.p_cell.copy(), self.p_herd.copy(), self.p_panic.copy()
-        self.possible = np.zeros((B, n), dtype=np.bool_)
-        self.hlr_target = np.full(B, -1, dtype=np.int64)
-        self.llr_target = np.full(B, -1, dtype=np.int64)
+        self.possible = np.zeros((T, n), dtype=np.bool_)
+        self.hlr_target = np.full((B, len(self.hlr_ids)), -1, dtype=np.int64)
+        self.llr_target = np.full((B, len(self.llr_ids)), -1, dtype=np.int64)
+        self.rescued = np.zeros((B, N), dtype=np.bool_)
+        self.escort = np.full((B, len(self.llr_ids)), -1, dtype=np.int64)
+        self.last_goals = np.zeros((B, len(self.kinds)), dtype=np.int64)
+        self.last_llr_mode = np.zeros((B, len(self.llr_ids)), dtype=np.int8)
 
     def reset(self, index: np.ndarray | None = None) -> None:
         """Forget everything for envs ``index`` (all by default); the next
         :meth:`act` treats their observation as an episode start."""
         i = slice(None) if index is None else np.asarray(index)
-        self.t[i] = 0
-        self.possible[i] = False
+        tr = slice(None) if index is None else self._tracks(np.atleast_1d(np.asarray(index)))
+        self.t[tr] = 0
+        self.possible[tr] = False
         self.hlr_target[i] = -1
         self.llr_target[i] = -1
+        self.rescued[i] = False
+        self.escort[i] = -1
 
     # ------------------------------------------------------------------
     # randomness: counter-based, per env and step
@@ -575,8 +662,8 @@ class ScriptedTeam:
         return np.minimum((u[..., None] > cdf).sum(-1), len(self.goals) - 1)
 
     def _init_particles(self, idx: np.ndarray, weights: np.ndarray) -> None:
-        """Fresh particles for envs ``idx`` drawn over ``weights`` (k, n)."""
-        P = self.cfg.particles
+        """Fresh particles for tracks ``idx`` drawn over ``weights`` (k, n)."""
+        P = self.P
         u = self._uniform(idx, 11, 2 * P + 1)
         cells = self._sample_cells(weights, u[:, 2 * P], P)
         self.p_cell[idx] = cells
@@ -601,13 +688,28 @@ class ScriptedTeam:
         )  # fmt: skip
         return new_cell, new_herd, new_panic
 
+    def _looked(self, grid: np.ndarray) -> np.ndarray:
+        """(B, n) cells some rescuer could detect an evacuee in this step: its field of view on
+        cells its kind can see into."""
+        B, n = grid.shape[0], self.n
+        looked = np.zeros((B, n), dtype=np.bool_)
+        for ch in self.fov_channels_hlr:
+            looked |= grid[:, ch].reshape(B, n).astype(np.bool_) & self.view_hlr
+        for ch in self.fov_channels_llr:
+            looked |= grid[:, ch].reshape(B, n).astype(np.bool_) & self.view_llr
+        return looked
+
     def _update_belief(self, vec: np.ndarray, grid: np.ndarray, first: np.ndarray) -> None:
-        B, n, P, H, W = self.B, self.n, self.cfg.particles, self.H, self.W
-        allb = np.arange(B)
-        fire = grid[:, self.fire_channel].reshape(B, n).astype(np.bool_)
-        fire_near = _box_sum(fire.reshape(B, H, W).astype(np.float64), self.cfg.fire_view_radius).reshape(B, n) > 0
+        B, n, P, H, W = self.B, self.n, self.P, self.H, self.W
+        T = self.T
+        allb = np.arange(T)
+        fire_env = grid[:, self.fire_channel].reshape(B, n).astype(np.bool_)
+        near_env = _box_sum(fire_env.reshape(B, H, W).astype(np.float64), self.cfg.fire_view_radius).reshape(B, n) > 0
+        self._fire_env = fire_env
+        fire, fire_near = self._per_track(fire_env), self._per_track(near_env)
         self._fire, self._fire_near = fire, fire_near
-        # predict: particles move one step (envs continuing an episode)
+        first = self._per_track(first)
+        # predict: particles move one step (tracks continuing an episode)
         cont = np.flatnonzero(~first)
         if len(cont):
             # the prediction made at the previous step
@@ -620,9 +722,7 @@ class ScriptedTeam:
             self.possible[new] = self.start_prior[None, :]
             self._init_particles(new, np.broadcast_to(self.start_prior, (len(new), n)).astype(np.float64))
         # correct: what the rescuers saw this step
-        fov_h = grid[:, self.fov_channel_hlr].reshape(B, n).astype(np.bool_)
-        fov_l = grid[:, self.fov_channel_llr].reshape(B, n).astype(np.bool_)
-        looked = (fov_h & self.view_hlr) | (fov_l & self.view_llr)
+        looked = self._per_track(self._looked(grid))
         seen, evac_cell = self._sighting(vec)
         self.possible &= self.acc_evac[None, :] & ~fire & ~looked
         s = np.flatnonzero(seen)
@@ -633,7 +733,8 @@ class ScriptedTeam:
         if len(s):
             # a sighting: everyone to the evacuee's cell, safe zones weighted by heading
             self.p_cell[s] = evac_cell[s, None]
-            head = np.arctan2(vec[s, self.evacuee_field["sin"]], vec[s, self.evacuee_field["cos"]])
+            ev = self.evacuee_field
+            head = np.arctan2(vec[:, ev["sin"]].reshape(-1)[s], vec[:, ev["cos"]].reshape(-1)[s])
             ang = np.arctan2(
                 self.vopt_y[self.p_goal[s], evac_cell[s, None]], self.vopt_x[self.p_goal[s], evac_cell[s, None]]
             )
@@ -668,7 +769,7 @@ class ScriptedTeam:
             self.p_panic[rows, slots] = self.p_panic[rj].mean(1, keepdims=True)
 
     def _belief(self, cells: np.ndarray) -> np.ndarray:
-        """(B, n) share of particles per cell."""
+        """(k, n) share of particles per cell, for k rows of particles."""
         B, n = cells.shape[0], self.n
         flat = (np.arange(B)[:, None] * n + cells).ravel()
         return np.bincount(flat, minlength=B * n).reshape(B, n) / cells.shape[1]
@@ -677,119 +778,228 @@ class ScriptedTeam:
     # acting
     # ------------------------------------------------------------------
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
-        """Joint (B, D) actions (HLR r, theta; LLR r, theta, psi; ``sim.layout`` order), physical units."""
+        """Joint (B, D) actions (per rescuer in ``sim.layout`` order: HLR r, theta; LLR r, theta,
+        psi), physical units."""
         vec = np.asarray(obs["vector"], dtype=np.float32)
         grid = np.asarray(obs["grid"])
         first = np.asarray(first, dtype=np.bool_).reshape(-1)
-        B, H, W, n = self.B, self.H, self.W, self.n
+        B, H, W, n, N = self.B, self.H, self.W, self.n, self.N
         if vec.shape[0] != B or grid.shape[0] != B or first.shape[0] != B:
             raise ValueError(f"scripted team was built for {B} envs, got a batch of {vec.shape[0]}")
         f = np.flatnonzero(first)
         if len(f):
             self.reset(f)
-            self.key[f] = self._episode_key(vec[f], grid[f])
-        self.t[~first] += 1
+            self.key[self._tracks(f)] = self._track_keys(self._episode_key(vec[f], grid[f]))
+        self.t[~self._per_track(first)] += 1
         self._update_belief(vec, grid, first)
         allb = np.arange(B)
         resc_rows, resc_cols = vec[:, self.rescuer_rows], vec[:, self.rescuer_cols]
-        pos = (np.rint(resc_rows * (H - 1)) * W + np.rint(resc_cols * (W - 1))).astype(np.int64)
-        hlr_cell, llr_cell = pos[:, 0], pos[:, 1]
-        # one-step-ahead belief (the rescuers move, then the evacuee does)
+        pos = (np.rint(resc_rows * (H - 1)) * W + np.rint(resc_cols * (W - 1))).astype(np.int64)  # (B, M)
+        # one-step-ahead belief (the rescuers move, then the evacuees do)
         self.n_cell, self.n_herd, self.n_panic = self._propagate(
-            self.p_cell, self.p_goal, self.p_herd, self.p_panic, self._fire, self._fire_near, allb, 1
+            self.p_cell, self.p_goal, self.p_herd, self.p_panic, self._fire, self._fire_near, np.arange(self.T), 1
         )
-        pred = self._belief(self.n_cell)
-        seen, evac_cell = self._sighting(vec)
-
-        # ---------------- HLR: cover the most belief it can see ----------------
-        vis = (pred * self.view_hlr).reshape(B, H, W)
-        S = _box_sum(vis, self.hlr_fov).reshape(B, n)
-        cheb = np.maximum(
-            np.abs(self.rows[None, :] - (hlr_cell // W)[:, None]), np.abs(self.cols[None, :] - (hlr_cell % W)[:, None])
-        )
-        score = S * self.cfg.hlr_discount ** np.ceil(cheb / max(self.hlr_speed, 1))
-        best = np.where(score.max(1) > 0, score.argmax(1), hlr_cell)  # no belief left: hover
-        prev = self.hlr_target
-        keep = (prev >= 0) & (score[allb, np.maximum(prev, 0)] >= self.cfg.hlr_keep * score[allb, best])
-        hlr_goal = np.where(keep, prev, best)
-        self.hlr_target = hlr_goal
-
-        # ---------------- LLR: strike, chase or search ----------------
-        passable = self.acc_llr[None, :] & ~self._fire
-        passable[allb, llr_cell] = True  # its own cell, even if it caught fire
-        llr_dist = np.empty((B, n))
-        for b in range(B):
-            distance_field(
-                passable[b], H, W, llr_cell[b] // W, llr_cell[b] % W, llr_dist[b], self._heap_keys, self._heap_vals
-            )
-        wgt = pred * (1.0 + self.cfg.hidden_bonus * ~self.view_hlr)
-        V = _box_sum(wgt.reshape(B, H, W), self.cfg.llr_search_radius).reshape(B, n)
-        reach = np.isfinite(llr_dist)
-        lscore = np.where(reach, V * self.cfg.llr_discount ** (llr_dist / self.llr_speed), -1.0)
-        lbest = np.where(lscore.max(1) > 0, lscore.argmax(1), llr_cell)
-        lprev = self.llr_target
-        lkeep = (lprev >= 0) & (lscore[allb, np.maximum(lprev, 0)] >= self.cfg.llr_keep * lscore[allb, lbest])
-        llr_goal = np.where(lkeep, lprev, lbest)
-        self.llr_target = llr_goal.copy()
-        # chase: the belief is concentrated (a sighting now or just before)
-        conc = _box_sum(pred.reshape(B, H, W), 1).reshape(B, n).max(1)
-        chase = np.flatnonzero(seen | (conc >= self.cfg.chase_mass))
-        if len(chase):
-            llr_goal[chase] = self._intercept(chase, llr_dist[chase], llr_cell[chase])
-            self.llr_target[chase] = -1
-        strike = seen & (llr_dist[allb, evac_cell] <= self.llr_speed * math.sqrt(2.0) + self.cfg.strike_slack)
-        llr_goal = np.where(strike, evac_cell, llr_goal)
-        self.last_goals = np.stack([hlr_goal, llr_goal], axis=1)
-        self.last_llr_mode = np.zeros(B, dtype=np.int8)
-        self.last_llr_mode[chase] = 1
-        self.last_llr_mode[strike] = 2
-        way, nxt = self._llr_waypoints(llr_cell, llr_goal, llr_dist, passable)
-
-        # ---------------- headings and polar actions ----------------
+        pred_t = self._belief(self.n_cell)  # (B * N, n)
+        seen_t, cell_t = self._sighting(vec)
+        seen, evac_cell = seen_t.reshape(B, N), cell_t.reshape(B, N)
+        active, free = self._account(seen, evac_cell, pos)
+        pred = (pred_t.reshape(B, N, n) * active[:, :, None]).sum(1)  # expected evacuees per cell
         out = np.zeros((B, self.action_size), dtype=np.float64)
-        out[:, self.hlr_r], out[:, self.hlr_theta] = self._polar(hlr_cell, hlr_goal, self.R_hlr)
-        out[:, self.llr_r], out[:, self.llr_theta] = self._polar(llr_cell, way, self.R_llr)
-        psi = self._angle(nxt, llr_goal)
-        travel = nxt != llr_cell
-        psi = np.where(travel, self._angle(llr_cell, nxt), psi)
-        rest = llr_goal == nxt
-        if rest.any():
-            r = np.flatnonzero(rest)
-            q = self._cone_q
-            padded = np.pad(pred[r].reshape(-1, H, W), ((0, 0), (q, q), (q, q)))
-            win = padded[
-                np.arange(len(r))[:, None],
-                (nxt[r] // W)[:, None] + q + self._win_dr,
-                (nxt[r] % W)[:, None] + q + self._win_dc,
-            ]  # (k, window)
-            mass = (self.cone[nxt[r]] * win[:, None, :]).sum(-1)
-            psi[r] = self.headings[mass.argmax(1)]
-        psi = np.where(seen & (evac_cell != nxt), self._angle(nxt, evac_cell), psi)
-        out[:, self.llr_psi] = psi
+        goals = np.zeros((B, len(self.kinds)), dtype=np.int64)
+
+        # ---------------- HLRs: cover the most belief they can see, one after the other ----------------
+        rem = pred
+        for j, m in enumerate(self.hlr_ids):
+            hlr_cell = pos[:, m]
+            vis = (rem * self.view_hlr).reshape(B, H, W)
+            S = _box_sum(vis, self.hlr_fov).reshape(B, n)
+            cheb = np.maximum(
+                np.abs(self.rows[None, :] - (hlr_cell // W)[:, None]),
+                np.abs(self.cols[None, :] - (hlr_cell % W)[:, None]),
+            )
+            score = S * self.cfg.hlr_discount ** np.ceil(cheb / max(self.hlr_speed, 1))
+            best = np.where(score.max(1) > 0, score.argmax(1), hlr_cell)  # no belief left: hover
+            prev = self.hlr_target[:, j]
+            keep = (prev >= 0) & (score[allb, np.maximum(prev, 0)] >= self.cfg.hlr_keep * score[allb, best])
+            hlr_goal = np.where(keep, prev, best)
+            self.hlr_target[:, j] = hlr_goal
+            goals[:, m] = hlr_goal
+            out[:, self.act_r[m]], out[:, self.act_theta[m]] = self._polar(hlr_cell, hlr_goal, self.R_hlr)
+            if j + 1 < len(self.hlr_ids):
+                # the next HLR searches what this one's view at its target leaves
+                rem = rem * (self._cheb(hlr_goal) > self.hlr_fov)
+        if self.llr_ids:
+            self._act_llrs(pos, pred, pred_t, seen, evac_cell, active, free, goals, out)
+        self.last_goals = goals
         return np.clip(out, self.low, self.high).astype(np.float32)
 
-    LLR_MODES = ("search", "chase", "strike")
-    """What the LLR did at the last :meth:`act` (``last_llr_mode``): searched, chased the predicted
-    evacuee or struck at its cell."""
+    def _cheb(self, cells: np.ndarray) -> np.ndarray:
+        """(k, n) Chebyshev distance of every cell from ``cells`` (k,)."""
+        W = self.W
+        return np.maximum(
+            np.abs(self.rows[None, :] - (cells // W)[:, None]), np.abs(self.cols[None, :] - (cells % W)[:, None])
+        )
+
+    def _track_keys(self, env_keys: np.ndarray) -> np.ndarray:
+        """Each track's random key from its env's: evacuee 0 keeps the env's key (the one-evacuee
+        team's), evacuee e > 0 a hash of it and e."""
+        keys = np.repeat(env_keys, self.N)
+        if self.N > 1:
+            e = np.tile(np.arange(self.N, dtype=np.uint64), len(env_keys))
+            keys = np.where(e == 0, keys, _mix(keys ^ _mix(e * _GOLD)))
+        return keys
+
+    def _account(self, seen: np.ndarray, evac_cell: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which evacuees the team still has to find and which LLRs are free, from what it saw.
+        An evacuee seen within capture range of an LLR has been intercepted (``rescued``); the
+        first LLR in range that escorted nobody is taken to escort it, until that evacuee is out
+        of sight (safe or dead: a guided evacuee walks with its escort, in its view).  Returns
+        ``active`` (B, N), the evacuees still to find, and ``free`` (B, LLRs), the LLRs whose
+        actions count; where every evacuee is accounted for, all of them count as active and
+        every LLR as free (the team keeps to its beliefs: with one evacuee, what it always did)."""
+        B, N, L = self.B, self.N, len(self.llr_ids)
+        if L:
+            llr_cell = np.ascontiguousarray(pos[:, self.llr_ids])
+            near = np.zeros((B, N, L), dtype=np.bool_)
+            sighted_captures(seen, evac_cell, llr_cell, self.W, self.capture_radius, near)
+            escorted = self.escort >= 0
+            gone = escorted & ~seen[np.arange(B)[:, None], np.maximum(self.escort, 0)]
+            self.escort[gone] = -1  # its evacuee is safe or dead
+            new = near.any(2) & ~self.rescued
+            for b, e in zip(*np.nonzero(new), strict=True):
+                for j in np.flatnonzero(near[b, e] & (self.escort[b] < 0)):
+                    if not (self.escort[b] == e).any():
+                        self.escort[b, j] = e
+                        break
+            self.rescued |= new
+        active = ~self.rescued
+        none = ~active.any(1)
+        active[none] = True
+        free = self.escort < 0
+        free[none] = True
+        return active, free
+
+    def _act_llrs(self, pos, pred, pred_t, seen, evac_cell, active, free, goals, out) -> None:
+        """The LLRs' actions into ``out`` and their goals into ``goals``: free LLRs are matched to
+        the evacuees worth chasing (:func:`greedy_assign` on path length to the sighting or the
+        belief's mode: seen now, or the belief concentrated just after a sighting), reassigned
+        every step; each strikes at its evacuee's cell within one move or intercepts it
+        (:meth:`_intercept`); the others search, one after the other, each leaving the belief
+        around its target to the next; an escorting LLR holds."""
+        B, H, W, n, N = self.B, self.H, self.W, self.n, self.N
+        L = len(self.llr_ids)
+        allb = np.arange(B)
+        llr_cell = pos[:, self.llr_ids]  # (B, L)
+        base = self.acc_llr[None, :] & ~self._fire_env
+        passable = np.repeat(base[:, None, :], L, axis=1)  # (B, L, n)
+        llr_dist = np.empty((B, L, n))
+        for j in range(L):
+            passable[allb, j, llr_cell[:, j]] = True  # its own cell, even if it caught fire
+            for b in range(B):
+                distance_field(passable[b, j], H, W, llr_cell[b, j] // W, llr_cell[b, j] % W, llr_dist[b, j],
+                               self._heap_keys, self._heap_vals)  # fmt: skip
+        # chase: an evacuee in view, or its belief concentrated (a sighting just before)
+        conc = _box_sum(pred_t.reshape(-1, H, W), 1).reshape(B, N, n).max(2)
+        open_track = (seen | (conc >= self.cfg.chase_mass)) & active
+        aim = np.where(seen, evac_cell, pred_t.reshape(B, N, n).argmax(2))  # (B, N)
+        cost = llr_dist[allb[:, None, None], np.arange(L)[None, :, None], aim[:, None, :]]  # (B, L, N)
+        chase_of = np.empty((B, L), dtype=np.int64)
+        greedy_assign(np.ascontiguousarray(cost), np.ascontiguousarray(free), np.ascontiguousarray(open_track),
+                      chase_of)  # fmt: skip
+        llr_goal = llr_cell.copy()
+        mode = np.zeros((B, L), dtype=np.int8)
+        cb, cj = np.nonzero(chase_of >= 0)
+        if len(cb):
+            ce = chase_of[cb, cj]
+            llr_goal[cb, cj] = self._intercept(cb * N + ce, llr_dist[cb, cj], llr_cell[cb, cj])
+            self.llr_target[cb, cj] = -1
+            mode[cb, cj] = 1
+            strike = seen[cb, ce] & (
+                llr_dist[cb, cj, evac_cell[cb, ce]] <= self.llr_speed * math.sqrt(2.0) + self.cfg.strike_slack
+            )
+            llr_goal[cb[strike], cj[strike]] = evac_cell[cb[strike], ce[strike]]
+            mode[cb[strike], cj[strike]] = 2
+        # search: the belief of the evacuees nobody chases
+        chased = np.zeros((B, N), dtype=np.bool_)
+        chased[cb, chase_of[cb, cj]] = True
+        mass = pred if not chased.any() else (pred_t.reshape(B, N, n) * (active & ~chased)[:, :, None]).sum(1)
+        wgt = mass * (1.0 + self.cfg.hidden_bonus * ~self.view_hlr)
+        for j in range(L):
+            search = free[:, j] & (chase_of[:, j] < 0)
+            if not search.any():
+                continue
+            V = _box_sum(wgt.reshape(B, H, W), self.cfg.llr_search_radius).reshape(B, n)
+            reach = np.isfinite(llr_dist[:, j])
+            lscore = np.where(reach, V * self.cfg.llr_discount ** (llr_dist[:, j] / self.llr_speed), -1.0)
+            lbest = np.where(lscore.max(1) > 0, lscore.argmax(1), llr_cell[:, j])
+            lprev = self.llr_target[:, j]
+            lkeep = (lprev >= 0) & (lscore[allb, np.maximum(lprev, 0)] >= self.cfg.llr_keep * lscore[allb, lbest])
+            g = np.where(lkeep, lprev, lbest)
+            llr_goal[search, j] = g[search]
+            self.llr_target[search, j] = g[search]
+            if j + 1 < L:
+                # the next LLR searches what this one's target leaves
+                wgt = np.where(search[:, None] & (self._cheb(g) <= self.cfg.llr_search_radius), 0.0, wgt)
+        escorting = ~free
+        self.llr_target[escorting] = -1
+        mode[escorting] = 3
+        self.last_llr_mode = mode
+        # ---------------- headings and polar actions ----------------
+        for j, m in enumerate(self.llr_ids):
+            cell, goal = llr_cell[:, j], llr_goal[:, j]
+            c = np.ascontiguousarray
+            way, nxt = self._llr_waypoints(c(cell), c(goal), c(llr_dist[:, j]), c(passable[:, j]))
+            goals[:, m] = goal
+            out[:, self.act_r[m]], out[:, self.act_theta[m]] = self._polar(cell, way, self.R_llr)
+            psi = self._angle(nxt, goal)
+            travel = nxt != cell
+            psi = np.where(travel, self._angle(cell, nxt), psi)
+            rest = goal == nxt
+            if rest.any():
+                r = np.flatnonzero(rest)
+                q = self._cone_q
+                padded = np.pad(pred[r].reshape(-1, H, W), ((0, 0), (q, q), (q, q)))
+                win = padded[
+                    np.arange(len(r))[:, None],
+                    (nxt[r] // W)[:, None] + q + self._win_dr,
+                    (nxt[r] % W)[:, None] + q + self._win_dc,
+                ]  # (k, window)
+                cone_mass = (self.cone[nxt[r]] * win[:, None, :]).sum(-1)
+                psi[r] = self.headings[cone_mass.argmax(1)]
+            e = chase_of[:, j]
+            face = (e >= 0) & seen[allb, np.maximum(e, 0)]
+            target = evac_cell[allb, np.maximum(e, 0)]
+            psi = np.where(face & (target != nxt), self._angle(nxt, target), psi)
+            out[:, self.act_psi[j]] = psi
 
     def replay_extras(self, b: int) -> dict:
         """What the team believed and intended in env ``b`` at its last :meth:`act` (for replays,
         :mod:`fireevac.render.replay`): ``belief``, the share of its particles on each cell (flat,
-        after this step's observation); ``particles``; the cells the HLR and the LLR headed for
-        (``hlr_goal``, ``llr_goal``, flat) and the LLR's mode (:data:`LLR_MODES`)."""
-        return {
-            "belief": np.bincount(self.p_cell[b], minlength=self.n) / self.cfg.particles,
-            "particles": int(self.cfg.particles),
-            "hlr_goal": int(self.last_goals[b, 0]),
-            "llr_goal": int(self.last_goals[b, 1]),
-            "llr_mode": self.LLR_MODES[int(self.last_llr_mode[b])],
+        after this step's observation; with N evacuees, the mean of their beliefs); ``particles``
+        (per evacuee); the cells the first HLR and the first LLR headed for (``hlr_goal``,
+        ``llr_goal``, flat, -1 for a team without one) and that LLR's mode (:data:`LLR_MODES`).
+        A team other than the default one HLR, one LLR and one evacuee adds ``goals`` (every
+        rescuer's, team order) and ``llr_modes`` (every LLR's)."""
+        tr = self._tracks(np.array([b]))
+        belief = np.bincount(self.p_cell[tr].ravel(), minlength=self.n) / (self.P * self.N)
+        h, ll = self.hlr_ids, self.llr_ids
+        extras = {
+            "belief": belief,
+            "particles": int(self.P),
+            "hlr_goal": int(self.last_goals[b, h[0]]) if h else -1,
+            "llr_goal": int(self.last_goals[b, ll[0]]) if ll else -1,
+            "llr_mode": self.LLR_MODES[int(self.last_llr_mode[b, 0])] if ll else "none",
         }
+        if self.kinds != ("hlr", "llr") or self.N != 1:
+            extras["goals"] = [int(g) for g in self.last_goals[b]]
+            extras["llr_modes"] = [self.LLR_MODES[int(k)] for k in self.last_llr_mode[b]]
+        return extras
 
     def _intercept(self, idx: np.ndarray, llr_dist: np.ndarray, llr_cell: np.ndarray) -> np.ndarray:
-        """LLR targets for envs ``idx``: the most likely evacuee cell k steps
-        ahead, for the smallest k at which the LLR can be there first."""
+        """LLR targets for tracks ``idx`` (each with its LLR's distance field and cell): the most
+        likely evacuee cell k steps ahead, for the smallest k at which the LLR can be there first."""
         H, W, n = self.H, self.W, self.n
-        sub = slice(None, None, max(1, self.cfg.particles // self.cfg.lookahead_particles))
+        sub = slice(None, None, max(1, self.P // self.cfg.lookahead_particles))
         c, h, p = self.n_cell[idx, sub], self.n_herd[idx, sub], self.n_panic[idx, sub]
         g = self.p_goal[idx, sub]
         fire, near = self._fire[idx], self._fire_near[idx]
