@@ -63,8 +63,8 @@ def test_crowd_study_refuses_before_running(tmp_path, capsys):
         assert main(["crowd-study", "--out", str(tmp_path / "x"), *bad, "--no-progress"]) == 2
         assert capsys.readouterr().err.startswith("fireevac: error:")
         assert not (tmp_path / "x").exists()
-    with pytest.raises(SystemExit):
-        main(["crowd-study", "--crowds", "0"])
+    assert main(["crowd-study", "--crowds", "0"]) == 2  # argparse's refusal
+    assert "positive integers" in capsys.readouterr().err
     with pytest.raises(ValueError):
         CrowdStudyConfig(llr_counts=())
 

@@ -15,7 +15,7 @@ from PIL import Image
 from fireevac import cli
 from fireevac.cli import UsageError
 from fireevac.eval import commands, tables
-from fireevac.eval.metrics import JSON_EXTRAS, STAT_METRICS, mean_se, ratio_of_means
+from fireevac.eval.metrics import CROWD_METRICS, JSON_EXTRAS, STAT_METRICS, mean_se, ratio_of_means
 from fireevac.eval.plots import sweep_positions
 from fireevac.eval.reproduce import ARTEFACTS
 from fireevac.eval.scenarios import RADIUS_ALL
@@ -61,7 +61,8 @@ def test_evaluate_json_matches_the_records(tmp_path, capsys) -> None:
     argv = ["evaluate", "--policy", "scripted", "--env", "IV", "--radius", "3", "--episodes", "12", "--seed", "5"]
     assert _run([*argv, "--json", "--no-progress", "--records", str(out)]) == 0
     obj = json.loads(capsys.readouterr().out)
-    assert list(obj) == ["policy", "env", "radius", "episodes", "seed", *STAT_METRICS, *JSON_EXTRAS]
+    assert list(obj) == ["policy", "env", "radius", "episodes", "seed", *STAT_METRICS, *JSON_EXTRAS, *CROWD_METRICS,
+                         "evacuees", "time_to_safety"]  # fmt: skip
     assert set(STAT_METRICS) == set(_COLUMN) | {"panic_ratio"}
     assert (obj["policy"], obj["env"], obj["radius"], obj["episodes"], obj["seed"]) == ("scripted", "IV", 3.0, 12, 5)
     rows = read_records(out)

@@ -317,12 +317,12 @@ def crowd_summary(rescue: ConditionResult, *, t_max: int) -> dict[str, Any]:
     cap = np.stack([rescue.evacuee("capture_step", e) for e in range(N)], axis=1)
     safe = np.stack([rescue.evacuee("safe_step", e) for e in range(N)], axis=1)
     mode = np.stack([rescue.evacuee("mode", e) for e in range(N)], axis=1)
+    # an evacuee's fate as fate() tells it: safe if it got there, else a casualty if it died
     shares = {
         "rescued_share": ((cap >= 1) & (cap <= t_max)).mean(1),
         "safe_share": (safe > 0).mean(1),
-        "casualty_share": (safe <= 0) & (mode == CASUALTY),
+        "casualty_share": ((safe <= 0) & (mode == CASUALTY)).mean(1),
     }
-    shares["casualty_share"] = shares["casualty_share"].mean(1)
     out: dict[str, Any] = {k: mean_se(v.tolist()) for k, v in shares.items()}
     out["evacuees"] = N
     out["time_to_safety"] = [mean_se(int(t) if t > 0 else None for t in safe[:, e]) for e in range(N)]
