@@ -45,8 +45,8 @@ CSV_COLUMNS = (
 
 @dataclass(frozen=True)
 class CrowdStudyConfig:
-    """Numbers of ``fireevac crowd-study`` (issue 11, point 7).  The episode count is chosen so
-    that the defaults run within 10 minutes on 2 cores (the measured time is in
+    """Numbers of ``fireevac crowd-study`` (issue 11, point 7).  The episode count is meant to
+    keep the defaults within 10 minutes on 2 cores; that time is not measured yet (see
     docs/evaluation.md, "Crowds and teams")."""
 
     crowds: tuple[int, ...] = (1, 4, 16, 32)
@@ -176,7 +176,7 @@ def markdown_table(rows: list[dict[str, Any]], config: CrowdStudyConfig) -> str:
     lines = [
         f"Crowd study: Env-{config.env}, {config.episodes} episodes per row (seeds {config.seed}.."
         f"{config.seed + config.episodes - 1}), horizon {config.horizon} steps; shares of the evacuees, "
-        "mean ± se over episodes (%). Team size 0: no rescuers (the panic condition).",
+        "mean ± se over episodes (%). Team none: no rescuers (the panic condition), the baseline.",
         "",
         "| policy | N | team | rescued (%) | safe (%) | casualties (%) |",
         "|---|---:|---|---:|---:|---:|",
