@@ -42,7 +42,9 @@ def test_crowd_study_writes_its_table_and_figure(tmp_path, capsys):
         n = int(r["evacuees"])
         assert all(abs(v * 2 * n - round(v * 2 * n)) < 1e-9 for v in shares)
     md = (out / "crowd_study.md").read_text()
-    assert md.count("| scripted |") == 4 and md.count("| none |") == 2 and "1 HLR + 2 LLR" in md
+    policies = [line.split("|")[1].strip() for line in md.splitlines() if line.startswith("| ") and "---" not in line]
+    assert policies == ["policy", "none", "scripted", "scripted", "none", "scripted", "scripted"]
+    assert "1 HLR + 2 LLR" in md
     assert md in printed.replace("\r", "") or md.splitlines()[2] in printed
     assert (out / "crowd_study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # an earlier study's folder is replaced whole

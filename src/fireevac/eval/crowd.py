@@ -45,9 +45,10 @@ CSV_COLUMNS = (
 
 @dataclass(frozen=True)
 class CrowdStudyConfig:
-    """Numbers of ``fireevac crowd-study`` (issue 11, point 7).  The episode count is meant to
-    keep the defaults within 10 minutes on 2 cores; that time is not measured yet (see
-    docs/evaluation.md, "Crowds and teams")."""
+    """Numbers of ``fireevac crowd-study`` (issue 11, point 7).  The defaults must run within 10
+    minutes on 2 cores: measured on the 2-core development machine while three training runs
+    shared it (load about 9), 12 episodes per row took 47 s and 48 episodes (the default) 3 to 3.6
+    minutes, about 75 s of it CPU time (see docs/evaluation.md, "Crowds and teams")."""
 
     crowds: tuple[int, ...] = (1, 4, 16, 32)
     """Crowd sizes N (evacuees per episode); one line of the figure each."""
@@ -55,11 +56,11 @@ class CrowdStudyConfig:
     """LLR counts of the teams; a team is ``hlrs`` HLRs then this many LLRs."""
     hlrs: int = 1
     """HLRs in every team."""
-    episodes: int = 12
+    episodes: int = 48
     """Episodes per (policy, N, team), the same seeds in every one (common random numbers)."""
     seed: int = 0
     """First episode seed: the episodes use seeds ``seed .. seed + episodes - 1``."""
-    batch_size: int = 12
+    batch_size: int = 48
     """Episodes simulated at once."""
     horizon: int = 200
     """Evaluation horizon, steps (the protocol's: time to safety is measured up to it)."""
