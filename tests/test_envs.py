@@ -98,21 +98,21 @@ def test_rescaled_joint_env_passes_check_env() -> None:
 # ----------------------------------------------------------------------------
 def test_agent_names() -> None:
     assert agent_names(("hlr", "llr")) == ["hlr", "llr"]
-    assert agent_names(("hlr", "llr", "hlr", "llr", "llr")) == ["hlr", "llr", "hlr_1", "llr_1", "llr_2"]
+    assert agent_names(("hlr", "llr", "hlr", "llr", "llr")) == ["hlr_0", "llr_0", "hlr_1", "llr_1", "llr_2"]
 
 
 def test_parallel_spaces_and_shared_observation() -> None:
     env = parallel_env(rescuers=("hlr", "llr", "llr"))
-    assert env.possible_agents == ["hlr", "llr", "llr_1"]
+    assert env.possible_agents == ["hlr_0", "llr_0", "llr_1"]
     R = math.pi
-    for agent, n in [("hlr", 2), ("llr", 3), ("llr_1", 3)]:
+    for agent, n in [("hlr_0", 2), ("llr_0", 3), ("llr_1", 3)]:
         assert env.observation_space(agent) is env.observation_space(agent)
         assert env.action_space(agent) is env.action_space(agent)
         box = env.action_space(agent)
         assert box.shape == (n,) and box.dtype == np.float32
         np.testing.assert_allclose(box.low, [0.0] + [-R] * (n - 1), rtol=1e-6)
         np.testing.assert_allclose(box.high, [6.0] + [R] * (n - 1), rtol=1e-6)
-    assert env.observation_space("hlr") is not env.observation_space("llr")
+    assert env.observation_space("hlr_0") is not env.observation_space("llr_0")
     obs, infos = env.reset(seed=5)
     for agent in env.possible_agents:
         np.testing.assert_array_equal(obs[agent]["vector"], env.sim.obs_vector[0])

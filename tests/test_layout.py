@@ -71,7 +71,8 @@ def test_default_team_layout() -> None:
 def test_three_rescuers_three_evacuees() -> None:
     layout = Layout(("hlr", "llr", "llr"), 3, hlr_action_radius=4.0, llr_action_radius=2.5)
     obs = layout.obs
-    assert obs.rescuer_names == ("hlr", "llr", "llr_1") and obs.evacuee_names == ("evacuee", "evacuee_1", "evacuee_2")
+    assert obs.rescuer_names == ("hlr_0", "llr_0", "llr_1")
+    assert obs.evacuee_names == ("evacuee_0", "evacuee_1", "evacuee_2")
     assert obs.vector_size == 4 * 3 + 5 * 3 + 1 == 28 and obs.time_index == 27
     assert [obs.rescuer_offset(m) for m in range(3)] == [0, 4, 8]
     assert [obs.evacuee_offset(e) for e in range(3)] == [12, 17, 22]
@@ -127,7 +128,8 @@ def test_shapes_that_fit_no_layout(vector: int, channels: int) -> None:
 
 
 def test_helpers() -> None:
-    assert agent_names(("llr", "hlr", "llr", "llr")) == ["llr", "hlr", "llr_1", "llr_2"]
+    assert agent_names(("llr", "hlr", "llr", "llr")) == ["llr_0", "hlr_0", "llr_1", "llr_2"]
+    assert agent_names(("llr", "hlr")) == ["llr", "hlr"] and agent_names(("llr",)) == ["llr"]
     assert record_slice(EVACUEE_FIELDS, "row", "col") == slice(1, 3)
     assert record_slice(RESCUER_FIELDS, "row", "sin") == slice(0, 4)
     with pytest.raises(ValueError):

@@ -30,6 +30,7 @@ from fireevac import __version__
 from fireevac.cliutil import (
     UsageError,
     add_policy_argument,
+    add_set_argument,
     add_world_arguments,
     check_output_path,
     described_range,
@@ -174,6 +175,10 @@ def _coerce(key: str, value: Any, current: Any) -> Any:
             raise bad("a string")
         return value
     if isinstance(current, tuple):
+        if isinstance(value, str) and "," in value:  # rescuers=hlr,llr,llr, crowd__centre=12,0
+            value = [parse_number(v.strip()) for v in value.split(",") if v.strip()]
+        elif isinstance(value, str) and key == "rescuers":  # rescuers=llr: a team of one
+            value = [value.strip()]
         if not isinstance(value, tuple | list):
             raise bad("a list, e.g. [a, b]")
         if current and all(isinstance(c, float) for c in current):
@@ -340,11 +345,12 @@ def until_safe_overrides(overrides: dict[str, Any]) -> dict[str, Any]:
 def add_demo_arguments(p: argparse.ArgumentParser) -> None:
     """Options of ``fireevac demo`` (all optional)."""
     _add_episode_arguments(p, out_default="demo.gif")
+    add_set_argument(p, "; pair_radius=all and fire_radius=all draw over the whole map")
 
 
 def run_demo(args: argparse.Namespace) -> int:
     """``fireevac demo``: one episode of the default (trained) team on the default map, printed and animated."""
-    return _run_simulation(args, {}, "demo")
+    return _run_simulation(args, parse_overrides(args.overrides), "demo")
 
 
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
@@ -354,17 +360,7 @@ def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
         "--max-steps", type=positive_int, default=None, metavar="N", help="T_max, steps before truncation "
         "(default: the configuration's, 100)"
     )  # fmt: skip
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="extend",
-        nargs="+",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a simulation setting; KEY is a SimConfig field or section__field (e.g. fire__p_fire=0.2, "
-        "evacuee__panic_enabled=false, llr__speed=3, rescuers=[hlr,llr]; pair_radius=all and fire_radius=all draw "
-        "over the whole map); VALUE is read as YAML; repeatable",
-    )
+    add_set_argument(p, "; pair_radius=all and fire_radius=all draw over the whole map")
 
 
 def run_simulate(args: argparse.Namespace) -> int:

@@ -118,6 +118,31 @@ def add_world_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+SET_HELP = (
+    "override a simulation setting; KEY is a SimConfig field or section__field (section.field also works), "
+    "e.g. fire__p_fire=0.2, evacuee__panic_enabled=false, llr__speed=3, max_steps=150; a crowd and a team: "
+    "n_evacuees=12, rescuers=hlr,llr,llr (or [hlr, llr, llr]), crowd__start=clustered, crowd__centre=[12,0], "
+    "crowd__radius=3, crowd__safe_zones=[[0,24],[24,24]] (docs/model.md, 'Episode start'); VALUE is read as "
+    "YAML; repeatable"
+)
+"""Help of ``--set`` on every subcommand that builds a simulation (keys and values: docs/model.md)."""
+
+
+def add_set_argument(p: argparse.ArgumentParser, extra_help: str = "") -> None:
+    """``--set KEY=VALUE`` (repeatable, into ``args.overrides``): simulation settings as
+    ``fireevac simulate`` and ``fireevac train --set sim.KEY=VALUE`` take them; the command turns them
+    into a ``SimConfig`` with :func:`fireevac.cli.build_config` (after :func:`fireevac.cli.parse_overrides`)."""
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="extend",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help=SET_HELP + extra_help,
+    )
+
+
 def add_policy_argument(p: argparse.ArgumentParser, default: str | None = None) -> None:
     """``--policy NAME|PATH`` over the policy registry (:data:`fireevac.policies.registry.POLICY_NAMES`)."""
     from fireevac.policies.registry import POLICY_NAMES

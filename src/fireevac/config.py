@@ -170,6 +170,48 @@ class RewardConfig:
     """Scale of the shaped terms; None means 1 / LLR speed."""
 
 
+CROWD_STARTS = ("pairs", "clustered")
+"""The ways a crowd of evacuees may start (:attr:`CrowdConfig.start`)."""
+CROWD_RADIUS = 3.0
+"""Radius, cells, of a clustered crowd's start region when neither the configuration nor the scenario
+gives one: 29 cells of open ground, room for a few dozen people at a gathering point."""
+
+
+@dataclass(frozen=True)
+class CrowdConfig:
+    """Where the N evacuees of an episode start and which safe zone each heads for (spec section 7,
+    with the scenario of section 6; docs/model.md, "Where a crowd starts").  With
+    ``start = "pairs"`` (the default, and the paper's one-evacuee draw) each evacuee draws its
+    own start/safe pair from the scenario.  With
+    ``start = "clustered"`` the whole crowd starts in one region and each evacuee heads for the
+    safe zone of a set nearest to it by route (the fire origin burning)."""
+
+    start: str = "pairs"
+    """``"pairs"``: each evacuee draws its own start/safe pair from the scenario (independently,
+    with replacement); ``"clustered"``: the crowd starts within ``radius`` of one centre cell."""
+    centre: tuple[int, ...] = ()
+    """Clustered crowd: the ``(row, col)`` of the start region's centre.  Empty: the scenario's
+    ``crowd.centre`` if its file gives one, else each episode draws the start of one of the
+    scenario's pairs (uniformly, from the scenario stream) as the centre."""
+    radius: float | None = None
+    """Clustered crowd: each evacuee starts on a cell drawn uniformly among the evacuee-accessible
+    cells within this Euclidean distance of the centre (0: all on the centre), with replacement
+    (several may share a cell: agents never block one another).  None: the scenario's
+    ``crowd.radius`` if its file gives one, else :data:`CROWD_RADIUS`."""
+    safe_zones: tuple[tuple[int, int], ...] = ()
+    """Clustered crowd: the set of safe-zone cells ``((row, col), ...)``; each evacuee heads for
+    the one with the shortest route from its start (the fire origin burning; ties: the first).
+    Empty: the scenario's ``crowd.safe_zones`` if its file gives them, else the distinct safe
+    zones of the scenario's pairs."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.centre, list):
+            object.__setattr__(self, "centre", tuple(self.centre))
+        zones = self.safe_zones
+        if isinstance(zones, list | tuple) and all(isinstance(z, list | tuple) for z in zones):
+            object.__setattr__(self, "safe_zones", tuple(tuple(z) for z in zones))
+
+
 @dataclass(frozen=True)
 class SimConfig:
     """Everything the simulation core needs besides the map and scenario."""
@@ -182,7 +224,8 @@ class SimConfig:
     n_evacuees: int = 1
     """N, number of evacuees (spec section 7)."""
     rescuers: tuple[str, ...] = ("hlr", "llr")
-    """Kinds of the M rescuers, in observation and action order."""
+    """Kinds of the M rescuers (``"hlr"``/``"llr"``, at most 16), in observation and action order;
+    also given as one comma-separated string (``"hlr,llr,llr"``)."""
     obs_time_horizon: int | None = None
     """The observed time is min(1, t / obs_time_horizon); None means max_steps.  An
     evaluation run longer than training keeps the training scale with this."""
@@ -203,10 +246,16 @@ class SimConfig:
     """Low-level rescuer."""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Team reward."""
+    crowd: CrowdConfig = field(default_factory=CrowdConfig)
+    """Where the evacuees start (each its own pair, or a clustered crowd)."""
     terrain: TerrainTable = field(default_factory=TerrainTable)
     """Accessibility and viewability per terrain and agent kind (spec section 1)."""
 
     def __post_init__(self) -> None:
+        if isinstance(self.rescuers, str):  # "hlr,llr,llr", as --set rescuers=hlr,llr,llr gives it
+            object.__setattr__(self, "rescuers", tuple(k.strip() for k in self.rescuers.split(",") if k.strip()))
+        elif isinstance(self.rescuers, list):
+            object.__setattr__(self, "rescuers", tuple(self.rescuers))
         _validate(self)
 
     @property
@@ -245,13 +294,13 @@ class SimConfig:
                 if sub not in valid:
                     raise ConfigError(_unknown(f"{sec}__{sub}", _all_keys()))
             top[sec] = replace(current, **values)
-        if "rescuers" in top:
+        if "rescuers" in top and isinstance(top["rescuers"], list | tuple):
             top["rescuers"] = tuple(top["rescuers"])
         return replace(cfg, **top)
 
 
 def _sections() -> set[str]:
-    return {"fire", "evacuee", "hlr", "llr", "reward", "terrain"}
+    return {"fire", "evacuee", "hlr", "llr", "reward", "crowd", "terrain"}
 
 
 def _all_keys() -> list[str]:
@@ -305,8 +354,21 @@ def _validate(cfg: SimConfig) -> None:
     check_numbers(cfg)  # every number: finite and within its range (declared at the end of this module)
     _check_types(cfg)
 
-    need(all(k in ("hlr", "llr") for k in cfg.rescuers), f"rescuers must be 'hlr' or 'llr', got {cfg.rescuers}")
-    need(len(cfg.rescuers) <= 16, "at most 16 rescuers")
+    need(
+        all(k in ("hlr", "llr") for k in cfg.rescuers),
+        f"rescuers must be 'hlr' or 'llr' (e.g. rescuers=hlr,llr,llr), got {cfg.rescuers}",
+    )
+    need(len(cfg.rescuers) <= 16, f"at most 16 rescuers, got {len(cfg.rescuers)}")
+    cr = cfg.crowd
+    need(cr.start in CROWD_STARTS, f"crowd__start must be one of {', '.join(CROWD_STARTS)}, got {cr.start!r}")
+    need(
+        len(cr.centre) in (0, 2),
+        f"crowd__centre must be empty or a (row, col) cell, e.g. crowd__centre=[12, 3], got {cr.centre!r}",
+    )
+    need(
+        all(isinstance(z, tuple) and len(z) == 2 for z in cr.safe_zones),
+        f"crowd__safe_zones must be a list of (row, col) cells, e.g. [[0, 24], [24, 0]], got {cr.safe_zones!r}",
+    )
     need(len(cfg.fire.flammability) == 5, "fire flammability needs 5 values (open, I, II, III, IV)")
 
 
@@ -450,6 +512,14 @@ declare_ranges(
         "pair_radius": Range(0, MAX_DISTANCE),
         "fire_radius": Range(0, MAX_DISTANCE),
         "parallel_min_batch": Range(0, MAX_STEPS, integer=True),
+    },
+)
+declare_ranges(
+    CrowdConfig,
+    {
+        "centre": Range(0, 511, integer=True),  # a cell of the largest map (512 x 512, spec section 1)
+        "radius": Range(0, MAX_DISTANCE, optional=True),
+        "safe_zones": Range(0, 511, integer=True),
     },
 )
 declare_ranges(

@@ -147,16 +147,22 @@ def captures(r, c, er, ec, radius):
     return (r == er and c == ec) or (r - er) ** 2 + (c - ec) ** 2 < radius * radius
 
 
+@njit(cache=True, inline="always")
+def llr_free(S, b, m):
+    """Is rescuer m of env b free to intercept, i.e. escorting nobody?  An LLR escorts one
+    evacuee at a time; it is free again once that evacuee is safe or dead (:func:`casualties`)."""
+    return S.resc_escort[b, m] < 0
+
+
 @njit(cache=True)
 def intercept(S, b, e, m, step):
-    """Evacuee e of env b is intercepted by LLR m at ``step``: it is guided
-    from now on, and LLR m escorts it unless it already escorts another."""
+    """Evacuee e of env b is intercepted by the free LLR m at ``step``: it is guided
+    from now on, and LLR m escorts it (and is busy until it is safe or dead)."""
     S.captured[b, e] = True
     S.mode[b, e] = GUIDED
     S.intercepted[b, e] = True
     S.capture_step[b, e] = step
-    if S.resc_escort[b, m] < 0:
-        S.resc_escort[b, m] = e
+    S.resc_escort[b, m] = e
 
 
 @njit(cache=True)
@@ -316,10 +322,10 @@ def move_rescuers(S, P, T, w, actions, b):
 
 @njit(cache=True)
 def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
-    """Rescuer m of env b moves toward (tr, tc) along :func:`rescuer_path`.  An
-    LLR intercepts every self-evacuating evacuee on its way, its start cell
-    included; it turns its camera to the action's psi unless it was escorting
-    (``escorted >= 0``) at the start."""
+    """Rescuer m of env b moves toward (tr, tc) along :func:`rescuer_path`.  A free
+    LLR intercepts the first self-evacuating evacuee on its way, its start cell
+    included (then it escorts it and intercepts nobody else); it turns its camera
+    to the action's psi unless it was escorting (``escorted >= 0``) at the start."""
     N = S.evac_pos.shape[1]
     hlr = T.kinds[m] == KIND_HLR
     passable = T.acc_hlr if hlr else w.pass_llr  # the HLR flies over fire
@@ -334,6 +340,8 @@ def move_rescuer(S, P, T, w, actions, b, m, tr, tc, escorted):
             r, c = w.path[s, 0], w.path[s, 1]
         if not hlr:
             for e in range(N):
+                if not llr_free(S, b, m):
+                    break
                 if S.mode[b, e] == SELF and captures(r, c, S.evac_pos[b, e, 0], S.evac_pos[b, e, 1], P.capture_radius):
                     intercept(S, b, e, m, S.t[b] + 1)
     if steps > 0 and hlr:
@@ -594,7 +602,8 @@ def guided_move_with_margin(S, P, T, w, b, e):
 def apply_evacuee_move(S, P, T, w, b, e, k, mode):
     """Evacuee e steps in direction k (or stays, k = -1); a guided evacuee's
     escort moves with it; it is safe on its safe zone, and a self-evacuating
-    evacuee that steps within capture range of an LLR is intercepted."""
+    evacuee that steps within capture range of a free LLR is intercepted by it
+    (the first in team order; a busy LLR intercepts nobody)."""
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
     if k >= 0:
         r, c = r + DR[k], c + DC[k]
@@ -613,7 +622,11 @@ def apply_evacuee_move(S, P, T, w, b, e, k, mode):
         S.safe_step[b, e] = S.t[b] + 1
     elif mode == SELF:
         for m in range(T.kinds.shape[0]):
-            if T.kinds[m] == KIND_LLR and captures(S.resc_pos[b, m, 0], S.resc_pos[b, m, 1], r, c, P.capture_radius):
+            if (
+                T.kinds[m] == KIND_LLR
+                and llr_free(S, b, m)
+                and captures(S.resc_pos[b, m, 0], S.resc_pos[b, m, 1], r, c, P.capture_radius)
+            ):
                 intercept(S, b, e, m, S.t[b] + 1)
                 break
 
@@ -621,19 +634,15 @@ def apply_evacuee_move(S, P, T, w, b, e, k, mode):
 @njit(cache=True)
 def escort_follows(S, P, T, w, b, e, r, c):
     """The LLR escorting evacuee e moves with it to (r, c) from the cell they
-    shared, if that fits in its speed and it may enter the cell; there it
-    intercepts any self-evacuating evacuee in range."""
+    shared, if that fits in its speed and it may enter the cell.  It is busy, so
+    it intercepts nobody on its way."""
     W = T.terrain.shape[1]
-    N = S.evac_pos.shape[1]
     for m in range(T.kinds.shape[0]):
         with_it = S.resc_pos[b, m, 0] == w.snap_pos[e, 0] and S.resc_pos[b, m, 1] == w.snap_pos[e, 1]
         fits = w.moved[m] + 1 <= P.llr_speed
         if S.resc_escort[b, m] == e and with_it and fits and w.pass_llr[r * W + c]:
             S.resc_pos[b, m, 0] = r
             S.resc_pos[b, m, 1] = c
-            for o in range(N):
-                if S.mode[b, o] == SELF and captures(r, c, S.evac_pos[b, o, 0], S.evac_pos[b, o, 1], P.capture_radius):
-                    intercept(S, b, o, m, S.t[b] + 1)
 
 
 # ----------------------------------------------------------------------------
@@ -892,6 +901,64 @@ def draw_scenario(S, T, w, b, seed, starts, goals, blocked):
 
 
 @njit(cache=True)
+def draw_crowd(S, T, w, b, seed, starts, goals, blocked):
+    """A clustered crowd (``crowd__start=clustered``, docs/model.md "Episode start"): the fire origin
+    as :func:`draw_scenario` draws it, one start region (``T.crowd_ptr``), each evacuee's start
+    uniformly among the region's cells, and for each the safe zone of ``T.crowd_goals`` with the
+    shortest route from its start with the origin burning (ties: the first; never its own cell).
+    An attempt is redrawn when the origin is an LLR's start or on an evacuee's start, or an
+    evacuee reaches no safe zone.  Returns the origin cell and False (the evacuees' distance
+    fields are left to :func:`start_episode`)."""
+    H, W = T.terrain.shape
+    N = S.evac_pos.shape[1]
+    n_origins, n_regions, n_zones = T.origins.shape[0], T.crowd_ptr.shape[0] - 1, T.crowd_goals.shape[0]
+    scenario_rng = np.zeros(1, dtype=np.uint64)
+    scenario_rng[0] = derive_seed(seed, STREAM_SCENARIO)
+    dist = np.empty(H * W, dtype=np.float64)
+    best = np.empty(N, dtype=np.float64)
+    for _attempt in range(200):
+        k = rand_int(scenario_rng, 0, n_origins)
+        q = T.origin_ptr[k] + rand_int(scenario_rng, 0, T.origin_ptr[k + 1] - T.origin_ptr[k])
+        orr, occ = T.origin_cells[q, 0], T.origin_cells[q, 1]
+        oi = orr * W + occ
+        g = rand_int(scenario_rng, 0, n_regions)
+        lo, n_cells = T.crowd_ptr[g], T.crowd_ptr[g + 1] - T.crowd_ptr[g]
+        ok = n_cells > 0 and not on_llr_start(T, oi)
+        for e in range(N):
+            qs = lo + rand_int(scenario_rng, 0, max(n_cells, 1))
+            if n_cells > 0:
+                starts[e, 0], starts[e, 1] = T.crowd_cells[qs, 0], T.crowd_cells[qs, 1]
+                ok = ok and starts[e, 0] * W + starts[e, 1] != oi
+            best[e] = INF
+        if not ok:
+            continue
+        blocked[oi] = False
+        for z in range(n_zones):
+            gr, gc = T.crowd_goals[z, 0], T.crowd_goals[z, 1]
+            if gr * W + gc == oi:
+                continue
+            distance_field(blocked, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+            for e in range(N):
+                d = dist[starts[e, 0] * W + starts[e, 1]]
+                if d > 0.0 and d < best[e]:
+                    best[e] = d
+                    goals[e, 0], goals[e, 1] = gr, gc
+        blocked[oi] = T.acc_evac[oi]
+        for e in range(N):
+            ok = ok and best[e] < INF
+        if ok:
+            return orr, occ, False
+    # unreachable with a sensible region: the first origin, the region's first cell, the first zone
+    for e in range(N):
+        if T.crowd_ptr[1] > 0:
+            starts[e, 0], starts[e, 1] = T.crowd_cells[0, 0], T.crowd_cells[0, 1]
+        else:
+            starts[e, 0], starts[e, 1] = T.pairs[0, 0], T.pairs[0, 1]
+        goals[e, 0], goals[e, 1] = T.crowd_goals[0, 0], T.crowd_goals[0, 1]
+    return T.origins[0, 0], T.origins[0, 1], False
+
+
+@njit(cache=True)
 def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, have_fields):
     """The state of env b at t = 0 of episode ``seed``: the fire at its
     origin, the rescuers at their starts, the evacuees at theirs in panic
@@ -955,7 +1022,10 @@ def reset_kernel(idx, seeds, S, P, T):
         b, seed = idx[j], seeds[j]
         S.rng_fire[b] = derive_seed(seed, STREAM_FIRE)
         S.rng_evac[b] = derive_seed(seed, STREAM_EVACUEE)
-        orr, occ, drawn = draw_scenario(S, T, w, b, seed, starts, goals, blocked)
+        if P.crowd_clustered:
+            orr, occ, drawn = draw_crowd(S, T, w, b, seed, starts, goals, blocked)
+        else:
+            orr, occ, drawn = draw_scenario(S, T, w, b, seed, starts, goals, blocked)
         start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, drawn)
 
 

@@ -24,8 +24,10 @@ LLR ``(r, theta, psi)``, concatenated; ``r`` in [0, R] with R the kind's
 array holds the components at :data:`RESCUER_ACTION` positions (psi unused by
 an HLR); :attr:`Layout.joint_slots` maps one to the other.
 
-Names: rescuers are named by :func:`agent_names` (``"hlr"``, ``"llr"``,
-``"llr_1"``...), evacuees the same way (``"evacuee"``, ``"evacuee_1"``...);
+Names: rescuers are named by :func:`agent_names` (``"hlr"``, ``"llr"`` for the
+default team; ``"hlr_0"``, ``"llr_0"``, ``"llr_1"``... for any team with two
+agents of a kind), evacuees the same way (``"evacuee"`` alone, else
+``"evacuee_0"``, ``"evacuee_1"``...);
 a vector entry is ``"<agent>.<field>"`` or ``"time"``, a grid channel
 ``"terrain.type_i"``..., ``"fov.<rescuer>"`` or ``"seen_fire"``, a joint action
 component ``"<rescuer>.<component>"``.
@@ -85,13 +87,18 @@ ACTION_COMPONENTS: dict[str, tuple[str, ...]] = {"hlr": ("r", "theta"), "llr": (
 
 
 def agent_names(kinds: tuple[str, ...] | list[str]) -> list[str]:
-    """Names for agents of the given kinds in order: the first of a kind is
-    called by its kind (``"hlr"``, ``"llr"``), later ones ``"hlr_1"``, ``"hlr_2"``..."""
+    """Names for agents of the given kinds in order.  A team with at most one agent of each kind
+    (the paper's ``("hlr", "llr")``, one evacuee) calls each by its kind (``"hlr"``, ``"llr"``,
+    ``"evacuee"``); any other team numbers every agent within its kind from 0, in team order
+    (``("hlr", "llr", "llr")``: ``"hlr_0"``, ``"llr_0"``, ``"llr_1"``)."""
+    kinds = list(kinds)
+    if len(set(kinds)) == len(kinds):
+        return kinds
     seen: dict[str, int] = {}
     names = []
     for kind in kinds:
         k = seen.get(kind, 0)
-        names.append(kind if k == 0 else f"{kind}_{k}")
+        names.append(f"{kind}_{k}")
         seen[kind] = k + 1
     return names
 
@@ -382,3 +389,103 @@ def _lookup(names: list[str], name: str, what: str) -> int:
         return names.index(name)
     except ValueError:
         raise KeyError(f"no {what} called {name!r}; there are {names}") from None
+
+
+# ----------------------------------------------------------------------------
+# the global state (a centralized critic's input; PettingZoo's state())
+# ----------------------------------------------------------------------------
+STATE_RESCUER_FIELDS: tuple[str, ...] = ("row", "col", "cos", "sin", "escorting")
+"""Fields of one rescuer's record in the global state: position scaled to [0, 1], heading, and 1 while
+it escorts an evacuee (an LLR is then busy and ignores its actions), else 0."""
+STATE_EVACUEE_FIELDS: tuple[str, ...] = (
+    "self", "guided", "safe", "casualty", "row", "col", "cos", "sin", "panic", "safe_row", "safe_col", "in_view",
+)  # fmt: skip
+"""Fields of one evacuee's record in the global state, its true values whether seen or not: its mode one-hot
+(self, guided, safe, casualty), position scaled to [0, 1], heading, panic gamma, its safe zone scaled to
+[0, 1], and 1 when a rescuer sees it this step."""
+STATE_GRIDS: tuple[str, ...] = ("burning", "seen_fire")
+"""The flattened H x W grids at the end of the global state, row-major: the true fire, and the fire the
+team has seen so far."""
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Positions of the entries of the global state, a float32 vector for a centralized critic
+    (PettingZoo's ``state()``): the hidden truth the rescuers' observation leaves out.
+
+    ``M * 5 + N * 12 + 1 + 2 * H * W`` entries: per rescuer :data:`STATE_RESCUER_FIELDS`, per
+    evacuee :data:`STATE_EVACUEE_FIELDS` (true values, seen or not), the time ``min(1, t / T_max)``
+    as in the observation, then the :data:`STATE_GRIDS` (true fire, seen fire), each ``H * W``
+    0/1 entries in row-major order.  Every entry lies in [0, 1] except cos/sin in [-1, 1].  The
+    static terrain is not repeated (it is in the observation's grid and never changes)."""
+
+    n_rescuers: int
+    n_evacuees: int
+    height: int
+    width: int
+
+    @property
+    def rescuer_stride(self) -> int:
+        """Entries per rescuer record."""
+        return len(STATE_RESCUER_FIELDS)
+
+    @property
+    def evacuee_stride(self) -> int:
+        """Entries per evacuee record."""
+        return len(STATE_EVACUEE_FIELDS)
+
+    @property
+    def evacuee_base(self) -> int:
+        """Index of the first evacuee record."""
+        return self.n_rescuers * self.rescuer_stride
+
+    @property
+    def time_index(self) -> int:
+        """Index of the time entry."""
+        return self.evacuee_base + self.n_evacuees * self.evacuee_stride
+
+    def grid_slice(self, name: str) -> slice:
+        """The entries of the flattened grid ``name`` of :data:`STATE_GRIDS`."""
+        k = STATE_GRIDS.index(name)
+        cells = self.height * self.width
+        start = self.time_index + 1 + k * cells
+        return slice(start, start + cells)
+
+    @property
+    def size(self) -> int:
+        """Length of the global state vector."""
+        return self.time_index + 1 + len(STATE_GRIDS) * self.height * self.width
+
+    def rescuer_index(self, m: int, name: str) -> int:
+        """Index of field ``name`` of :data:`STATE_RESCUER_FIELDS` of rescuer ``m``."""
+        _check_index(m, self.n_rescuers, "rescuer")
+        return m * self.rescuer_stride + STATE_RESCUER_FIELDS.index(name)
+
+    def evacuee_index(self, e: int, name: str) -> int:
+        """Index of field ``name`` of :data:`STATE_EVACUEE_FIELDS` of evacuee ``e``."""
+        _check_index(e, self.n_evacuees, "evacuee")
+        return self.evacuee_base + e * self.evacuee_stride + STATE_EVACUEE_FIELDS.index(name)
+
+    def names(self, rescuer_names: tuple[str, ...], evacuee_names: tuple[str, ...]) -> list[str]:
+        """Name of every entry: ``"hlr.row"``, ..., ``"evacuee.panic"``, ..., ``"time"``, ``"burning[0]"``..."""
+        out = [f"{a}.{f}" for a in rescuer_names for f in STATE_RESCUER_FIELDS]
+        out += [f"{a}.{f}" for a in evacuee_names for f in STATE_EVACUEE_FIELDS]
+        out.append(TIME_FIELD)
+        for g in STATE_GRIDS:
+            out += [f"{g}[{i}]" for i in range(self.height * self.width)]
+        return out
+
+    @property
+    def low(self) -> np.ndarray:
+        """Lower bound of every entry (float32): -1 for cos/sin, else 0."""
+        low = np.zeros(self.size, dtype=np.float32)
+        for m in range(self.n_rescuers):
+            low[[self.rescuer_index(m, "cos"), self.rescuer_index(m, "sin")]] = -1.0
+        for e in range(self.n_evacuees):
+            low[[self.evacuee_index(e, "cos"), self.evacuee_index(e, "sin")]] = -1.0
+        return low
+
+    @property
+    def high(self) -> np.ndarray:
+        """Upper bound of every entry (float32): 1."""
+        return np.ones(self.size, dtype=np.float32)

@@ -20,7 +20,8 @@ import numpy as np
 from fireevac.config import SimConfig
 from fireevac.core import kernels as K
 from fireevac.core.fire import FireModel, make_fire_model
-from fireevac.core.layout import Layout
+from fireevac.core.layout import STATE_EVACUEE_FIELDS, Layout, StateLayout
+from fireevac.core.outcome import MODE_NAMES
 from fireevac.core.rng import next_episode_seed
 from fireevac.core.state import State, allocate_state, build_params, build_tables, kernel_view
 from fireevac.world.maps import CityMap
@@ -90,6 +91,8 @@ class Sim:
         self.action_high = layout.action_high
         self._joint_slots = layout.joint_slots
         self._obs_offsets = layout.obs.offsets()
+        self.state_layout = StateLayout(M, N, H, W)
+        """Where each entry of :meth:`global_state` sits (``core/layout.py``)."""
         # end of layout
         self._serial = cfg.parallel_min_batch > B
         self._actions = np.zeros((B, M, 3), dtype=np.float64)
@@ -253,6 +256,42 @@ class Sim:
             "evacuee_rescuer_memory": s.resc_memory_pos[i].copy(),
             "evacuee_rescuer_memory_step": s.resc_memory_step[i].copy(),
         }
+
+    def global_state(self, index: np.ndarray | None = None) -> np.ndarray:
+        """The global state of envs ``index`` (all by default), ``(len, S)`` float32: the true
+        rescuers, evacuees and fire a centralized critic may see, laid out by
+        :class:`fireevac.core.layout.StateLayout` (``self.state_layout``).  A view of the state
+        arrays, no rule: it reads what the step wrote."""
+        s, L = self.state, self.state_layout
+        i = np.arange(self.num_envs) if index is None else np.asarray(index, dtype=np.int64)
+        n, M, N = len(i), self.M, self.N
+        out = np.empty((n, L.size), dtype=np.float32)
+        rs, cs = 1.0 / max(self.H - 1, 1), 1.0 / max(self.W - 1, 1)
+        resc = np.empty((n, M, L.rescuer_stride), dtype=np.float32)
+        resc[..., 0] = s.resc_pos[i, :, 0] * rs
+        resc[..., 1] = s.resc_pos[i, :, 1] * cs
+        resc[..., 2] = np.cos(s.resc_heading[i])
+        resc[..., 3] = np.sin(s.resc_heading[i])
+        resc[..., 4] = s.resc_escort[i] >= 0
+        out[:, : L.evacuee_base] = resc.reshape(n, -1)
+        ev = np.empty((n, N, L.evacuee_stride), dtype=np.float32)
+        mode = s.mode[i]
+        for k, name in enumerate(MODE_NAMES):  # the one-hot of the mode: self, guided, safe, casualty
+            ev[..., STATE_EVACUEE_FIELDS.index(name)] = mode == k
+        ev[..., 4] = s.evac_pos[i, :, 0] * rs
+        ev[..., 5] = s.evac_pos[i, :, 1] * cs
+        ev[..., 6] = np.cos(s.evac_heading[i])
+        ev[..., 7] = np.sin(s.evac_heading[i])
+        ev[..., 8] = s.panic[i]
+        ev[..., 9] = s.goal[i, :, 0] * rs
+        ev[..., 10] = s.goal[i, :, 1] * cs
+        ev[..., 11] = s.in_view[i]
+        out[:, L.evacuee_base : L.time_index] = ev.reshape(n, -1)
+        horizon = float(self.config.obs_time_horizon or self.config.max_steps)
+        out[:, L.time_index] = np.minimum(1.0, s.t[i] / horizon)
+        out[:, L.grid_slice("burning")] = s.burning[i]
+        out[:, L.grid_slice("seen_fire")] = s.seen_fire[i]
+        return out
 
     def planned_paths(self, actions: np.ndarray, b: int = 0) -> tuple[list[np.ndarray], np.ndarray]:
         """The paths the rescuers of env ``b`` will follow in the next step with ``actions`` (as

@@ -192,6 +192,7 @@ def _param_values(cfg: SimConfig, H: int, W: int) -> dict[str, float | int | boo
         diagonal=max(math.hypot(H - 1, W - 1), 1.0),
         max_steps=int(cfg.max_steps),
         stop_on_capture=bool(cfg.stop_on_capture),
+        crowd_clustered=bool(cfg.crowd.start == "clustered"),
     )
 
 
@@ -249,6 +250,9 @@ Tables = namedtuple(
         "start_cells",
         "goal_ptr",  # CSR: candidate safe cells of pair p within pair_radius
         "goal_cells",
+        "crowd_ptr",  # CSR: a clustered crowd's candidate start cells, per region (empty unless clustered)
+        "crowd_cells",
+        "crowd_goals",  # (Z, 2) the safe zones a clustered crowd heads for
     ],
 )
 Tables.__doc__ = "What is fixed per map, team and scenario (see :func:`build_tables`)."
@@ -301,6 +305,7 @@ def build_tables(cfg: SimConfig, city: CityMap, scenario: Scenario) -> Tables:
     start_ptr, start_cells = candidates(pairs[:, :2], cfg.pair_radius, acc_evac_grid)
     goal_ptr, goal_cells = candidates(pairs[:, 2:], cfg.pair_radius, acc_evac_grid)
     M = len(cfg.rescuers)
+    crowd_ptr, crowd_cells, crowd_goals = crowd_tables(cfg, city, scenario, acc_evac_grid)
     return Tables(
         terrain,
         np.array([KIND_HLR if k == "hlr" else KIND_LLR for k in cfg.rescuers], dtype=np.int64),
@@ -323,4 +328,49 @@ def build_tables(cfg: SimConfig, city: CityMap, scenario: Scenario) -> Tables:
         start_cells,
         goal_ptr,
         goal_cells,
+        crowd_ptr,
+        crowd_cells,
+        crowd_goals,
+    )
+
+
+def crowd_tables(
+    cfg: SimConfig, city: CityMap, scenario: Scenario, acc_evac: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The start regions (CSR: ``ptr``, ``cells``) and safe zones ``(Z, 2)`` of a clustered crowd
+    (``cfg.crowd``, docs/model.md "Episode start"); empty unless ``crowd.start == "clustered"``.
+
+    The centre, radius and safe zones come from the configuration, else from the scenario's
+    ``crowd`` region, else: one region per scenario pair around its start (each episode draws
+    one), radius :data:`fireevac.config.CROWD_RADIUS`, and the distinct safe zones of the pairs.
+    A region holds the evacuee-accessible cells within the radius of its centre that are connected
+    to it (a start across a wall could never reach a safe zone the centre reaches)."""
+    from fireevac.config import CROWD_RADIUS
+    from fireevac.world.scenario import check_crowd_cells
+
+    empty = (np.zeros(1, dtype=np.int64), np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2), dtype=np.int64))
+    crowd = cfg.crowd
+    if crowd.start != "clustered":
+        return empty
+    region = scenario.crowd
+    check_crowd_cells(crowd.centre or None, crowd.safe_zones, city, cfg.terrain, "configuration", "crowd__")
+    centre = tuple(crowd.centre) or (region.centre if region is not None else None)
+    radius = crowd.radius
+    if radius is None:
+        radius = region.radius if region is not None and region.radius is not None else CROWD_RADIUS
+    zones = tuple(crowd.safe_zones) or (region.safe_zones if region is not None else None)
+    if not zones:
+        zones = tuple(dict.fromkeys((int(p[2]), int(p[3])) for p in scenario.pairs))
+    centres = np.array([centre], dtype=np.int64) if centre is not None else scenario.pairs[:, :2].astype(np.int64)
+    labels = components(acc_evac)
+    ptr, cells = [0], []
+    for r, c in centres:
+        cand_ptr, cand = candidates(np.array([[r, c]]), float(radius), acc_evac)
+        keep = cand[labels[cand[:, 0], cand[:, 1]] == labels[r, c]]
+        cells.append(keep)
+        ptr.append(ptr[-1] + len(keep))
+    return (
+        np.array(ptr, dtype=np.int64),
+        np.concatenate(cells).astype(np.int64).reshape(-1, 2),
+        np.array(zones, dtype=np.int64).reshape(-1, 2),
     )

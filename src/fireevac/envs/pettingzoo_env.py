@@ -18,6 +18,7 @@ from fireevac.envs.spaces import (
     agent_names,
     observation_space,
     rescuer_action_space,
+    state_space,
 )
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
@@ -26,8 +27,11 @@ from fireevac.world.scenario import Scenario
 class FireEvacParallelEnv(ParallelEnv):
     """The rescuer team as PettingZoo agents (spec sections 4 and 5).
 
-    Agents: one per rescuer of ``config.rescuers``, named ``"hlr"``, ``"llr"``
-    (further ones of a kind ``"hlr_1"``, ``"llr_1"``...).
+    Agents: one per rescuer of ``config.rescuers``, in team order.  The default team (one HLR, one
+    LLR) names them ``"hlr"``, ``"llr"``; any team with two rescuers of a kind numbers every rescuer
+    within its kind from 0 (``rescuers=("hlr", "llr", "llr")``: ``"hlr_0"``, ``"llr_0"``, ``"llr_1"``).
+    The action spaces follow the kinds (2 numbers per HLR, 3 per LLR); the joint action of
+    :class:`fireevac.envs.JointEnv` concatenates them in this order.
 
     Observation: the same ``Dict({"vector", "grid"})`` for every agent (each
     agent gets its own copy); see ``fireevac.envs.spaces``.
@@ -48,6 +52,14 @@ class FireEvacParallelEnv(ParallelEnv):
     ``hazard_time``, ``safe_zone``, ``fire_origin``, ``burning_cells``,
     ``rescuer_pos``, ``rescuer_heading``, ``t``, ``episode_seed``,
     ``outcome`` (code) and ``outcome_name``.
+
+    Global state (``state()``, ``state_space``; PettingZoo's hook for centralized training with
+    decentralized execution): a float32 vector of the hidden truth, the same for the whole team:
+    per rescuer its position, heading and whether it escorts an evacuee; per evacuee its true mode
+    (one-hot), position, heading, panic, safe zone and whether it is in view; the time; the true
+    fire and the fire seen so far as flattened H x W grids (layout and bounds:
+    ``fireevac.core.layout.StateLayout``, ``self.sim.state_layout``).  A critic may read it;
+    the policy must not (spec section 5: the evacuees and the unseen fire are hidden).
 
     Seeding: ``reset(seed=s)`` runs the episode of seed ``s`` (the same as env
     0 of ``VectorEnv(1)`` reset with ``s``); ``reset()`` afterwards continues
@@ -82,6 +94,8 @@ class FireEvacParallelEnv(ParallelEnv):
         self._act_spaces = {a: rescuer_action_space(self.sim, m) for m, a in enumerate(self.possible_agents)}
         self.observation_spaces = self._obs_spaces
         self.action_spaces = self._act_spaces
+        self.state_space: spaces.Box = state_space(self.sim)
+        """Space of :meth:`state`."""
         self._joint = np.zeros((1, self.sim.action_size), dtype=np.float64)
         self._started = False
 
@@ -160,6 +174,12 @@ class FireEvacParallelEnv(ParallelEnv):
     def _infos(self) -> dict[str, dict[str, Any]]:
         info = C.single_info(self.sim)
         return {a: C.copy_info(info) for a in self.possible_agents}
+
+    def state(self) -> np.ndarray:
+        """The global state (class docstring), a fresh float32 array of ``state_space.shape``."""
+        if not self._started:
+            raise RuntimeError("call reset() before state()")
+        return self.sim.global_state(np.array([0]))[0]
 
     def render(self) -> np.ndarray | None:
         """RGB frame (uint8, H' x W' x 3) for ``render_mode="rgb_array"``, else None."""

@@ -13,6 +13,10 @@ Observation (one environment), shared by every rescuer:
 - ``grid`` uint8 0/1 ``(4 + M + 1, H, W)``: terrain Types I..IV, one field of
   view per rescuer, the fire seen so far.
 
+Global state (``state_space``; PettingZoo's ``state()``, for a centralized
+critic): float32 ``(5M + 12N + 1 + 2 H W,)``, the true rescuers, evacuees and
+fire (``fireevac.core.layout.StateLayout``).
+
 Actions, in physical units (spec section 4): HLR ``(r, theta)``, LLR
 ``(r, theta, psi)``; ``r`` in [0, R], angles in [-pi, pi].  The joint action
 concatenates them in the order of ``config.rescuers``.
@@ -34,6 +38,7 @@ __all__ = [
     "joint_action_space",
     "observation_space",
     "rescuer_action_space",
+    "state_space",
     "vector_bounds",
 ]
 
@@ -73,3 +78,10 @@ def rescuer_action_space(sim: Sim, m: int) -> spaces.Box:
     """Action space of rescuer ``m``: HLR ``(r, theta)``, LLR ``(r, theta, psi)`` (spec section 4)."""
     part = sim.layout.action_slices[m]
     return spaces.Box(low=sim.action_low[part].copy(), high=sim.action_high[part].copy(), dtype=np.float32)
+
+
+def state_space(sim: Sim) -> spaces.Box:
+    """Space of the global state of one environment (``sim.global_state``): a float32 ``Box`` with the
+    bounds of :class:`fireevac.core.layout.StateLayout`."""
+    L = sim.state_layout
+    return spaces.Box(low=L.low, high=L.high, dtype=np.float32)

@@ -20,7 +20,7 @@ from gymnasium.vector.utils import batch_space
 from fireevac.core.outcome import OUTCOME_NAMES
 from fireevac.core.sim import Sim
 from fireevac.envs import _common as C
-from fireevac.envs.spaces import joint_action_space, observation_space
+from fireevac.envs.spaces import joint_action_space, observation_space, state_space
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
 
@@ -38,8 +38,9 @@ class VectorEnv(GymVectorEnv):
     Observation: ``{"vector": float32 (num_envs, V), "grid": uint8 (num_envs, C, H, W)}``,
     the same for every rescuer (see ``fireevac.envs.spaces``); always copies.
 
-    Action: float array ``(num_envs, D)``, the joint action in physical units
-    (default team D = 5: HLR r, theta; LLR r, theta, psi).  Out-of-range values
+    Action: float array ``(num_envs, D)``, the joint action in physical units, every
+    rescuer's action in team order, 2 numbers per HLR and 3 per LLR (default team
+    D = 5: HLR r, theta; LLR r, theta, psi); ``sim.layout.action_names`` names them.  Out-of-range values
     are clipped; NaN, infinite values and wrong shapes raise ``ValueError``.
 
     Reward: the team reward of spec section 5; terminated: interception,
@@ -87,6 +88,8 @@ class VectorEnv(GymVectorEnv):
         self.single_action_space = joint_action_space(self.sim)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.single_state_space = state_space(self.sim)
+        """Space of one env's global state (:meth:`state`; see ``FireEvacParallelEnv.state``)."""
         self._started = False
 
     # ------------------------------------------------------------------
@@ -146,6 +149,13 @@ class VectorEnv(GymVectorEnv):
 
     def _obs(self) -> dict[str, np.ndarray]:
         return {"vector": self.sim.obs_vector.copy(), "grid": self.sim.obs_grid.copy()}
+
+    def state(self) -> np.ndarray:
+        """The global state of every env, ``(num_envs, S)`` float32, for a centralized critic: the
+        hidden truth of ``fireevac.core.layout.StateLayout`` (see ``FireEvacParallelEnv.state``)."""
+        if not self._started:
+            raise RuntimeError("call reset() before state()")
+        return self.sim.global_state()
 
     def render(self) -> np.ndarray:
         """RGB frame ``(H', W', 3)`` uint8 of env 0 (``fireevac.render.frame.render_frame``)."""

@@ -22,6 +22,7 @@ from typing import Any
 from fireevac.cliutil import (
     UsageError,
     add_policy_argument,
+    add_set_argument,
     check_output_path,
     non_negative_int,
     positive_int,
@@ -80,6 +81,18 @@ def _add_common(p: argparse.ArgumentParser, episodes_help: str) -> None:
         help="scenario file; 'default' uses the file next to the map or derives one (default: default)",
     )
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_set_argument(
+        p,
+        "; the environment's radii (--env, --radius) replace pair_radius and fire_radius, and the rescue condition "
+        "keeps going after the interception until the evaluation horizon",
+    )
+
+
+def _base_config(args: argparse.Namespace):
+    """The ``SimConfig`` the cells start from: the defaults with ``--set`` applied."""
+    from fireevac.cli import build_config, parse_overrides
+
+    return build_config(parse_overrides(args.overrides))
 
 
 def _progress_bar(total: int, desc: str, disabled: bool):
@@ -211,6 +224,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from fireevac.eval.runner import evaluate_cell
     from fireevac.eval.tables import table1_row_text
 
+    base = _base_config(args)
     _check_inputs(args)
     radius = env_radius(args.env, args.radius)
     out = check_output_path(args.records, ".csv") if args.records is not None else None
@@ -227,7 +241,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     ec = EvalConfig(episodes=args.episodes, seed=args.seed, batch_size=args.batch_size)
     bar = _progress_bar(len(CONDITIONS) * args.episodes, f"Env-{args.env} r={format_radius(radius)}", args.no_progress)
     try:
-        cell = evaluate_cell(args.policy, args.env, args.radius, eval_config=ec, map=args.map,
+        cell = evaluate_cell(args.policy, args.env, args.radius, eval_config=ec, map=args.map, base=base,
                              scenario=args.scenario, progress=bar.update, record_seeds=record_seeds)  # fmt: skip
     except (EvalError, PolicyError) as exc:
         raise UsageError(str(exc)) from None
@@ -326,6 +340,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
     ray_args = getattr(args, "address", None) is not None or getattr(args, "num_cpus", None) is not None
     if ray_args and not getattr(args, "ray", False):
         raise UsageError("--address and --num-cpus go with --ray")
+    base = _base_config(args)
     _check_inputs(args)
     try:
         prepare_out_dir(args.out)  # before any simulation; reproduce() checks again when it moves the run in
@@ -347,7 +362,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
 
         try:
             res = reproduce(args.policy, args.out, ec, map=args.map, scenario=args.scenario, progress=progress,
-                            run_cells=run_cells)  # fmt: skip
+                            run_cells=run_cells, base=base)  # fmt: skip
         except (EvalError, PolicyError) as exc:
             raise UsageError(str(exc)) from None
         finally:

@@ -31,23 +31,51 @@ N_PAIRS = 40
 
 
 @dataclass(frozen=True)
+class CrowdRegion:
+    """Where a clustered crowd starts (the ``"crowd"`` object of a scenario file; used with
+    ``crowd__start=clustered``, docs/model.md "Episode start").  Each field may be left out (None);
+    the configuration's ``crowd__*`` settings, when given, take precedence."""
+
+    centre: tuple[int, int] | None = None
+    """``(row, col)`` of the start region's centre (an evacuee-accessible cell)."""
+    radius: float | None = None
+    """Radius of the start region, cells (>= 0)."""
+    safe_zones: tuple[tuple[int, int], ...] | None = None
+    """The safe-zone cells the crowd heads for (each evacuee: the nearest by route)."""
+
+    def to_dict(self) -> dict:
+        """The ``"crowd"`` object of the file format (only the fields that are set)."""
+        out: dict = {}
+        if self.centre is not None:
+            out["centre"] = list(self.centre)
+        if self.radius is not None:
+            out["radius"] = self.radius
+        if self.safe_zones is not None:
+            out["safe_zones"] = [list(z) for z in self.safe_zones]
+        return out
+
+
+@dataclass(frozen=True)
 class Scenario:
     """Fire origins ``(K, 2)``, start/safe pairs ``(P, 4)`` as (sr, sc, gr, gc),
-    and optional rescuer start cells by kind."""
+    optional rescuer start cells by kind, and an optional clustered-crowd region."""
 
     fire_origins: np.ndarray
     pairs: np.ndarray
     rescuer_starts: dict[str, tuple[int, int]]
     name: str = "derived"
     path: Path | None = None
+    crowd: CrowdRegion | None = None
 
     def to_json(self) -> str:
         """The scenario in file format, one entry per line."""
         origins = ",\n  ".join(json.dumps(o) for o in self.fire_origins.tolist())
         pairs = ",\n  ".join(json.dumps({"start": p[:2].tolist(), "safe": p[2:].tolist()}) for p in self.pairs)
         starts = json.dumps({k: list(v) for k, v in self.rescuer_starts.items()})
+        crowd = f',\n "crowd": {json.dumps(self.crowd.to_dict())}' if self.crowd is not None else ""
         return (
-            f'{{\n "fire_origins": [\n  {origins}\n ],\n "pairs": [\n  {pairs}\n ],\n "rescuer_starts": {starts}\n}}\n'
+            f'{{\n "fire_origins": [\n  {origins}\n ],\n "pairs": [\n  {pairs}\n ],\n "rescuer_starts": {starts}'
+            f"{crowd}\n}}\n"
         )
 
 
@@ -398,7 +426,7 @@ def parse_scenario(text: str, path: str | Path = "<string>") -> Scenario:
         raise MapError("invalid scenario: JSON nested too deeply (a scenario is three levels deep)", path) from None
     if not isinstance(data, dict):
         raise MapError("a scenario file holds a JSON object", path)
-    unknown = set(data) - {"fire_origins", "pairs", "rescuer_starts", "map"}
+    unknown = set(data) - {"fire_origins", "pairs", "rescuer_starts", "crowd", "map"}
     if unknown:
         raise MapError(f"unknown scenario keys {sorted(unknown)}", path)
     origins = data.get("fire_origins")
@@ -427,7 +455,31 @@ def parse_scenario(text: str, path: str | Path = "<string>") -> Scenario:
         rescuer_starts=starts,
         name=Path(str(path)).name,
         path=Path(str(path)),
+        crowd=_parse_crowd(data["crowd"], path) if "crowd" in data else None,
     )
+
+
+def _parse_crowd(given, path) -> CrowdRegion:
+    """The ``"crowd"`` object of a scenario file: ``{"centre": [r, c], "radius": 3, "safe_zones": [[r, c], ...]}``,
+    every key optional."""
+    if not isinstance(given, dict):
+        example = '{"centre": [r, c], "radius": 3}'
+        raise MapError(f"'crowd' must be an object like {example}, got {_short(given)}", path)
+    unknown = set(given) - {"centre", "radius", "safe_zones"}
+    if unknown:
+        raise MapError(f"crowd has unknown keys {sorted(unknown)} (use centre, radius, safe_zones)", path)
+    centre = _cell(given["centre"], "crowd.centre", path) if "centre" in given else None
+    radius = given.get("radius")
+    if radius is not None and (
+        isinstance(radius, bool) or not isinstance(radius, int | float) or not math.isfinite(radius) or radius < 0
+    ):
+        raise MapError(f"crowd.radius must be a number >= 0, got {_short(radius)}", path)
+    zones = None
+    if "safe_zones" in given:
+        if not isinstance(given["safe_zones"], list) or not given["safe_zones"]:
+            raise MapError("crowd.safe_zones must be a non-empty list of [row, col]", path)
+        zones = tuple(_cell(z, f"crowd.safe_zones[{i}]", path) for i, z in enumerate(given["safe_zones"]))
+    return CrowdRegion(centre, None if radius is None else float(radius), zones)
 
 
 def validate_scenario(scn: Scenario, city: CityMap, table: TerrainTable | None = None) -> Scenario:
@@ -456,6 +508,8 @@ def validate_scenario(scn: Scenario, city: CityMap, table: TerrainTable | None =
                 raise MapError(f"pairs[{i}].{what} = ({r}, {c}) is a cell the evacuee may not occupy", where)
         if (sr, sc) == (gr, gc):
             raise MapError(f"pairs[{i}]: start and safe zone are the same cell ({sr}, {sc})", where)
+    if scn.crowd is not None:
+        check_crowd_cells(scn.crowd.centre, scn.crowd.safe_zones, city, table, where, "crowd.")
     llr_start = scn.rescuer_starts.get("llr")
     for k, (orr, occ) in enumerate(scn.fire_origins):
         if llr_start is not None and (orr, occ) == tuple(llr_start):
@@ -473,6 +527,20 @@ def validate_scenario(scn: Scenario, city: CityMap, table: TerrainTable | None =
                     where,
                 )
     return scn
+
+
+def check_crowd_cells(centre, safe_zones, city: CityMap, table: TerrainTable, where, prefix: str) -> None:
+    """Refuse a crowd centre or safe zone off the map or on a cell the evacuee may not occupy
+    (``prefix`` names the setting: ``"crowd."`` in a scenario file, ``"crowd__"`` in the configuration)."""
+    H, W = city.shape
+    acc = access_mask(city, table, EVACUEE)
+    cells = [(f"{prefix}centre", centre)] if centre is not None else []
+    cells += [(f"{prefix}safe_zones[{i}]", z) for i, z in enumerate(safe_zones or ())]
+    for what, (r, c) in cells:
+        if not (0 <= r < H and 0 <= c < W):
+            raise MapError(f"{what} = ({r}, {c}) is off the {H}x{W} map", where)
+        if not acc[r, c]:
+            raise MapError(f"{what} = ({r}, {c}) is a cell the evacuee may not occupy", where)
 
 
 def scenario_path_for(city: CityMap) -> Path | None:
@@ -518,5 +586,5 @@ def resolve(
         scn = read_scenario(scenario)
     starts = default_rescuer_starts(city, table or TerrainTable())
     starts.update(scn.rescuer_starts)
-    full = Scenario(scn.fire_origins, scn.pairs, starts, scn.name, scn.path)
+    full = Scenario(scn.fire_origins, scn.pairs, starts, scn.name, scn.path, scn.crowd)
     return city, validate_scenario(full, city, table)
