@@ -15,6 +15,10 @@ the v2 code is proved to add its effects without touching anything else.  The
 info keys that v2 added (``V2_INFO_KEYS``) are left out of those hashes.  The two
 policy cells run on the defaults and were re-recorded with the v2 model.
 
+Issue 11 changed the crowd rollout on purpose, and only it: an LLR escorts one evacuee at a time,
+so a busy LLR no longer intercepts (before, the evacuees it met were guided by nobody); with one
+LLR and one evacuee nothing changes, and the other digests are those recorded before.
+
 The rollouts: ``VectorEnv`` with B = 8, 300 steps of seeded random actions with
 auto-reset, on the default map, on two generated maps and with a crowd
 (three evacuees, a second LLR); and one Table I cell
@@ -53,7 +57,7 @@ EXPECTED = {
     "default": "2550c7e0ca37f7b0c66541f5125ecea9ad95ce85c2015ba3578958d333d96a3d",
     "random-19x23-s4": "739bcd60bbb2e83763496ca42a878f3c25b7a418111033a5f78dbf63150c5162",
     "random-31x27-s11": "58d4826b161e8cc3ca783506e887414dba8fee318e0c66600008beaf9401bcb3",
-    "crowd-default": "8f1a418986145f2d639419a63cebc0442b1a132307620e452b0873aa1e91ac03",
+    "crowd-default": "7369b7f4723bb8142f5b790be57a4638469b6b104c44169fedfbdbd0b3b69e17",
     "cell-scripted": "a2fe1ed585c70d8f8263eba8036ad020e8c9b2710674680a9d4064abba95f482",
     "cell-trained": "de420800c006412d8102a74d42bae1c5c944ab49133dcddbfedb9bd41428798b",
 }
