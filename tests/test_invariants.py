@@ -19,7 +19,7 @@ from fireevac.core.sim import Sim
 from fireevac.world.generate import random_city
 from fireevac.world.terrain import EVACUEE, HLR, LLR, TYPE_I, TerrainTable
 
-PRE = ("t", "burning", "seen_fire", "resc_pos", "evac_pos", "mode", "intercepted", "known_fire", "done")
+PRE = ("t", "burning", "seen_fire", "resc_pos", "evac_pos", "mode", "intercepted", "known_fire", "done", "resc_escort")
 
 
 def actions(sim: Sim, rng: np.random.Generator) -> np.ndarray:
@@ -110,8 +110,21 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
         assert res.reward[b] >= cfg.reward.c_capture
     no_capture = ~new.any(axis=1) & run
     for m in m_llr:
-        same = (s.evac_pos == s.resc_pos[:, m][:, None, :]).all(axis=2) & (s.mode == outcome.SELF)
-        assert not same.any(), "a self-evacuating evacuee shares the LLR's cell without interception"
+        # an LLR free throughout the step intercepts a self-evacuating evacuee on its cell (a busy
+        # one intercepts nobody: it escorts one evacuee at a time, issue 11)
+        free = (pre["resc_escort"][:, m] < 0) & (s.resc_escort[:, m] < 0)
+        same = (s.evac_pos == s.resc_pos[:, m][:, None, :]).all(axis=2) & (s.mode == outcome.SELF) & free[:, None]
+        assert not same.any(), "a self-evacuating evacuee shares a free LLR's cell without interception"
+        # every LLR escorts at most one evacuee, and every guided evacuee has its escort
+        esc = s.resc_escort[:, m]
+        assert (s.mode[np.flatnonzero(esc >= 0), esc[esc >= 0]] == outcome.GUIDED).all()
+    guided = s.mode == outcome.GUIDED
+    escorted = np.zeros_like(guided)
+    for m in m_llr:
+        b = np.flatnonzero(s.resc_escort[:, m] >= 0)
+        assert not escorted[b, s.resc_escort[b, m]].any(), "two LLRs escort one evacuee"
+        escorted[b, s.resc_escort[b, m]] = True
+    assert (escorted == guided).all(), "a guided evacuee without its escort"
     # l2 <= how far the LLR and the evacuee can close in one step
     shaped_max = cfg.alpha * N * (cfg.reward.c0 + cfg.reward.c1 + cfg.reward.c2 * (cfg.llr.speed + 1) * math.sqrt(2))
     assert (res.reward[no_capture] <= shaped_max + 1e-9).all()
