@@ -17,25 +17,22 @@ are written atomically (temporary file, then ``os.replace``).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import yaml
-
 from fireevac import __version__
-from fireevac.cliutil import (
+from fireevac.cliutil import (  # noqa: F401 (parse_overrides, build_config: the --set parser, used here and re-exported)
     UsageError,
     add_policy_argument,
     add_set_argument,
     add_world_arguments,
+    build_config,
     check_output_path,
-    described_range,
     non_negative_int,
-    parse_number,
+    parse_overrides,
     positive_float,
     positive_int,
 )
@@ -112,95 +109,6 @@ def make_policy(spec: str, sim: Any, seed: int) -> Any:
 # ----------------------------------------------------------------------------
 # shared argument helpers
 # ----------------------------------------------------------------------------
-def parse_overrides(items: Sequence[str] | None) -> dict[str, Any]:
-    """``["fire__p_fire=0.2", "rescuers=[hlr, llr]"]`` to a dict; values are parsed as YAML
-    scalars or lists (``0.2``, ``true``, ``null``, ``[1, 2]``).  ``section.field`` is accepted
-    as a spelling of ``section__field``."""
-    out: dict[str, Any] = {}
-    for item in items or ():
-        key, sep, raw = item.partition("=")
-        key = key.strip().replace(".", "__")
-        if not sep or not key:
-            raise UsageError(f"--set expects key=value, got {item!r}")
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else None
-        except yaml.YAMLError as exc:
-            problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-            raise UsageError(f"--set {key}: cannot read {raw!r} as a YAML value ({problem})") from None
-        if isinstance(value, dict):
-            raise UsageError(f"--set {key}: give one field at a time (section__field=value), got a mapping")
-        out[key] = tuple(value) if isinstance(value, list) else value
-    return out
-
-
-def _current_value(cfg: SimConfig, key: str) -> Any:
-    """The value ``key`` (``field`` or ``section__field``) has in ``cfg``; ``_MISSING`` if none."""
-    obj: Any = cfg
-    for part in key.split("__", 1):
-        if not dataclasses.is_dataclass(obj) or part not in {f.name for f in dataclasses.fields(obj)}:
-            return _MISSING
-        obj = getattr(obj, part)
-    return obj
-
-
-_MISSING = object()
-
-
-def _coerce(key: str, value: Any, current: Any) -> Any:
-    """Check a ``--set`` value against the type of the setting it replaces (ints are accepted for floats)."""
-
-    def bad(kind: str) -> UsageError:
-        return UsageError(f"--set {key}={value!r}: expected {described_range(key) or kind}")
-
-    if current is _MISSING or current is None or value is None and current is None:
-        return value
-    if isinstance(value, str) and isinstance(current, int | float) and not isinstance(current, bool):
-        value = parse_number(value)  # YAML 1.1 reads 1e3 as a string
-    if isinstance(current, int) and isinstance(value, float) and value.is_integer():
-        value = int(value)  # 2e2 for an integer setting; the range check sees its true size
-    if isinstance(current, bool):
-        if not isinstance(value, bool):
-            raise bad("true or false")
-        return value
-    if isinstance(current, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad("an integer")
-        return value
-    if isinstance(current, float):
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise bad("a number")
-        return float(value)
-    if isinstance(current, str):
-        if not isinstance(value, str):
-            raise bad("a string")
-        return value
-    if isinstance(current, tuple):
-        if isinstance(value, str) and "," in value:  # rescuers=hlr,llr,llr, crowd__centre=12,0
-            value = [parse_number(v.strip()) for v in value.split(",") if v.strip()]
-        elif isinstance(value, str) and key == "rescuers":  # rescuers=llr: a team of one
-            value = [value.strip()]
-        if not isinstance(value, tuple | list):
-            raise bad("a list, e.g. [a, b]")
-        if current and all(isinstance(c, float) for c in current):
-            return tuple(_coerce(f"{key}[{i}]", v, 0.0) for i, v in enumerate(value))
-        return tuple(value)
-    return value
-
-
-def build_config(overrides: dict[str, Any], base: SimConfig | None = None) -> SimConfig:
-    """``SimConfig.from_kwargs`` after checking each value's type against the setting it replaces,
-    so that ``--set fire__p_fire=abc`` is a clear user error (unknown keys: :class:`ConfigError`)."""
-    cfg = base if base is not None else SimConfig()
-    checked = {k: _coerce(k, v, _current_value(cfg, k)) for k, v in overrides.items()}
-    try:
-        return SimConfig.from_kwargs(cfg, **checked)
-    except ConfigError:
-        raise
-    except (TypeError, ValueError) as exc:
-        keys = ", ".join(f"{k}={v!r}" for k, v in overrides.items())
-        raise UsageError(f"invalid configuration value ({keys}): {exc}") from None
-
-
 def _add_episode_arguments(p: argparse.ArgumentParser, out_default: str) -> None:
     add_policy_argument(p)
     p.add_argument(

@@ -90,7 +90,7 @@ def _add_common(p: argparse.ArgumentParser, episodes_help: str) -> None:
 
 def _base_config(args: argparse.Namespace):
     """The ``SimConfig`` the cells start from: the defaults with ``--set`` applied."""
-    from fireevac.cli import build_config, parse_overrides
+    from fireevac.cliutil import build_config, parse_overrides
 
     return build_config(parse_overrides(args.overrides))
 
