@@ -62,8 +62,8 @@ belief concentrated just after a sighting) greedily on path length
 (:func:`greedy_assign`), afresh every step as sightings change; an LLR
 without a match searches as above over the belief of the evacuees nobody
 chases, each leaving the mass around its target to the next.  An evacuee seen
-within capture range of an LLR has been intercepted (the core's rule,
-:func:`sighted_captures`): the team counts it as rescued and the LLR as its
+within capture range of a free LLR has been intercepted (the core's rule,
+:func:`sighted_captures`; a busy LLR intercepts nobody): the team counts it as rescued and the LLR as its
 escort (its actions do not count) until that evacuee is out of sight (safe or
 dead).  With one HLR, one LLR and one evacuee every step is the one-evacuee
 team's, number for number.
@@ -851,8 +851,8 @@ class ScriptedTeam:
 
     def _account(self, seen: np.ndarray, evac_cell: np.ndarray, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Which evacuees the team still has to find and which LLRs are free, from what it saw.
-        An evacuee seen within capture range of an LLR has been intercepted (``rescued``); the
-        first LLR in range that escorted nobody is taken to escort it, until that evacuee is out
+        An evacuee seen within capture range of an LLR that escorts nobody has been intercepted
+        (``rescued``; a busy LLR intercepts nobody) and that LLR escorts it, until that evacuee is out
         of sight (safe or dead: a guided evacuee walks with its escort, in its view).  Returns
         ``active`` (B, N), the evacuees still to find, and ``free`` (B, LLRs), the LLRs whose
         actions count; where every evacuee is accounted for, all of them count as active and
@@ -865,13 +865,14 @@ class ScriptedTeam:
             escorted = self.escort >= 0
             gone = escorted & ~seen[np.arange(B)[:, None], np.maximum(self.escort, 0)]
             self.escort[gone] = -1  # its evacuee is safe or dead
+            # a busy LLR intercepts nobody (the core's escort rule): an evacuee counts as rescued only
+            # when a free LLR, which then escorts it, is in range
             new = near.any(2) & ~self.rescued
             for b, e in zip(*np.nonzero(new), strict=True):
                 for j in np.flatnonzero(near[b, e] & (self.escort[b] < 0)):
-                    if not (self.escort[b] == e).any():
-                        self.escort[b, j] = e
-                        break
-            self.rescued |= new
+                    self.escort[b, j] = e
+                    self.rescued[b, e] = True
+                    break
         active = ~self.rescued
         none = ~active.any(1)
         active[none] = True

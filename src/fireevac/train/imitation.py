@@ -557,8 +557,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     configure_threads(cfg.torch_threads, tcfg.sim_threads)
     torch.manual_seed(tcfg.seed)
-    from fireevac.train.ppo import with_resolved_architecture
-    from fireevac.train.team_model import build_actor_critic
+    from fireevac.train.team_model import build_actor_critic, with_resolved_architecture
 
     tcfg = with_resolved_architecture(tcfg)  # the checkpoint records the network it holds
     sim = Sim(1, tcfg.map, tcfg.scenario, tcfg.sim_config())

@@ -12,7 +12,7 @@ a belief map computed from observations only"):
   ``memory_spread`` cells per step since, the maximum over evacuees; zero before
   the first sighting) and, per evacuee, ``(seen, steps since / horizon, row, col)``
   plus the offsets of that position from every rescuer
-  (:class:`fireevac.train.model.RelativeFeatures` applied to the last sighting);
+  (:class:`fireevac.train.features.RelativeFeatures` applied to the last sighting);
 - **how long ago each cell was last in a field of view**: a grid channel
   ``min(1, (t - t_viewed) / memory_horizon)``, 1 for cells never viewed, the
   search's coverage map.
@@ -30,6 +30,7 @@ from __future__ import annotations
 import torch
 
 from fireevac.core.layout import EVACUEE_FIELDS, ObservationLayout, record_slice
+from fireevac.train.features import RelativeFeatures
 
 MEMORY_CHANNELS = 2
 """Grid channels of the memory: the last-sighting blob and the staleness of every cell."""
@@ -46,8 +47,6 @@ class ObservationMemory:
     """The batched memory of B environments (see the module docstring)."""
 
     def __init__(self, vector_size: int, grid_shape: tuple[int, int, int], horizon: float, spread: float):
-        from fireevac.train.model import RelativeFeatures
-
         if not horizon > 0 or not spread >= 0:
             raise ValueError(f"memory_horizon must be > 0 and memory_spread >= 0, got {horizon} and {spread}")
         channels, self.H, self.W = grid_shape

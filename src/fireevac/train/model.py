@@ -38,8 +38,9 @@ from tensordict.nn import (
 from torch import nn
 from torchrl.modules import TanhNormal
 
-from fireevac.core.layout import EVACUEE_FIELDS, RESCUER_FIELDS, TERRAIN_CHANNELS, ObservationLayout, record_slice
+from fireevac.core.layout import TERRAIN_CHANNELS, ObservationLayout
 from fireevac.train.distribution import SquashedNormal
+from fireevac.train.features import RelativeFeatures
 from fireevac.train.memory import MEMORY_CHANNELS, ObservationMemory, memory_vector_size
 
 OBS_VECTOR = ("observation", "vector")
@@ -124,42 +125,6 @@ class ModelConfig:
     permutation-equivariant encoding of the rescuers and the sighted evacuees (any team); "auto": "joint"
     for the default team (1 HLR + 1 LLR, 1 evacuee), "team" for any other.  A run records the resolved
     value; checkpoints written before it existed load as "joint"."""
-
-
-class RelativeFeatures(nn.Module):
-    """Evacuee offsets from each rescuer, computed from the observation vector (the layout of
-    ``fireevac.core.layout``: per rescuer row/(H-1), col/(W-1), cos, sin; per evacuee visible, row, col,
-    cos, sin; then t/T_max).
-
-    Per (rescuer, evacuee): ``visible * (d_row, d_col, distance) / max(H, W)``, and ``visible * (cos, sin,
-    bearing / pi)`` of the bearing in the spec's angle convention (x = col east, y = -row north), the same
-    convention as the polar actions' theta."""
-
-    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int]):
-        super().__init__()
-        channels, H, W = grid_shape
-        self.layout = layout = ObservationLayout.from_shapes(vector_size, channels)
-        self.M, self.N = layout.n_rescuers, layout.n_evacuees
-        if self.M < 1 or self.N < 1:
-            raise ValueError(f"vector of {vector_size} and grid of {channels} channels hold no rescuer or no evacuee")
-        self.rescuers, self.evacuees = layout.rescuer_block, layout.evacuee_block
-        self.rescuer_pos = record_slice(RESCUER_FIELDS, "row", "col")
-        self.evacuee_pos = record_slice(EVACUEE_FIELDS, "row", "col")
-        self.visible = record_slice(EVACUEE_FIELDS, "visible", "visible")
-        self.register_buffer("span", torch.tensor([H - 1.0, W - 1.0]))
-        self.scale = float(max(H, W))
-        self.size = 6 * self.M * self.N
-
-    def forward(self, v: torch.Tensor) -> torch.Tensor:
-        M, N, layout = self.M, self.N, self.layout
-        resc = v[:, self.rescuers].reshape(-1, M, 1, layout.rescuer_stride)[..., self.rescuer_pos] * self.span
-        evac = v[:, self.evacuees].reshape(-1, 1, N, layout.evacuee_stride)
-        vis = evac[..., self.visible]
-        d = (evac[..., self.evacuee_pos] * self.span - resc) * vis
-        dist = d.norm(dim=-1, keepdim=True)
-        bearing = torch.atan2(-d[..., :1], d[..., 1:2])
-        direction = torch.cat([torch.cos(bearing), torch.sin(bearing), bearing / math.pi], -1) * (dist > 0)
-        return torch.cat([d / self.scale, dist / self.scale, direction], -1).reshape(v.shape[0], self.size)
 
 
 class GridVectorEncoder(nn.Module):

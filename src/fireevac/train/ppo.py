@@ -61,6 +61,7 @@ from fireevac.train.model import (
     STATE_H,
     ActorCritic,
 )
+from fireevac.train.team_model import with_resolved_architecture
 from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 
@@ -138,16 +139,6 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
     if "architecture" not in init["config"].get("model", {}):  # written before the option: the joint network
         model = dataclasses.replace(model, architecture="joint")
     return dataclasses.replace(cfg, model=model)
-
-
-def with_resolved_architecture(cfg: TrainConfig) -> TrainConfig:
-    """``cfg`` with ``model.architecture`` resolved for its team ("auto" becomes "joint" or "team"), as a
-    run records it in ``config.yaml`` and its checkpoints."""
-    from fireevac.train.team_model import resolve_architecture
-
-    sim = cfg.sim_config()
-    arch = resolve_architecture(cfg.model.architecture, sim.rescuers, sim.n_evacuees)
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture=arch))
 
 
 class Trainer:

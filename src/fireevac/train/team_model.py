@@ -81,6 +81,14 @@ def resolve_architecture(architecture: str, rescuers: tuple[str, ...] | list[str
     return "joint" if (tuple(rescuers), int(n_evacuees)) == DEFAULT_TEAM else "team"
 
 
+def with_resolved_architecture(cfg):
+    """A ``TrainConfig`` with ``model.architecture`` resolved for its team ("auto" becomes "joint" or
+    "team"), as a run records it in ``config.yaml`` and its checkpoints."""
+    sim = cfg.sim_config()
+    arch = resolve_architecture(cfg.model.architecture, sim.rescuers, sim.n_evacuees)
+    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture=arch))
+
+
 def build_actor_critic(
     vector_size: int,
     grid_shape: tuple[int, int, int],
