@@ -46,9 +46,9 @@ CSV_COLUMNS = (
 @dataclass(frozen=True)
 class CrowdStudyConfig:
     """Numbers of ``fireevac crowd-study`` (issue 11, point 7).  The defaults must run within 10
-    minutes on 2 cores: measured on the 2-core development machine while three training runs
-    shared it (load about 9), 12 episodes per row took 47 s and 48 episodes (the default) 3 to 3.6
-    minutes, about 75 s of it CPU time (see docs/evaluation.md, "Crowds and teams")."""
+    minutes on 2 cores: measured on the 2-core development machine, 48 episodes per row (the
+    default) took 1 min 18 s beside one training run, and 3 to 3.6 minutes beside three (load about
+    9); 12 episodes took 47 s but left standard errors of up to 15 points (docs/evaluation.md)."""
 
     crowds: tuple[int, ...] = (1, 4, 16, 32)
     """Crowd sizes N (evacuees per episode); one line of the figure each."""

@@ -261,7 +261,7 @@ class Trainer:
     @property
     def selection_metric(self) -> str:
         """The evaluation metric ``select_best`` maximises: the win rate, or with several evacuees the
-        rescued share (``fireevac.train.evaluation.evaluate_team``)."""
+        rescued share (the harness's crowd metric, ``fireevac.train.evaluation.evaluate_checkpoint``)."""
         return "win_rate" if self.cfg.sim_config().n_evacuees == 1 else "rescued_share"
 
     @property
