@@ -391,7 +391,9 @@ def _profile_kernels():
 
     from fireevac.core import kernels as K
 
-    @njit(cache=True)
+    # not cached: Numba cannot reload a cached closure of a module loaded from a file path (the tests load
+    # this script with importlib; a cache written by `python benchmarks/bench_env.py` then fails to load)
+    @njit(cache=False)
     def profiled_phase(phase, actions, S, P, T, clock):
         H, W = T.terrain.shape
         if phase == 0:
