@@ -39,6 +39,9 @@ WARM_STARTS = ("imitation", "none")
 """Values of ``TrainConfig.warm_start``."""
 COLLECTORS = ("local", "ray")
 """Values of ``TrainConfig.collector``."""
+LEGACY_MODEL_SETTINGS: dict[str, Any] = {"previous_action": False, "architecture": "joint"}
+"""Model settings added after checkpoints were first written, with the value that describes a checkpoint
+written before them: no previous-action input (spec v2), the joint network (issue 11)."""
 TEAM_KEYS = ("rescuers", "n_evacuees")
 """Simulation settings that ``--set`` also takes without the ``sim.`` prefix (``--set rescuers=hlr,llr,llr
 --set n_evacuees=4``, as in every command)."""
@@ -378,6 +381,16 @@ class TrainConfig:
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         """Inverse of :meth:`to_dict`; unknown keys are refused."""
         return _dataclass_from_dict(cls, d, "")
+
+    @classmethod
+    def from_checkpoint_config(cls, d: dict[str, Any]) -> TrainConfig:
+        """The config a checkpoint (or run) was written with, from its stored ``config``: :meth:`from_dict`,
+        and for each model setting it predates, the value of :data:`LEGACY_MODEL_SETTINGS` (the network it
+        holds), not today's default."""
+        cfg = cls.from_dict(d)
+        stored = d.get("model", {})
+        legacy = {k: v for k, v in LEGACY_MODEL_SETTINGS.items() if k not in stored}
+        return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **legacy)) if legacy else cfg
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> TrainConfig:

@@ -53,6 +53,12 @@ class LossSettings:
         return cls(cfg.clip_epsilon, cfg.entropy_coef, cfg.critic_coef, cfg.loss_critic_type, cfg.normalize_advantage)
 
 
+def memory_of(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The observation memory's features ``(mem_vector, mem_grid)`` of a batch or sub-batch (None when it
+    holds none)."""
+    return (b["mem_vector"], b["mem_grid"]) if "mem_vector" in b else None
+
+
 def distance(target: torch.Tensor, value: torch.Tensor, kind: str) -> torch.Tensor:
     """Element-wise critic loss (TorchRL's ``distance_loss``)."""
     if kind == "smooth_l1":
@@ -72,7 +78,7 @@ def ppo_loss(model: ActorCritic, sub: dict[str, torch.Tensor], s: LossSettings) 
         adv = (adv - adv.mean()) / adv.std().clamp_min(torch.finfo(torch.float32).resolution)
     loc, scale, value = model.evaluate(
         sub["vector"], sub["grid"], sub["is_init"], sub["h0"], sub["c0"], sub["prev_action"],
-        memory=(sub["mem_vector"], sub["mem_grid"]) if "mem_vector" in sub else None,
+        memory=memory_of(sub),
     )  # fmt: skip
     log_prob = model.dist.log_prob(sub["action"], loc, scale)
     log_weight = (log_prob - sub["log_prob"]).unsqueeze(-1)

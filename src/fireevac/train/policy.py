@@ -13,7 +13,6 @@ The policy registry loads checkpoints with this module through
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -42,13 +41,7 @@ from fireevac.train.team_model import build_actor_critic
 
 def model_from_checkpoint(ckpt: dict) -> ActorCritic:
     """Rebuild the network of a loaded checkpoint (see :func:`load_checkpoint`)."""
-    cfg = TrainConfig.from_dict(ckpt["config"])
-    if "previous_action" not in ckpt["config"].get("model", {}):
-        # written before the previous action was an input (spec v2): the network it holds has none
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, previous_action=False))
-    if "architecture" not in ckpt["config"].get("model", {}):
-        # written before the architecture was a setting (issue 11): the joint network
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture="joint"))
+    cfg = TrainConfig.from_checkpoint_config(ckpt["config"])
     sh = ckpt["shapes"]
     low, high = ckpt["model"]["action_low"], ckpt["model"]["action_high"]
     try:

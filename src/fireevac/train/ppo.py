@@ -50,7 +50,7 @@ from fireevac.train.collector import EpisodeStats, RolloutCollector
 from fireevac.train.config import TrainConfig, configure_threads, make_optimizer, usable_threads
 from fireevac.train.diagnostics import rescuer_motion
 from fireevac.train.evaluation import evaluate_checkpoint
-from fireevac.train.loss import LossSettings, ppo_loss
+from fireevac.train.loss import LossSettings, memory_of, ppo_loss
 from fireevac.train.model import (
     MEMORY_GRID,
     MEMORY_VECTOR,
@@ -114,11 +114,6 @@ def compute_values(model: ActorCritic, b: dict[str, torch.Tensor]) -> torch.Tens
     )[2]
 
 
-def memory_of(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """The observation memory's features of a batch or sub-batch (None when it holds none)."""
-    return (b["mem_vector"], b["mem_grid"]) if "mem_vector" in b else None
-
-
 def advantages(cfg: TrainConfig, b: dict[str, torch.Tensor], value: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """GAE advantages and value targets ``[B, T, 1]`` of a batch with values ``[B, T + 1, 1]``; the value
     after an episode's end is zero (the cut at ``T_max`` is observed through ``t / T_max``)."""
@@ -135,10 +130,7 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
     if not cfg.init_checkpoint:
         return cfg
     init = init if init is not None else load_checkpoint(cfg.init_checkpoint)
-    model = TrainConfig.from_dict(init["config"]).model
-    if "architecture" not in init["config"].get("model", {}):  # written before the option: the joint network
-        model = dataclasses.replace(model, architecture="joint")
-    return dataclasses.replace(cfg, model=model)
+    return dataclasses.replace(cfg, model=TrainConfig.from_checkpoint_config(init["config"]).model)
 
 
 class Trainer:
@@ -481,9 +473,7 @@ def resume(run_dir: str | Path, total_frames: int | None = None) -> tuple[Path, 
     """Continue ``run_dir`` from its newest checkpoint to the same total (or ``total_frames``)."""
     run_dir = Path(run_dir)
     ckpt = prepare_resume(run_dir)  # the newest intact checkpoint; litter and later scalar rows removed
-    cfg = TrainConfig.from_dict(ckpt["config"])
-    if "architecture" not in ckpt["config"].get("model", {}):  # written before the option: the joint network
-        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture="joint"))
+    cfg = TrainConfig.from_checkpoint_config(ckpt["config"])
     if total_frames is not None:
         cfg = dataclasses.replace(cfg, total_frames=int(total_frames))
     trainer = Trainer(cfg, run_dir, resume=ckpt)
