@@ -9,7 +9,8 @@ from torchrl.objectives import ClipPPOLoss
 
 from fireevac.core.sim import Sim
 from fireevac.train.loss import LossSettings, ppo_loss
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic
+from fireevac.train.memory import MEMORY_CHANNELS
+from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig
 
 N, T = 6, 8
 
@@ -19,9 +20,9 @@ def sim() -> Sim:
     return Sim(1)
 
 
-def _model(sim: Sim, seed: int = 0) -> ActorCritic:
+def _model(sim: Sim, seed: int = 0, cfg: ModelConfig | None = None) -> ActorCritic:
     torch.manual_seed(seed)
-    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high)
+    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, cfg)
     with torch.no_grad():  # away from the initialisation, so every head and gate matters
         for p in m.parameters():
             p.add_(0.2 * torch.randn_like(p))
@@ -96,6 +97,37 @@ def test_hand_written_loss_equals_clip_ppo_loss(sim, critic):
     assert not torch.allclose(ppo_loss(model, b, s)["loss_entropy"], ref["loss_entropy"], atol=1e-5)
     raw = ppo_loss(model, b, LossSettings(0.2, 0.05, 0.5, critic, normalize_advantage=False))
     assert not torch.allclose(raw["loss_objective"], ref["loss_objective"], atol=1e-5)
+
+
+@pytest.mark.parametrize("cfg", [ModelConfig(), ModelConfig(terrain_channels=True), ModelConfig(memory=True)])
+def test_update_on_the_cnn_input_equals_the_raw_grid(sim, cfg):
+    """The PPO update converts a batch's grids once (``ActorCritic.cnn_input``): the same losses and
+    gradients, to the bit, as from the raw uint8 grids (and the memory's grid channels)."""
+    model = _model(sim, seed=5, cfg=cfg)
+    b = _batch(sim, _model(sim, seed=5), seed=6)
+    if cfg.memory:
+        g = torch.Generator().manual_seed(9)
+        b["mem_vector"] = torch.rand(N, T, model.trunk.encoder.memory_vector, generator=g)
+        b["mem_grid"] = torch.rand(N, T, MEMORY_CHANNELS, sim.H, sim.W, generator=g)
+    s = LossSettings(entropy_coef=0.05)
+    torch.manual_seed(7)
+    raw = ppo_loss(model, b, s)
+    raw_grads = _grads(model, raw["loss_objective"] + raw["loss_entropy"] + raw["loss_critic"])
+    prepared = dict(b, grid=model.cnn_input(b["grid"], b.get("mem_grid")))
+    prepared.pop("mem_grid", None)
+    assert prepared["grid"].dtype == torch.float32
+    assert prepared["grid"].shape[2] == sim.grid_channels - (0 if cfg.terrain_channels else 4) + 2 * cfg.memory
+    torch.manual_seed(7)
+    mine = ppo_loss(model, prepared, s)
+    grads = _grads(model, mine["loss_objective"] + mine["loss_entropy"] + mine["loss_critic"])
+    for k in ("loss_objective", "loss_entropy", "loss_critic"):
+        assert torch.equal(mine[k], raw[k]), k
+    assert set(grads) == set(raw_grads)
+    assert all(torch.equal(grads[k], raw_grads[k]) for k in grads)
+    if cfg.memory:  # the memory's grid channels are read: other numbers there change the loss
+        other = dict(b, mem_grid=b["mem_grid"].flip(-1))
+        torch.manual_seed(7)
+        assert not torch.equal(ppo_loss(model, other, s)["loss_critic"], raw["loss_critic"])
 
 
 def test_lean_log_prob_and_step_equal_torchrl_actor(sim):

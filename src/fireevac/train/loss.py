@@ -55,8 +55,8 @@ class LossSettings:
 
 def memory_of(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor] | None:
     """The observation memory's features ``(mem_vector, mem_grid)`` of a batch or sub-batch (None when it
-    holds none)."""
-    return (b["mem_vector"], b["mem_grid"]) if "mem_vector" in b else None
+    holds none; ``mem_grid`` is None once the batch's grid is the CNN input, ``ActorCritic.cnn_input``)."""
+    return (b["mem_vector"], b.get("mem_grid")) if "mem_vector" in b else None
 
 
 def distance(target: torch.Tensor, value: torch.Tensor, kind: str) -> torch.Tensor:

@@ -158,6 +158,19 @@ class GridVectorEncoder(nn.Module):
         n_vec += self.memory_vector
         self.vec_fc = nn.Sequential(nn.Linear(n_vec, cfg.vector_hidden), nn.ReLU())
         self.out_size = cfg.cnn_out + cfg.vector_hidden
+        self.cnn_channels = n_in
+
+    def cnn_input(self, grid: torch.Tensor, memory_grid: torch.Tensor | None = None) -> torch.Tensor:
+        """What the CNN reads, ``float32 [..., cnn_channels, H, W]``, from raw uint8 grids ``[..., C, H, W]``
+        (and the observation memory's grid channels when the network reads them).  ``forward`` takes this
+        in place of the raw grid: the PPO update converts a batch once instead of in every pass.  The two
+        forms cannot be confused: where ``cnn_channels`` equals ``C`` they are the same numbers."""
+        g = grid[..., self.first_channel :, :, :].float()
+        if self.memory_vector:
+            if memory_grid is None:
+                raise ValueError("this network reads the observation memory (model.memory): pass its grid")
+            g = torch.cat([g, memory_grid.reshape(*grid.shape[:-3], MEMORY_CHANNELS, *grid.shape[-2:])], -3)
+        return g
 
     def forward(
         self,
@@ -170,11 +183,13 @@ class GridVectorEncoder(nn.Module):
         the ``(vector, grid)`` features of :class:`fireevac.train.memory.ObservationMemory` (needed when
         ``ModelConfig.memory`` is on)."""
         lead = vector.shape[:-1]
-        g = grid.reshape(-1, *grid.shape[-3:])[:, self.first_channel :].float()
-        if self.memory_vector:
-            if memory is None:
-                raise ValueError("this network reads the observation memory (model.memory): pass its features")
-            g = torch.cat([g, memory[1].reshape(-1, MEMORY_CHANNELS, *grid.shape[-2:])], 1)
+        if self.memory_vector and memory is None:
+            raise ValueError("this network reads the observation memory (model.memory): pass its features")
+        if grid.is_floating_point() and grid.shape[-3] == self.cnn_channels:
+            g = grid.reshape(-1, *grid.shape[-3:])  # already the CNN input (cnn_input)
+        else:
+            g = self.cnn_input(grid, memory[1] if memory is not None else None)
+            g = g.reshape(-1, self.cnn_channels, *grid.shape[-2:])
         g = self.cnn(g)
         g = self.grid_fc(g)
         v = vector.reshape(-1, vector.shape[-1])
@@ -470,6 +485,12 @@ class ActorCritic(nn.Module):
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
         """Zero LSTM state for ``batch`` environments."""
         return self.trunk.initial_state(batch, device)
+
+    def cnn_input(self, grid: torch.Tensor, memory_grid: torch.Tensor | None = None) -> torch.Tensor | None:
+        """The encoder's CNN input of raw grids (``GridVectorEncoder.cnn_input``), which :meth:`evaluate`
+        takes in place of the grid; None for an encoder without that form (the team network's)."""
+        enc = self.trunk.encoder
+        return enc.cnn_input(grid, memory_grid) if isinstance(enc, GridVectorEncoder) else None
 
     @property
     def uses_memory(self) -> bool:

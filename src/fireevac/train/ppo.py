@@ -298,6 +298,10 @@ class Trainer:
         # ---- collect --------------------------------------------------------
         batch, stats = self.collector.collect()
         b = batch_tensors(batch)
+        cnn = model.cnn_input(b["grid"], b.get("mem_grid"))
+        if cnn is not None:  # convert the grids once, not in each of the update's passes
+            b["grid"] = cnn
+            b.pop("mem_grid", None)
         self.frames += cfg.frames_per_batch
         for g in self.optim.param_groups:
             g["lr"] = self._lr()
