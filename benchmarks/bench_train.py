@@ -134,31 +134,40 @@ def _subprocess_json(cmd: list[str], src: Path | None = None) -> dict[str, Any]:
     return json.loads(proc.stdout[proc.stdout.index("{") :])
 
 
-def compare(iterations: int, rounds: int, baseline: str | None, sb3: bool) -> dict[str, Any]:
-    """This tree, commit ``baseline`` and SB3, each in its own subprocess, alternating for ``rounds``."""
+_SETTINGS = ("num_envs", "frames_per_batch", "sub_batch_size", "num_epochs", "seq_len", "model")
+"""The batch and network settings a worker reports (``compare``'s ``settings``)."""
+
+
+def compare(iterations: int, rounds: int, baseline: str | None, sb3: bool, overrides: list[str] = ()) -> dict[str, Any]:
+    """This tree, commit ``baseline`` and SB3, each in its own subprocess, alternating for ``rounds``;
+    the ``--set`` ``overrides`` apply to this tree and the baseline alike."""
     sys.path.insert(0, str(HERE))
     from bench_env import export_revision
 
+    sets = [a for o in overrides for a in ("--set", o)]
     runs: dict[str, list[float]] = {"current": []}
+    settings: dict[str, dict[str, Any]] = {}  # what each worker ran (the overrides reach them all)
     with tempfile.TemporaryDirectory(prefix="fireevac-train-baseline-") as tmp:
         cmds: dict[str, tuple[list[str], Path | None]] = {
-            "current": ([sys.executable, str(Path(__file__).resolve()), "--_worker", "--iterations", str(iterations)],
-                        None),
+            "current": ([sys.executable, str(Path(__file__).resolve()), "--_worker", "--iterations", str(iterations),
+                         *sets], None),
         }  # fmt: skip
         if baseline:
             src = export_revision(baseline, Path(tmp))
             cmds["baseline"] = ([sys.executable, str(Path(tmp) / "benchmarks" / "bench_train.py"), "--json",
-                                 "--iterations", str(iterations)], src)  # fmt: skip
+                                 "--iterations", str(iterations), *sets], src)  # fmt: skip
         if sb3:
             cmds["sb3"] = ([sys.executable, str(Path(__file__).resolve()), "--_sb3-worker"], None)
         for r in range(rounds):
             for name, (cmd, src) in cmds.items():
                 if name == "sb3" and r > 0:
                     continue  # one round: it is slow, and its ratio is far from the noise
-                runs.setdefault(name, []).append(_subprocess_json(cmd, src)["frames_per_s"])
+                res = _subprocess_json(cmd, src)
+                runs.setdefault(name, []).append(res["frames_per_s"])
+                settings.setdefault(name, {k: res[k] for k in _SETTINGS if k in res})
     import statistics
 
-    out: dict[str, Any] = {"rounds": rounds, "frames_per_s": runs, "baseline_rev": baseline}
+    out: dict[str, Any] = {"rounds": rounds, "frames_per_s": runs, "baseline_rev": baseline, "settings": settings}
     med = {k: statistics.median(v) for k, v in runs.items()}
     out["median_frames_per_s"] = med
     for name in ("baseline", "sb3"):
@@ -210,6 +219,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     baseline = None if args.baseline == "none" else args.baseline
     sb3 = args.sb3 == "yes"
+    if sb3 and args.overrides:
+        print("bench_train: SB3's RecurrentPPO runs the paper's settings only; skipping it with --set", file=sys.stderr)
+        sb3 = False
     if sb3:
         try:
             import sb3_contrib  # noqa: F401
@@ -218,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
                   file=sys.stderr)  # fmt: skip
             sb3 = False
     if baseline or sb3:
-        res["comparison"] = compare(args.iterations, args.rounds, baseline, sb3)
+        res["comparison"] = compare(args.iterations, args.rounds, baseline, sb3, args.overrides)
     res.update({
         "loadavg_before": load0,
         "loadavg_after": _loadavg(),

@@ -29,6 +29,15 @@ def test_trainer_figures_are_positive_and_finite(bench, capsys):
         assert math.isfinite(res[key]) and res[key] > 0, key
 
 
+def test_comparison_workers_run_the_overrides(bench):
+    """``--set`` reaches the compared processes: they time the same settings as the headline."""
+    out = bench.compare(1, 1, None, False, [*TINY[1::2], "model.lstm_hidden=32"])
+    assert out["settings"]["current"]["num_envs"] == 8
+    assert out["settings"]["current"]["frames_per_batch"] == 128
+    assert out["settings"]["current"]["model"]["lstm_hidden"] == 32
+    assert math.isfinite(out["median_frames_per_s"]["current"])
+
+
 @pytest.mark.slow
 def test_sb3_recurrent_ppo_on_joint_env_runs(bench):
     pytest.importorskip("sb3_contrib")
