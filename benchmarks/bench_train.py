@@ -178,6 +178,7 @@ def compare(iterations: int, rounds: int, baseline: str | None, sb3: bool, overr
 
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print a summary (or JSON)."""
+    from fireevac.config import ConfigError
     from fireevac.train.config import TrainConfig
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -201,7 +202,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.sb3_worker:
         print(json.dumps(bench_sb3()))
         return 0
-    cfg = TrainConfig(progress=False, eval_interval=0, checkpoint_interval=0).with_overrides(args.overrides)
+    try:
+        cfg = TrainConfig(progress=False, eval_interval=0, checkpoint_interval=0).with_overrides(args.overrides)
+    except ConfigError as e:
+        print(f"bench_train: error: {e}", file=sys.stderr)
+        return 2
     load0 = _loadavg()
     res: dict[str, Any] = {
         "num_envs": cfg.num_envs,

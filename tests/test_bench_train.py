@@ -43,3 +43,9 @@ def test_sb3_recurrent_ppo_on_joint_env_runs(bench):
     pytest.importorskip("sb3_contrib")
     res = bench.bench_sb3(iterations=1, num_envs=2, frames_per_batch=32)
     assert res["frames"] == 32 and res["frames_per_s"] > 0
+
+
+def test_a_bad_setting_is_an_error_message_not_a_traceback(bench, capsys):
+    assert bench.main(["--baseline", "none", "--sb3", "none", "--set", "init_scale=0.3"]) == 2
+    err = capsys.readouterr().err
+    assert "bench_train: error:" in err and "init_scale" in err and "Traceback" not in err

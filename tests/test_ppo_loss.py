@@ -195,3 +195,26 @@ def test_first_steps_reports_what_the_team_does():
     assert [r["step"] for r in rows] == [1, 2, 3]
     assert rows[0]["moved_llr"] == 1.0 and rows[0]["running"] == 1.0  # the scripted LLR sets off at once
     assert all(0 <= r["evacuee_seen"] <= 1 and r["llr_distance"] > 0 for r in rows)
+
+
+def test_scale_cap_is_the_same_in_both_forms_of_the_distribution(sim):
+    """The noise anneal's cap (ModelConfig.scale_max) bounds the scale of the lean path and of the TorchRL
+    actor alike, so collection, the update and TrainedTeam agree; None lifts it."""
+    model = _model(sim, seed=5, cfg=ModelConfig(init_scale=0.8))
+    b = _batch(sim, model, seed=6)
+    td = _as_tensordict(b)
+    with torch.no_grad():
+        _, free, _ = model.evaluate(b["vector"], b["grid"], b["is_init"], b["h0"], b["c0"], b["prev_action"])
+        cap = 0.5 * float(free.median())
+        model.set_scale_max(cap)
+        loc, scale, _ = model.evaluate(b["vector"], b["grid"], b["is_init"], b["h0"], b["c0"], b["prev_action"])
+        assert torch.equal(scale, free.clamp_max(cap)) and bool((free > cap).any())
+        ref = model.actor.get_dist(td).log_prob(b["action"])
+        assert torch.allclose(model.dist.log_prob(b["action"], loc, scale), ref, atol=1e-5)
+        model.actor(td)
+        assert float(td["scale"].max()) <= cap and model.cfg.scale_max == cap
+        model.set_scale_max(None)
+        _, again, _ = model.evaluate(b["vector"], b["grid"], b["is_init"], b["h0"], b["c0"], b["prev_action"])
+    assert torch.equal(again, free)
+    with pytest.raises(ValueError, match="scale_max"):
+        model.set_scale_max(0.0)

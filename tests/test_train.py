@@ -577,3 +577,31 @@ def test_checkpoints_from_before_the_previous_action_still_load():
     team._prev = torch.ones(2, sim.action_size) * 3.0
     team._h, team._c = h * 0, c * 0
     assert np.allclose(team.act(obs, np.ones(2, bool)), a0)  # zero at an episode start, whatever was before
+
+
+def test_noise_anneal_caps_the_action_scale_and_checkpoints_record_it(tmp_path):
+    """noise_anneal_start: no cap before it, then a cap falling geometrically from noise_anneal_from to
+    noise_anneal_to; each batch's cap is logged, bounds its sampled actions' scale and is what a checkpoint
+    (and so a loaded policy) carries."""
+    from fireevac.train.ppo import Trainer, noise_cap
+
+    cfg = TrainConfig(total_frames=1000, noise_anneal_start=0.5, noise_anneal_from=1.0, noise_anneal_to=0.01)
+    assert noise_cap(cfg, 0) is None and noise_cap(cfg, 499) is None
+    assert noise_cap(cfg, 500) == pytest.approx(1.0) and noise_cap(cfg, 1000) == pytest.approx(0.01)
+    assert noise_cap(cfg, 750) == pytest.approx(0.1)
+    assert noise_cap(TrainConfig(), 10**9) is None
+    base = dict(frames_per_batch=256, sub_batch_size=128, num_envs=8, num_epochs=1, progress=False,
+                eval_interval=0, checkpoint_interval=0, warm_start="none")  # fmt: skip
+    t = Trainer(TrainConfig(**base, total_frames=512, noise_anneal_start=0.0, noise_anneal_to=0.05), tmp_path / "a")
+    _, first = t.iterate()
+    _, second = t.iterate()
+    assert first["scale_max"] == pytest.approx(1.0) and second["scale_max"] == pytest.approx(0.05**0.5)
+    assert max(second[k] for k in second if k.startswith("action_scale/")) <= second["scale_max"] + 1e-6
+    ckpt = load_checkpoint(t.checkpoint())
+    t.close()
+    assert ckpt["config"]["model"]["scale_max"] == pytest.approx(0.05**0.5)
+    assert model_from_checkpoint(ckpt).dist.scale_max == pytest.approx(0.05**0.5)
+    with pytest.raises(ConfigError, match="noise_anneal_to"):
+        TrainConfig(noise_anneal_from=0.2, noise_anneal_to=0.5)
+    with pytest.raises(ConfigError, match="collector=local"):
+        TrainConfig(noise_anneal_start=0.5, collector="ray")

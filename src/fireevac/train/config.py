@@ -206,6 +206,17 @@ class TrainConfig:
     estimator) exceeds 1.5 x this (SB3's ``target_kl``; the paper does not say; None: always ``num_epochs``).
     From scratch the per-update KL grew from 0.03 to 0.17 within 1 M frames (docs/training.md, "From
     scratch")."""
+    noise_anneal_start: float | None = None
+    """Beyond the paper: from this fraction of ``total_frames`` on, cap the pre-tanh scale of every action
+    (``model.scale_max``) at a value that falls geometrically, batch by batch, from ``noise_anneal_from``
+    to ``noise_anneal_to`` at ``total_frames``, so that the end of training tunes the policy with little
+    action noise (its deterministic form, the median, is what the evaluation runs).  None: no cap, the
+    paper's policy.  From scratch the sampled policy won 76 % of Env-I and its median 53 %
+    (docs/training.md, "From scratch")."""
+    noise_anneal_from: float = 1.0
+    """The cap on the action scale when the noise anneal starts (1.0: the untrained network's scale)."""
+    noise_anneal_to: float = 0.1
+    """The cap on the action scale at ``total_frames`` (the noise anneal's end)."""
     recompute_advantage: bool = True
     """Recompute values and advantages with the current critic at each epoch (Algorithm 1)."""
     reward_scale: float = 0.1
@@ -308,6 +319,16 @@ class TrainConfig:
             ("collector", self.collector, COLLECTORS),
         ):
             _need(value in choices, key, f"{key} must be one of {', '.join(choices)}, got {value!r}")
+        _need(
+            self.noise_anneal_to <= self.noise_anneal_from,
+            "noise_anneal_to",
+            f"noise_anneal_to ({self.noise_anneal_to}) must be <= noise_anneal_from ({self.noise_anneal_from})",
+        )
+        _need(
+            self.noise_anneal_start is None or self.collector == "local",
+            "noise_anneal_start",
+            "noise_anneal_start needs collector=local (the Ray collectors receive the weights only, not the cap)",
+        )
         if self.collector == "ray":
             _need(
                 self.num_envs % self.num_collectors == 0,
@@ -527,6 +548,9 @@ declare_ranges(
         "max_grad_norm": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
         "reward_scale": Range(0, MAX_WEIGHT, lo_open=True),
         "target_kl": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
+        "noise_anneal_start": Range(0, 1, optional=True),
+        "noise_anneal_from": Range(0, 100, lo_open=True),
+        "noise_anneal_to": Range(0, 100, lo_open=True),
         "warm_start_lr": Range(0, 1, lo_open=True, optional=True),
         "eval_interval": Range(0, MAX_FRAMES, integer=True),
         "eval_episodes": Range(1, MAX_STEPS, integer=True),
@@ -551,6 +575,7 @@ declare_ranges(
         "head_hidden": Range(1, MAX_WIDTH, integer=True),
         "loc_bound": Range(0, 100, lo_open=True),
         "scale_min": Range(0, 1, lo_open=True),
+        "scale_max": Range(0, 100, lo_open=True, optional=True),
         "init_scale": Range(0.01, 100, lo_open=True),
         "memory_horizon": Range(0, MAX_FRAMES, lo_open=True),
         "memory_spread": Range(0, 100),

@@ -13,7 +13,8 @@ The distribution (TorchRL 0.15's definitions, followed exactly):
 
 - head output ``[..., 2D]`` split into ``raw_loc`` and ``raw_scale``;
 - ``scale = max(softplus(raw_scale + softplus^-1(1 - 0.01)) + 0.01, scale_min)``
-  (``biased_softplus_1.0``);
+  (``biased_softplus_1.0``), then ``min(scale, scale_max)`` where a cap is set
+  (``ModelConfig.scale_max``, beyond TorchRL: the noise anneal);
 - ``loc = upscale * tanh(raw_loc / upscale) + mid`` with ``mid = (high + low) / 2``:
   TorchRL shifts the pre-tanh location by the middle of the bounds (so for
   ``r`` in [0, 6] the untrained policy's r is near 6, see docs/training.md);
@@ -42,17 +43,22 @@ _SCALE_BIAS = math.log(math.expm1(1.0 - _SCALE_FLOOR))  # softplus^-1(bias - min
 class SquashedNormal:
     """The bounded action distribution of ``ActorCritic`` (see the module docstring)."""
 
-    def __init__(self, low: torch.Tensor, high: torch.Tensor, upscale: float, scale_min: float):
+    def __init__(
+        self, low: torch.Tensor, high: torch.Tensor, upscale: float, scale_min: float, scale_max: float | None = None
+    ):
         self.mid = (high + low) / 2
         self.half = (high - low) / 2
         self.log_half = self.half.log()
         self.upscale = float(upscale)
         self.scale_min = float(scale_min)
+        self.scale_max = None if scale_max is None else float(scale_max)
 
     def params(self, head_out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(loc, scale)`` of the pre-tanh Normal from the actor head's output."""
         raw_loc, raw_scale = head_out.chunk(2, -1)
         scale = (F.softplus(raw_scale + _SCALE_BIAS) + _SCALE_FLOOR).clamp_min(self.scale_min)
+        if self.scale_max is not None:
+            scale = scale.clamp_max(self.scale_max)
         loc = (raw_loc / self.upscale).tanh() * self.upscale + self.mid
         return loc, scale
 

@@ -99,6 +99,10 @@ class ModelConfig:
     off the saturated ends where log-probabilities cannot be recomputed accurately in float32."""
     scale_min: float = 1e-3
     """Lower bound of the Normal's scale before the tanh, keeps log-probs finite."""
+    scale_max: float | None = None
+    """Upper bound of the Normal's scale before the tanh (None: none, the paper's policy).  Training's noise
+    anneal (``TrainConfig.noise_anneal_start``) lowers it batch by batch, and a checkpoint records the
+    value of its batch, so that a sampled evaluation draws the noise the policy was trained with."""
     centre_actions: bool = False
     """Initialise the actor head's location bias so that the untrained network's deterministic action is
     the middle of every bound (r = R / 2, angles 0).  TorchRL's ``TanhNormal`` adds the middle of the bounds
@@ -357,6 +361,19 @@ class RecurrentTrunk(TensorDictModuleBase):
         return ((prev.reshape(shape) - self.prev_mid) / self.prev_half) * keep
 
 
+class ScaleCap(nn.Module):
+    """``(loc, scale) -> (loc, min(scale, cap))`` after ``NormalParamExtractor`` (no parameters, so
+    checkpoints without it load unchanged); ``cap`` None passes the scale through."""
+
+    def __init__(self, cap: float | None):
+        super().__init__()
+        self.cap = cap
+
+    def forward(self, params: tuple[torch.Tensor, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, scale = params
+        return (loc, scale) if self.cap is None else (loc, scale.clamp_max(self.cap))
+
+
 def initial_scale_bias(scale: float) -> float:
     """The pre-activation that ``biased_softplus_1.0`` (``softplus(x + softplus^-1(0.99)) + 0.01``) maps to
     ``scale``."""
@@ -415,8 +432,9 @@ class ActorCritic(nn.Module):
         """The TensorDict modules over ``trunk``, ``actor_head`` and ``critic_head``: ``actor`` (trunk,
         actor head, Tanh-Normal rescaled to the action bounds) and ``critic``; and the plain-tensor
         distribution ``dist`` of the lean path."""
+        self.scale_cap = ScaleCap(cfg.scale_max)
         params = TensorDictModule(
-            nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min)),
+            nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min), self.scale_cap),
             in_keys=[EMBED],
             out_keys=["loc", "scale"],
         )
@@ -436,7 +454,15 @@ class ActorCritic(nn.Module):
         )
         self.actor = ProbabilisticTensorDictSequential(self.trunk, params, dist)
         self.critic = TensorDictModule(self.critic_head, in_keys=[EMBED], out_keys=["state_value"])
-        self.dist = SquashedNormal(self.action_low, self.action_high, cfg.loc_bound, cfg.scale_min)
+        self.dist = SquashedNormal(self.action_low, self.action_high, cfg.loc_bound, cfg.scale_min, cfg.scale_max)
+
+    def set_scale_max(self, scale_max: float | None) -> None:
+        """Cap the pre-tanh scale of every action at ``scale_max`` (None: no cap) in both forms of the
+        distribution (the TorchRL actor and the lean path) and in ``cfg``, which checkpoints record."""
+        if scale_max is not None and not scale_max > self.cfg.scale_min:
+            raise ValueError(f"scale_max must be > scale_min ({self.cfg.scale_min}), got {scale_max}")
+        self.cfg.scale_max = None if scale_max is None else float(scale_max)
+        self.scale_cap.cap = self.dist.scale_max = self.cfg.scale_max
 
     @torch.no_grad()
     def act(

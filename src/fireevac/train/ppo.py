@@ -295,6 +295,10 @@ class Trainer:
         cfg, model = self.cfg, self.model
         if torch.get_num_threads() != usable_threads(cfg.torch_threads):
             torch.set_num_threads(usable_threads(cfg.torch_threads))
+        cap = noise_cap(cfg, self.frames)
+        if cap is not None:  # the same cap for the collection and the update of this batch; checkpoints record it
+            model.set_scale_max(cap)
+            self.cfg = cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, scale_max=cap))
         # ---- collect --------------------------------------------------------
         batch, stats = self.collector.collect()
         b = batch_tensors(batch)
@@ -355,6 +359,8 @@ class Trainer:
         for name, v in zip(self.env.sim.layout.rescuer_names, moved.tolist(), strict=True):
             losses[f"moved/{name}"] = v
         losses["updates"] = float(n)
+        if cap is not None:
+            losses["scale_max"] = cap
         return stats, losses
 
     # -- the loop -----------------------------------------------------------
@@ -448,6 +454,19 @@ LOSS_LOGS = (
 )
 """Outputs of ``ppo_loss`` (and the gradient norm before clipping) averaged over an iteration and logged as
 ``losses/<name>``."""
+
+
+def noise_cap(cfg: TrainConfig, frames: int) -> float | None:
+    """The noise anneal's cap on the pre-tanh action scale for the batch that starts at ``frames``
+    (``TrainConfig.noise_anneal_start``): None before the anneal (or without one), then geometric from
+    ``noise_anneal_from`` to ``noise_anneal_to`` at ``total_frames``."""
+    if cfg.noise_anneal_start is None:
+        return None
+    start = cfg.noise_anneal_start * cfg.total_frames
+    if frames < start:
+        return None
+    p = min(1.0, (frames - start) / max(cfg.total_frames - start, 1.0))
+    return cfg.noise_anneal_from * (cfg.noise_anneal_to / cfg.noise_anneal_from) ** p
 
 
 def _next_multiple(frames: int, interval: int) -> int:
