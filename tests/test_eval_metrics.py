@@ -429,7 +429,7 @@ def test_make_policy_names_paths_and_loaders(tmp_path, monkeypatch) -> None:
         make_policy("trained", team)  # the shipped policy needs the trainer's loader
     register_checkpoint_loader(".ckpt", lambda path, sim, seed: RandomTeam(sim, seed=seed))
     assert make_policy(str(ckpt), team).name == "random"
-    monkeypatch.setattr(registry, "shipped_policy_path", lambda: tmp_path / "gone.pt")
+    monkeypatch.setattr(registry, "shipped_policy_path", lambda name="trained": tmp_path / "gone.pt")
     with pytest.raises(PolicyError, match="shipped trained policy .*gone.pt is missing"):
         make_policy("trained", team)
     with pytest.raises(ValueError, match="must start with"):

@@ -35,3 +35,36 @@ def test_shipped_policy_wins_env_i_as_the_paper_target(shipped):
     cell = evaluate_cell("trained", "I", 5.0, eval_config=ec, base=SimConfig())
     win = cell.summary["win_rate"].mean
     assert win >= 0.71, f"shipped policy wins {win:.3f} of 200 Env-I episodes"
+
+
+PAPER = ("frames_per_batch", "sub_batch_size", "num_epochs", "gamma", "gae_lambda", "clip_epsilon", "critic_coef",
+         "loss_critic_type", "entropy_coef", "lr", "lr_schedule", "adam_eps", "weight_decay", "sim", "map",
+         "scenario")  # fmt: skip
+"""The settings that make a run the paper's PPO on the paper's task (TrainConfig's defaults are the paper's)."""
+
+
+@pytest.fixture(scope="module")
+def scratch() -> dict:
+    return load_checkpoint(shipped_policy_path("ppo-scratch"))
+
+
+def test_ppo_scratch_is_the_papers_ppo_from_random_weights(scratch):
+    """``--policy ppo-scratch`` (issue 10, point 4): no warm start of any kind, the paper's hyperparameters,
+    at most 5 M frames, and a record beside it."""
+    made = TrainConfig.from_dict(scratch["config"])
+    assert made.warm_start == "none" and made.init_checkpoint is None, "ppo-scratch was trained with a warm start"
+    assert not scratch["imitation"], "ppo-scratch's checkpoint holds imitation metrics"
+    paper = TrainConfig()
+    differ = {k: (getattr(made, k), getattr(paper, k)) for k in PAPER if getattr(made, k) != getattr(paper, k)}
+    assert not differ, f"ppo-scratch was trained with other than the paper's settings: {differ}"
+    assert 0 < scratch["frames"] <= 5_000_000 and "optimizer" not in scratch
+    record = shipped_policy_path("ppo-scratch").with_suffix(".md").read_text()
+    assert "warm_start=none" in record and "Table I" in record
+
+
+def test_ppo_scratch_wins_env_i_as_the_paper_target():
+    """At least the paper's 71 % over the 200 deterministic Env-I test episodes (seeds 0..199)."""
+    ec = EvalConfig(episodes=200, seed=0, batch_size=100)
+    cell = evaluate_cell("ppo-scratch", "I", 5.0, eval_config=ec, base=SimConfig())
+    win = cell.summary["win_rate"].mean
+    assert win >= 0.71, f"ppo-scratch wins {win:.3f} of 200 Env-I episodes"

@@ -230,7 +230,7 @@ def _eval_cells(section: dict, path: Path) -> list[Cell]:
         parse_env,
         radius_value,
     )
-    from fireevac.policies.registry import POLICY_NAMES, PolicyError, check_policy, policy_label
+    from fireevac.policies.registry import POLICY_NAMES, SHIPPED_POLICIES, PolicyError, check_policy, policy_label
     from fireevac.world.maps import MapError
     from fireevac.world.scenario import resolve
 
@@ -295,7 +295,7 @@ def _eval_cells(section: dict, path: Path) -> list[Cell]:
                         "eval": dataclasses.asdict(ecs), "sim": dataclasses.asdict(base), "map": map_,
                         "scenario": scenario,
                     }  # fmt: skip
-                    if policy not in POLICY_NAMES or policy == "trained":
+                    if policy not in POLICY_NAMES or policy in SHIPPED_POLICIES:
                         key["policy_file"] = _file_digest(spec)
                     cid = f"eval__{_slug(group)}__seed={seed}__{_digest(key)}"
                     meta = {"policy": label, "env": env, "radius": format_radius(r), "episodes": ec.episodes}

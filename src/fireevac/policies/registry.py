@@ -1,7 +1,8 @@
 """The one policy registry: rescuer policies chosen by a string (issue 3, point 2; issue 8, point 5).
 
 ``make_policy(spec, sim)`` builds a :class:`~fireevac.policies.base.TeamPolicy`
-for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy),
+for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy), ``"ppo-scratch"`` (the shipped
+from-scratch one),
 ``"scripted"`` (the belief-driven scripted team), ``"random"`` (uniform
 actions), ``"none"`` (no rescuers at all; the Sim must be built with
 ``rescuers=()``), or a PATH to a checkpoint file or folder.
@@ -30,11 +31,17 @@ POLICY_NAMES: dict[str, str] = {
     "random": "uniform random actions within the bounds (a floor to beat)",
     "none": "no rescuers at all (the panic-only baseline)",
     "trained": "the shipped recurrent policy (src/fireevac/data/policies/trained.md says how it was made)",
+    "ppo-scratch": "the shipped policy of the paper's PPO from random weights, no warm start "
+    "(src/fireevac/data/policies/ppo-scratch.md)",
 }
 """Policies selectable by name, with a help line each."""
 
 SHIPPED_POLICY = "data/policies/trained.pt"
 """Path, inside the ``fireevac`` package, of the shipped trained policy (what ``"trained"`` loads)."""
+
+SHIPPED_POLICIES: dict[str, str] = {"trained": SHIPPED_POLICY, "ppo-scratch": "data/policies/ppo-scratch.pt"}
+"""The policies shipped inside the package, by name: path inside ``fireevac`` (each has a ``.md`` record
+beside it)."""
 
 CheckpointLoader = Callable[[Path, Sim, int], TeamPolicy]
 """``loader(path, sim, seed) -> TeamPolicy`` for one checkpoint file format."""
@@ -49,11 +56,12 @@ class PolicyError(ValueError):
     """A bad policy spec: an unknown name, a missing checkpoint, a format nobody loads, an unreadable file."""
 
 
-def shipped_policy_path() -> Path:
-    """Location of the shipped trained policy file (it may not exist in a development checkout)."""
+def shipped_policy_path(name: str = "trained") -> Path:
+    """Location of the shipped policy file ``name`` (:data:`SHIPPED_POLICIES`; it may not exist in a
+    development checkout)."""
     from importlib.resources import files
 
-    return Path(str(files("fireevac") / SHIPPED_POLICY))
+    return Path(str(files("fireevac") / SHIPPED_POLICIES[name]))
 
 
 def register_checkpoint_loader(suffix: str, loader: CheckpointLoader) -> None:
@@ -75,15 +83,16 @@ def policy_label(spec: str) -> str:
 
 
 def _checkpoint_path(spec: str) -> Path:
-    """The file or folder a spec loads: the shipped policy for ``"trained"``, else the spec as a path."""
-    return shipped_policy_path() if spec == "trained" else Path(spec)
+    """The file or folder a spec loads: a shipped policy for its name, else the spec as a path."""
+    return shipped_policy_path(spec) if spec in SHIPPED_POLICIES else Path(spec)
 
 
 def _loader_for(spec: str) -> CheckpointLoader:
     path = _checkpoint_path(spec)
     if not path.exists():
-        if spec == "trained":
-            raise PolicyError(f"the shipped trained policy {path} is missing (train one with `fireevac train`)")
+        if spec in SHIPPED_POLICIES:
+            what = "trained policy" if spec == "trained" else f"policy {spec!r}"
+            raise PolicyError(f"the shipped {what} {path} is missing (train one with `fireevac train`)")
         raise PolicyError(f"policy {spec!r} is not one of {', '.join(POLICY_NAMES)} and, read as a checkpoint path, "
                           "was not found")  # fmt: skip
     key = DIRECTORY if path.is_dir() else path.suffix.lower()
@@ -102,7 +111,7 @@ def check_policy(spec: str) -> None:
     """Refuse a bad policy spec before any simulation is run (unknown name, missing file, no loader)."""
     if not isinstance(spec, str) or not spec:
         raise PolicyError(f"policy must be a name ({', '.join(POLICY_NAMES)}) or a checkpoint path, got {spec!r}")
-    if spec not in POLICY_NAMES or spec == "trained":
+    if spec not in POLICY_NAMES or spec in SHIPPED_POLICIES:
         _loader_for(spec)
 
 
