@@ -603,5 +603,7 @@ def test_noise_anneal_caps_the_action_scale_and_checkpoints_record_it(tmp_path):
     assert model_from_checkpoint(ckpt).dist.scale_max == pytest.approx(0.05**0.5)
     with pytest.raises(ConfigError, match="noise_anneal_to"):
         TrainConfig(noise_anneal_from=0.2, noise_anneal_to=0.5)
+    with pytest.raises(ConfigError, match="noise_anneal_to .* must be > model.scale_min"):
+        TrainConfig(noise_anneal_to=1e-4)
     with pytest.raises(ConfigError, match="collector=local"):
         TrainConfig(noise_anneal_start=0.5, collector="ray")

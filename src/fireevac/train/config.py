@@ -325,6 +325,11 @@ class TrainConfig:
             f"noise_anneal_to ({self.noise_anneal_to}) must be <= noise_anneal_from ({self.noise_anneal_from})",
         )
         _need(
+            self.noise_anneal_to > self.model.scale_min,
+            "noise_anneal_to",
+            f"noise_anneal_to ({self.noise_anneal_to}) must be > model.scale_min ({self.model.scale_min})",
+        )
+        _need(
             self.noise_anneal_start is None or self.collector == "local",
             "noise_anneal_start",
             "noise_anneal_start needs collector=local (the Ray collectors receive the weights only, not the cap)",
