@@ -592,7 +592,8 @@ def test_noise_anneal_caps_the_action_scale_and_checkpoints_record_it(tmp_path):
     assert noise_cap(TrainConfig(), 10**9) is None
     base = dict(frames_per_batch=256, sub_batch_size=128, num_envs=8, num_epochs=1, progress=False,
                 eval_interval=0, checkpoint_interval=0, warm_start="none")  # fmt: skip
-    t = Trainer(TrainConfig(**base, total_frames=512, noise_anneal_start=0.0, noise_anneal_to=0.05), tmp_path / "a")
+    given = TrainConfig(**base, total_frames=512, noise_anneal_start=0.0, noise_anneal_to=0.05)
+    t = Trainer(given, tmp_path / "a")
     _, first = t.iterate()
     _, second = t.iterate()
     assert first["scale_max"] == pytest.approx(1.0) and second["scale_max"] == pytest.approx(0.05**0.5)
@@ -601,6 +602,7 @@ def test_noise_anneal_caps_the_action_scale_and_checkpoints_record_it(tmp_path):
     t.close()
     assert ckpt["config"]["model"]["scale_max"] == pytest.approx(0.05**0.5)
     assert model_from_checkpoint(ckpt).dist.scale_max == pytest.approx(0.05**0.5)
+    assert given.model.scale_max is None  # the caller's config is left as it was
     with pytest.raises(ConfigError, match="noise_anneal_to"):
         TrainConfig(noise_anneal_from=0.2, noise_anneal_to=0.5)
     with pytest.raises(ConfigError, match="noise_anneal_to .* must be > model.scale_min"):

@@ -22,6 +22,7 @@ two modes, chosen by the TensorDict's batch dimensions:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -461,7 +462,8 @@ class ActorCritic(nn.Module):
         distribution (the TorchRL actor and the lean path) and in ``cfg``, which checkpoints record."""
         if scale_max is not None and not scale_max > self.cfg.scale_min:
             raise ValueError(f"scale_max must be > scale_min ({self.cfg.scale_min}), got {scale_max}")
-        self.cfg.scale_max = None if scale_max is None else float(scale_max)
+        # a new config, not an edit of the one given: that one may be the caller's (a TrainConfig's model)
+        self.cfg = dataclasses.replace(self.cfg, scale_max=None if scale_max is None else float(scale_max))
         self.scale_cap.cap = self.dist.scale_max = self.cfg.scale_max
 
     @torch.no_grad()
