@@ -154,8 +154,11 @@ def compare(iterations: int, rounds: int, baseline: str | None, sb3: bool, overr
         }  # fmt: skip
         if baseline:
             src = export_revision(baseline, Path(tmp))
-            cmds["baseline"] = ([sys.executable, str(Path(tmp) / "benchmarks" / "bench_train.py"), "--json",
-                                 "--iterations", str(iterations), *sets], src)  # fmt: skip
+            script = Path(tmp) / "benchmarks" / "bench_train.py"
+            # a revision whose benchmark compares too (this one's form) runs as a worker, not a comparison
+            form = ["--_worker"] if "--_worker" in script.read_text() else ["--json"]
+            cmds["baseline"] = ([sys.executable, str(script), *form, "--iterations", str(iterations), *sets],
+                                src)  # fmt: skip
         if sb3:
             cmds["sb3"] = ([sys.executable, str(Path(__file__).resolve()), "--_sb3-worker"], None)
         for r in range(rounds):

@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from torchrl.objectives import ClipPPOLoss
 
 from fireevac.core.sim import Sim
-from fireevac.train.loss import LossSettings, ppo_loss
+from fireevac.train.loss import LossSettings, memory_of, ppo_loss
 from fireevac.train.memory import MEMORY_CHANNELS
 from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig
 
@@ -128,6 +128,50 @@ def test_update_on_the_cnn_input_equals_the_raw_grid(sim, cfg):
         other = dict(b, mem_grid=b["mem_grid"].flip(-1))
         torch.manual_seed(7)
         assert not torch.equal(ppo_loss(model, other, s)["loss_critic"], raw["loss_critic"])
+
+
+@pytest.mark.parametrize(
+    "cfg", [ModelConfig(), ModelConfig(relative_features=False, previous_action=False), ModelConfig(memory=True)]
+)
+def test_update_on_the_prepared_inputs_equals_the_raw_batch(sim, cfg):
+    """The PPO update builds the encoder's inputs once per batch (``ActorCritic.prepare_inputs``: the CNN
+    input and the vector MLP's input, with the relative features, the previous action and the memory's
+    vector): the same losses and gradients as from the raw batch (to float rounding: the features are
+    computed over the whole batch instead of per sub-batch)."""
+    model = _model(sim, seed=5, cfg=cfg)
+    b = _batch(sim, _model(sim, seed=5), seed=6)
+    if cfg.memory:
+        g = torch.Generator().manual_seed(9)
+        b["mem_vector"] = torch.rand(N, T, model.trunk.encoder.memory_vector, generator=g)
+        b["mem_grid"] = torch.rand(N, T, MEMORY_CHANNELS, sim.H, sim.W, generator=g)
+    s = LossSettings(entropy_coef=0.05)
+    torch.manual_seed(7)
+    raw = ppo_loss(model, b, s)
+    raw_grads = _grads(model, raw["loss_objective"] + raw["loss_entropy"] + raw["loss_critic"])
+    prepared = model.prepare_inputs(b)
+    assert not {"prev_action", "mem_vector", "mem_grid"} & set(prepared)
+    assert prepared["vector"].shape == (N, T, model.trunk.encoder.vector_in)
+    torch.manual_seed(7)
+    mine = ppo_loss(model, prepared, s)
+    grads = _grads(model, mine["loss_objective"] + mine["loss_entropy"] + mine["loss_critic"])
+    for k in ("loss_objective", "loss_entropy", "loss_critic"):
+        torch.testing.assert_close(mine[k], raw[k], rtol=1e-6, atol=1e-6, msg=k)
+    assert set(grads) == set(raw_grads)
+    for k in grads:
+        torch.testing.assert_close(grads[k], raw_grads[k], rtol=1e-5, atol=1e-6)
+    with torch.no_grad():
+        v_raw = model.evaluate(b["vector"], b["grid"], b["is_init"], b["h0"], b["c0"], b["prev_action"],
+                               value_only=True, memory=memory_of(b))[2]  # fmt: skip
+        v_mine = model.evaluate(prepared["vector"], prepared["grid"], b["is_init"], b["h0"], b["c0"], None,
+                                value_only=True)[2]  # fmt: skip
+    torch.testing.assert_close(v_mine, v_raw, rtol=1e-6, atol=1e-6)
+    # the previous action (and the memory's vector) are in the prepared vector: other ones change the loss
+    other = dict(b, prev_action=b["prev_action"].flip(0))
+    if cfg.memory:
+        other["mem_vector"] = b["mem_vector"].flip(0)
+    torch.manual_seed(7)
+    changed = ppo_loss(model, model.prepare_inputs(other), s)["loss_critic"]
+    assert (cfg.previous_action or cfg.memory) != bool(torch.equal(changed, raw["loss_critic"]))
 
 
 def test_lean_log_prob_and_step_equal_torchrl_actor(sim):

@@ -55,7 +55,8 @@ class LossSettings:
 
 def memory_of(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor] | None:
     """The observation memory's features ``(mem_vector, mem_grid)`` of a batch or sub-batch (None when it
-    holds none; ``mem_grid`` is None once the batch's grid is the CNN input, ``ActorCritic.cnn_input``)."""
+    holds none, as once the batch holds the encoder's inputs, ``ActorCritic.prepare_inputs``; ``mem_grid`` is None
+    once the grid is the CNN input, ``ActorCritic.cnn_input``)."""
     return (b["mem_vector"], b.get("mem_grid")) if "mem_vector" in b else None
 
 
@@ -77,7 +78,7 @@ def ppo_loss(model: ActorCritic, sub: dict[str, torch.Tensor], s: LossSettings) 
     if s.normalize_advantage and adv.numel() > 1:
         adv = (adv - adv.mean()) / adv.std().clamp_min(torch.finfo(torch.float32).resolution)
     loc, scale, value = model.evaluate(
-        sub["vector"], sub["grid"], sub["is_init"], sub["h0"], sub["c0"], sub["prev_action"],
+        sub["vector"], sub["grid"], sub["is_init"], sub["h0"], sub["c0"], sub.get("prev_action"),
         memory=memory_of(sub),
     )  # fmt: skip
     log_prob = model.dist.log_prob(sub["action"], loc, scale)

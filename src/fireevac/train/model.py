@@ -164,6 +164,7 @@ class GridVectorEncoder(nn.Module):
         self.vec_fc = nn.Sequential(nn.Linear(n_vec, cfg.vector_hidden), nn.ReLU())
         self.out_size = cfg.cnn_out + cfg.vector_hidden
         self.cnn_channels = n_in
+        self.vector_in = n_vec
 
     def cnn_input(self, grid: torch.Tensor, memory_grid: torch.Tensor | None = None) -> torch.Tensor:
         """What the CNN reads, ``float32 [..., cnn_channels, H, W]``, from raw uint8 grids ``[..., C, H, W]``
@@ -177,6 +178,31 @@ class GridVectorEncoder(nn.Module):
             g = torch.cat([g, memory_grid.reshape(*grid.shape[:-3], MEMORY_CHANNELS, *grid.shape[-2:])], -3)
         return g
 
+    def vector_input(
+        self, vector: torch.Tensor, prev: torch.Tensor | None = None, memory_vector: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """What the vector MLP reads, ``[..., vector_in]``: the observation vector, its relative features,
+        the previous action (``prev``, rescaled to [-1, 1]) and the observation memory's vector, side by
+        side.  ``forward`` takes this in place of the vector (as ``cnn_input`` for the grid): the PPO
+        update builds it once per batch instead of in every pass.  The two forms cannot be confused: a
+        raw vector is shorter unless the encoder adds nothing to it, and then they are the same numbers."""
+        lead = vector.shape[:-1]
+        v = vector.reshape(-1, vector.shape[-1])
+        parts = [v]
+        if self.relative is not None:
+            parts.append(self.relative(v))
+        if self.action_size:
+            parts.append(prev.reshape(-1, self.action_size))
+        if self.memory_vector:
+            if memory_vector is None:
+                raise ValueError("this network reads the observation memory (model.memory): pass its features")
+            parts.append(memory_vector.reshape(-1, self.memory_vector))
+        return torch.cat(parts, -1).reshape(*lead, self.vector_in)
+
+    def takes_as_is(self, vector: torch.Tensor) -> bool:
+        """Whether ``vector`` is already the vector MLP's input (:meth:`vector_input`)."""
+        return vector.shape[-1] == self.vector_in
+
     def forward(
         self,
         vector: torch.Tensor,
@@ -186,24 +212,25 @@ class GridVectorEncoder(nn.Module):
     ) -> torch.Tensor:
         """Encode a step (or ``[N, T]`` steps); ``prev`` is the previous action rescaled to [-1, 1], ``memory``
         the ``(vector, grid)`` features of :class:`fireevac.train.memory.ObservationMemory` (needed when
-        ``ModelConfig.memory`` is on)."""
+        ``ModelConfig.memory`` is on and the inputs are raw).  ``grid`` may be :meth:`cnn_input` and
+        ``vector`` :meth:`vector_input` of the raw observation; then ``prev`` and ``memory`` are not read."""
         lead = vector.shape[:-1]
-        if self.memory_vector and memory is None:
-            raise ValueError("this network reads the observation memory (model.memory): pass its features")
         if grid.is_floating_point() and grid.shape[-3] == self.cnn_channels:
             g = grid.reshape(-1, *grid.shape[-3:])  # already the CNN input (cnn_input)
         else:
+            if self.memory_vector and memory is None:
+                raise ValueError("this network reads the observation memory (model.memory): pass its features")
             g = self.cnn_input(grid, memory[1] if memory is not None else None)
             g = g.reshape(-1, self.cnn_channels, *grid.shape[-2:])
         g = self.cnn(g)
         g = self.grid_fc(g)
-        v = vector.reshape(-1, vector.shape[-1])
-        if self.relative is not None:
-            v = torch.cat([v, self.relative(v)], -1)
-        if self.action_size:
-            v = torch.cat([v, prev.reshape(-1, self.action_size)], -1)
-        if self.memory_vector:
-            v = torch.cat([v, memory[0].reshape(-1, self.memory_vector)], -1)
+        if self.takes_as_is(vector):
+            v = vector.reshape(-1, self.vector_in)
+        else:
+            if self.memory_vector and memory is None:
+                raise ValueError("this network reads the observation memory (model.memory): pass its features")
+            v = self.vector_input(vector, prev, memory[0] if memory is not None else None)
+            v = v.reshape(-1, self.vector_in)
         v = self.vec_fc(v)
         return torch.cat([g, v], -1).reshape(*lead, self.out_size)
 
@@ -344,8 +371,10 @@ class RecurrentTrunk(TensorDictModuleBase):
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> torch.Tensor:
         """``embed [N, T, E]`` of N sequences of T steps (``is_init [N, T]``; ``h0, c0 [N, layers, hidden]``
-        the state before each row's first step)."""
-        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory)
+        the state before each row's first step; ``vector`` and ``grid`` may be the encoder's inputs,
+        ``ActorCritic.prepare_inputs``)."""
+        prev = None if self.encoder.takes_as_is(vector) else self._previous_action(prev, is_init, vector)
+        x = self.encoder(vector, grid, prev, memory)
         y = self.core.sequence(x, is_init, h0, c0)
         return torch.cat([y, x], -1) if self.skip else y
 
@@ -519,6 +548,21 @@ class ActorCritic(nn.Module):
         takes in place of the grid; None for an encoder without that form (the team network's)."""
         enc = self.trunk.encoder
         return enc.cnn_input(grid, memory_grid) if isinstance(enc, GridVectorEncoder) else None
+
+    def prepare_inputs(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """A batch (``[N, T]`` tensors under the names of ``fireevac.train.loss.SUB_BATCH_KEYS``) with
+        ``grid`` and ``vector`` replaced by the encoder's inputs (``GridVectorEncoder.cnn_input`` and
+        ``vector_input``), which :meth:`evaluate` takes in their place: the PPO update builds them once
+        per batch, not in each of its passes.  The previous actions and the memory features they hold
+        are dropped.  A network whose encoder has no such form (the team network's) gets ``b`` as is."""
+        enc = self.trunk.encoder
+        if not isinstance(enc, GridVectorEncoder):
+            return b
+        out = {k: v for k, v in b.items() if k not in ("mem_vector", "mem_grid", "prev_action")}
+        out["grid"] = enc.cnn_input(b["grid"], b.get("mem_grid"))
+        prev = self.trunk._previous_action(b.get("prev_action"), b["is_init"], b["vector"])
+        out["vector"] = enc.vector_input(b["vector"], prev, b.get("mem_vector"))
+        return out
 
     @property
     def uses_memory(self) -> bool:

@@ -108,7 +108,7 @@ def compute_values(model: ActorCritic, b: dict[str, torch.Tensor]) -> torch.Tens
         b["is_init"],
         b["h"][:, 0],
         b["c"][:, 0],
-        b["prev_action"],
+        b.get("prev_action"),
         value_only=True,
         memory=memory_of(b),
     )[2]
@@ -302,10 +302,8 @@ class Trainer:
         # ---- collect --------------------------------------------------------
         batch, stats = self.collector.collect()
         b = batch_tensors(batch)
-        cnn = model.cnn_input(b["grid"], b.get("mem_grid"))
-        if cnn is not None:  # convert the grids once, not in each of the update's passes
-            b["grid"] = cnn
-            b.pop("mem_grid", None)
+        observed = b["vector"]
+        b = model.prepare_inputs(b)  # the encoder's inputs, built once, not in each of the update's passes
         self.frames += cfg.frames_per_batch
         for g in self.optim.param_groups:
             g["lr"] = self._lr()
@@ -355,7 +353,7 @@ class Trainer:
         names = self.env.sim.layout.action_names
         for name, v in zip(names, sums.get("action_scale", torch.zeros(0)).tolist(), strict=False):
             losses[f"action_scale/{name}"] = v / max(n, 1)
-        moved = rescuer_motion(b["vector"], b["is_init"], self.model.grid_shape)
+        moved = rescuer_motion(observed, b["is_init"], self.model.grid_shape)
         for name, v in zip(self.env.sim.layout.rescuer_names, moved.tolist(), strict=True):
             losses[f"moved/{name}"] = v
         losses["updates"] = float(n)
