@@ -99,27 +99,35 @@ def test_hand_written_loss_equals_clip_ppo_loss(sim, critic):
     assert not torch.allclose(raw["loss_objective"], ref["loss_objective"], atol=1e-5)
 
 
-@pytest.mark.parametrize("cfg", [ModelConfig(), ModelConfig(terrain_channels=True), ModelConfig(memory=True)])
-def test_update_on_the_cnn_input_equals_the_raw_grid(sim, cfg):
-    """The PPO update converts a batch's grids once (``ActorCritic.cnn_input``): the same losses and
-    gradients, to the bit, as from the raw uint8 grids (and the memory's grid channels)."""
+def _memory_batch(sim, cfg: ModelConfig) -> tuple[ActorCritic, dict[str, torch.Tensor], LossSettings]:
+    """A network of ``cfg``, a batch for it (with random memory features where it reads them) and loss settings."""
     model = _model(sim, seed=5, cfg=cfg)
     b = _batch(sim, _model(sim, seed=5), seed=6)
     if cfg.memory:
         g = torch.Generator().manual_seed(9)
         b["mem_vector"] = torch.rand(N, T, model.trunk.encoder.memory_vector, generator=g)
         b["mem_grid"] = torch.rand(N, T, MEMORY_CHANNELS, sim.H, sim.W, generator=g)
-    s = LossSettings(entropy_coef=0.05)
+    return model, b, LossSettings(entropy_coef=0.05)
+
+
+def _losses_and_grads(model: ActorCritic, b: dict[str, torch.Tensor], s: LossSettings):
+    """``ppo_loss`` of ``b`` (with the same entropy draw every time) and the gradients of the total loss."""
     torch.manual_seed(7)
-    raw = ppo_loss(model, b, s)
-    raw_grads = _grads(model, raw["loss_objective"] + raw["loss_entropy"] + raw["loss_critic"])
+    out = ppo_loss(model, b, s)
+    return out, _grads(model, out["loss_objective"] + out["loss_entropy"] + out["loss_critic"])
+
+
+@pytest.mark.parametrize("cfg", [ModelConfig(), ModelConfig(terrain_channels=True), ModelConfig(memory=True)])
+def test_update_on_the_cnn_input_equals_the_raw_grid(sim, cfg):
+    """The PPO update converts a batch's grids once (``ActorCritic.cnn_input``): the same losses and
+    gradients, to the bit, as from the raw uint8 grids (and the memory's grid channels)."""
+    model, b, s = _memory_batch(sim, cfg)
+    raw, raw_grads = _losses_and_grads(model, b, s)
     prepared = dict(b, grid=model.cnn_input(b["grid"], b.get("mem_grid")))
     prepared.pop("mem_grid", None)
     assert prepared["grid"].dtype == torch.float32
     assert prepared["grid"].shape[2] == sim.grid_channels - (0 if cfg.terrain_channels else 4) + 2 * cfg.memory
-    torch.manual_seed(7)
-    mine = ppo_loss(model, prepared, s)
-    grads = _grads(model, mine["loss_objective"] + mine["loss_entropy"] + mine["loss_critic"])
+    mine, grads = _losses_and_grads(model, prepared, s)
     for k in ("loss_objective", "loss_entropy", "loss_critic"):
         assert torch.equal(mine[k], raw[k]), k
     assert set(grads) == set(raw_grads)
@@ -138,22 +146,12 @@ def test_update_on_the_prepared_inputs_equals_the_raw_batch(sim, cfg):
     input and the vector MLP's input, with the relative features, the previous action and the memory's
     vector): the same losses and gradients as from the raw batch (to float rounding: the features are
     computed over the whole batch instead of per sub-batch)."""
-    model = _model(sim, seed=5, cfg=cfg)
-    b = _batch(sim, _model(sim, seed=5), seed=6)
-    if cfg.memory:
-        g = torch.Generator().manual_seed(9)
-        b["mem_vector"] = torch.rand(N, T, model.trunk.encoder.memory_vector, generator=g)
-        b["mem_grid"] = torch.rand(N, T, MEMORY_CHANNELS, sim.H, sim.W, generator=g)
-    s = LossSettings(entropy_coef=0.05)
-    torch.manual_seed(7)
-    raw = ppo_loss(model, b, s)
-    raw_grads = _grads(model, raw["loss_objective"] + raw["loss_entropy"] + raw["loss_critic"])
+    model, b, s = _memory_batch(sim, cfg)
+    raw, raw_grads = _losses_and_grads(model, b, s)
     prepared = model.prepare_inputs(b)
     assert not {"prev_action", "mem_vector", "mem_grid"} & set(prepared)
     assert prepared["vector"].shape == (N, T, model.trunk.encoder.vector_in)
-    torch.manual_seed(7)
-    mine = ppo_loss(model, prepared, s)
-    grads = _grads(model, mine["loss_objective"] + mine["loss_entropy"] + mine["loss_critic"])
+    mine, grads = _losses_and_grads(model, prepared, s)
     for k in ("loss_objective", "loss_entropy", "loss_critic"):
         torch.testing.assert_close(mine[k], raw[k], rtol=1e-6, atol=1e-6, msg=k)
     assert set(grads) == set(raw_grads)
