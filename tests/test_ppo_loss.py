@@ -119,11 +119,11 @@ def _losses_and_grads(model: ActorCritic, b: dict[str, torch.Tensor], s: LossSet
 
 @pytest.mark.parametrize("cfg", [ModelConfig(), ModelConfig(terrain_channels=True), ModelConfig(memory=True)])
 def test_update_on_the_cnn_input_equals_the_raw_grid(sim, cfg):
-    """The PPO update converts a batch's grids once (``ActorCritic.cnn_input``): the same losses and
+    """The PPO update converts a batch's grids once (``GridVectorEncoder.cnn_input``): the same losses and
     gradients, to the bit, as from the raw uint8 grids (and the memory's grid channels)."""
     model, b, s = _memory_batch(sim, cfg)
     raw, raw_grads = _losses_and_grads(model, b, s)
-    prepared = dict(b, grid=model.cnn_input(b["grid"], b.get("mem_grid")))
+    prepared = dict(b, grid=model.trunk.encoder.cnn_input(b["grid"], b.get("mem_grid")))
     prepared.pop("mem_grid", None)
     assert prepared["grid"].dtype == torch.float32
     assert prepared["grid"].shape[2] == sim.grid_channels - (0 if cfg.terrain_channels else 4) + 2 * cfg.memory

@@ -56,7 +56,7 @@ class LossSettings:
 def memory_of(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor] | None:
     """The observation memory's features ``(mem_vector, mem_grid)`` of a batch or sub-batch (None when it
     holds none, as once the batch holds the encoder's inputs, ``ActorCritic.prepare_inputs``; ``mem_grid`` is None
-    once the grid is the CNN input, ``ActorCritic.cnn_input``)."""
+    once the grid is the CNN input, ``GridVectorEncoder.cnn_input``)."""
     return (b["mem_vector"], b.get("mem_grid")) if "mem_vector" in b else None
 
 

@@ -218,20 +218,12 @@ class GridVectorEncoder(nn.Module):
         if grid.is_floating_point() and grid.shape[-3] == self.cnn_channels:
             g = grid.reshape(-1, *grid.shape[-3:])  # already the CNN input (cnn_input)
         else:
-            if self.memory_vector and memory is None:
-                raise ValueError("this network reads the observation memory (model.memory): pass its features")
             g = self.cnn_input(grid, memory[1] if memory is not None else None)
             g = g.reshape(-1, self.cnn_channels, *grid.shape[-2:])
         g = self.cnn(g)
         g = self.grid_fc(g)
-        if self.takes_as_is(vector):
-            v = vector.reshape(-1, self.vector_in)
-        else:
-            if self.memory_vector and memory is None:
-                raise ValueError("this network reads the observation memory (model.memory): pass its features")
-            v = self.vector_input(vector, prev, memory[0] if memory is not None else None)
-            v = v.reshape(-1, self.vector_in)
-        v = self.vec_fc(v)
+        v = vector if self.takes_as_is(vector) else self.vector_input(vector, prev, memory[0] if memory else None)
+        v = self.vec_fc(v.reshape(-1, self.vector_in))
         return torch.cat([g, v], -1).reshape(*lead, self.out_size)
 
 
@@ -542,12 +534,6 @@ class ActorCritic(nn.Module):
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
         """Zero LSTM state for ``batch`` environments."""
         return self.trunk.initial_state(batch, device)
-
-    def cnn_input(self, grid: torch.Tensor, memory_grid: torch.Tensor | None = None) -> torch.Tensor | None:
-        """The encoder's CNN input of raw grids (``GridVectorEncoder.cnn_input``), which :meth:`evaluate`
-        takes in place of the grid; None for an encoder without that form (the team network's)."""
-        enc = self.trunk.encoder
-        return enc.cnn_input(grid, memory_grid) if isinstance(enc, GridVectorEncoder) else None
 
     def prepare_inputs(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """A batch (``[N, T]`` tensors under the names of ``fireevac.train.loss.SUB_BATCH_KEYS``) with
