@@ -16,8 +16,8 @@ two modes, chosen by the TensorDict's batch dimensions:
   state written to ``("next", "recurrent_state_h/c")``;
 - ``[N, T]``: N sequences of T steps (the PPO update); the state stored at
   the first step of each row is the initial state, and every ``is_init``
-  inside a row starts a new episode from zeros (split and padded so that one
-  ``nn.LSTM`` call covers all segments).
+  inside a row starts a new episode from zeros (``fireevac.train.lstm``: the
+  recurrence in Numba with the resets in place, the ``nn.LSTM``'s weights).
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from torchrl.modules import TanhNormal
 from fireevac.core.layout import TERRAIN_CHANNELS, ObservationLayout
 from fireevac.train.distribution import SquashedNormal
 from fireevac.train.features import RelativeFeatures
+from fireevac.train.lstm import lstm_sequence
 from fireevac.train.memory import MEMORY_CHANNELS, ObservationMemory, memory_vector_size
 
 OBS_VECTOR = ("observation", "vector")
@@ -251,29 +252,10 @@ class RecurrentCore(nn.Module):
         return x, torch.stack(hs, 1), torch.stack(cs, 1)
 
     def sequence(self, x: torch.Tensor, is_init: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-        """Outputs for ``x [N, T, F]`` with resets ``is_init [N, T]`` and the
-        state ``[N, layers, H]`` before the first step of each row."""
-        N, T, F = x.shape
-        keep = (~is_init[:, 0]).to(x.dtype).view(-1, 1, 1)
-        h0 = (h * keep).transpose(0, 1).contiguous()
-        c0 = (c * keep).transpose(0, 1).contiguous()
-        if T == 1 or not bool(is_init[:, 1:].any()):
-            return self.lstm(x, (h0, c0))[0]
-        starts = is_init.clone()
-        starts[:, 0] = True
-        flat = starts.reshape(-1)
-        seg = flat.long().cumsum(0) - 1
-        start_pos = flat.nonzero().squeeze(-1)
-        S = start_pos.numel()
-        offset = torch.arange(N * T, device=x.device) - start_pos[seg]
-        lengths = torch.diff(start_pos, append=start_pos.new_tensor([N * T]))
-        padded = x.new_zeros(S, int(lengths.max()), F)
-        padded[seg, offset] = x.reshape(N * T, F)
-        row_seg = seg.view(N, T)[:, 0]
-        hs = x.new_zeros(self.num_layers, S, self.hidden_size).index_copy(1, row_seg, h0)
-        cs = x.new_zeros(self.num_layers, S, self.hidden_size).index_copy(1, row_seg, c0)
-        y = self.lstm(padded, (hs, cs))[0]
-        return y[seg, offset].view(N, T, self.hidden_size)
+        """Outputs for ``x [N, T, F]`` with resets ``is_init [N, T]`` and the state ``[N, layers, H]``
+        before the first step of each row (zeroed where the row starts an episode).  The recurrence runs
+        in :func:`fireevac.train.lstm.lstm_sequence` (Numba, resets in place, the ``nn.LSTM``'s weights)."""
+        return lstm_sequence(self.lstm, x, is_init, h.transpose(0, 1), c.transpose(0, 1))
 
 
 class RecurrentTrunk(TensorDictModuleBase):
