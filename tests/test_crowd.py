@@ -258,7 +258,7 @@ def test_torchrl_env_with_a_team() -> None:
     torch = pytest.importorskip("torch")
     from torchrl.envs.utils import check_env_specs
 
-    from fireevac.train.torchrl_env import FireEvacTorchEnv
+    from fireevac.envs.torchrl_env import FireEvacTorchEnv
 
     env = FireEvacTorchEnv(3, config=SimConfig.from_kwargs(**TEAM), seed=0)
     check_env_specs(env)

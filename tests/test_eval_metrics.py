@@ -421,11 +421,12 @@ def test_make_policy_names_paths_and_loaders(tmp_path, monkeypatch) -> None:
     ckpt = tmp_path / "policy.ckpt"
     ckpt.write_bytes(b"\0")
     monkeypatch.setattr(registry, "_LOADERS", {})
+    monkeypatch.setattr(registry, "_FORMATS", {})  # as if no installed package declared a format
     with pytest.raises(PolicyError, match="no loader for '.ckpt'.*registered formats: none"):
         make_policy(str(ckpt), team)
     with pytest.raises(PolicyError, match="no loader for checkpoint folders"):
         make_policy(str(tmp_path), team)
-    with pytest.raises(PolicyError, match="no loader for '.pt'.*fireevac.train.loaders"):
+    with pytest.raises(PolicyError, match="no loader for '.pt'.*fireevac.checkpoint_formats"):
         make_policy("trained", team)  # the shipped policy needs the trainer's loader
     register_checkpoint_loader(".ckpt", lambda path, sim, seed: RandomTeam(sim, seed=seed))
     assert make_policy(str(ckpt), team).name == "random"
@@ -434,6 +435,16 @@ def test_make_policy_names_paths_and_loaders(tmp_path, monkeypatch) -> None:
         make_policy("trained", team)
     with pytest.raises(ValueError, match="must start with"):
         register_checkpoint_loader("pt", lambda path, sim, seed: None)
+
+
+def test_the_trainer_checkpoint_format_is_found_through_its_entry_point(monkeypatch) -> None:
+    from fireevac.train.loaders import CHECKPOINT_FORMAT
+
+    monkeypatch.setattr(registry, "_FORMATS", None)  # not loaded yet
+    monkeypatch.setattr(registry, "_LOADERS", {})
+    formats = registry._entry_point_formats()
+    assert formats[".pt"] is CHECKPOINT_FORMAT and formats[registry.DIRECTORY] is CHECKPOINT_FORMAT
+    assert registry._loader_for("trained") is CHECKPOINT_FORMAT.load
 
 
 # ----------------------------------------------------------------------------

@@ -201,7 +201,6 @@ def test_policy_producing_invalid_actions_is_named(tmp_path, capsys) -> None:
     invalid actions and names the file (it was the core's 'actions contain NaN')."""
     from fireevac.core.sim import Sim
     from fireevac.policies.registry import PolicyError, make_policy
-    from fireevac.train import loaders
     from fireevac.train.policy import load_policy
 
     path = _nan_policy(tmp_path / "overflow.pt")
@@ -209,7 +208,6 @@ def test_policy_producing_invalid_actions_is_named(tmp_path, capsys) -> None:
     sim.reset(0)
     obs, first = {"vector": sim.obs_vector, "grid": sim.obs_grid}, np.ones(2, bool)
     assert np.isnan(load_policy(path, sim).act(obs, first)).any()  # the premise
-    loaders.register()
     team = make_policy(str(path), sim)
     with pytest.raises(PolicyError, match=r"overflow\.pt produced invalid actions \(NaN"):
         team.act(obs, first)

@@ -10,12 +10,12 @@ import torch
 from fireevac.config import ConfigError
 from fireevac.core.layout import EVACUEE_FIELDS, RESCUER_FIELDS, ObservationLayout
 from fireevac.core.sim import Sim
+from fireevac.envs.torchrl_env import FireEvacTorchEnv
 from fireevac.train.collector import RolloutCollector
 from fireevac.train.config import TrainConfig
 from fireevac.train.memory import ObservationMemory
 from fireevac.train.model import MEMORY_GRID, MEMORY_VECTOR, ActorCritic, ModelConfig
 from fireevac.train.policy import TrainedTeam
-from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 H = W = 12
 M, N = 2, 1

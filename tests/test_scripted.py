@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from fireevac.config import EvacueeConfig, SimConfig
-from fireevac.core.grid import DC, DCOST, DR, descend, distance_field
 from fireevac.core.kernels import freeze_probability, panic_update
 from fireevac.core.sim import Sim
 from fireevac.eval.scenarios import whole_map_radius
 from fireevac.policies.base import RandomTeam, TeamPolicy
 from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam, greedy_assign, propagate_particles
 from fireevac.world.generate import random_city
+from fireevac.world.grid import DC, DCOST, DR, descend, distance_field
 from fireevac.world.scenario import Scenario
 
 _HIDDEN = ("state", "scenario", "tables", "params", "fire_model", "info", "obs_vector", "obs_grid", "terrain")

@@ -140,7 +140,7 @@ def test_team_smoke_train_and_evaluate(tmp_path):
     the trainer, its checkpoint loaded back, and evaluated (the periodic evaluation and ``TrainedTeam``)."""
     import argparse
 
-    from fireevac.train.commands import add_train_arguments, run_train
+    from fireevac.cli.train import add_train_arguments, run_train
     from fireevac.train.evaluation import evaluate_checkpoint
     from fireevac.train.policy import TrainedTeam, load_policy
 

@@ -14,8 +14,10 @@ from tensordict import TensorDict
 from tensordict.nn import InteractionType, set_interaction_type
 from torchrl.envs.utils import check_env_specs
 
+from fireevac.cli.train import add_train_arguments, run_train
 from fireevac.config import ConfigError, SimConfig
 from fireevac.core.sim import Sim
+from fireevac.envs.torchrl_env import FireEvacTorchEnv
 from fireevac.train.checkpoint import (
     CheckpointError,
     atomic_torch_save,
@@ -24,11 +26,9 @@ from fireevac.train.checkpoint import (
     shapes_of,
 )
 from fireevac.train.collector import RolloutCollector
-from fireevac.train.commands import add_train_arguments, run_train
 from fireevac.train.model import PREV_ACTION, STATE_C, STATE_H, ActorCritic, ModelConfig, RecurrentCore
 from fireevac.train.policy import TrainedTeam, load_policy, model_from_checkpoint
 from fireevac.train.ppo import TrainConfig, resume
-from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 SMALL = [
     "frames_per_batch=256",
@@ -488,7 +488,7 @@ def test_model_sizes_are_configuration():
 def test_every_setting_has_a_docstring_in_help():
     import dataclasses
 
-    from fireevac.train.commands import field_docs, settings_help
+    from fireevac.cli.train import field_docs, settings_help
     from fireevac.train.imitation import ImitationConfig
 
     for cls in (TrainConfig, ModelConfig, ImitationConfig):

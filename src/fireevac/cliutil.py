@@ -2,7 +2,7 @@
 the ``--set KEY=VALUE`` parser (:func:`parse_overrides`, :func:`build_config`).
 
 :mod:`fireevac.cli` (the entry point and ``demo``/``simulate``) and the
-subcommands it imports on use (:mod:`fireevac.eval.commands`, ...) both
+subcommands it imports on use (:mod:`fireevac.cli.evaluate`, ...) both
 import this module, so no subcommand imports the entry point back.
 """
 
@@ -22,18 +22,6 @@ from fireevac.config import ConfigError, SimConfig
 
 class UsageError(Exception):
     """A mistake in the user's input: printed as ``fireevac: error: <message>``, exit code 2."""
-
-
-class DefaultPolicy(str):
-    """The value ``--policy`` takes when it is not given: equal to the name it holds, and marked so that a
-    command can tell it from the same name given explicitly (``fireevac.train.loaders.resolve_policy``)."""
-
-
-DEFAULT_POLICY = DefaultPolicy("trained")
-"""The team ``demo``, ``simulate``, ``evaluate`` and ``reproduce`` run unless ``--policy`` says otherwise
-(on a map the shipped trained policy does not fit, :data:`FALLBACK_POLICY`)."""
-FALLBACK_POLICY = "scripted"
-"""The team those commands run by default on a map of another size than the trained policy's."""
 
 
 def check_output_path(path: str | Path, suffix: str | None = None) -> Path:
@@ -148,20 +136,6 @@ def add_set_argument(p: argparse.ArgumentParser, extra_help: str = "") -> None:
         default=[],
         metavar="KEY=VALUE",
         help=SET_HELP + extra_help,
-    )
-
-
-def add_policy_argument(p: argparse.ArgumentParser, default: str | None = None) -> None:
-    """``--policy NAME|PATH`` over the policy registry (:data:`fireevac.policies.registry.POLICY_NAMES`)."""
-    from fireevac.policies.registry import POLICY_NAMES
-
-    choices = "; ".join(f"{k}: {h}" for k, h in POLICY_NAMES.items())
-    p.add_argument(
-        "--policy",
-        default=DefaultPolicy(default) if default else DEFAULT_POLICY,
-        metavar="{" + ",".join(POLICY_NAMES) + ",PATH}",
-        help=f"rescuer-team controller. {choices}; or PATH, a training checkpoint or run folder (default: %(default)s; "
-        f"{FALLBACK_POLICY} on a map of another size than the one the trained policy was trained on)",
     )
 
 

@@ -25,8 +25,8 @@ import numpy as np
 from numba import njit, prange
 
 from fireevac.config import ConfigError, FireConfig, SimConfig
-from fireevac.core.grid import DANG, DC, DR
 from fireevac.core.rng import rand_u01
+from fireevac.world.grid import DANG, DC, DR
 from fireevac.world.maps import CityMap
 
 

@@ -45,7 +45,22 @@ from numba.core import types as nbtypes
 from numba.experimental import structref
 from numba.extending import intrinsic
 
-from fireevac.core.grid import (
+from fireevac.core.layout import (
+    EVACUEE_COL,
+    EVACUEE_COS,
+    EVACUEE_ROW,
+    EVACUEE_SIN,
+    EVACUEE_VISIBLE,
+    RESCUER_COL,
+    RESCUER_COS,
+    RESCUER_ROW,
+    RESCUER_SIN,
+)
+from fireevac.core.outcome import CASUALTY, GUIDED, RUNNING, SAFE, SELF, outcome_code
+from fireevac.core.rng import STREAM_EVACUEE, STREAM_FIRE, STREAM_SCENARIO, derive_seed, rand_int, rand_normal, rand_u01
+from fireevac.core.state import FIELD_JOINT, FIELD_OWN, FIELD_TRUE, KIND_HLR, KIND_LLR, Struct
+from fireevac.core.vision import los_fov, square_fov
+from fireevac.world.grid import (
     DANG,
     DC,
     DCOST,
@@ -62,21 +77,6 @@ from fireevac.core.grid import (
     weighted_distance_field,
     weighted_field_is_exact,
 )
-from fireevac.core.layout import (
-    EVACUEE_COL,
-    EVACUEE_COS,
-    EVACUEE_ROW,
-    EVACUEE_SIN,
-    EVACUEE_VISIBLE,
-    RESCUER_COL,
-    RESCUER_COS,
-    RESCUER_ROW,
-    RESCUER_SIN,
-)
-from fireevac.core.outcome import CASUALTY, GUIDED, RUNNING, SAFE, SELF, outcome_code
-from fireevac.core.rng import STREAM_EVACUEE, STREAM_FIRE, STREAM_SCENARIO, derive_seed, rand_int, rand_normal, rand_u01
-from fireevac.core.state import FIELD_JOINT, FIELD_OWN, FIELD_TRUE, KIND_HLR, KIND_LLR, Struct
-from fireevac.core.vision import los_fov, square_fov
 
 
 @structref.register
@@ -671,7 +671,7 @@ def guided_move_with_margin(S, P, T, w, b, e):
     The weighted field is kept exact as the fire grows: with this margin every guided field is a
     weighted one, so a field of the mode ``S.field_mode`` (joint or true) is last step's, or an
     earlier one, over a smaller fire; it is computed again only when the descent from the evacuee's
-    cell no longer proves it exact (:func:`~fireevac.core.grid.weighted_field_is_exact`), which
+    cell no longer proves it exact (:func:`~fireevac.world.grid.weighted_field_is_exact`), which
     gives the same moves as computing it every step.  The extra costs are computed once per env
     and step (:func:`fire_margin_costs`)."""
     H, W = T.terrain.shape

@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit
 
-from fireevac.core.grid import angle_diff
+from fireevac.world.grid import angle_diff
 
 
 def bresenham(r1: int, c1: int) -> list[tuple[int, int]]:

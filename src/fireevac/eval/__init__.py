@@ -11,7 +11,7 @@
   panic ratio of mean times (``ratio_of_means``); ``measure_panic_ratio`` (runner) for calibration;
 - :mod:`~fireevac.eval.tables`, :mod:`~fireevac.eval.plots`, :mod:`~fireevac.eval.reproduce`: Table I,
   figures and ``report.md``;
-- :mod:`~fireevac.eval.commands`: ``fireevac evaluate`` and ``fireevac reproduce``.
+- :mod:`~fireevac.cli.evaluate`: ``fireevac evaluate`` and ``fireevac reproduce``.
 """
 
 from fireevac.eval.metrics import Stat, episode_records, mean_se, ratio_of_means, summarize

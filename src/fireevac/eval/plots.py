@@ -24,12 +24,12 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from fireevac.config import Range, SimConfig, check_numbers, declare_ranges
-from fireevac.core import grid
 from fireevac.eval.metrics import mean_se
 from fireevac.eval.results import CellResult
 from fireevac.eval.runner import CONDITIONS
 from fireevac.eval.scenarios import RADIUS_ALL, format_radius
 from fireevac.eval.tables import write_bytes
+from fireevac.world import grid
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import access_mask
 from fireevac.world.terrain import EVACUEE

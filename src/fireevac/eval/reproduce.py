@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numba
 
-from fireevac import __version__
+from fireevac._version import __version__
 from fireevac.config import SimConfig
 from fireevac.eval import plots
 from fireevac.eval.metrics import Stat, format_share, json_summary

@@ -49,14 +49,11 @@ from fireevac.eval.scenarios import (
 from fireevac.policies.base import TeamPolicy
 from fireevac.policies.registry import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
 from fireevac.rollout import Step, rollout
-from fireevac.train import loaders
 from fireevac.world.maps import CityMap, load_map
 from fireevac.world.scenario import Scenario
 
 CONDITIONS = ("rational", "panic", "rescue")
 """The three time-to-safety conditions of Q1, in report order."""
-
-loaders.register()  # the trainer's checkpoints ("trained", PATH) load through the registry; no torch until used
 
 
 def _all_as_inf(radius: object) -> object:

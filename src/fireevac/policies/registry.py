@@ -1,23 +1,25 @@
-"""The one policy registry: rescuer policies chosen by a string (issue 3, point 2; issue 8, point 5).
+"""The one policy registry: rescuer policies chosen by a string.
 
 ``make_policy(spec, sim)`` builds a :class:`~fireevac.policies.base.TeamPolicy`
 for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy), ``"ppo-scratch"`` (the shipped
-from-scratch one),
-``"scripted"`` (the belief-driven scripted team), ``"random"`` (uniform
-actions), ``"none"`` (no rescuers at all; the Sim must be built with
-``rescuers=()``), or a PATH to a checkpoint file or folder.
+from-scratch one), ``"scripted"`` (the belief-driven scripted team), ``"random"`` (uniform
+actions), ``"none"`` (no rescuers at all; the Sim must be built with ``rescuers=()``), or a PATH to a
+checkpoint file or folder.
 
-Checkpoints are built by loaders registered per file suffix with
-:func:`register_checkpoint_loader`.  This module imports nothing of the
-trainer: the trainer registers its loader (``.pt`` files and run folders,
-which ``"trained"`` needs too) when :mod:`fireevac.train.loaders` is
-imported, which the evaluation harness and the command line do.  The
-command line and the evaluation harness delegate to this module.
+Checkpoints are read by *checkpoint formats* (:class:`CheckpointFormat`), one per file suffix (or
+:data:`DIRECTORY` for folders).  This module imports nothing of the trainer: a package declares its
+formats as entry points of the group :data:`FORMAT_GROUP` (the trainer's, for ``.pt`` files and run
+folders, is declared in fireevac's own ``pyproject.toml``), and the registry loads them the first
+time a checkpoint is asked for, so nothing registers anything at import time.
+:func:`register_checkpoint_loader` adds a loader from code (it wins over an entry point).
 """
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Callable
+from dataclasses import dataclass
+from importlib.metadata import entry_points
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +51,36 @@ CheckpointLoader = Callable[[Path, Sim, int], TeamPolicy]
 DIRECTORY = "/"
 """Key under which a loader of checkpoint *folders* (e.g. a training run's directory) is registered."""
 
+FORMAT_GROUP = "fireevac.checkpoint_formats"
+"""Entry-point group of checkpoint formats: each entry point names a :class:`CheckpointFormat`."""
+
+
+class DefaultPolicy(str):
+    """The value ``--policy`` takes when it is not given: equal to the name it holds, and marked so that a
+    command can tell it from the same name given explicitly (:func:`resolve_policy`)."""
+
+
+DEFAULT_POLICY = DefaultPolicy("trained")
+"""The team ``demo``, ``simulate``, ``evaluate`` and ``reproduce`` run unless ``--policy`` says otherwise
+(on a map the shipped trained policy does not fit, :data:`FALLBACK_POLICY`)."""
+FALLBACK_POLICY = "scripted"
+"""The team those commands run by default on a map of another size than the trained policy's."""
+
+
+@dataclass(frozen=True)
+class CheckpointFormat:
+    """A checkpoint format: the suffixes it reads (``".pt"``, or :data:`DIRECTORY` for folders), how it
+    builds a policy from a file, and, if it can tell, the (H, W) of the maps a file was made for."""
+
+    suffixes: tuple[str, ...]
+    load: CheckpointLoader
+    map_shape: Callable[[Path], tuple[int, int]] | None = None
+
+
 _LOADERS: dict[str, CheckpointLoader] = {}
+"""Loaders registered from code, by suffix (they win over the entry points' formats)."""
+_FORMATS: dict[str, CheckpointFormat] | None = None
+"""The entry points' formats by suffix, once loaded (:func:`_entry_point_formats`)."""
 
 
 class PolicyError(ValueError):
@@ -62,6 +93,27 @@ def shipped_policy_path(name: str = "trained") -> Path:
     from importlib.resources import files
 
     return Path(str(files("fireevac") / SHIPPED_POLICIES[name]))
+
+
+def _entry_point_formats() -> dict[str, CheckpointFormat]:
+    """The checkpoint formats that installed packages declare (:data:`FORMAT_GROUP`), by suffix,
+    loaded on first use."""
+    global _FORMATS
+    if _FORMATS is None:
+        found: dict[str, CheckpointFormat] = {}
+        for point in sorted(entry_points(group=FORMAT_GROUP), key=lambda p: p.name):
+            fmt = point.load()
+            for suffix in fmt.suffixes:
+                found.setdefault(suffix.lower(), fmt)
+        _FORMATS = found
+    return _FORMATS
+
+
+def _format_loader(suffix: str) -> CheckpointLoader | None:
+    if suffix in _LOADERS:
+        return _LOADERS[suffix]
+    fmt = _entry_point_formats().get(suffix)
+    return fmt.load if fmt is not None else None
 
 
 def register_checkpoint_loader(suffix: str, loader: CheckpointLoader) -> None:
@@ -96,13 +148,14 @@ def _loader_for(spec: str) -> CheckpointLoader:
         raise PolicyError(f"policy {spec!r} is not one of {', '.join(POLICY_NAMES)} and, read as a checkpoint path, "
                           "was not found")  # fmt: skip
     key = DIRECTORY if path.is_dir() else path.suffix.lower()
-    loader = _LOADERS.get(key)
+    loader = _format_loader(key)
     if loader is None:
         what = "checkpoint folders" if key == DIRECTORY else repr(path.suffix or "files without a suffix")
-        known = ", ".join(sorted(_LOADERS)) or "none"
+        known = ", ".join(sorted(set(_LOADERS) | set(_entry_point_formats()))) or "none"
         raise PolicyError(
             f"cannot load checkpoint {str(path)!r}: no loader for {what} (registered formats: {known}; the "
-            "trainer's, for .pt files and run folders, is registered by importing fireevac.train.loaders)"
+            f"trainer's, for .pt files and run folders, is the entry point of {FORMAT_GROUP!r} that installing "
+            "fireevac declares: reinstall it with pip install -e .)"
         )
     return loader
 
@@ -135,6 +188,47 @@ def make_policy(spec: str, sim: Sim, seed: int = 0) -> TeamPolicy:
     except (OSError, ValueError, KeyError, RuntimeError) as exc:  # a file the loader cannot read
         raise PolicyError(f"cannot load checkpoint {str(path)!r}: {exc}") from exc
     return CheckedTeam(team, path)
+
+
+def resolve_policy(spec: str, map: object) -> tuple[str, str | None]:
+    """The policy a command runs, and a note to print if it is not the one asked for.
+
+    The shipped trained policy's network reads the grid of the map it was trained on (25x25), so it
+    cannot act on a map of another size.  When ``--policy`` was not given (``spec`` is the
+    :data:`DEFAULT_POLICY` object) and ``map`` (a name, a path or a ``CityMap``) has another size, the
+    scripted team runs instead, with a note saying why; an explicit ``--policy trained`` is kept (and
+    refused with the checkpoint's own message)."""
+    if not isinstance(spec, DefaultPolicy):
+        return spec, None
+    from fireevac.world.maps import CityMap, load_map
+
+    path = shipped_policy_path()
+    fmt = _entry_point_formats().get(path.suffix.lower())
+    if not path.is_file() or fmt is None or fmt.map_shape is None:
+        return str(spec), None  # the registry's own message says what is missing
+    try:
+        trained = fmt.map_shape(path)
+    except (ValueError, OSError):
+        return str(spec), None  # the registry's own message says what is wrong with it
+    city = map if isinstance(map, CityMap) else load_map(map)  # type: ignore[arg-type]
+    if trained == city.shape:
+        return str(spec), None
+    note = (f"the shipped trained policy acts on {trained[0]}x{trained[1]} maps (the map it was trained on), not "
+            f"on the {city.shape[0]}x{city.shape[1]} map {city.name}: running the {FALLBACK_POLICY} team instead "
+            "(choose one with --policy)")  # fmt: skip
+    return FALLBACK_POLICY, note
+
+
+def add_policy_argument(p: argparse.ArgumentParser, default: str | None = None) -> None:
+    """``--policy NAME|PATH`` over this registry (:data:`POLICY_NAMES`)."""
+    choices = "; ".join(f"{k}: {h}" for k, h in POLICY_NAMES.items())
+    p.add_argument(
+        "--policy",
+        default=DefaultPolicy(default) if default else DEFAULT_POLICY,
+        metavar="{" + ",".join(POLICY_NAMES) + ",PATH}",
+        help=f"rescuer-team controller. {choices}; or PATH, a training checkpoint or run folder (default: %(default)s; "
+        f"{FALLBACK_POLICY} on a map of another size than the one the trained policy was trained on)",
+    )
 
 
 class CheckedTeam:

@@ -25,11 +25,13 @@ advantages and which the per-epoch value recomputation continues into.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 
+from fireevac.envs.torchrl_env import FireEvacTorchEnv
 from fireevac.train.model import (
     MEMORY_GRID,
     MEMORY_VECTOR,
@@ -40,7 +42,6 @@ from fireevac.train.model import (
     STATE_H,
     ActorCritic,
 )
-from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 
 @dataclass
@@ -161,3 +162,20 @@ class RolloutCollector:
 
     def shutdown(self) -> None:
         """Nothing to release (kept for the trainer's life cycle)."""
+
+
+COLLECTOR_GROUP = "fireevac.collectors"
+"""Entry-point group of collector plug-ins for ``TrainConfig.collector`` values other than ``"local"``
+(fireevac's own pyproject.toml declares ``ray``: :class:`fireevac.distributed.ray_collect.RayRolloutCollector`).
+A plug-in is called as ``plugin(train_config, model, seed=...)`` and returns an object with the
+:class:`RolloutCollector` interface."""
+
+
+def collector_plugin(name: str):
+    """The collector plug-in ``name``, loaded from its entry point (:data:`COLLECTOR_GROUP`)."""
+    for point in entry_points(group=COLLECTOR_GROUP, name=name):
+        return point.load()
+    raise ValueError(
+        f"no collector {name!r} is installed (entry points of {COLLECTOR_GROUP!r}; reinstall fireevac with "
+        "pip install -e . to declare its own)"
+    )

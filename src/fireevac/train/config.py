@@ -262,7 +262,7 @@ class TrainConfig:
     updates alternate, so both phases can use every core)."""
     collector: str = "local"
     """Where experience is collected: "local" (in this process) or "ray" (``num_collectors`` Ray actors on
-    this machine or a cluster feed this learner, ``fireevac.train.ray_collect``; needs the ray extra)."""
+    this machine or a cluster feed this learner, ``fireevac.distributed.ray_collect``; needs the ray extra)."""
     num_collectors: int = 2
     """Ray actors collecting with collector=ray, one CPU each, each simulating num_envs / num_collectors of
     the environments (it must divide num_envs)."""

@@ -41,9 +41,7 @@ def first_steps(policy: str, episodes: int = 200, steps: int = 20, seed: int = 1
 
     from fireevac.core.sim import Sim
     from fireevac.policies.registry import make_policy
-    from fireevac.train.loaders import register
 
-    register()  # the checkpoint loader of --policy PATH
     sim = Sim(episodes)
     sim.reset(np.arange(seed, seed + episodes, dtype=np.uint64))
     team = make_policy(policy, sim)

@@ -58,7 +58,7 @@ import torch
 import yaml
 from tensordict import TensorDict
 
-import fireevac
+from fireevac._version import __version__
 from fireevac.config import ConfigError, SimConfig
 from fireevac.core.layout import TERRAIN_CHANNELS
 from fireevac.core.sim import Sim
@@ -491,7 +491,7 @@ def save_checkpoint(
     ckpt = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
-        "package_version": fireevac.__version__,
+        "package_version": __version__,
         "torch_version": str(torch.__version__),
         "config": train_config.to_dict(),
         "frames": 0,

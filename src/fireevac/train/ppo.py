@@ -34,7 +34,8 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
-import fireevac
+from fireevac._version import __version__
+from fireevac.envs.torchrl_env import FireEvacTorchEnv
 from fireevac.train.checkpoint import (
     FORMAT,
     FORMAT_VERSION,
@@ -46,7 +47,7 @@ from fireevac.train.checkpoint import (
     prune_checkpoints,
     shapes_of,
 )
-from fireevac.train.collector import EpisodeStats, RolloutCollector
+from fireevac.train.collector import EpisodeStats, RolloutCollector, collector_plugin
 from fireevac.train.config import TrainConfig, configure_threads, make_optimizer, usable_threads
 from fireevac.train.diagnostics import rescuer_motion
 from fireevac.train.evaluation import evaluate_checkpoint
@@ -62,7 +63,6 @@ from fireevac.train.model import (
     ActorCritic,
 )
 from fireevac.train.team_model import with_resolved_architecture
-from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 
 # ----------------------------------------------------------------------------
@@ -163,10 +163,8 @@ class Trainer:
             self.optim.load_state_dict(resume["optimizer"])
             if "torch_rng" in resume:
                 torch.set_rng_state(resume["torch_rng"])
-        if cfg.collector == "ray":  # Ray actors collect, this process learns (issue 13)
-            from fireevac.train.ray_collect import RayRolloutCollector
-
-            self.collector = RayRolloutCollector(cfg, self.model, seed=run_seed)
+        if cfg.collector != "local":  # a collector plug-in (Ray actors) collects, this process learns
+            self.collector = collector_plugin(cfg.collector)(cfg, self.model, seed=run_seed)
         else:
             self.collector = RolloutCollector(self.env, self.model, cfg.frames_per_batch)
         L = cfg.seq_len or cfg.rollout_len
@@ -205,7 +203,7 @@ class Trainer:
         ckpt = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
-            "package_version": fireevac.__version__,
+            "package_version": __version__,
             "torch_version": str(torch.__version__),
             "config": self.cfg.to_dict(),
             "frames": self.frames,

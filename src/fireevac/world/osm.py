@@ -772,7 +772,7 @@ def import_osm(
 
 def map_file_text(res: ImportResult, date: _dt.date | None = None) -> str:
     """The map file of an import: provenance and attribution as ``;`` comments, then the grid."""
-    from fireevac import __version__
+    from fireevac._version import __version__
 
     g = res.grid
     day = (date or _dt.date.today()).isoformat()

@@ -1,4 +1,4 @@
-"""Experience collection on Ray: ``fireevac train --set collector=ray --set num_collectors=N`` (issue 13, point 3).
+"""Experience collection on Ray: ``fireevac train --set collector=ray --set num_collectors=N``.
 
 ``num_collectors`` Ray actors, one CPU each, on this machine or anywhere in a Ray cluster
 (``ray_address``), each simulate ``num_envs / num_collectors`` of the training environments with
@@ -44,8 +44,8 @@ class CollectorActor:
     """What one Ray actor holds: ``num_envs`` environments, a copy of the network, a local collector."""
 
     def __init__(self, config: dict, model: Any, num_envs: int, frames_per_batch: int, seed: int):
+        from fireevac.envs.torchrl_env import FireEvacTorchEnv
         from fireevac.train.config import configure_threads
-        from fireevac.train.torchrl_env import FireEvacTorchEnv
 
         cfg = TrainConfig.from_dict(config)
         configure_threads(1, 1)  # the actor reserved one CPU

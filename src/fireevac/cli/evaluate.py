@@ -21,7 +21,6 @@ from typing import Any
 
 from fireevac.cliutil import (
     UsageError,
-    add_policy_argument,
     add_set_argument,
     check_output_path,
     non_negative_int,
@@ -37,7 +36,7 @@ from fireevac.eval.scenarios import (
     format_radius,
     parse_env,
 )
-from fireevac.policies.registry import PolicyError, check_policy, policy_label
+from fireevac.policies.registry import PolicyError, add_policy_argument, check_policy, policy_label
 
 _DEFAULTS = EvalConfig()
 
@@ -103,7 +102,7 @@ def _progress_bar(total: int, desc: str, disabled: bool):
 
 
 def _check_inputs(args: argparse.Namespace) -> None:
-    from fireevac.train.loaders import resolve_policy
+    from fireevac.policies.registry import resolve_policy
     from fireevac.world.maps import load_map
 
     args.policy, note = resolve_policy(args.policy, load_map(args.map))  # a bad map fails here too

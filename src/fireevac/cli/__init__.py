@@ -23,10 +23,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from fireevac import __version__
+from fireevac._version import __version__
 from fireevac.cliutil import (  # noqa: F401 (parse_overrides, build_config: the --set parser, used here and re-exported)
     UsageError,
-    add_policy_argument,
     add_set_argument,
     add_world_arguments,
     build_config,
@@ -37,7 +36,7 @@ from fireevac.cliutil import (  # noqa: F401 (parse_overrides, build_config: the
     positive_int,
 )
 from fireevac.config import ConfigError, SimConfig
-from fireevac.policies.registry import PolicyError
+from fireevac.policies.registry import PolicyError, add_policy_argument
 from fireevac.world.maps import MapError
 
 EXIT_USAGE = 2
@@ -97,9 +96,7 @@ def make_policy(spec: str, sim: Any, seed: int) -> Any:
     registry, :func:`fireevac.policies.registry.make_policy`, with the trainer's checkpoint loader
     registered; a bad spec is a :class:`UsageError`."""
     from fireevac.policies.registry import make_policy as build
-    from fireevac.train import loaders
 
-    loaders.register()
     try:
         return build(spec, sim, seed)
     except PolicyError as exc:
@@ -188,8 +185,7 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
     if args.until_safe:
         overrides = {**overrides, **until_safe_overrides(overrides)}
     cfg = build_config(expand_all_radii(overrides, args.map))  # pair_radius=all, fire_radius=all: the whole map
-    from fireevac.policies.registry import needs_rescuers
-    from fireevac.train.loaders import resolve_policy
+    from fireevac.policies.registry import needs_rescuers, resolve_policy
 
     args.policy, note = resolve_policy(args.policy, args.map)
     if note:
@@ -311,8 +307,8 @@ register_command(
 register_command(
     "evaluate",
     "measure a policy over many episodes in Env-I..IV: a Table I row (or --json), per-episode records with --records",
-    "fireevac.eval.commands:add_evaluate_arguments",
-    "fireevac.eval.commands:run_evaluate",
+    "fireevac.cli.evaluate:add_evaluate_arguments",
+    "fireevac.cli.evaluate:run_evaluate",
     description="Run N episodes of a rescuer-team policy in one evaluation environment (Env-I..IV at radius r) "
     "under three conditions on the same seeds (rational, panic without rescuers, panic with rescuers), print "
     "the Table I metrics and the times to safety as mean ± standard error, and, with --records, write one CSV row per "
@@ -322,8 +318,8 @@ register_command(
 register_command(
     "reproduce",
     "regenerate the paper's Section V: Q1, Table I, the capture/improvement scatter, the radius sweep, report.md",
-    "fireevac.eval.commands:add_reproduce_arguments",
-    "fireevac.eval.commands:run_reproduce",
+    "fireevac.cli.evaluate:add_reproduce_arguments",
+    "fireevac.cli.evaluate:run_reproduce",
     description="Run Table I (Env-I..IV at r = 5) and the Env-IV sweep over r = 0..10 and all with one policy, then "
     "write the Q1 figure, Table I as Markdown and CSV, the scatter, the sweep figure, every episode's record "
     "and report.md (each result beside the paper's) into --out.",
@@ -341,8 +337,8 @@ register_command(
 register_command(
     "train",
     "train the rescuer team with recurrent PPO (TorchRL, the paper's hyperparameters); a run folder under runs/",
-    "fireevac.train.commands:add_train_arguments",
-    "fireevac.train.commands:run_train",
+    "fireevac.cli.train:add_train_arguments",
+    "fireevac.cli.train:run_train",
     description="Train the centralized recurrent (LSTM) PPO team policy of paper Appendix A. Writes "
     "runs/<name>__<seed>__<time>/ with the resolved config, TensorBoard scalars and a CSV of them, periodic "
     "Env-I evaluations and atomic checkpoints; --resume continues a run. Details: docs/training.md.",
@@ -362,8 +358,8 @@ register_command(
 register_command(
     "sweep",
     "run a grid of training runs and evaluation cells on Ray (a local Ray, or a cluster with --address)",
-    "fireevac.distributed.commands:add_sweep_arguments",
-    "fireevac.distributed.commands:run_sweep_command",
+    "fireevac.cli.sweep:add_sweep_arguments",
+    "fireevac.cli.sweep:run_sweep_command",
     description="Run every cell of a sweep file (training runs: settings x seeds; evaluation cells: policies x "
     "environments x radii x seeds) as Ray tasks on this machine's cores or on a Ray cluster, show progress as cells "
     "finish, and merge the results into results.csv and results.md (mean ± standard error across seeds). Cells "

@@ -1,0 +1,3 @@
+"""The package version, in one place (``fireevac.__version__``, ``fireevac --version``, run records)."""
+
+__version__ = "0.1.0"
