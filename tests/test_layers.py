@@ -3,7 +3,7 @@
 A *part* is a top-level folder or module of ``fireevac`` (``core``, ``train``, ``settings``, ...).
 An import counts wherever it is written (module level or inside a function), and so does a
 ``"fireevac.part.module:function"`` string (a lazy import by name). ``LAYERS`` is the order,
-lowest first; docs/architecture.md explains it.
+lowest first; README.md ("Layout") explains it.
 """
 
 from __future__ import annotations
@@ -93,7 +93,7 @@ def part_edges() -> dict[tuple[str, str], list[str]]:
 def test_every_part_has_a_layer():
     parts = {p.stem for p in PACKAGE.iterdir() if p.suffix == ".py" or (p / "__init__.py").exists()}
     parts.discard("__init__")
-    assert sorted(parts - set(LAYERS)) == [], "add the new part to LAYERS (and docs/architecture.md)"
+    assert sorted(parts - set(LAYERS)) == [], "add the new part to LAYERS (and README.md, Layout)"
 
 
 def test_parts_import_only_the_layers_below_them():
