@@ -19,6 +19,7 @@ PACKAGE = Path(fireevac.__file__).parent
 LAYERS = [
     "_version",
     "atomic",
+    "reading",
     "settings",
     "cliutil",
     "world",

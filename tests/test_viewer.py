@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -22,7 +23,7 @@ from fireevac.config import SimConfig
 from fireevac.core.sim import Sim
 from fireevac.policies.base import RandomTeam
 from fireevac.render import RenderConfig, run_episode
-from fireevac.render.replay import REPLAY_VERSION, runs_to_cells
+from fireevac.render.replay import REPLAY_VERSION, ReplayError, check_replay, runs_to_cells
 from fireevac.render.viewer import write_html
 
 REQUIRE_ENV = "FIREEVAC_REQUIRE_BROWSER"
@@ -300,6 +301,57 @@ def test_a_512_by_512_map_plays(browser, tmp_path):
         v.page.wait_for_function(f"document.getElementById('step').textContent === 'step {last} / {last}'")
         v.page.select_option("#zoom", "4")
         assert v.page.evaluate("document.getElementById('map').width") == 2048
+        assert v.problems == []
+    finally:
+        v.close()
+
+
+# ----------------------------------------------------------------------------
+# hostile replays: nothing a replay holds runs as script
+# ----------------------------------------------------------------------------
+INJECTION = "<IMG SRC=X ONERROR=&#X61;&#X6C;&#X65;&#X72;&#X74;(1)><img src=x onerror='window.__injected=1'>"
+
+
+@pytest.mark.parametrize(
+    ("where", "needle"),
+    [("kind", "rescuers[0].kind must be one of hlr, llr"), ("t", "frames[0].t must be an integer")],
+)
+def test_markup_in_a_replay_field_is_refused_and_never_runs(browser, episode, tmp_path, where, needle):
+    rep = json.loads(json.dumps(episode[0]))
+    if where == "kind":
+        rep["rescuers"][0]["kind"] = INJECTION
+    else:
+        rep["frames"][0]["t"] = INJECTION
+    with pytest.raises(ReplayError, match=re.escape(needle)):
+        check_replay(rep)
+    v = Viewer(browser, write_html(json.dumps(rep), tmp_path / "hostile.html"))  # the page's own check
+    try:
+        assert needle in v.page.evaluate("window.fireevacViewer.error")
+        assert v.page.evaluate("window.__injected === undefined")
+        assert v.page.query_selector("#panel img") is None and v.page.query_selector("#message img") is None
+    finally:
+        v.close()
+
+
+def test_markup_in_a_free_text_field_is_shown_as_text(browser, episode, tmp_path):
+    rep = json.loads(json.dumps(episode[0]))
+    rep["episode"]["policy"] = INJECTION  # a policy's name is free text: shown, never parsed as HTML
+    v = Viewer(browser, write_html(rep, tmp_path / "named.html"))
+    try:
+        v.go_to(1)
+        assert INJECTION in v.page.inner_text("#panel")
+        assert v.page.query_selector("#panel img") is None and v.page.evaluate("window.__injected === undefined")
+        assert v.problems == []
+    finally:
+        v.close()
+
+
+def test_a_frame_without_a_position_is_refused_by_the_page(browser, episode, tmp_path):
+    rep = json.loads(json.dumps(episode[0]))
+    del rep["frames"][2]["evacuees"][0]["pos"]
+    v = Viewer(browser, write_html(json.dumps(rep), tmp_path / "nopos.html"))
+    try:
+        assert "frames[2].evacuees[0].pos is missing" in v.page.evaluate("window.fireevacViewer.error")
         assert v.problems == []
     finally:
         v.close()

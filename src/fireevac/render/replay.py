@@ -34,6 +34,7 @@ from fireevac.config import Range, check_numbers, declare_ranges
 from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
 from fireevac.core.sim import Sim
 from fireevac.policies.base import TeamPolicy
+from fireevac.reading import ReadError, read_json
 from fireevac.rollout import Step
 from fireevac.world.terrain import AGENT_KINDS, TERRAIN_CHARS
 
@@ -334,10 +335,192 @@ def _need(cond: bool, message: str) -> None:
         raise ReplayError(message)
 
 
+# ----------------------------------------------------------------------------
+# the schema, as data: checked here and, embedded in the page, by the viewer's own walker
+# ----------------------------------------------------------------------------
+def _int(lo: int | str | None = None, hi: int | str | None = None, null: bool = False) -> dict[str, Any]:
+    return {"t": "int", "min": lo, "max": hi, "null": null}
+
+
+def _num(null: bool = True) -> dict[str, Any]:
+    return {"t": "num", "null": null}
+
+
+def _str(enum: Sequence[str] | None = None, max_len: int = 1000, null: bool = False) -> dict[str, Any]:
+    return {"t": "str", "enum": list(enum) if enum is not None else None, "max_len": max_len, "null": null}
+
+
+def _list(of: dict[str, Any], length: int | str | None = None, min_len: int = 0, null: bool = False) -> dict:
+    return {"t": "list", "of": of, "len": length, "min_len": min_len, "null": null}
+
+
+def _obj(fields: dict[str, dict[str, Any]], optional: Sequence[str] = (), null: bool = False) -> dict[str, Any]:
+    return {"t": "obj", "fields": fields, "optional": list(optional), "null": null}
+
+
+_BOOL = {"t": "bool", "null": False}
+_ANY = {"t": "any", "null": True}
+_CELL = {"t": "cell", "null": False}
+_CELL_INDEX = _int(0, "last_cell")
+_CELLS = _list(_CELL_INDEX)
+_FINAL_STEPS = ("capture_step", "safe_step", "first_seen", "hazard_time")
+
+REPLAY_SCHEMA: dict[str, Any] = _obj(
+    {
+        "format": _str([REPLAY_FORMAT]),
+        "version": _int(1, REPLAY_VERSION),
+        "created_by": _str(),
+        "episode": _obj({"seed": _int(0), "command": _str(), "policy": _str()}, optional=["command", "policy"]),
+        "map": _obj({"name": _str(), "height": _int(1), "width": _int(1), "rows": _list(_str(), "height")}),
+        "scenario": _str(),
+        "config": _ANY,
+        "terrain_table": _ANY,
+        "rescuers": _list(_obj({"kind": _str(AGENT_KINDS[:2])}), min_len=0),
+        "evacuees": _list(_obj({"start": _CELL, "safe_zone": _CELL})),
+        "fire_origin": _CELL,
+        "max_steps": _int(0),
+        "policy_extras": _list(_str()),
+        "final": _obj(
+            {
+                "outcome": _str(OUTCOME_NAMES),
+                "steps": _int(0),
+                "return": _num(),
+                **{
+                    key: _list(_int(-1), "evacuees")
+                    for key in ("capture_step", "safe_step", "first_seen", "hazard_time")
+                },
+            }
+        ),
+        "frames": _list(
+            _obj(
+                {
+                    "t": _int(0),
+                    "outcome": _str(OUTCOME_NAMES),
+                    "reward": _num(),
+                    "return": _num(),
+                    **{key: _CELLS for key in ("fire_on", "fire_off", "seen_on", "seen_off")},
+                    "rescuers": _list(
+                        _obj(
+                            {
+                                "pos": _CELL,
+                                "heading": _num(),
+                                "fov": _list(_int(0, "cells")),
+                                "escort": _int(-1, "last_evacuee"),
+                                "path": _list(_CELL_INDEX, null=True),
+                                "target": _int(0, "last_cell", null=True),
+                            }
+                        ),
+                        "rescuers",
+                    ),
+                    "evacuees": _list(
+                        _obj(
+                            {
+                                "pos": _CELL,
+                                "heading": _num(),
+                                "mode": _str(MODE_NAMES),
+                                "panic": _num(),
+                                "factors": _list(_num(), len(FACTOR_NAMES), null=True),
+                                **{key: _BOOL for key in ("in_view", "seen_by_hlr", "seen_by_llr", "intercepted")},
+                            }
+                        ),
+                        "evacuees",
+                    ),
+                    "policy": _obj(
+                        {
+                            "belief": _obj({"levels": _int(1), "cells": _CELLS, "mass": _list(_num(null=False))}),
+                            "hlr_goal": _int(0, "last_cell", null=True),
+                            "llr_goal": _int(0, "last_cell", null=True),
+                            "llr_mode": _str(),
+                            "value": _num(),
+                        },
+                        optional=["belief", "hlr_goal", "llr_goal", "llr_mode", "value"],
+                        null=True,
+                    ),
+                },
+                optional=["policy"],
+            ),
+            min_len=1,
+        ),
+    },
+    optional=[
+        "created_by",
+        "scenario",
+        "config",
+        "terrain_table",
+        "fire_origin",
+        "max_steps",
+        "policy_extras",
+        "final",
+    ],
+)
+"""What a replay holds, field by field: types, ranges and lengths (``docs/replay.md`` says what each
+means).  Bounds and lengths that are words depend on the replay: ``height`` (its map's rows),
+``rescuers`` and ``evacuees`` (how many), ``last_cell`` (H * W - 1), ``cells`` (H * W),
+``last_row``/``last_col`` and ``last_evacuee``.  Keys the schema does not name are allowed (a newer
+writer's additions) and never read.  :func:`check_replay` walks it in Python; the viewer's page
+walks the same object, embedded in it, in JavaScript."""
+
+
+def _bounds(data: dict[str, Any]) -> dict[str, int]:
+    """The replay-dependent bounds of :data:`REPLAY_SCHEMA`, from a replay whose map is checked."""
+    H, W = data["map"]["height"], data["map"]["width"]
+    M = len(data["rescuers"]) if isinstance(data.get("rescuers"), list) else 0
+    N = len(data["evacuees"]) if isinstance(data.get("evacuees"), list) else 0
+    return {"height": H, "last_row": H - 1, "last_col": W - 1, "cells": H * W, "last_cell": H * W - 1,
+            "rescuers": M, "evacuees": N, "last_evacuee": N - 1}  # fmt: skip
+
+
+def _check_value(spec: dict[str, Any], value: Any, bounds: dict[str, int], where: str) -> None:
+    """Raise :class:`ReplayError` naming ``where`` unless ``value`` fits ``spec``."""
+    kind = spec["t"]
+    if value is None:
+        _need(spec["null"], f"malformed replay: {where} is missing (null)")
+        return
+    if kind == "any":
+        return
+    if kind in ("int", "num"):
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        _need(ok and (kind == "num" or isinstance(value, int)), f"malformed replay: {where} must be "
+              f"{'an integer' if kind == 'int' else 'a number'}")  # fmt: skip
+        lo, hi = (bounds.get(b, b) if isinstance(b, str) else b for b in (spec.get("min"), spec.get("max")))
+        _need(lo is None or value >= lo, f"malformed replay: {where} = {value} is below {lo}")
+        _need(hi is None or value <= hi, f"malformed replay: {where} = {value} is above {hi}")
+    elif kind == "bool":
+        _need(isinstance(value, bool), f"malformed replay: {where} must be true or false")
+    elif kind == "str":
+        _need(isinstance(value, str) and len(value) <= spec["max_len"],
+              f"malformed replay: {where} must be a string of at most {spec['max_len']} characters")  # fmt: skip
+        _need(spec["enum"] is None or value in spec["enum"],
+              f"malformed replay: {where} must be one of {', '.join(spec['enum'] or ())}")  # fmt: skip
+    elif kind == "cell":
+        _need(isinstance(value, list) and len(value) == 2, f"malformed replay: {where} must be a cell [row, col]")
+        _check_value(_int(0, "last_row"), value[0], bounds, f"{where}[0]")
+        _check_value(_int(0, "last_col"), value[1], bounds, f"{where}[1]")
+    elif kind == "list":
+        _check_list(spec, value, bounds, where)
+    else:
+        _need(isinstance(value, dict), f"malformed replay: {where} must be an object")
+        for key, sub in spec["fields"].items():
+            name = f"{where}.{key}" if where else key
+            _need(key in value or key in spec["optional"], f"malformed replay: {name} is missing")
+            if key in value:
+                _check_value(sub, value[key], bounds, name)
+
+
+def _check_list(spec: dict[str, Any], value: Any, bounds: dict[str, int], where: str) -> None:
+    _need(isinstance(value, list), f"malformed replay: {where} must be a list")
+    length = bounds.get(spec["len"], spec["len"]) if isinstance(spec["len"], str) else spec["len"]
+    _need(length is None or len(value) == length, f"malformed replay: {where} must list {length} items")
+    _need(len(value) >= spec["min_len"], f"malformed replay: {where} must list at least {spec['min_len']} items")
+    for i, item in enumerate(value):
+        _check_value(spec["of"], item, bounds, f"{where}[{i}]")
+
+
 def check_replay(data: Any) -> dict[str, Any]:
     """``data`` if it is a replay this version reads; else :class:`ReplayError` saying what is
-    wrong (not a replay, a newer version, a missing or malformed field).  The viewer's page runs
-    the same checks on a replay it is given."""
+    wrong (not a replay, a newer version, a missing or malformed field: every field's type, range
+    and length, :data:`REPLAY_SCHEMA`).  The viewer's page runs the same checks on a replay it is
+    given, with the same schema."""
     _need(isinstance(data, dict), "not a fireevac replay: the file holds no JSON object")
     _need(data.get("format") == REPLAY_FORMAT, f"not a fireevac replay: its 'format' is not {REPLAY_FORMAT!r}")
     version = data.get("version")
@@ -366,21 +549,18 @@ def check_replay(data: Any) -> dict[str, Any]:
               f"malformed replay: frame {i} does not list its {N} evacuees")  # fmt: skip
         for key in ("fire_on", "fire_off", "seen_on", "seen_off"):
             _need(isinstance(f.get(key), list), f"malformed replay: frame {i} has no list {key!r}")
+    _check_value(REPLAY_SCHEMA, data, _bounds(data), "")
     return data
 
 
 def load_replay(path: str | Path) -> dict[str, Any]:
-    """Read and check a replay file (:func:`check_replay`); unreadable JSON is a :class:`ReplayError`."""
+    """Read and check a replay file (:func:`check_replay`) through the guarded JSON reader
+    (:func:`fireevac.reading.read_json`); anything unreadable is a :class:`ReplayError` naming the file."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise ReplayError(f"{p}: not a fireevac replay (not UTF-8 text)") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ReplayError(f"{p}: not a fireevac replay (invalid JSON at line {exc.lineno}, column {exc.colno}: "
-                          f"{exc.msg})") from None  # fmt: skip
+        data = read_json(p, "fireevac replay")
+    except ReadError as exc:
+        raise ReplayError(str(exc)) from None
     try:
         return check_replay(data)
     except ReplayError as exc:

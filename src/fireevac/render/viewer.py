@@ -23,7 +23,14 @@ from typing import Any
 from fireevac.atomic import atomic_write
 from fireevac.config import Range, check_numbers, declare_ranges
 from fireevac.render.frame import RenderConfig, check_rgb
-from fireevac.render.replay import REPLAY_FORMAT, REPLAY_VERSION, ReplayError, load_replay, replay_json
+from fireevac.render.replay import (
+    REPLAY_FORMAT,
+    REPLAY_SCHEMA,
+    REPLAY_VERSION,
+    ReplayError,
+    load_replay,
+    replay_json,
+)
 
 RGB = tuple[int, int, int]
 TEMPLATE = "data/viewer/replay.html"
@@ -103,7 +110,7 @@ def _page_config(cfg: ViewerConfig, r: RenderConfig) -> dict[str, Any]:
     }
     palette["terrain_colours"] = [list(c) for c in r.terrain_colours]
     own = {f.name: list(v) if isinstance(v := getattr(cfg, f.name), tuple) else v for f in fields(cfg)}
-    return {"format": REPLAY_FORMAT, "version": REPLAY_VERSION, "palette": palette, **own}
+    return {"format": REPLAY_FORMAT, "version": REPLAY_VERSION, "schema": REPLAY_SCHEMA, "palette": palette, **own}
 
 
 def _script_safe(text: str) -> str:

@@ -1,0 +1,65 @@
+"""Guarded reading of the files the package is given: a size limit, UTF-8 text, and JSON whose
+nesting, numbers and constants are checked, each failure a :class:`ReadError` naming the file.
+
+A user's file is untrusted input: a reader here never lets a malformed file end in a traceback
+(a ``RecursionError`` of JSON nested 100,000 deep, a ``ValueError`` of an integer of 5,000 digits)
+or in a value the caller does not expect (``NaN``, which JSON does not have but Python's parser
+accepts).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+MAX_FILE_BYTES = 1 << 30
+"""The largest file a reader accepts by default (1 GiB): past that it is refused unread."""
+
+
+class ReadError(ValueError):
+    """A file that cannot be read as what it should be; the message names the file."""
+
+
+def read_text(path: str | Path, what: str, max_bytes: int = MAX_FILE_BYTES) -> str:
+    """The UTF-8 text of ``path`` (``what`` names it in messages: "replay", "map", ...)."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+    except FileNotFoundError:
+        raise ReadError(f"{p}: no such {what} file") from None
+    if p.is_dir():
+        raise ReadError(f"{p}: is a folder, not a {what} file")
+    if size > max_bytes:
+        raise ReadError(f"{p}: {size} bytes, larger than a {what} file may be ({max_bytes} bytes)")
+    try:
+        return p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ReadError(f"{p}: not a {what} file (not UTF-8 text: byte {exc.start})") from None
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def parse_json(text: str, source: str, what: str) -> Any:
+    """``text`` as JSON, refusing ``NaN``/``Infinity``, integers of more digits than Python converts
+    and nesting deeper than the parser recurses; ``source`` names the file in messages."""
+    try:
+        return json.loads(text, parse_constant=_no_constant)
+    except json.JSONDecodeError as exc:
+        raise ReadError(f"{source}: not a {what} file (invalid JSON at line {exc.lineno}, column {exc.colno}: "
+                        f"{exc.msg})") from None  # fmt: skip
+    except RecursionError:
+        raise ReadError(f"{source}: not a {what} file (JSON nested too deeply)") from None
+    except ValueError as exc:  # NaN or Infinity, or an integer past Python's digit limit
+        why = str(exc)
+        if "digits" in why:
+            why = f"an integer of more than {sys.get_int_max_str_digits()} digits"
+        raise ReadError(f"{source}: not a {what} file ({why})") from None
+
+
+def read_json(path: str | Path, what: str, max_bytes: int = MAX_FILE_BYTES) -> Any:
+    """The JSON document in ``path``, through :func:`read_text` and :func:`parse_json`."""
+    return parse_json(read_text(path, what, max_bytes), str(path), what)
