@@ -1,4 +1,5 @@
-"""The ``fireevac`` command line: demo, simulate, --help, and user mistakes (issue 2, points 2, 6, 7)."""
+"""The ``fireevac`` command line: demo, simulate, --help, the command registry, ``--set`` overrides, and
+user mistakes (exit 2 with a message, no traceback, no partial output)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from PIL import Image
+from user_error import assert_user_error
 
 from fireevac import cli, cliutil
 
@@ -19,14 +21,6 @@ def _gif_frames(path: Path) -> int:
     with Image.open(path) as im:
         assert im.format == "GIF"
         return im.n_frames
-
-
-def _assert_user_error(rc: int, err: str, *needles: str) -> None:
-    assert rc == 2
-    assert err.startswith("fireevac: error: "), err
-    assert "Traceback" not in err
-    for n in needles:
-        assert n in err, (n, err)
 
 
 def test_demo_with_no_arguments_writes_demo_gif_and_prints_the_outcome(tmp_path, monkeypatch, capsys):
@@ -90,7 +84,7 @@ def test_malformed_map_prints_file_line_column_without_traceback(tmp_path, capsy
     bad.write_text(BAD_MAP)
     out = tmp_path / "x.gif"
     rc = cli.main(["simulate", "--map", str(bad), "--out", str(out)])
-    _assert_user_error(rc, capsys.readouterr().err, f"{bad}:3:3", "unknown map character 'X'")
+    assert_user_error(rc, capsys.readouterr().err, f"{bad}:3:3", "unknown map character 'X'")
     assert not out.exists()
 
 
@@ -114,20 +108,53 @@ def test_malformed_map_prints_file_line_column_without_traceback(tmp_path, capsy
 def test_user_mistakes_exit_2_with_a_message(tmp_path, monkeypatch, capsys, args, needles):
     monkeypatch.chdir(tmp_path)
     rc = cli.main(["simulate", "--policy", "random", *args])
-    _assert_user_error(rc, capsys.readouterr().err, *needles)
+    assert_user_error(rc, capsys.readouterr().err, *needles)
     assert list(tmp_path.iterdir()) == []  # no output, not even a partial one
+
+
+@pytest.mark.parametrize(
+    ("setting", "words"),
+    [
+        ("pair_radius=.inf", ("pair_radius", "[0, 1024]")),
+        ("fire_radius=.inf", ("fire_radius", "[0, 1024]")),
+        ("llr__fov_radius=.inf", ("llr__fov_radius", "(0, 1024]")),
+        ("evacuee__view_radius=.inf", ("evacuee__view_radius", "(0, 1024]")),
+        ("evacuee.view_radius=.nan", ("evacuee__view_radius", "(0, 1024]")),
+        ("max_steps=9223372036854775808", ("max_steps", "<= 1000000000")),
+        ("hlr__speed=100000000000000000000", ("hlr__speed", "<= 1024")),
+        ("hlr__speed=1e20", ("hlr__speed", "<= 1024")),
+        ("hlr__speed=1.0e+20", ("hlr__speed", "<= 1024")),
+        ("llr__action_radius=1e300", ("llr__action_radius", "(0, 1024]")),
+        ("reward__alpha=.nan", ("reward__alpha", "(0, 1e+06]")),
+        ("reward__c_capture=.inf", ("reward__c_capture", "[-1e+06, 1e+06]")),
+    ],
+)
+def test_set_values_the_core_cannot_hold_are_refused_up_front(tmp_path, capsys, setting, words) -> None:
+    out = tmp_path / "x.gif"
+    rc = cli.main(["simulate", "--policy", "random", "--set", setting, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert_user_error(rc, err, *words)
+    assert not out.exists()
+
+
+def test_set_numbers_in_exponent_notation_are_numbers(tmp_path) -> None:
+    """YAML 1.1 reads 1e3 as a string; a number setting takes it as the number it spells."""
+    assert cli.build_config(cli.parse_overrides(["llr__fov_radius=1e3", "max_steps=2e2"])).llr.fov_radius == 1000.0
+    assert cli.build_config(cli.parse_overrides(["max_steps=2e2"])).max_steps == 200
+    with pytest.raises(cli.UsageError, match=r"max_steps.*an integer >= 1 and <= 1000000000"):
+        cli.build_config(cli.parse_overrides(["max_steps=2.5"]))
 
 
 def test_an_output_directory_is_refused(tmp_path, capsys):
     (tmp_path / "d.gif").mkdir()
     rc = cli.main(["simulate", "--out", str(tmp_path / "d.gif")])
-    _assert_user_error(rc, capsys.readouterr().err, "is a directory")
+    assert_user_error(rc, capsys.readouterr().err, "is a directory")
 
 
 def test_unwritable_output_is_refused_before_running(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(cliutil.os, "access", lambda path, mode: False)
     rc = cli.main(["simulate", "--out", str(tmp_path / "e.gif")])
-    _assert_user_error(rc, capsys.readouterr().err, "permission denied")
+    assert_user_error(rc, capsys.readouterr().err, "permission denied")
 
 
 def test_a_failed_run_keeps_an_existing_output_file(tmp_path, capsys):

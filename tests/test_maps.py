@@ -3,10 +3,14 @@ random maps, derived scenarios, and the errors malformed input must raise."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
+from user_error import assert_user_error
 
-from fireevac import MapError
+from fireevac import MapError, cli
 from fireevac.config import SimConfig
 from fireevac.core.sim import Sim
 from fireevac.world.generate import CityGenConfig, random_city
@@ -16,13 +20,17 @@ from fireevac.world.scenario import (
     access_mask,
     components,
     derive_scenario,
+    parse_scenario,
     perimeter_cells,
+    read_scenario,
     resolve,
     validate_scenario,
 )
 from fireevac.world.terrain import EVACUEE, OPEN, TYPE_I, TYPE_II, TYPE_III, TYPE_IV, TerrainTable
 
 OBSTACLES = (TYPE_I, TYPE_II, TYPE_III, TYPE_IV)
+ROOT = Path(__file__).resolve().parents[1]
+SCENARIO = json.loads((ROOT / "src/fireevac/data/maps/default.scenario.json").read_text())
 RANDOM_SIZES = [(5, 5), (5, 9), (8, 6), (13, 11), (25, 25), (40, 31), (64, 64)]
 
 
@@ -262,6 +270,58 @@ def test_bad_scenario_files_raise_map_error(tmp_path) -> None:
         with pytest.raises(MapError, match=words) as info:
             resolve(city, path)
         assert str(path) in str(info.value)
+
+
+def _scenario(**changes) -> str:
+    return json.dumps({**SCENARIO, **changes})
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        (_scenario(fire_origins=[[1000000000000000000000, 6]]), "fire_origins[0]"),
+        (_scenario(fire_origins=[[6, -(10**30)]]), "fire_origins[0]"),
+        (_scenario(pairs=[{"start": [2**63, 0], "safe": [24, 20]}]), "pairs[0].start"),
+        (_scenario(rescuer_starts={"llr": [12, 10**25]}), "rescuer_starts.llr"),
+        (_scenario(rescuer_starts=[[12, 12]]), "rescuer_starts"),
+        (_scenario(rescuer_starts="hlr"), "rescuer_starts"),
+        (_scenario(rescuer_starts=5), "rescuer_starts"),
+        ("[" * 100_000 + "]" * 100_000, "nested"),
+        ('{"fire_origins": ' + "[" * 50_000 + "]" * 50_000 + "}", "nested"),
+    ],
+)
+def test_malformed_scenario_json_is_a_map_error(tmp_path, text: str, words: str) -> None:
+    """Huge integers (OverflowError), a non-object rescuer_starts (AttributeError) and deep nesting
+    (RecursionError) are MapErrors naming the file and the entry, from the API and the CLI."""
+    with pytest.raises(MapError, match="bad.json") as exc:
+        parse_scenario(text, "bad.json")
+    assert words in str(exc.value)
+    path = tmp_path / "bad.scenario.json"
+    path.write_text(text)
+    with pytest.raises(MapError, match="bad.scenario.json"):
+        read_scenario(path)
+
+
+def test_scenario_file_not_utf8_is_a_map_error(tmp_path, capsys) -> None:
+    path = tmp_path / "latin.scenario.json"
+    path.write_bytes(b'{"fire_origins": [[6, 6]], "pairs": "\xff\xfe"}')
+    with pytest.raises(MapError, match=r"latin\.scenario\.json: not UTF-8 text"):
+        read_scenario(path)
+    rc = cli.main(["simulate", "--policy", "random", "--scenario", str(path), "--out", str(tmp_path / "x.gif")])
+    assert_user_error(rc, capsys.readouterr().err, "latin.scenario.json", "not UTF-8")
+
+
+def test_malformed_scenario_on_the_command_line_exits_2(tmp_path, capsys) -> None:
+    for name, text in (
+        ("huge", _scenario(fire_origins=[[10**21, 6]])),
+        ("list", _scenario(rescuer_starts=[[12, 12]])),
+        ("deep", "[" * 100_000 + "]" * 100_000),
+    ):
+        path = tmp_path / f"{name}.scenario.json"
+        path.write_text(text)
+        rc = cli.main(["simulate", "--policy", "random", "--scenario", str(path), "--out", str(tmp_path / "x.gif")])
+        assert_user_error(rc, capsys.readouterr().err, f"{name}.scenario.json")
+    assert not (tmp_path / "x.gif").exists()
 
 
 def test_maps_up_to_512_cells_a_side_run() -> None:
