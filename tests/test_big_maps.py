@@ -1,4 +1,4 @@
-"""Maps beyond the paper's size, up to 512 x 512 (spec section 1, v2; issue 12, point 6).
+"""Maps beyond the paper's size, up to 512 x 512 (spec section 1, v2).
 
 Everything runs on a large map: the core (A* moves, fields of view, observations), ``r = all``
 scenario draws, the scripted team and the renderer.  The fast test uses a 130 x 140 city (past

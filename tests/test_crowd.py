@@ -1,4 +1,4 @@
-"""Crowds and teams (issue 11, points 1-3): configuration and clustered crowds, agent names, the
+"""Crowds and teams (spec section 7): configuration and clustered crowds, agent names, the
 interfaces with any team (M = 4 rescuers, N = 8 evacuees), the global state, and escorts (an LLR
 escorts one evacuee at a time; a busy LLR intercepts nobody)."""
 

@@ -1,4 +1,4 @@
-"""``fireevac plot-runs`` (issue 10, point 3): learning curves of run folders, grouped, mean ± se."""
+"""``fireevac plot-runs``: learning curves of run folders, grouped, mean ± se."""
 
 from __future__ import annotations
 

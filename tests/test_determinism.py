@@ -1,4 +1,4 @@
-"""Determinism of the interfaces over whole episodes (issue 2, points 3 and 8).
+"""Determinism of the interfaces over whole episodes.
 
 PettingZoo's own seed test compares one step only; these compare every
 observation, reward, flag and info of whole episodes, across twin

@@ -1,4 +1,4 @@
-"""Bit-exact behaviour of the core, recorded as digests (issue 8, point 1).
+"""Bit-exact behaviour of the core, recorded as digests.
 
 Fixed-seed rollouts hash every observation, reward, termination flag and info
 array they produce; the digests below were recorded on the core before its
@@ -7,7 +7,7 @@ the order of two updates) fails here.  Changing behaviour on purpose means
 re-recording them (``python tests/test_digests.py`` prints the current ones)
 and saying so in the commit.
 
-Version 2 of the evacuee model (issue 9) changed the defaults on purpose.  Its new
+Version 2 of the evacuee model (spec section 3, v2) changed the defaults on purpose.  Its new
 effects have switches that give the v1 model exactly (``V1``: the first
 implementation's herd and freezing values, panic-driven freezing off, rescuers
 unseen by the evacuee, no fire margin on the guided path), so the rollouts keep their recorded digests under ``V1``:
@@ -15,9 +15,10 @@ the v2 code is proved to add its effects without touching anything else.  The
 info keys that v2 added (``V2_INFO_KEYS``) are left out of those hashes.  The two
 policy cells run on the defaults and were re-recorded with the v2 model.
 
-Issue 11 changed the crowd rollout on purpose, and only it: an LLR escorts one evacuee at a time,
-so a busy LLR no longer intercepts (before, the evacuees it met were guided by nobody); with one
-LLR and one evacuee nothing changes, and the other digests are those recorded before.
+The escort rule (``docs/model.md`` section 3.3) changed the crowd rollout on purpose, and only it:
+an LLR escorts one evacuee at a time, so a busy LLR no longer intercepts (before, the evacuees it
+met were guided by nobody); with one LLR and one evacuee nothing changes, and the other digests
+are those recorded before.
 
 The rollouts: ``VectorEnv`` with B = 8, 300 steps of seeded random actions with
 auto-reset, on the default map, on two generated maps and with a crowd

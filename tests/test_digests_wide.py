@@ -1,10 +1,10 @@
-"""Wider digests of the policies' behaviour (issue 8): more episodes than ``test_digests.py``.
+"""Wider digests of the policies' behaviour: more episodes than ``test_digests.py``.
 
 ``test_digests.py`` was recorded before the core redesign and covers 20 episodes of each
 policy; these cover 200 episodes of the scripted team in Env-IV at r = 5, recorded after
-the scripted team's belief took the core's own evacuee rules (issue 8, point 4), and re-recorded for the v2 evacuee
-model and the scripted team without privileged knowledge (issue 9), so that later
-refactors keep it bit-exact too.  ``python tests/test_digests_wide.py`` prints them.
+the scripted team's belief took the core's own evacuee rules, and re-recorded for the v2 evacuee
+model (spec section 3, v2) and the scripted team without privileged knowledge (spec section 6), so
+that later refactors keep it bit-exact too.  ``python tests/test_digests_wide.py`` prints them.
 """
 
 from __future__ import annotations

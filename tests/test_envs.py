@@ -1,4 +1,4 @@
-"""The environment interfaces (issue 2, points 5 and 8): conformance with PettingZoo
+"""The environment interfaces: conformance with PettingZoo
 and Gymnasium, spaces, auto-reset, configuration pass-through, rendering and bad input."""
 
 from __future__ import annotations
@@ -365,8 +365,8 @@ def test_nan_and_inf_actions_are_refused() -> None:
 
 
 def test_complex_actions_are_refused() -> None:
-    """Issue 15, point 10: complex actions were accepted with only NumPy's warning (the imaginary
-    part dropped); every interface refuses them like NaN, and the refused step changes nothing."""
+    """Complex actions are not silently cut to their real part (NumPy would only warn): every
+    interface refuses them like NaN, and the refused step changes nothing."""
     import warnings
 
     p = parallel_env()

@@ -1,4 +1,4 @@
-"""Evaluation harness (issue 3): metrics on hand-computed episodes, common random numbers,
+"""Evaluation harness (spec section 6): metrics on hand-computed episodes, common random numbers,
 Env-I..IV draws, policies by name, and the calibration of the panic model."""
 
 from __future__ import annotations
@@ -275,7 +275,7 @@ def test_same_seed_same_fire_across_the_three_conditions() -> None:
 
 def test_panic_and_rescue_evacuees_coincide_until_interception() -> None:
     # with the v2 rescuer effects off the rescuers cannot touch the evacuee before they intercept
-    # it (with them on, until it first sees one: tests/test_evacuee_v2.py)
+    # it (with them on, until it first sees one: tests/test_evacuee.py)
     cfg = scenario_config("IV", 5, SimConfig.from_kwargs(evacuee__rescuer_calm=0.0, evacuee__rescuer_pull=0.0))
     seeds = np.arange(40, dtype=np.uint64)
     panic = run_condition("panic", condition_config("panic", cfg, HORIZON), "none", seeds)
@@ -437,7 +437,7 @@ def test_make_policy_names_paths_and_loaders(tmp_path, monkeypatch) -> None:
 
 
 # ----------------------------------------------------------------------------
-# Q1 for calibration (issue 9, points 4 and 5)
+# Q1, the panic ratio, for calibration (spec section 6, v2)
 # ----------------------------------------------------------------------------
 def test_measure_panic_ratio_matches_a_direct_computation() -> None:
     ec = EvalConfig(episodes=60, batch_size=60, seed=300)
@@ -465,7 +465,7 @@ def test_measure_panic_ratio_matches_a_direct_computation() -> None:
 
 
 # ----------------------------------------------------------------------------
-# calibration of the human model (issue 3, point 6)
+# calibration of the human model (spec section 3, v2)
 # ----------------------------------------------------------------------------
 def test_panic_nearly_doubles_time_to_safety() -> None:
     """The calibration target of spec section 3 (v2) over 1000 Env-I episodes not used to tune:

@@ -1,4 +1,5 @@
-"""Behaviour cloning of the scripted team (issue 4 warm start): collection, episodes, fit, checkpoint."""
+"""Behaviour cloning of the scripted team, the warm start of PPO (spec section 8): collection,
+episodes, fit, checkpoint."""
 
 from __future__ import annotations
 

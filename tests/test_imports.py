@@ -1,4 +1,4 @@
-"""No import cycles in ``src/fireevac`` (issue 8, point 5), function-level imports included.
+"""No import cycles in ``src/fireevac``, function-level imports included.
 
 The import graph is built from the source with :mod:`ast`, without importing anything: every
 ``import`` and ``from ... import`` statement anywhere in a module (at the top, inside functions,

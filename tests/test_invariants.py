@@ -111,7 +111,7 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
     no_capture = ~new.any(axis=1) & run
     for m in m_llr:
         # an LLR free throughout the step intercepts a self-evacuating evacuee on its cell (a busy
-        # one intercepts nobody: it escorts one evacuee at a time, issue 11)
+        # one intercepts nobody: it escorts one evacuee at a time, docs/model.md section 3.3)
         free = (pre["resc_escort"][:, m] < 0) & (s.resc_escort[:, m] < 0)
         same = (s.evac_pos == s.resc_pos[:, m][:, None, :]).all(axis=2) & (s.mode == outcome.SELF) & free[:, None]
         assert not same.any(), "a self-evacuating evacuee shares a free LLR's cell without interception"

@@ -1,4 +1,4 @@
-"""The one observation / joint-action layout (issue 8, point 3): its offsets, names and bounds,
+"""The one observation / joint-action layout (``core/layout.py``, spec section 5): its offsets, names and bounds,
 and that the core, the spaces, the network features and the scripted team follow it."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Frames in the paper's colours, GIF writing and recorded episodes (issue 2, point 6)."""
+"""Frames in the paper's colours, GIF writing and recorded episodes."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Replays (issue 14, point 1): recorded from the simulation itself, versioned, checked; the
+"""Replays (``docs/replay.md``): recorded from the simulation itself, versioned, checked; the
 ``--record``/``--until-safe``/``--record-dir`` options and ``fireevac replay``.  The page itself is
 driven in a real browser in ``tests/test_viewer.py``."""
 

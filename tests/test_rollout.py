@@ -1,4 +1,5 @@
-"""The one policy stepping loop, ``fireevac.rollout`` (issue 8, point 4)."""
+"""The one policy stepping loop, ``fireevac.rollout``: observations and ``first`` flags handed to the policy,
+frozen or auto-reset environments, and where the loop stops."""
 
 from __future__ import annotations
 

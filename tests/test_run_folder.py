@@ -72,7 +72,7 @@ def _rows(run: Path) -> list[tuple[int, str]]:
 def test_resume_cleans_litter_drops_logged_rows_past_the_checkpoint_and_skips_a_corrupt_one(
     tmp_path, capsys, monkeypatch
 ) -> None:
-    """Points 6 and 7.  A run killed at 768 frames, its last checkpoint (512) written and a newer
+    """A run killed at 768 frames, its last checkpoint (512) written and a newer
     one (768) torn, temporary files of interrupted writes beside them, scalars logged up to 768: resume
     removes the temporaries, moves the torn checkpoint aside and says so, continues from 512, and
     no (frames, tag) pair is logged twice, in scalars.csv or in TensorBoard's event files."""

@@ -1,4 +1,4 @@
-"""The replay's HTML player driven in a real browser (issue 14, point 3): headless Chromium through
+"""The replay's HTML player driven in a real browser (``docs/replay.md``): headless Chromium through
 Playwright, the browser being Debian's ``chromium`` package (``executable_path``; Playwright's own
 browser download is not used).
 

@@ -1,4 +1,4 @@
-"""The one policy stepping loop (issue 8, point 4): evaluation, rendering and imitation use it.
+"""The one policy stepping loop: evaluation, rendering and imitation use it.
 
 :func:`rollout` steps a batched ``Sim`` that the caller has just reset with a
 :class:`~fireevac.policies.base.TeamPolicy`: each step it hands the policy

@@ -1,4 +1,4 @@
-"""Running fireevac's work on Ray (issue 13): one machine by default, a cluster by one flag.
+"""Running fireevac's work on Ray: one machine by default, a cluster by one flag.
 
 - :mod:`fireevac.distributed.cluster`: joining or starting Ray (:func:`~fireevac.distributed.cluster.ray_session`)
   and running named tasks on it with retries, progress and per-task errors

@@ -1,4 +1,4 @@
-"""``fireevac sweep SWEEP.yaml [--address ADDR] [--num-cpus N] [--out DIR]`` (issue 13, point 1).
+"""``fireevac sweep SWEEP.yaml [--address ADDR] [--num-cpus N] [--out DIR]``.
 
 The pair ``add_sweep_arguments(parser)`` / ``run_sweep_command(args) -> exit code`` for the
 command-line registry of :mod:`fireevac.cli`.  The sweep file is validated before Ray starts (a

@@ -1,4 +1,4 @@
-"""The calibration sweep of the evacuee model (spec section 3, v2; issue 9, point 5).
+"""The calibration sweep of the evacuee model (spec section 3, v2).
 
 For each setting of the freezing parameters it measures, on the same Env-I seeds, what the
 paper's Q1 states (``panic_ratio``: the ratio of mean times to safety of the persistently

@@ -1,4 +1,4 @@
-"""``fireevac evaluate`` and ``fireevac reproduce`` (issue 3, points 4 and 5).
+"""``fireevac evaluate`` and ``fireevac reproduce`` (spec section 6; ``docs/evaluation.md``).
 
 Each command is a pair ``add_*_arguments(parser)`` / ``run_*(args) -> exit code``
 for the command-line registry of :mod:`fireevac.cli` (which imports this

@@ -304,7 +304,7 @@ episodes, in the order of ``evaluate --json`` (after :data:`JSON_EXTRAS`, then `
 
 
 def crowd_summary(rescue: ConditionResult, *, t_max: int) -> dict[str, Any]:
-    """The rescue condition's crowd metrics (issue 11, point 6), for any number N of evacuees.
+    """The rescue condition's crowd metrics (spec section 7), for any number N of evacuees.
     Per episode: ``rescued_share``, the share of its N evacuees intercepted within the mission
     (``1 <= capture step <= t_max``, the win of the one-evacuee metrics); ``safe_share``, the
     share that reach safety by any means (alone, or guided after an interception) within the

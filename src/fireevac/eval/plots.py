@@ -1,4 +1,4 @@
-"""Figures of the paper's experiments (issue 3, point 5), drawn with matplotlib's Agg canvas.
+"""Figures of the paper's experiments (spec section 6), drawn with matplotlib's Agg canvas.
 
 - :func:`plot_q1`: Q1, the evacuee's remaining shortest-path distance to the
   safe zone over time in the rational, panic and rescue conditions (means with

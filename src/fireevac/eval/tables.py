@@ -1,4 +1,4 @@
-"""Tidy per-episode tables and Table I, as CSV and Markdown (issue 3, points 3 and 5).
+"""Tidy per-episode tables and Table I, as CSV and Markdown (spec section 6).
 
 Files are written atomically (a temporary file next to the target, then
 ``os.replace``), so an interrupted run never leaves a half-written table.

@@ -1,4 +1,4 @@
-"""The one policy registry: rescuer policies chosen by a string (issue 3, point 2; issue 8, point 5).
+"""The one policy registry: rescuer policies chosen by a string.
 
 ``make_policy(spec, sim)`` builds a :class:`~fireevac.policies.base.TeamPolicy`
 for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy), ``"ppo-scratch"`` (the shipped

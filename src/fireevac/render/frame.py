@@ -1,4 +1,4 @@
-"""One RGB frame of one environment, in the paper's colours (issue 2, point 6).
+"""One RGB frame of one environment, in the paper's colours.
 
 The frame is a pure view over the simulation core: terrain from
 ``sim.city.terrain``, the true fire from ``sim.burning_grid``, fields of view
@@ -337,7 +337,7 @@ def _draw_legend(draw: ImageDraw.ImageDraw, sim: Sim, lay: FrameLayout, cfg: Ren
 def render_frame(sim: Sim, b: int = 0, cell_px: int | None = None, config: RenderConfig | None = None) -> np.ndarray:
     """Draw env ``b`` of ``sim`` as an (height, width, 3) uint8 RGB frame.
 
-    ``cell_px`` overrides ``config.cell_px``.  Paper colours (issue 2 point 6):
+    ``cell_px`` overrides ``config.cell_px``.  Paper colours:
     Type I grey, II orange, III yellow, IV green, fire pink, evacuee red
     triangle along its heading, safe zone red circle, HLR blue diamond, LLR
     blue triangle along its heading, fields of view as translucent blue tints.

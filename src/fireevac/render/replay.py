@@ -1,4 +1,4 @@
-"""Replays: one episode recorded step by step as a versioned JSON document (issue 14).
+"""Replays: one episode recorded step by step as a versioned JSON document (``docs/replay.md``).
 
 A replay holds what a person debugging a policy wants to look at, step by step, read from the
 simulation itself (``sim.state``, the core's fields of view, its A* paths through

@@ -1,4 +1,4 @@
-"""The v2 evacuee model (spec section 3, v2; issue 9): a persistent herd, freezing from panic,
+"""The v2 evacuee model (spec section 3, v2): a persistent herd, freezing from panic,
 rescuers the evacuee sees.  The exact step rule is checked against the plain-Python
 reference in ``tests/test_rules.py``; these tests check the model's properties."""
 
@@ -131,7 +131,7 @@ def test_memory_is_in_the_hidden_truth_of_every_interface() -> None:
     [("evacuee__freeze_panic", 1.5), ("evacuee__freeze_exponent", 0.0), ("evacuee__freeze_max", -0.1),
      ("evacuee__rescuer_pull", 2.0), ("evacuee__rescuer_calm", -1.0), ("llr__guide_fire_margin", -1.0)],
 )  # fmt: skip
-def test_bad_v2_settings_are_refused(key: str, value: float) -> None:
+def test_bad_evacuee_settings_are_refused(key: str, value: float) -> None:
     with pytest.raises(ConfigError, match=key.split("__")[1]):
         SimConfig.from_kwargs(**{key: value})
 

@@ -1,14 +1,14 @@
-"""Crowds stay bit-exact through the speed work of issue 11, point 8.
+"""Crowd rollouts stay bit-exact through the optimisations of the crowd step (``docs/model.md`` section 9).
 
 The evacuees' path fields are shared between evacuees and the knowledge updates are
 incremental, which must be a pure optimisation: the digests in
 ``tests/data/crowd_trajectories.json`` were recorded on the core *before* that work
-(commit 00e75d0) and hash every observation, reward, flag and state array of fixed-seed
+(``docs/model.md`` section 9 names the commit) and hash every observation, reward, flag and state array of fixed-seed
 crowd rollouts, except the path-field caches themselves (:data:`CACHE_FIELDS`, whose
 layout the optimisation changes and which nothing outside the kernels reads).
 
 Changing crowd behaviour on purpose (a rule, not an optimisation) means re-recording
-them: ``python tests/test_crowd_speed.py --record`` (and saying so in the commit).
+them: ``python tests/test_crowd_digests.py --record`` (and saying so in the commit).
 """
 
 from __future__ import annotations
@@ -88,13 +88,6 @@ def test_crowd_trajectory_unchanged(case: str) -> None:
     assert trajectory_digest(case) == expected[case], f"crowd behaviour of {case!r} changed (see the docstring)"
 
 
-if __name__ == "__main__":
-    digests = {case: trajectory_digest(case) for case in CASES}
-    print(json.dumps(digests, indent=2))
-    if "--record" in sys.argv[1:]:
-        DATA.write_text(json.dumps(digests, indent=2) + "\n")
-
-
 def test_fire_margin_costs_are_the_near_fire_rule():
     """The guide's margin costs, computed once per env and step by dilation, are ``near_fire`` with radius 1.5."""
     from fireevac.core import kernels as K
@@ -106,3 +99,10 @@ def test_fire_margin_costs_are_the_near_fire_rule():
     K.fire_margin_costs(burning, H, W, 4.0, extra)
     expected = [4.0 if K.near_fire(burning, H, W, i // W, i % W, 1.5) else 0.0 for i in range(H * W)]
     assert extra.tolist() == expected
+
+
+if __name__ == "__main__":
+    digests = {case: trajectory_digest(case) for case in CASES}
+    print(json.dumps(digests, indent=2))
+    if "--record" in sys.argv[1:]:
+        DATA.write_text(json.dumps(digests, indent=2) + "\n")
