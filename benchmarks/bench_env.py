@@ -1,4 +1,4 @@
-"""Batched environment steps per second of the simulation core (issue 2, point 9).
+"""Batched environment steps per second of the simulation core (docs/model.md, section 9).
 
 Steps ``fireevac.core.sim.Sim`` with B environments on the default map, with
 uniform random joint actions drawn in advance, full observations (vector and
@@ -13,20 +13,20 @@ also checks that the interpreted core reproduces the compiled one step by
 step (``reference_agrees``).
 
 Also in the same run (unless ``--baseline none``), the same measurement of
-another commit, by default the last one before the core redesign of issue 8
+another commit, by default the last one before the core redesign
 (``BASELINE_REV``): it is checked out into a temporary folder with ``git
 archive`` and measured in subprocesses alternating with this tree, so that
 the printed ratio compares the two under the same machine load.
 
-Also in the same run (unless ``--maps none``), the compiled core on larger maps (issue 12): the
+Also in the same run (unless ``--maps none``), the compiled core on larger maps: the
 shipped real district ``helsinki`` (80 x 80, imported from OpenStreetMap) and a generated 256 x 256
 city (``random-256x256-s0``: :func:`fireevac.world.generate.random_city` with seed 0), with a
 smaller batch (``--map-envs``, observations grow with the map) and fewer steps.
 
-With ``--scale`` (issue 11, point 8) it measures crowds and teams instead: env-steps/s and
+With ``--scale`` it measures crowds and teams instead: env-steps/s and
 agent-steps/s (env-steps times N + M) for N evacuees in :data:`SCALE_N` and M rescuers in
 :data:`SCALE_M` (one HLR and M - 1 LLRs) on the default map and on a generated 64 x 64 city, B = 256,
-random actions; the two targets of the issue (:data:`SCALE_TARGETS`); and a profile of the largest
+random actions; the two targets set for the crowd step (:data:`SCALE_TARGETS`); and a profile of the largest
 case, a table of where a step's time goes (:func:`profile_step`).
 
 Usage::
@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 DEFAULT_NUM_ENVS = 1024
-"""B of the measured run (issue 2, point 9)."""
+"""B of the measured run."""
 DEFAULT_STEPS = 500
 """Timed batched steps of the measured run (after the warm-up step)."""
 DEFAULT_REFERENCE_ENVS = 16
@@ -71,7 +71,7 @@ DEFAULT_SEED = 0
 AGREEMENT_TOL = 1e-9
 """Largest reward difference allowed between the compiled and interpreted cores (libm rounding)."""
 BASELINE_REV = "fcea0f4"
-"""The commit measured against by default: the last one before the core redesign (issue 8)."""
+"""The commit measured against by default: the last one before the core redesign."""
 DEFAULT_ROUNDS = 3
 """Alternating rounds (this tree, then the baseline) of the comparison; the ratio is of the medians."""
 DEFAULT_MAPS = ("helsinki", "random-256x256-s0")
@@ -91,7 +91,7 @@ SCALE_ENVS = 256
 SCALE_STEPS = 40
 """Timed batched steps per case of ``--scale`` (after one warm-up step)."""
 SCALE_TARGETS = (("random-40x40-s0", 4, 4, 20_000.0), ("random-64x64-s0", 64, 8, 4_000.0))
-"""The targets of issue 11 on 2 cores: (map, N, M, env-steps/s)."""
+"""The targets set for the crowd step on 2 cores (docs/model.md section 9): (map, N, M, env-steps/s)."""
 PROFILE_CASE = ("random-64x64-s0", 64, 8)
 """The case ``--scale`` profiles: the largest (map, N, M)."""
 PROFILE_STEPS = 30
@@ -566,7 +566,7 @@ def _report_scale(r: dict[str, Any]) -> str:
             f"{c['episodes_finished']} |"
         )
     if r["targets"]:
-        lines += ["", "targets (issue 11, on 2 cores):"]
+        lines += ["", "targets (on 2 cores):"]
     for t in r["targets"]:
         h, w = t["map_shape"]
         lines.append(
@@ -780,8 +780,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--scale",
         action="store_true",
-        help="measure crowds and teams instead (issue 11): N evacuees x M rescuers on the default map and a "
-        "generated 64x64 city, the issue's two targets and a profile of the largest case",
+        help="measure crowds and teams instead: N evacuees x M rescuers on the default map and a "
+        "generated 64x64 city, the two targets (docs/model.md section 9) and a profile of the largest case",
     )
     ap.add_argument(
         "--scale-envs", type=int, default=SCALE_ENVS, help=f"batch size B of --scale (default {SCALE_ENVS})"

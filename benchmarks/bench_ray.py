@@ -1,4 +1,4 @@
-"""What running fireevac's work on Ray costs (issue 13, point 6; figures in docs/scaling.md).
+"""What running fireevac's work on Ray costs (figures in docs/scaling.md).
 
 Measures, on a new local Ray (``--num-cpus``, default 2):
 

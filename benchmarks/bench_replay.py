@@ -3,7 +3,7 @@
     python benchmarks/bench_replay.py                      # JSON with the figures
     python benchmarks/bench_replay.py --screenshots docs/img  # also the viewer's screenshots
 
-Measures (issue 14, point 4) a 200-step replay of the scripted team on the default map (the
+Measures a 200-step replay of the scripted team on the default map (the
 episode of ``tests/test_replay.py``'s size check: seed 63 starts indoors, where no rescuer reaches
 or sees it, and the evacuee freezes there, so the episode runs its 200 steps with the team's
 belief spread wide) and a 200-step replay of the random team on a generated 512 x 512 map: the

@@ -1,4 +1,4 @@
-"""Training throughput of recurrent PPO: frames per second including the PPO updates (issues 4 and 10).
+"""Training throughput of recurrent PPO: frames per second including the PPO updates (docs/training.md, "Throughput").
 
 Runs ``Trainer.iterate`` (collect ``frames_per_batch`` frames, then
 ``num_epochs`` passes of sub-batch updates, the paper's hyperparameters) for
@@ -9,11 +9,11 @@ reports:
 - ``collect_frames_per_s`` and ``update_s_per_batch``: the two phases;
 - the load average before and after, since the machine is shared.
 
-In the same run (issue 10, point 5), unless ``--baseline none`` /
+In the same run, unless ``--baseline none`` /
 ``--sb3 none``, in subprocesses alternating with this tree so that all three
 see the same machine load:
 
-- the same benchmark of the commit before issue 10 (``BASELINE_REV``, checked
+- the same benchmark of the commit before the lean trainer (``BASELINE_REV``, checked
   out with ``git archive`` into a temporary folder: TorchRL's ``Collector`` and
   ``ClipPPOLoss``);
 - SB3-contrib's ``RecurrentPPO`` (``MultiInputLstmPolicy``) on
@@ -48,7 +48,7 @@ import torch
 DEFAULT_ITERATIONS = 5
 """Timed PPO iterations (after one warm-up iteration)."""
 BASELINE_REV = "f388ae2"
-"""The commit measured against by default: the last one before issue 10 (TorchRL's collector and loss)."""
+"""The commit measured against by default: the last one before the lean trainer (TorchRL's collector and loss)."""
 DEFAULT_ROUNDS = 2
 """Alternating rounds (this tree, the baseline) of the comparison; SB3 runs in the first only."""
 SB3_ITERATIONS = 2
@@ -190,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="TrainConfig override, as for fireevac train")  # fmt: skip
     p.add_argument("--baseline", default=BASELINE_REV, metavar="REV",
                    help=f"commit to compare with in the same run (default {BASELINE_REV}, the last one before "
-                        "issue 10); 'none' to skip")  # fmt: skip
+                        "the lean trainer, with TorchRL's collector and loss); 'none' to skip")  # fmt: skip
     p.add_argument(
         "--sb3",
         default="yes",
