@@ -1,4 +1,4 @@
-"""``fireevac train``: the command-line entry of recurrent PPO training (issue 4, point 4).
+"""``fireevac train``: the command-line entry of recurrent PPO training.
 
 ``fireevac train [--config FILE] [--set key=value ...] [--resume RUN_DIR]``
 creates ``runs/<name>__<seed>__<time>/`` with the resolved ``config.yaml``,
