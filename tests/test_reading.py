@@ -10,7 +10,7 @@ import re
 import pytest
 
 from fireevac.cli import main
-from fireevac.reading import ReadError, read_json, read_text
+from fireevac.reading import ReadError, parse_yaml, read_json, read_text, read_yaml
 from fireevac.render.replay import REPLAY_SCHEMA, ReplayError, check_replay, load_replay
 
 
@@ -93,3 +93,32 @@ def test_the_replay_command_refuses_hostile_json_cleanly(tmp_path, capsys, text,
     err = capsys.readouterr().err
     assert err.startswith(f"fireevac: error: {src}: not a fireevac replay") and needle in err
     assert "Traceback" not in err and not src.with_suffix(".html").exists()
+
+
+BILLION_LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 10)}]\n" for i in range(8)
+)
+
+
+def test_yaml_alias_bombs_are_refused_before_they_expand(tmp_path):
+    assert len(BILLION_LAUGHS) < 1000
+    path = tmp_path / "bomb.yaml"
+    path.write_text(BILLION_LAUGHS)
+    with pytest.raises(ReadError, match=r"bomb\.yaml: not a sweep file \(its aliases expand to more than"):
+        read_yaml(path, "sweep")
+    shared = "base: &b {lr: 0.001, seed: 1}\nruns: [*b, *b, *b]\n"  # ordinary anchors still work
+    assert parse_yaml(shared, "x", "sweep")["runs"][2] == {"lr": 0.001, "seed": 1}
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("lr: [1", "invalid YAML at line 1"),
+        ("!!python/object/apply:os.system ['true']", "invalid YAML at line 1"),
+        ("a: b: c", "invalid YAML at line 1, column 5"),
+    ],
+)
+def test_bad_yaml_is_an_error_naming_the_source(text, needle):
+    with pytest.raises(ReadError, match=re.escape(needle)) as err:
+        parse_yaml(text, "--set lr", "setting")
+    assert str(err.value).startswith("--set lr: not a setting")

@@ -1,5 +1,6 @@
-"""Guarded reading of the files the package is given: a size limit, UTF-8 text, and JSON whose
-nesting, numbers and constants are checked, each failure a :class:`ReadError` naming the file.
+"""Guarded reading of the files the package is given: a size limit, UTF-8 text, JSON whose
+nesting, numbers and constants are checked, and YAML without Python tags or alias bombs, each
+failure a :class:`ReadError` naming the file.
 
 A user's file is untrusted input: a reader here never lets a malformed file end in a traceback
 (a ``RecursionError`` of JSON nested 100,000 deep, a ``ValueError`` of an integer of 5,000 digits)
@@ -16,6 +17,9 @@ from typing import Any
 
 MAX_FILE_BYTES = 1 << 30
 """The largest file a reader accepts by default (1 GiB): past that it is refused unread."""
+MAX_YAML_VALUES = 1_000_000
+"""The most values a YAML document may hold once its aliases are expanded: a few hundred bytes of
+nested aliases (a "billion laughs") would otherwise expand to gigabytes when the document is used."""
 
 
 class ReadError(ValueError):
@@ -63,3 +67,44 @@ def parse_json(text: str, source: str, what: str) -> Any:
 def read_json(path: str | Path, what: str, max_bytes: int = MAX_FILE_BYTES) -> Any:
     """The JSON document in ``path``, through :func:`read_text` and :func:`parse_json`."""
     return parse_json(read_text(path, what, max_bytes), str(path), what)
+
+
+def _expanded_size(value: Any, limit: int) -> int:
+    """How many values ``value`` holds counted as a tree (a value reached twice through aliases
+    counts twice), stopping once past ``limit``."""
+    count, stack = 0, [value]
+    while stack and count <= limit:
+        item = stack.pop()
+        count += 1
+        if isinstance(item, dict):
+            stack.extend(item.keys())
+            stack.extend(item.values())
+        elif isinstance(item, list | tuple | set):
+            stack.extend(item)
+    return count
+
+
+def parse_yaml(text: str, source: str, what: str, max_values: int = MAX_YAML_VALUES) -> Any:
+    """``text`` as YAML with the safe loader (a Python tag such as ``!!python/object`` is refused,
+    never run), refusing documents that expand past ``max_values`` values through aliases;
+    ``source`` names the file (or the command-line value) in messages."""
+    import yaml
+
+    try:
+        data = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ReadError(f"{source}: not a {what} (invalid YAML{where}: {exc.problem or exc.context})") from None
+    except yaml.YAMLError as exc:
+        raise ReadError(f"{source}: not a {what} (invalid YAML: {exc})") from None
+    except RecursionError:
+        raise ReadError(f"{source}: not a {what} (YAML nested too deeply)") from None
+    if _expanded_size(data, max_values) > max_values:
+        raise ReadError(f"{source}: not a {what} (its aliases expand to more than {max_values} values)")
+    return data
+
+
+def read_yaml(path: str | Path, what: str, max_bytes: int = MAX_FILE_BYTES) -> Any:
+    """The YAML document in ``path``, through :func:`read_text` and :func:`parse_yaml`."""
+    return parse_yaml(read_text(path, what, max_bytes), str(path), f"{what} file")
