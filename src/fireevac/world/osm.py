@@ -1,4 +1,4 @@
-"""OpenStreetMap extracts as fireevac maps and scenarios (issue 12; docs/osm.md).
+"""OpenStreetMap extracts as fireevac maps and scenarios (docs/osm.md).
 
 :func:`import_osm` reads an ``.osm`` (XML) or ``.osm.pbf`` file with pyosmium
 (``osmium``: both formats, node locations for ways, multipolygon areas
@@ -93,7 +93,7 @@ def require_osm() -> tuple[Any, Any, Any]:
 # ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class OSMImportConfig:
-    """Numbers of the importer (issue 12).  The scenario's are :class:`DistrictScenarioConfig`."""
+    """Numbers of the importer.  The scenario's are :class:`DistrictScenarioConfig`."""
 
     cell_size: float = 3.0
     """Side of a map cell, metres.  3 m makes a residential street (7 m carriageway, pavements beside
@@ -698,9 +698,7 @@ def import_osm(
     p = Path(path)
     if not p.is_file():
         raise OSMError("no such file" if not p.exists() else "not a file", p)
-    size = cell_size if cell_size is not None else cfg.cell_size
-    if not (isinstance(size, int | float) and math.isfinite(size) and cfg.min_cell_size <= size <= cfg.max_cell_size):
-        raise OSMError(f"cell size must be from {cfg.min_cell_size:g} to {cfg.max_cell_size:g} m, got {size!r}")
+    size = _checked_cell_size(cell_size, cfg)
     table = tags if isinstance(tags, TagTable) else default_tag_table() if tags is None else TagTable.from_yaml(tags)
     box = BBox.parse(bbox) if isinstance(bbox, str) else bbox.checked() if bbox is not None else None
     header_box, _ = read_header(p)
@@ -710,16 +708,7 @@ def import_osm(
     if ex.extent is None:
         raise OSMError("the file holds no located node: it is empty or not an OSM extract", p)
     notes: list[str] = []
-    if box is None:
-        box = ex.extent
-    else:
-        common = box.intersection(ex.extent)
-        if common is None:
-            raise OSMError(f"bbox {box} lies outside the data (the file covers {ex.extent})", p)
-        outside = 1 - common.area() / box.area()
-        if outside > 0.01:
-            notes.append(f"{outside:.0%} of the bbox lies outside the file's data ({ex.extent}): it is "
-                         f"{TERRAIN_LABELS[table.default]} on the map")  # fmt: skip
+    box = _box_on_the_data(box, ex, table, p, notes)
     grid = plan_grid(box, float(size), require_osm()[2])
     if ex.buildings == 0:
         raise OSMError(f"the extract has no buildings (building=*) inside bbox {box}: fire origins are placed in "
@@ -731,22 +720,11 @@ def import_osm(
     if not (terrain == OPEN).any():
         raise OSMError("the map has no open cell: every cell is covered by a rule of the tag table", p)
     city = CityMap(terrain=terrain, name=stem)
-    # safe zones: the assembly points inside the grid, as cells
-    safe = []
-    for lon, lat in ex.assembly_points:
-        x, y = tr.transform(lon, lat)
-        r, c = grid.cell_of(x, y)
-        if 0 <= r < grid.H and 0 <= c < grid.W:
-            safe.append((r, c))
+    safe = _assembly_cells(ex, tr, grid)
     scfg = scenario_config or DistrictScenarioConfig(snap_radius=cfg.snap_radius_m / grid.cell)
     scenario, scn_notes = district_scenario(city, safe_zones=safe or None, config=scfg)
     notes += scn_notes
-    network = street_network(city)
-    evac = access_mask(city, TerrainTable(), EVACUEE)
-    pockets = int((evac & ~network).sum())
-    if pockets:
-        notes.append(f"{pockets} cells the evacuee may enter ({pockets / evac.sum():.1%}) are cut off from the street "
-                     "network (closed courtyards, unmapped doors); they are kept as drawn")  # fmt: skip
+    pockets = _cut_off_cells(city, notes)
     stats = {
         "objects": ex.objects,
         "features": len(ex.features),
@@ -768,6 +746,55 @@ def import_osm(
         "sha256": _sha256(p),
     }
     return ImportResult(city, scenario, grid, box, p, table, notes, stats)
+
+
+def _checked_cell_size(cell_size: float | None, cfg: OSMImportConfig) -> float:
+    """The cell size in metres: ``cell_size``, or the configured one; an :class:`OSMError` outside
+    ``min_cell_size..max_cell_size``."""
+    size = cell_size if cell_size is not None else cfg.cell_size
+    if not (isinstance(size, int | float) and math.isfinite(size) and cfg.min_cell_size <= size <= cfg.max_cell_size):
+        raise OSMError(f"cell size must be from {cfg.min_cell_size:g} to {cfg.max_cell_size:g} m, got {size!r}")
+    return size
+
+
+def _box_on_the_data(box: BBox | None, ex: Extract, table: TagTable, p: Path, notes: list[str]) -> BBox:
+    """The box to map: ``box``, or the extract's extent without one.  A box beside the data is an
+    :class:`OSMError`; one that lies more than 1 % outside it gets a note (that part is the table's
+    default terrain)."""
+    if box is None:
+        return ex.extent
+    common = box.intersection(ex.extent)
+    if common is None:
+        raise OSMError(f"bbox {box} lies outside the data (the file covers {ex.extent})", p)
+    outside = 1 - common.area() / box.area()
+    if outside > 0.01:
+        notes.append(f"{outside:.0%} of the bbox lies outside the file's data ({ex.extent}): it is "
+                     f"{TERRAIN_LABELS[table.default]} on the map")  # fmt: skip
+    return box
+
+
+def _assembly_cells(ex: Extract, tr, grid: Grid) -> list[tuple[int, int]]:
+    """The safe zones: the cells of the extract's assembly points inside the grid (``tr``: the
+    transformer from longitude and latitude to the grid's metres)."""
+    safe = []
+    for lon, lat in ex.assembly_points:
+        x, y = tr.transform(lon, lat)
+        r, c = grid.cell_of(x, y)
+        if 0 <= r < grid.H and 0 <= c < grid.W:
+            safe.append((r, c))
+    return safe
+
+
+def _cut_off_cells(city: CityMap, notes: list[str]) -> int:
+    """How many cells the evacuee may enter lie off its street network (a note if any: they are kept
+    as drawn)."""
+    network = street_network(city)
+    evac = access_mask(city, TerrainTable(), EVACUEE)
+    pockets = int((evac & ~network).sum())
+    if pockets:
+        notes.append(f"{pockets} cells the evacuee may enter ({pockets / evac.sum():.1%}) are cut off from the street "
+                     "network (closed courtyards, unmapped doors); they are kept as drawn")  # fmt: skip
+    return pockets
 
 
 def map_file_text(res: ImportResult, date: _dt.date | None = None) -> str:

@@ -183,7 +183,7 @@ def derive_scenario(city: CityMap, table: TerrainTable | None = None, n_pairs: i
 
 
 # ----------------------------------------------------------------------------
-# the scenario of a real district (imported maps, issue 12)
+# the scenario of a real district (imported maps)
 # ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class DistrictScenarioConfig:
@@ -267,8 +267,8 @@ def district_scenario(
     safe_zones: list[tuple[int, int]] | None = None,
     config: DistrictScenarioConfig | None = None,
 ) -> tuple[Scenario, list[str]]:
-    """The scenario of a real district (issue 12): fire in buildings near the centre, evacuees
-    starting on the open perimeter and walking to a safe zone, the rescuers at the centre.
+    """The scenario of a real district: fire in buildings near the centre, evacuees starting on the
+    open perimeter and walking to a safe zone, the rescuers at the centre.
 
     - Fire origins: ``n_origins`` facade cells (:func:`facade_cells` of the :func:`street_network`)
       nearest to the points ``centre + (+-origin_offset * H, +-origin_offset * W)``, in distinct
@@ -292,14 +292,31 @@ def district_scenario(
     table = table or TerrainTable()
     cfg = config or DistrictScenarioConfig()
     where = city.path if city.path else city.name
-    H, W = city.shape
     notes: list[str] = []
     network = street_network(city, table)
-    # fire origins: facade cells near the centre, one per building while there are buildings left
+    origins = _district_origins(city, network, cfg, where, notes)
+    ring, region = _evacuee_ring(city, table, network, origins, where)
+    safe = _district_safe_zones(region, safe_zones, cfg, notes) or ring  # none placed: the perimeter
+    pairs = _district_pairs(ring, region, safe, cfg, notes)
+    scn = Scenario(
+        fire_origins=np.array(origins, dtype=np.int64),
+        pairs=np.array(pairs, dtype=np.int64),
+        rescuer_starts=_central_rescuer_starts(city, table),
+        name=f"{city.name} (district)",
+    )
+    return validate_scenario(scn, city, table), notes
+
+
+def _district_origins(
+    city: CityMap, network: np.ndarray, cfg: DistrictScenarioConfig, where, notes: list[str]
+) -> list[tuple[int, int]]:
+    """Fire origins: facade cells near the centre, one per building while there are buildings left
+    (a note when fewer than ``n_origins`` facade cells exist)."""
     facade = facade_cells(city, network)
     if not facade.any():
         raise MapError("no building (Type I) borders the evacuee's street network: no fire origin can be placed", where)
     buildings = components(city.terrain == TYPE_I)
+    H, W = city.shape
     cr, cc = (H - 1) / 2, (W - 1) / 2
     dr, dc = cfg.origin_offset * H, cfg.origin_offset * W
     targets = [(cr + sr * dr, cc + sc * dc) for sr, sc in ((-1, -1), (-1, 1), (1, -1), (1, 1))]
@@ -316,21 +333,35 @@ def district_scenario(
     if len(origins) < cfg.n_origins:
         notes.append(f"fire origins: only {len(origins)} building cells border the street network "
                      f"({cfg.n_origins} asked)")  # fmt: skip
-    # the evacuee's cells with every origin burning (origins are Type I: nothing changes today,
-    # but a terrain table where the evacuee may enter buildings is allowed)
+    return origins
+
+
+def _evacuee_ring(
+    city: CityMap, table: TerrainTable, network: np.ndarray, origins: list[tuple[int, int]], where
+) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """The open perimeter cells of the evacuee's region with every origin burning (clockwise), and
+    that region's (H, W) mask: of the regions the burning origins leave, the one with the most open
+    perimeter cells.  Origins are Type I, so nothing changes with the default table, but a terrain
+    table where the evacuee may enter buildings is allowed."""
     acc = access_mask(city, table, EVACUEE) & network
     for o in origins:
         acc[o] = False
     labels = components(acc)
-    ring = [p for p in perimeter_cells(H, W) if city.terrain[p] == OPEN and acc[p]]
+    ring = [p for p in perimeter_cells(*city.shape) if city.terrain[p] == OPEN and acc[p]]
     if ring:
-        counts = np.bincount([labels[p] for p in ring])
-        best = int(np.argmax(counts))
+        best = int(np.argmax(np.bincount([labels[p] for p in ring])))
         ring = [p for p in ring if labels[p] == best]
-        region = labels == best
     if len(ring) < 2:
         raise MapError("a district scenario needs two open perimeter cells on the evacuee's street network", where)
-    # safe zones: the given cells snapped to the region, else the perimeter
+    return ring, labels == best
+
+
+def _district_safe_zones(
+    region: np.ndarray, safe_zones: list[tuple[int, int]] | None, cfg: DistrictScenarioConfig, notes: list[str]
+) -> list[tuple[int, int]]:
+    """The given safe zones on ``region``, each snapped to its nearest region cell within ``snap_radius``
+    (a note for each one farther, and one when none could be placed); without duplicates."""
+    H, W = region.shape
     safe: list[tuple[int, int]] = []
     for r, c in safe_zones or ():
         if 0 <= r < H and 0 <= c < W and region[r, c]:
@@ -345,8 +376,19 @@ def district_scenario(
             safe.append(cell)
     if safe_zones and not safe:
         notes.append("no given safe zone could be placed: the open perimeter cells are the safe zones")
-    if not safe:
-        safe = ring
+    return safe
+
+
+def _district_pairs(
+    ring: list[tuple[int, int]],
+    region: np.ndarray,
+    safe: list[tuple[int, int]],
+    cfg: DistrictScenarioConfig,
+    notes: list[str],
+) -> list[tuple[int, int, int, int]]:
+    """The start/safe-zone pairs (start row, column, safe row, column): pair ``i`` in the ``i``-th
+    share of ``ring``, to the safe zone at the route length nearest its target (see
+    :func:`district_scenario`); a note when some have no route length in ``route_min..route_max``."""
     safe_arr = np.array(safe, dtype=np.int64)
     n = len(ring)
     pairs = []
@@ -375,17 +417,19 @@ def district_scenario(
         notes.append(f"{len(outside)} of {len(pairs)} pairs have no safe zone at a route length of "
                      f"{cfg.route_min:g}..{cfg.route_max:g} cells from their start: the nearest length was "
                      f"taken ({min(outside):.1f}..{max(outside):.1f} cells)")  # fmt: skip
+    return pairs
+
+
+def _central_rescuer_starts(city: CityMap, table: TerrainTable) -> dict[str, tuple[int, int]]:
+    """The HLR on the cell nearest the centre it may occupy; the LLR on the cell nearest the centre of
+    the largest region it can travel in (none if it can travel nowhere)."""
+    H, W = city.shape
+    cr, cc = (H - 1) / 2, (W - 1) / 2
     starts = {"hlr": _nearest(access_mask(city, table, HLR), cr, cc)}
     llr = components(access_mask(city, table, LLR))
     if llr.max() >= 0:
         starts["llr"] = _nearest(llr == int(np.argmax(np.bincount(llr[llr >= 0]))), cr, cc)
-    scn = Scenario(
-        fire_origins=np.array(origins, dtype=np.int64),
-        pairs=np.array(pairs, dtype=np.int64),
-        rescuer_starts=starts,
-        name=f"{city.name} (district)",
-    )
-    return validate_scenario(scn, city, table), notes
+    return starts
 
 
 MAX_CELL_INDEX = 2**31 - 1
