@@ -1,5 +1,5 @@
-"""``fireevac crowd-study`` (issue 11, point 7) and the crowd metrics of ``evaluate --json``
-(issue 11, point 6): the files, their contents, the refusals, and the one-evacuee equivalence."""
+"""``fireevac crowd-study`` and the crowd metrics of ``evaluate --json``: the files, their
+contents, the refusals, and the one-evacuee equivalence."""
 
 from __future__ import annotations
 

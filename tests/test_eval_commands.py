@@ -1,4 +1,4 @@
-"""``fireevac evaluate`` and ``fireevac reproduce`` (issue 3, points 4, 5 and 7)."""
+"""``fireevac evaluate`` and ``fireevac reproduce``: their tables, files and refusals."""
 
 from __future__ import annotations
 
@@ -119,7 +119,7 @@ def test_evaluate_prints_a_table_row_and_refuses_bad_input(tmp_path, capsys, mon
     text = capsys.readouterr().out
     assert "Win rate (%)" in text and "II (5, 0)" in text and "0.00 ± 0.00" in text
     assert "panic ratio" in text and "casualties: rational" in text and "wrote" not in text
-    assert os.listdir(tmp_path) == []  # no --records: no file (issue 15, point 9)
+    assert os.listdir(tmp_path) == []  # no --records: no file
     with pytest.raises(UsageError, match="not one of scripted, random, none.*not found"):
         _run(["evaluate", "--policy", "nosuch.pt", "--episodes", "1"])
     with pytest.raises(UsageError, match=r"must end in \.csv"):
@@ -194,8 +194,8 @@ def _tree(folder) -> dict[str, bytes]:
 
 
 def test_reproduce_out_is_replaced_whole_or_not_at_all(tmp_path, capsys, monkeypatch) -> None:
-    """Issue 15, points 3 and 8: a full disk leaves no torn output and exits 2 naming the file; a rerun
-    into an earlier run's folder replaces it whole; a folder holding other files is refused."""
+    """A full disk leaves no torn output and exits 2 naming the file; a rerun into an earlier run's
+    folder replaces it whole; a folder holding other files is refused."""
     out = tmp_path / "rep"
     argv = ["reproduce", "--policy", "none", "--episodes", "2", "--out", str(out), "--no-progress"]
     # a full disk on a first run: no folder at all
@@ -226,7 +226,7 @@ def test_reproduce_out_is_replaced_whole_or_not_at_all(tmp_path, capsys, monkeyp
     assert (out / "notes.txt").read_text() == "mine" and _tree(out)["episodes.csv"] == after["episodes.csv"]
     (tmp_path / "afile").write_text("x")
     assert cli.main([*argv[:-3], "--out", str(tmp_path / "afile"), "--no-progress"]) == 2
-    assert "exists and is not a directory" in capsys.readouterr().err
+    assert f"output folder '{tmp_path / 'afile'}' exists and is not a folder" in capsys.readouterr().err
 
 
 def test_evaluate_records_on_a_full_disk(tmp_path, capsys, monkeypatch) -> None:

@@ -1,4 +1,4 @@
-"""``fireevac sweep SWEEP.yaml``: a grid of training runs and evaluation cells on Ray (issue 13).
+"""``fireevac sweep SWEEP.yaml``: a grid of training runs and evaluation cells on Ray.
 
 A sweep file (YAML) has up to two sections, ``train`` and ``evaluate``, and an optional ``ray``
 section (``cpus_per_task``, ``max_retries``: :class:`~fireevac.distributed.cluster.RayConfig`)::
@@ -48,6 +48,7 @@ from typing import Any
 
 import yaml
 
+from fireevac.atomic import check_out_folder
 from fireevac.cliutil import UsageError
 from fireevac.config import ConfigError, SimConfig
 from fireevac.distributed.cluster import RayConfig, Task, TaskFailure, portable_path
@@ -407,21 +408,18 @@ def train_cell_task(config: dict, explicit_threads: dict, run_dir: str, cpus: in
 # ----------------------------------------------------------------------------
 # the output folder
 # ----------------------------------------------------------------------------
-OUTPUTS = ("sweep.yaml", "results.csv", "results.md", "episodes.csv", "cells", "runs")
-"""What a sweep writes into its output folder."""
+OUTPUT_FILES = ("sweep.yaml", "results.csv", "results.md", "episodes.csv")
+"""The files a sweep writes into its output folder."""
+OUTPUT_FOLDERS = ("cells", "runs")
+"""The folders a sweep writes into its output folder: the cells' results and the training runs."""
 
 
 def prepare_out(out: Path) -> Path:
-    """Create ``out`` (or accept an earlier sweep's folder there); refuse a folder holding other things."""
-    if out.exists() and not out.is_dir():
-        raise SweepError(f"output folder {str(out)!r} exists and is not a folder")
-    if out.is_dir():
-        foreign = sorted(e.name for e in os.scandir(out) if e.name not in OUTPUTS and not e.name.startswith("."))
-        if foreign:
-            raise SweepError(
-                f"output folder {str(out)!r} holds files a sweep did not write ({', '.join(foreign[:5])}); "
-                "choose a new folder or the folder of the sweep to resume"
-            )
+    """Create ``out`` (or accept an earlier sweep's folder there, to resume it); refuse a folder
+    holding other things (:func:`fireevac.atomic.check_out_folder`: the sweep fills its folder in
+    place, so the hidden temporary files of an interrupted atomic write are its own)."""
+    check_out_folder(out, OUTPUT_FILES, OUTPUT_FOLDERS, command="a sweep", hidden_ok=True, error=SweepError,
+                     advice="choose a new folder or the folder of the sweep to resume")  # fmt: skip
     try:
         (out / "cells").mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -1,4 +1,4 @@
-"""The crowd study (issue 11, point 7): the scripted team, and a trained one if given, over crowd
+"""The crowd study: the scripted team, and a trained one if given, over crowd
 sizes and LLR counts.
 
 For every crowd size N of :attr:`CrowdStudyConfig.crowds` and every LLR count L of
@@ -14,15 +14,13 @@ same seeds as the baseline (team size 0).  ``fireevac crowd-study --out DIR`` wr
 - ``crowd_study.png``: rescued share and casualty share against team size, one line per N,
   standard errors as error bars (the no-rescuer casualty share dotted).
 
-The folder is replaced whole or not at all, as ``reproduce``'s (:mod:`fireevac.eval.reproduce`).
+The folder is replaced whole or not at all (:func:`fireevac.atomic.staged_folder`).
 """
 
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from fireevac.atomic import prepare_out_folder, staged_folder
 from fireevac.config import MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
 
 CROWD_ARTEFACTS = {"csv": "crowd_study.csv", "markdown": "crowd_study.md", "figure": "crowd_study.png"}
@@ -45,10 +44,9 @@ CSV_COLUMNS = (
 
 @dataclass(frozen=True)
 class CrowdStudyConfig:
-    """Numbers of ``fireevac crowd-study`` (issue 11, point 7).  The defaults must run within 10
-    minutes on 2 cores: measured on the 2-core development machine, 48 episodes per row (the
-    default) took 1 min 18 s beside one training run, and 3 to 3.6 minutes beside three (load about
-    9); 12 episodes took 47 s but left standard errors of up to 15 points (docs/evaluation.md)."""
+    """Numbers of ``fireevac crowd-study``.  The defaults must run within 10 minutes on 2 cores, even
+    beside training runs; fewer episodes per row would leave standard errors too wide to compare the
+    rows (the measurements are in docs/evaluation.md)."""
 
     crowds: tuple[int, ...] = (1, 4, 16, 32)
     """Crowd sizes N (evacuees per episode); one line of the figure each."""
@@ -249,34 +247,19 @@ def crowd_study(
     """Run the study (:func:`run_study`) and write its table and figure into a fresh folder that
     replaces ``out`` whole (a failed write raises :class:`~fireevac.eval.scenarios.EvalError`
     naming the file and leaves an earlier ``out`` as it was)."""
-    from fireevac.eval.reproduce import _move_into_place, prepare_out_dir
     from fireevac.eval.scenarios import EvalError
     from fireevac.eval.tables import csv_text, write_text
 
     config = config or CrowdStudyConfig()
     names = tuple(CROWD_ARTEFACTS.values())
-    real = prepare_out_dir(out, names, command="crowd-study")
+    prepare_out_folder(out, names, command="crowd-study", error=EvalError)  # before any simulation
     t0 = time.perf_counter()
     rows = run_study(config, policies, map=map, scenario=scenario, progress=progress)
     files = {k: Path(out) / v for k, v in CROWD_ARTEFACTS.items()}
-    stage = Path(tempfile.mkdtemp(prefix=f".{real.name}.", suffix=".tmp", dir=real.parent))
-    writing = files["csv"]
-    try:
-        for key, write in (
-            ("csv", lambda p: write_text(p, csv_text(rows, CSV_COLUMNS))),
-            ("markdown", lambda p: write_text(p, markdown_table(rows, config))),
-            ("figure", lambda p: plot_study(rows, p, config)),
-        ):
-            writing = files[key]
-            write(stage / CROWD_ARTEFACTS[key])
-        writing = Path(out)
-        _move_into_place(stage, real, names)
-    except OSError as exc:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise EvalError(f"cannot write {str(writing)!r}: {exc.strerror or exc}") from None
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
+    with staged_folder(out, names, command="crowd-study", error=EvalError) as stage:
+        stage.put(CROWD_ARTEFACTS["csv"], lambda p: write_text(p, csv_text(rows, CSV_COLUMNS)))
+        stage.put(CROWD_ARTEFACTS["markdown"], lambda p: write_text(p, markdown_table(rows, config)))
+        stage.put(CROWD_ARTEFACTS["figure"], lambda p: plot_study(rows, p, config))
     return CrowdStudyResult(rows, files, time.perf_counter() - t0)
 
 

@@ -1,4 +1,4 @@
-"""Regenerate every table and figure of the paper's Section V in one call (issue 3, point 5).
+"""Regenerate every table and figure of the paper's Section V in one call.
 
 Cells (a policy in one environment at one radius) are run once each: Table I
 (Env-I..IV at r = 5) and the Env-IV sweep r = 0..10, all share the cells whose
@@ -6,14 +6,10 @@ randomisation radii coincide (Env-IV at r = 0 is Env-I; Env-IV at r = 5 is in
 both).  Every cell uses the same episode seeds, so environments differ only by
 what the radius randomises.
 
-The output folder is written whole or not at all (issue 15, point 8): the
-artefacts go into a fresh hidden folder beside it (``.<name>.<random>.tmp``),
-which then takes the folder's place by renames (an earlier run's folder is moved
-aside first and removed after).  A failed write (a full disk) removes the
-temporary folder and leaves the earlier folder as it was; a kill leaves at most
-the hidden temporary folder (or, in the instant between the two renames, the
-earlier run under ``.<name>.old.<random>``) and never a folder mixing two runs.
-A folder holding files this module did not write is refused, never replaced.
+The output folder is written whole or not at all (:func:`fireevac.atomic.staged_folder`):
+a failed write (a full disk) leaves an earlier run's folder as it was, a kill never
+leaves a folder mixing two runs, and a folder holding files this module did not
+write is refused, never replaced.
 """
 
 from __future__ import annotations
@@ -21,17 +17,16 @@ from __future__ import annotations
 import json
 import os
 import platform
-import shutil
 import sys
-import tempfile
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numba
 
 from fireevac import __version__
+from fireevac.atomic import prepare_out_folder, staged_folder
 from fireevac.config import SimConfig
 from fireevac.eval import plots
 from fireevac.eval.metrics import Stat, format_share, json_summary
@@ -57,7 +52,7 @@ ARTEFACTS = {
     "summary": "summary.json",
     "report": "report.md",
 }
-"""File names written into the output directory, by artefact."""
+"""File names written into the output folder, by artefact."""
 
 _PAPER_COLUMNS = ("win_rate", "capture_time", "first_seen", "fov_time")
 PAPER_TABLE_I = {
@@ -118,64 +113,11 @@ def _fmt(st: Stat, scale: float = 1.0, digits: int = 1, unit: str = "") -> str:
     return f"{st.mean * scale:.{digits}f}{se}{unit} (n = {st.n})"
 
 
-def _foreign_entries(folder: Path, artefacts: Collection[str] | None = None) -> list[str]:
-    """Entries of ``folder`` that are not artefacts (plain files named in ``artefacts``,
-    :data:`ARTEFACTS` by default)."""
-    names = set(ARTEFACTS.values() if artefacts is None else artefacts)
-    return sorted(e.name for e in os.scandir(folder) if e.name not in names or not e.is_file(follow_symlinks=False))
-
-
-def prepare_out_dir(out: str | Path, artefacts: Collection[str] | None = None, command: str = "reproduce") -> Path:
-    """Check, before any work, that the run can be moved into ``out``: it is missing, empty or an
-    earlier run's output (only ``artefacts``, file names; :data:`ARTEFACTS` by default), and its
-    parent can be created and written.  Returns the real path (symbolic links resolved) the run
-    goes to; raises :class:`EvalError` (naming ``command``)."""
-    out_dir = Path(out)
-    real = out_dir.resolve() if out_dir.is_symlink() else Path(os.path.abspath(out_dir))
-    if real.exists() and not real.is_dir():
-        raise EvalError(f"output directory {str(out)!r} exists and is not a directory")
-    if real.is_dir():
-        try:
-            foreign = _foreign_entries(real, artefacts)
-        except OSError as exc:
-            raise EvalError(f"cannot read output directory {str(out)!r}: {exc.strerror or exc}") from None
-        if foreign:
-            shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
-            raise EvalError(
-                f"output directory {str(out)!r} holds files {command} did not write ({shown}); {command} replaces "
-                "its output folder whole, so choose a new or empty directory"
-            )
-    try:
-        real.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise EvalError(f"cannot create output directory {str(out)!r}: {exc.strerror or exc}") from None
-    if not os.access(real.parent, os.W_OK | os.X_OK):
-        raise EvalError(f"cannot write {str(out)!r}: permission denied in {str(real.parent)!r}")
-    return real
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _move_into_place(stage: Path, real: Path, artefacts: Collection[str] | None = None) -> None:
-    """Put the complete folder ``stage`` at ``real`` by renames; an earlier run there (only
-    ``artefacts``, :data:`ARTEFACTS` by default) is moved aside and then removed."""
-    os.chmod(stage, 0o777 & ~_umask())
-    if not real.exists() or not any(os.scandir(real)):
-        os.replace(stage, real)  # onto a missing or empty directory: one rename
-        return
-    prepare_out_dir(real, artefacts)  # still only an earlier run's files
-    old = Path(tempfile.mkdtemp(prefix=f".{real.name}.old.", dir=real.parent))
-    os.replace(real, old)
-    try:
-        os.replace(stage, real)
-    except BaseException:
-        os.replace(old, real)
-        raise
-    shutil.rmtree(old, ignore_errors=True)
+def prepare_out_dir(out: str | Path) -> Path:
+    """Check, before any work, that a reproduction can replace ``out`` whole: it is missing, empty or
+    an earlier run's output, in a parent that can be written (:func:`fireevac.atomic.prepare_out_folder`).
+    Returns the real path the run goes to; raises :class:`EvalError` naming ``out``."""
+    return prepare_out_folder(out, ARTEFACTS.values(), command="reproduce", error=EvalError)
 
 
 CellJob = tuple[str, float]
@@ -242,7 +184,7 @@ def reproduce(
     (:func:`fireevac.distributed.cluster.ray_cell_runner`); the results do not depend on which."""
     ec = eval_config or EvalConfig()
     base = base or SimConfig()
-    real = prepare_out_dir(out)
+    prepare_out_dir(out)  # before any simulation; the staged folder checks again
     t0 = time.perf_counter()
     wanted = [(e, ec.radius) for e in ENVIRONMENTS] + [("IV", r) for r in ec.sweep_radii]
     jobs = reproduce_cells(ec)
@@ -260,42 +202,26 @@ def reproduce(
     run_s = time.perf_counter() - t0
 
     city, _ = resolve(map, scenario, base.terrain)
+    env1 = table1[0]
+    iv5 = cells[("IV", env_radius("IV", ec.radius))]
+    summary = {
+        f"Env-{c.env} r={format_radius(c.radius)}": json_summary(
+            c.summary, policy=c.policy, env=c.env, radius=c.radius, episodes=len(c.records), seed=ec.seed
+        )
+        for c in cells.values()
+    }
     files = {k: Path(out) / v for k, v in ARTEFACTS.items()}
-    stage = Path(tempfile.mkdtemp(prefix=f".{real.name}.", suffix=".tmp", dir=real.parent))
-    staged = {k: stage / v for k, v in ARTEFACTS.items()}
-    writing = files["q1"]
-    try:
-
-        def put(key: str, write: Callable[[Path], object]) -> None:
-            nonlocal writing
-            writing = files[key]
-            write(staged[key])
-
-        env1 = table1[0]
-        iv5 = cells[("IV", env_radius("IV", ec.radius))]
-        put("q1", lambda p: plots.plot_q1(env1, city, p))
-        put("table1_md", lambda p: write_text(p, table1_markdown(table1)))
-        put("table1_csv", lambda p: write_text(p, csv_text(table1_rows(table1), TABLE_I_CSV_COLUMNS)))
-        put("scatter", lambda p: plots.plot_scatter(iv5, p))
-        put("sweep", lambda p: plots.plot_sweep(sweep, p))
-        put("episodes", lambda p: write_records([r for c in cells.values() for r in c.records], p))
-        summary = {
-            f"Env-{c.env} r={format_radius(c.radius)}": json_summary(
-                c.summary, policy=c.policy, env=c.env, radius=c.radius, episodes=len(c.records), seed=ec.seed
-            )
-            for c in cells.values()
-        }
-        put("summary", lambda p: write_text(p, json.dumps(summary, indent=2, allow_nan=False) + "\n"))
+    with staged_folder(out, ARTEFACTS.values(), command="reproduce", error=EvalError) as stage:
+        stage.put(ARTEFACTS["q1"], lambda p: plots.plot_q1(env1, city, p))
+        stage.put(ARTEFACTS["table1_md"], lambda p: write_text(p, table1_markdown(table1)))
+        stage.put(ARTEFACTS["table1_csv"], lambda p: write_text(p, csv_text(table1_rows(table1), TABLE_I_CSV_COLUMNS)))
+        stage.put(ARTEFACTS["scatter"], lambda p: plots.plot_scatter(iv5, p))
+        stage.put(ARTEFACTS["sweep"], lambda p: plots.plot_sweep(sweep, p))
+        stage.put(ARTEFACTS["episodes"], lambda p: write_records([r for c in cells.values() for r in c.records], p))
+        stage.put(ARTEFACTS["summary"], lambda p: write_text(p, json.dumps(summary, indent=2, allow_nan=False) + "\n"))
         res = ReproduceResult(Path(out), files, table1, sweep, time.perf_counter() - t0, len(cache), {"run_s": run_s})
-        put("report", lambda p: write_text(p, report_markdown(res, policy=policy, eval_config=ec, map_name=city.name)))
-        writing = Path(out)
-        _move_into_place(stage, real)
-    except OSError as exc:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise EvalError(f"cannot write {str(writing)!r}: {exc.strerror or exc}") from None
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
+        report = report_markdown(res, policy=policy, eval_config=ec, map_name=city.name)
+        stage.put(ARTEFACTS["report"], lambda p: write_text(p, report))
     res.wall_s = time.perf_counter() - t0
     return res
 
