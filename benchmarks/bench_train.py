@@ -179,6 +179,28 @@ def compare(iterations: int, rounds: int, baseline: str | None, sb3: bool, overr
     return out
 
 
+def _print_summary(res: dict[str, Any], cfg: Any, baseline: str | None, load0: Any) -> None:
+    """The text report of :func:`main`: the trainer's throughput, the comparison's medians, the load."""
+    print(
+        f"recurrent PPO, {cfg.num_envs} envs, {cfg.frames_per_batch} frames/batch, {cfg.num_epochs} epochs of "
+        f"{cfg.sub_batch_size}-frame sub-batches: {res['frames_per_s']:.0f} frames/s including updates\n"
+        f"  collection {res['collect_frames_per_s']:.0f} frames/s ({res['collect_s_per_batch']:.3f} s/batch), "
+        f"update {res['update_s_per_batch']:.3f} s/batch"
+    )
+    cmp_ = res.get("comparison")
+    if cmp_:
+        med = cmp_["median_frames_per_s"]
+        print(f"  in the same run, medians of {cmp_['rounds']} alternating rounds (each in its own process):")
+        print(f"    this tree            {med['current']:8.0f} frames/s")
+        if "baseline" in med:
+            print(f"    commit {baseline:<13} {med['baseline']:8.0f} frames/s  (this tree: "
+                  f"{cmp_['ratio_to_baseline']:.2f}x)")  # fmt: skip
+        if "sb3" in med:
+            print(f"    SB3-contrib RecurrentPPO on JointEnv {med['sb3']:8.0f} frames/s  (this tree: "
+                  f"{cmp_['ratio_to_sb3']:.1f}x)")  # fmt: skip
+    print(f"  load average {load0} -> {res['loadavg_after']} on {res['cpu_count']} CPUs (shared machine)")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print a summary (or JSON)."""
     from fireevac.config import ConfigError
@@ -249,24 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
-    print(
-        f"recurrent PPO, {cfg.num_envs} envs, {cfg.frames_per_batch} frames/batch, {cfg.num_epochs} epochs of "
-        f"{cfg.sub_batch_size}-frame sub-batches: {res['frames_per_s']:.0f} frames/s including updates\n"
-        f"  collection {res['collect_frames_per_s']:.0f} frames/s ({res['collect_s_per_batch']:.3f} s/batch), "
-        f"update {res['update_s_per_batch']:.3f} s/batch"
-    )
-    cmp_ = res.get("comparison")
-    if cmp_:
-        med = cmp_["median_frames_per_s"]
-        print(f"  in the same run, medians of {cmp_['rounds']} alternating rounds (each in its own process):")
-        print(f"    this tree            {med['current']:8.0f} frames/s")
-        if "baseline" in med:
-            print(f"    commit {baseline:<13} {med['baseline']:8.0f} frames/s  (this tree: "
-                  f"{cmp_['ratio_to_baseline']:.2f}x)")  # fmt: skip
-        if "sb3" in med:
-            print(f"    SB3-contrib RecurrentPPO on JointEnv {med['sb3']:8.0f} frames/s  (this tree: "
-                  f"{cmp_['ratio_to_sb3']:.1f}x)")  # fmt: skip
-    print(f"  load average {load0} -> {res['loadavg_after']} on {res['cpu_count']} CPUs (shared machine)")
+    _print_summary(res, cfg, baseline, load0)
     return 0
 
 
