@@ -1,4 +1,4 @@
-"""Batched environment steps per second of the simulation core (issue 2, point 9).
+"""Batched environment steps per second of the simulation core.
 
 Steps ``fireevac.core.sim.Sim`` with B environments on the default map, with
 uniform random joint actions drawn in advance, full observations (vector and
@@ -13,25 +13,25 @@ also checks that the interpreted core reproduces the compiled one step by
 step (``reference_agrees``).
 
 Also in the same run (unless ``--baseline none``), the same measurement of
-another commit, by default the last one before the core redesign of issue 8
+another commit, by default the last one before the core redesign
 (``BASELINE_REV``): it is checked out into a temporary folder with ``git
 archive`` and measured in subprocesses alternating with this tree, so that
 the printed ratio compares the two under the same machine load.
 
-Also in the same run (unless ``--maps none``), the compiled core on larger maps (issue 12): the
+Also in the same run (unless ``--maps none``), the compiled core on larger maps: the
 shipped real district ``helsinki`` (80 x 80, imported from OpenStreetMap) and a generated 256 x 256
 city (``random-256x256-s0``: :func:`fireevac.world.generate.random_city` with seed 0), with a
 smaller batch (``--map-envs``, observations grow with the map) and fewer steps.
 
-With ``--scale`` (issue 11, point 8) it measures crowds and teams instead: env-steps/s and
+With ``--scale`` it measures crowds and teams instead: env-steps/s and
 agent-steps/s (env-steps times N + M) for N evacuees in :data:`SCALE_N` and M rescuers in
 :data:`SCALE_M` (one HLR and M - 1 LLRs) on the default map and on a generated 64 x 64 city, B = 256,
-random actions; the two targets of the issue (:data:`SCALE_TARGETS`); and a profile of the largest
+random actions; the two throughput targets (:data:`SCALE_TARGETS`); and a profile of the largest
 case, a table of where a step's time goes (:func:`profile_step`).
 
 Usage::
 
-    python benchmarks/bench_env.py                  # B = 1024, 500 steps, reference 16 x 200, vs fcea0f4
+    python benchmarks/bench_env.py                  # B = 1024, 500 steps, reference 16 x 200, vs BASELINE_REV
     python benchmarks/bench_env.py --cold-compile   # and the compile times from an empty Numba cache
     python benchmarks/bench_env.py --baseline none  # without the comparison with the baseline commit
     python benchmarks/bench_env.py --maps helsinki  # larger maps: only the shipped district
@@ -59,19 +59,19 @@ from typing import Any
 import numpy as np
 
 DEFAULT_NUM_ENVS = 1024
-"""B of the measured run (issue 2, point 9)."""
+"""B of the measured run."""
 DEFAULT_STEPS = 500
 """Timed batched steps of the measured run (after the warm-up step)."""
 DEFAULT_REFERENCE_ENVS = 16
 """B of the pure-Python reference run."""
 DEFAULT_REFERENCE_STEPS = 200
-"""Timed batched steps of the reference run (about 30 s on one core)."""
+"""Timed batched steps of the reference run (few: the interpreted core is slow)."""
 DEFAULT_SEED = 0
 """Environment i starts with episode seed ``seed + i``; its actions come from ``default_rng([seed, i])``."""
 AGREEMENT_TOL = 1e-9
 """Largest reward difference allowed between the compiled and interpreted cores (libm rounding)."""
 BASELINE_REV = "fcea0f4"
-"""The commit measured against by default: the last one before the core redesign (issue 8)."""
+"""The commit measured against by default: the last one before the core redesign."""
 DEFAULT_ROUNDS = 3
 """Alternating rounds (this tree, then the baseline) of the comparison; the ratio is of the medians."""
 DEFAULT_MAPS = ("helsinki", "random-256x256-s0")
@@ -91,7 +91,7 @@ SCALE_ENVS = 256
 SCALE_STEPS = 40
 """Timed batched steps per case of ``--scale`` (after one warm-up step)."""
 SCALE_TARGETS = (("random-40x40-s0", 4, 4, 20_000.0), ("random-64x64-s0", 64, 8, 4_000.0))
-"""The targets of issue 11 on 2 cores: (map, N, M, env-steps/s)."""
+"""The throughput targets for crowds and teams on 2 cores: (map, N, M, env-steps/s)."""
 PROFILE_CASE = ("random-64x64-s0", 64, 8)
 """The case ``--scale`` profiles: the largest (map, N, M)."""
 PROFILE_STEPS = 30
@@ -452,17 +452,7 @@ def profile_step(
     actions = draw_actions(sim.action_low, sim.action_high, num_envs, steps + 1, seed)
     wall = dict.fromkeys(("phase0", "phase1", "fire", "encode", "reset"), 0.0)
     clock = np.zeros(5, dtype=np.int64)
-
-    def timed(key, fn):
-        def call(*args):
-            t = time.perf_counter()
-            out = fn(*args)
-            wall[key] += time.perf_counter() - t
-            return out
-
-        return call
-
-    real_kernel, fire = K.step_kernel, sim.fire_model
+    real_kernel = K.step_kernel
 
     def step_kernel(phase, a, states, params, tables):
         t = time.perf_counter()
@@ -475,16 +465,7 @@ def profile_step(
         sim.reset(seed)
         K.step_kernel = step_kernel
         sim.step(actions[0])  # warm-up: compiles the driver (or loads it from the cache)
-        sim.fire_model = type("TimedFire", (), {"spread": staticmethod(timed("fire", fire.spread))})()
-        sim._write_obs = timed("encode", sim._write_obs)
-        reset = sim._reset
-
-        def timed_reset(*args):  # less the observation encoding inside it (timed as "encode")
-            t, e = time.perf_counter(), wall["encode"]
-            reset(*args)
-            wall["reset"] += time.perf_counter() - t - (wall["encode"] - e)
-
-        sim._reset = timed_reset
+        _time_python_parts(sim, wall)
         for key in wall:
             wall[key] = 0.0
         clock[:] = 0
@@ -495,6 +476,44 @@ def profile_step(
     finally:
         K.step_kernel = real_kernel
         numba.set_num_threads(threads)
+    parts, split = _step_parts(wall, clock, seconds)
+    return {
+        "map": map, "map_shape": [sim.H, sim.W], "n_evacuees": N, "n_rescuers": M, "num_envs": num_envs,
+        "steps": steps, "env_steps": num_envs * steps, "seconds": seconds, "parts": parts, "split": split,
+    }  # fmt: skip
+
+
+def _time_python_parts(sim: Any, wall: dict[str, float]) -> None:
+    """Wrap the parts of ``sim.step`` outside the kernel (its fire model's spread, the observation
+    encoding, the resets) so that each adds its wall seconds to ``wall`` under its key."""
+
+    def timed(key, fn):
+        def call(*args):
+            t = time.perf_counter()
+            out = fn(*args)
+            wall[key] += time.perf_counter() - t
+            return out
+
+        return call
+
+    fire = sim.fire_model
+    sim.fire_model = type("TimedFire", (), {"spread": staticmethod(timed("fire", fire.spread))})()
+    sim._write_obs = timed("encode", sim._write_obs)
+    reset = sim._reset
+
+    def timed_reset(*args):  # less the observation encoding inside it (timed as "encode")
+        t, e = time.perf_counter(), wall["encode"]
+        reset(*args)
+        wall["reset"] += time.perf_counter() - t - (wall["encode"] - e)
+
+    sim._reset = timed_reset
+
+
+def _step_parts(wall: dict[str, float], clock: np.ndarray, seconds: float) -> tuple[dict[str, float], bool]:
+    """The wall seconds of every :data:`PROFILE_ROWS` part: the two kernel phases' wall time shared
+    among their parts in proportion to the cycle counts in ``clock``, the parts timed from Python as
+    they are, and ``other`` the rest of ``seconds``.  Also whether the phases could be split (a
+    cycle counter ran); if not, each phase's time goes to one part (``evacuee_rest``, ``outcome``)."""
     c = clock.astype(np.float64)
     split = bool(c[0] + c[1] > 0 and c[3] + c[4] > 0)
     p0 = wall["phase0"] / (c[0] + c[1]) if split else 0.0
@@ -510,10 +529,7 @@ def profile_step(
         "reset": wall["reset"],
     }
     parts["other"] = max(0.0, seconds - sum(parts.values()))
-    return {
-        "map": map, "map_shape": [sim.H, sim.W], "n_evacuees": N, "n_rescuers": M, "num_envs": num_envs,
-        "steps": steps, "env_steps": num_envs * steps, "seconds": seconds, "parts": parts, "split": split,
-    }  # fmt: skip
+    return parts, split
 
 
 def run_scale(
@@ -566,7 +582,7 @@ def _report_scale(r: dict[str, Any]) -> str:
             f"{c['episodes_finished']} |"
         )
     if r["targets"]:
-        lines += ["", "targets (issue 11, on 2 cores):"]
+        lines += ["", "targets (on 2 cores):"]
     for t in r["targets"]:
         h, w = t["map_shape"]
         lines.append(
@@ -780,8 +796,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--scale",
         action="store_true",
-        help="measure crowds and teams instead (issue 11): N evacuees x M rescuers on the default map and a "
-        "generated 64x64 city, the issue's two targets and a profile of the largest case",
+        help="measure crowds and teams instead: N evacuees x M rescuers on the default map and a "
+        "generated 64x64 city, the two throughput targets and a profile of the largest case",
     )
     ap.add_argument(
         "--scale-envs", type=int, default=SCALE_ENVS, help=f"batch size B of --scale (default {SCALE_ENVS})"
