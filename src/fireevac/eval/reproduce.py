@@ -235,14 +235,29 @@ def _ratio(st: Stat) -> str:
 
 def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfig, map_name: str) -> str:
     """``report.md``: each result beside the paper's, plus policy, seeds, episode counts, machine."""
-    ec = eval_config
-    f = {k: p.name for k, p in res.files.items()}
-    env1 = res.table1[0]
-    s1 = env1.summary
+    names = {k: p.name for k, p in res.files.items()}
     iv5 = next(c for c in res.table1 if c.env == "IV")
-    s5 = iv5.summary
+    lines = [
+        *_report_header(res, names, policy=policy, eval_config=eval_config, map_name=map_name),
+        *_report_q1(res.table1[0].summary, names, eval_config),
+        *_report_table1(res.table1),
+        "",
+        f"Table I files: `{names['table1_md']}`, `{names['table1_csv']}`.",
+        "",
+        *_report_scatter(iv5, names, eval_config),
+        *_report_sweep(res.sweep, names),
+    ]
+    return "\n".join(lines)
+
+
+def _report_header(
+    res: ReproduceResult, names: dict[str, str], *, policy: str, eval_config: EvalConfig, map_name: str
+) -> list[str]:
+    """The report's title and how the run was made: policy, map, seeds, conditions, cells, machine."""
+    ec = eval_config
+    env1 = res.table1[0]
     seeds = f"{ec.seed}..{ec.seed + ec.episodes - 1}"
-    L = [
+    return [
         "# Reproduction of the paper's Section V",
         "",
         f"- Policy: `{policy}` (rescuer team), policy seed {ec.policy_seed}.",
@@ -257,15 +272,21 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         f"- Wall time: {res.extra.get('run_s', res.wall_s):.0f} s of simulation, {res.wall_s:.0f} s in all "
         f"(fireevac {__version__}, {sys.platform}).",
         "- Metric definitions: `docs/evaluation.md`. Per-episode records: "
-        f"`{f['episodes']}`; every cell's summary: `{f['summary']}`.",
+        f"`{names['episodes']}`; every cell's summary: `{names['summary']}`.",
         "",
         "The paper's numbers come from its trained policy on its own map (spec section 6: for comparison only);",
         "its figures are not distributed with the paper source, so each result is set beside the paper's",
         "reported numbers.",
         "",
+    ]
+
+
+def _report_q1(s1: dict, names: dict[str, str], ec: EvalConfig) -> list[str]:
+    """Q1 (Env-I's summary ``s1``): time to safety under panic, with and without rescuers."""
+    return [
         "## Q1: time to safety under panic, with and without rescuers",
         "",
-        f"![Q1]({f['q1']})",
+        f"![Q1]({names['q1']})",
         "",
         "| | this run (Env-I) | paper |",
         "|---|---|---|",
@@ -292,11 +313,17 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         "within T_max whose evacuee reaches safety in all three conditions (the same episodes everywhere); its",
         "right panel, the share of all episodes safe by each step.",
         "",
+    ]
+
+
+def _report_table1(table1: list[CellResult]) -> list[str]:
+    """Table I of this run, then the paper's."""
+    L = [
         "## Table I",
         "",
         "This run:",
         "",
-        table1_markdown(res.table1).rstrip(),
+        table1_markdown(table1).rstrip(),
         "",
         "Paper (its Table I):",
         "",
@@ -308,16 +335,19 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         fr = "5" if env in ("III", "IV") else "0"
         vals = " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in row.values())
         L.append(f"| {env} ({r}, {fr}) | {vals} |")
+    return L
+
+
+def _report_scatter(iv5: CellResult, names: dict[str, str], ec: EvalConfig) -> list[str]:
+    """Capture time against percent improvement in Env-IV at the table's radius (``iv5``)."""
+    s5 = iv5.summary
     n_int = s5["intercepted"]
     pis = [r["percent_improvement"] for r in iv5.records if r["percent_improvement"] is not None]
     above = sum(p > 0.6 for p in pis)
-    L += [
-        "",
-        f"Table I files: `{f['table1_md']}`, `{f['table1_csv']}`.",
-        "",
+    return [
         f"## Capture time against percent improvement (Env-IV, r = {format_radius(ec.radius)})",
         "",
-        f"![scatter]({f['scatter']})",
+        f"![scatter]({names['scatter']})",
         "",
         "| | this run | paper |",
         "|---|---|---|",
@@ -334,23 +364,27 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         "conditions (and whose panic cost time); the guided shares are over all intercepted episodes.  An",
         "evacuee that dies guided but not unaided is harm the guide did; guidance should not fail.",
         "",
+    ]
+
+
+def _report_sweep(sweep: list[CellResult], names: dict[str, str]) -> list[str]:
+    """The Env-IV radius sweep, and its largest radii beside the paper's claim."""
+    L = [
         "## Radius sweep (Env-IV)",
         "",
-        f"![sweep]({f['sweep']})",
+        f"![sweep]({names['sweep']})",
         "",
         "| r | intercepted (%) | mean percent improvement (%) | median percent improvement | never safe while guided |",
         "|---:|---|---|---:|---|",
     ]
-    for c in res.sweep:
+    for c in sweep:
         cs = c.summary
         L.append(
             f"| {format_radius(c.radius)} | {_fmt(cs['win_rate'], 100)} | {_fmt(cs['percent_improvement'], 100)} "
             f"| {_pct(cs['percent_improvement_median'])} | {format_share(cs['guided_never_safe'])} |"
         )
-    finite = [c for c in res.sweep if c.radius != RADIUS_ALL]
-    compared = ([max(finite, key=lambda c: c.radius)] if finite else []) + [
-        c for c in res.sweep if c.radius == RADIUS_ALL
-    ]
+    finite = [c for c in sweep if c.radius != RADIUS_ALL]
+    compared = ([max(finite, key=lambda c: c.radius)] if finite else []) + [c for c in sweep if c.radius == RADIUS_ALL]
     this_run = "; ".join(
         f"r = {format_radius(c.radius)}: intercepted {_fmt(c.summary['win_rate'], 100, unit=' %')}, mean "
         f"improvement {_fmt(c.summary['percent_improvement'], 100, unit=' %')}"
@@ -366,7 +400,7 @@ def report_markdown(res: ReproduceResult, *, policy: str, eval_config: EvalConfi
         "robust). See `docs/evaluation.md`.",
         "",
     ]
-    return "\n".join(L)
+    return L
 
 
 def _pct(v: float | None) -> str:
