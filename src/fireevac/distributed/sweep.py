@@ -221,64 +221,19 @@ def _train_cells(section: dict, path: Path) -> list[Cell]:
 
 
 def _eval_cells(section: dict, path: Path) -> list[Cell]:
-    from fireevac.eval.runner import EvalConfig
-    from fireevac.eval.scenarios import (
-        EvalError,
-        check_radius,
-        env_radius,
-        expand_all_radii,
-        format_radius,
-        parse_env,
-        radius_value,
-    )
-    from fireevac.policies.registry import POLICY_NAMES, SHIPPED_POLICIES, PolicyError, check_policy, policy_label
-    from fireevac.world.maps import MapError
-    from fireevac.world.scenario import resolve
+    from fireevac.eval.scenarios import EvalError, check_radius, env_radius, format_radius, parse_env, radius_value
+    from fireevac.policies.registry import POLICY_NAMES, SHIPPED_POLICIES
 
     section = _mapping(section, path, "evaluate", EVAL_KEYS)
-    policies = _list(section.get("policies"), path, "evaluate.policies")
-    for p in policies:
-        if not isinstance(p, str):
-            raise SweepError(f"{_where(path, 'evaluate.policies')}: a policy is a name or a path, got {p!r}")
-        try:
-            check_policy(p)
-        except PolicyError as exc:
-            raise SweepError(f"{_where(path, 'evaluate.policies')}: {exc}") from None
-    labels = [policy_label(p) for p in policies]
-    if len(set(labels)) != len(labels):
-        raise SweepError(f"{_where(path, 'evaluate.policies')}: two policies have the same name {labels}; "
-                         "rename a checkpoint file")  # fmt: skip
+    policies, labels = _eval_policies(section, path)
     try:
         envs = [parse_env(str(e)) for e in _list(section.get("envs", ["I"]), path, "evaluate.envs")]
         radii = [check_radius(r) for r in _list(section.get("radii", [5]), path, "evaluate.radii")]
     except EvalError as exc:
         raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
     seeds = _seeds(section.get("seeds", [0]), path, "evaluate.seeds")
-    known = {k: section[k] for k in ("episodes", "batch_size", "horizon") if k in section}
-    try:
-        ec = EvalConfig(**known)
-    except (ConfigError, TypeError) as exc:
-        raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
-    ordered = sorted(seeds)
-    for a, b in itertools.pairwise(ordered):
-        if b - a < ec.episodes:
-            raise SweepError(
-                f"{_where(path, 'evaluate.seeds')}: the replicates {a} and {b} overlap (each runs {ec.episodes} "
-                f"episode seeds from its own); space the seeds at least {ec.episodes} apart"
-            )
-    sim = section.get("sim") or {}
-    if not isinstance(sim, dict):
-        raise SweepError(f"{_where(path, 'evaluate.sim')}: expected a mapping of simulation settings, got {sim!r}")
-    map_, scenario = str(section.get("map", "default")), str(section.get("scenario", "default"))
-    try:
-        base = SimConfig.from_kwargs(**expand_all_radii(sim, map_))
-    except (ConfigError, TypeError, ValueError) as exc:
-        raise SweepError(f"{_where(path, 'evaluate.sim')}: {exc}") from None
-    try:
-        resolve(map_, scenario)
-    except (MapError, ConfigError, ValueError, OSError) as exc:
-        raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
-    map_, scenario = portable_path(map_), portable_path(scenario)
+    ec = _eval_config(section, path, seeds)
+    base, map_, scenario = _eval_world(section, path)
     cells, seen = [], set()
     for policy, label in zip(policies, labels, strict=True):
         spec = portable_path(policy)
@@ -303,6 +258,68 @@ def _eval_cells(section: dict, path: Path) -> list[Cell]:
                     cells.append(Cell("eval", f"eval {group} seed={seed}", cid, group, seed, "eval_cell_task",
                                       (spec, env, r, ecs, base, map_, scenario), meta))  # fmt: skip
     return cells
+
+
+def _eval_policies(section: dict, path: Path) -> tuple[list[str], list[str]]:
+    """The ``evaluate.policies`` (names or checkpoint paths, each one that loads) and the labels
+    that name them in the results (distinct)."""
+    from fireevac.policies.registry import PolicyError, check_policy, policy_label
+
+    policies = _list(section.get("policies"), path, "evaluate.policies")
+    for p in policies:
+        if not isinstance(p, str):
+            raise SweepError(f"{_where(path, 'evaluate.policies')}: a policy is a name or a path, got {p!r}")
+        try:
+            check_policy(p)
+        except PolicyError as exc:
+            raise SweepError(f"{_where(path, 'evaluate.policies')}: {exc}") from None
+    labels = [policy_label(p) for p in policies]
+    if len(set(labels)) != len(labels):
+        raise SweepError(f"{_where(path, 'evaluate.policies')}: two policies have the same name {labels}; "
+                         "rename a checkpoint file")  # fmt: skip
+    return policies, labels
+
+
+def _eval_config(section: dict, path: Path, seeds: list[int]) -> Any:
+    """The ``EvalConfig`` of the section's ``episodes``, ``batch_size`` and ``horizon``; the
+    replicates' episode seeds (``seed .. seed + episodes - 1`` each) must not overlap."""
+    from fireevac.eval.runner import EvalConfig
+
+    known = {k: section[k] for k in ("episodes", "batch_size", "horizon") if k in section}
+    try:
+        ec = EvalConfig(**known)
+    except (ConfigError, TypeError) as exc:
+        raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
+    ordered = sorted(seeds)
+    for a, b in itertools.pairwise(ordered):
+        if b - a < ec.episodes:
+            raise SweepError(
+                f"{_where(path, 'evaluate.seeds')}: the replicates {a} and {b} overlap (each runs {ec.episodes} "
+                f"episode seeds from its own); space the seeds at least {ec.episodes} apart"
+            )
+    return ec
+
+
+def _eval_world(section: dict, path: Path) -> tuple[SimConfig, str, str]:
+    """The simulation settings of ``evaluate.sim``, and the map and scenario (each one that loads),
+    as paths that every node of the cluster can read."""
+    from fireevac.eval.scenarios import expand_all_radii
+    from fireevac.world.maps import MapError
+    from fireevac.world.scenario import resolve
+
+    sim = section.get("sim") or {}
+    if not isinstance(sim, dict):
+        raise SweepError(f"{_where(path, 'evaluate.sim')}: expected a mapping of simulation settings, got {sim!r}")
+    map_, scenario = str(section.get("map", "default")), str(section.get("scenario", "default"))
+    try:
+        base = SimConfig.from_kwargs(**expand_all_radii(sim, map_))
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise SweepError(f"{_where(path, 'evaluate.sim')}: {exc}") from None
+    try:
+        resolve(map_, scenario)
+    except (MapError, ConfigError, ValueError, OSError) as exc:
+        raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
+    return base, portable_path(map_), portable_path(scenario)
 
 
 def _file_digest(spec: str) -> str:
