@@ -33,7 +33,7 @@ from fireevac.atomic import prepare_out_folder, staged_folder
 from fireevac.config import MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
 
 CROWD_ARTEFACTS = {"csv": "crowd_study.csv", "markdown": "crowd_study.md", "figure": "crowd_study.png"}
-"""File names written into the output directory, by artefact."""
+"""File names written into the output folder, by artefact."""
 
 CSV_COLUMNS = (
     "policy", "evacuees", "hlrs", "llrs", "team_size", "episodes",
