@@ -1,4 +1,4 @@
-"""fireevac on Ray (issue 13): reproduce --ray gives the serial tables, sweeps merge, resume, survive a
+"""fireevac on Ray: reproduce --ray gives the serial tables, sweeps merge, resume, survive a
 killed worker and report a failing cell, training collects on Ray actors, and a missing extra is a
 clear error.  One local Ray with 2 CPUs serves the whole module."""
 
@@ -212,6 +212,23 @@ def test_sweep_refuses_a_folder_of_other_files(local_ray, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and err.startswith("fireevac: error: output folder") and "notes.txt" in err
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_sweep_out_folder_is_checked_before_it_is_filled(tmp_path):
+    """A file is refused; an earlier sweep's folder (its files, folders and the hidden temporaries of
+    an interrupted write) is accepted to resume; anything else is refused, naming it."""
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    with pytest.raises(SweepError, match=f"output folder '{afile}' exists and is not a folder"):
+        sweep_mod.prepare_out(afile)
+    out = tmp_path / "earlier"
+    (out / "runs").mkdir(parents=True)
+    (out / "results.csv").write_text("")
+    (out / ".results.md.abc.tmp").write_text("torn")
+    assert sweep_mod.prepare_out(out) == out and (out / "cells").is_dir()
+    (out / "runs.txt").write_text("mine")
+    with pytest.raises(SweepError, match=r"holds files a sweep did not write \(runs.txt\); choose a new folder or"):
+        sweep_mod.prepare_out(out)
 
 
 def test_without_the_ray_extra_the_commands_say_what_to_install(tmp_path, capsys, monkeypatch):
