@@ -105,6 +105,9 @@ def test_a_failure_mid_write_leaves_the_earlier_folder_intact(tmp_path):
         stage.put("table.csv", lambda p: p.write_bytes(b"new"))
         stage.put("figure.png", full_disk)
     assert _tree(out) == before and os.listdir(tmp_path) == ["out"]
+    with pytest.raises(ValueError, match="'notes.txt' is not one of"), staged_folder(out, FILES, command="s") as stage:
+        stage.put("notes.txt", lambda p: p.write_bytes(b"a file the next run would refuse"))
+    assert _tree(out) == before and os.listdir(tmp_path) == ["out"]
     with pytest.raises(KeyboardInterrupt), staged_folder(out, FILES, command="study") as stage:  # Ctrl-C
         stage.put("table.csv", lambda p: p.write_bytes(b"new"))
         raise KeyboardInterrupt

@@ -147,17 +147,21 @@ def prepare_out_folder(
 class StagedFolder:
     """The temporary folder :func:`staged_folder` fills; :meth:`put` writes one file into it."""
 
-    def __init__(self, out: Path, stage: Path, error: ErrorType) -> None:
+    def __init__(self, out: Path, stage: Path, files: Collection[str], error: ErrorType) -> None:
         self.out = out
         """The output folder as the caller named it (how messages name its files)."""
         self.path = stage
         """The temporary folder."""
+        self._files = set(files)
         self._error = error
 
     def put(self, name: str, write: Callable[[Path], object]) -> Path:
         """Call ``write(path)`` for the file ``name`` of the temporary folder; an ``OSError`` (a
         full disk) raises the folder's error naming the file in the output folder.  Returns where
-        the file will be: ``out / name``."""
+        the file will be: ``out / name``.  Only the folder's ``files`` may be written: a later run
+        would refuse a folder holding another."""
+        if name not in self._files:
+            raise ValueError(f"{name!r} is not one of the output folder's files ({', '.join(sorted(self._files))})")
         try:
             write(self.path / name)
         except OSError as exc:
@@ -180,7 +184,7 @@ def staged_folder(
     real = prepare_out_folder(out, files, command=command, error=error)
     stage = Path(tempfile.mkdtemp(prefix=f".{real.name}.", suffix=".tmp", dir=real.parent))
     try:
-        yield StagedFolder(Path(out), stage, error)
+        yield StagedFolder(Path(out), stage, files, error)
         try:
             _swap_into_place(stage, real, out, files, command, error)
         except OSError as exc:
