@@ -11,6 +11,8 @@ import pytest
 from PIL import Image
 
 from fireevac import cli, cliutil
+from fireevac.config import build_config
+from fireevac.settings import parse_assignments
 
 BAD_MAP = ".....\n..#..\n..X..\n.....\n.....\n"
 
@@ -67,7 +69,7 @@ def test_simulate_set_overrides_reach_the_simulation(tmp_path, capsys):
     out = tmp_path / "e.gif"
     rc = cli.main(
         ["simulate", "--policy", "random", "--out", str(out), "--set", "max_steps=3", "fire.p_fire=1.0",
-         "--set", "evacuee__panic_enabled=false", "--fps", "10", "--cell-px", "10"]
+         "--set", "evacuee.panic_enabled=false", "--fps", "10", "--cell-px", "10"]
     )  # fmt: skip
     assert rc == 0
     assert _gif_frames(out) <= 4
@@ -97,13 +99,14 @@ def test_malformed_map_prints_file_line_column_without_traceback(tmp_path, capsy
 @pytest.mark.parametrize(
     ("args", "needles"),
     [
-        (["--set", "fire__p_fyre=0.2"], ["unknown configuration key 'fire__p_fyre'", "fire__p_fire"]),
+        (["--set", "fire.p_fyre=0.2"], ["unknown configuration key 'fire.p_fyre'", "did you mean fire.p_fire"]),
+        (["--set", "fire__p_fire=0.2"], ["unknown configuration key 'fire__p_fire'", "did you mean fire.p_fire"]),
         (["--set", "nonsense=1"], ["unknown configuration key 'nonsense'"]),
-        (["--set", "fire__p_fire=abc"], ["fire__p_fire", "expected a finite number in [0, 1]"]),
-        (["--set", "fire__p_fire=3"], ["fire__p_fire must be a finite number in [0, 1], got 3.0"]),
-        (["--set", "max_steps=2.5"], ["max_steps", "expected an integer >= 1 and <= 1000000000"]),
-        (["--set", "max_steps"], ["expects key=value"]),
-        (["--set", "fire__p_fire=["], ["cannot read '['"]),
+        (["--set", "fire.p_fire=abc"], ["fire.p_fire must be a finite number in [0, 1], got 'abc'"]),
+        (["--set", "fire.p_fire=3"], ["fire.p_fire must be a finite number in [0, 1], got 3.0"]),
+        (["--set", "max_steps=2.5"], ["max_steps must be an integer >= 1 and <= 1000000000, got 2.5"]),
+        (["--set", "max_steps"], ["expects KEY=VALUE"]),
+        (["--set", "fire.p_fire=["], ["cannot read '['"]),
         (["--set", "rescuers=[hlr,ufo]"], ["rescuers must be 'hlr' or 'llr'"]),
         (["--map", "no/such/map.txt"], ["no such map file"]),
         (["--scenario", "missing.scenario.json"], ["missing.scenario.json", "cannot read scenario"]),
@@ -189,11 +192,42 @@ def test_subcommands_are_registered_in_a_registry(tmp_path, capsys, monkeypatch)
     assert "lazy" in _subparsers(cli.build_parser())
 
 
-def test_parse_overrides_reads_yaml_values():
-    got = cli.parse_overrides(["fire.p_fire=0.25", "rescuers=[hlr, llr, llr]", "reward__alpha=null", "x=true"])
-    assert got == {"fire__p_fire": 0.25, "rescuers": ("hlr", "llr", "llr"), "reward__alpha": None, "x": True}
-    cfg = cli.build_config({"fire__p_fire": 1, "rescuers": ("hlr", "llr", "llr")})
+def test_set_values_are_read_as_yaml_and_typed_by_the_setting():
+    got = parse_assignments(["fire.p_fire=0.25", "rescuers=[hlr, llr, llr]", "reward.alpha=null", "x=true"])
+    assert got == {"fire.p_fire": 0.25, "rescuers": ["hlr", "llr", "llr"], "reward.alpha": None, "x": True}
+    cfg = build_config({"fire.p_fire": 1, "rescuers": "hlr,llr,llr", "llr.fov_radius": "1e3", "max_steps": 2e2})
     assert cfg.fire.p_fire == 1.0 and isinstance(cfg.fire.p_fire, float) and cfg.rescuers == ("hlr", "llr", "llr")
+    assert cfg.llr.fov_radius == 1000.0 and cfg.max_steps == 200 and isinstance(cfg.max_steps, int)
+
+
+SET_COMMANDS = [
+    ["simulate", "--policy", "random"],
+    ["demo", "--policy", "random"],
+    ["evaluate", "--policy", "random", "--episodes", "1"],
+    ["train", "--print-config"],
+]
+
+
+@pytest.mark.parametrize("command", SET_COMMANDS, ids=lambda c: c[0])
+@pytest.mark.parametrize(
+    ("item", "needles"),
+    [
+        ("lr=[1", ["lr: cannot read '[1' as a YAML value"]),
+        ('lr=!!python/object/apply:os.system ["true"]', ["lr: cannot read", "could not determine a constructor"]),
+        ("llr__speed=3", ["'llr__speed'", "did you mean llr.speed?", "spelt with dots"]),
+        ("llr.sped=3", ["'llr.sped'", "did you mean llr.speed"]),
+    ],
+)
+def test_every_command_reads_set_through_the_one_parser(tmp_path, monkeypatch, capsys, command, item, needles):
+    monkeypatch.chdir(tmp_path)
+    if command[0] == "train" and item.startswith("llr"):
+        item, needles = (
+            "sim." + item,
+            [n.replace("'llr", "'sim.llr").replace("mean llr", "mean sim.llr") for n in needles],
+        )
+    rc = cli.main([*command, "--set", item])
+    _assert_user_error(rc, capsys.readouterr().err, *needles)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_installed_entry_point_reports_a_bad_map_without_traceback(tmp_path):

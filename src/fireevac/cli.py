@@ -24,20 +24,19 @@ from dataclasses import dataclass
 from typing import Any
 
 from fireevac import __version__
-from fireevac.cliutil import (  # noqa: F401 (parse_overrides, build_config: the --set parser, used here and re-exported)
+from fireevac.cliutil import (
     UsageError,
     add_policy_argument,
     add_set_argument,
     add_world_arguments,
-    build_config,
     check_output_path,
     non_negative_int,
-    parse_overrides,
     positive_float,
     positive_int,
 )
-from fireevac.config import ConfigError, SimConfig
+from fireevac.config import ConfigError, SimConfig, build_config
 from fireevac.policies.registry import PolicyError
+from fireevac.settings import parse_assignments
 from fireevac.world.maps import MapError
 
 EXIT_USAGE = 2
@@ -258,7 +257,7 @@ def add_demo_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     """``fireevac demo``: one episode of the default (trained) team on the default map, printed and animated."""
-    return _run_simulation(args, parse_overrides(args.overrides), "demo")
+    return _run_simulation(args, parse_assignments(args.overrides), "demo")
 
 
 def add_simulate_arguments(p: argparse.ArgumentParser) -> None:
@@ -276,7 +275,7 @@ def run_simulate(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = {}
     if args.max_steps is not None:
         overrides["max_steps"] = args.max_steps
-    overrides.update(parse_overrides(args.overrides))
+    overrides.update(parse_assignments(args.overrides))
     return _run_simulation(args, overrides, "simulate")
 
 

@@ -3,38 +3,37 @@
 Each field's docstring names the section of ``model-spec.md`` (and of the
 paper) it comes from.  ``SimConfig.from_kwargs`` turns the ``**config``
 keyword arguments of the environment constructors into a validated config and
-refuses unknown keys with a message that suggests the closest valid one.
-:func:`check_numbers` refuses every number of a configuration dataclass that is
-not finite or lies outside the :class:`Range` declared for its field (here for
-the simulation, next to their classes for the trainer, the evaluation, the
+:func:`build_config` the settings a user writes (``--set fire.p_fire=0.2``, a
+YAML file's ``sim`` section); both go through :mod:`fireevac.settings`, which
+refuses unknown keys with a message that suggests the closest valid one and
+every number outside the :class:`Range` declared for its field (here for the
+simulation, next to their classes for the trainer, the evaluation, the
 scripted team, the map generator and the renderer).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import difflib
 import math
-import numbers
-from dataclasses import dataclass, field, fields, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
+from fireevac.settings import (  # noqa: F401 (the settings machinery, also importable from here)
+    INT64,
+    MAX_DISTANCE,
+    MAX_SEED,
+    MAX_STEPS,
+    MAX_WEIGHT,
+    ConfigError,
+    Range,
+    allowed_range,
+    apply,
+    check_numbers,
+    check_types,
+    declare_ranges,
+    keyword_key,
+)
 from fireevac.world.terrain import TerrainTable
-
-
-class ConfigError(ValueError):
-    """A configuration key or value is invalid; ``key`` is the setting it names, when there is one."""
-
-    def __init__(self, message: str, key: str | None = None):
-        super().__init__(message)
-        self.key = key
-
-    def within(self, prefix: str) -> ConfigError:
-        """The same error for a setting nested under ``prefix`` (``"sim."``, ``"imitation."``): a
-        message that starts with its key gets the prefix."""
-        if self.key is None or not str(self).startswith(self.key):
-            return self
-        return ConfigError(prefix + str(self), prefix + self.key)
 
 
 @dataclass(frozen=True)
@@ -265,244 +264,71 @@ class SimConfig:
 
     @classmethod
     def from_kwargs(cls, base: SimConfig | None = None, **kwargs: Any) -> SimConfig:
-        """Build a config from keyword arguments.
+        """Build a config from keyword arguments, as Python code gives them.
 
-        Accepted keys: a top-level field (``max_steps=50``), a section given as
-        a dict or dataclass (``fire={"p_fire": 0.2}``), or ``section__field``
-        (``fire__p_fire=0.2``).  Unknown keys raise :class:`ConfigError`.
+        Accepted keys: a top-level field (``max_steps=50``), a section given as a dict or
+        dataclass (``fire={"p_fire": 0.2}``), or ``section__field`` (``fire__p_fire=0.2``), the
+        keyword spelling of the key ``fire.p_fire`` (:mod:`fireevac.settings`).  Unknown keys
+        raise :class:`ConfigError` with the closest valid one.
         """
-        cfg = base if base is not None else cls()
-        top: dict[str, Any] = {}
-        nested: dict[str, dict[str, Any]] = {}
-        sections = _sections()
-        for key, value in kwargs.items():
-            if "__" in key:
-                sec, sub = key.split("__", 1)
-                if sec not in sections:
-                    raise ConfigError(_unknown(key, _all_keys()))
-                nested.setdefault(sec, {})[sub] = value
-            elif key in sections and isinstance(value, dict):
-                nested.setdefault(key, {}).update(value)
-            elif key in {f.name for f in fields(cls)}:
-                top[key] = value
-            else:
-                raise ConfigError(_unknown(key, _all_keys()))
-        for sec, values in nested.items():
-            current = getattr(cfg, sec)
-            valid = {f.name for f in fields(current)}
-            for sub in values:
-                if sub not in valid:
-                    raise ConfigError(_unknown(f"{sec}__{sub}", _all_keys()))
-            top[sec] = replace(current, **values)
-        if "rescuers" in top and isinstance(top["rescuers"], list | tuple):
-            top["rescuers"] = tuple(top["rescuers"])
-        return replace(cfg, **top)
+        items = {keyword_key(k): v for k, v in kwargs.items()}
+        return apply(base if base is not None else cls(), items, text=False, what="configuration key", listing=True)
 
 
-def _sections() -> set[str]:
-    return {"fire", "evacuee", "hlr", "llr", "reward", "crowd", "terrain"}
-
-
-def _all_keys() -> list[str]:
-    keys = [f.name for f in fields(SimConfig)]
-    defaults = SimConfig.__dataclass_fields__
-    for sec in _sections() - {"terrain"}:
-        sub = defaults[sec].default_factory()
-        keys += [f"{sec}__{f.name}" for f in fields(sub)]
-    return keys
-
-
-def _unknown(key: str, valid: list[str]) -> str:
-    close = difflib.get_close_matches(key, valid, n=3)
-    hint = f"; did you mean {', '.join(close)}?" if close else ""
-    return f"unknown configuration key {key!r}{hint} (valid keys: {', '.join(sorted(valid))})"
-
-
-def _check_types(obj: Any, prefix: str = "") -> None:
-    """Refuse values whose type differs from the field's default (ints pass for floats)."""
-    for f in fields(obj):
-        value = getattr(obj, f.name)
-        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        key = f"{prefix}{f.name}"
-        if dataclasses.is_dataclass(default):
-            if type(value) is not type(default):
-                raise ConfigError(f"{key} must be a {type(default).__name__}, got {value!r}")
-            if not isinstance(default, TerrainTable):
-                _check_types(value, f"{key}__")
-            continue
-        if default is None:  # optional number
-            ok = value is None or (isinstance(value, numbers.Real) and not isinstance(value, bool))
-        elif isinstance(default, bool):
-            ok = isinstance(value, bool)
-        elif isinstance(default, float):
-            ok = isinstance(value, numbers.Real) and not isinstance(value, bool)
-        elif isinstance(default, int):
-            ok = isinstance(value, numbers.Integral) and not isinstance(value, bool)
-        elif isinstance(default, tuple):
-            ok = isinstance(value, tuple)
-        else:
-            ok = isinstance(value, type(default))
-        if not ok:
-            raise ConfigError(f"{key} must be of type {type(default).__name__}, got {value!r}")
+def build_config(settings: Mapping[str, Any], base: SimConfig | None = None) -> SimConfig:
+    """A ``SimConfig`` from settings a user wrote (``--set`` of every command, a YAML file's
+    ``sim`` section: ``{"fire.p_fire": "1e3", "rescuers": "hlr,llr"}``), over ``base`` or the
+    defaults; every mistake is a :class:`ConfigError` naming the key."""
+    cfg = base if base is not None else SimConfig()
+    try:
+        return apply(cfg, settings, text=True, what="configuration key", listing=True)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:  # a section's own check (the terrain table's shape)
+        keys = ", ".join(f"{k}={v!r}" for k, v in settings.items())
+        raise ConfigError(f"invalid configuration value ({keys}): {exc}") from None
 
 
 def _validate(cfg: SimConfig) -> None:
-    def need(cond: bool, msg: str) -> None:
+    def need(cond: bool, key: str, msg: str) -> None:
         if not cond:
-            raise ConfigError(msg)
+            raise ConfigError(msg, key)
 
     check_numbers(cfg)  # every number: finite and within its range (declared at the end of this module)
-    _check_types(cfg)
+    check_types(cfg)
 
     need(
         all(k in ("hlr", "llr") for k in cfg.rescuers),
+        "rescuers",
         f"rescuers must be 'hlr' or 'llr' (e.g. rescuers=hlr,llr,llr), got {cfg.rescuers}",
     )
-    need(len(cfg.rescuers) <= 16, f"at most 16 rescuers, got {len(cfg.rescuers)}")
+    need(len(cfg.rescuers) <= 16, "rescuers", f"at most 16 rescuers, got {len(cfg.rescuers)}")
     cr = cfg.crowd
-    need(cr.start in CROWD_STARTS, f"crowd__start must be one of {', '.join(CROWD_STARTS)}, got {cr.start!r}")
+    need(
+        cr.start in CROWD_STARTS,
+        "crowd.start",
+        f"crowd.start must be one of {', '.join(CROWD_STARTS)}, got {cr.start!r}",
+    )
     need(
         len(cr.centre) in (0, 2),
-        f"crowd__centre must be empty or a (row, col) cell, e.g. crowd__centre=[12, 3], got {cr.centre!r}",
+        "crowd.centre",
+        f"crowd.centre must be empty or a (row, col) cell, e.g. crowd.centre=[12, 3], got {cr.centre!r}",
     )
     need(
         all(isinstance(z, tuple) and len(z) == 2 for z in cr.safe_zones),
-        f"crowd__safe_zones must be a list of (row, col) cells, e.g. [[0, 24], [24, 0]], got {cr.safe_zones!r}",
+        "crowd.safe_zones",
+        f"crowd.safe_zones must be a list of (row, col) cells, e.g. [[0, 24], [24, 0]], got {cr.safe_zones!r}",
     )
-    need(len(cfg.fire.flammability) == 5, "fire flammability needs 5 values (open, I, II, III, IV)")
+    need(
+        len(cfg.fire.flammability) == 5,
+        "fire.flammability",
+        "fire.flammability needs 5 values (open, I, II, III, IV)",
+    )
 
 
 # ----------------------------------------------------------------------------
-# numeric ranges (issue 15, point 4): one walker for every configuration dataclass
+# the allowed values of every number (the walker: fireevac.settings.check_numbers)
 # ----------------------------------------------------------------------------
-MAX_STEPS = 1_000_000_000
-"""Largest step count a setting may hold (``max_steps``, ``obs_time_horizon``, ...): far beyond
-any episode, and clocks that stay exact in the core's int64 and float64 arrays."""
-MAX_DISTANCE = 1024
-"""Largest distance, cells, a radius or a speed may hold: twice the side of the largest map the
-spec accepts (512 x 512, section 1, whose diagonal is 724 cells).  A radius beyond the map's
-diagonal sees or reaches nothing more (the sight tables stop there, docs/model.md)."""
-MAX_WEIGHT = 1e6
-"""Largest magnitude of a weight or multiplier without a natural bound (reward weights,
-flammability, extra path costs): sums over an episode stay far from float overflow."""
-MAX_SEED = 2**32 - 1
-"""Largest seed a setting may hold: 32 bits, so that the seeds derived from it (episode seed
-offsets, per-iteration seeds) stay within 64 bits."""
-INT64 = (-(2**63), 2**63 - 1)
-"""Integers outside this range are refused everywhere, ranged or not (the core's arrays are int64)."""
-
-
-@dataclass(frozen=True)
-class Range:
-    """The values a numeric setting may take: from ``lo`` to ``hi``, each end included unless
-    ``lo_open`` / ``hi_open``; ``integer`` asks for an int (never a bool or a float), ``optional``
-    also allows None.  Declared per dataclass with :func:`declare_ranges`."""
-
-    lo: float
-    hi: float
-    integer: bool = False
-    lo_open: bool = False
-    hi_open: bool = False
-    optional: bool = False
-    choices: tuple[int, ...] = ()
-    """If given, the only allowed values (integers between ``lo`` and ``hi``)."""
-
-    def admits(self, value: Any) -> bool:
-        """Whether ``value`` is an allowed value."""
-        if value is None:
-            return self.optional
-        if isinstance(value, bool) or not isinstance(value, numbers.Real):
-            return False
-        if self.integer and not isinstance(value, numbers.Integral):
-            return False
-        if isinstance(value, numbers.Integral):
-            if not INT64[0] <= value <= INT64[1]:
-                return False
-        elif not math.isfinite(value):
-            return False
-        above = value > self.lo if self.lo_open else value >= self.lo
-        below = value < self.hi if self.hi_open else value <= self.hi
-        return above and below and (not self.choices or value in self.choices)
-
-    def describe(self) -> str:
-        """The range as a message gives it: ``an integer >= 1 and <= 64``, ``a finite number in (0, 1]``."""
-        if self.choices:
-            text = ", ".join(map(str, self.choices[:-1])) + f" or {self.choices[-1]}"
-        elif self.integer:
-            text = f"an integer >= {_show(self.lo)} and <= {_show(self.hi)}"
-        else:
-            text = f"a finite number in {'(' if self.lo_open else '['}{_show(self.lo)}, {_show(self.hi)}"
-            text += ")" if self.hi_open else "]"
-        return text + (" or None" if self.optional else "")
-
-
-def _show(x: float) -> str:
-    """A range end as a reader wants it: ints as they are, multiples of pi/4 by name, else ``%g``."""
-    if isinstance(x, int):
-        return str(x)
-    quarters = x / (math.pi / 4)
-    if x != 0 and abs(quarters - round(quarters)) < 1e-12 and abs(quarters) <= 16:
-        from fractions import Fraction
-
-        f = Fraction(round(quarters), 4)
-        num = {1: "", -1: "-"}.get(f.numerator, str(f.numerator))
-        return f"{num}pi" + ("" if f.denominator == 1 else f"/{f.denominator}")
-    return f"{x:g}"
-
-
-_RANGES: dict[type, dict[str, Range]] = {}
-
-
-def declare_ranges(cls: type, ranges: dict[str, Range]) -> None:
-    """Declare the :class:`Range` of numeric fields of the dataclass ``cls`` (a tuple field's range
-    holds for each element); :func:`check_numbers` enforces them.  Unknown field names are refused."""
-    unknown = set(ranges) - {f.name for f in fields(cls)}
-    if unknown:
-        raise ValueError(f"{cls.__name__} has no fields {', '.join(sorted(unknown))}")
-    _RANGES.setdefault(cls, {}).update(ranges)
-
-
-def allowed_range(obj: Any, path: tuple[str, ...] | str) -> Range | None:
-    """The declared range of the field at ``path`` (field names from ``obj`` down) or None."""
-    path = (path,) if isinstance(path, str) else path
-    for name in path[:-1]:
-        obj = getattr(obj, name)
-    return _RANGES.get(type(obj), {}).get(path[-1])
-
-
-def check_numbers(obj: Any, prefix: str = "", sep: str = "__") -> None:
-    """Refuse every number of the dataclass ``obj``, sections (nested dataclasses) and tuples included,
-    that is NaN or infinite, an integer beyond int64, or outside the range declared for its field
-    (:func:`declare_ranges`; a ranged field also refuses a non-number, and a fraction where it wants
-    an integer).  The message names the key as the user spells it (``prefix`` and the field names
-    joined by ``sep``: ``llr__fov_radius``, ``model.lstm_hidden``) and the allowed range."""
-    ranges = _RANGES.get(type(obj), {})
-    for f in fields(obj):
-        value = getattr(obj, f.name)
-        key = prefix + f.name
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            check_numbers(value, key + sep, sep)
-        else:
-            _check_number(key, value, ranges.get(f.name))
-
-
-def _check_number(key: str, value: Any, allowed: Range | None) -> None:
-    if isinstance(value, tuple | list):
-        for i, v in enumerate(value):
-            _check_number(f"{key}[{i}]", v, allowed)
-        return
-    if allowed is not None:
-        if not allowed.admits(value):
-            raise ConfigError(f"{key} must be {allowed.describe()}, got {value!r}", key)
-        return
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        return
-    if isinstance(value, numbers.Integral) and not INT64[0] <= value <= INT64[1]:
-        raise ConfigError(f"{key} must be an integer within int64, got {value!r}", key)
-    if not isinstance(value, numbers.Integral) and not math.isfinite(value):
-        raise ConfigError(f"{key} must be a finite number, got {value!r}", key)
-
-
 declare_ranges(
     SimConfig,
     {

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from fireevac.cliutil import UsageError
-from fireevac.config import Range, check_numbers, declare_ranges
+from fireevac.settings import Range, check_numbers, declare_ranges
 
 RAY_EXTRA = 'pip install -e ".[ray]"'
 """How to install the optional Ray extra (from a clone; ``pip install "fireevac[ray]"`` from an index)."""

@@ -49,9 +49,10 @@ from typing import Any
 import yaml
 
 from fireevac.cliutil import UsageError
-from fireevac.config import ConfigError, SimConfig
+from fireevac.config import SimConfig, build_config
 from fireevac.distributed.cluster import RayConfig, Task, TaskFailure, portable_path
 from fireevac.eval.metrics import TABLE_I, format_stat, mean_se
+from fireevac.settings import ConfigError, from_mapping, read_yaml, unknown_key
 
 TOP_KEYS = ("name", "train", "evaluate", "ray")
 """Keys of a sweep file."""
@@ -136,7 +137,7 @@ def _mapping(value: Any, path: Path, key: str, allowed: tuple[str, ...]) -> dict
         raise SweepError(f"{_where(path, key)}: expected a mapping with keys {', '.join(allowed)}, got {value!r}")
     unknown = [k for k in value if k not in allowed]
     if unknown:
-        raise SweepError(f"{_where(path, key)}: unknown key {unknown[0]!r}; valid keys: {', '.join(allowed)}")
+        raise SweepError(f"{_where(path, key)}: {unknown_key(unknown[0], allowed, 'key', listing=True)}")
     return value
 
 
@@ -151,7 +152,7 @@ def _list(value: Any, path: Path, key: str, *, required: bool = True) -> list:
 
 
 def _seeds(value: Any, path: Path, key: str) -> list[int]:
-    from fireevac.config import MAX_SEED
+    from fireevac.settings import MAX_SEED
 
     seeds = _list(value, path, key)
     for s in seeds:
@@ -181,7 +182,7 @@ def _train_cells(section: dict, path: Path) -> list[Cell]:
             raise SweepError(f"{_where(path, 'train')}: {key!r} is set by the sweep (the seeds: train.seeds)")
     seeds = _seeds(section.get("seeds"), path, "train.seeds")
     try:
-        base = TrainConfig.from_dict(dict(settings)).to_dict()
+        base = TrainConfig.from_dict(settings)
     except ConfigError as exc:
         raise SweepError(f"{_where(path, 'train.settings')}: {exc}") from None
     axes = [(k, _list(v, path, f"train.grid.{k}")) for k, v in grid.items()]
@@ -189,20 +190,10 @@ def _train_cells(section: dict, path: Path) -> list[Cell]:
     for combo in itertools.product(*(vals for _, vals in axes)):
         chosen = dict(zip((k for k, _ in axes), combo, strict=True))
         group = ", ".join(f"{k}={_show(v)}" for k, v in chosen.items()) or "settings"
-        d = json.loads(json.dumps(base))
-        for key, value in chosen.items():
-            parts = key.split(".")
-            if len(parts) == 1 and key in d:
-                d[key] = value
-            elif (
-                len(parts) == 2
-                and parts[0] in ("model", "imitation", "sim")
-                and (parts[0] == "sim" or parts[1] in d[parts[0]])
-            ):
-                d[parts[0]][parts[1]] = value
-            else:
-                raise SweepError(f"{_where(path, f'train.grid.{key}')}: unknown training setting {key!r} "
-                                 "(see fireevac train --help)")  # fmt: skip
+        try:
+            d = base.with_overrides(chosen).to_dict()
+        except ConfigError as exc:
+            raise SweepError(f"{_where(path, 'train.grid')}: run {group}: {exc} (see fireevac train --help)") from None
         threads = {k: d[k] for k in ("torch_threads", "sim_threads")}
         for seed in seeds:
             cfg_d = {**d, "seed": seed, "progress": False}
@@ -255,8 +246,8 @@ def _eval_cells(section: dict, path: Path) -> list[Cell]:
     seeds = _seeds(section.get("seeds", [0]), path, "evaluate.seeds")
     known = {k: section[k] for k in ("episodes", "batch_size", "horizon") if k in section}
     try:
-        ec = EvalConfig(**known)
-    except (ConfigError, TypeError) as exc:
+        ec = from_mapping(EvalConfig, known)
+    except ConfigError as exc:
         raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
     ordered = sorted(seeds)
     for a, b in itertools.pairwise(ordered):
@@ -270,8 +261,8 @@ def _eval_cells(section: dict, path: Path) -> list[Cell]:
         raise SweepError(f"{_where(path, 'evaluate.sim')}: expected a mapping of simulation settings, got {sim!r}")
     map_, scenario = str(section.get("map", "default")), str(section.get("scenario", "default"))
     try:
-        base = SimConfig.from_kwargs(**expand_all_radii(sim, map_))
-    except (ConfigError, TypeError, ValueError) as exc:
+        base = build_config(expand_all_radii(sim, map_))
+    except ConfigError as exc:
         raise SweepError(f"{_where(path, 'evaluate.sim')}: {exc}") from None
     try:
         resolve(map_, scenario)
@@ -327,18 +318,15 @@ def load_sweep(path: str | Path) -> Sweep:
     except (OSError, UnicodeDecodeError) as exc:
         raise SweepError(f"cannot read sweep file {str(path)!r}: {getattr(exc, 'strerror', None) or exc}") from None
     try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise SweepError(f"sweep file {str(path)!r} is not valid YAML{where}: {problem}") from None
+        data = read_yaml(text, f"sweep file {str(path)!r}")
+    except ConfigError as exc:
+        raise SweepError(str(exc)) from None
     data = _mapping(data, path, "top level", TOP_KEYS)
     if not data.get("train") and not data.get("evaluate"):
         raise SweepError(f"sweep file {str(path)!r} has nothing to run: give a train or an evaluate section")
     ray_section = _mapping(data.get("ray"), path, "ray", RAY_KEYS)
     try:
-        ray_cfg = RayConfig(**ray_section)
+        ray_cfg = from_mapping(RayConfig, ray_section)
     except ConfigError as exc:
         raise SweepError(f"{_where(path, 'ray')}: {exc}") from None
     cells: list[Cell] = []

@@ -10,7 +10,7 @@ evacuee") holds the table this writes::
     python -m fireevac.eval.calibrate --episodes 1000 --out calibration.md
 
 Each ``--row`` is a comma-separated list of ``key=value`` settings (``SimConfig`` keys, e.g.
-``evacuee__freeze_max=0.45``) applied to the defaults; without ``--row`` the built-in grid
+``evacuee.freeze_max=0.45``) applied to the defaults; without ``--row`` the built-in grid
 below runs.
 """
 
@@ -21,45 +21,38 @@ import sys
 import time
 from pathlib import Path
 
-import yaml
-
-from fireevac.config import ConfigError, SimConfig
+from fireevac.config import ConfigError, build_config
 from fireevac.eval.metrics import Stat
 from fireevac.eval.runner import EvalConfig, evaluate_cell, measure_panic_ratio
+from fireevac.settings import parse_assignments
 
-V1 = "evacuee__freeze_panic=1,evacuee__herd_turn_std=0.7853981633974483,evacuee__freeze_speed=0.3"
+V1 = "evacuee.freeze_panic=1,evacuee.herd_turn_std=0.7853981633974483,evacuee.freeze_speed=0.3"
 """The spec's literal v1 values: herd pi/4, |v| threshold 0.3, no panic-driven freezing."""
-FIRST = "evacuee__freeze_panic=1,evacuee__herd_turn_std=2.356194490192345,evacuee__freeze_speed=0.75"
+FIRST = "evacuee.freeze_panic=1,evacuee.herd_turn_std=2.356194490192345,evacuee.freeze_speed=0.75"
 """The first implementation's retuned values (white-noise herd, |v| threshold 0.75)."""
 GRID = (
     V1,
     FIRST,
     # the spec's example form, p = clip((gamma - g_f) / (1 - g_f)) ** k, p_max = 1
-    "evacuee__freeze_panic=0.25,evacuee__freeze_exponent=1,evacuee__freeze_max=1",
-    "evacuee__freeze_panic=0,evacuee__freeze_exponent=1,evacuee__freeze_max=1",
-    "evacuee__freeze_panic=0,evacuee__freeze_exponent=0.5,evacuee__freeze_max=1",
-    "evacuee__freeze_panic=0.1,evacuee__freeze_exponent=0.5,evacuee__freeze_max=1",
+    "evacuee.freeze_panic=0.25,evacuee.freeze_exponent=1,evacuee.freeze_max=1",
+    "evacuee.freeze_panic=0,evacuee.freeze_exponent=1,evacuee.freeze_max=1",
+    "evacuee.freeze_panic=0,evacuee.freeze_exponent=0.5,evacuee.freeze_max=1",
+    "evacuee.freeze_panic=0.1,evacuee.freeze_exponent=0.5,evacuee.freeze_max=1",
     # capped at p_max
-    "evacuee__freeze_panic=0.1,evacuee__freeze_exponent=0.25,evacuee__freeze_max=0.6",
-    "evacuee__freeze_panic=0,evacuee__freeze_exponent=0.25,evacuee__freeze_max=0.5",
-    "evacuee__freeze_panic=0.05,evacuee__freeze_exponent=0.25,evacuee__freeze_max=0.55",
-    "evacuee__freeze_panic=0.05,evacuee__freeze_exponent=0.1,evacuee__freeze_max=0.45",
-    "evacuee__freeze_panic=0.05,evacuee__freeze_exponent=0.1,evacuee__freeze_max=0.5",
+    "evacuee.freeze_panic=0.1,evacuee.freeze_exponent=0.25,evacuee.freeze_max=0.6",
+    "evacuee.freeze_panic=0,evacuee.freeze_exponent=0.25,evacuee.freeze_max=0.5",
+    "evacuee.freeze_panic=0.05,evacuee.freeze_exponent=0.25,evacuee.freeze_max=0.55",
+    "evacuee.freeze_panic=0.05,evacuee.freeze_exponent=0.1,evacuee.freeze_max=0.45",
+    "evacuee.freeze_panic=0.05,evacuee.freeze_exponent=0.1,evacuee.freeze_max=0.5",
     # panic-independent freezing at the same mean rate, for comparison (not the model)
-    "evacuee__freeze_panic=0,evacuee__freeze_exponent=0.001,evacuee__freeze_max=0.38",
+    "evacuee.freeze_panic=0,evacuee.freeze_exponent=0.001,evacuee.freeze_max=0.38",
 )
 """Settings of the built-in sweep (``--row`` replaces it)."""
 
 
 def parse_row(text: str) -> dict[str, object]:
-    """``"k=v,k=v"`` as SimConfig keyword arguments."""
-    out: dict[str, object] = {}
-    for item in filter(None, (x.strip() for x in text.split(","))):
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ConfigError(f"setting {item!r} is not key=value")
-        out[key.strip()] = yaml.safe_load(value.strip())
-    return out
+    """``"k=v,k=v"`` as simulation settings (:func:`fireevac.settings.parse_assignments`)."""
+    return parse_assignments([x.strip() for x in text.split(",") if x.strip()], option="--row")
 
 
 def _pct(st: Stat) -> str:
@@ -75,7 +68,7 @@ def sweep(rows: list[str], episodes: int, seed: int, team_episodes: int) -> str:
     )
     lines = []
     for text in rows:
-        base = SimConfig.from_kwargs(**parse_row(text))
+        base = build_config(parse_row(text))
         t0 = time.perf_counter()
         pr = measure_panic_ratio("I", 0.0, eval_config=EvalConfig(episodes=episodes, seed=seed), base=base)
         r = pr.panic_ratio

@@ -90,9 +90,10 @@ def _add_common(p: argparse.ArgumentParser, episodes_help: str) -> None:
 
 def _base_config(args: argparse.Namespace):
     """The ``SimConfig`` the cells start from: the defaults with ``--set`` applied."""
-    from fireevac.cliutil import build_config, parse_overrides
+    from fireevac.config import build_config
+    from fireevac.settings import parse_assignments
 
-    return build_config(parse_overrides(args.overrides))
+    return build_config(parse_assignments(args.overrides))
 
 
 def _progress_bar(total: int, desc: str, disabled: bool):

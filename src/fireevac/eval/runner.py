@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fireevac.config import MAX_DISTANCE, MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
+from fireevac.config import SimConfig
 from fireevac.core.sim import Sim
 from fireevac.eval.metrics import Stat, crowd_summary, episode_records, fate, panic_statistics, summarize
 from fireevac.eval.results import CellResult, ConditionResult
@@ -49,6 +49,7 @@ from fireevac.eval.scenarios import (
 from fireevac.policies.base import TeamPolicy
 from fireevac.policies.registry import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
 from fireevac.rollout import Step, rollout
+from fireevac.settings import MAX_DISTANCE, MAX_SEED, MAX_STEPS, Range, check_numbers, declare_ranges
 from fireevac.train import loaders
 from fireevac.world.maps import CityMap, load_map
 from fireevac.world.scenario import Scenario

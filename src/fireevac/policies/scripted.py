@@ -85,12 +85,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from fireevac.config import MAX_DISTANCE, MAX_SEED, MAX_WEIGHT, Range, check_numbers, declare_ranges
 from fireevac.core.grid import DC, DCOST, DR, INF, descend, distance_field
 from fireevac.core.kernels import captures, choose_move, freeze_probability, mix_velocity, panic_update
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
 from fireevac.core.vision import los_fov, los_table
+from fireevac.settings import MAX_DISTANCE, MAX_SEED, MAX_WEIGHT, Range, check_numbers, declare_ranges
 from fireevac.world.terrain import EVACUEE, HLR, LLR
 
 _U64 = np.uint64

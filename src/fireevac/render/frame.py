@@ -21,9 +21,9 @@ from functools import lru_cache
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from fireevac.config import Range, check_numbers, declare_ranges
 from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
 from fireevac.core.sim import Sim
+from fireevac.settings import Range, check_numbers, declare_ranges
 
 RGB = tuple[int, int, int]
 

@@ -30,11 +30,11 @@ from typing import Any
 import numpy as np
 
 from fireevac.atomic import atomic_write
-from fireevac.config import Range, check_numbers, declare_ranges
 from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
 from fireevac.core.sim import Sim
 from fireevac.policies.base import TeamPolicy
 from fireevac.rollout import Step
+from fireevac.settings import Range, check_numbers, declare_ranges
 from fireevac.world.terrain import AGENT_KINDS, TERRAIN_CHARS
 
 REPLAY_FORMAT = "fireevac-replay"

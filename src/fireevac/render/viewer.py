@@ -21,9 +21,9 @@ from pathlib import Path
 from typing import Any
 
 from fireevac.atomic import atomic_write
-from fireevac.config import Range, check_numbers, declare_ranges
 from fireevac.render.frame import RenderConfig, check_rgb
 from fireevac.render.replay import REPLAY_FORMAT, REPLAY_VERSION, ReplayError, load_replay, replay_json
+from fireevac.settings import Range, check_numbers, declare_ranges
 
 RGB = tuple[int, int, int]
 TEMPLATE = "data/viewer/replay.html"

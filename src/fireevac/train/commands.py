@@ -16,7 +16,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from fireevac.cliutil import UsageError, parse_number
+from fireevac.cliutil import UsageError
 from fireevac.config import ConfigError
 from fireevac.train.checkpoint import CheckpointError
 
@@ -60,7 +60,7 @@ def settings_help() -> str:
             lines.append(f"  {prefix}{f.name} = {value!r}" + (f"  ({allowed.describe()})" if allowed else ""))
             lines.append(f"      {docs.get(f.name, '')}")
     lines.append("  sim.<key> = ...")
-    lines.append("      any SimConfig.from_kwargs key, e.g. sim.max_steps=100 or sim.fire__p_fire=0.2")
+    lines.append("      a simulation setting (fireevac simulate --set), e.g. sim.max_steps=100, sim.fire.p_fire=0.2")
     return "\n".join(lines)
 
 
@@ -110,7 +110,7 @@ def check_run_dir(run_dir: Path, create: bool) -> None:
 def run_train(args: argparse.Namespace) -> int:
     """Run ``fireevac train``; returns the exit status: 2 (``fireevac: error: ...``) on a bad config,
     checkpoint or run folder, or a failed write (a full disk), 130 when interrupted."""
-    from fireevac.config import allowed_range
+    from fireevac.settings import parse_assignments
     from fireevac.train.checkpoint import latest_checkpoint
     from fireevac.train.config import TrainConfig
     from fireevac.train.ppo import new_run_dir, resume, train, with_init_model
@@ -120,17 +120,10 @@ def run_train(args: argparse.Namespace) -> int:
         if args.resume:
             if args.config or getattr(args, "init", None):
                 raise ConfigError("--resume continues a run with its own config; do not pass --config or --init")
-            total = None
-            for item in args.overrides:
-                key, _, value = item.partition("=")
-                if key.strip() != "total_frames":
-                    raise ConfigError(f"--resume only accepts --set total_frames=N, got --set {item}")
-                total = parse_number(value.strip())
-                if isinstance(total, float) and total.is_integer():
-                    total = int(total)
-                allowed = allowed_range(TrainConfig(), "total_frames")
-                if not allowed.admits(total):
-                    raise ConfigError(f"total_frames must be {allowed.describe()}, got {value.strip()!r}")
+            settings = parse_assignments(args.overrides)
+            if set(settings) - {"total_frames"}:
+                raise ConfigError(f"--resume only accepts --set total_frames=N, got --set {', '.join(settings)}")
+            total = TrainConfig().with_overrides(settings).total_frames if settings else None
             run_dir = Path(args.resume)
             check_run_dir(run_dir, create=False)
             run_dir, final = resume(run_dir, total_frames=total)

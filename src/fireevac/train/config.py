@@ -11,26 +11,30 @@ one another.
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import os
-import typing
-from dataclasses import dataclass, field, fields
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 import yaml
 
-from fireevac.cliutil import parse_number
-from fireevac.config import (
+from fireevac.config import SimConfig, build_config
+from fireevac.settings import (
     MAX_SEED,
     MAX_STEPS,
     MAX_WEIGHT,
     ConfigError,
     Range,
-    SimConfig,
+    apply,
     check_numbers,
+    checked_items,
     declare_ranges,
+    flatten,
+    keyword_key,
+    parse_assignments,
+    read_yaml,
 )
 from fireevac.train.model import ActorCritic, ModelConfig
 from fireevac.train.team_model import ARCHITECTURES
@@ -130,16 +134,9 @@ class ImitationConfig:
             f"dagger_frames ({self.dagger_frames}) must be >= num_envs ({self.num_envs})",
         )
 
-    def with_overrides(self, items: dict[str, Any]) -> ImitationConfig:
-        """A copy with ``{field: value}`` applied (unknown fields refused with the valid ones)."""
-        names = {f.name for f in dataclasses.fields(self)}
-        bad = [k for k in items if k not in names]
-        if bad:
-            raise ConfigError(f"unknown imitation setting(s) {', '.join(bad)}; valid: {', '.join(sorted(names))}")
-        try:
-            return dataclasses.replace(self, **items)
-        except TypeError as e:
-            raise ConfigError(f"bad imitation config: {e}") from None
+    def with_overrides(self, items: Mapping[str, Any]) -> ImitationConfig:
+        """A copy with the settings ``{key: value}`` applied (:func:`fireevac.settings.apply`)."""
+        return apply(self, items, what="imitation setting")
 
 
 @dataclass
@@ -276,10 +273,11 @@ class TrainConfig:
 
     # -- validation and (de)serialisation ---------------------------------
     def __post_init__(self) -> None:
-        if isinstance(self.model, dict):
-            self.model = _dataclass_from_dict(ModelConfig, self.model, "model.")
-        if isinstance(self.imitation, dict):
-            self.imitation = _dataclass_from_dict(ImitationConfig, self.imitation, "imitation.")
+        for section, cls in (("model", ModelConfig), ("imitation", ImitationConfig)):
+            if isinstance(getattr(self, section), Mapping):
+                setattr(self, section, _section(cls, getattr(self, section), section))
+        if isinstance(self.sim, Mapping):
+            self.sim = _sim_settings(self.sim)
         if isinstance(self.adam_betas, list | tuple):
             self.adam_betas = tuple(float(b) if isinstance(b, int) and not isinstance(b, bool) else b
                                     for b in self.adam_betas)  # fmt: skip
@@ -341,6 +339,11 @@ class TrainConfig:
                 f"num_collectors ({self.num_collectors}) must divide num_envs ({self.num_envs}): each Ray collector "
                 "simulates the same number of environments",
             )
+        self._check_sections()
+
+    def _check_sections(self) -> None:
+        """The part of :meth:`validate` that concerns the sections: the memory input and its team, the
+        imitation section's shared keys and the ``sim`` section."""
         if self.model.memory and self.model.architecture != "joint":
             from fireevac.train.team_model import resolve_architecture
 
@@ -394,7 +397,7 @@ class TrainConfig:
 
     def sim_config(self) -> SimConfig:
         """The simulation config of the training environments."""
-        return SimConfig.from_kwargs(**self.sim)
+        return build_config(self.sim)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain dict (YAML- and ``weights_only``-safe)."""
@@ -404,16 +407,20 @@ class TrainConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are refused."""
-        return _dataclass_from_dict(cls, d, "")
+    def from_dict(cls, d: Mapping[str, Any]) -> TrainConfig:
+        """Inverse of :meth:`to_dict`, and the reader of a YAML file's (possibly partial) settings:
+        :meth:`with_overrides` on the defaults."""
+        if not isinstance(d, Mapping):
+            raise ConfigError(f"expected a mapping of training settings, got {d!r}")
+        return cls().with_overrides(d)
 
     @classmethod
     def from_checkpoint_config(cls, d: dict[str, Any]) -> TrainConfig:
         """The config a checkpoint (or run) was written with, from its stored ``config``: :meth:`from_dict`,
         and for each model setting it predates, the value of :data:`LEGACY_MODEL_SETTINGS` (the network it
         holds), not today's default."""
-        cfg = cls.from_dict(d)
+        sim = d.get("sim")  # checkpoints written before the dotted spelling hold fire__p_fire
+        cfg = cls.from_dict({**d, "sim": {keyword_key(k): v for k, v in sim.items()}} if isinstance(sim, dict) else d)
         stored = d.get("model", {})
         legacy = {k: v for k, v in LEGACY_MODEL_SETTINGS.items() if k not in stored}
         return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **legacy)) if legacy else cfg
@@ -423,9 +430,10 @@ class TrainConfig:
         """Load a YAML file of (possibly partial) settings."""
         path = Path(path)
         try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except (OSError, yaml.YAMLError) as e:
-            raise ConfigError(f"cannot read training config {path}: {e}") from None
+            text = path.read_text()
+        except OSError as e:
+            raise ConfigError(f"cannot read training config {path}: {e.strerror or e}") from None
+        data = read_yaml(text, f"training config {path}") or {}
         if not isinstance(data, dict):
             raise ConfigError(f"training config {path} must hold a mapping of settings, got {type(data).__name__}")
         return cls.from_dict(data)
@@ -434,79 +442,35 @@ class TrainConfig:
         """The resolved config as YAML."""
         return yaml.safe_dump(self.to_dict(), sort_keys=False)
 
-    def with_overrides(self, items: list[str]) -> TrainConfig:
-        """Apply ``key=value`` overrides (values parsed as YAML; ``model.x`` and ``sim.x`` reach nested keys)."""
-        d = self.to_dict()
-        for item in items:
-            if "=" not in item:
-                raise ConfigError(f"--set expects key=value, got {item!r}")
-            key, raw = item.split("=", 1)
-            key = key.strip()
-            value = yaml.safe_load(raw) if raw.strip() else ""
-            if key in TEAM_KEYS:
-                key = f"sim.{key}"
-            if key == "sim.rescuers" and isinstance(value, str):
-                value = [k.strip() for k in value.split(",") if k.strip()]  # hlr,llr,llr
-            parts = key.split(".")
-            if len(parts) == 1:
-                _check_key(key, d.keys(), "")
-                d[key] = value
-            elif len(parts) == 2 and parts[0] in ("model", "imitation"):
-                _check_key(parts[1], d[parts[0]].keys(), parts[0] + ".")
-                d[parts[0]][parts[1]] = value
-            elif len(parts) == 2 and parts[0] == "sim":
-                if isinstance(value, str):
-                    value = parse_number(value)  # YAML 1.1 reads 1e3 as a string
-                try:
-                    SimConfig.from_kwargs(**{parts[1]: value})  # validates the key and the value
-                except ConfigError as e:
-                    raise e.within("sim.") from None
-                d["sim"][parts[1]] = list(value) if isinstance(value, tuple) else value
-            else:
-                raise ConfigError(
-                    f"unknown configuration key {key!r} (nested keys: model.<field>, imitation.<field>, sim.<field>)"
-                )
-        return TrainConfig.from_dict(d)
+    def with_overrides(self, items: Sequence[str] | Mapping[str, Any]) -> TrainConfig:
+        """A copy with settings applied: ``KEY=VALUE`` items (``--set``, read by
+        :func:`fireevac.settings.parse_assignments`) or a (nested) mapping of them.  Dotted keys reach
+        the sections (``model.lstm_hidden``, ``imitation.epochs``, ``sim.llr.speed``); ``rescuers`` and
+        ``n_evacuees`` (:data:`TEAM_KEYS`) stand for ``sim.rescuers`` and ``sim.n_evacuees``."""
+        settings = dict(items) if isinstance(items, Mapping) else parse_assignments(items)
+        settings = {f"sim.{k}" if k in TEAM_KEYS else k: v for k, v in settings.items()}
+        return apply(self, settings, what="training setting")
 
 
-def _check_key(key: str, valid: typing.Iterable[str], prefix: str) -> None:
-    valid = list(valid)
-    if key not in valid:
-        close = difflib.get_close_matches(key, valid, n=3)
-        hint = f"; did you mean {', '.join(prefix + c for c in close)}?" if close else ""
-        raise ConfigError(f"unknown training setting {prefix + key!r}{hint}")
-
-
-def _coerce(key: str, value: Any, hint: Any) -> Any:
-    """Numbers given as strings (YAML reads ``5e-5`` as one) become numbers, ints for an int field
-    when they are whole (``2e4``); anything else is left to the range check, which names the key."""
-    text = str(hint)
-    number = text in ("float", "float | None", "<class 'float'>", "int", "<class 'int'>", "int | None")
-    if number and isinstance(value, str) and value not in ("", "null", "None"):
-        value = parse_number(value)
-    if "int" in text and isinstance(value, float) and value.is_integer():
-        return int(value)
-    if "float" in text and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
-def _dataclass_from_dict(cls: type, d: dict[str, Any], prefix: str) -> Any:
-    names = {f.name: f for f in fields(cls)}
-    for k in d:
-        _check_key(k, names, prefix)
-    kwargs = {}
-    hints = typing.get_type_hints(cls)
-    for k, v in d.items():
-        if isinstance(v, list) and "tuple" in str(hints[k]):
-            v = tuple(v)
-        kwargs[k] = _coerce(prefix + k, v, hints[k])
+def _section(cls: type, items: Mapping[str, Any], name: str) -> Any:
+    """The section ``name`` of a training config given as a mapping."""
     try:
-        return cls(**kwargs)
-    except TypeError as e:
-        raise ConfigError(f"bad training config: {e}") from None
+        return apply(cls(), items, what="training setting", prefix=f"{name}.")
     except ConfigError as e:
-        raise e.within(prefix) from None
+        raise e.within(f"{name}.") from None
+
+
+def _sim_settings(items: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``sim`` section as dotted keys with checked values (tuples as lists, for YAML)."""
+    try:
+        checked = flatten(checked_items(SimConfig, flatten(items), what="simulation setting", prefix="sim."))
+    except ConfigError as e:
+        raise e.within("sim.") from None
+    return {k: _plain(v) for k, v in checked.items()}
+
+
+def _plain(value: Any) -> Any:
+    return [_plain(v) for v in value] if isinstance(value, tuple | list) else value
 
 
 def _need(cond: bool, key: str, message: str) -> None:

@@ -55,7 +55,6 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 from tensordict import TensorDict
 
 import fireevac
@@ -64,6 +63,7 @@ from fireevac.core.layout import TERRAIN_CHANNELS
 from fireevac.core.sim import Sim
 from fireevac.policies.scripted import ScriptedTeam
 from fireevac.rollout import Step, rollout
+from fireevac.settings import parse_assignments
 from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
 from fireevac.train.config import ImitationConfig, TrainConfig, configure_threads, make_optimizer, usable_threads
 from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, ActorCritic
@@ -509,25 +509,22 @@ def save_checkpoint(
 # ----------------------------------------------------------------------------
 # command line: python -m fireevac.train.imitation --out PATH [--set key=value ...]
 # ----------------------------------------------------------------------------
-TRAIN_PREFIXES = ("train.", "model.", "sim.")
+TRAIN_PREFIXES = ("model.", "sim.")
 """``--set`` keys with these prefixes go to the ``TrainConfig`` (``train.x`` as ``x``)."""
 
 
-def parse_sets(items: list[str]) -> tuple[dict[str, Any], list[str]]:
-    """Split ``key=value`` overrides into imitation settings and ``TrainConfig`` overrides."""
+def parse_sets(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``KEY=VALUE`` overrides (:func:`fireevac.settings.parse_assignments`) split into imitation settings
+    and ``TrainConfig`` settings (``train.<key>``, ``model.<key>``, ``sim.<key>``)."""
     mine: dict[str, Any] = {}
-    train: list[str] = []
-    for item in items:
-        if "=" not in item:
-            raise ConfigError(f"--set expects key=value, got {item!r}")
-        key, raw = item.split("=", 1)
-        key = key.strip()
+    train: dict[str, Any] = {}
+    for key, value in parse_assignments(items).items():
         if key.startswith("train."):
-            train.append(f"{key[len('train.') :]}={raw}")
+            train[key.removeprefix("train.")] = value
         elif key.startswith(TRAIN_PREFIXES):
-            train.append(f"{key}={raw}")
+            train[key] = value
         else:
-            mine[key] = yaml.safe_load(raw) if raw.strip() else ""
+            mine[key] = value
     return mine, train
 
 

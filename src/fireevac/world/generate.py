@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fireevac.config import MAX_WEIGHT, ConfigError, Range, check_numbers, declare_ranges
+from fireevac.settings import MAX_WEIGHT, ConfigError, Range, check_numbers, declare_ranges
 from fireevac.world.maps import MAX_SIZE, MIN_SIZE, CityMap, MapError
 from fireevac.world.terrain import EVACUEE, OPEN, TYPE_I, TYPE_II, TYPE_III, TYPE_IV, TerrainTable
 

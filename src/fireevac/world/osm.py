@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from fireevac.config import ConfigError, Range, check_numbers, declare_ranges
+from fireevac.settings import ConfigError, Range, check_numbers, declare_ranges
 from fireevac.world.maps import MAX_SIZE, MIN_SIZE, CityMap, MapError, parse_map
 from fireevac.world.scenario import (
     DistrictScenarioConfig,

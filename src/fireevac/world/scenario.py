@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from fireevac.config import ConfigError, Range, check_numbers, declare_ranges
 from fireevac.core.grid import distance_field
+from fireevac.settings import ConfigError, Range, check_numbers, declare_ranges
 from fireevac.world.maps import CityMap, MapError, load_map
 from fireevac.world.terrain import EVACUEE, HLR, LLR, OPEN, TYPE_I, TerrainTable
 
