@@ -23,7 +23,8 @@ import pytest
 import torch
 
 from fireevac import cli
-from fireevac.config import ConfigError, SimConfig
+from fireevac.config import ConfigError, SimConfig, build_config
+from fireevac.settings import parse_assignments
 from fireevac.world.maps import MapError
 from fireevac.world.scenario import parse_scenario, read_scenario
 
@@ -102,16 +103,16 @@ def test_malformed_scenario_on_the_command_line_exits_2(tmp_path, capsys) -> Non
     [
         ("pair_radius=.inf", ("pair_radius", "[0, 1024]")),
         ("fire_radius=.inf", ("fire_radius", "[0, 1024]")),
-        ("llr__fov_radius=.inf", ("llr__fov_radius", "(0, 1024]")),
-        ("evacuee__view_radius=.inf", ("evacuee__view_radius", "(0, 1024]")),
-        ("evacuee.view_radius=.nan", ("evacuee__view_radius", "(0, 1024]")),
+        ("llr.fov_radius=.inf", ("llr.fov_radius", "(0, 1024]")),
+        ("evacuee.view_radius=.inf", ("evacuee.view_radius", "(0, 1024]")),
+        ("evacuee.view_radius=.nan", ("evacuee.view_radius", "(0, 1024]")),
         ("max_steps=9223372036854775808", ("max_steps", "<= 1000000000")),
-        ("hlr__speed=100000000000000000000", ("hlr__speed", "<= 1024")),
-        ("hlr__speed=1e20", ("hlr__speed", "<= 1024")),
-        ("hlr__speed=1.0e+20", ("hlr__speed", "<= 1024")),
-        ("llr__action_radius=1e300", ("llr__action_radius", "(0, 1024]")),
-        ("reward__alpha=.nan", ("reward__alpha", "(0, 1e+06]")),
-        ("reward__c_capture=.inf", ("reward__c_capture", "[-1e+06, 1e+06]")),
+        ("hlr.speed=100000000000000000000", ("hlr.speed", "<= 1024")),
+        ("hlr.speed=1e20", ("hlr.speed", "<= 1024")),
+        ("hlr.speed=1.0e+20", ("hlr.speed", "<= 1024")),
+        ("llr.action_radius=1e300", ("llr.action_radius", "(0, 1024]")),
+        ("reward.alpha=.nan", ("reward.alpha", "(0, 1e+06]")),
+        ("reward.c_capture=.inf", ("reward.c_capture", "[-1e+06, 1e+06]")),
     ],
 )
 def test_set_values_the_core_cannot_hold_are_refused_up_front(tmp_path, capsys, setting, words) -> None:
@@ -124,10 +125,10 @@ def test_set_values_the_core_cannot_hold_are_refused_up_front(tmp_path, capsys, 
 
 def test_set_numbers_in_exponent_notation_are_numbers(tmp_path) -> None:
     """YAML 1.1 reads 1e3 as a string; a number setting takes it as the number it spells."""
-    assert cli.build_config(cli.parse_overrides(["llr__fov_radius=1e3", "max_steps=2e2"])).llr.fov_radius == 1000.0
-    assert cli.build_config(cli.parse_overrides(["max_steps=2e2"])).max_steps == 200
-    with pytest.raises(cli.UsageError, match=r"max_steps.*an integer >= 1 and <= 1000000000"):
-        cli.build_config(cli.parse_overrides(["max_steps=2.5"]))
+    assert build_config(parse_assignments(["llr.fov_radius=1e3", "max_steps=2e2"])).llr.fov_radius == 1000.0
+    assert build_config(parse_assignments(["max_steps=2e2"])).max_steps == 200
+    with pytest.raises(ConfigError, match=r"max_steps.*an integer >= 1 and <= 1000000000"):
+        build_config(parse_assignments(["max_steps=2.5"]))
 
 
 # ----------------------------------------------------------------------------
@@ -445,7 +446,7 @@ def _configs() -> list[tuple[str, object, str]]:
     from fireevac.world.generate import CityGenConfig
 
     return [
-        ("SimConfig", SimConfig(), "__"),
+        ("SimConfig", SimConfig(), "."),
         ("TrainConfig", TrainConfig(), "."),  # with its model and imitation sections
         ("ImitationConfig", ImitationConfig(), "."),
         ("ScriptedConfig", ScriptedConfig(), "."),
@@ -575,7 +576,7 @@ def test_the_probes_settings_are_refused_by_every_interface(kwargs) -> None:
     key = next(iter(kwargs))
     for make in (lambda: SimConfig.from_kwargs(**kwargs), lambda: VectorEnv(8, **kwargs),
                  lambda: parallel_env(**kwargs), lambda: JointEnv(**kwargs)):  # fmt: skip
-        with pytest.raises(ConfigError, match=f"^{key}"):
+        with pytest.raises(ConfigError, match=f"^{key.replace('__', '.')}"):
             make()
 
 
@@ -590,8 +591,8 @@ def test_training_settings_from_the_probe_are_refused(tmp_path, capsys) -> None:
         TrainConfig().with_overrides(["imitation.lr=.inf"])
     with pytest.raises(ConfigError, match=r"^model\.lstm_hidden must be an integer"):
         TrainConfig().with_overrides(["model.lstm_hidden=1e30"])
-    with pytest.raises(ConfigError, match=r"^sim\.llr__fov_radius must be a finite number in \(0, 1024\]"):
-        TrainConfig().with_overrides(["sim.llr__fov_radius=.inf"])
+    with pytest.raises(ConfigError, match=r"^sim\.llr\.fov_radius must be a finite number in \(0, 1024\]"):
+        TrainConfig().with_overrides(["sim.llr.fov_radius=.inf"])
     with pytest.raises(ConfigError, match=r"^sim\.max_steps must be an integer"):
         TrainConfig(sim={"max_steps": 2**63})
     cfg = tmp_path / "c.yaml"

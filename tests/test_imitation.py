@@ -165,6 +165,6 @@ def test_bad_settings_are_refused():
         ImitationConfig(action_margin=0.0)
     assert parse_sets(["lr=0.01", "model.lstm_hidden=8", "train.seed=3"]) == (
         {"lr": 0.01},
-        ["model.lstm_hidden=8", "seed=3"],
+        {"model.lstm_hidden": 8, "seed": 3},
     )
     assert main(["--out", "x.pt", "--set", "nope=1"]) == 2
