@@ -35,8 +35,8 @@ SPEC_OVERRIDES = {
     "stop_on_capture": "5",
     "obs_time_horizon": "5",
     "rescuers": "7",
-    "evacuee__discomfort_threshold": "7",
-    "llr__capture_radius": "3",
+    "evacuee.discomfort_threshold": "7",
+    "llr.capture_radius": "3",
 }
 """Spec section of keys whose docstrings name none (or only their section's)."""
 
@@ -114,7 +114,7 @@ def rows() -> list[tuple[str, str, str, str, str]]:
         cls_doc = inspect.getdoc(cls)
         for sub in dataclasses.fields(cls):
             sub_doc = docs[cls.__name__].get(sub.name, "")
-            key = f"{f.name}__{sub.name}"
+            key = f"{f.name}.{sub.name}"
             if not sub_doc:
                 missing.append(key)
             sec = SPEC_OVERRIDES.get(key) or spec_section(sub_doc, cls_doc)

@@ -156,13 +156,18 @@ def check_numbers(obj: Any, prefix: str = "", sep: str = ".") -> None:
     an integer).  The message names the key (``prefix`` and the field names joined by ``sep``:
     ``llr.fov_radius``, ``model.lstm_hidden``) and the allowed range."""
     ranges = _RANGES.get(type(obj), {})
-    for f in fields(obj):
-        value = getattr(obj, f.name)
-        key = prefix + f.name
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+    for name in _names(type(obj)):
+        value = getattr(obj, name)
+        key = prefix + name
+        if hasattr(type(value), "__dataclass_fields__"):
             check_numbers(value, key + sep, sep)
         else:
-            _check_number(key, value, ranges.get(f.name))
+            _check_number(key, value, ranges.get(name))
+
+
+@cache
+def _names(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in fields(cls))
 
 
 def _check_number(key: str, value: Any, allowed: Range | None) -> None:
@@ -266,6 +271,24 @@ def parse_number(text: str) -> int | float | str:
         return text
 
 
+_KINDS: dict[type, tuple[Any, str]] = {
+    bool: (lambda v: isinstance(v, bool), "true or false"),
+    int: (lambda v: isinstance(v, numbers.Integral) and not isinstance(v, bool), "an integer"),
+    float: (lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool), "a number"),
+}
+"""The plain types a setting may have: the check of a value and how a message names the type."""
+
+
+@cache
+def _shape(hint: Any) -> tuple[Any, Any, tuple, bool]:
+    """``hint`` without its ``| None``: the type, its origin and arguments, and whether None is allowed."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin not in (typing.Union, types.UnionType):
+        return hint, origin, args, False
+    inner = next(a for a in args if a is not type(None))
+    return inner, typing.get_origin(inner), typing.get_args(inner), type(None) in args
+
+
 def coerce(key: str, value: Any, hint: Any, text: bool = False, allowed: Range | None = None) -> Any:
     """``value`` checked against the field type ``hint`` (ints pass for floats, a list for a tuple,
     whose elements are checked in turn); a :class:`ConfigError` naming ``key`` and the allowed values
@@ -273,27 +296,21 @@ def coerce(key: str, value: Any, hint: Any, text: bool = False, allowed: Range |
     line, a YAML file), so a number may come as a string (YAML 1.1 reads ``1e3`` as one), a whole
     float is an integer field's int, an int a float field's float and a comma-separated string
     (``hlr,llr``) or a lone item a tuple."""
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        hint = next(a for a in args if a is not type(None))
-        origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if type(value) is hint and not text:
+        return value
+    hint, origin, args, optional = _shape(hint)
+    if value is None and optional:
+        return None
     if hint is Any or isinstance(hint, typing.TypeVar):
         return value
-    number = hint in (int, float) and text
-    if number and isinstance(value, str):
-        value = parse_number(value.strip())
-    if number and hint is int and isinstance(value, float) and value.is_integer():
-        value = int(value)
-    ok = {
-        bool: lambda v: isinstance(v, bool),
-        int: lambda v: isinstance(v, numbers.Integral) and not isinstance(v, bool),
-        float: lambda v: isinstance(v, numbers.Real) and not isinstance(v, bool),
-    }.get(hint)
-    if ok is not None:
+    if text and hint in (int, float):
+        if isinstance(value, str):
+            value = parse_number(value.strip())
+        if hint is int and isinstance(value, float) and value.is_integer():
+            value = int(value)
+    if hint in _KINDS:
+        ok, kind = _KINDS[hint]
         if not ok(value):
-            kind = {bool: "true or false", int: "an integer", float: "a number"}[hint]
             raise _bad(key, value, allowed, kind)
         return float(value) if hint is float and text else value
     if origin is tuple:
@@ -303,8 +320,7 @@ def coerce(key: str, value: Any, hint: Any, text: bool = False, allowed: Range |
             raise _bad(key, value, None, "a mapping")
         return value
     if isinstance(hint, type) and not isinstance(value, hint):
-        kind = "a string" if hint is str else f"a {hint.__name__}"
-        raise _bad(key, value, None, kind)
+        raise _bad(key, value, None, "a string" if hint is str else f"a {hint.__name__}")
     return value
 
 
