@@ -17,11 +17,11 @@ def test_sections_and_double_underscore_keys():
     ("kwargs", "message"),
     [
         ({"p_fir": 0.1}, "unknown configuration key 'p_fir'"),
-        ({"fire__p_fir": 0.1}, "did you mean fire__p_fire"),
-        ({"fire__p_fire": "abc"}, r"fire__p_fire must be a finite number in \[0, 1\], got 'abc'"),
+        ({"fire__p_fir": 0.1}, "did you mean fire.p_fire"),
+        ({"fire__p_fire": "abc"}, r"fire.p_fire must be a finite number in \[0, 1\], got 'abc'"),
         ({"max_steps": 1.5}, r"max_steps must be an integer >= 1 and <= 1000000000, got 1.5"),
-        ({"stop_on_capture": 1}, "stop_on_capture must be of type bool"),
-        ({"fire__p_fire": 1.5}, r"fire__p_fire must be a finite number in \[0, 1\], got 1.5"),
+        ({"stop_on_capture": 1}, "stop_on_capture must be true or false, got 1"),
+        ({"fire__p_fire": 1.5}, r"fire.p_fire must be a finite number in \[0, 1\], got 1.5"),
         ({"rescuers": ("hlr", "ufo")}, "rescuers must be"),
     ],
 )

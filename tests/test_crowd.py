@@ -42,11 +42,11 @@ def test_rescuers_as_a_comma_separated_string() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"crowd__start": "huddled"}, "crowd__start must be one of pairs, clustered, got 'huddled'"),
-        ({"crowd__centre": (3,)}, r"crowd__centre must be empty or a \(row, col\) cell"),
+        ({"crowd__start": "huddled"}, "crowd.start must be one of pairs, clustered, got 'huddled'"),
+        ({"crowd__centre": (3,)}, r"crowd.centre must be empty or a \(row, col\) cell"),
         ({"crowd__centre": (3, -1)}, r"crowd__centre\[1\] must be an integer >= 0"),
-        ({"crowd__radius": -1.0}, "crowd__radius must be a finite number in"),
-        ({"crowd__safe_zones": ((1, 2, 3),)}, "crowd__safe_zones must be a list of"),
+        ({"crowd__radius": -1.0}, "crowd.radius must be a finite number in"),
+        ({"crowd__safe_zones": ((1, 2, 3),)}, "crowd.safe_zones must be a list of"),
         ({"crowd__radii": 2}, "did you mean crowd__radius"),
     ],
 )
@@ -56,11 +56,11 @@ def test_bad_crowd_settings_are_refused(kwargs: dict, message: str) -> None:
 
 
 def test_crowd_cells_off_the_map_or_on_a_wall_are_refused() -> None:
-    with pytest.raises(MapError, match=r"crowd__centre = \(30, 0\) is off the 25x25 map"):
+    with pytest.raises(MapError, match=r"crowd.centre = \(30, 0\) is off the 25x25 map"):
         Sim(1, config=SimConfig.from_kwargs(crowd__start="clustered", crowd__centre=(30, 0)))
     city = load_map("default")
     wall = tuple(int(v) for v in np.argwhere(~access_mask(city, SimConfig().terrain, EVACUEE))[0])
-    with pytest.raises(MapError, match=r"crowd__safe_zones\[0\] = .* a cell the evacuee may not occupy"):
+    with pytest.raises(MapError, match=r"crowd.safe_zones\[0\] = .* a cell the evacuee may not occupy"):
         Sim(1, config=SimConfig.from_kwargs(crowd__start="clustered", crowd__safe_zones=(wall,)))
 
 

@@ -353,7 +353,7 @@ def crowd_tables(
     if crowd.start != "clustered":
         return empty
     region = scenario.crowd
-    check_crowd_cells(crowd.centre or None, crowd.safe_zones, city, cfg.terrain, "configuration", "crowd__")
+    check_crowd_cells(crowd.centre or None, crowd.safe_zones, city, cfg.terrain, "configuration", "crowd.")
     centre = tuple(crowd.centre) or (region.centre if region is not None else None)
     radius = crowd.radius
     if radius is None:

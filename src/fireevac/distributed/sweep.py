@@ -211,12 +211,10 @@ def _train_cells(section: dict, path: Path) -> list[Cell]:
 
 
 def _eval_cells(section: dict, path: Path) -> list[Cell]:
-    from fireevac.eval.runner import EvalConfig
     from fireevac.eval.scenarios import (
         EvalError,
         check_radius,
         env_radius,
-        expand_all_radii,
         format_radius,
         parse_env,
         radius_value,
@@ -244,26 +242,7 @@ def _eval_cells(section: dict, path: Path) -> list[Cell]:
     except EvalError as exc:
         raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
     seeds = _seeds(section.get("seeds", [0]), path, "evaluate.seeds")
-    known = {k: section[k] for k in ("episodes", "batch_size", "horizon") if k in section}
-    try:
-        ec = from_mapping(EvalConfig, known)
-    except ConfigError as exc:
-        raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
-    ordered = sorted(seeds)
-    for a, b in itertools.pairwise(ordered):
-        if b - a < ec.episodes:
-            raise SweepError(
-                f"{_where(path, 'evaluate.seeds')}: the replicates {a} and {b} overlap (each runs {ec.episodes} "
-                f"episode seeds from its own); space the seeds at least {ec.episodes} apart"
-            )
-    sim = section.get("sim") or {}
-    if not isinstance(sim, dict):
-        raise SweepError(f"{_where(path, 'evaluate.sim')}: expected a mapping of simulation settings, got {sim!r}")
-    map_, scenario = str(section.get("map", "default")), str(section.get("scenario", "default"))
-    try:
-        base = build_config(expand_all_radii(sim, map_))
-    except ConfigError as exc:
-        raise SweepError(f"{_where(path, 'evaluate.sim')}: {exc}") from None
+    ec, base, map_, scenario = _eval_settings(section, path, seeds)
     try:
         resolve(map_, scenario)
     except (MapError, ConfigError, ValueError, OSError) as exc:
@@ -293,6 +272,36 @@ def _eval_cells(section: dict, path: Path) -> list[Cell]:
                     cells.append(Cell("eval", f"eval {group} seed={seed}", cid, group, seed, "eval_cell_task",
                                       (spec, env, r, ecs, base, map_, scenario), meta))  # fmt: skip
     return cells
+
+
+def _eval_settings(section: dict, path: Path, seeds: list[int]) -> tuple[Any, SimConfig, str, str]:
+    """The evaluation settings of an ``evaluate`` section: its ``EvalConfig`` (episodes, batch size,
+    horizon; the replicates' seeds must not overlap), the ``SimConfig`` of its ``sim`` settings, the
+    map and the scenario."""
+    from fireevac.eval.runner import EvalConfig
+    from fireevac.eval.scenarios import expand_all_radii
+
+    known = {k: section[k] for k in ("episodes", "batch_size", "horizon") if k in section}
+    try:
+        ec = from_mapping(EvalConfig, known)
+    except ConfigError as exc:
+        raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
+    ordered = sorted(seeds)
+    for a, b in itertools.pairwise(ordered):
+        if b - a < ec.episodes:
+            raise SweepError(
+                f"{_where(path, 'evaluate.seeds')}: the replicates {a} and {b} overlap (each runs {ec.episodes} "
+                f"episode seeds from its own); space the seeds at least {ec.episodes} apart"
+            )
+    sim = section.get("sim") or {}
+    if not isinstance(sim, dict):
+        raise SweepError(f"{_where(path, 'evaluate.sim')}: expected a mapping of simulation settings, got {sim!r}")
+    map_, scenario = str(section.get("map", "default")), str(section.get("scenario", "default"))
+    try:
+        base = build_config(expand_all_radii(sim, map_))
+    except ConfigError as exc:
+        raise SweepError(f"{_where(path, 'evaluate.sim')}: {exc}") from None
+    return ec, base, map_, scenario
 
 
 def _file_digest(spec: str) -> str:

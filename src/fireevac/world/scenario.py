@@ -33,8 +33,8 @@ N_PAIRS = 40
 @dataclass(frozen=True)
 class CrowdRegion:
     """Where a clustered crowd starts (the ``"crowd"`` object of a scenario file; used with
-    ``crowd__start=clustered``, docs/model.md "Episode start").  Each field may be left out (None);
-    the configuration's ``crowd__*`` settings, when given, take precedence."""
+    ``crowd.start=clustered``, docs/model.md "Episode start").  Each field may be left out (None);
+    the configuration's ``crowd.*`` settings, when given, take precedence."""
 
     centre: tuple[int, int] | None = None
     """``(row, col)`` of the start region's centre (an evacuee-accessible cell)."""
@@ -531,7 +531,7 @@ def validate_scenario(scn: Scenario, city: CityMap, table: TerrainTable | None =
 
 def check_crowd_cells(centre, safe_zones, city: CityMap, table: TerrainTable, where, prefix: str) -> None:
     """Refuse a crowd centre or safe zone off the map or on a cell the evacuee may not occupy
-    (``prefix`` names the setting: ``"crowd."`` in a scenario file, ``"crowd__"`` in the configuration)."""
+    (``prefix`` names the setting: ``"crowd."`` in a scenario file and in the configuration)."""
     H, W = city.shape
     acc = access_mask(city, table, EVACUEE)
     cells = [(f"{prefix}centre", centre)] if centre is not None else []
