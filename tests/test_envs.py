@@ -421,9 +421,7 @@ def test_missing_and_unknown_agents_are_refused() -> None:
 def test_unknown_configuration_keys_are_refused() -> None:
     with pytest.raises(fireevac.ConfigError, match=r"unknown configuration key 'max_step'; did you mean max_steps"):
         parallel_env(max_step=50)
-    with pytest.raises(
-        fireevac.ConfigError, match=r"unknown configuration key 'fire.p_fir'; did you mean fire.p_fire"
-    ):
+    with pytest.raises(fireevac.ConfigError, match=r"unknown configuration key 'fire.p_fir'; did you mean fire.p_fire"):
         VectorEnv(2, fire__p_fir=0.2)
     with pytest.raises(fireevac.ConfigError, match=r"unknown configuration key 'llr.sped'"):
         JointEnv(llr={"sped": 3})
