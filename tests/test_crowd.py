@@ -44,10 +44,10 @@ def test_rescuers_as_a_comma_separated_string() -> None:
     [
         ({"crowd__start": "huddled"}, "crowd.start must be one of pairs, clustered, got 'huddled'"),
         ({"crowd__centre": (3,)}, r"crowd.centre must be empty or a \(row, col\) cell"),
-        ({"crowd__centre": (3, -1)}, r"crowd__centre\[1\] must be an integer >= 0"),
+        ({"crowd__centre": (3, -1)}, r"crowd.centre\[1\] must be an integer >= 0"),
         ({"crowd__radius": -1.0}, "crowd.radius must be a finite number in"),
-        ({"crowd__safe_zones": ((1, 2, 3),)}, "crowd.safe_zones must be a list of"),
-        ({"crowd__radii": 2}, "did you mean crowd__radius"),
+        ({"crowd__safe_zones": ((1, 2, 3),)}, r"crowd.safe_zones\[0\] needs 2 values, got \(1, 2, 3\)"),
+        ({"crowd__radii": 2}, "did you mean crowd.radius"),
     ],
 )
 def test_bad_crowd_settings_are_refused(kwargs: dict, message: str) -> None:

@@ -151,3 +151,17 @@ def test_assignments_read_yaml_values_and_a_later_one_wins():
 def test_a_yaml_file_error_names_the_file_and_line():
     with pytest.raises(ConfigError, match=r"^sweep file 's.yaml' is not valid YAML \(line \d+\): expected ','"):
         read_yaml("a: 1\nb: [1\n", "sweep file 's.yaml'")
+
+
+def test_training_settings_keep_the_sim_section_as_dotted_checked_values():
+    from fireevac.train.config import TrainConfig
+
+    cfg = TrainConfig().with_overrides(["rescuers=hlr,llr,llr", "sim.llr.speed=3", "sim.fire.p_fire=1e-1"])
+    assert cfg.sim == {"rescuers": ["hlr", "llr", "llr"], "llr.speed": 3, "fire.p_fire": 0.1}
+    assert TrainConfig(sim={"fire": {"p_fire": 0.2}}).sim == {"fire.p_fire": 0.2}
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    # a checkpoint written before the dotted spelling stored keyword keys
+    old = {**cfg.to_dict(), "sim": {"llr__speed": 3}}
+    assert TrainConfig.from_checkpoint_config(old).sim_config().llr.speed == 3
+    with pytest.raises(ConfigError, match=r"'sim.llr__speed'; did you mean sim.llr.speed\?"):
+        TrainConfig.from_dict(old)

@@ -290,12 +290,12 @@ def _shape(hint: Any) -> tuple[Any, Any, tuple, bool]:
 
 
 def coerce(key: str, value: Any, hint: Any, text: bool = False, allowed: Range | None = None) -> Any:
-    """``value`` checked against the field type ``hint`` (ints pass for floats, a list for a tuple,
-    whose elements are checked in turn); a :class:`ConfigError` naming ``key`` and the allowed values
-    (``allowed``, else the type) otherwise.  ``text``: the value was written by a user (a command
-    line, a YAML file), so a number may come as a string (YAML 1.1 reads ``1e3`` as one), a whole
-    float is an integer field's int, an int a float field's float and a comma-separated string
-    (``hlr,llr``) or a lone item a tuple."""
+    """``value`` checked against the field type ``hint`` (ints pass for floats; a list or a
+    comma-separated string, ``"hlr,llr"``, for a tuple, whose elements are checked in turn); a
+    :class:`ConfigError` naming ``key`` and the allowed values (``allowed``, else the type)
+    otherwise.  ``text``: the value was written by a user (a command line, a YAML file), so a number
+    may come as a string (YAML 1.1 reads ``1e3`` as one), a whole float is an integer field's int
+    and an int a float field's float."""
     if type(value) is hint and not text:
         return value
     hint, origin, args, optional = _shape(hint)
@@ -325,8 +325,8 @@ def coerce(key: str, value: Any, hint: Any, text: bool = False, allowed: Range |
 
 
 def _coerce_tuple(key: str, value: Any, args: tuple, text: bool, allowed: Range | None) -> tuple:
-    if text and isinstance(value, str):
-        value = [v.strip() for v in value.split(",") if v.strip()]  # rescuers=hlr,llr or rescuers=llr
+    if isinstance(value, str):  # rescuers=hlr,llr or rescuers=llr, also from Python code
+        value = [v.strip() for v in value.split(",") if v.strip()]
     if not isinstance(value, tuple | list):
         raise _bad(key, value, None, "a list, e.g. [a, b]")
     if len(args) == 2 and args[1] is Ellipsis:
