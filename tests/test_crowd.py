@@ -341,10 +341,10 @@ def test_every_simulation_command_takes_set(command: str, capsys) -> None:
 
 def test_evaluate_uses_its_settings(capsys) -> None:
     args = ["evaluate", "--policy", "none", "--episodes", "3", "--json", "--no-progress"]
-    assert main([*args, "--set", "fire__p_fire=0", "--set", "max_steps=20"]) == 0
+    assert main([*args, "--set", "fire.p_fire=0", "--set", "max_steps=20"]) == 0
     obj = json.loads(capsys.readouterr().out)
     # no spread: nobody dies; T_max = 20 is the step limit of the win (interception) window
     assert obj["panic_casualty"]["mean"] == 0.0 and obj["rescue_casualty"]["mean"] == 0.0
-    assert main([*args, "--set", "fire__p_fire=1", "--set", "fire__neighbourhood=8"]) == 0
+    assert main([*args, "--set", "fire.p_fire=1", "--set", "fire.neighbourhood=8"]) == 0
     obj = json.loads(capsys.readouterr().out)
     assert obj["panic_casualty"]["mean"] > 0.0

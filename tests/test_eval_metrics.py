@@ -478,17 +478,17 @@ def test_panic_nearly_doubles_time_to_safety() -> None:
 def test_calibration_sweep_writes_a_row_per_setting(tmp_path) -> None:
     from fireevac.eval import calibrate
 
-    assert calibrate.parse_row("evacuee__freeze_max=0.4, evacuee__freeze_panic=1") == {
-        "evacuee__freeze_max": 0.4, "evacuee__freeze_panic": 1,
+    assert calibrate.parse_row("evacuee.freeze_max=0.4, evacuee.freeze_panic=1") == {
+        "evacuee.freeze_max": 0.4, "evacuee.freeze_panic": 1,
     }  # fmt: skip
-    with pytest.raises(ConfigError, match="key=value"):
-        calibrate.parse_row("evacuee__freeze_max")
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        calibrate.parse_row("evacuee.freeze_max")
     out = tmp_path / "cal.md"
-    rows = ["evacuee__freeze_panic=1", "evacuee__freeze_max=0.9,evacuee__freeze_panic=0"]
+    rows = ["evacuee.freeze_panic=1", "evacuee.freeze_max=0.9,evacuee.freeze_panic=0"]
     assert calibrate.main([*(a for r in rows for a in ("--row", r)), "--episodes", "30", "--team-episodes", "0",
                            "--out", str(out)]) == 0  # fmt: skip
     lines = out.read_text().splitlines()
     assert len(lines) == 4 and all(f"`{r}`" in line for r, line in zip(rows, lines[2:], strict=True))
     ratios = [float(line.split("|")[2].split("±")[0]) for line in lines[2:]]
     assert ratios[1] > ratios[0]  # freezing nine steps in ten at any panic slows it down
-    assert calibrate.main(["--row", "evacuee__no_such_key=1", "--episodes", "5", "--team-episodes", "0"]) == 2
+    assert calibrate.main(["--row", "evacuee.no_such_key=1", "--episodes", "5", "--team-episodes", "0"]) == 2
