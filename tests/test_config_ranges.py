@@ -27,7 +27,7 @@ def _configs() -> list[tuple[str, object, str]]:
     from fireevac.world.generate import CityGenConfig
 
     return [
-        ("SimConfig", SimConfig(), "__"),
+        ("SimConfig", SimConfig(), "."),
         ("TrainConfig", TrainConfig(), "."),  # with its model and imitation sections
         ("ImitationConfig", ImitationConfig(), "."),
         ("ScriptedConfig", ScriptedConfig(), "."),
@@ -157,7 +157,7 @@ def test_out_of_range_settings_are_refused_by_every_interface(kwargs) -> None:
     key = next(iter(kwargs))
     for make in (lambda: SimConfig.from_kwargs(**kwargs), lambda: VectorEnv(8, **kwargs),
                  lambda: parallel_env(**kwargs), lambda: JointEnv(**kwargs)):  # fmt: skip
-        with pytest.raises(ConfigError, match=f"^{key}"):
+        with pytest.raises(ConfigError, match=f"^{key.replace('__', '.')}"):
             make()
 
 
@@ -172,8 +172,8 @@ def test_out_of_range_training_settings_are_refused_from_api_file_and_command_li
         TrainConfig().with_overrides(["imitation.lr=.inf"])
     with pytest.raises(ConfigError, match=r"^model\.lstm_hidden must be an integer"):
         TrainConfig().with_overrides(["model.lstm_hidden=1e30"])
-    with pytest.raises(ConfigError, match=r"^sim\.llr__fov_radius must be a finite number in \(0, 1024\]"):
-        TrainConfig().with_overrides(["sim.llr__fov_radius=.inf"])
+    with pytest.raises(ConfigError, match=r"^sim\.llr\.fov_radius must be a finite number in \(0, 1024\]"):
+        TrainConfig().with_overrides(["sim.llr.fov_radius=.inf"])
     with pytest.raises(ConfigError, match=r"^sim\.max_steps must be an integer"):
         TrainConfig(sim={"max_steps": 2**63})
     cfg = tmp_path / "c.yaml"

@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 from fireevac.atomic import atomic_write
-from fireevac.config import Range, check_numbers, declare_ranges
 from fireevac.render.frame import RenderConfig, check_rgb
 from fireevac.render.replay import (
     REPLAY_FORMAT,
@@ -31,6 +30,7 @@ from fireevac.render.replay import (
     load_replay,
     replay_json,
 )
+from fireevac.settings import Range, check_numbers, declare_ranges
 
 RGB = tuple[int, int, int]
 TEMPLATE = "data/viewer/replay.html"
