@@ -1,4 +1,4 @@
-"""Behaviour cloning of the scripted team (issue 4 warm start): collection, episodes, fit, checkpoint."""
+"""Behaviour cloning of the scripted team (the warm start): collection, episodes, fit, checkpoint."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def traj():
 def _model(cfg: ModelConfig = SMALL_MODEL, seed: int = 0) -> ActorCritic:
     torch.manual_seed(seed)
     sim = Sim(1)
-    return ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, cfg)
+    return ActorCritic(sim.layout, (sim.H, sim.W), cfg)
 
 
 def test_is_init_exactly_at_episode_starts(traj):

@@ -17,7 +17,6 @@ from fireevac.core.layout import (
     TERRAIN_CHANNELS,
     TERRAIN_TYPES,
     Layout,
-    ObservationLayout,
     agent_names,
     record_slice,
 )
@@ -110,21 +109,6 @@ def test_bad_layouts_are_refused() -> None:
         Layout(("hlr", "llr"), 1, 6.0, 0.0)
     with pytest.raises(ValueError, match="n_evacuees"):
         Layout(("hlr",), -1, 6.0, 6.0)
-
-
-@pytest.mark.parametrize("M,N", [(0, 1), (1, 1), (2, 1), (3, 3), (16, 64)])
-def test_counts_come_back_from_shapes(M: int, N: int) -> None:
-    layout = Layout(("llr",) * M, N, 6.0, 6.0).obs
-    back = ObservationLayout.from_shapes(layout.vector_size, layout.grid_channels)
-    assert (back.n_rescuers, back.n_evacuees) == (M, N)
-    assert back.vector_size == layout.vector_size and back.grid_channels == layout.grid_channels
-    assert back.rescuer_names == tuple(f"rescuer_{m}" for m in range(M))
-
-
-@pytest.mark.parametrize("vector,channels", [(14, 4), (15, 7), (13, 7), (2, 7)])
-def test_shapes_that_fit_no_layout(vector: int, channels: int) -> None:
-    with pytest.raises(ValueError, match="do not match the observation layout"):
-        ObservationLayout.from_shapes(vector, channels)
 
 
 def test_helpers() -> None:
@@ -228,7 +212,7 @@ def test_relative_features_follow_the_layout_for_any_team() -> None:
 
     obs = Layout.from_config(TEAM).obs
     H = W = 25
-    f = RelativeFeatures(obs.vector_size, (obs.grid_channels, H, W))
+    f = RelativeFeatures(obs, (H, W))
     assert (f.M, f.N) == (3, 3)
     v = torch.zeros(1, obs.vector_size)
     v[0, obs.rescuer_index(2, "row")], v[0, obs.rescuer_index(2, "col")] = 4.0 / (H - 1), 20.0 / (W - 1)
@@ -238,5 +222,3 @@ def test_relative_features_follow_the_layout_for_any_team() -> None:
     expected = torch.tensor([6.0 / 25, 0.0, 6.0 / 25, 0.0, -1.0, -0.5])  # due south: bearing -pi/2
     assert torch.allclose(out[2, 2], expected, atol=1e-6)
     assert not out[:, :2].any()  # evacuees 0 and 1 unseen
-    with pytest.raises(ValueError, match="do not match the observation layout"):
-        RelativeFeatures(obs.vector_size + 1, (obs.grid_channels, H, W))

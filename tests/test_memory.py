@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from fireevac.config import ConfigError
-from fireevac.core.layout import EVACUEE_FIELDS, RESCUER_FIELDS, ObservationLayout
+from fireevac.core.layout import ObservationLayout
 from fireevac.core.sim import Sim
 from fireevac.train.collector import RolloutCollector
 from fireevac.train.config import TrainConfig
@@ -19,7 +19,7 @@ from fireevac.train.torchrl_env import FireEvacTorchEnv
 
 H = W = 12
 M, N = 2, 1
-LAYOUT = ObservationLayout.from_shapes(len(RESCUER_FIELDS) * M + len(EVACUEE_FIELDS) * N + 1, 4 + M + 1)
+LAYOUT = ObservationLayout(tuple(f"rescuer_{m}" for m in range(M)), N)
 
 
 def _obs(evacuee: tuple[int, int] | None = None, fov: list[tuple[int, int]] = ()) -> tuple[torch.Tensor, torch.Tensor]:
@@ -40,7 +40,7 @@ def _obs(evacuee: tuple[int, int] | None = None, fov: list[tuple[int, int]] = ()
 
 
 def test_last_sighting_and_staleness_follow_the_observations():
-    mem = ObservationMemory(LAYOUT.vector_size, (LAYOUT.grid_channels, H, W), horizon=10.0, spread=0.5)
+    mem = ObservationMemory(LAYOUT, (H, W), horizon=10.0, spread=0.5)
     yes, no = torch.tensor([True]), torch.tensor([False])
     vec, grid = mem.update(*_obs(None, [(5, 5)]), yes)
     assert float(grid[0, 0].max()) == 0.0 and float(vec[0, 0]) == 0.0  # nothing seen yet
@@ -65,8 +65,7 @@ def test_last_sighting_and_staleness_follow_the_observations():
 
 def _memory_model(sim: Sim) -> ActorCritic:
     torch.manual_seed(0)
-    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high,
-                    ModelConfig(memory=True))  # fmt: skip
+    m = ActorCritic(sim.layout, (sim.H, sim.W), ModelConfig(memory=True))  # fmt: skip
     with torch.no_grad():
         for p in m.parameters():
             p.normal_(0.0, 0.2)

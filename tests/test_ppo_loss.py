@@ -1,4 +1,4 @@
-"""The hand-written PPO loss and action distribution equal TorchRL's (issue 10, point 5)."""
+"""The hand-written PPO loss and action distribution equal TorchRL's."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ def sim() -> Sim:
 
 def _model(sim: Sim, seed: int = 0, cfg: ModelConfig | None = None) -> ActorCritic:
     torch.manual_seed(seed)
-    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, cfg)
+    m = ActorCritic(sim.layout, (sim.H, sim.W), cfg)
     with torch.no_grad():  # away from the initialisation, so every head and gate matters
         for p in m.parameters():
             p.add_(0.2 * torch.randn_like(p))
@@ -206,8 +206,7 @@ def test_init_scale_sets_the_untrained_policys_scale(sim):
 
     for init in (1.0, 0.3):
         torch.manual_seed(0)
-        m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high,
-                        ModelConfig(init_scale=init))  # fmt: skip
+        m = ActorCritic(sim.layout, (sim.H, sim.W), ModelConfig(init_scale=init))  # fmt: skip
         embed = torch.randn(50, m.trunk.embed_size)
         with torch.no_grad():
             _, scale = m.dist.params(m.actor_head(embed))
@@ -215,17 +214,16 @@ def test_init_scale_sets_the_untrained_policys_scale(sim):
 
 
 def test_rescuer_motion_counts_moves_inside_episodes(sim):
-    from fireevac.core.layout import ObservationLayout
     from fireevac.train.diagnostics import rescuer_motion
 
-    layout = ObservationLayout.from_shapes(sim.vector_size, sim.grid_channels)
+    layout = sim.layout.obs
     T = 5
     v = torch.zeros(1, T, sim.vector_size)
     row = layout.rescuer_index(0, "row")
     # rescuer 0 moves on the transitions 0->1 and 1->2; 2->3 starts a new episode (not counted); then it stays
     v[0, :, row] = torch.tensor([0.0, 1.0, 2.0, 5.0, 5.0]) / (sim.H - 1)
     is_init = torch.tensor([[True, False, False, True, False]])
-    moved = rescuer_motion(v, is_init, (sim.grid_channels, sim.H, sim.W))
+    moved = rescuer_motion(v, is_init, layout, (sim.H, sim.W))
     assert moved.shape == (layout.n_rescuers,)
     assert torch.allclose(moved, torch.tensor([2 / 3, 0.0]))
 

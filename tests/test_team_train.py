@@ -30,10 +30,7 @@ def _team_sim(B: int = 6, rescuers=TEAM, n=N_EVAC, steps: int = 0) -> Sim:
 
 
 def _build(sim: Sim, **model) -> ActorCritic:
-    grid = (sim.grid_channels, sim.H, sim.W)
-    return build_actor_critic(
-        sim.vector_size, grid, sim.action_low, sim.action_high, ModelConfig(**model), sim.layout.rescuers
-    )
+    return build_actor_critic(sim.layout, (sim.H, sim.W), ModelConfig(**model))
 
 
 def test_architecture_option():
@@ -50,8 +47,7 @@ def test_architecture_option():
     torch.manual_seed(0)
     joint = _build(default)
     torch.manual_seed(0)
-    plain = ActorCritic(default.vector_size, (default.grid_channels, default.H, default.W), default.action_low,
-                        default.action_high, ModelConfig())  # fmt: skip
+    plain = ActorCritic(default.layout, (default.H, default.W), ModelConfig())  # fmt: skip
     assert type(joint) is ActorCritic and joint.cfg.architecture == "joint"
     for (k, v), (k2, v2) in zip(joint.state_dict().items(), plain.state_dict().items(), strict=True):
         assert k == k2 and torch.equal(v, v2), k  # the same weights from the same seed: bit-exact
@@ -141,8 +137,8 @@ def test_team_smoke_train_and_evaluate(tmp_path):
     import argparse
 
     from fireevac.train.commands import add_train_arguments, run_train
-    from fireevac.train.evaluation import evaluate_checkpoint
-    from fireevac.train.policy import TrainedTeam, load_policy
+    from fireevac.train.evaluation import Validation
+    from fireevac.train.policy import TrainedTeam, load_policy, model_from_checkpoint
 
     parser = argparse.ArgumentParser()
     add_train_arguments(parser)
@@ -160,7 +156,7 @@ def test_team_smoke_train_and_evaluate(tmp_path):
     assert best["rescued_share"] == pytest.approx(ckpt["last_eval"]["rescued_share"])
     assert 0 <= best["rescued_share"] <= 1
     base = TrainConfig.from_dict(ckpt["config"]).sim_config()
-    res = evaluate_checkpoint(run / "policy.pt", base=base, episodes=8, seed=0)
+    res = Validation(base, episodes=8, seed=0).evaluate(model_from_checkpoint(ckpt))
     assert set(res) >= {"rescued_share", "rescued_share_se", "win_rate", "episodes"}
     assert 0.0 <= res["rescued_share"] <= 1.0 and 0.0 <= res["win_rate"] <= 1.0
     # TrainedTeam acts for the team: finite actions within the bounds, whole episodes

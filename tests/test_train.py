@@ -1,4 +1,4 @@
-"""Training: TorchRL env specs, the recurrent model's resets, PPO smoke run, checkpoints (issue 4)."""
+"""Training: TorchRL env specs, the recurrent model's resets, PPO smoke run, checkpoints."""
 
 from __future__ import annotations
 
@@ -53,7 +53,7 @@ SMALL = [
 def _model(sim: Sim, scale: float = 0.3, seed: int = 0) -> ActorCritic:
     """A randomly initialised model whose actions clearly depend on its memory."""
     torch.manual_seed(seed)
-    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high)
+    m = ActorCritic(sim.layout, (sim.H, sim.W))
     with torch.no_grad():
         for p in m.parameters():
             p.normal_(0.0, scale)
@@ -460,7 +460,7 @@ def test_relative_features_match_hand_computed_offsets():
     from fireevac.train.model import RelativeFeatures
 
     sim = Sim(1)
-    f = RelativeFeatures(sim.vector_size, (sim.grid_channels, sim.H, sim.W))
+    f = RelativeFeatures(sim.layout.obs, (sim.H, sim.W))
     v = torch.zeros(1, sim.vector_size)
     span = torch.tensor([sim.H - 1.0, sim.W - 1.0])
     v[0, 0:2] = torch.tensor([7.0, 15.0]) / span  # HLR
@@ -479,10 +479,10 @@ def test_relative_features_match_hand_computed_offsets():
 def test_model_sizes_are_configuration():
     sim = Sim(1)
     cfg = ModelConfig(cnn_channels=(4, 8), cnn_kernels=(3, 3), cnn_strides=(2, 2), lstm_hidden=16, lstm_layers=2)
-    m = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high, cfg)
+    m = ActorCritic(sim.layout, (sim.H, sim.W), cfg)
     assert m.trunk.core.lstm.hidden_size == 16 and m.trunk.core.lstm.num_layers == 2
     with pytest.raises(ValueError, match="equal length"):
-        ActorCritic(sim.vector_size, (7, 25, 25), sim.action_low, sim.action_high, ModelConfig(cnn_kernels=(3, 3)))
+        ActorCritic(sim.layout, (25, 25), ModelConfig(cnn_kernels=(3, 3)))
 
 
 def test_every_setting_has_a_docstring_in_help():
@@ -533,7 +533,7 @@ def test_thread_counts_never_exceed_the_cores():
 
 
 def test_keep_checkpoints_below_one_is_refused_and_the_newest_is_never_pruned(tmp_path):
-    """Issue 15, point 1: keep_checkpoints=0 trained to the end, pruned every checkpoint and left
+    """keep_checkpoints=0 trained to the end, pruned every checkpoint and left
     no policy.  Values below 1 are refused up front, and pruning always keeps the newest."""
     from fireevac.train.checkpoint import prune_checkpoints
 
@@ -553,8 +553,7 @@ def test_checkpoints_from_before_the_previous_action_still_load():
     """A checkpoint whose model config predates ``previous_action`` holds a network without that
     input: it loads as such and acts; a current one has the input and its actions depend on it."""
     sim = Sim(2)
-    old = ActorCritic(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_low, sim.action_high,
-                      ModelConfig(previous_action=False))  # fmt: skip
+    old = ActorCritic(sim.layout, (sim.H, sim.W), ModelConfig(previous_action=False))  # fmt: skip
     config = TrainConfig().to_dict()
     del config["model"]["previous_action"]
     shapes = shapes_of(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_size)

@@ -136,23 +136,6 @@ class ObservationLayout:
             self.time_index, self.fov_channels.start, self.fire_channel,
         )  # fmt: skip
 
-    @classmethod
-    def from_shapes(cls, vector_size: int, grid_channels: int) -> ObservationLayout:
-        """The layout of a ``vector_size`` vector and ``grid_channels`` channels (what a network sees):
-        M = channels - 4 - 1, N = (vector - 4M - 1) / 5.  The kinds cannot be told from the shapes, so
-        the rescuers are named ``"rescuer_0"``, ``"rescuer_1"``...  Raises ``ValueError`` when the
-        shapes fit no layout."""
-        M = int(grid_channels) - TERRAIN_CHANNELS - 1
-        rest = int(vector_size) - len(RESCUER_FIELDS) * M - 1
-        N, left = divmod(rest, len(EVACUEE_FIELDS)) if M >= 0 else (-1, 0)
-        if M < 0 or N < 0 or left:
-            raise ValueError(
-                f"a vector of {vector_size} and a grid of {grid_channels} channels do not match the observation "
-                f"layout ({len(RESCUER_FIELDS)}M + {len(EVACUEE_FIELDS)}N + 1 entries, {TERRAIN_CHANNELS} + M + 1 "
-                "channels)"
-            )
-        return cls(tuple(f"rescuer_{m}" for m in range(M)), N)
-
     # ---------------- counts ----------------
     @property
     def n_rescuers(self) -> int:

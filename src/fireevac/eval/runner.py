@@ -25,7 +25,7 @@ episodes remain (the metrics take them from the panic run).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -117,6 +117,10 @@ declare_ranges(
 
 ProgressFn = Callable[[int], None]
 """Called with the number of episodes that just finished."""
+PolicyMaker = Callable[[Sim], TeamPolicy]
+"""Builds a team for a ``Sim``: a policy held in memory (e.g. a trainer's network) in place of a spec."""
+POLICY_FREE = ("rational", "panic")
+"""The conditions without rescuers: their results depend on the simulation config and the seeds only."""
 
 
 def condition_config(condition: str, base: SimConfig, horizon: int, policy: str = "scripted") -> SimConfig:
@@ -199,7 +203,7 @@ def _run_batch(
 def run_condition(
     condition: str,
     config: SimConfig,
-    policy: str,
+    policy: str | PolicyMaker,
     seeds: Sequence[int] | np.ndarray,
     *,
     map: str | Path | CityMap = "default",
@@ -217,7 +221,8 @@ def run_condition(
     sees (spec section 3) and an episode not intercepted within ``t_max`` is no longer the panic
     run's.  The records decide what counts as a win (an interception within T_max).  The episodes
     whose seed is in ``record_seeds`` are recorded, as they run in their batch, into
-    ``replays`` (with ``record_meta`` in each replay's ``episode`` section)."""
+    ``replays`` (with ``record_meta`` in each replay's ``episode`` section).  ``policy`` is a
+    ``make_policy`` spec or a :data:`PolicyMaker`."""
     seeds = np.asarray(seeds, dtype=np.uint64)
     E, T = len(seeds), config.max_steps
     out = ConditionResult(
@@ -242,14 +247,14 @@ def run_condition(
         B = hi - lo
         if sim is None or sim.num_envs != B:
             sim = Sim(B, map=map, scenario=scenario, config=config)
-            team = make_policy(policy, sim, seed=policy_seed)
+            team = policy(sim) if callable(policy) else make_policy(policy, sim, seed=policy_seed)
         _run_batch(sim, team, seeds[lo:hi], out, lo, progress=progress, record_seeds=record_seeds,
                    record_meta=record_meta)  # fmt: skip
     return out
 
 
 def evaluate_cell(
-    policy: str,
+    policy: str | PolicyMaker,
     env: str,
     radius: float,
     *,
@@ -261,44 +266,57 @@ def evaluate_cell(
     conditions: Sequence[str] = CONDITIONS,
     progress: ProgressFn | None = None,
     record_seeds: Collection[int] = (),
+    label: str = "trained",
+    baselines: Mapping[str, ConditionResult] | None = None,
 ) -> CellResult:
     """Evaluate ``policy`` in environment ``env`` at ``radius``: the three conditions on the
     same seeds (``eval_config.seeds()`` unless ``seeds`` is given), then per-episode records
     and their summary (:mod:`fireevac.eval.metrics`).  ``T_max`` is ``base.max_steps``.  The
     rescue-condition episodes whose seed is in ``record_seeds`` are recorded as replays
-    (``cell.results["rescue"].replays``)."""
+    (``cell.results["rescue"].replays``).
+
+    ``policy`` is a ``make_policy`` spec, or a :data:`PolicyMaker` reported under ``label``.
+    ``baselines`` holds results of the :data:`POLICY_FREE` conditions already run for this cell
+    (:func:`policy_free_conditions` with the same arguments): they are used, not run again."""
     ec = eval_config or EvalConfig()
     env = parse_env(env)
-    check_policy(policy)
+    spec = policy if isinstance(policy, str) else None
+    if spec is not None:
+        check_policy(spec)
+    name = policy_label(spec) if spec is not None else label
     base = base or SimConfig()
     t_max = base.max_steps
     if ec.horizon < t_max:
         raise EvalError(f"evaluation horizon ({ec.horizon}) must be at least T_max ({t_max})")
     cfg = scenario_config(env, radius, base, _map_shape(map, env, radius))
-    seeds = ec.seeds() if seeds is None else np.asarray(seeds, dtype=np.uint64)
-    if len(seeds) == 0:
-        raise EvalError("need at least one episode seed")
+    seeds = _cell_seeds(ec, seeds)
     unknown = [c for c in conditions if c not in CONDITIONS]
     if unknown:
         raise EvalError(f"unknown condition {unknown[0]!r}: choose from {', '.join(CONDITIONS)}")
-    if policy not in POLICY_NAMES and "rescue" in conditions:  # a checkpoint: fail before any episode runs
-        make_policy(policy, Sim(1, map=map, scenario=scenario, config=condition_config("rescue", cfg, ec.horizon)))
+    if spec is not None and spec not in POLICY_NAMES and "rescue" in conditions:  # fail before any episode runs
+        make_policy(spec, Sim(1, map=map, scenario=scenario, config=condition_config("rescue", cfg, ec.horizon)))
     missing = sorted({int(v) for v in record_seeds} - {int(v) for v in seeds})
     if missing:
         raise EvalError(f"cannot record episode seed {missing[0]}: this evaluation runs seeds {int(seeds[0])}.."
                         f"{int(seeds[-1])}")  # fmt: skip
-    meta = {"command": "evaluate", "policy": policy_label(policy), "env": env, "radius": radius_value(
+    meta = {"command": "evaluate", "policy": name, "env": env, "radius": radius_value(
         env_radius(env, radius)), "condition": "rescue", "until_safe": True}  # fmt: skip
+    given = dict(baselines or {})
     results = {}
     for cond in conditions:
+        if cond in given and cond in POLICY_FREE:
+            if not np.array_equal(given[cond].seeds, seeds):
+                raise EvalError(f"the given {cond} condition was run on other seeds than this evaluation's")
+            results[cond] = given[cond]
+            continue
         pol = policy if cond == "rescue" else "none"
         rec = record_seeds if cond == "rescue" else ()
         results[cond] = run_condition(
-            cond, condition_config(cond, cfg, ec.horizon, policy), pol, seeds, map=map,
+            cond, condition_config(cond, cfg, ec.horizon, spec or name), pol, seeds, map=map,
             scenario=scenario, batch_size=ec.batch_size, policy_seed=ec.policy_seed, progress=progress,
             record_seeds=rec, record_meta=meta,
         )  # fmt: skip
-    cell = CellResult(policy_label(policy), env, env_radius(env, radius), t_max, ec.horizon, results)
+    cell = CellResult(name, env, env_radius(env, radius), t_max, ec.horizon, results)
     if set(CONDITIONS) <= set(results):
         cell.records = episode_records(
             results["rational"], results["panic"], results["rescue"], t_max=t_max,
@@ -309,6 +327,39 @@ def evaluate_cell(
     if "rescue" in results:
         cell.crowd = crowd_summary(results["rescue"], t_max=t_max)
     return cell
+
+
+def policy_free_conditions(
+    env: str,
+    radius: float,
+    *,
+    eval_config: EvalConfig | None = None,
+    seeds: Sequence[int] | np.ndarray | None = None,
+    base: SimConfig | None = None,
+    map: str | Path | CityMap = "default",
+    scenario: str | Path | Scenario = "default",
+    progress: ProgressFn | None = None,
+) -> dict[str, ConditionResult]:
+    """The :data:`POLICY_FREE` conditions (no rescuers) of a cell, as :func:`evaluate_cell` runs them: the
+    same for every policy, so a caller evaluating many policies on one cell runs them once and passes
+    them as ``evaluate_cell``'s ``baselines``."""
+    ec = eval_config or EvalConfig()
+    env = parse_env(env)
+    cfg = scenario_config(env, radius, base or SimConfig(), _map_shape(map, env, radius))
+    seeds = _cell_seeds(ec, seeds)
+    return {
+        c: run_condition(c, condition_config(c, cfg, ec.horizon), "none", seeds, map=map, scenario=scenario,
+                         batch_size=ec.batch_size, policy_seed=ec.policy_seed, progress=progress)
+        for c in POLICY_FREE
+    }  # fmt: skip
+
+
+def _cell_seeds(ec: EvalConfig, seeds: Sequence[int] | np.ndarray | None) -> np.ndarray:
+    """The episode seeds of a cell: ``seeds`` if given, else ``ec.seeds()``; refuses none."""
+    seeds = ec.seeds() if seeds is None else np.asarray(seeds, dtype=np.uint64)
+    if len(seeds) == 0:
+        raise EvalError("need at least one episode seed")
+    return seeds
 
 
 def _map_shape(map: str | Path | CityMap, env: str, radius: float | str) -> tuple[int, int] | None:
@@ -338,7 +389,7 @@ def relabel(cell: CellResult, env: str, radius: float) -> CellResult:
 
 @dataclass(frozen=True)
 class PanicRatio:
-    """Calibration statistics of the human model (spec section 3 v2, issue 9 point 5): Q1 as the
+    """Calibration statistics of the human model (spec section 3 v2): Q1 as the
     paper measures it, and what a slower evacuee costs in lives.  Shares are fractions of
     :attr:`episodes`; definitions in :mod:`fireevac.eval.metrics`."""
 
@@ -397,21 +448,7 @@ def measure_panic_ratio(
     """Q1 statistics over ``eval_config.episodes`` episodes of the rational and panic conditions
     (no rescuers) on common random numbers: :class:`PanicRatio`."""
     ec = eval_config or EvalConfig()
-    base = base or SimConfig()
-    cfg = scenario_config(env, radius, base, _map_shape(map, env, radius))
-    seeds = ec.seeds()
-    runs = {
-        c: run_condition(
-            c,
-            condition_config(c, cfg, ec.horizon),
-            "none",
-            seeds,
-            map=map,
-            scenario=scenario,
-            batch_size=ec.batch_size,
-        )  # fmt: skip
-        for c in ("rational", "panic")
-    }
+    runs = policy_free_conditions(env, radius, eval_config=ec, base=base, map=map, scenario=scenario)
     st = panic_statistics(panic_records(runs["rational"], runs["panic"]))
     return PanicRatio(
         panic_ratio=st["panic_ratio"],
@@ -423,5 +460,5 @@ def measure_panic_ratio(
         panic_stranded=st["panic_stranded"],
         rational_never_safe=st["rational_never_safe"],
         rational_casualty=st["rational_casualty"],
-        episodes=len(seeds),
+        episodes=len(runs["rational"]),
     )

@@ -1,5 +1,5 @@
-"""Training checkpoints: atomic writes, safe loads, shape checks (issue 4, point 5), and the
-repairs of a run folder before a resume (issue 15, points 6 and 7).
+"""Training checkpoints: atomic writes, safe loads, shape checks, and the repairs of a run folder
+before a resume.
 
 A checkpoint is a ``torch.save`` file of plain containers and tensors only
 (config as a plain dict, shapes as lists), so that it loads with
@@ -175,7 +175,7 @@ def prune_checkpoints(run_dir: str | Path, keep: int) -> None:
 
 
 # ----------------------------------------------------------------------------
-# resume (issue 15, points 6 and 7)
+# resume
 # ----------------------------------------------------------------------------
 def remove_temporaries(folder: str | Path) -> list[Path]:
     """Delete the temporary files of interrupted atomic writes in ``folder`` (not below it)."""

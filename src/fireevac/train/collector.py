@@ -3,11 +3,10 @@
 The collector steps ``FireEvacTorchEnv`` through its tensor methods
 (``step_tensors``, ``done_tensors``, ``observation_tensors``, ``reset_where``:
 the same transitions as its ``_step``/``_reset``, which are built on them) and
-the policy through ``ActorCritic.act`` (the actor and critic modules' numbers,
-one ``lstm_cell`` step, no TensorDict per step).  TorchRL's ``Collector`` over
-the same environment took 0.15 s per 1024-frame batch against 0.05-0.07 s:
-``EnvBase.step`` alone took 10 ms per 64-env step, of which the simulation
-1.5 ms and the environment's ``_step`` 2.2 ms (docs/training.md, "Throughput").
+the policy through ``ActorCritic.act`` (one ``lstm_cell`` step, no TensorDict
+per step), the step :class:`~fireevac.train.policy.TrainedTeam` deploys.  Why
+not TorchRL's ``Collector`` over the same environment: docs/training.md,
+"Throughput".
 
 Each environment carries its LSTM state and previous action from step to
 step; ``is_init`` (True on the first observation of an episode) makes the

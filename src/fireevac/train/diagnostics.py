@@ -1,4 +1,4 @@
-"""What a training batch says about the team's behaviour, for the logs (issue 10, "Know why").
+"""What a training batch says about the team's behaviour, for the logs.
 
 - :func:`rescuer_motion`: the share of steps in which each rescuer's cell changed (from the
   observation vectors of consecutive steps of one episode).  A policy whose sampled targets
@@ -17,11 +17,13 @@ import torch
 from fireevac.core.layout import RESCUER_FIELDS, ObservationLayout, record_slice
 
 
-def rescuer_motion(vector: torch.Tensor, is_init: torch.Tensor, grid_shape: tuple[int, int, int]) -> torch.Tensor:
+def rescuer_motion(
+    vector: torch.Tensor, is_init: torch.Tensor, layout: ObservationLayout, grid_size: tuple[int, int]
+) -> torch.Tensor:
     """Share of transitions ``t -> t + 1`` inside an episode in which rescuer m's cell changed, per rescuer
-    (``[M]``), from observation vectors ``[B, T + 1, V]`` and ``is_init [B, T + 1]``."""
-    channels, H, W = grid_shape
-    layout = ObservationLayout.from_shapes(vector.shape[-1], channels)
+    (``[M]``), from observation vectors ``[B, T + 1, V]`` of ``layout`` on a map of ``grid_size`` (H, W)
+    cells and ``is_init [B, T + 1]``."""
+    H, W = grid_size
     M, stride = layout.n_rescuers, layout.rescuer_stride
     pos = record_slice(RESCUER_FIELDS, "row", "col")
     span = torch.tensor([H - 1.0, W - 1.0])

@@ -1,11 +1,11 @@
 """The policy's action distribution as plain tensor functions: TorchRL's ``TanhNormal``, made lean.
 
 The actor's TorchRL form (``ActorCritic.actor``: ``NormalParamExtractor`` then
-``TanhNormal(tanh_loc=True, upscale=loc_bound, low, high)``) stays the policy's
-public face (``TrainedTeam``, ``ClipPPOLoss``).  Building that distribution
-object costs more than the network itself for a 256-frame sub-batch, so
-collection and the PPO update (:mod:`fireevac.train.loss`) compute the same
-numbers here, from the actor head's output; ``tests/test_ppo_loss.py`` checks
+``TanhNormal(tanh_loc=True, upscale=loc_bound, low, high)``) stays available
+(``ClipPPOLoss`` reads it).  Building that distribution object costs more than
+the network itself for a 256-frame sub-batch, so collection, deployment
+(``TrainedTeam``) and the PPO update (:mod:`fireevac.train.loss`) compute the
+same numbers here, from the actor head's output; ``tests/test_ppo_loss.py`` checks
 that they equal TorchRL's to 1e-5 (log-probabilities, the entropy estimate,
 the loss and its gradients).
 
@@ -15,7 +15,8 @@ The distribution (TorchRL 0.15's definitions, followed exactly):
 - ``scale = max(softplus(raw_scale + softplus^-1(1 - 0.01)) + 0.01, scale_min)``
   (``biased_softplus_1.0``), then ``min(scale, scale_max)`` where a cap is set
   (``ModelConfig.scale_max``, beyond TorchRL: the noise anneal);
-- ``loc = upscale * tanh(raw_loc / upscale) + mid`` with ``mid = (high + low) / 2``:
+- ``loc = upscale * tanh(raw_loc / upscale) + (high - low) / 2 + low``, added in
+  TorchRL's order (so the deterministic action is TorchRL's to the last bit):
   TorchRL shifts the pre-tanh location by the middle of the bounds (so for
   ``r`` in [0, 6] the untrained policy's r is near 6, see docs/training.md);
 - ``u ~ Normal(loc, scale)``, ``action = mid + half * tanh(u)`` with
@@ -48,6 +49,7 @@ class SquashedNormal:
     ):
         self.mid = (high + low) / 2
         self.half = (high - low) / 2
+        self.low = low
         self.log_half = self.half.log()
         self.upscale = float(upscale)
         self.scale_min = float(scale_min)
@@ -59,7 +61,7 @@ class SquashedNormal:
         scale = (F.softplus(raw_scale + _SCALE_BIAS) + _SCALE_FLOOR).clamp_min(self.scale_min)
         if self.scale_max is not None:
             scale = scale.clamp_max(self.scale_max)
-        loc = (raw_loc / self.upscale).tanh() * self.upscale + self.mid
+        loc = (raw_loc / self.upscale).tanh() * self.upscale + self.half + self.low
         return loc, scale
 
     def _score(self, u: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:

@@ -11,21 +11,21 @@ from fireevac.core.layout import EVACUEE_FIELDS, RESCUER_FIELDS, ObservationLayo
 
 
 class RelativeFeatures(nn.Module):
-    """Evacuee offsets from each rescuer, computed from the observation vector (the layout of
-    ``fireevac.core.layout``: per rescuer row/(H-1), col/(W-1), cos, sin; per evacuee visible, row, col,
-    cos, sin; then t/T_max).
+    """Evacuee offsets from each rescuer, computed from the observation vector of ``layout`` on a map of
+    ``grid_size`` (H, W) cells (``fireevac.core.layout``: per rescuer row/(H-1), col/(W-1), cos, sin; per
+    evacuee visible, row, col, cos, sin; then t/T_max).
 
     Per (rescuer, evacuee): ``visible * (d_row, d_col, distance) / max(H, W)``, and ``visible * (cos, sin,
     bearing / pi)`` of the bearing in the spec's angle convention (x = col east, y = -row north), the same
     convention as the polar actions' theta."""
 
-    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int]):
+    def __init__(self, layout: ObservationLayout, grid_size: tuple[int, int]):
         super().__init__()
-        channels, H, W = grid_shape
-        self.layout = layout = ObservationLayout.from_shapes(vector_size, channels)
+        H, W = grid_size
+        self.layout = layout
         self.M, self.N = layout.n_rescuers, layout.n_evacuees
         if self.M < 1 or self.N < 1:
-            raise ValueError(f"vector of {vector_size} and grid of {channels} channels hold no rescuer or no evacuee")
+            raise ValueError(f"an observation of {self.M} rescuers and {self.N} evacuees has no offsets to compute")
         self.rescuers, self.evacuees = layout.rescuer_block, layout.evacuee_block
         self.rescuer_pos = record_slice(RESCUER_FIELDS, "row", "col")
         self.evacuee_pos = record_slice(EVACUEE_FIELDS, "row", "col")

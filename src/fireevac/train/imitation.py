@@ -1,4 +1,4 @@
-"""Behaviour cloning of the scripted team: a warm start for recurrent PPO (issue 4, spec section 8).
+"""Behaviour cloning of the scripted team: a warm start for recurrent PPO (spec section 8).
 
 PPO from scratch learns slowly on this task, while the scripted team
 (:class:`fireevac.policies.scripted.ScriptedTeam`) wins most Env-I episodes.
@@ -33,12 +33,8 @@ The result is written in the trainer's checkpoint format
 It is the first stage of ``fireevac train`` (``TrainConfig.warm_start``);
 ``python -m fireevac.train.imitation --out PATH [--set key=value ...]`` runs
 it alone: collects, fits, writes the checkpoint and evaluates it on Env-I.
-Measured on 2 CPU cores with the default model: 100k scripted frames and 3
-DAgger rounds of 50k, 317 s, won 78.5 % of 200 deterministic Env-I episodes
-(seeds from 1e6); with 4 rounds, 305 s inside ``fireevac train`` with 2
-threads, 85.0 % of 500; without DAgger, 100k frames gave 22.5 % (v1 evacuee).
-With the v2 evacuee (issue 9): 4 rounds 67.0 % of 500, 8 rounds (the default)
-89.0 %, 429 s.
+What it costs and how well the warm-started network does: docs/training.md,
+"Imitation warm start" and "The shipped policy".
 """
 
 from __future__ import annotations
@@ -559,22 +555,19 @@ def main(argv: list[str] | None = None) -> int:
     torch.manual_seed(tcfg.seed)
     from fireevac.train.team_model import build_actor_critic, with_resolved_architecture
 
-    tcfg = with_resolved_architecture(tcfg)  # the checkpoint records the network it holds
-    sim = Sim(1, tcfg.map, tcfg.scenario, tcfg.sim_config())
-    grid = (sim.grid_channels, sim.H, sim.W)
-    model = build_actor_critic(sim.vector_size, grid, sim.action_low, sim.action_high, tcfg.model, sim.layout.rescuers)
-    metrics = warm_start(model, tcfg.sim_config(), cfg)
+    sim_config = tcfg.sim_config()  # the job's simulation, built once
+    tcfg = with_resolved_architecture(tcfg, sim_config)  # the checkpoint records the network it holds
+    sim = Sim(1, tcfg.map, tcfg.scenario, sim_config)
+    model = build_actor_critic(sim.layout, (sim.H, sim.W), tcfg.model)
+    metrics = warm_start(model, sim_config, cfg)
     path = save_checkpoint(model, tcfg, args.out, metrics)
     summary: dict[str, Any] = {"checkpoint": str(path), "imitation": dataclasses.asdict(cfg), **metrics}
     if args.eval_episodes > 0:
-        from fireevac.train.evaluation import evaluate_checkpoint
+        from fireevac.train.evaluation import Validation
 
         t0 = time.perf_counter()
-        res = evaluate_checkpoint(
-            path, base=tcfg.sim_config(), map=tcfg.map, scenario=tcfg.scenario, episodes=args.eval_episodes,
-            seed=args.eval_seed,
-        )  # fmt: skip
-        summary["eval"] = res
+        validation = Validation(sim_config, tcfg.map, tcfg.scenario, args.eval_episodes, args.eval_seed)
+        summary["eval"] = validation.evaluate(model)
         summary["eval_time"] = time.perf_counter() - t0
     print(json.dumps(summary, indent=2, default=str))
     return 0

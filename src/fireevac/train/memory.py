@@ -4,7 +4,7 @@ The shared observation (spec section 5) holds the evacuee only while a rescuer
 sees it and the fields of view only of this step; the LSTM must learn to
 remember both.  :class:`ObservationMemory` keeps, per environment, two things
 every search team keeps, from nothing but the observation stream and the
-episode-start flags (issue 10: "a channel of where the evacuee was last seen or
+episode-start flags ("a channel of where the evacuee was last seen or
 a belief map computed from observations only"):
 
 - **where each evacuee was last seen** and how many steps ago: a grid channel
@@ -44,16 +44,17 @@ def memory_vector_size(n_rescuers: int, n_evacuees: int) -> int:
 
 
 class ObservationMemory:
-    """The batched memory of B environments (see the module docstring)."""
+    """The batched memory of B environments observing ``layout`` on a map of ``grid_size`` (H, W) cells
+    (see the module docstring)."""
 
-    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int], horizon: float, spread: float):
+    def __init__(self, layout: ObservationLayout, grid_size: tuple[int, int], horizon: float, spread: float):
         if not horizon > 0 or not spread >= 0:
             raise ValueError(f"memory_horizon must be > 0 and memory_spread >= 0, got {horizon} and {spread}")
-        channels, self.H, self.W = grid_shape
-        self.layout = layout = ObservationLayout.from_shapes(vector_size, channels)
+        self.H, self.W = grid_size
+        self.layout = layout
         self.M, self.N = layout.n_rescuers, layout.n_evacuees
         self.horizon, self.spread = float(horizon), float(spread)
-        self.relative = RelativeFeatures(vector_size, grid_shape)
+        self.relative = RelativeFeatures(layout, grid_size)
         self.evacuees = layout.evacuee_block
         self.visible = record_slice(EVACUEE_FIELDS, "visible", "visible")
         self.position = record_slice(EVACUEE_FIELDS, "row", "col")

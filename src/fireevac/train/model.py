@@ -16,8 +16,8 @@ two modes, chosen by the TensorDict's batch dimensions:
   state written to ``("next", "recurrent_state_h/c")``;
 - ``[N, T]``: N sequences of T steps (the PPO update); the state stored at
   the first step of each row is the initial state, and every ``is_init``
-  inside a row starts a new episode from zeros (``fireevac.train.lstm``: the
-  recurrence in Numba with the resets in place, the ``nn.LSTM``'s weights).
+  inside a row starts a new episode from zeros (split and padded so that one
+  ``nn.LSTM`` call covers all segments).
 """
 
 from __future__ import annotations
@@ -39,10 +39,9 @@ from tensordict.nn import (
 from torch import nn
 from torchrl.modules import TanhNormal
 
-from fireevac.core.layout import TERRAIN_CHANNELS, ObservationLayout
+from fireevac.core.layout import TERRAIN_CHANNELS, Layout, ObservationLayout
 from fireevac.train.distribution import SquashedNormal
 from fireevac.train.features import RelativeFeatures
-from fireevac.train.lstm import lstm_sequence
 from fireevac.train.memory import MEMORY_CHANNELS, ObservationMemory, memory_vector_size
 
 OBS_VECTOR = ("observation", "vector")
@@ -134,17 +133,18 @@ class ModelConfig:
 
 
 class GridVectorEncoder(nn.Module):
-    """CNN over the grid + MLP over the vector, concatenated (input of the LSTM)."""
+    """CNN over the grid + MLP over the vector, concatenated (input of the LSTM), for observations of
+    ``layout`` on a map of ``grid_size`` (H, W) cells."""
 
-    def __init__(self, vector_size: int, grid_shape: tuple[int, int, int], cfg: ModelConfig, action_size: int = 0):
+    def __init__(self, layout: ObservationLayout, grid_size: tuple[int, int], cfg: ModelConfig, action_size: int = 0):
         super().__init__()
+        vector_size, grid_shape = layout.vector_size, (layout.grid_channels, *grid_size)
         if not (len(cfg.cnn_channels) == len(cfg.cnn_kernels) == len(cfg.cnn_strides)) or not cfg.cnn_channels:
             raise ValueError("cnn_channels, cnn_kernels and cnn_strides must be non-empty and of equal length")
         layers: list[nn.Module] = []
         self.first_channel = 0 if cfg.terrain_channels else TERRAIN_CHANNELS
         self.memory_vector = 0
         if cfg.memory:
-            layout = ObservationLayout.from_shapes(vector_size, grid_shape[0])
             self.memory_vector = memory_vector_size(layout.n_rescuers, layout.n_evacuees)
         c_in = n_in = grid_shape[0] - self.first_channel + (MEMORY_CHANNELS if cfg.memory else 0)
         if n_in < 1:
@@ -158,7 +158,7 @@ class GridVectorEncoder(nn.Module):
         if n_flat == 0:
             raise ValueError(f"the convolutions reduce the {grid_shape[1]}x{grid_shape[2]} grid to nothing")
         self.grid_fc = nn.Sequential(nn.Linear(n_flat, cfg.cnn_out), nn.ReLU())
-        self.relative = RelativeFeatures(vector_size, grid_shape) if cfg.relative_features else None
+        self.relative = RelativeFeatures(layout, grid_size) if cfg.relative_features else None
         self.action_size = action_size if cfg.previous_action else 0
         n_vec = vector_size + (self.relative.size if self.relative is not None else 0) + self.action_size
         n_vec += self.memory_vector
@@ -253,26 +253,47 @@ class RecurrentCore(nn.Module):
 
     def sequence(self, x: torch.Tensor, is_init: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
         """Outputs for ``x [N, T, F]`` with resets ``is_init [N, T]`` and the state ``[N, layers, H]``
-        before the first step of each row (zeroed where the row starts an episode).  The recurrence runs
-        in :func:`fireevac.train.lstm.lstm_sequence` (Numba, resets in place, the ``nn.LSTM``'s weights)."""
-        return lstm_sequence(self.lstm, x, is_init, h.transpose(0, 1), c.transpose(0, 1))
+        before the first step of each row (zeroed where the row starts an episode).  The rows are cut at
+        every reset into segments, padded at the end, and run through one ``nn.LSTM`` call, each segment
+        from its own initial state (the row's stored state, or zeros)."""
+        N, T, F = x.shape
+        keep = (~is_init[:, 0]).to(x.dtype).view(-1, 1, 1)
+        h0 = (h * keep).transpose(0, 1).contiguous()
+        c0 = (c * keep).transpose(0, 1).contiguous()
+        if T == 1 or not bool(is_init[:, 1:].any()):
+            return self.lstm(x, (h0, c0))[0]
+        starts = is_init.clone()
+        starts[:, 0] = True
+        flat = starts.reshape(-1)
+        seg = flat.long().cumsum(0) - 1
+        start_pos = flat.nonzero().squeeze(-1)
+        S = start_pos.numel()
+        offset = torch.arange(N * T, device=x.device) - start_pos[seg]
+        lengths = torch.diff(start_pos, append=start_pos.new_tensor([N * T]))
+        padded = x.new_zeros(S, int(lengths.max()), F)
+        padded[seg, offset] = x.reshape(N * T, F)
+        row_seg = seg.view(N, T)[:, 0]
+        hs = x.new_zeros(self.num_layers, S, self.hidden_size).index_copy(1, row_seg, h0)
+        cs = x.new_zeros(self.num_layers, S, self.hidden_size).index_copy(1, row_seg, c0)
+        y = self.lstm(padded, (hs, cs))[0]
+        return y[seg, offset].view(N, T, self.hidden_size)
 
 
 class RecurrentTrunk(TensorDictModuleBase):
     """Encoder + LSTM as a TensorDict module writing ``"embed"`` (and, in step
-    mode, the next recurrent state)."""
+    mode, the next recurrent state), for observations of ``layout`` on a map of ``grid_size`` cells."""
 
     def __init__(
         self,
-        vector_size: int,
-        grid_shape: tuple[int, int, int],
+        layout: ObservationLayout,
+        grid_size: tuple[int, int],
         cfg: ModelConfig,
         action_low: torch.Tensor | None = None,
         action_high: torch.Tensor | None = None,
     ):
         super().__init__()
         D = 0 if action_low is None else int(torch.as_tensor(action_low).numel())
-        self.encoder = GridVectorEncoder(vector_size, grid_shape, cfg, D)
+        self.encoder = GridVectorEncoder(layout, grid_size, cfg, D)
         if self.encoder.action_size:
             low = torch.as_tensor(action_low, dtype=torch.float32)
             high = torch.as_tensor(action_high, dtype=torch.float32)
@@ -394,7 +415,8 @@ def _head(n_in: int, hidden: int, n_out: int, gain: float) -> nn.Sequential:
 
 
 class ActorCritic(nn.Module):
-    """The team's recurrent actor-critic.
+    """The team's recurrent actor-critic for the team and observation of ``layout`` (the simulator's,
+    ``Sim.layout``) on a map of ``grid_size`` (H, W) cells.
 
     ``actor`` (a ``ProbabilisticTensorDictSequential``: trunk, actor head,
     Tanh-Normal) writes ``"action"`` and ``"action_log_prob"``; ``critic``
@@ -403,24 +425,11 @@ class ActorCritic(nn.Module):
     losses.  ``value_net`` is trunk + critic head, for standalone use.
     """
 
-    def __init__(
-        self,
-        vector_size: int,
-        grid_shape: tuple[int, int, int],
-        action_low: torch.Tensor,
-        action_high: torch.Tensor,
-        cfg: ModelConfig | None = None,
-    ):
+    def __init__(self, layout: Layout, grid_size: tuple[int, int], cfg: ModelConfig | None = None):
         super().__init__()
         self.cfg = cfg = cfg or ModelConfig()
-        low = torch.as_tensor(action_low, dtype=torch.float32)
-        high = torch.as_tensor(action_high, dtype=torch.float32)
-        if low.ndim != 1 or low.shape != high.shape or not bool((high > low).all()):
-            raise ValueError("action bounds must be 1-D, of equal length, with high > low")
-        self.register_buffer("action_low", low)
-        self.register_buffer("action_high", high)
-        self.vector_size, self.grid_shape, self.action_size = vector_size, tuple(grid_shape), low.numel()
-        self.trunk = RecurrentTrunk(vector_size, self.grid_shape, cfg, low, high)
+        low, high = self._set_shapes(layout, grid_size)
+        self.trunk = RecurrentTrunk(layout.obs, self.grid_size, cfg, low, high)
         self.actor_head = _head(self.trunk.embed_size, cfg.head_hidden, 2 * self.action_size, gain=0.01)
         with torch.no_grad():
             if cfg.init_scale != 1.0:
@@ -431,6 +440,17 @@ class ActorCritic(nn.Module):
                 self.actor_head[-1].bias[: self.action_size] = cfg.loc_bound * torch.atanh(-mid / cfg.loc_bound)
         self.critic_head = _head(self.trunk.embed_size, cfg.head_hidden, 1, gain=1.0)
         self._wire(cfg)
+
+    def _set_shapes(self, layout: Layout, grid_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Record the layout and the shapes it gives; register and return the action bounds."""
+        self.layout, self.grid_size = layout, (int(grid_size[0]), int(grid_size[1]))
+        low = torch.as_tensor(layout.action_low, dtype=torch.float32)
+        high = torch.as_tensor(layout.action_high, dtype=torch.float32)
+        self.register_buffer("action_low", low)
+        self.register_buffer("action_high", high)
+        self.vector_size, self.action_size = layout.obs.vector_size, layout.action_size
+        self.grid_shape = (layout.obs.grid_channels, *self.grid_size)
+        return low, high
 
     def _wire(self, cfg: ModelConfig) -> None:
         """The TensorDict modules over ``trunk``, ``actor_head`` and ``critic_head``: ``actor`` (trunk,
@@ -542,4 +562,4 @@ class ActorCritic(nn.Module):
         ``ModelConfig.memory``)."""
         if not self.uses_memory:
             return None
-        return ObservationMemory(self.vector_size, self.grid_shape, self.cfg.memory_horizon, self.cfg.memory_spread)
+        return ObservationMemory(self.layout.obs, self.grid_size, self.cfg.memory_horizon, self.cfg.memory_spread)

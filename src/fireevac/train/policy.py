@@ -4,7 +4,8 @@
 it where ``first`` is True (the pre-step done flag, style guide "Recurrent
 PPO").  Deterministic mode, the default for evaluation and the demo, takes
 the Tanh-Normal's deterministic point: ``tanh`` of the Normal's mean,
-rescaled to the action bounds.  It reads only the observations, the action
+rescaled to the action bounds.  Each step is ``ActorCritic.act``, the step
+the training collector takes.  It reads only the observations, the action
 bounds and the shapes of the simulation, never ``sim.state``.
 
 The policy registry loads checkpoints with this module through
@@ -17,35 +18,27 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tensordict import TensorDict
-from tensordict.nn import InteractionType, set_interaction_type
 
+from fireevac.core.layout import Layout
 from fireevac.core.sim import Sim
 from fireevac.policies.registry import SHIPPED_POLICY, shipped_policy_path
 from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, check_shapes, load_checkpoint, shapes_of
 from fireevac.train.config import TrainConfig
-from fireevac.train.model import (
-    EMBED,
-    MEMORY_GRID,
-    MEMORY_VECTOR,
-    OBS_GRID,
-    OBS_VECTOR,
-    PREV_ACTION,
-    STATE_C,
-    STATE_H,
-    ActorCritic,
-    ModelConfig,
-)
+from fireevac.train.model import ActorCritic, ModelConfig
 from fireevac.train.team_model import build_actor_critic
 
 
 def model_from_checkpoint(ckpt: dict) -> ActorCritic:
-    """Rebuild the network of a loaded checkpoint (see :func:`load_checkpoint`)."""
+    """Rebuild the network of a loaded checkpoint (see :func:`load_checkpoint`): the layout of the
+    simulation its recorded config describes, on maps of its recorded grid size."""
     cfg = TrainConfig.from_checkpoint_config(ckpt["config"])
-    sh = ckpt["shapes"]
-    low, high = ckpt["model"]["action_low"], ckpt["model"]["action_high"]
     try:
-        model = build_actor_critic(sh["vector"][0], tuple(sh["grid"]), low, high, cfg.model, cfg.sim_config().rescuers)
+        layout = Layout.from_config(cfg.sim_config())
+        grid_size = tuple(ckpt["shapes"]["grid"][1:])
+        own = shapes_of(layout.obs.vector_size, (layout.obs.grid_channels, *grid_size), layout.action_size)
+        if {k: list(v) for k, v in ckpt["shapes"].items()} != own:
+            raise ValueError(f"its shapes are {ckpt['shapes']}, its config's simulation has {own}")
+        model = build_actor_critic(layout, grid_size, cfg.model)
     except ValueError as e:
         raise CheckpointError(f"checkpoint {ckpt.get('path', '')} does not fit its own config: {e}") from None
     try:
@@ -83,7 +76,7 @@ class TrainedTeam:
         self._h, self._c = model.initial_state(sim.num_envs)
         self._prev = torch.zeros(sim.num_envs, model.action_size)
         self._memory = model.make_memory()
-        self._embed: torch.Tensor | None = None
+        self._value: torch.Tensor | None = None
         self._gen = torch.Generator().manual_seed(seed) if seed is not None else None
 
     @classmethod
@@ -103,50 +96,41 @@ class TrainedTeam:
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
-        """Joint actions ``(B, D)`` in physical units; ``first[b]`` resets env b's memory."""
+        """Joint actions ``(B, D)`` in physical units; ``first[b]`` resets env b's memory.  The step is
+        ``ActorCritic.act``, the collector's: deployment and training act through the same code."""
         vector = torch.as_tensor(np.asarray(obs["vector"], dtype=np.float32))
         grid = torch.as_tensor(np.asarray(obs["grid"]))  # uint8 masks; the encoder converts what it reads
         B = vector.shape[0]
         if self._h.shape[0] != B:
             raise ValueError(f"this policy was built for {self._h.shape[0]} environments, got observations for {B}")
-        first_t = torch.as_tensor(np.asarray(first, dtype=np.bool_).reshape(B, 1))
-        td = TensorDict(
-            {
-                OBS_VECTOR: vector,
-                OBS_GRID: grid,
-                "is_init": first_t,
-                STATE_H: self._h,
-                STATE_C: self._c,
-                PREV_ACTION: self._prev,
-            },  # fmt: skip
-            batch_size=[B],
-        )
-        if self._memory is not None:
-            mem_vector, mem_grid = self._memory.update(vector, grid, first_t.reshape(B))
-            td.set(MEMORY_VECTOR, mem_vector)
-            td.set(MEMORY_GRID, mem_grid)
-        mode = InteractionType.DETERMINISTIC if self.deterministic else InteractionType.RANDOM
-        with set_interaction_type(mode):
-            if self.deterministic or self._gen is None:
-                self.model.actor(td)
-            else:
-                with torch.random.fork_rng(devices=[]):
-                    torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self._gen)))
-                    self.model.actor(td)
-        self._h, self._c = td.get(("next", STATE_H)), td.get(("next", STATE_C))
-        self._embed = td.get(EMBED)  # what the critic reads: replay_extras evaluates it on demand
-        self._prev = td.get("action").clone()
-        action = td.get("action").numpy().astype(np.float32)
-        return np.clip(action, self.model.action_low.numpy(), self.model.action_high.numpy())
+        first_t = torch.as_tensor(np.asarray(first, dtype=np.bool_).reshape(B))
+        memory = self._memory.update(vector, grid, first_t) if self._memory is not None else None
+        if self.deterministic or self._gen is None:
+            action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory)
+        else:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self._gen)))
+                action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory)
+        self._prev = action
+        return np.clip(action.numpy().astype(np.float32), self.model.action_low.numpy(), self.model.action_high.numpy())
 
-    @torch.no_grad()
+    def _step(
+        self,
+        vector: torch.Tensor,
+        grid: torch.Tensor,
+        first: torch.Tensor,
+        memory: tuple[torch.Tensor, torch.Tensor] | None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One step of the network from the carried state: ``ActorCritic.act``'s outputs."""
+        return self.model.act(vector, grid, first, self._h, self._c, self._prev, self.deterministic, memory)
+
     def replay_extras(self, b: int) -> dict:
         """The critic's estimate of the state value of env ``b`` at the last :meth:`act` (for
         replays, :mod:`fireevac.render.replay`), in the units PPO trained it in: discounted
         returns of the rewards times the training's ``reward_scale``."""
-        if self._embed is None:
+        if self._value is None:
             return {}
-        return {"value": float(self.model.critic_head(self._embed[b : b + 1]).reshape(-1)[0])}
+        return {"value": float(self._value[b, 0])}
 
 
 def load_policy(path: str | Path, sim: Sim, deterministic: bool = True) -> TrainedTeam:

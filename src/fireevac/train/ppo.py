@@ -35,6 +35,7 @@ from tensordict import TensorDictBase
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 import fireevac
+from fireevac.config import SimConfig
 from fireevac.train.checkpoint import (
     FORMAT,
     FORMAT_VERSION,
@@ -49,7 +50,7 @@ from fireevac.train.checkpoint import (
 from fireevac.train.collector import EpisodeStats, RolloutCollector
 from fireevac.train.config import TrainConfig, configure_threads, make_optimizer, usable_threads
 from fireevac.train.diagnostics import rescuer_motion
-from fireevac.train.evaluation import evaluate_checkpoint
+from fireevac.train.evaluation import Validation
 from fireevac.train.loss import LossSettings, memory_of, ppo_loss
 from fireevac.train.model import (
     MEMORY_GRID,
@@ -68,9 +69,10 @@ from fireevac.train.torchrl_env import FireEvacTorchEnv
 # ----------------------------------------------------------------------------
 # builders
 # ----------------------------------------------------------------------------
-def make_env(cfg: TrainConfig, seed: int | None = None) -> FireEvacTorchEnv:
-    """The batched TorchRL environment of the training distribution (Env-I)."""
-    return FireEvacTorchEnv(cfg.num_envs, cfg.map, cfg.scenario, cfg.sim_config(), seed=seed)
+def make_env(cfg: TrainConfig, sim_config: SimConfig, seed: int | None = None) -> FireEvacTorchEnv:
+    """The batched TorchRL environment of the training distribution (Env-I); ``sim_config`` is
+    ``cfg.sim_config()``, built once per run."""
+    return FireEvacTorchEnv(cfg.num_envs, cfg.map, cfg.scenario, sim_config, seed=seed)
 
 
 def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
@@ -78,9 +80,7 @@ def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
     the env's team: ``ActorCritic`` or ``fireevac.train.team_model.TeamActorCritic``)."""
     from fireevac.train.team_model import build_actor_critic
 
-    sim = env.sim
-    grid = (sim.grid_channels, sim.H, sim.W)
-    return build_actor_critic(sim.vector_size, grid, sim.action_low, sim.action_high, cfg.model, sim.layout.rescuers)
+    return build_actor_critic(env.sim.layout, (env.sim.H, env.sim.W), cfg.model)
 
 
 def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
@@ -147,8 +147,9 @@ class Trainer:
         if cfg.init_checkpoint and not resume:
             init = load_checkpoint(cfg.init_checkpoint)
             cfg = self.cfg = with_init_model(cfg, init)
-        cfg = self.cfg = with_resolved_architecture(cfg)
-        self.env = make_env(cfg, seed=run_seed)
+        self.sim_config = sim_config = cfg.sim_config()  # the run's simulation, built once
+        cfg = self.cfg = with_resolved_architecture(cfg, sim_config)
+        self.env = make_env(cfg, sim_config, seed=run_seed)
         self.model = make_model(cfg, self.env)
         if init is not None:
             check_shapes(init, shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size))
@@ -163,10 +164,10 @@ class Trainer:
             self.optim.load_state_dict(resume["optimizer"])
             if "torch_rng" in resume:
                 torch.set_rng_state(resume["torch_rng"])
-        if cfg.collector == "ray":  # Ray actors collect, this process learns (issue 13)
+        if cfg.collector == "ray":  # Ray actors collect, this process learns
             from fireevac.train.ray_collect import RayRolloutCollector
 
-            self.collector = RayRolloutCollector(cfg, self.model, seed=run_seed)
+            self.collector = RayRolloutCollector(cfg, sim_config, self.model, seed=run_seed)
         else:
             self.collector = RolloutCollector(self.env, self.model, cfg.frames_per_batch)
         L = cfg.seq_len or cfg.rollout_len
@@ -185,6 +186,7 @@ class Trainer:
         self._csv_writer = csv.writer(self._csv)
         if new_csv:
             self._csv_writer.writerow(["frames", "wall_time", "tag", "value"])
+        self.validation = Validation(sim_config, cfg.map, cfg.scenario, cfg.eval_episodes, cfg.eval_seed)
         self.last_eval: dict[str, float] = {}
         self.best: dict[str, float] = dict(resume.get("best", {})) if resume else {}
         self.recent_win: list[float] = []
@@ -224,16 +226,14 @@ class Trainer:
 
     # -- evaluation ---------------------------------------------------------
     def evaluate(self, path: Path | None = None, strict: bool = True) -> dict[str, float]:
-        """Env-I metrics of the checkpoint ``path`` (written now if None) through the evaluation harness.
-        With ``strict=False`` a failing evaluation is reported on stderr and training goes on."""
+        """Env-I metrics of the network as it is now, through the evaluation harness
+        (:class:`~fireevac.train.evaluation.Validation`); ``path`` is its checkpoint (written now if None),
+        exported as the run's policy when it is the best so far.  With ``strict=False`` a failing
+        evaluation is reported on stderr and training goes on."""
         if path is None:
             path = self.checkpoint()
-        cfg = self.cfg
         try:
-            res = evaluate_checkpoint(
-                path, base=cfg.sim_config(), map=cfg.map, scenario=cfg.scenario, episodes=cfg.eval_episodes,
-                seed=cfg.eval_seed,
-            )  # fmt: skip
+            res = self.validation.evaluate(self.model)
         except Exception as e:
             if strict:
                 raise
@@ -253,8 +253,8 @@ class Trainer:
     @property
     def selection_metric(self) -> str:
         """The evaluation metric ``select_best`` maximises: the win rate, or with several evacuees the
-        rescued share (the harness's crowd metric, ``fireevac.train.evaluation.evaluate_checkpoint``)."""
-        return "win_rate" if self.cfg.sim_config().n_evacuees == 1 else "rescued_share"
+        rescued share (the harness's crowd metric, ``fireevac.train.evaluation.Validation``)."""
+        return "win_rate" if self.sim_config.n_evacuees == 1 else "rescued_share"
 
     @property
     def policy_path(self) -> Path:
@@ -276,7 +276,7 @@ class Trainer:
         if self.cfg.progress:
             print("fireevac train: imitation warm start (behaviour cloning + DAgger from the scripted team)",
                   file=sys.stderr, flush=True)  # fmt: skip
-        metrics = warm_start(self.model, self.cfg.sim_config(), self.cfg.imitation_config())
+        metrics = warm_start(self.model, self.sim_config, self.cfg.imitation_config())
         self.model.train()
         self.warm_start_metrics = {k: float(v) for k, v in metrics.items()}
         for k, v in self.warm_start_metrics.items():
@@ -353,7 +353,7 @@ class Trainer:
         names = self.env.sim.layout.action_names
         for name, v in zip(names, sums.get("action_scale", torch.zeros(0)).tolist(), strict=False):
             losses[f"action_scale/{name}"] = v / max(n, 1)
-        moved = rescuer_motion(observed, b["is_init"], self.model.grid_shape)
+        moved = rescuer_motion(observed, b["is_init"], self.env.sim.layout.obs, self.model.grid_size)
         for name, v in zip(self.env.sim.layout.rescuer_names, moved.tolist(), strict=True):
             losses[f"moved/{name}"] = v
         losses["updates"] = float(n)

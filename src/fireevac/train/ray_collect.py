@@ -1,4 +1,4 @@
-"""Experience collection on Ray: ``fireevac train --set collector=ray --set num_collectors=N`` (issue 13, point 3).
+"""Experience collection on Ray: ``fireevac train --set collector=ray --set num_collectors=N``.
 
 ``num_collectors`` Ray actors, one CPU each, on this machine or anywhere in a Ray cluster
 (``ray_address``), each simulate ``num_envs / num_collectors`` of the training environments with
@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
+from fireevac.config import SimConfig
 from fireevac.train.collector import EpisodeStats, RolloutCollector
 from fireevac.train.config import TrainConfig
 
@@ -43,14 +44,16 @@ def actor_seed(seed: int, index: int) -> int:
 class CollectorActor:
     """What one Ray actor holds: ``num_envs`` environments, a copy of the network, a local collector."""
 
-    def __init__(self, config: dict, model: Any, num_envs: int, frames_per_batch: int, seed: int):
+    def __init__(
+        self, where: tuple[str, str, Any], model: Any, num_envs: int, frames_per_batch: int, seed: int
+    ):  # fmt: skip
+        """``where``: the map, the scenario and the ``SimConfig`` of the learner's run."""
         from fireevac.train.config import configure_threads
         from fireevac.train.torchrl_env import FireEvacTorchEnv
 
-        cfg = TrainConfig.from_dict(config)
         configure_threads(1, 1)  # the actor reserved one CPU
         torch.manual_seed(seed)
-        env = FireEvacTorchEnv(num_envs, cfg.map, cfg.scenario, cfg.sim_config(), seed=seed)
+        env = FireEvacTorchEnv(num_envs, *where, seed=seed)
         self.model = model  # a copy of the learner's network (the weights follow before every batch)
         self.collector = RolloutCollector(env, self.model, frames_per_batch)
 
@@ -68,7 +71,7 @@ class RayRolloutCollector:
     """The :class:`~fireevac.train.collector.RolloutCollector` interface (``collect``, ``shutdown``,
     ``num_envs``, ``steps``, ``frames_per_batch``) over ``cfg.num_collectors`` Ray actors."""
 
-    def __init__(self, cfg: TrainConfig, model: Any, seed: int):
+    def __init__(self, cfg: TrainConfig, sim_config: SimConfig, model: Any, seed: int):
         from fireevac.distributed.cluster import RayConfig, require_ray, start_ray
 
         ray = require_ray("--set collector=ray")
@@ -86,9 +89,9 @@ class RayRolloutCollector:
                 "lower num_collectors or add nodes"
             )
         remote = ray.remote(num_cpus=1, max_restarts=0)(CollectorActor)
-        config, net = cfg.to_dict(), ray.put(model)
+        where, net = (cfg.map, cfg.scenario, sim_config), ray.put(model)
         self._actors = [
-            remote.remote(config, net, cfg.num_envs // n, cfg.frames_per_batch // n, actor_seed(seed, i))
+            remote.remote(where, net, cfg.num_envs // n, cfg.frames_per_batch // n, actor_seed(seed, i))
             for i in range(n)
         ]
 

@@ -1,5 +1,5 @@
 """The learned team of any size: a recurrent actor-critic over a permutation-equivariant encoding of the
-rescuers and the sighted evacuees (issue 11, point 5; ``model.architecture = "team"``).
+rescuers and the sighted evacuees (``model.architecture = "team"``).
 
 The paper's network (:class:`fireevac.train.model.ActorCritic`, ``"joint"``) reads the observation
 vector as one flat list and gives the D joint action numbers from one head: its weights are tied to
@@ -47,7 +47,7 @@ from fireevac.core.layout import (
     RESCUER_ACTION,
     RESCUER_KINDS,
     TERRAIN_CHANNELS,
-    ObservationLayout,
+    Layout,
 )
 from fireevac.train.model import (
     EMBED,
@@ -81,29 +81,22 @@ def resolve_architecture(architecture: str, rescuers: tuple[str, ...] | list[str
     return "joint" if (tuple(rescuers), int(n_evacuees)) == DEFAULT_TEAM else "team"
 
 
-def with_resolved_architecture(cfg):
-    """A ``TrainConfig`` with ``model.architecture`` resolved for its team ("auto" becomes "joint" or
-    "team"), as a run records it in ``config.yaml`` and its checkpoints."""
-    sim = cfg.sim_config()
+def with_resolved_architecture(cfg, sim):
+    """A ``TrainConfig`` with ``model.architecture`` resolved for the team of ``sim`` (its ``SimConfig``,
+    ``cfg.sim_config()``): "auto" becomes "joint" or "team", as a run records it in ``config.yaml`` and its
+    checkpoints."""
     arch = resolve_architecture(cfg.model.architecture, sim.rescuers, sim.n_evacuees)
     return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture=arch))
 
 
-def build_actor_critic(
-    vector_size: int,
-    grid_shape: tuple[int, int, int],
-    action_low: torch.Tensor,
-    action_high: torch.Tensor,
-    cfg: ModelConfig,
-    rescuers: tuple[str, ...] | list[str],
-) -> ActorCritic:
-    """The network ``cfg.architecture`` names for a team of ``rescuers`` (kinds in team order); its
-    ``cfg`` holds the resolved architecture."""
-    n_evacuees = ObservationLayout.from_shapes(vector_size, grid_shape[0]).n_evacuees
-    cfg = dataclasses.replace(cfg, architecture=resolve_architecture(cfg.architecture, rescuers, n_evacuees))
+def build_actor_critic(layout: Layout, grid_size: tuple[int, int], cfg: ModelConfig) -> ActorCritic:
+    """The network ``cfg.architecture`` names for the team and observation of ``layout`` (the simulator's,
+    ``Sim.layout``) on a map of ``grid_size`` (H, W) cells; its ``cfg`` holds the resolved architecture."""
+    arch = resolve_architecture(cfg.architecture, layout.rescuers, layout.n_evacuees)
+    cfg = dataclasses.replace(cfg, architecture=arch)
     if cfg.architecture == "joint":
-        return ActorCritic(vector_size, grid_shape, action_low, action_high, cfg)
-    return TeamActorCritic(vector_size, grid_shape, action_low, action_high, cfg, rescuers)
+        return ActorCritic(layout, grid_size, cfg)
+    return TeamActorCritic(layout, grid_size, cfg)
 
 
 class TeamEncoder(nn.Module):
@@ -112,24 +105,16 @@ class TeamEncoder(nn.Module):
     memory_vector = 0
     """It reads no observation memory (``ModelConfig.memory`` is for the joint network)."""
 
-    def __init__(
-        self,
-        vector_size: int,
-        grid_shape: tuple[int, int, int],
-        cfg: ModelConfig,
-        rescuers: tuple[str, ...],
-        action_size: int = 0,
-    ):
+    def __init__(self, team: Layout, grid_size: tuple[int, int], cfg: ModelConfig, action_size: int = 0):
         super().__init__()
         if not (len(cfg.cnn_channels) == len(cfg.cnn_kernels) == len(cfg.cnn_strides)) or not cfg.cnn_channels:
             raise ValueError("cnn_channels, cnn_kernels and cnn_strides must be non-empty and of equal length")
-        channels, H, W = grid_shape
-        self.layout = layout = ObservationLayout.from_shapes(vector_size, channels)
+        H, W = grid_size
+        self.layout = layout = team.obs
+        rescuers = team.rescuers
         self.M, self.N = M, N = layout.n_rescuers, layout.n_evacuees
         if M < 1 or N < 1:
-            raise ValueError(f"vector of {vector_size} and grid of {channels} channels hold no rescuer or no evacuee")
-        if len(rescuers) != M or any(k not in RESCUER_KINDS for k in rescuers):
-            raise ValueError(f"rescuers {tuple(rescuers)} do not fit an observation of {M} rescuers")
+            raise ValueError(f"a team of {M} rescuers and {N} evacuees has no rescuer or no evacuee")
         # grid: terrain (optional), the union of the fields of view, the fire seen so far
         self.terrain = cfg.terrain_channels
         n_in = c_in = (TERRAIN_CHANNELS if self.terrain else 0) + 2
@@ -144,7 +129,7 @@ class TeamEncoder(nn.Module):
             raise ValueError(f"the convolutions reduce the {H}x{W} grid to nothing")
         self.grid_fc = nn.Sequential(nn.Linear(n_flat, cfg.cnn_out), nn.ReLU())
         # rows
-        self.relative = RelativeFeatures(vector_size, grid_shape) if cfg.relative_features else None
+        self.relative = RelativeFeatures(layout, grid_size) if cfg.relative_features else None
         pair_extra = self.relative.size // (M * N) if self.relative is not None else 0
         self.register_buffer(
             "kind", torch.tensor([[float(k == kind) for kind in RESCUER_KINDS] for k in rescuers])
@@ -212,18 +197,13 @@ class TeamTrunk(RecurrentTrunk):
     the encoder output (with the skip connection) and the M rescuer tokens, flattened."""
 
     def __init__(
-        self,
-        vector_size: int,
-        grid_shape: tuple[int, int, int],
-        cfg: ModelConfig,
-        rescuers: tuple[str, ...],
-        action_low: torch.Tensor,
+        self, team: Layout, grid_size: tuple[int, int], cfg: ModelConfig, action_low: torch.Tensor,
         action_high: torch.Tensor,
-    ):
+    ):  # fmt: skip
         TensorDictModuleBase.__init__(self)
         low = torch.as_tensor(action_low, dtype=torch.float32)
         high = torch.as_tensor(action_high, dtype=torch.float32)
-        self.encoder = TeamEncoder(vector_size, grid_shape, cfg, rescuers, int(low.numel()))
+        self.encoder = TeamEncoder(team, grid_size, cfg, int(low.numel()))
         if self.encoder.action_size:
             self.register_buffer("prev_mid", (high + low) / 2)
             self.register_buffer("prev_half", (high - low) / 2)
@@ -303,29 +283,15 @@ class TeamActorCritic(ActorCritic):
     """The team's recurrent actor-critic for any team (see the module docstring); ``ActorCritic``'s
     interface and methods (``act``, ``evaluate``, ``initial_state``), its own trunk and heads."""
 
-    def __init__(
-        self,
-        vector_size: int,
-        grid_shape: tuple[int, int, int],
-        action_low: torch.Tensor,
-        action_high: torch.Tensor,
-        cfg: ModelConfig | None = None,
-        rescuers: tuple[str, ...] | list[str] = ("hlr", "llr"),
-    ):
+    def __init__(self, layout: Layout, grid_size: tuple[int, int], cfg: ModelConfig | None = None):
         nn.Module.__init__(self)
         cfg = cfg or ModelConfig()
         if cfg.memory:
             raise ValueError("model.memory is an input of the joint network only (model.architecture=joint)")
         self.cfg = cfg = dataclasses.replace(cfg, architecture="team")
-        self.rescuers = rescuers = tuple(rescuers)
-        low = torch.as_tensor(action_low, dtype=torch.float32)
-        high = torch.as_tensor(action_high, dtype=torch.float32)
-        if low.ndim != 1 or low.shape != high.shape or not bool((high > low).all()):
-            raise ValueError("action bounds must be 1-D, of equal length, with high > low")
-        self.register_buffer("action_low", low)
-        self.register_buffer("action_high", high)
-        self.vector_size, self.grid_shape, self.action_size = vector_size, tuple(grid_shape), low.numel()
-        self.trunk = TeamTrunk(vector_size, self.grid_shape, cfg, rescuers, low, high)
+        self.rescuers = rescuers = layout.rescuers
+        low, high = self._set_shapes(layout, grid_size)
+        self.trunk = TeamTrunk(layout, self.grid_size, cfg, low, high)
         G = self.trunk.global_size
         self.actor_head = TeamActorHead(G, self.trunk.token_size, rescuers, cfg.head_hidden, gain=0.01)
         with torch.no_grad():
