@@ -608,3 +608,33 @@ def test_noise_anneal_caps_the_action_scale_and_checkpoints_record_it(tmp_path):
         TrainConfig(noise_anneal_to=1e-4)
     with pytest.raises(ConfigError, match="collector=local"):
         TrainConfig(noise_anneal_start=0.5, collector="ray")
+
+
+def test_validation_of_the_network_in_memory_equals_its_checkpoint_and_runs_the_panic_conditions_once(
+    tmp_path, monkeypatch
+):
+    """The trainer's evaluation takes the network as it is: the same numbers as its checkpoint file
+    evaluated through the registry, the conditions without rescuers run at the first evaluation only,
+    and the network's training mode kept."""
+    import fireevac.eval.runner as runner
+    from fireevac.eval import EvalConfig, evaluate_cell
+    from fireevac.eval.scenarios import EvalError
+    from fireevac.train.evaluation import Validation, cell_metrics
+    from fireevac.train.imitation import save_checkpoint
+
+    sim = Sim(1)
+    model = _model(sim).train()
+    path = save_checkpoint(model, TrainConfig(), tmp_path / "net.pt")
+    ec = EvalConfig(episodes=6, seed=40, batch_size=6)
+    from_file = cell_metrics(evaluate_cell(str(path), "I", 0.0, eval_config=ec, base=SimConfig()))
+    ran: list[str] = []
+    run_condition = runner.run_condition
+    monkeypatch.setattr(runner, "run_condition", lambda cond, *a, **k: ran.append(cond) or run_condition(cond, *a, **k))
+    validation = Validation(SimConfig(), episodes=6, seed=40)
+    assert validation.evaluate(model) == from_file
+    assert validation.evaluate(model) == from_file
+    assert sorted(ran) == ["panic", "rational", "rescue", "rescue"]
+    assert model.training
+    with pytest.raises(EvalError, match="other seeds"):
+        evaluate_cell(lambda s: TrainedTeam(model, s), "I", 0.0, eval_config=EvalConfig(episodes=6, seed=41),
+                      baselines=validation._baselines)  # fmt: skip
