@@ -1,4 +1,4 @@
-"""Training throughput of recurrent PPO: frames per second including the PPO updates (issues 4 and 10).
+"""Training throughput of recurrent PPO: frames per second including the PPO updates.
 
 Runs ``Trainer.iterate`` (collect ``frames_per_batch`` frames, then
 ``num_epochs`` passes of sub-batch updates, the paper's hyperparameters) for
@@ -9,13 +9,11 @@ reports:
 - ``collect_frames_per_s`` and ``update_s_per_batch``: the two phases;
 - the load average before and after, since the machine is shared.
 
-In the same run (issue 10, point 5), unless ``--baseline none`` /
-``--sb3 none``, in subprocesses alternating with this tree so that all three
-see the same machine load:
+In the same run, unless ``--baseline none`` / ``--sb3 none``, in subprocesses
+alternating with this tree so that all three see the same machine load:
 
-- the same benchmark of the commit before issue 10 (``BASELINE_REV``, checked
-  out with ``git archive`` into a temporary folder: TorchRL's ``Collector`` and
-  ``ClipPPOLoss``);
+- the same benchmark of another commit (``--baseline REV``, default
+  ``BASELINE_REV``, checked out with ``git archive`` into a temporary folder);
 - SB3-contrib's ``RecurrentPPO`` (``MultiInputLstmPolicy``) on
   ``fireevac.JointEnv`` with the same batch settings: 64 envs x 16 steps per
   1024-frame batch, sub-batches of 256, 10 epochs, the paper's gamma, lambda,
@@ -28,6 +26,7 @@ Usage::
 
     python benchmarks/bench_train.py                   # this tree, the baseline and SB3, 2 rounds
     python benchmarks/bench_train.py --baseline none --sb3 none --iterations 10 --set num_envs=32 --json
+    python benchmarks/bench_train.py --baseline e2235b8 --sb3 none   # against the Numba LSTM recurrence
 """
 
 from __future__ import annotations
@@ -48,7 +47,7 @@ import torch
 DEFAULT_ITERATIONS = 5
 """Timed PPO iterations (after one warm-up iteration)."""
 BASELINE_REV = "f388ae2"
-"""The commit measured against by default: the last one before issue 10 (TorchRL's collector and loss)."""
+"""The commit measured against by default: the last one with TorchRL's ``Collector`` and ``ClipPPOLoss``."""
 DEFAULT_ROUNDS = 2
 """Alternating rounds (this tree, the baseline) of the comparison; SB3 runs in the first only."""
 SB3_ITERATIONS = 2
@@ -189,8 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="TrainConfig override, as for fireevac train")  # fmt: skip
     p.add_argument("--baseline", default=BASELINE_REV, metavar="REV",
-                   help=f"commit to compare with in the same run (default {BASELINE_REV}, the last one before "
-                        "issue 10); 'none' to skip")  # fmt: skip
+                   help=f"commit to compare with in the same run (default {BASELINE_REV}, the last one with "
+                        "TorchRL's collector and loss); 'none' to skip")  # fmt: skip
     p.add_argument(
         "--sb3",
         default="yes",
@@ -249,6 +248,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
+    print_summary(cfg, res, baseline)
+    return 0
+
+
+def print_summary(cfg: Any, res: dict[str, Any], baseline: str | None) -> None:
+    """The benchmark's result ``res`` for the settings ``cfg`` as text."""
     print(
         f"recurrent PPO, {cfg.num_envs} envs, {cfg.frames_per_batch} frames/batch, {cfg.num_epochs} epochs of "
         f"{cfg.sub_batch_size}-frame sub-batches: {res['frames_per_s']:.0f} frames/s including updates\n"
@@ -266,8 +271,8 @@ def main(argv: list[str] | None = None) -> int:
         if "sb3" in med:
             print(f"    SB3-contrib RecurrentPPO on JointEnv {med['sb3']:8.0f} frames/s  (this tree: "
                   f"{cmp_['ratio_to_sb3']:.1f}x)")  # fmt: skip
-    print(f"  load average {load0} -> {res['loadavg_after']} on {res['cpu_count']} CPUs (shared machine)")
-    return 0
+    load = f"{res['loadavg_before']} -> {res['loadavg_after']}"
+    print(f"  load average {load} on {res['cpu_count']} CPUs (shared machine)")
 
 
 if __name__ == "__main__":
