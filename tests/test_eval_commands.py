@@ -14,7 +14,8 @@ from PIL import Image
 
 from fireevac import cli
 from fireevac.cli import UsageError
-from fireevac.eval import commands, tables
+from fireevac.cli import evaluate as commands
+from fireevac.eval import tables
 from fireevac.eval.metrics import CROWD_METRICS, JSON_EXTRAS, STAT_METRICS, mean_se, ratio_of_means
 from fireevac.eval.plots import sweep_positions
 from fireevac.eval.reproduce import ARTEFACTS
