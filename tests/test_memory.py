@@ -1,5 +1,4 @@
-"""The observation memory (``fireevac.train.memory``): an input encoding computed from observations only
-(issue 10)."""
+"""The observation memory (``fireevac.train.memory``): an input encoding computed from observations only."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``fireevac import-osm``: OpenStreetMap extracts as maps and scenarios (issue 12).
+"""``fireevac import-osm``: OpenStreetMap extracts as maps and scenarios (docs/osm.md).
 
 Hand-made ``.osm`` snippets check the tag table (a building, an alley, a park with trees, an
 assembly point, indoor spaces); the shipped real extract ``tests/data/helsinki-kluuvi.osm.pbf``

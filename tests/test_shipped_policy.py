@@ -1,4 +1,4 @@
-"""The shipped trained policy (issue 4, points 6 and 7): made by ``fireevac train`` with the default
+"""The shipped trained policy (src/fireevac/data/policies/trained.md): made by ``fireevac train`` with the default
 config, and as good as its record says."""
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def scratch() -> dict:
 
 
 def test_ppo_scratch_is_the_papers_ppo_from_random_weights(scratch):
-    """``--policy ppo-scratch`` (issue 10, point 4): no warm start of any kind, the paper's hyperparameters,
+    """``--policy ppo-scratch``: no warm start of any kind, the paper's hyperparameters,
     at most 5 M frames, and a record beside it."""
     made = TrainConfig.from_dict(scratch["config"])
     assert made.warm_start == "none" and made.init_checkpoint is None, "ppo-scratch was trained with a warm start"

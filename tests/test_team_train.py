@@ -1,4 +1,4 @@
-"""The learned team of any size (issue 11, point 5): ``model.architecture``, the team network's
+"""The learned team of any size (spec section 7): ``model.architecture``, the team network's
 permutation equivariance and recurrent modes, its checkpoints, and a smoke run of a 3-rescuer,
 4-evacuee team trained and evaluated."""
 

@@ -45,7 +45,7 @@ COLLECTORS = ("local", "ray")
 """Values of ``TrainConfig.collector``."""
 LEGACY_MODEL_SETTINGS: dict[str, Any] = {"previous_action": False, "architecture": "joint"}
 """Model settings added after checkpoints were first written, with the value that describes a checkpoint
-written before them: no previous-action input (spec v2), the joint network (issue 11)."""
+written before them: no previous-action input (spec v2), the joint network (before ``model.architecture = "team"``)."""
 TEAM_KEYS = ("rescuers", "n_evacuees")
 """Simulation settings that ``--set`` also takes without the ``sim.`` prefix (``--set rescuers=hlr,llr,llr
 --set n_evacuees=4``, as in every command)."""
@@ -96,9 +96,8 @@ class ImitationConfig:
     predicts the values PPO sees)."""
     dagger_rounds: int = 8
     """DAgger rounds after the first fit: the network drives, the scripted team labels, the data is
-    aggregated and the fit continues.  With the v1 evacuee the network-driven (sampled) win rate rose
-    0.42, 0.50, 0.65 over 3 rounds; with the v2 evacuee (issue 9) 0.17, 0.25, 0.42, 0.51 over 4 and
-    still rising, so 8 (docs/training.md, "The shipped policy")."""
+    aggregated and the fit continues.  The network-driven win rate was still rising after 4 rounds
+    with the v2 evacuee, so 8 (docs/training.md, "The shipped policy", has the series)."""
     dagger_frames: int = 50_000
     """Frames collected per DAgger round."""
     dagger_epochs: int = 5
@@ -252,8 +251,8 @@ class TrainConfig:
     keep_checkpoints: int = 3
     """Periodic checkpoints kept in the run folder (older ones are deleted), at least 1."""
     torch_threads: int = 2
-    """Threads PyTorch may use, at most the available cores (2: 1,217 against 1,012 frames/s with 1 on
-    the 2-core development machine, measured before issue 10's lean trainer)."""
+    """Threads PyTorch may use, at most the available cores (2 on the 2-core machine: docs/training.md,
+    "Throughput")."""
     sim_threads: int = 2
     """Threads the Numba kernels of the simulation may use, at most the available cores (collection and
     updates alternate, so both phases can use every core)."""
@@ -480,7 +479,7 @@ def _need(cond: bool, key: str, message: str) -> None:
 
 
 # ----------------------------------------------------------------------------
-# the allowed values of every number (issue 15, point 4; the walker: fireevac.config.check_numbers)
+# the allowed values of every number (the walker: fireevac.settings.check_numbers)
 # ----------------------------------------------------------------------------
 MAX_FRAMES = 10**12
 """Largest frame count a setting may hold (``total_frames``, intervals): 30 years at 1,000 frames/s."""
