@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fireevac.config import ConfigError, SimConfig
-from fireevac.core.kernels import freeze_probability, panic_update, pulled_heading
+from fireevac.core.evacuee import freeze_probability, panic_update, pulled_heading
 from fireevac.core.outcome import SELF
 from fireevac.core.sim import Sim
 from fireevac.envs import VectorEnv

@@ -13,7 +13,7 @@ import pytest
 from fireevac import cli
 from fireevac.cli import make_policy
 from fireevac.config import SimConfig
-from fireevac.core import kernels
+from fireevac.core import evacuee
 from fireevac.core.outcome import MODE_NAMES
 from fireevac.core.sim import Sim
 from fireevac.policies.base import RandomTeam
@@ -140,7 +140,7 @@ def test_recorded_panic_factors_are_the_inputs_of_the_cores_panic_update():
         sim.step(rng.uniform(sim.action_low, sim.action_high, size=(1, sim.action_size)), auto_reset=False)
         f = sim.state.panic_factors[0, 0]
         if np.isfinite(f).all():
-            assert sim.state.panic[0, 0] == kernels.panic_update(before, *f)
+            assert sim.state.panic[0, 0] == evacuee.panic_update(before, *f)
             updated += 1
         else:  # no update: the evacuee was guided, intercepted by this step's moves, safe or dead
             assert MODE_NAMES[sim.state.mode[0, 0]] != "self"

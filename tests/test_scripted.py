@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from fireevac.config import EvacueeConfig, SimConfig
+from fireevac.core.evacuee import evacuee_params, freeze_probability, panic_update
 from fireevac.core.grid import DC, DCOST, DR, descend, distance_field
-from fireevac.core.kernels import freeze_probability, panic_update
 from fireevac.core.sim import Sim
 from fireevac.eval.scenarios import whole_map_radius
 from fireevac.policies.base import RandomTeam, TeamPolicy
@@ -264,20 +264,20 @@ def _propagate_one_cell(P, panic, u, *, freeze_panic=1.0, freeze_exponent=1.0, f
     d2 = d4 = 0.2 and no fire.  Returns (new cell, new panic) and the centre cell."""
     H = W = 9
     n, c0 = H * W, 4 * W + 4
+    ev = EvacueeConfig(herd_turn_std=0.0, d2_mean=0.2, d2_std=0.0, d4_mean=0.2, d4_std=0.0, freeze_speed=0.3,
+                       freeze_panic=freeze_panic, freeze_exponent=freeze_exponent, freeze_max=freeze_max,
+                       max_turn=math.pi / 2)  # fmt: skip
     z = np.zeros((1, 3 * P))
     cell, goal = np.full((1, P), c0, dtype=np.int64), np.zeros((1, P), dtype=np.int64)
     herd = np.zeros((1, P))
     no_fire = np.zeros((1, n), dtype=np.bool_)
     ox, oy = np.ones((1, n), dtype=np.float32), np.zeros((1, n), dtype=np.float32)
     d1 = np.full((1, n), 0.25, dtype=np.float32)
-    new_cell, new_herd, new_panic = np.empty_like(cell), np.empty_like(herd), np.empty_like(herd)
-    propagate_particles(
-        cell, goal, herd, np.asarray(panic, dtype=np.float64).reshape(1, P), z,
-        np.asarray(u, dtype=np.float64).reshape(1, P), no_fire, no_fire, np.ones(n, dtype=np.bool_), ox, oy, d1, H,
-        W, 0.0, True, 0.2, 0.0, 0.2, 0.0, 0.3, freeze_panic, freeze_exponent, freeze_max, math.pi / 2, new_cell,
-        new_herd, new_panic,
-    )  # fmt: skip
-    return new_cell[0], new_panic[0], c0
+    out = np.empty_like(cell), np.empty_like(herd), np.empty_like(herd)
+    noise = z, np.asarray(u, dtype=np.float64).reshape(1, P)
+    propagate_particles(evacuee_params(ev, H, W), cell, goal, herd, np.asarray(panic, dtype=np.float64).reshape(1, P),
+                        noise, no_fire, no_fire, np.ones(n, dtype=np.bool_), (ox, oy), d1, H, W, out)  # fmt: skip
+    return out[0][0], out[2][0], c0
 
 
 def test_particles_freeze_with_the_cores_panic_rule():

@@ -25,7 +25,8 @@ def test_params_carry_the_config_by_name() -> None:
     p = build_params(cfg, 25, 25)
     assert (p.max_steps, p.llr_speed, p.c_capture, p.stop_on_capture) == (37, 4, 3.5, False)
     assert p.alpha == cfg.alpha == 0.25
-    assert p.diagonal == np.hypot(24, 24)
+    assert p.evacuee.diagonal == np.hypot(24, 24)
+    assert p.evacuee.d2_mean == cfg.evacuee.d2_mean and p.evacuee.rescuer_memory == cfg.evacuee.rescuer_memory
 
 
 def test_sim_holds_structured_state_params_and_tables() -> None:

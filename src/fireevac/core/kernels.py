@@ -2,7 +2,8 @@
 
 Every rule of the model is written once, here or in the leaf modules it
 imports (``grid``: shortest paths; ``vision``: line of sight; ``rng``: random
-streams; ``fire``: fire spread; ``outcome``: the outcome rule).  ``sim.py``
+streams; ``fire``: fire spread; ``outcome``: the outcome rule; ``evacuee``: the
+evacuee's decision).  ``sim.py``
 owns the arrays and calls :func:`reset_kernel`, :func:`step_kernel` and
 :func:`write_obs`.  Kernels take the structured arguments of ``state.py``:
 ``S`` (:class:`~fireevac.core.state.State`), ``P``
@@ -22,9 +23,10 @@ A step of env ``b`` is a short sequence of named phases:
 4. :func:`casualties`, then :func:`observe` (fields of view, sightings, the
    shared fire map, the hazard clock), :func:`reward` and :func:`terminate`.
 
-The evacuee's own decision rules (:func:`panic_update`, :func:`mix_velocity`,
-:func:`choose_move`) are pure functions of their inputs, so the scripted
-team's belief can run the very same rules on what it knows.
+The self-evacuating evacuee's decision (panic, freezing, the mix of v_opt and the herd, the
+move) is :func:`fireevac.core.evacuee.evacuee_step`, a pure function of its inputs: the kernels
+feed it the truth (:func:`self_evacuation_move`), and the scripted team's belief runs the very
+same function on what it knows.
 
 Grids are flattened: cell ``(r, c)`` is index ``r * W + c``.  Angles use
 ``x = col`` (east) and ``y = -row`` (north), counter-clockwise.
@@ -45,15 +47,14 @@ from numba.core import types as nbtypes
 from numba.experimental import structref
 from numba.extending import intrinsic
 
+from fireevac.core.evacuee import Perception, evacuee_step, exit_distance_factor, herd_turn
 from fireevac.core.grid import (
     DANG,
     DC,
     DCOST,
     DR,
     INF,
-    angle_diff,
     astar,
-    can_step,
     descend,
     distance_field,
     field_is_exact,
@@ -215,57 +216,6 @@ def nearest_llr_distance(S, T, b, e):
             dc = S.resc_pos[b, m, 1] - S.evac_pos[b, e, 1]
             best = min(best, math.sqrt(dr**2 + dc**2))
     return best
-
-
-@njit(cache=True)
-def panic_update(gamma, d1, d2, d3, d4, calm):
-    """Trivedi & Rao's panic recursion gamma(t) = (gamma(t-1) + delta(t)) / 2 with
-    delta(t) = mean(d1..d4), lowered by ``calm`` (clipped at 0) when a rescuer is in
-    view (spec section 3, v2; ``calm = 0`` is the v1 rule)."""
-    return 0.5 * (gamma + max(0.0, 0.25 * (d1 + d2 + d3 + d4) - calm))
-
-
-@njit(cache=True)
-def freeze_probability(gamma, freeze_panic, freeze_exponent, freeze_max):
-    """Probability that an evacuee with panic ``gamma`` freezes this step (spec section 3,
-    v2): ``p_max * clip((gamma - g_f) / (1 - g_f), 0, 1) ** k``, 0 while ``gamma <= g_f``."""
-    if gamma <= freeze_panic or freeze_panic >= 1.0:
-        return 0.0
-    return freeze_max * min(1.0, (gamma - freeze_panic) / (1.0 - freeze_panic)) ** freeze_exponent
-
-
-@njit(cache=True)
-def pulled_heading(hx, hy, tx, ty, pull):
-    """The herd heading (hx, hy) pulled toward the unit vector (tx, ty) to a remembered
-    rescuer with weight ``pull``, normalised (spec section 3, v2); (0, 0) if they cancel."""
-    x, y = (1.0 - pull) * hx + pull * tx, (1.0 - pull) * hy + pull * ty
-    norm = math.sqrt(x * x + y * y)
-    if norm <= 1e-9:
-        return 0.0, 0.0
-    return x / norm, y / norm
-
-
-@njit(cache=True)
-def mix_velocity(gamma, ox, oy, hx, hy):
-    """The evacuee's desired velocity: (1 - gamma) v_opt + gamma v_herd."""
-    return (1.0 - gamma) * ox + gamma * hx, (1.0 - gamma) * oy + gamma * hy
-
-
-@njit(cache=True)
-def choose_move(passable, H, W, r, c, vx, vy, freeze_speed, max_turn):
-    """The direction the evacuee steps in for desired velocity (vx, vy), or -1:
-    it freezes below ``freeze_speed``; otherwise the steppable neighbour
-    closest in angle to v, within ``max_turn`` of it (spec section 3)."""
-    speed = math.sqrt(vx * vx + vy * vy)
-    best_k = -1
-    if speed >= freeze_speed:
-        va = math.atan2(vy, vx)
-        best = INF
-        for k in range(8):
-            ad = angle_diff(DANG[k], va)
-            if ad <= max_turn + 1e-9 and ad < best - 1e-12 and can_step(passable, H, W, r, c, k):
-                best, best_k = ad, k
-    return best_k
 
 
 @njit(cache=True)
@@ -473,9 +423,9 @@ def move_evacuees(S, P, T, w, b):
         z2 = rand_normal(S.rng_evac, b)
         z4 = rand_normal(S.rng_evac, b)
         z_turn = rand_normal(S.rng_evac, b)
-        S.herd_angle[b, e] += P.herd_turn_std * z_turn
+        S.herd_angle[b, e] = herd_turn(P.evacuee, S.herd_angle[b, e], z_turn)
         # freeze_panic = 1 (freezing off) draws nothing: the v1 model's streams
-        u_freeze = rand_u01(S.rng_evac, b) if P.freeze_panic < 1.0 else 1.0
+        u_freeze = rand_u01(S.rng_evac, b) if P.evacuee.freeze_panic < 1.0 else 1.0
         S.panic_factors[b, e, :] = np.nan  # set by this step's panic update, if there is one
         mode = S.mode[b, e]
         if mode == SAFE or mode == CASUALTY:
@@ -506,10 +456,10 @@ def perceive(S, P, T, w, b, e):
     for rr in range(box[0], box[1]):
         sight[rr * W + box[2] : rr * W + box[3]] = False
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
-    R = int(math.ceil(min(P.view_radius, max(H, W))))
+    R = int(math.ceil(min(P.evacuee.view_radius, max(H, W))))
     box[0], box[1], box[2], box[3] = max(0, r - R), min(H, r + R + 1), max(0, c - R), min(W, c + R + 1)
     los_fov(
-        r, c, 0.0, P.view_radius, math.pi, T.view_evac, H, W,
+        r, c, 0.0, P.evacuee.view_radius, math.pi, T.view_evac, H, W,
         T.sight_dr, T.sight_dc, T.sight_dist, T.sight_angle, T.sight_ptr, T.sight_line_dr, T.sight_line_dc, w.sight,
     )  # fmt: skip
     fire_in_view = False
@@ -547,7 +497,7 @@ def toward_remembered_llr(S, P, T, b, e):
     best_m, best_step = -1, -1
     for m in range(T.kinds.shape[0]):
         step = S.resc_memory_step[b, e, m]
-        if T.kinds[m] == KIND_LLR and step > best_step and S.t[b] - step < P.rescuer_memory:
+        if T.kinds[m] == KIND_LLR and step > best_step and S.t[b] - step < P.evacuee.rescuer_memory:
             best_m, best_step = m, step
     if best_m < 0:
         return 0.0, 0.0, False
@@ -560,12 +510,12 @@ def toward_remembered_llr(S, P, T, b, e):
 
 
 @njit(cache=True)
-def herd_forces(S, P, w, b, e, z2, z4, W):
-    """The social factors of evacuee e (spec sections 3 and 7): with neighbours
-    in view within ``herd_radius``, d2 is their velocity misalignment, d4 the
-    share of them in discomfort and the herd heading their mean heading;
-    alone, d2 and d4 are noisy draws (normals z2, z4) and the herd heading is
-    its own random walk.  Returns (d2, d4, herd_x, herd_y)."""
+def herd_forces(S, P, w, b, e, W):
+    """The neighbours of evacuee e (spec sections 3 and 7): those in view within
+    ``herd_radius``.  Returns (count, d2, d4, herd_x, herd_y): with neighbours, d2 is their
+    velocity misalignment, d4 the share of them in discomfort and the herd heading their
+    mean heading; alone (count 0) the herd heading is its own random walk (d2 and d4 are
+    then the evacuee step's noisy draws, :func:`~fireevac.core.evacuee.lone_social_factors`)."""
     N = S.evac_pos.shape[1]
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
     count, heading_x, heading_y, uneasy, mean_vx, mean_vy = 0, 0.0, 0.0, 0, 0.0, 0.0
@@ -573,53 +523,35 @@ def herd_forces(S, P, w, b, e, z2, z4, W):
         if o == e or w.snap_mode[o] == SAFE or w.snap_mode[o] == CASUALTY:
             continue
         orr, occ = w.snap_pos[o, 0], w.snap_pos[o, 1]
-        if w.sight[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= P.herd_radius:
+        if w.sight[orr * W + occ] and math.sqrt((orr - r) ** 2 + (occ - c) ** 2) <= P.evacuee.herd_radius:
             count += 1
             heading_x += math.cos(w.snap_heading[o])
             heading_y += math.sin(w.snap_heading[o])
             mean_vx += w.snap_vel[o, 0]
             mean_vy += w.snap_vel[o, 1]
-            if w.snap_panic[o] > P.discomfort_threshold:
+            if w.snap_panic[o] > P.evacuee.discomfort_threshold:
                 uneasy += 1
     if count == 0:
-        d2 = min(1.0, max(0.0, P.d2_mean + P.d2_std * z2))
-        d4 = min(1.0, max(0.0, P.d4_mean + P.d4_std * z4))
-        return d2, d4, math.cos(S.herd_angle[b, e]), math.sin(S.herd_angle[b, e])
+        return 0, 0.0, 0.0, math.cos(S.herd_angle[b, e]), math.sin(S.herd_angle[b, e])
     mean_vx /= count
     mean_vy /= count
     d2 = min(1.0, math.sqrt((mean_vx - w.snap_vel[e, 0]) ** 2 + (mean_vy - w.snap_vel[e, 1]) ** 2) / 2.0)
     d4 = uneasy / count
     norm = math.sqrt(heading_x * heading_x + heading_y * heading_y)
     if norm > 1e-9:
-        return d2, d4, heading_x / norm, heading_y / norm
-    return d2, d4, 0.0, 0.0
+        return count, d2, d4, heading_x / norm, heading_y / norm
+    return count, d2, d4, 0.0, 0.0
 
 
 @njit(cache=True)
-def self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze):
-    """A self-evacuating evacuee perceives (the fire and the rescuers in view),
-    updates its panic (calmed by a rescuer in view) and picks its move: it
-    freezes with a probability rising with its panic (uniform ``u_freeze``),
-    else v_opt (the shortest path around the fire it knows of) mixed with the
-    herd heading, pulled toward the LLR it last saw, by its panic.  Returns the
-    direction, or -1 to stay."""
+def known_route_velocity(route):
+    """v_opt of evacuee e of env b, ``route = (S, T, w, b, e)``: the unit step of the shortest
+    path to its safe zone around the fire it knows of (its distance field kept exact by
+    :func:`update_field`), (0, 0) without one.  The evacuee step asks for it only when the
+    evacuee does not freeze: the field is the costly part of the step."""
+    S, T, w, b, e = route
     H, W = T.terrain.shape
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
-    fire_in_view = perceive(S, P, T, w, b, e)
-    rescuer_in_view = remember_rescuers(S, T, w, b, e)
-    d2, d4, herd_x, herd_y = herd_forces(S, P, w, b, e, z2, z4, W)
-    if P.rescuer_pull > 0.0:
-        tx, ty, remembered = toward_remembered_llr(S, P, T, b, e)
-        if remembered:
-            herd_x, herd_y = pulled_heading(herd_x, herd_y, tx, ty, P.rescuer_pull)
-    d1 = min(1.0, math.sqrt((r - S.goal[b, e, 0]) ** 2 + (c - S.goal[b, e, 1]) ** 2) / P.diagonal)
-    d3 = 1.0 if fire_in_view else 0.0
-    calm = P.rescuer_calm if rescuer_in_view else 0.0
-    S.panic[b, e] = panic_update(S.panic[b, e], d1, d2, d3, d4, calm) if P.panic_enabled else 0.0
-    f = S.panic_factors[b, e]
-    f[0], f[1], f[2], f[3], f[4] = d1, d2, d3, d4, calm
-    if u_freeze < freeze_probability(S.panic[b, e], P.freeze_panic, P.freeze_exponent, P.freeze_max):
-        return -1  # frozen by panic
     t0 = cycles()
     acc_evac, known, passable = T.acc_evac, S.known_fire[b, e], T.acc_evac
     if S.known_count[b, e] > 0:  # else its cells without the fire it knows of are all its cells
@@ -630,11 +562,36 @@ def self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze):
     k = descend(passable, H, W, S.evac_dist[b, e], r, c)
     w.clock[0] += cycles() - t0
     if k >= 0 and S.evac_dist[b, e, r * W + c] < INF:
-        opt_x, opt_y = DC[k] / DCOST[k], -DR[k] / DCOST[k]
-    else:
-        opt_x, opt_y = 0.0, 0.0
-    vx, vy = mix_velocity(S.panic[b, e], opt_x, opt_y, herd_x, herd_y)
-    return choose_move(w.pass_true, H, W, r, c, vx, vy, P.freeze_speed, P.max_turn)
+        return DC[k] / DCOST[k], -DR[k] / DCOST[k]
+    return 0.0, 0.0
+
+
+@njit(cache=True)
+def self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze):
+    """A self-evacuating evacuee perceives the truth (the fire and the rescuers in its view, its
+    neighbours, the LLR it remembers, the shortest path around the fire it knows of) and takes
+    its step by the evacuee's rules (:func:`~fireevac.core.evacuee.evacuee_step`, normals z2, z4
+    and uniform ``u_freeze``); its panic and the panic update's inputs are recorded.  Returns
+    the direction, or -1 to stay."""
+    H, W = T.terrain.shape
+    ev = P.evacuee
+    r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    fire_in_view = perceive(S, P, T, w, b, e)
+    rescuer_in_view = remember_rescuers(S, T, w, b, e)
+    count, d2, d4, herd_x, herd_y = herd_forces(S, P, w, b, e, W)
+    tx, ty, remembered = 0.0, 0.0, False
+    if ev.rescuer_pull > 0.0:
+        tx, ty, remembered = toward_remembered_llr(S, P, T, b, e)
+    d1 = exit_distance_factor(r, c, S.goal[b, e, 0], S.goal[b, e, 1], ev.diagonal)
+    seen = Perception(d1, fire_in_view, rescuer_in_view, count, d2, d4, herd_x, herd_y, tx, ty, remembered)
+    route = (S, T, w, b, e)
+    k, panic, factors = evacuee_step(
+        ev, S.panic[b, e], seen, z2, z4, u_freeze, known_route_velocity, route, w.pass_true, H, W, r, c
+    )
+    S.panic[b, e] = panic
+    f = S.panic_factors[b, e]
+    f[0], f[1], f[2], f[3], f[4] = factors
+    return k
 
 
 @njit(cache=True)
@@ -1109,7 +1066,7 @@ def start_episode(S, P, T, w, b, seed, orr, occ, starts, goals, have_fields):
         S.evac_heading[b, e] = math.atan2(-(goals[e, 0] - starts[e, 0]), goals[e, 1] - starts[e, 1])
         S.evac_vel[b, e, 0] = 0.0
         S.evac_vel[b, e, 1] = 0.0
-        S.panic[b, e] = P.panic_init if P.panic_enabled else 0.0
+        S.panic[b, e] = P.evacuee.panic_init if P.evacuee.panic_enabled else 0.0
         S.mode[b, e] = SELF
         S.panic_factors[b, e, :] = np.nan
         S.herd_angle[b, e] = (2.0 * rand_u01(S.rng_evac, b) - 1.0) * math.pi

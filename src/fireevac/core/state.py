@@ -1,16 +1,22 @@
 """The structured arguments of the core's kernels: state, parameters, map tables.
 
-Three named tuples travel through every kernel instead of dozens of positional
-arrays (Numba compiles attribute access on a named tuple to a static field
-access, so names cost nothing at run time):
+Three named tuples hold everything the kernels read and write, by name:
 
 - :class:`State`: all per-environment state, arrays with leading dimension B.
   Its fields and their shapes are listed once, in :data:`STATE_FIELDS`; adding
   a state array means adding a line there and using it in a kernel.
-- :class:`Params`: the configuration's numbers, by name (:func:`build_params`).
+- :class:`Params`: the configuration's numbers, by name (:func:`build_params`);
+  the evacuee model's are one :class:`~fireevac.core.evacuee.EvacueeParams`
+  (``Params.evacuee``).
 - :class:`Tables`: what is fixed per map and scenario: terrain, per-agent
   access and view masks, line-of-sight offsets, scenario candidate cells
   (:func:`build_tables`).
+
+The kernels do not take the named tuples themselves: :func:`kernel_view` wraps the same
+arrays and numbers in a Numba struct passed by reference (:class:`KernelState`,
+:class:`KernelParams`, :class:`KernelTables`), so that a kernel receives one pointer per
+argument instead of every field (with ``NUMBA_DISABLE_JIT=1`` the kernels run as Python
+and take the named tuples).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from numba.core import types as nbtypes
 from numba.experimental import structref
 
 from fireevac.config import SimConfig
+from fireevac.core.evacuee import evacuee_params
 from fireevac.core.vision import los_table
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario, access_mask, components
@@ -112,7 +119,7 @@ class StateStruct(Struct):
 class KernelState(structref.StructRefProxy):
     """The kernels' view of a :class:`State`: the same arrays, in one struct passed by reference
     (a named tuple of 40 arrays would be flattened into hundreds of arguments of every kernel,
-    which made compiling the core 2.5 times slower)."""
+    which makes compiling the core much slower)."""
 
 
 structref.define_proxy(KernelState, StateStruct, list(STATE_FIELDS))
@@ -152,29 +159,13 @@ def allocate_state(B: int, H: int, W: int, M: int, N: int) -> State:
 # ----------------------------------------------------------------------------
 def _param_values(cfg: SimConfig, H: int, W: int) -> dict[str, float | int | bool]:
     """The kernels' parameters of ``cfg`` on an H x W map, by name (the one list of them:
-    :class:`Params` takes its fields from it)."""
-    ev, rw = cfg.evacuee, cfg.reward
+    :class:`Params` takes its fields from it); the evacuee model's numbers are one
+    :class:`~fireevac.core.evacuee.EvacueeParams` (:func:`~fireevac.core.evacuee.evacuee_params`)."""
+    rw = cfg.reward
     return dict(
         hazard_radius=float(cfg.fire.hazard_radius),
-        view_radius=float(ev.view_radius),
-        panic_init=float(ev.panic_init),
-        panic_enabled=bool(ev.panic_enabled),
-        d2_mean=float(ev.d2_mean),
-        d2_std=float(ev.d2_std),
-        d4_mean=float(ev.d4_mean),
-        d4_std=float(ev.d4_std),
-        herd_turn_std=float(ev.herd_turn_std),
-        freeze_speed=float(ev.freeze_speed),
-        freeze_panic=float(ev.freeze_panic),
-        freeze_exponent=float(ev.freeze_exponent),
-        freeze_max=float(ev.freeze_max),
-        rescuer_calm=float(ev.rescuer_calm),
-        rescuer_pull=float(ev.rescuer_pull),
-        rescuer_memory=int(ev.rescuer_memory),
+        evacuee=evacuee_params(cfg.evacuee, H, W),
         guide_fire_margin=float(cfg.llr.guide_fire_margin),
-        max_turn=float(ev.max_turn),
-        herd_radius=float(ev.herd_radius),
-        discomfort_threshold=float(ev.discomfort_threshold),
         hlr_speed=int(cfg.hlr.speed),
         hlr_fov_radius=int(cfg.hlr.fov_radius),
         hlr_action_radius=float(cfg.hlr.action_radius),
@@ -189,7 +180,6 @@ def _param_values(cfg: SimConfig, H: int, W: int) -> dict[str, float | int | boo
         c3=float(rw.c3),
         c_capture=float(rw.c_capture),
         alpha=float(cfg.alpha),
-        diagonal=max(math.hypot(H - 1, W - 1), 1.0),
         max_steps=int(cfg.max_steps),
         stop_on_capture=bool(cfg.stop_on_capture),
         crowd_clustered=bool(cfg.crowd.start == "clustered"),

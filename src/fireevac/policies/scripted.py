@@ -86,8 +86,9 @@ import numpy as np
 from numba import njit
 
 from fireevac.config import MAX_DISTANCE, MAX_SEED, MAX_WEIGHT, Range, check_numbers, declare_ranges
+from fireevac.core.evacuee import Perception, evacuee_params, evacuee_step, exit_distance_factor, herd_turn
 from fireevac.core.grid import DC, DCOST, DR, INF, descend, distance_field
-from fireevac.core.kernels import captures, choose_move, freeze_probability, mix_velocity, panic_update
+from fireevac.core.kernels import captures
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
 from fireevac.core.vision import los_fov, los_table
@@ -334,21 +335,38 @@ def vopt_table(passable, H, W, goals, ox, oy, dist, keys, vals):
 
 
 @njit(cache=True)
-def propagate_particles(
-    cell, goal, herd, panic, z, u, fire, fire_near, acc_evac, vopt_x, vopt_y, d1, H, W, herd_turn_std, panic_enabled,
-    d2_mean, d2_std, d4_mean, d4_std, freeze_speed, freeze_panic, freeze_exponent, freeze_max, max_turn, new_cell,
-    new_herd, new_panic,
-):  # fmt: skip
+def exit_distance_table(goals, H, W, diagonal, out):
+    """``out[g, i]``: d1 (:func:`~fireevac.core.evacuee.exit_distance_factor`) of a particle on
+    cell i heading for safe zone ``goals[g]``."""
+    for g in range(goals.shape[0]):
+        gr, gc = goals[g] // W, goals[g] % W
+        for i in range(H * W):
+            out[g, i] = exit_distance_factor(i // W, i % W, gr, gc, diagonal)
+
+
+@njit(cache=True)
+def static_route_velocity(route):
+    """A particle's v_opt, ``route = (vopt_x, vopt_y, g, cell)``: the static shortest path's
+    first step toward safe zone g from ``cell`` (:func:`vopt_table`)."""
+    vopt_x, vopt_y, g, cell = route
+    return np.float64(vopt_x[g, cell]), np.float64(vopt_y[g, cell])
+
+
+@njit(cache=True)
+def propagate_particles(prm, cell, goal, herd, panic, noise, fire, fire_near, acc_evac, vopt, d1, H, W, out):
     """One step of the evacuee model for particles ``(k, P)`` (cell, safe-zone index, herd heading,
-    panic), with the core's compiled rules in the core's order: the panic is updated
-    (``kernels.panic_update``), the particle freezes with ``freeze_probability`` of it or else
-    steps by ``mix_velocity`` and ``choose_move``.  What the team cannot know is replaced
-    explicitly: the fire is the fire seen so far (``fire``, rows of (k, n)); d3 is seen fire near
-    the cell (``fire_near``) instead of fire in the evacuee's own view; v_opt is the static
-    shortest path to the particle's safe zone (``vopt_x/vopt_y`` (G, n)), not one around the fire
-    the evacuee knows of; the normals ``z`` (k, 3P: herd turns, d2, d4) and the freezing uniforms
-    ``u`` (k, P) come from the team's own random stream.  Rescuers neither calm nor pull a
-    particle (see the module docstring)."""
+    panic) by the core's own evacuee step (:func:`~fireevac.core.evacuee.evacuee_step`, numbers
+    ``prm``), fed with what the team believes where the core feeds the truth: the fire is the
+    fire seen so far (``fire``, rows of (k, n)); a particle is alone (d2 and d4 are the lone
+    draws); d3 is seen fire near the cell (``fire_near``) instead of fire in the evacuee's own
+    view; v_opt is the static shortest path to the particle's safe zone (``vopt = (vopt_x,
+    vopt_y)``, (G, n)), not one around the fire the evacuee knows of; d1 is read from the table
+    ``d1`` (G, n) of :func:`exit_distance_table`; no rescuer calms or pulls it (see the module
+    docstring).  ``noise = (z, u)``: the normals (k, 3P: herd turns, d2, d4) and the freezing
+    uniforms (k, P) of the team's own random stream.  ``out = (new_cell, new_herd, new_panic)``."""
+    z, u = noise
+    vopt_x, vopt_y = vopt
+    new_cell, new_herd, new_panic = out
     k, P = cell.shape
     passable = np.empty(H * W, dtype=np.bool_)
     for b in range(k):
@@ -356,18 +374,12 @@ def propagate_particles(
             passable[i] = acc_evac[i] and not fire[b, i]
         for p in range(P):
             c, g = cell[b, p], goal[b, p]
-            heading = herd[b, p] + herd_turn_std * z[b, p]
-            gamma = 0.0
-            if panic_enabled:
-                d2 = min(1.0, max(0.0, d2_mean + d2_std * z[b, P + p]))
-                d4 = min(1.0, max(0.0, d4_mean + d4_std * z[b, 2 * P + p]))
-                d3 = 1.0 if fire_near[b, c] else 0.0
-                gamma = panic_update(panic[b, p], np.float64(d1[g, c]), d2, d3, d4, 0.0)
-            move = -1
-            if not u[b, p] < freeze_probability(gamma, freeze_panic, freeze_exponent, freeze_max):
-                vx, vy = mix_velocity(gamma, np.float64(vopt_x[g, c]), np.float64(vopt_y[g, c]), math.cos(heading),
-                                      math.sin(heading))  # fmt: skip
-                move = choose_move(passable, H, W, c // W, c % W, vx, vy, freeze_speed, max_turn)
+            heading = herd_turn(prm, herd[b, p], z[b, p])
+            seen = Perception(np.float64(d1[g, c]), fire_near[b, c], False, 0, 0.0, 0.0, math.cos(heading),
+                              math.sin(heading), 0.0, 0.0, False)  # fmt: skip
+            move, gamma, _ = evacuee_step(prm, panic[b, p], seen, z[b, P + p], z[b, 2 * P + p], u[b, p],
+                                          static_route_velocity, (vopt_x, vopt_y, g, c), passable, H, W, c // W,
+                                          c % W)  # fmt: skip
             new_cell[b, p] = c if move < 0 else c + DR[move] * W + DC[move]
             new_herd[b, p] = heading
             new_panic[b, p] = gamma
@@ -458,7 +470,7 @@ class ScriptedTeam:
         self.n = n = H * W
         self._read_layout(sim)
         self.low, self.high = sim.action_low.astype(np.float64), sim.action_high.astype(np.float64)
-        self.ev = scfg.evacuee
+        self.evacuee = evacuee_params(scfg.evacuee, H, W)
         self.hlr_speed, self.llr_speed = scfg.hlr.speed, scfg.llr.speed
         self.hlr_fov = scfg.hlr.fov_radius
         self.R_hlr, self.R_llr = scfg.hlr.action_radius, scfg.llr.action_radius
@@ -469,7 +481,6 @@ class ScriptedTeam:
         self.view_hlr, self.view_llr = view[HLR][terrain_flat], view[LLR][terrain_flat]
         self.acc_llr, self.acc_evac = access[LLR][terrain_flat], access[EVACUEE][terrain_flat]
         self.rows, self.cols = np.divmod(np.arange(n), W)
-        self.diag = max(math.hypot(H - 1, W - 1), 1.0)
         # scratch heap of distance_field (keys and values)
         self._heap_keys = np.zeros(8 * n + 8, dtype=np.float64)
         self._heap_vals = np.zeros(8 * n + 8, dtype=np.int64)
@@ -539,8 +550,9 @@ class ScriptedTeam:
         self.vopt_x, self.vopt_y = ox, oy
         gr, gc = goals // W, goals % W
         d = np.hypot(self.rows[:, None] - gr[None, :], self.cols[:, None] - gc[None, :])  # (n, G)
-        self.d1 = np.minimum(1.0, d / self.diag).T.astype(np.float32)  # (G, n)
-        far = d >= self.cfg.goal_min_distance * self.diag
+        self.d1 = np.zeros((G, n), dtype=np.float32)
+        exit_distance_table(goals.astype(np.int64), H, W, self.evacuee.diagonal, self.d1)
+        far = d >= self.cfg.goal_min_distance * self.evacuee.diagonal
         w = np.where(far, 1.0, 0.0)
         none = w.sum(1) == 0
         w[none] = d[none] / np.maximum(d[none].sum(1, keepdims=True), 1e-9)
@@ -669,24 +681,20 @@ class ScriptedTeam:
         self.p_cell[idx] = cells
         self.p_goal[idx] = self._sample_goals(cells, u[:, :P])
         self.p_herd[idx] = (u[:, P : 2 * P] * 2.0 - 1.0) * math.pi
-        self.p_panic[idx] = self.ev.panic_init
+        self.p_panic[idx] = self.evacuee.panic_init
 
     def _propagate(self, cell, goal, herd, panic, fire, fire_near, idx, stream):
         """One step of the spec's evacuee model (section 3) for particles, by the core's own
-        compiled rules (:func:`propagate_particles`).  Each particle draws three normals and one
+        evacuee step (:func:`propagate_particles`).  Each particle draws three normals and one
         uniform (freezing) per step from the team's stream."""
-        ev, P = self.ev, cell.shape[1]
+        P = cell.shape[1]
         h = self._hashes(idx, stream, 4 * P)
         z, u = self._to_normal(h[:, : 3 * P]), self._to_uniform(h[:, 3 * P :])
-        new_cell, new_herd, new_panic = np.empty_like(cell), np.empty_like(herd), np.empty_like(panic)
+        out = np.empty_like(cell), np.empty_like(herd), np.empty_like(panic)
         c = np.ascontiguousarray
-        propagate_particles(
-            c(cell), c(goal), c(herd), c(panic), z, u, c(fire), c(fire_near), self.acc_evac, self.vopt_x, self.vopt_y,
-            self.d1, self.H, self.W, ev.herd_turn_std, ev.panic_enabled, ev.d2_mean, ev.d2_std, ev.d4_mean, ev.d4_std,
-            ev.freeze_speed, ev.freeze_panic, ev.freeze_exponent, ev.freeze_max, ev.max_turn, new_cell, new_herd,
-            new_panic,
-        )  # fmt: skip
-        return new_cell, new_herd, new_panic
+        propagate_particles(self.evacuee, c(cell), c(goal), c(herd), c(panic), (z, u), c(fire), c(fire_near),
+                            self.acc_evac, (self.vopt_x, self.vopt_y), self.d1, self.H, self.W, out)  # fmt: skip
+        return out
 
     def _looked(self, grid: np.ndarray) -> np.ndarray:
         """(B, n) cells some rescuer could detect an evacuee in this step: its field of view on
