@@ -1,7 +1,7 @@
 """The compiled grid and vision routines against plain-Python references.
 
-``distance_field`` (two FIFO queues), ``moves``, ``descend``, ``astar``,
-``field_is_exact``, ``angle_diff`` and ``los_fov`` are fast rewrites whose
+``distance_field`` (two FIFO queues without extra costs, a binary heap with them), ``moves``,
+``descend``, ``astar``, ``field_is_exact``, ``angle_diff`` and ``los_fov`` are fast rewrites whose
 results must not change: the distances are compared bit for bit with a
 textbook heap Dijkstra, the A* paths cell for cell with a transliteration of
 the binary-heap A* the core used before, on random masks of random shapes.
@@ -167,11 +167,11 @@ def weighted_field(p: np.ndarray, extra: np.ndarray, goal: tuple[int, int]) -> n
     d = np.empty(n)
     hk, hv = np.empty(8 * n + 8), np.empty(8 * n + 8, dtype=np.int64)
     flat = np.ascontiguousarray(p.ravel())
-    grid.weighted_distance_field(flat, np.ascontiguousarray(extra.ravel()), H, W, goal[0], goal[1], d, hk, hv)
+    grid.distance_field(flat, H, W, goal[0], goal[1], d, hk, hv, np.ascontiguousarray(extra.ravel()))
     return d.reshape(H, W)
 
 
-def test_weighted_field_without_extra_cost_is_the_distance_field():
+def test_field_with_zero_extra_costs_is_the_field_without_them():
     for rng, p in random_masks(5, 120):
         H, W = p.shape
         goal = (int(rng.integers(0, H)), int(rng.integers(0, W)))
@@ -179,7 +179,7 @@ def test_weighted_field_without_extra_cost_is_the_distance_field():
         assert np.array_equal(got.view(np.int64), fast_field(p, goal).view(np.int64)), (p.shape, goal)
 
 
-def test_weighted_field_and_descent_match_reference_with_extra_costs():
+def test_field_and_descent_with_extra_costs_match_reference():
     for rng, p in random_masks(6, 120):
         H, W = p.shape
         goal = (int(rng.integers(0, H)), int(rng.integers(0, W)))
@@ -189,7 +189,7 @@ def test_weighted_field_and_descent_match_reference_with_extra_costs():
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9)
         flat, ex = np.ascontiguousarray(p.ravel()), np.ascontiguousarray(extra.ravel())
         for r, c in zip(*np.nonzero(p), strict=True):
-            k = grid.weighted_descend(flat, ex, H, W, got.ravel(), r, c)
+            k = grid.descend(flat, H, W, got.ravel(), r, c, ex)
             if (r, c) == goal or not np.isfinite(got[r, c]):
                 continue
             # the step taken is a cheapest one: step + extra + remaining distance = own distance
@@ -208,7 +208,7 @@ def test_fire_margin_takes_the_detour_when_it_pays():
         extra = np.zeros(p.shape)
         extra[0, 3] = cost
         d = weighted_field(p, extra, (1, 6))
-        k = grid.weighted_descend(flat, np.ascontiguousarray(extra.ravel()), 4, 7, d.ravel(), 1, 0)
+        k = grid.descend(flat, 4, 7, d.ravel(), 1, 0, np.ascontiguousarray(extra.ravel()))
         return DR[k], d[1, 0]
 
     (up0, d0), (up1, d1), (down, d3) = first_step(0.0), first_step(1.0), first_step(3.0)
@@ -286,6 +286,29 @@ def test_field_is_exact_proves_distances_after_fire_grows():
         for _ in range(10):
             r, c = int(rng.integers(0, H)), int(rng.integers(0, W))
             if grid.field_is_exact(flat, H, W, old.ravel(), r, c, *goal):
+                proved += 1
+                assert old[r, c] == fresh[r, c] or abs(old[r, c] - fresh[r, c]) < 1e-9
+            elif old[r, c] != fresh[r, c]:
+                refuted += 1
+    assert proved > 100 and refuted > 10
+
+
+def test_field_is_exact_with_extra_costs_proves_distances_after_fire_grows():
+    """The same proof for a field with extra costs, as cells close and extra costs grow."""
+    proved = refuted = 0
+    for rng, p in random_masks(7, 150, max_side=16):
+        H, W = p.shape
+        goal = (int(rng.integers(0, H)), int(rng.integers(0, W)))
+        extra = np.where(rng.random((H, W)) < 0.2, 2.0, 0.0)
+        old = weighted_field(p, extra, goal)
+        q = p & (rng.random(p.shape) >= 0.1)
+        q[goal] = p[goal]
+        grown = np.where(rng.random((H, W)) < 0.1, 2.0, extra)
+        fresh = ref_distance_field(q, goal, grown)
+        flat, ex = np.ascontiguousarray(q.ravel()), np.ascontiguousarray(grown.ravel())
+        for _ in range(10):
+            r, c = int(rng.integers(0, H)), int(rng.integers(0, W))
+            if grid.field_is_exact(flat, H, W, old.ravel(), r, c, *goal, ex):
                 proved += 1
                 assert old[r, c] == fresh[r, c] or abs(old[r, c] - fresh[r, c]) < 1e-9
             elif old[r, c] != fresh[r, c]:

@@ -153,33 +153,52 @@ def _relax(dist, keys, vals, tail, u, nd):
 
 
 @njit(cache=True)
-def distance_field(passable, H, W, gr, gc, dist, keys, vals):
+def distance_field(passable, H, W, gr, gc, dist, keys, vals, extra=None):
     """Dijkstra distances from every cell to goal (gr, gc) over ``passable``.
 
     Moves are symmetric, so ``dist[x]`` is the shortest path length from x to
     the goal; unreachable cells (and all cells if the goal is impassable) are
-    inf.  The evacuee's v_opt and every time to safety use this field.
+    inf.  The evacuee's v_opt and every time to safety use this field.  With
+    ``extra`` (an array of the cells, >= 0), entering cell x costs its step
+    length plus ``extra[x]``: the guided path's fire margin (spec section 3,
+    v2); the field is then no longer symmetric, and ``dist[x]`` is the length
+    of the path from x that enters the goal last.
 
-    With only two edge costs the priority queue is two FIFO queues, one per
-    cost (``keys``/``vals`` hold keys and cells, at least ``8 * H * W + 2`` long:
-    the straight queue in the first half, the diagonal one in the second).
-    Cells leave in non-decreasing key order, so each queue receives its keys
-    in sorted order and the smaller of the two heads is always the minimum:
-    Dijkstra's order without a heap, O(1) per queue operation.  A cell's
-    value is fixed by the first pop of an optimal neighbour (later ones only
-    tie, and a tie never replaces it); this scheme and a binary heap both
-    pop in key order, so that first neighbour has the same key either way
-    (equal keys give equal sums) and the distances are the same floats, bit
-    for bit, as with the heap Dijkstra the core used before
-    (``tests/test_grid.py`` compares them on random masks).  The argument
-    holds while distinct path lengths a + b sqrt 2 lie further apart than
-    1e-9 and the rounding error: for paths of fewer than about 10^5 cells."""
+    ``keys``/``vals`` hold the queue's keys and cells, at least ``8 * H * W + 2``
+    long.  Without ``extra`` there are only two edge costs, and the priority
+    queue is two FIFO queues (:func:`_two_queue_dijkstra`); with it, a binary
+    heap (:func:`_heap_dijkstra`).  Both pop in key order and settle a cell by
+    the same update rule, so without extra costs they give the same floats, bit
+    for bit (``tests/test_grid.py`` compares them on random masks)."""
     n = H * W
     for i in range(n):
         dist[i] = INF
     g = gr * W + gc
     if not passable[g]:
         return
+    if extra is None:
+        _two_queue_dijkstra(passable, H, W, g, dist, keys, vals)
+    else:
+        _heap_dijkstra(passable, extra, H, W, g, dist, keys, vals)
+
+
+@njit(cache=True)
+def _two_queue_dijkstra(passable, H, W, g, dist, keys, vals):
+    """The distances of :func:`distance_field` without extra costs, from goal cell ``g``.
+
+    With only two edge costs the priority queue is two FIFO queues, one per
+    cost (the straight queue in the first half of ``keys``/``vals``, the
+    diagonal one in the second).  Cells leave in non-decreasing key order, so
+    each queue receives its keys in sorted order and the smaller of the two
+    heads is always the minimum: Dijkstra's order without a heap, O(1) per
+    queue operation.  A cell's value is fixed by the first pop of an optimal
+    neighbour (later ones only tie, and a tie never replaces it); this scheme
+    and a binary heap both pop in key order, so that first neighbour has the
+    same key either way (equal keys give equal sums) and the distances are the
+    same floats, bit for bit.  The argument holds while distinct path lengths
+    a + b sqrt 2 lie further apart than 1e-9 and the rounding error: for paths
+    of fewer than about 10^5 cells."""
+    n = H * W
     half = keys.shape[0] // 2  # each queue takes at most 4 pushes per settled cell, plus the goal
     if half < 4 * n + 1 or vals.shape[0] < 2 * half:
         raise ValueError("distance_field: keys and vals need at least 8 * H * W + 2 entries")
@@ -223,33 +242,9 @@ def distance_field(passable, H, W, gr, gc, dist, keys, vals):
 
 
 @njit(cache=True)
-def descend(passable, H, W, dist, r, c):
-    """Direction index of the next cell on a shortest path down ``dist`` from
-    (r, c), or -1 if there is none.  Ties go to the lowest direction index."""
-    best, bk = INF, -1
-    v = r * W + c
-    m = moves(passable, H, W, r, c)
-    for k in range(8):
-        if m >> k & 1:
-            x = DCOST[k] + dist[v + DR[k] * W + DC[k]]
-            if x < best - 1e-9:
-                best, bk = x, k
-    return bk
-
-
-@njit(cache=True)
-def weighted_distance_field(passable, extra, H, W, gr, gc, dist, keys, vals):
-    """Dijkstra distances to goal (gr, gc) over ``passable`` where entering cell x costs
-    its step length plus ``extra[x]`` (>= 0): the guided path's fire margin (spec
-    section 3, v2).  A binary-heap Dijkstra (the two-queue scheme of
-    :func:`distance_field` needs only two edge costs); with ``extra`` all zero it
-    gives the same distances (``tests/test_grid.py``).  ``keys``/``vals`` as there."""
-    n = H * W
-    for i in range(n):
-        dist[i] = INF
-    g = gr * W + gc
-    if not passable[g]:
-        return
+def _heap_dijkstra(passable, extra, H, W, g, dist, keys, vals):
+    """The distances of :func:`distance_field` with the extra costs ``extra``, from goal cell
+    ``g``: a binary-heap Dijkstra (the two-queue scheme needs only two edge costs)."""
     dist[g] = 0.0
     size = _heap_push(keys, vals, 0, 0.0, g)
     while size > 0:
@@ -263,32 +258,36 @@ def weighted_distance_field(passable, extra, H, W, gr, gc, dist, keys, vals):
             if m >> k & 1:
                 u = v + DR[k] * W + DC[k]
                 nd = d + DCOST[k] + extra[v]  # the path from u enters v
-                if nd < dist[u] - 1e-9:  # the update rule of distance_field
+                if nd < dist[u] - 1e-9:  # the update rule of _relax
                     dist[u] = nd
                     size = _heap_push(keys, vals, size, nd, u)
 
 
 @njit(cache=True)
-def weighted_descend(passable, extra, H, W, dist, r, c):
-    """:func:`descend` down a :func:`weighted_distance_field`: the next cell minimises its
-    step length plus its extra cost plus its distance.  Ties go to the lowest direction."""
+def descend(passable, H, W, dist, r, c, extra=None):
+    """Direction index of the next cell on a shortest path down ``dist`` from
+    (r, c), or -1 if there is none: the neighbour minimising its step length (plus
+    its ``extra`` cost, for a field with extra costs) plus its distance.  Ties go
+    to the lowest direction index."""
     best, bk = INF, -1
     v = r * W + c
     m = moves(passable, H, W, r, c)
     for k in range(8):
         if m >> k & 1:
             u = v + DR[k] * W + DC[k]
-            x = DCOST[k] + extra[u] + dist[u]
+            step = DCOST[k] if extra is None else DCOST[k] + extra[u]
+            x = step + dist[u]
             if x < best - 1e-9:
                 best, bk = x, k
     return bk
 
 
 @njit(cache=True)
-def field_is_exact(passable, H, W, dist, r, c, gr, gc):
-    """True if the descent from (r, c) reaches the goal through passable cells
-    with every step consistent with ``dist``.  Since cells only ever become
-    impassable (fire grows), this proves ``dist[r, c]`` is still exact."""
+def field_is_exact(passable, H, W, dist, r, c, gr, gc, extra=None):
+    """True if the descent from (r, c) (:func:`descend`, with the extra costs ``extra`` if
+    given) reaches the goal through passable cells with every step consistent with ``dist``.
+    Since cells only ever become impassable and extra costs only grow (fire grows), this
+    proves ``dist[r, c]`` and that descent still exact."""
     if dist[r * W + c] == INF:
         return True  # stays unreachable: distances never decrease
     for _ in range(H * W):
@@ -296,35 +295,15 @@ def field_is_exact(passable, H, W, dist, r, c, gr, gc):
             return True
         if not passable[r * W + c]:
             return False
-        k = descend(passable, H, W, dist, r, c)
-        if k < 0:
-            return False
-        nr, nc = r + DR[k], c + DC[k]
-        if abs(dist[r * W + c] - DCOST[k] - dist[nr * W + nc]) > 1e-6:
-            return False
-        r, c = nr, nc
-    return False
-
-
-@njit(cache=True)
-def weighted_field_is_exact(passable, extra, H, W, dist, r, c, gr, gc):
-    """:func:`field_is_exact` for a :func:`weighted_distance_field`: True if the descent from (r, c)
-    (:func:`weighted_descend`) reaches the goal through passable cells with every step consistent
-    with ``dist`` under the costs ``extra``.  Since cells only ever become impassable and extra
-    costs only grow (fire grows), this proves ``dist[r, c]`` and that descent still exact."""
-    if dist[r * W + c] == INF:
-        return True  # stays unreachable: distances never decrease
-    for _ in range(H * W):
-        if r == gr and c == gc:
-            return True
-        if not passable[r * W + c]:
-            return False
-        k = weighted_descend(passable, extra, H, W, dist, r, c)
+        k = descend(passable, H, W, dist, r, c, extra)
         if k < 0:
             return False
         nr, nc = r + DR[k], c + DC[k]
         u = nr * W + nc
-        if abs(dist[r * W + c] - DCOST[k] - extra[u] - dist[u]) > 1e-6:
+        rest = dist[r * W + c] - DCOST[k]
+        if extra is not None:
+            rest -= extra[u]
+        if abs(rest - dist[u]) > 1e-6:
             return False
         r, c = nr, nc
     return False

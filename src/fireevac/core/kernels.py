@@ -59,9 +59,6 @@ from fireevac.core.grid import (
     distance_field,
     field_is_exact,
     nearest_passable,
-    weighted_descend,
-    weighted_distance_field,
-    weighted_field_is_exact,
 )
 from fireevac.core.layout import (
     EVACUEE_COL,
@@ -236,21 +233,21 @@ def update_field(S, w, b, e, field, passable, H, W, stamp_now):
     gr, gc = S.goal[b, e, 0], S.goal[b, e, 1]
     dist = S.evac_dist[b, e]
     if S.field_mode[b, e] != field:
-        shared_field(S, w, b, e, field, passable, w.extra, False, H, W)
+        shared_field(S, w, b, e, field, passable, None, H, W)
         S.field_mode[b, e] = field
         S.field_stamp[b, e] = stamp_now
     elif S.field_stamp[b, e] != stamp_now:
         # The check proves dist exact only along the descent from (r, c): keep
         # the old stamp so that the next step, from another cell, checks again.
         if not field_is_exact(passable, H, W, dist, r, c, gr, gc):
-            shared_field(S, w, b, e, field, passable, w.extra, False, H, W)
+            shared_field(S, w, b, e, field, passable, None, H, W)
             S.field_stamp[b, e] = stamp_now
 
 
 @njit(cache=True)
-def shared_field(S, w, b, e, field, passable, extra, weighted, H, W):
+def shared_field(S, w, b, e, field, passable, extra, H, W):
     """Compute evacuee e's distance field to its safe zone anew over ``passable`` (with the
-    guide's ``extra`` costs if ``weighted``), or copy it from an evacuee of the same env that
+    guide's ``extra`` costs, unless None), or copy it from an evacuee of the same env that
     computed the same field this step: one with the same safe zone and the same ``field``, and for
     ``FIELD_OWN`` the same known fire (the mask is then the same, so the copy is bit for bit the
     field it would compute).  ``w.fresh`` records who computed what this step."""
@@ -264,10 +261,7 @@ def shared_field(S, w, b, e, field, passable, extra, weighted, H, W):
         dist[:] = S.evac_dist[b, o]
         w.fresh[e] = field
         return
-    if weighted:
-        weighted_distance_field(passable, extra, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
-    else:
-        distance_field(passable, H, W, gr, gc, dist, w.heap_keys, w.heap_vals)
+    distance_field(passable, H, W, gr, gc, dist, w.heap_keys, w.heap_vals, extra)
     w.fresh[e] = field
 
 
@@ -625,10 +619,10 @@ def guided_move_with_margin(S, P, T, w, b, e):
     to a burning cell costs ``guide_fire_margin`` more, so the guided path keeps away
     from the fire where a detour exists.
 
-    The weighted field is kept exact as the fire grows: with this margin every guided field is a
-    weighted one, so a field of the mode ``S.field_mode`` (joint or true) is last step's, or an
+    The field with extra costs is kept exact as the fire grows: with this margin every guided
+    field has them, so a field of the mode ``S.field_mode`` (joint or true) is last step's, or an
     earlier one, over a smaller fire; it is computed again only when the descent from the evacuee's
-    cell no longer proves it exact (:func:`~fireevac.core.grid.weighted_field_is_exact`), which
+    cell no longer proves it exact (:func:`~fireevac.core.grid.field_is_exact` with the extra costs), which
     gives the same moves as computing it every step.  The extra costs are computed once per env
     and step (:func:`fire_margin_costs`)."""
     H, W = T.terrain.shape
@@ -641,18 +635,18 @@ def guided_move_with_margin(S, P, T, w, b, e):
     dist = S.evac_dist[b, e]
     k = -1
     if S.field_mode[b, e] != FIELD_TRUE:
-        if S.field_mode[b, e] != FIELD_JOINT or not weighted_field_is_exact(w.joint, extra, H, W, dist, r, c, gr, gc):
-            shared_field(S, w, b, e, FIELD_JOINT, w.joint, extra, True, H, W)
+        if S.field_mode[b, e] != FIELD_JOINT or not field_is_exact(w.joint, H, W, dist, r, c, gr, gc, extra):
+            shared_field(S, w, b, e, FIELD_JOINT, w.joint, extra, H, W)
         S.field_mode[b, e] = FIELD_JOINT
         if dist[r * W + c] < INF:
-            k = weighted_descend(w.joint, extra, H, W, dist, r, c)
+            k = descend(w.joint, H, W, dist, r, c, extra)
     if k < 0:
         fresh = S.field_mode[b, e] != FIELD_TRUE  # the joint field failed this step: compute the true one
-        if fresh or not weighted_field_is_exact(w.pass_true, extra, H, W, dist, r, c, gr, gc):
-            shared_field(S, w, b, e, FIELD_TRUE, w.pass_true, extra, True, H, W)
+        if fresh or not field_is_exact(w.pass_true, H, W, dist, r, c, gr, gc, extra):
+            shared_field(S, w, b, e, FIELD_TRUE, w.pass_true, extra, H, W)
         S.field_mode[b, e] = FIELD_TRUE
         if dist[r * W + c] < INF:
-            k = weighted_descend(w.pass_true, extra, H, W, dist, r, c)
+            k = descend(w.pass_true, H, W, dist, r, c, extra)
     return k
 
 
