@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
+from fractions import Fraction
 
 import numpy as np
 
@@ -21,30 +23,25 @@ def can_step(p: np.ndarray, r: int, c: int, k: int) -> bool:
     return not (DR[k] and DC[k] and (not p[nr, c] or not p[r, nc]))
 
 
-def bresenham(r1: int, c1: int) -> list[tuple[int, int]]:
-    """Cells strictly between (0, 0) and (r1, c1) on Bresenham's line."""
-    cells, r, c = [], 0, 0
-    dr, dc = abs(r1), abs(c1)
-    sr, sc = (1 if r1 > 0 else -1), (1 if c1 > 0 else -1)
-    err = dc - dr
-    while (r, c) != (r1, c1):
-        e2 = 2 * err
-        if e2 > -dr:
-            err -= dr
-            c += sc
-        if e2 < dc:
-            err += dc
-            r += sr
-        if (r, c) != (r1, c1):
-            cells.append((r, c))
-    return cells
+@functools.cache
+def line_cells(r1: int, c1: int) -> tuple[tuple[int, int], ...]:
+    """Cells strictly between (0, 0) and (r1, c1) on their digital straight line (Bresenham's
+    line, by its definition rather than the incremental algorithm): one cell per step along the
+    longer axis, the n - 1 points ``(i / n) (r1, c1)``, ``n = max(|r1|, |c1|)``, with each
+    coordinate rounded to the nearest integer, a half toward the start (exact rationals)."""
+    n = max(abs(r1), abs(c1))
+
+    def nearest(x: Fraction) -> int:
+        return int(math.copysign(math.ceil(abs(x) - Fraction(1, 2)), x)) if x else 0
+
+    return tuple((nearest(Fraction(i * r1, n)), nearest(Fraction(i * c1, n))) for i in range(1, n))
 
 
 def los_view(
     viewable: np.ndarray, r: int, c: int, radius: float, heading: float = 0.0, half: float = math.pi
 ) -> np.ndarray:
     """(H, W) cells seen from (r, c): within ``radius`` and ``half`` of ``heading`` (all around at
-    ``half = pi``), with the Bresenham line crossing only viewable cells (the end cell may be opaque)."""
+    ``half = pi``), with the line (:func:`line_cells`) crossing only viewable cells (the end cell may be opaque)."""
     H, W = viewable.shape
     out = np.zeros((H, W), dtype=bool)
     out[r, c] = True
@@ -56,6 +53,6 @@ def los_view(
             d = (float(np.arctan2(-dr, dc)) - heading) % (2 * math.pi)
             if half < math.pi and (2 * math.pi - d if d > math.pi else d) > half + 1e-9:
                 continue
-            if all(viewable[r + a, c + b] for a, b in bresenham(dr, dc)):
+            if all(viewable[r + a, c + b] for a, b in line_cells(dr, dc)):
                 out[r + dr, c + dc] = True
     return out

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import pytest
-from reference import DC, DR, can_step, los_view
+from reference import DC, DR, can_step, line_cells, los_view
 
 from fireevac.core import grid, vision
 
@@ -328,6 +328,26 @@ def test_angle_diff_matches_the_floor_modulo_formula():
         want = 2.0 * math.pi - d if d > math.pi else d
         got = grid.angle_diff(a, b)
         assert (math.isnan(got) and math.isnan(want)) or np.float64(got).tobytes() == np.float64(want).tobytes()
+
+
+def test_sight_lines_are_the_digital_straight_lines():
+    """Every line of the line-of-sight table crosses the cells of the digital straight line to its
+    offset (the reference's definition of Bresenham's line), in order from the viewer."""
+    dr, dc, _, _, ptr, line_dr, line_dc = vision.los_table(30.0)
+    assert len(dr) > 2800
+    for j in range(len(dr)):
+        got = tuple(zip(line_dr[ptr[j] : ptr[j + 1]].tolist(), line_dc[ptr[j] : ptr[j + 1]].tolist(), strict=True))
+        assert got == line_cells(int(dr[j]), int(dc[j])), (dr[j], dc[j])
+
+
+def test_reference_lines_round_halves_toward_the_viewer():
+    """The reference's digital line on hand-checked offsets: straight and diagonal lines, and the
+    halves of (2, 1) and (-1, -4) rounded toward the start."""
+    assert line_cells(0, 3) == ((0, 1), (0, 2))
+    assert line_cells(-3, -3) == ((-1, -1), (-2, -2))
+    assert line_cells(2, 1) == ((1, 0),)
+    assert line_cells(-1, -4) == ((0, -1), (0, -2), (-1, -3))
+    assert line_cells(1, 1) == () and line_cells(0, 1) == ()
 
 
 @pytest.mark.parametrize("radius, half", [(6.0, math.pi), (6.0, math.pi / 4), (3.5, math.pi / 2), (6.0, 0.3)])

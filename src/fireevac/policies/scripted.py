@@ -893,12 +893,44 @@ class ScriptedTeam:
         the evacuees worth chasing (:func:`greedy_assign` on path length to the sighting or the
         belief's mode: seen now, or the belief concentrated just after a sighting), reassigned
         every step; each strikes at its evacuee's cell within one move or intercepts it
-        (:meth:`_intercept`); the others search, one after the other, each leaving the belief
-        around its target to the next; an escorting LLR holds."""
-        B, H, W, n, N = self.B, self.H, self.W, self.n, self.N
-        L = len(self.llr_ids)
+        (:meth:`_chase`); the others search, one after the other, each leaving the belief
+        around its target to the next (:meth:`_search`); an escorting LLR holds."""
+        B, n, N = self.B, self.n, self.N
         allb = np.arange(B)
         llr_cell = pos[:, self.llr_ids]  # (B, L)
+        passable, llr_dist = self._llr_fields(llr_cell)
+        # chase: an evacuee in view, or its belief concentrated (a sighting just before)
+        conc = _box_sum(pred_t.reshape(-1, self.H, self.W), 1).reshape(B, N, n).max(2)
+        open_track = (seen | (conc >= self.cfg.chase_mass)) & active
+        aim = np.where(seen, evac_cell, pred_t.reshape(B, N, n).argmax(2))  # (B, N)
+        cost = llr_dist[allb[:, None, None], np.arange(len(self.llr_ids))[None, :, None], aim[:, None, :]]  # (B, L, N)
+        chase_of = np.empty(llr_cell.shape, dtype=np.int64)
+        greedy_assign(np.ascontiguousarray(cost), np.ascontiguousarray(free), np.ascontiguousarray(open_track),
+                      chase_of)  # fmt: skip
+        llr_goal, mode = self._chase(chase_of, llr_cell, llr_dist, seen, evac_cell)
+        # search: the belief of the evacuees nobody chases
+        chased = np.zeros((B, N), dtype=np.bool_)
+        cb, cj = np.nonzero(chase_of >= 0)
+        chased[cb, chase_of[cb, cj]] = True
+        mass = pred if not chased.any() else (pred_t.reshape(B, N, n) * (active & ~chased)[:, :, None]).sum(1)
+        self._search(mass, free & (chase_of < 0), llr_cell, llr_dist, llr_goal)
+        escorting = ~free
+        self.llr_target[escorting] = -1
+        mode[escorting] = 3
+        self.last_llr_mode = mode
+        for j, m in enumerate(self.llr_ids):
+            goals[:, m] = llr_goal[:, j]
+            e = chase_of[:, j]
+            face = (e >= 0) & seen[allb, np.maximum(e, 0)]
+            target = np.where(face, evac_cell[allb, np.maximum(e, 0)], -1)
+            self._llr_action(j, llr_cell[:, j], llr_goal[:, j], llr_dist[:, j], passable[:, j], pred, target, out)
+
+    def _llr_fields(self, llr_cell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each LLR's cells (its accessible cells without the seen fire, its own cell always)
+        ``(B, L, n)`` and its distance field from its cell over them ``(B, L, n)``."""
+        B, H, W, n = self.B, self.H, self.W, self.n
+        L = llr_cell.shape[1]
+        allb = np.arange(B)
         base = self.acc_llr[None, :] & ~self._fire_env
         passable = np.repeat(base[:, None, :], L, axis=1)  # (B, L, n)
         llr_dist = np.empty((B, L, n))
@@ -907,16 +939,15 @@ class ScriptedTeam:
             for b in range(B):
                 distance_field(passable[b, j], H, W, llr_cell[b, j] // W, llr_cell[b, j] % W, llr_dist[b, j],
                                self._heap_keys, self._heap_vals)  # fmt: skip
-        # chase: an evacuee in view, or its belief concentrated (a sighting just before)
-        conc = _box_sum(pred_t.reshape(-1, H, W), 1).reshape(B, N, n).max(2)
-        open_track = (seen | (conc >= self.cfg.chase_mass)) & active
-        aim = np.where(seen, evac_cell, pred_t.reshape(B, N, n).argmax(2))  # (B, N)
-        cost = llr_dist[allb[:, None, None], np.arange(L)[None, :, None], aim[:, None, :]]  # (B, L, N)
-        chase_of = np.empty((B, L), dtype=np.int64)
-        greedy_assign(np.ascontiguousarray(cost), np.ascontiguousarray(free), np.ascontiguousarray(open_track),
-                      chase_of)  # fmt: skip
+        return passable, llr_dist
+
+    def _chase(self, chase_of, llr_cell, llr_dist, seen, evac_cell) -> tuple[np.ndarray, np.ndarray]:
+        """Goals ``(B, L)`` of the LLRs chasing an evacuee (``chase_of >= 0``; the others keep their
+        cell): its predicted cell (:meth:`_intercept`), or its cell when it is seen and within one
+        move; and every LLR's mode (0 search, 1 chase, 2 strike)."""
+        N = self.N
         llr_goal = llr_cell.copy()
-        mode = np.zeros((B, L), dtype=np.int8)
+        mode = np.zeros(llr_cell.shape, dtype=np.int8)
         cb, cj = np.nonzero(chase_of >= 0)
         if len(cb):
             ce = chase_of[cb, cj]
@@ -928,13 +959,19 @@ class ScriptedTeam:
             )
             llr_goal[cb[strike], cj[strike]] = evac_cell[cb[strike], ce[strike]]
             mode[cb[strike], cj[strike]] = 2
-        # search: the belief of the evacuees nobody chases
-        chased = np.zeros((B, N), dtype=np.bool_)
-        chased[cb, chase_of[cb, cj]] = True
-        mass = pred if not chased.any() else (pred_t.reshape(B, N, n) * (active & ~chased)[:, :, None]).sum(1)
+        return llr_goal, mode
+
+    def _search(self, mass, searching, llr_cell, llr_dist, llr_goal) -> None:
+        """Goals of the searching LLRs (``searching``, (B, L)) into ``llr_goal``, one after the other:
+        the reachable cell with the most belief ``mass`` nearby, extra weight on cells the HLR cannot
+        see, discounted by path length; an LLR keeps its target while it scores well, and leaves
+        the mass around its target to the next."""
+        B, H, W, n = self.B, self.H, self.W, self.n
+        allb = np.arange(B)
+        L = llr_cell.shape[1]
         wgt = mass * (1.0 + self.cfg.hidden_bonus * ~self.view_hlr)
         for j in range(L):
-            search = free[:, j] & (chase_of[:, j] < 0)
+            search = searching[:, j]
             if not search.any():
                 continue
             V = _box_sum(wgt.reshape(B, H, W), self.cfg.llr_search_radius).reshape(B, n)
@@ -949,37 +986,34 @@ class ScriptedTeam:
             if j + 1 < L:
                 # the next LLR searches what this one's target leaves
                 wgt = np.where(search[:, None] & (self._cheb(g) <= self.cfg.llr_search_radius), 0.0, wgt)
-        escorting = ~free
-        self.llr_target[escorting] = -1
-        mode[escorting] = 3
-        self.last_llr_mode = mode
-        # ---------------- headings and polar actions ----------------
-        for j, m in enumerate(self.llr_ids):
-            cell, goal = llr_cell[:, j], llr_goal[:, j]
-            c = np.ascontiguousarray
-            way, nxt = self._llr_waypoints(c(cell), c(goal), c(llr_dist[:, j]), c(passable[:, j]))
-            goals[:, m] = goal
-            out[:, self.act_r[m]], out[:, self.act_theta[m]] = self._polar(cell, way, self.R_llr)
-            psi = self._angle(nxt, goal)
-            travel = nxt != cell
-            psi = np.where(travel, self._angle(cell, nxt), psi)
-            rest = goal == nxt
-            if rest.any():
-                r = np.flatnonzero(rest)
-                q = self._cone_q
-                padded = np.pad(pred[r].reshape(-1, H, W), ((0, 0), (q, q), (q, q)))
-                win = padded[
-                    np.arange(len(r))[:, None],
-                    (nxt[r] // W)[:, None] + q + self._win_dr,
-                    (nxt[r] % W)[:, None] + q + self._win_dc,
-                ]  # (k, window)
-                cone_mass = (self.cone[nxt[r]] * win[:, None, :]).sum(-1)
-                psi[r] = self.headings[cone_mass.argmax(1)]
-            e = chase_of[:, j]
-            face = (e >= 0) & seen[allb, np.maximum(e, 0)]
-            target = evac_cell[allb, np.maximum(e, 0)]
-            psi = np.where(face & (target != nxt), self._angle(nxt, target), psi)
-            out[:, self.act_psi[j]] = psi
+
+    def _llr_action(self, j, cell, goal, dist, passable, pred, target, out) -> None:
+        """The j-th LLR's polar action toward ``goal`` and its camera heading into ``out``: it faces
+        its direction of travel, at rest the direction where its camera covers the most belief
+        ``pred``, and the evacuee it chases where it sees it (``target``, -1 where not)."""
+        H, W = self.H, self.W
+        m = self.llr_ids[j]
+        c = np.ascontiguousarray
+        way, nxt = self._llr_waypoints(c(cell), c(goal), c(dist), c(passable))
+        out[:, self.act_r[m]], out[:, self.act_theta[m]] = self._polar(cell, way, self.R_llr)
+        psi = self._angle(nxt, goal)
+        travel = nxt != cell
+        psi = np.where(travel, self._angle(cell, nxt), psi)
+        rest = goal == nxt
+        if rest.any():
+            r = np.flatnonzero(rest)
+            q = self._cone_q
+            padded = np.pad(pred[r].reshape(-1, H, W), ((0, 0), (q, q), (q, q)))
+            win = padded[
+                np.arange(len(r))[:, None],
+                (nxt[r] // W)[:, None] + q + self._win_dr,
+                (nxt[r] % W)[:, None] + q + self._win_dc,
+            ]  # (k, window)
+            cone_mass = (self.cone[nxt[r]] * win[:, None, :]).sum(-1)
+            psi[r] = self.headings[cone_mass.argmax(1)]
+        face = target >= 0
+        psi = np.where(face & (target != nxt), self._angle(nxt, np.maximum(target, 0)), psi)
+        out[:, self.act_psi[j]] = psi
 
     def replay_extras(self, b: int) -> dict:
         """What the team believed and intended in env ``b`` at its last :meth:`act` (for replays,
