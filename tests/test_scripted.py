@@ -1,7 +1,6 @@
-"""The scripted rescuer team (issue 2, point 7): valid actions, memory reset on
-``first``, no access to hidden state or to the evaluation environment (issue 9,
-point 6), a sound belief whose particles follow the core's evacuee rules
-(panic-driven freezing included), and a clear win over random actions on the
+"""The scripted rescuer team: valid actions, memory reset on ``first``, no access to
+hidden state or to the evaluation environment, a sound belief whose particles take the
+core's evacuee step (panic-driven freezing included), and a clear win over random actions on the
 same seeds."""
 
 from __future__ import annotations
@@ -173,7 +172,7 @@ def test_blind_view_refuses_hidden_reads():
 
 
 def test_actions_ignore_the_evaluation_environment():
-    """Issue 9, point 6 (spec section 6, v2): for the same observation stream the team acts
+    """Spec section 6, v2: for the same observation stream the team acts
     identically whatever randomisation radii (0, 5, 10, the whole map) or scenario (other pairs
     and fire origins) the Sim it is built on is configured with."""
     B = 4
@@ -313,7 +312,7 @@ def test_team_particles_freeze_as_configured():
 
 
 # ----------------------------------------------------------------------------
-# any team and crowd (issue 11, point 4)
+# any team and crowd
 # ----------------------------------------------------------------------------
 _CROWD = SimConfig(rescuers=("hlr", "llr", "hlr", "llr", "llr"), n_evacuees=5)
 """A mixed team (kinds interleaved) and a crowd."""
@@ -406,7 +405,7 @@ def test_llrs_chase_different_evacuees_and_escorts_are_known():
 
 @pytest.mark.slow
 def test_more_llrs_rescue_more_of_a_crowd():
-    """Issue 11, point 4: with 16 evacuees on the same seeds, four LLRs intercept a larger share
+    """With 16 evacuees on the same seeds, four LLRs intercept a larger share
     than one (measured in docs/evaluation.md)."""
     from fireevac.eval.metrics import crowd_summary
     from fireevac.eval.runner import condition_config, run_condition

@@ -1,4 +1,4 @@
-"""The structured arguments of the core (issue 8, point 2): state fields listed once, parameters by name."""
+"""The structured arguments of the core: state fields listed once, parameters by name."""
 
 from __future__ import annotations
 
@@ -65,7 +65,7 @@ def test_a_pickled_sim_continues_exactly() -> None:
 
 
 def test_sight_tables_stop_at_the_map_diagonal() -> None:
-    """Issue 15, point 2: a view radius beyond the map's diagonal sees the same cells as the
+    """A view radius beyond the map's diagonal sees the same cells as the
     diagonal, so the line-of-sight table (and the scripted team's cone windows) stop there:
     a radius of 1000 on the 25 x 25 map builds in moments and behaves exactly like 40."""
     from fireevac.policies.scripted import ScriptedTeam

@@ -1,9 +1,9 @@
 """Evacuee modes, episode outcome codes and the one rule that ranks an outcome.
 
-A leaf module: the core's termination, the evaluation metrics and the TorchRL
-environment all call :func:`outcome_code`, so an episode's outcome is ranked
-the same way everywhere (the metrics pass what happened within the rescuers'
-mission window, the core what happened in the episode).
+A leaf module: the core's termination and the evaluation metrics both call
+:func:`outcome_code`, so an episode's outcome is ranked the same way everywhere
+(the metrics pass what happened within the rescuers' mission window, the core
+what happened in the episode); the environments report the core's outcome.
 """
 
 from __future__ import annotations

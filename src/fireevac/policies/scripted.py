@@ -1,8 +1,8 @@
 """A scripted rescuer team (no learning): belief-driven search and interception.
 
-Issue 2, point 7; spec sections 4-5.  The team keeps, per environment, a
+Spec sections 4-5.  The team keeps, per environment, a
 particle belief over where the evacuee is, built only from what a deployed team
-knows (spec section 6, v2; issue 9, point 6): the static map, its terrain
+knows (spec section 6, v2): the static map, its terrain
 table, the training distribution's geometry (the open perimeter), the evacuee
 model and the team's own configuration, and the shared observations (fields of
 view, fire seen so far, the masked evacuee sighting, its own positions).  It
@@ -15,9 +15,8 @@ scenario's pairs or origins, or any hidden state.
   elsewhere on the perimeter, and move like the spec's evacuee (section 3,
   v2, with the configured parameters: panic mixing the shortest path to the
   safe zone with a random-walk herd heading, one cell per step, freezing with
-  a probability rising with panic), by the core's own compiled rules
-  (``kernels.panic_update``, ``freeze_probability``, ``mix_velocity``,
-  ``choose_move``, ``grid.descend``).  Cells a rescuer looked at without
+  a probability rising with panic), by the core's own compiled evacuee step
+  (``core.evacuee.evacuee_step``; v_opt by ``grid.descend``).  Cells a rescuer looked at without
   seeing the evacuee, seen fire and cells it cannot have reached since the
   last sighting remove particles; a sighting collapses them onto the evacuee
   and favours safe zones consistent with its observed heading.  The
@@ -33,10 +32,9 @@ scenario's pairs or origins, or any hidden state.
   random draws are the team's own; and the evacuee's response to the
   rescuers it sees (``rescuer_calm``, ``rescuer_pull``) is ignored.  The
   team knows where its rescuers are, so it could calm a particle that has a
-  rescuer in view and pull it toward the LLR it last saw.  With the rescuers
-  where the team last observed them, that belief won 94.8 % of 1000 Env-I
-  episodes (calm alone 94.9 %, pull alone 96.0 %) against 95.9 % without it
-  (same seeds, on the v2 core of commit dfd1d5c; issue 9): no gain, so the
+  rescuer in view and pull it toward the LLR it last saw (with the rescuers
+  where the team last observed them), but on the same seeds that belief did
+  not rescue more evacuees (docs/model.md, "Implementation notes"), so the
   simpler belief stays.
 - HLR: flies to the cell whose 9x9 view covers the most belief mass on cells it
   can see (open ground), discounted by the steps needed to get there: a sweep
@@ -51,7 +49,7 @@ scenario's pairs or origins, or any hidden state.
   direction of travel, or the evacuee when seen; at rest it faces the
   direction where its camera covers the most belief.
 
-Any team and crowd (issue 11, point 4).  With N evacuees the team keeps one such
+Any team and crowd.  With N evacuees the team keeps one such
 belief per evacuee (a *track*), each fed only with the observation's record of
 that evacuee (its own sightings) and the shared fields of view and fire; the
 beliefs of the evacuees still out are summed into the expected number of
@@ -169,7 +167,7 @@ def cone_table(
 
 @dataclass(frozen=True)
 class ScriptedConfig:
-    """Tunable numbers of :class:`ScriptedTeam` (issue 2, point 7)."""
+    """Tunable numbers of :class:`ScriptedTeam`."""
 
     seed: int = 0
     """Seed of the policy's own randomness (particle motion and resampling)."""
@@ -428,8 +426,7 @@ def greedy_assign(cost, free_llr, open_track, out):
 
 
 class ScriptedTeam:
-    """Belief-driven HLR sweep plus LLR interception (issue 2, point 7), for any team and crowd
-    (issue 11, point 4).
+    """Belief-driven HLR sweep plus LLR interception, for any team and crowd.
 
     Reads only ``sim.num_envs``, ``sim.city`` (the map), ``sim.config`` (the team, terrain table,
     evacuee model and capture radius; never ``pair_radius`` or ``fire_radius``), the layout and
