@@ -2,10 +2,9 @@
 
 Every rule of the model is written once, here or in the leaf modules it
 imports (``grid``: shortest paths; ``vision``: line of sight; ``rng``: random
-streams; ``fire``: fire spread; ``outcome``: the outcome rule; ``evacuee``: the
-evacuee's decision).  ``sim.py``
-owns the arrays and calls :func:`reset_kernel`, :func:`step_kernel` and
-:func:`write_obs`.  Kernels take the structured arguments of ``state.py``:
+streams; ``fire``: fire spread; ``outcome``: the outcome rule; ``evacuee``:
+the self-evacuating evacuee's decision).  ``sim.py`` owns the arrays and calls
+:func:`reset_kernel`, :func:`step_kernel` and :func:`write_obs`.  Kernels take the structured arguments of ``state.py``:
 ``S`` (:class:`~fireevac.core.state.State`), ``P``
 (:class:`~fireevac.core.state.Params`), ``T``
 (:class:`~fireevac.core.state.Tables`) and ``w`` (:data:`WORK_TYPE`, the
