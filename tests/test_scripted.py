@@ -281,7 +281,7 @@ def _propagate_one_cell(P, panic, u, *, freeze_panic=1.0, freeze_exponent=1.0, f
 
 def test_particles_freeze_with_the_cores_panic_rule():
     """Spec section 3, v2: a particle freezes exactly when its uniform falls below
-    ``kernels.freeze_probability`` of its updated panic, and otherwise steps as before;
+    ``evacuee.freeze_probability`` of its updated panic, and otherwise steps as before;
     ``freeze_panic = 1`` (freezing off) ignores the uniforms."""
     P = 400
     rng = np.random.default_rng(0)
