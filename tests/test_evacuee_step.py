@@ -135,8 +135,7 @@ def test_a_particle_decides_as_the_evacuee_step_on_the_same_inputs():
     for _ in range(40):
         herd, panic, z, u = rng.uniform(-math.pi, math.pi), rng.uniform(0, 1), rng.normal(size=3), rng.uniform()
         heading = herd + prm.herd_turn_std * z[0]
-        seen = Perception(np.float64(d1[0, c0]), False, False, 0, 0.0, 0.0, math.cos(heading), math.sin(heading),
-                          0.0, 0.0, False)  # fmt: skip
+        seen = Perception(np.float64(d1[0, c0]), False, False, 0, 0.0, 0.0, 0.0, 0.0, heading, 0.0, 0.0, False)
         k, want_panic, _ = evacuee_step(prm, panic, seen, z[1], z[2], u, static_route_velocity, (vx, vy, 0, c0),
                                         passable, H, W, 4, 4)  # fmt: skip
         out = np.empty((1, 1), dtype=np.int64), np.empty((1, 1)), np.empty((1, 1))

@@ -64,8 +64,9 @@ Perception = namedtuple(
         "neighbours",  # neighbours in view within ``herd_radius`` (0: alone)
         "d2",  # with neighbours: their velocity misalignment ...
         "d4",  # ... and their share in discomfort
-        "herd_x",  # the herd heading: the neighbours' mean heading, or alone its own random walk
+        "herd_x",  # with neighbours, the herd heading: their mean heading ...
         "herd_y",
+        "herd_angle",  # ... alone, the angle of its own random walk
         "toward_x",  # unit vector toward the LLR it remembers ...
         "toward_y",
         "remembered",  # ... if it remembers one (else it is not pulled)
@@ -181,28 +182,30 @@ def choose_move(passable, H, W, r, c, vx, vy, freeze_speed, max_turn):
 def evacuee_step(prm, gamma, seen, z2, z4, u_freeze, velocity, route, passable, H, W, r, c):
     """One step of a self-evacuating evacuee on (r, c) with panic ``gamma`` that knows ``seen``
     (a :class:`Perception`): d2 and d4 from its neighbours, or alone :func:`lone_social_factors`
-    of the normals z2, z4; the herd heading pulled toward the LLR it remembers
-    (:func:`pulled_heading`); the panic update (:func:`panic_update`, calmed by a rescuer in view;
+    of the normals z2, z4; the panic update (:func:`panic_update`, calmed by a rescuer in view;
     0 with panic off); it freezes when the uniform ``u_freeze`` falls below
     :func:`freeze_probability`, else it steps by :func:`choose_move` over ``passable`` toward
-    :func:`mix_velocity` of v_opt, ``velocity(route)``, and the herd heading.
+    :func:`mix_velocity` of v_opt, ``velocity(route)``, and the herd heading (the neighbours', or
+    alone its own random walk) pulled toward the LLR it remembers (:func:`pulled_heading`).  What
+    only a moving evacuee needs is worked out after the freeze.
 
     Returns (direction or -1 to stay, the new panic, (d1, d2, d3, d4, calm): the panic update's
     inputs).  Inlined into its callers, so that ``velocity`` is resolved when they compile (a
     function passed by value would keep them out of Numba's cache)."""
-    if seen.neighbours > 0:
-        d2, d4 = seen.d2, seen.d4
-    else:
-        d2, d4 = lone_social_factors(prm, z2, z4)
-    herd_x, herd_y = seen.herd_x, seen.herd_y
-    if seen.remembered and prm.rescuer_pull > 0.0:
-        herd_x, herd_y = pulled_heading(herd_x, herd_y, seen.toward_x, seen.toward_y, prm.rescuer_pull)
+    alone = seen.neighbours == 0
+    d2, d4 = lone_social_factors(prm, z2, z4) if alone else (seen.d2, seen.d4)
     d3 = 1.0 if seen.fire_in_view else 0.0
     calm = prm.rescuer_calm if seen.rescuer_in_view else 0.0
     panic = panic_update(gamma, seen.d1, d2, d3, d4, calm) if prm.panic_enabled else 0.0
     factors = (seen.d1, d2, d3, d4, calm)
     if u_freeze < freeze_probability(panic, prm.freeze_panic, prm.freeze_exponent, prm.freeze_max):
         return -1, panic, factors  # frozen by panic
+    if alone:
+        herd_x, herd_y = math.cos(seen.herd_angle), math.sin(seen.herd_angle)
+    else:
+        herd_x, herd_y = seen.herd_x, seen.herd_y
+    if seen.remembered and prm.rescuer_pull > 0.0:
+        herd_x, herd_y = pulled_heading(herd_x, herd_y, seen.toward_x, seen.toward_y, prm.rescuer_pull)
     opt_x, opt_y = velocity(route)
     vx, vy = mix_velocity(panic, opt_x, opt_y, herd_x, herd_y)
     return choose_move(passable, H, W, r, c, vx, vy, prm.freeze_speed, prm.max_turn), panic, factors

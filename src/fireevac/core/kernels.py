@@ -507,8 +507,8 @@ def herd_forces(S, P, w, b, e, W):
     """The neighbours of evacuee e (spec sections 3 and 7): those in view within
     ``herd_radius``.  Returns (count, d2, d4, herd_x, herd_y): with neighbours, d2 is their
     velocity misalignment, d4 the share of them in discomfort and the herd heading their
-    mean heading; alone (count 0) the herd heading is its own random walk (d2 and d4 are
-    then the evacuee step's noisy draws, :func:`~fireevac.core.evacuee.lone_social_factors`)."""
+    mean heading; alone (count 0) the evacuee step takes its own random walk and the noisy
+    draws of :func:`~fireevac.core.evacuee.lone_social_factors` instead (zeros here)."""
     N = S.evac_pos.shape[1]
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
     count, heading_x, heading_y, uneasy, mean_vx, mean_vy = 0, 0.0, 0.0, 0, 0.0, 0.0
@@ -525,7 +525,7 @@ def herd_forces(S, P, w, b, e, W):
             if w.snap_panic[o] > P.evacuee.discomfort_threshold:
                 uneasy += 1
     if count == 0:
-        return 0, 0.0, 0.0, math.cos(S.herd_angle[b, e]), math.sin(S.herd_angle[b, e])
+        return 0, 0.0, 0.0, 0.0, 0.0
     mean_vx /= count
     mean_vy /= count
     d2 = min(1.0, math.sqrt((mean_vx - w.snap_vel[e, 0]) ** 2 + (mean_vy - w.snap_vel[e, 1]) ** 2) / 2.0)
@@ -576,7 +576,8 @@ def self_evacuation_move(S, P, T, w, b, e, z2, z4, u_freeze):
     if ev.rescuer_pull > 0.0:
         tx, ty, remembered = toward_remembered_llr(S, P, T, b, e)
     d1 = exit_distance_factor(r, c, S.goal[b, e, 0], S.goal[b, e, 1], ev.diagonal)
-    seen = Perception(d1, fire_in_view, rescuer_in_view, count, d2, d4, herd_x, herd_y, tx, ty, remembered)
+    herd_angle = S.herd_angle[b, e]
+    seen = Perception(d1, fire_in_view, rescuer_in_view, count, d2, d4, herd_x, herd_y, herd_angle, tx, ty, remembered)
     route = (S, T, w, b, e)
     k, panic, factors = evacuee_step(
         ev, S.panic[b, e], seen, z2, z4, u_freeze, known_route_velocity, route, w.pass_true, H, W, r, c

@@ -373,8 +373,8 @@ def propagate_particles(prm, cell, goal, herd, panic, noise, fire, fire_near, ac
         for p in range(P):
             c, g = cell[b, p], goal[b, p]
             heading = herd_turn(prm, herd[b, p], z[b, p])
-            seen = Perception(np.float64(d1[g, c]), fire_near[b, c], False, 0, 0.0, 0.0, math.cos(heading),
-                              math.sin(heading), 0.0, 0.0, False)  # fmt: skip
+            seen = Perception(np.float64(d1[g, c]), fire_near[b, c], False, 0, 0.0, 0.0, 0.0, 0.0, heading, 0.0, 0.0,
+                              False)  # fmt: skip
             move, gamma, _ = evacuee_step(prm, panic[b, p], seen, z[b, P + p], z[b, 2 * P + p], u[b, p],
                                           static_route_velocity, (vopt_x, vopt_y, g, c), passable, H, W, c // W,
                                           c % W)  # fmt: skip
