@@ -1,7 +1,6 @@
-"""The scripted rescuer team (issue 2, point 7): valid actions, memory reset on
-``first``, no access to hidden state or to the evaluation environment (issue 9,
-point 6), a sound belief whose particles follow the core's evacuee rules
-(panic-driven freezing included), and a clear win over random actions on the
+"""The scripted rescuer team: valid actions, memory reset on ``first``, no access to
+hidden state or to the evaluation environment, a sound belief whose particles take the
+core's evacuee step (panic-driven freezing included), and a clear win over random actions on the
 same seeds."""
 
 from __future__ import annotations
@@ -12,7 +11,7 @@ import numpy as np
 import pytest
 
 from fireevac.config import EvacueeConfig, SimConfig
-from fireevac.core.kernels import freeze_probability, panic_update
+from fireevac.core.evacuee import evacuee_params, freeze_probability, panic_update
 from fireevac.core.sim import Sim
 from fireevac.eval.scenarios import whole_map_radius
 from fireevac.policies.base import RandomTeam, TeamPolicy
@@ -173,7 +172,7 @@ def test_blind_view_refuses_hidden_reads():
 
 
 def test_actions_ignore_the_evaluation_environment():
-    """Issue 9, point 6 (spec section 6, v2): for the same observation stream the team acts
+    """Spec section 6, v2: for the same observation stream the team acts
     identically whatever randomisation radii (0, 5, 10, the whole map) or scenario (other pairs
     and fire origins) the Sim it is built on is configured with."""
     B = 4
@@ -264,25 +263,25 @@ def _propagate_one_cell(P, panic, u, *, freeze_panic=1.0, freeze_exponent=1.0, f
     d2 = d4 = 0.2 and no fire.  Returns (new cell, new panic) and the centre cell."""
     H = W = 9
     n, c0 = H * W, 4 * W + 4
+    ev = EvacueeConfig(herd_turn_std=0.0, d2_mean=0.2, d2_std=0.0, d4_mean=0.2, d4_std=0.0, freeze_speed=0.3,
+                       freeze_panic=freeze_panic, freeze_exponent=freeze_exponent, freeze_max=freeze_max,
+                       max_turn=math.pi / 2)  # fmt: skip
     z = np.zeros((1, 3 * P))
     cell, goal = np.full((1, P), c0, dtype=np.int64), np.zeros((1, P), dtype=np.int64)
     herd = np.zeros((1, P))
     no_fire = np.zeros((1, n), dtype=np.bool_)
     ox, oy = np.ones((1, n), dtype=np.float32), np.zeros((1, n), dtype=np.float32)
     d1 = np.full((1, n), 0.25, dtype=np.float32)
-    new_cell, new_herd, new_panic = np.empty_like(cell), np.empty_like(herd), np.empty_like(herd)
-    propagate_particles(
-        cell, goal, herd, np.asarray(panic, dtype=np.float64).reshape(1, P), z,
-        np.asarray(u, dtype=np.float64).reshape(1, P), no_fire, no_fire, np.ones(n, dtype=np.bool_), ox, oy, d1, H,
-        W, 0.0, True, 0.2, 0.0, 0.2, 0.0, 0.3, freeze_panic, freeze_exponent, freeze_max, math.pi / 2, new_cell,
-        new_herd, new_panic,
-    )  # fmt: skip
-    return new_cell[0], new_panic[0], c0
+    out = np.empty_like(cell), np.empty_like(herd), np.empty_like(herd)
+    noise = z, np.asarray(u, dtype=np.float64).reshape(1, P)
+    propagate_particles(evacuee_params(ev, H, W), cell, goal, herd, np.asarray(panic, dtype=np.float64).reshape(1, P),
+                        noise, no_fire, no_fire, np.ones(n, dtype=np.bool_), (ox, oy), d1, H, W, out)  # fmt: skip
+    return out[0][0], out[2][0], c0
 
 
 def test_particles_freeze_with_the_cores_panic_rule():
     """Spec section 3, v2: a particle freezes exactly when its uniform falls below
-    ``kernels.freeze_probability`` of its updated panic, and otherwise steps as before;
+    ``evacuee.freeze_probability`` of its updated panic, and otherwise steps as before;
     ``freeze_panic = 1`` (freezing off) ignores the uniforms."""
     P = 400
     rng = np.random.default_rng(0)
@@ -313,7 +312,7 @@ def test_team_particles_freeze_as_configured():
 
 
 # ----------------------------------------------------------------------------
-# any team and crowd (issue 11, point 4)
+# any team and crowd
 # ----------------------------------------------------------------------------
 _CROWD = SimConfig(rescuers=("hlr", "llr", "hlr", "llr", "llr"), n_evacuees=5)
 """A mixed team (kinds interleaved) and a crowd."""
@@ -406,7 +405,7 @@ def test_llrs_chase_different_evacuees_and_escorts_are_known():
 
 @pytest.mark.slow
 def test_more_llrs_rescue_more_of_a_crowd():
-    """Issue 11, point 4: with 16 evacuees on the same seeds, four LLRs intercept a larger share
+    """With 16 evacuees on the same seeds, four LLRs intercept a larger share
     than one (measured in docs/evaluation.md)."""
     from fireevac.eval.metrics import crowd_summary
     from fireevac.eval.runner import condition_config, run_condition

@@ -1,8 +1,8 @@
 """A scripted rescuer team (no learning): belief-driven search and interception.
 
-Issue 2, point 7; spec sections 4-5.  The team keeps, per environment, a
+Spec sections 4-5.  The team keeps, per environment, a
 particle belief over where the evacuee is, built only from what a deployed team
-knows (spec section 6, v2; issue 9, point 6): the static map, its terrain
+knows (spec section 6, v2): the static map, its terrain
 table, the training distribution's geometry (the open perimeter), the evacuee
 model and the team's own configuration, and the shared observations (fields of
 view, fire seen so far, the masked evacuee sighting, its own positions).  It
@@ -15,9 +15,8 @@ scenario's pairs or origins, or any hidden state.
   elsewhere on the perimeter, and move like the spec's evacuee (section 3,
   v2, with the configured parameters: panic mixing the shortest path to the
   safe zone with a random-walk herd heading, one cell per step, freezing with
-  a probability rising with panic), by the core's own compiled rules
-  (``kernels.panic_update``, ``freeze_probability``, ``mix_velocity``,
-  ``choose_move``, ``grid.descend``).  Cells a rescuer looked at without
+  a probability rising with panic), by the core's own compiled evacuee step
+  (``core.evacuee.evacuee_step``; v_opt by ``grid.descend``).  Cells a rescuer looked at without
   seeing the evacuee, seen fire and cells it cannot have reached since the
   last sighting remove particles; a sighting collapses them onto the evacuee
   and favours safe zones consistent with its observed heading.  The
@@ -33,10 +32,9 @@ scenario's pairs or origins, or any hidden state.
   random draws are the team's own; and the evacuee's response to the
   rescuers it sees (``rescuer_calm``, ``rescuer_pull``) is ignored.  The
   team knows where its rescuers are, so it could calm a particle that has a
-  rescuer in view and pull it toward the LLR it last saw.  With the rescuers
-  where the team last observed them, that belief won 94.8 % of 1000 Env-I
-  episodes (calm alone 94.9 %, pull alone 96.0 %) against 95.9 % without it
-  (same seeds, on the v2 core of commit dfd1d5c; issue 9): no gain, so the
+  rescuer in view and pull it toward the LLR it last saw (with the rescuers
+  where the team last observed them), but on the same seeds that belief did
+  not rescue more evacuees (docs/model.md, "Implementation notes"), so the
   simpler belief stays.
 - HLR: flies to the cell whose 9x9 view covers the most belief mass on cells it
   can see (open ground), discounted by the steps needed to get there: a sweep
@@ -51,7 +49,7 @@ scenario's pairs or origins, or any hidden state.
   direction of travel, or the evacuee when seen; at rest it faces the
   direction where its camera covers the most belief.
 
-Any team and crowd (issue 11, point 4).  With N evacuees the team keeps one such
+Any team and crowd.  With N evacuees the team keeps one such
 belief per evacuee (a *track*), each fed only with the observation's record of
 that evacuee (its own sightings) and the shared fields of view and fire; the
 beliefs of the evacuees still out are summed into the expected number of
@@ -85,7 +83,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from fireevac.core.kernels import captures, choose_move, freeze_probability, mix_velocity, panic_update
+from fireevac.core.evacuee import Perception, evacuee_params, evacuee_step, exit_distance_factor, herd_turn
+from fireevac.core.kernels import captures
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
 from fireevac.core.vision import los_fov, los_table
@@ -168,7 +167,7 @@ def cone_table(
 
 @dataclass(frozen=True)
 class ScriptedConfig:
-    """Tunable numbers of :class:`ScriptedTeam` (issue 2, point 7)."""
+    """Tunable numbers of :class:`ScriptedTeam`."""
 
     seed: int = 0
     """Seed of the policy's own randomness (particle motion and resampling)."""
@@ -334,21 +333,38 @@ def vopt_table(passable, H, W, goals, ox, oy, dist, keys, vals):
 
 
 @njit(cache=True)
-def propagate_particles(
-    cell, goal, herd, panic, z, u, fire, fire_near, acc_evac, vopt_x, vopt_y, d1, H, W, herd_turn_std, panic_enabled,
-    d2_mean, d2_std, d4_mean, d4_std, freeze_speed, freeze_panic, freeze_exponent, freeze_max, max_turn, new_cell,
-    new_herd, new_panic,
-):  # fmt: skip
+def exit_distance_table(goals, H, W, diagonal, out):
+    """``out[g, i]``: d1 (:func:`~fireevac.core.evacuee.exit_distance_factor`) of a particle on
+    cell i heading for safe zone ``goals[g]``."""
+    for g in range(goals.shape[0]):
+        gr, gc = goals[g] // W, goals[g] % W
+        for i in range(H * W):
+            out[g, i] = exit_distance_factor(i // W, i % W, gr, gc, diagonal)
+
+
+@njit(cache=True)
+def static_route_velocity(route):
+    """A particle's v_opt, ``route = (vopt_x, vopt_y, g, cell)``: the static shortest path's
+    first step toward safe zone g from ``cell`` (:func:`vopt_table`)."""
+    vopt_x, vopt_y, g, cell = route
+    return np.float64(vopt_x[g, cell]), np.float64(vopt_y[g, cell])
+
+
+@njit(cache=True)
+def propagate_particles(prm, cell, goal, herd, panic, noise, fire, fire_near, acc_evac, vopt, d1, H, W, out):
     """One step of the evacuee model for particles ``(k, P)`` (cell, safe-zone index, herd heading,
-    panic), with the core's compiled rules in the core's order: the panic is updated
-    (``kernels.panic_update``), the particle freezes with ``freeze_probability`` of it or else
-    steps by ``mix_velocity`` and ``choose_move``.  What the team cannot know is replaced
-    explicitly: the fire is the fire seen so far (``fire``, rows of (k, n)); d3 is seen fire near
-    the cell (``fire_near``) instead of fire in the evacuee's own view; v_opt is the static
-    shortest path to the particle's safe zone (``vopt_x/vopt_y`` (G, n)), not one around the fire
-    the evacuee knows of; the normals ``z`` (k, 3P: herd turns, d2, d4) and the freezing uniforms
-    ``u`` (k, P) come from the team's own random stream.  Rescuers neither calm nor pull a
-    particle (see the module docstring)."""
+    panic) by the core's own evacuee step (:func:`~fireevac.core.evacuee.evacuee_step`, numbers
+    ``prm``), fed with what the team believes where the core feeds the truth: the fire is the
+    fire seen so far (``fire``, rows of (k, n)); a particle is alone (d2 and d4 are the lone
+    draws); d3 is seen fire near the cell (``fire_near``) instead of fire in the evacuee's own
+    view; v_opt is the static shortest path to the particle's safe zone (``vopt = (vopt_x,
+    vopt_y)``, (G, n)), not one around the fire the evacuee knows of; d1 is read from the table
+    ``d1`` (G, n) of :func:`exit_distance_table`; no rescuer calms or pulls it (see the module
+    docstring).  ``noise = (z, u)``: the normals (k, 3P: herd turns, d2, d4) and the freezing
+    uniforms (k, P) of the team's own random stream.  ``out = (new_cell, new_herd, new_panic)``."""
+    z, u = noise
+    vopt_x, vopt_y = vopt
+    new_cell, new_herd, new_panic = out
     k, P = cell.shape
     passable = np.empty(H * W, dtype=np.bool_)
     for b in range(k):
@@ -356,18 +372,12 @@ def propagate_particles(
             passable[i] = acc_evac[i] and not fire[b, i]
         for p in range(P):
             c, g = cell[b, p], goal[b, p]
-            heading = herd[b, p] + herd_turn_std * z[b, p]
-            gamma = 0.0
-            if panic_enabled:
-                d2 = min(1.0, max(0.0, d2_mean + d2_std * z[b, P + p]))
-                d4 = min(1.0, max(0.0, d4_mean + d4_std * z[b, 2 * P + p]))
-                d3 = 1.0 if fire_near[b, c] else 0.0
-                gamma = panic_update(panic[b, p], np.float64(d1[g, c]), d2, d3, d4, 0.0)
-            move = -1
-            if not u[b, p] < freeze_probability(gamma, freeze_panic, freeze_exponent, freeze_max):
-                vx, vy = mix_velocity(gamma, np.float64(vopt_x[g, c]), np.float64(vopt_y[g, c]), math.cos(heading),
-                                      math.sin(heading))  # fmt: skip
-                move = choose_move(passable, H, W, c // W, c % W, vx, vy, freeze_speed, max_turn)
+            heading = herd_turn(prm, herd[b, p], z[b, p])
+            seen = Perception(np.float64(d1[g, c]), fire_near[b, c], False, 0, 0.0, 0.0, 0.0, 0.0, heading, 0.0, 0.0,
+                              False)  # fmt: skip
+            move, gamma, _ = evacuee_step(prm, panic[b, p], seen, z[b, P + p], z[b, 2 * P + p], u[b, p],
+                                          static_route_velocity, (vopt_x, vopt_y, g, c), passable, H, W, c // W,
+                                          c % W)  # fmt: skip
             new_cell[b, p] = c if move < 0 else c + DR[move] * W + DC[move]
             new_herd[b, p] = heading
             new_panic[b, p] = gamma
@@ -416,8 +426,7 @@ def greedy_assign(cost, free_llr, open_track, out):
 
 
 class ScriptedTeam:
-    """Belief-driven HLR sweep plus LLR interception (issue 2, point 7), for any team and crowd
-    (issue 11, point 4).
+    """Belief-driven HLR sweep plus LLR interception, for any team and crowd.
 
     Reads only ``sim.num_envs``, ``sim.city`` (the map), ``sim.config`` (the team, terrain table,
     evacuee model and capture radius; never ``pair_radius`` or ``fire_radius``), the layout and
@@ -458,7 +467,7 @@ class ScriptedTeam:
         self.n = n = H * W
         self._read_layout(sim)
         self.low, self.high = sim.action_low.astype(np.float64), sim.action_high.astype(np.float64)
-        self.ev = scfg.evacuee
+        self.evacuee = evacuee_params(scfg.evacuee, H, W)
         self.hlr_speed, self.llr_speed = scfg.hlr.speed, scfg.llr.speed
         self.hlr_fov = scfg.hlr.fov_radius
         self.R_hlr, self.R_llr = scfg.hlr.action_radius, scfg.llr.action_radius
@@ -469,7 +478,6 @@ class ScriptedTeam:
         self.view_hlr, self.view_llr = view[HLR][terrain_flat], view[LLR][terrain_flat]
         self.acc_llr, self.acc_evac = access[LLR][terrain_flat], access[EVACUEE][terrain_flat]
         self.rows, self.cols = np.divmod(np.arange(n), W)
-        self.diag = max(math.hypot(H - 1, W - 1), 1.0)
         # scratch heap of distance_field (keys and values)
         self._heap_keys = np.zeros(8 * n + 8, dtype=np.float64)
         self._heap_vals = np.zeros(8 * n + 8, dtype=np.int64)
@@ -539,8 +547,9 @@ class ScriptedTeam:
         self.vopt_x, self.vopt_y = ox, oy
         gr, gc = goals // W, goals % W
         d = np.hypot(self.rows[:, None] - gr[None, :], self.cols[:, None] - gc[None, :])  # (n, G)
-        self.d1 = np.minimum(1.0, d / self.diag).T.astype(np.float32)  # (G, n)
-        far = d >= self.cfg.goal_min_distance * self.diag
+        self.d1 = np.zeros((G, n), dtype=np.float32)
+        exit_distance_table(goals.astype(np.int64), H, W, self.evacuee.diagonal, self.d1)
+        far = d >= self.cfg.goal_min_distance * self.evacuee.diagonal
         w = np.where(far, 1.0, 0.0)
         none = w.sum(1) == 0
         w[none] = d[none] / np.maximum(d[none].sum(1, keepdims=True), 1e-9)
@@ -669,24 +678,20 @@ class ScriptedTeam:
         self.p_cell[idx] = cells
         self.p_goal[idx] = self._sample_goals(cells, u[:, :P])
         self.p_herd[idx] = (u[:, P : 2 * P] * 2.0 - 1.0) * math.pi
-        self.p_panic[idx] = self.ev.panic_init
+        self.p_panic[idx] = self.evacuee.panic_init
 
     def _propagate(self, cell, goal, herd, panic, fire, fire_near, idx, stream):
         """One step of the spec's evacuee model (section 3) for particles, by the core's own
-        compiled rules (:func:`propagate_particles`).  Each particle draws three normals and one
+        evacuee step (:func:`propagate_particles`).  Each particle draws three normals and one
         uniform (freezing) per step from the team's stream."""
-        ev, P = self.ev, cell.shape[1]
+        P = cell.shape[1]
         h = self._hashes(idx, stream, 4 * P)
         z, u = self._to_normal(h[:, : 3 * P]), self._to_uniform(h[:, 3 * P :])
-        new_cell, new_herd, new_panic = np.empty_like(cell), np.empty_like(herd), np.empty_like(panic)
+        out = np.empty_like(cell), np.empty_like(herd), np.empty_like(panic)
         c = np.ascontiguousarray
-        propagate_particles(
-            c(cell), c(goal), c(herd), c(panic), z, u, c(fire), c(fire_near), self.acc_evac, self.vopt_x, self.vopt_y,
-            self.d1, self.H, self.W, ev.herd_turn_std, ev.panic_enabled, ev.d2_mean, ev.d2_std, ev.d4_mean, ev.d4_std,
-            ev.freeze_speed, ev.freeze_panic, ev.freeze_exponent, ev.freeze_max, ev.max_turn, new_cell, new_herd,
-            new_panic,
-        )  # fmt: skip
-        return new_cell, new_herd, new_panic
+        propagate_particles(self.evacuee, c(cell), c(goal), c(herd), c(panic), (z, u), c(fire), c(fire_near),
+                            self.acc_evac, (self.vopt_x, self.vopt_y), self.d1, self.H, self.W, out)  # fmt: skip
+        return out
 
     def _looked(self, grid: np.ndarray) -> np.ndarray:
         """(B, n) cells some rescuer could detect an evacuee in this step: its field of view on
@@ -885,12 +890,44 @@ class ScriptedTeam:
         the evacuees worth chasing (:func:`greedy_assign` on path length to the sighting or the
         belief's mode: seen now, or the belief concentrated just after a sighting), reassigned
         every step; each strikes at its evacuee's cell within one move or intercepts it
-        (:meth:`_intercept`); the others search, one after the other, each leaving the belief
-        around its target to the next; an escorting LLR holds."""
-        B, H, W, n, N = self.B, self.H, self.W, self.n, self.N
-        L = len(self.llr_ids)
+        (:meth:`_chase`); the others search, one after the other, each leaving the belief
+        around its target to the next (:meth:`_search`); an escorting LLR holds."""
+        B, n, N = self.B, self.n, self.N
         allb = np.arange(B)
         llr_cell = pos[:, self.llr_ids]  # (B, L)
+        passable, llr_dist = self._llr_fields(llr_cell)
+        # chase: an evacuee in view, or its belief concentrated (a sighting just before)
+        conc = _box_sum(pred_t.reshape(-1, self.H, self.W), 1).reshape(B, N, n).max(2)
+        open_track = (seen | (conc >= self.cfg.chase_mass)) & active
+        aim = np.where(seen, evac_cell, pred_t.reshape(B, N, n).argmax(2))  # (B, N)
+        cost = llr_dist[allb[:, None, None], np.arange(len(self.llr_ids))[None, :, None], aim[:, None, :]]  # (B, L, N)
+        chase_of = np.empty(llr_cell.shape, dtype=np.int64)
+        greedy_assign(np.ascontiguousarray(cost), np.ascontiguousarray(free), np.ascontiguousarray(open_track),
+                      chase_of)  # fmt: skip
+        llr_goal, mode = self._chase(chase_of, llr_cell, llr_dist, seen, evac_cell)
+        # search: the belief of the evacuees nobody chases
+        chased = np.zeros((B, N), dtype=np.bool_)
+        cb, cj = np.nonzero(chase_of >= 0)
+        chased[cb, chase_of[cb, cj]] = True
+        mass = pred if not chased.any() else (pred_t.reshape(B, N, n) * (active & ~chased)[:, :, None]).sum(1)
+        self._search(mass, free & (chase_of < 0), llr_cell, llr_dist, llr_goal)
+        escorting = ~free
+        self.llr_target[escorting] = -1
+        mode[escorting] = 3
+        self.last_llr_mode = mode
+        for j, m in enumerate(self.llr_ids):
+            goals[:, m] = llr_goal[:, j]
+            e = chase_of[:, j]
+            face = (e >= 0) & seen[allb, np.maximum(e, 0)]
+            target = np.where(face, evac_cell[allb, np.maximum(e, 0)], -1)
+            self._llr_action(j, llr_cell[:, j], llr_goal[:, j], llr_dist[:, j], passable[:, j], pred, target, out)
+
+    def _llr_fields(self, llr_cell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each LLR's cells (its accessible cells without the seen fire, its own cell always)
+        ``(B, L, n)`` and its distance field from its cell over them ``(B, L, n)``."""
+        B, H, W, n = self.B, self.H, self.W, self.n
+        L = llr_cell.shape[1]
+        allb = np.arange(B)
         base = self.acc_llr[None, :] & ~self._fire_env
         passable = np.repeat(base[:, None, :], L, axis=1)  # (B, L, n)
         llr_dist = np.empty((B, L, n))
@@ -899,16 +936,15 @@ class ScriptedTeam:
             for b in range(B):
                 distance_field(passable[b, j], H, W, llr_cell[b, j] // W, llr_cell[b, j] % W, llr_dist[b, j],
                                self._heap_keys, self._heap_vals)  # fmt: skip
-        # chase: an evacuee in view, or its belief concentrated (a sighting just before)
-        conc = _box_sum(pred_t.reshape(-1, H, W), 1).reshape(B, N, n).max(2)
-        open_track = (seen | (conc >= self.cfg.chase_mass)) & active
-        aim = np.where(seen, evac_cell, pred_t.reshape(B, N, n).argmax(2))  # (B, N)
-        cost = llr_dist[allb[:, None, None], np.arange(L)[None, :, None], aim[:, None, :]]  # (B, L, N)
-        chase_of = np.empty((B, L), dtype=np.int64)
-        greedy_assign(np.ascontiguousarray(cost), np.ascontiguousarray(free), np.ascontiguousarray(open_track),
-                      chase_of)  # fmt: skip
+        return passable, llr_dist
+
+    def _chase(self, chase_of, llr_cell, llr_dist, seen, evac_cell) -> tuple[np.ndarray, np.ndarray]:
+        """Goals ``(B, L)`` of the LLRs chasing an evacuee (``chase_of >= 0``; the others keep their
+        cell): its predicted cell (:meth:`_intercept`), or its cell when it is seen and within one
+        move; and every LLR's mode (0 search, 1 chase, 2 strike)."""
+        N = self.N
         llr_goal = llr_cell.copy()
-        mode = np.zeros((B, L), dtype=np.int8)
+        mode = np.zeros(llr_cell.shape, dtype=np.int8)
         cb, cj = np.nonzero(chase_of >= 0)
         if len(cb):
             ce = chase_of[cb, cj]
@@ -920,13 +956,19 @@ class ScriptedTeam:
             )
             llr_goal[cb[strike], cj[strike]] = evac_cell[cb[strike], ce[strike]]
             mode[cb[strike], cj[strike]] = 2
-        # search: the belief of the evacuees nobody chases
-        chased = np.zeros((B, N), dtype=np.bool_)
-        chased[cb, chase_of[cb, cj]] = True
-        mass = pred if not chased.any() else (pred_t.reshape(B, N, n) * (active & ~chased)[:, :, None]).sum(1)
+        return llr_goal, mode
+
+    def _search(self, mass, searching, llr_cell, llr_dist, llr_goal) -> None:
+        """Goals of the searching LLRs (``searching``, (B, L)) into ``llr_goal``, one after the other:
+        the reachable cell with the most belief ``mass`` nearby, extra weight on cells the HLR cannot
+        see, discounted by path length; an LLR keeps its target while it scores well, and leaves
+        the mass around its target to the next."""
+        B, H, W, n = self.B, self.H, self.W, self.n
+        allb = np.arange(B)
+        L = llr_cell.shape[1]
         wgt = mass * (1.0 + self.cfg.hidden_bonus * ~self.view_hlr)
         for j in range(L):
-            search = free[:, j] & (chase_of[:, j] < 0)
+            search = searching[:, j]
             if not search.any():
                 continue
             V = _box_sum(wgt.reshape(B, H, W), self.cfg.llr_search_radius).reshape(B, n)
@@ -941,37 +983,34 @@ class ScriptedTeam:
             if j + 1 < L:
                 # the next LLR searches what this one's target leaves
                 wgt = np.where(search[:, None] & (self._cheb(g) <= self.cfg.llr_search_radius), 0.0, wgt)
-        escorting = ~free
-        self.llr_target[escorting] = -1
-        mode[escorting] = 3
-        self.last_llr_mode = mode
-        # ---------------- headings and polar actions ----------------
-        for j, m in enumerate(self.llr_ids):
-            cell, goal = llr_cell[:, j], llr_goal[:, j]
-            c = np.ascontiguousarray
-            way, nxt = self._llr_waypoints(c(cell), c(goal), c(llr_dist[:, j]), c(passable[:, j]))
-            goals[:, m] = goal
-            out[:, self.act_r[m]], out[:, self.act_theta[m]] = self._polar(cell, way, self.R_llr)
-            psi = self._angle(nxt, goal)
-            travel = nxt != cell
-            psi = np.where(travel, self._angle(cell, nxt), psi)
-            rest = goal == nxt
-            if rest.any():
-                r = np.flatnonzero(rest)
-                q = self._cone_q
-                padded = np.pad(pred[r].reshape(-1, H, W), ((0, 0), (q, q), (q, q)))
-                win = padded[
-                    np.arange(len(r))[:, None],
-                    (nxt[r] // W)[:, None] + q + self._win_dr,
-                    (nxt[r] % W)[:, None] + q + self._win_dc,
-                ]  # (k, window)
-                cone_mass = (self.cone[nxt[r]] * win[:, None, :]).sum(-1)
-                psi[r] = self.headings[cone_mass.argmax(1)]
-            e = chase_of[:, j]
-            face = (e >= 0) & seen[allb, np.maximum(e, 0)]
-            target = evac_cell[allb, np.maximum(e, 0)]
-            psi = np.where(face & (target != nxt), self._angle(nxt, target), psi)
-            out[:, self.act_psi[j]] = psi
+
+    def _llr_action(self, j, cell, goal, dist, passable, pred, target, out) -> None:
+        """The j-th LLR's polar action toward ``goal`` and its camera heading into ``out``: it faces
+        its direction of travel, at rest the direction where its camera covers the most belief
+        ``pred``, and the evacuee it chases where it sees it (``target``, -1 where not)."""
+        H, W = self.H, self.W
+        m = self.llr_ids[j]
+        c = np.ascontiguousarray
+        way, nxt = self._llr_waypoints(c(cell), c(goal), c(dist), c(passable))
+        out[:, self.act_r[m]], out[:, self.act_theta[m]] = self._polar(cell, way, self.R_llr)
+        psi = self._angle(nxt, goal)
+        travel = nxt != cell
+        psi = np.where(travel, self._angle(cell, nxt), psi)
+        rest = goal == nxt
+        if rest.any():
+            r = np.flatnonzero(rest)
+            q = self._cone_q
+            padded = np.pad(pred[r].reshape(-1, H, W), ((0, 0), (q, q), (q, q)))
+            win = padded[
+                np.arange(len(r))[:, None],
+                (nxt[r] // W)[:, None] + q + self._win_dr,
+                (nxt[r] % W)[:, None] + q + self._win_dc,
+            ]  # (k, window)
+            cone_mass = (self.cone[nxt[r]] * win[:, None, :]).sum(-1)
+            psi[r] = self.headings[cone_mass.argmax(1)]
+        face = target >= 0
+        psi = np.where(face & (target != nxt), self._angle(nxt, np.maximum(target, 0)), psi)
+        out[:, self.act_psi[j]] = psi
 
     def replay_extras(self, b: int) -> dict:
         """What the team believed and intended in env ``b`` at its last :meth:`act` (for replays,
