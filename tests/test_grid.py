@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from reference import DC, DR, can_step, line_cells, los_view
 
-from fireevac.core import grid, vision
+from fireevac.core import vision
+from fireevac.world import grid
 
 COST = tuple(math.sqrt(2.0) if a and b else 1.0 for a, b in zip(DR, DC, strict=True))
 

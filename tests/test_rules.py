@@ -17,9 +17,10 @@ import pytest
 from reference import DC, DR, can_step, los_view
 
 from fireevac.config import SimConfig
-from fireevac.core import grid, outcome
+from fireevac.core import outcome
 from fireevac.core import rng as streams
 from fireevac.core.sim import Sim
+from fireevac.world import grid
 from fireevac.world.generate import random_city
 from fireevac.world.maps import parse_map
 from fireevac.world.scenario import Scenario
