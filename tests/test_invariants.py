@@ -38,19 +38,37 @@ def actions(sim: Sim, rng: np.random.Generator) -> np.ndarray:
     return a
 
 
-def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> None:
-    s, cfg = sim.state, sim.config
-    B, H, W, N = sim.num_envs, sim.H, sim.W, sim.N
-    run = ~pre["done"]
-    kinds = sim.config.rescuers
-    m_llr = [m for m, k in enumerate(kinds) if k == "llr"]
-    m_hlr = [m for m, k in enumerate(kinds) if k == "hlr"]
-    terr = sim.city.terrain
-    burn0 = pre["burning"].reshape(B, H, W)
-    burn1 = s.burning.reshape(B, H, W)
-    bidx = np.arange(B)[:, None]
+class _StepContext:
+    """What the checks of one step share: the sim, the pre-step state, the step's result, the
+    terrain tables and the arrays derived from them."""
 
-    # time, termination, reward
+    def __init__(self, sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray):
+        self.sim, self.pre, self.res, self.acc, self.view = sim, pre, res, acc, view
+        B, H, W = sim.num_envs, sim.H, sim.W
+        self.run = ~pre["done"]
+        self.m_llr = [m for m, k in enumerate(sim.config.rescuers) if k == "llr"]
+        self.m_hlr = [m for m, k in enumerate(sim.config.rescuers) if k == "hlr"]
+        self.burn0 = pre["burning"].reshape(B, H, W)
+        self.burn1 = sim.state.burning.reshape(B, H, W)
+        self.bidx = np.arange(B)[:, None]
+        s = sim.state
+        self.er, self.ec = s.evac_pos[..., 0], s.evac_pos[..., 1]
+        self.alive = (s.mode == outcome.SELF) | (s.mode == outcome.GUIDED)
+        self.new = s.intercepted & ~pre["intercepted"]
+
+
+def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> None:
+    """Every invariant of one batched step (time, fire, rescuers, evacuees, interception, sightings)."""
+    x = _StepContext(sim, pre, res, acc, view)
+    _check_time_and_fire(x)
+    _check_rescuers(x)
+    _check_evacuees(x)
+    _check_interception(x)
+    _check_sightings(x)
+
+
+def _check_time_and_fire(x: _StepContext) -> None:
+    s, cfg, pre, res, run = x.sim.state, x.sim.config, x.pre, x.res, x.run
     np.testing.assert_array_equal(s.t[run], pre["t"][run] + 1)
     assert not (res.terminated & res.truncated).any()
     assert (s.t[res.truncated] == cfg.max_steps).all()
@@ -62,7 +80,11 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
     assert not (s.seen_fire & ~s.burning).any(), "seen fire that does not burn"
     assert not (s.known_fire & ~s.burning[:, None, :]).any(), "the evacuee knows fire that does not burn"
 
-    # rescuers: on the map; the LLR on LLR cells, never moved into fire
+
+def _check_rescuers(x: _StepContext) -> None:
+    s, cfg, pre, run, acc, burn0 = x.sim.state, x.sim.config, x.pre, x.run, x.acc, x.burn0
+    B, H, W = x.sim.num_envs, x.sim.H, x.sim.W
+    m_llr, m_hlr = x.m_llr, x.m_hlr
     assert (s.resc_pos >= 0).all() and (s.resc_pos[..., 0] < H).all() and (s.resc_pos[..., 1] < W).all()
     for m in m_llr:
         r, c = s.resc_pos[:, m, 0], s.resc_pos[:, m, 1]
@@ -74,14 +96,16 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
     for m in m_hlr:
         assert (np.abs(s.resc_pos[:, m] - pre["resc_pos"][:, m]).max(axis=1)[run] <= cfg.hlr.speed).all()
 
-    # evacuees: never on Type I or into fire; burning under one only when it just died
-    er, ec = s.evac_pos[..., 0], s.evac_pos[..., 1]
+
+def _check_evacuees(x: _StepContext) -> None:
+    s, pre, run, acc, burn0, burn1, bidx = x.sim.state, x.pre, x.run, x.acc, x.burn0, x.burn1, x.bidx
+    terr, alive = x.sim.city.terrain, x.alive
+    er, ec = x.er, x.ec
     assert acc[EVACUEE][er, ec].all() and (terr[er, ec] != TYPE_I).all()
     step = np.abs(s.evac_pos - pre["evac_pos"]).max(axis=2)
     assert (step <= 1).all(), "an evacuee moved more than one cell"
     moved = (step > 0) & run[:, None]
     assert not burn0[bidx, er, ec][moved].any(), "an evacuee stepped into fire"
-    alive = (s.mode == outcome.SELF) | (s.mode == outcome.GUIDED)
     assert not burn1[bidx, er, ec][alive].any(), "a living evacuee on a burning cell"
     died = (s.mode == outcome.CASUALTY) & (pre["mode"] != outcome.CASUALTY)
     assert burn1[bidx, er, ec][died].all(), "a casualty whose cell does not burn"
@@ -93,8 +117,11 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
     assert (s.intercepted | ~pre["intercepted"]).all()
     assert (s.intercepted == (s.capture_step >= 0)).all()
 
-    # interception only with the LLR on, or passing through, the evacuee's cell
-    new = s.intercepted & ~pre["intercepted"]
+
+def _check_interception(x: _StepContext) -> None:
+    s, cfg, pre, res, run, acc, burn0 = x.sim.state, x.sim.config, x.pre, x.res, x.run, x.acc, x.burn0
+    N, m_llr = x.sim.N, x.m_llr
+    new = x.new
     for b, e in zip(*np.nonzero(new), strict=True):
         assert pre["mode"][b, e] == outcome.SELF and s.capture_step[b, e] == s.t[b]
         e0, e1 = pre["evac_pos"][b, e], s.evac_pos[b, e]
@@ -129,7 +156,11 @@ def check_step(sim: Sim, pre: dict, res, acc: np.ndarray, view: np.ndarray) -> N
     shaped_max = cfg.alpha * N * (cfg.reward.c0 + cfg.reward.c1 + cfg.reward.c2 * (cfg.llr.speed + 1) * math.sqrt(2))
     assert (res.reward[no_capture] <= shaped_max + 1e-9).all()
 
-    # sightings
+
+def _check_sightings(x: _StepContext) -> None:
+    s, run, view, alive = x.sim.state, x.run, x.view, x.alive
+    B, W, N, kinds, terr = x.sim.num_envs, x.sim.W, x.sim.N, x.sim.config.rescuers, x.sim.city.terrain
+    er, ec = x.er, x.ec
     for e in range(N):
         cell = er[:, e] * W + ec[:, e]
         t_here = terr[er[:, e], ec[:, e]]

@@ -375,19 +375,11 @@ def _adiff(a: float, b: float) -> float:
     return 2 * math.pi - d if d > math.pi else d
 
 
-def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, int], float, np.ndarray, int]:
-    """Position, panic, known fire and number of visible neighbours of self-evacuating evacuee
-    e of env b after one step, from the pre-step state ``pre`` and the post-step herd angle
-    (the only random draw it uses)."""
+def _ref_neighbours(sim: Sim, pre: dict, b: int, e: int, fov: np.ndarray):
+    """Neighbours in view within the herd radius: (count, d2, d4, herd heading); alone, d2 and d4
+    are None when they are random draws (the kernel's drawn panic is then taken)."""
     cfg, s = sim.config.evacuee, sim.state
-    H, W = sim.H, sim.W
-    acc = access(sim, 2)
-    view = TABLE.view_array()[2][sim.city.terrain]
-    burning = pre["burning"][b].reshape(H, W)
     r, c = (int(v) for v in pre["evac_pos"][b, e])
-    fov = los_view(view, r, c, cfg.view_radius)
-    known = pre["known_fire"][b, e].reshape(H, W) | (fov & burning)
-    d3 = 1.0 if (fov & burning).any() else 0.0
     nh, hx, hy, nd, mv = 0, 0.0, 0.0, 0, np.zeros(2)
     for o in range(sim.N):
         if o == e or pre["mode"][b, o] in (SAFE, CASUALTY):
@@ -401,17 +393,19 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
             mv += pre["evac_vel"][b, o]
     if nh:
         d2 = min(1.0, float(np.linalg.norm(mv / nh - pre["evac_vel"][b, e])) / 2)
-        d4 = nd / nh
         norm = math.hypot(hx, hy)
-        herd = (hx / norm, hy / norm) if norm > 1e-9 else (0.0, 0.0)
-    else:
-        d2 = min(1.0, max(0.0, cfg.d2_mean)) if cfg.d2_std == 0 else None
-        d4 = min(1.0, max(0.0, cfg.d4_mean)) if cfg.d4_std == 0 else None
-        herd = (math.cos(s.herd_angle[b, e]), math.sin(s.herd_angle[b, e]))
-    gr, gc = (int(v) for v in s.goal[b, e])
-    d1 = min(1.0, math.hypot(r - gr, c - gc) / math.hypot(H - 1, W - 1))
-    # v2: the rescuers it sees (at their cells after their move) calm it; the LLR it saw
-    # last pulls its herd heading while the memory is young
+        return nh, d2, nd / nh, ((hx / norm, hy / norm) if norm > 1e-9 else (0.0, 0.0))
+    d2 = min(1.0, max(0.0, cfg.d2_mean)) if cfg.d2_std == 0 else None
+    d4 = min(1.0, max(0.0, cfg.d4_mean)) if cfg.d4_std == 0 else None
+    return 0, d2, d4, (math.cos(s.herd_angle[b, e]), math.sin(s.herd_angle[b, e]))
+
+
+def _ref_rescuers(sim: Sim, pre: dict, b: int, e: int, fov: np.ndarray, herd: tuple[float, float]):
+    """v2: the rescuers it sees (at their cells after their move) calm it; the LLR it saw last
+    pulls its herd heading while the memory is young.  Checks the kernel's memory of them and
+    returns (herd heading, a rescuer in view)."""
+    cfg, s = sim.config.evacuee, sim.state
+    r, c = (int(v) for v in pre["evac_pos"][b, e])
     t = int(pre["t"][b])
     mem_pos, mem_step = pre["resc_memory_pos"][b, e].copy(), pre["resc_memory_step"][b, e].copy()
     in_view = False
@@ -435,25 +429,27 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
             )
             norm = math.hypot(px, py)
             herd = (px / norm, py / norm) if norm > 1e-9 else (0.0, 0.0)
-    calm = cfg.rescuer_calm if in_view else 0.0
-    if not cfg.panic_enabled:
-        g = 0.0
-    elif d2 is None or d4 is None:
-        g = float(s.panic[b, e])  # random d2/d4: take the drawn gamma
-    else:
-        g = (pre["panic"][b, e] + max(0.0, (d1 + d2 + d3 + d4) / 4 - calm)) / 2
-    # v2: freezing with probability p_max * clip((g - g_f) / (1 - g_f), 0, 1) ** k, drawn
-    # after the evacuee's three normals (each evacuee draws 3 normals and 1 uniform a step)
-    frozen = False
-    if cfg.freeze_panic < 1:
-        words = pre["rng_evac"][b : b + 1].copy()
-        for _ in range(7 * e + 6):
-            streams.rand_u01(words, 0)
-        u = streams.rand_u01(words, 0)
-        x = min(1.0, (g - cfg.freeze_panic) / (1 - cfg.freeze_panic)) if g > cfg.freeze_panic else 0.0
-        frozen = g > cfg.freeze_panic and u < cfg.freeze_max * x**cfg.freeze_exponent
+    return herd, in_view
+
+
+def _ref_frozen(cfg, pre: dict, b: int, e: int, g: float) -> bool:
+    """v2: freezing with probability p_max * clip((g - g_f) / (1 - g_f), 0, 1) ** k, drawn after the
+    evacuee's three normals (each evacuee draws 3 normals and 1 uniform a step)."""
+    if cfg.freeze_panic >= 1:
+        return False
+    words = pre["rng_evac"][b : b + 1].copy()
+    for _ in range(7 * e + 6):
+        streams.rand_u01(words, 0)
+    u = streams.rand_u01(words, 0)
+    x = min(1.0, (g - cfg.freeze_panic) / (1 - cfg.freeze_panic)) if g > cfg.freeze_panic else 0.0
+    return g > cfg.freeze_panic and u < cfg.freeze_max * x**cfg.freeze_exponent
+
+
+def _ref_move(cfg, acc, known, burning, r: int, c: int, goal, g: float, herd, frozen: bool) -> int:
+    """The direction of the step: v_opt down the shortest path around the known fire, mixed with
+    the herd heading by the panic, to the free neighbour closest in angle (-1: stay)."""
     pk = acc & ~known
-    dist = field(pk, (gr, gc))
+    dist = field(pk, goal)
     best, bk = math.inf, -1
     for k in range(8):
         if can_step(pk, r, c, k) and DCOST[k] + dist[r + DR[k], c + DC[k]] < best - 1e-9:
@@ -468,6 +464,35 @@ def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, in
             ad = _adiff(DANG[k], va)
             if ad <= cfg.max_turn + 1e-9 and ad < bd - 1e-12 and can_step(free, r, c, k):
                 bd, mk = ad, k
+    return mk
+
+
+def ref_evacuee_step(sim: Sim, pre: dict, b: int, e: int) -> tuple[tuple[int, int], float, np.ndarray, int]:
+    """Position, panic, known fire and number of visible neighbours of self-evacuating evacuee
+    e of env b after one step, from the pre-step state ``pre`` and the post-step herd angle
+    (the only random draw it uses)."""
+    cfg, s = sim.config.evacuee, sim.state
+    H, W = sim.H, sim.W
+    acc = access(sim, 2)
+    view = TABLE.view_array()[2][sim.city.terrain]
+    burning = pre["burning"][b].reshape(H, W)
+    r, c = (int(v) for v in pre["evac_pos"][b, e])
+    fov = los_view(view, r, c, cfg.view_radius)
+    known = pre["known_fire"][b, e].reshape(H, W) | (fov & burning)
+    d3 = 1.0 if (fov & burning).any() else 0.0
+    nh, d2, d4, herd = _ref_neighbours(sim, pre, b, e, fov)
+    gr, gc = (int(v) for v in s.goal[b, e])
+    d1 = min(1.0, math.hypot(r - gr, c - gc) / math.hypot(H - 1, W - 1))
+    herd, in_view = _ref_rescuers(sim, pre, b, e, fov, herd)
+    calm = cfg.rescuer_calm if in_view else 0.0
+    if not cfg.panic_enabled:
+        g = 0.0
+    elif d2 is None or d4 is None:
+        g = float(s.panic[b, e])  # random d2/d4: take the drawn gamma
+    else:
+        g = (pre["panic"][b, e] + max(0.0, (d1 + d2 + d3 + d4) / 4 - calm)) / 2
+    frozen = _ref_frozen(cfg, pre, b, e, g)
+    mk = _ref_move(cfg, acc, known, burning, r, c, (gr, gc), g, herd, frozen)
     pos = (r + DR[mk], c + DC[mk]) if mk >= 0 else (r, c)
     return pos, g, known, nh
 
