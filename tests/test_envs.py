@@ -464,3 +464,36 @@ def test_close_is_idempotent() -> None:
 def test_bad_map_is_refused() -> None:
     with pytest.raises(fireevac.MapError):
         parallel_env(map="no/such/map.txt")
+
+
+def test_non_integer_seeds_are_refused_with_the_seed_message() -> None:
+    """``VectorEnv.reset(seed=1.5)`` raised ``TypeError: 'float' object is not iterable``."""
+    v = VectorEnv(2)
+    for seed, shown in ((1.5, "1.5"), ("7", "'7'"), (True, "True"), (np.float64(2.0), r"2.0 \(float64\)")):
+        with pytest.raises(ValueError, match=f"seed must be a non-negative integer, got {shown}"):
+            v.reset(seed=seed)
+    with pytest.raises(ValueError, match=r"seed\[0\] must be a non-negative integer, got 1.5"):
+        v.reset(seed=np.array([1.5, 2.0]))
+    v.reset(seed=np.array(3))  # a 0-d integer array is an int seed
+    assert list(v.sim.state.episode_seed) == [3, 4]
+    for env in (JointEnv(), parallel_env()):
+        with pytest.raises(ValueError, match="seed must be a non-negative integer, got 1.5"):
+            env.reset(seed=1.5)
+
+
+@pytest.mark.parametrize("dtype", ["datetime64[s]", "timedelta64[ms]", "U4", "O", "bool"], ids=str)
+def test_actions_that_are_not_real_numbers_are_refused_by_every_interface(dtype: str) -> None:
+    """``VectorEnv.step`` took datetimes as numbers, strings such as ``"1.5"`` were parsed."""
+    v = VectorEnv(2)
+    v.reset()
+    with pytest.raises(ValueError, match=r"actions must be real numbers, got "):
+        v.step(np.zeros((2, 5)).astype(dtype))
+    j = JointEnv()
+    j.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action for the team \(joint action\) must be a float array of shape \(5,\)"):
+        j.step(np.ones(5).astype(dtype))
+    p = parallel_env()
+    p.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action for 'hlr' must be a float array of shape \(2,\) \(r, theta\), got "):
+        p.step({"hlr": np.ones(2).astype(dtype), "llr": np.zeros(3)})
+    assert p.sim.state.t[0] == 0 and j.sim.state.t[0] == 0 and (v.sim.state.t == 0).all()

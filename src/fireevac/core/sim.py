@@ -27,6 +27,34 @@ from fireevac.core.state import State, allocate_state, build_params, build_table
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario, resolve
 
+SEED_LIMIT = 2**64
+"""Episode seeds are integers in ``[0, SEED_LIMIT)``."""
+
+
+def check_seed(seed: object, what: str = "seed") -> int:
+    """An episode seed as a Python int, refusing anything but an integer in ``[0, 2**64)``."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        shown = seed.item() if isinstance(seed, np.generic) else seed  # 1.5, not np.float64(1.5)
+        raise ValueError(f"{what} must be a non-negative integer, got {shown!r} ({type(seed).__name__})")
+    s = int(seed)
+    if not 0 <= s < SEED_LIMIT:
+        raise ValueError(f"{what} must lie in [0, 2**64), got {s}")
+    return s
+
+
+def non_real_kind(a: np.ndarray) -> str | None:
+    """Why the array ``a`` does not hold real numbers (``"complex values"``, ``"dtype <U3"``), or
+    None for an integer or float array: what every interface refuses as actions, before any
+    conversion (NumPy would drop imaginary parts, parse strings and count datetimes as numbers)."""
+    kind = a.dtype.kind
+    if kind in "iuf":
+        return None
+    if kind == "c":
+        return "complex values"
+    if kind == "b":
+        return "booleans (dtype bool)"
+    return f"dtype {a.dtype}"
+
 
 @dataclass
 class StepResult:
@@ -60,8 +88,10 @@ class Sim:
         config: SimConfig | None = None,
         fire_model: FireModel | None = None,
     ):
-        if not isinstance(num_envs, int | np.integer) or num_envs < 1:
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if config is not None and not isinstance(config, SimConfig):
+            raise TypeError(f"config must be a SimConfig (SimConfig.from_kwargs(...)), got {type(config).__name__}")
         self.config = cfg = config or SimConfig()
         self.city, self.scenario = resolve(map, scenario, cfg.terrain)
         self.num_envs = B = int(num_envs)
@@ -136,7 +166,7 @@ class Sim:
 
     def split_joint(self, joint: np.ndarray) -> np.ndarray:
         """Joint ``(B, D)`` action vectors to ``(B, M, 3)``; validates and clips."""
-        a = np.asarray(joint, dtype=np.float64)
+        a = self._real_actions(joint)
         B, D = self.num_envs, self.action_size
         if a.shape != (B, D):
             names = ", ".join(self.layout.action_names)
@@ -144,7 +174,7 @@ class Sim:
         if not np.isfinite(a).all():
             bad = np.argwhere(~np.isfinite(a))[0]
             raise ValueError(f"actions contain NaN or infinite values (first at env {bad[0]}, component {bad[1]})")
-        a = np.clip(a, self.action_low, self.action_high)
+        a = np.clip(a.astype(np.float64, copy=False), self.action_low, self.action_high)
         out = self._actions
         out[:] = 0.0
         for j, (m, q) in enumerate(self._joint_slots):
@@ -153,19 +183,74 @@ class Sim:
 
     def reset(self, seeds: np.ndarray | int | None = None, index: np.ndarray | None = None) -> None:
         """Start new episodes.  ``seeds``: one seed per env in ``index`` (all
-        envs by default); an int ``s`` gives the j-th env reset the seed ``s + j``."""
+        envs by default), integers in [0, 2**64); an int ``s`` gives the j-th env
+        reset the seed ``s + j`` (modulo 2**64).  ``index``: distinct env indices in
+        [0, num_envs).  Bad arguments raise ``ValueError`` before any env changes."""
+        idx = self._env_index(index, "index", distinct=True)
+        seeds = self._seeds(seeds, len(idx))
         with self._threads():
-            self._reset(seeds, index)
+            self._reset(seeds, idx)
 
-    def _reset(self, seeds: np.ndarray | int | None, index: np.ndarray | None) -> None:
-        idx = np.arange(self.num_envs) if index is None else np.asarray(index, dtype=np.int64)
+    def _env_index(self, index: object, what: str, distinct: bool = False) -> np.ndarray:
+        """``index`` as a 1-D int64 array of env indices in [0, num_envs) (all envs for None);
+        with ``distinct``, refuses an env named twice."""
+        B = self.num_envs
+        if index is None:
+            return np.arange(B)
+        try:
+            idx = np.asarray(index)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{what} must be a 1-D array of env indices: {e}") from None
+        if idx.size == 0 and idx.ndim == 1:
+            return np.zeros(0, dtype=np.int64)
+        if idx.dtype.kind not in "iu":
+            hint = " (for a mask use np.flatnonzero(mask))" if idx.dtype.kind == "b" else ""
+            raise ValueError(f"{what} must hold integer env indices, got dtype {idx.dtype}{hint}")
+        if idx.ndim != 1:
+            raise ValueError(f"{what} must be a 1-D array of env indices, got shape {idx.shape}")
+        lo, hi = idx.min(), idx.max()
+        if lo < 0 or hi >= B:
+            raise ValueError(f"{what} holds env {lo if lo < 0 else hi}, outside [0, {B}) (num_envs = {B})")
+        idx = np.ascontiguousarray(idx, dtype=np.int64)
+        if distinct and len(idx) > 1:
+            order = np.sort(idx)
+            twice = order[1:][order[1:] == order[:-1]]
+            if len(twice):
+                raise ValueError(f"{what} names env {twice[0]} more than once")
+        return idx
+
+    def _env(self, b: object, what: str = "b") -> int:
+        """One env index ``b`` as an int in [0, num_envs)."""
+        if isinstance(b, bool) or not isinstance(b, int | np.integer):
+            raise ValueError(f"{what} must be an integer env index, got {b!r} ({type(b).__name__})")
+        if not 0 <= b < self.num_envs:
+            raise IndexError(f"env index {b} out of range for a batch of {self.num_envs}")
+        return int(b)
+
+    @staticmethod
+    def _seeds(seeds: object, n: int) -> np.ndarray:
+        """The uint64 episode seeds of ``n`` env resets (see :meth:`reset`)."""
         if seeds is None:
-            seeds = np.random.SeedSequence().generate_state(len(idx), dtype=np.uint64)
-        elif np.isscalar(seeds):
-            seeds = np.uint64(int(seeds) % 2**64) + np.arange(len(idx), dtype=np.uint64)
-        seeds = np.asarray(seeds).astype(np.uint64)
-        if seeds.shape != idx.shape:
-            raise ValueError(f"need one seed per environment reset ({len(idx)}), got {seeds.shape}")
+            return np.random.SeedSequence().generate_state(n, dtype=np.uint64)
+        if isinstance(seeds, int | np.integer) and not isinstance(seeds, bool):
+            return np.uint64(check_seed(seeds, "seeds")) + np.arange(n, dtype=np.uint64)
+        if isinstance(seeds, list | tuple):  # Python ints past 2**63 would become floats in np.asarray
+            seeds = np.array([check_seed(v, f"seeds[{j}]") for j, v in enumerate(seeds)], dtype=np.uint64)
+        try:
+            seeds = np.asarray(seeds)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"seeds must be an int or an array of one integer per env reset: {e}") from None
+        if seeds.ndim == 0:
+            return np.uint64(check_seed(seeds.item(), "seeds")) + np.arange(n, dtype=np.uint64)
+        if seeds.shape != (n,):
+            raise ValueError(f"need one seed per environment reset ({n}), got {seeds.shape}")
+        if n and seeds.dtype.kind not in "iu":
+            raise ValueError(f"seeds must be non-negative integers, got dtype {seeds.dtype}")
+        if n and seeds.dtype.kind == "i" and seeds.min() < 0:
+            raise ValueError(f"seeds must lie in [0, 2**64), got {seeds.min()}")
+        return seeds.astype(np.uint64)
+
+    def _reset(self, seeds: np.ndarray, idx: np.ndarray) -> None:
         s = self.state
         K.reset_kernel(idx, seeds, self._chunk_states[0], self._chunk_params[0], self._chunk_tables[0])
         s.reward[idx] = 0.0
@@ -194,9 +279,7 @@ class Sim:
             return self._step(actions, auto_reset)
 
     def _step(self, actions: np.ndarray, auto_reset: bool) -> StepResult:
-        a = np.asarray(actions)
-        if np.iscomplexobj(a):  # converting would silently drop the imaginary parts
-            raise ValueError("actions must be real numbers, got complex values")
+        a = self._real_actions(actions)
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         s = self.state
         running = ~s.done
@@ -209,17 +292,29 @@ class Sim:
         self._write_obs(np.flatnonzero(running))
         ended = np.flatnonzero(running & s.done)
         res = StepResult(s.reward.copy(), s.terminated.copy(), s.truncated.copy(), ended)
-        res.final_info = self.info(ended)
+        res.final_info = self._info(ended)
         res.final_obs = {"vector": self.obs_vector[ended].copy(), "grid": self.obs_grid[ended].copy()}
         if len(ended) and auto_reset:
             self._reset(next_episode_seed(s.episode_seed[ended]), ended)
         return res
 
+    @staticmethod
+    def _real_actions(actions: object) -> np.ndarray:
+        """``actions`` as an array of real numbers (integer or float), else ``ValueError``."""
+        try:
+            a = np.asarray(actions)
+        except (TypeError, ValueError) as e:  # ragged nested lists
+            raise ValueError(f"actions must be an array of real numbers: {e}") from None
+        problem = non_real_kind(a)
+        if problem is not None:
+            raise ValueError(f"actions must be real numbers, got {problem}")
+        return a
+
     def _check_actions(self, a: np.ndarray) -> np.ndarray:
         B, M = self.num_envs, self.M
         if a.shape != (B, M, 3):
             raise ValueError(f"actions must have shape ({B}, {M}, 3) or ({B}, {self.action_size}), got {a.shape}")
-        a = a.astype(np.float64)
+        a = np.array(a, dtype=np.float64, order="C")  # a copy in the kernels' layout, clipped below
         if not np.isfinite(a).all():
             raise ValueError("actions contain NaN or infinite values")
         R = np.array([self.layout.action_radius(m) for m in range(M)])
@@ -230,8 +325,10 @@ class Sim:
     # ------------------------------------------------------------------
     def info(self, index: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Hidden truth for evaluation (copies), for envs ``index`` (all by default)."""
+        return self._info(slice(None) if index is None else self._env_index(index, "index"))
+
+    def _info(self, i: np.ndarray | slice) -> dict[str, np.ndarray]:
         s = self.state
-        i = slice(None) if index is None else np.asarray(index)
         return {
             "t": s.t[i].copy(),
             "episode_seed": s.episode_seed[i].copy(),
@@ -263,7 +360,7 @@ class Sim:
         :class:`fireevac.core.layout.StateLayout` (``self.state_layout``).  A view of the state
         arrays, no rule: it reads what the step wrote."""
         s, L = self.state, self.state_layout
-        i = np.arange(self.num_envs) if index is None else np.asarray(index, dtype=np.int64)
+        i = self._env_index(index, "index")
         n, M, N = len(i), self.M, self.N
         out = np.empty((n, L.size), dtype=np.float32)
         rs, cs = 1.0 / max(self.H - 1, 1), 1.0 / max(self.W - 1, 1)
@@ -299,9 +396,8 @@ class Sim:
         moving anyone: per rescuer its whole A* path, an ``(L, 2)`` array of the cells after its
         own (it moves up to its speed along it), and the ``(M, 2)`` cells they aim at (``-1`` for
         an escort that waits on its evacuee)."""
-        if not 0 <= b < self.num_envs:
-            raise IndexError(f"env index {b} out of range for a batch of {self.num_envs}")
-        a = np.asarray(actions)
+        b = self._env(b)
+        a = self._real_actions(actions)
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         M, W = self.M, self.W
         paths = np.zeros((M, self.H * W + 1), dtype=np.int64)
@@ -313,8 +409,8 @@ class Sim:
 
     def burning_grid(self, b: int = 0) -> np.ndarray:
         """(H, W) boolean map of the true fire in env ``b``."""
-        return self.state.burning[b].reshape(self.H, self.W)
+        return self.state.burning[self._env(b)].reshape(self.H, self.W)
 
     def fov_grid(self, b: int = 0) -> np.ndarray:
         """(M, H, W) fields of view of the rescuers in env ``b``."""
-        return self.state.fov[b].reshape(self.M, self.H, self.W)
+        return self.state.fov[self._env(b)].reshape(self.M, self.H, self.W)

@@ -13,7 +13,8 @@ from gymnasium import logger
 from fireevac.config import SimConfig
 from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
 from fireevac.core.rng import next_episode_seed
-from fireevac.core.sim import Sim
+from fireevac.core.sim import Sim, non_real_kind
+from fireevac.core.sim import check_seed as check_seed  # the interfaces' seed rule is the core's
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
 
@@ -21,7 +22,6 @@ RENDER_MODES = ["rgb_array"]
 """Render modes every interface supports: an (H, W, 3) uint8 frame from ``fireevac.render.frame``."""
 RENDER_FPS = 4
 """Frames per second suggested to video recorders (one frame per simulation step)."""
-_SEED_LIMIT = 2**64
 
 
 def make_sim(
@@ -33,16 +33,6 @@ def make_sim(
     """The core for an interface; ``config`` keys go through ``SimConfig.from_kwargs``
     (unknown keys raise ``ConfigError``)."""
     return Sim(num_envs, map=map, scenario=scenario, config=SimConfig.from_kwargs(**config))
-
-
-def check_seed(seed: Any, what: str = "seed") -> int:
-    """A reset seed as a Python int, refusing anything but an integer in [0, 2**64)."""
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
-        raise ValueError(f"{what} must be a non-negative integer, got {seed!r} ({type(seed).__name__})")
-    s = int(seed)
-    if not 0 <= s < _SEED_LIMIT:
-        raise ValueError(f"{what} must lie in [0, 2**64), got {s}")
-    return s
 
 
 def next_seeds(sim: Sim) -> np.ndarray:
@@ -93,12 +83,17 @@ def copy_info(info: dict[str, Any]) -> dict[str, Any]:
 def check_action(action: Any, shape: tuple[int, ...], names: list[str], who: str) -> np.ndarray:
     """One action as a float64 array of ``shape``, refusing other shapes and NaN or
     infinite values with a message naming ``who`` and the component."""
-    if np.iscomplexobj(action):
-        raise ValueError(f"action for {who} must be real numbers ({', '.join(names)}), got complex values")
+    what = f"action for {who} must be a float array of shape {shape} ({', '.join(names)})"
     try:
-        a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"action for {who} must be a float array of shape {shape} ({', '.join(names)}): {e}") from e
+        a = np.asarray(action)
+    except (TypeError, ValueError) as e:  # ragged nested lists
+        raise ValueError(f"{what}: {e}") from e
+    problem = non_real_kind(a)
+    if problem == "complex values":
+        raise ValueError(f"action for {who} must be real numbers ({', '.join(names)}), got complex values")
+    if problem is not None:
+        raise ValueError(f"{what}, got {problem}")
+    a = a.astype(np.float64, copy=False)
     if a.shape != shape:
         raise ValueError(f"action for {who} must have shape {shape} ({', '.join(names)}), got shape {a.shape}")
     bad = np.flatnonzero(~np.isfinite(a))

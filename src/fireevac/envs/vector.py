@@ -108,15 +108,17 @@ class VectorEnv(GymVectorEnv):
         ``options`` is accepted for API compatibility; no option is defined.
         """
         B = self.num_envs
+        if isinstance(seed, np.ndarray) and seed.ndim == 0:
+            seed = seed.item()
         if seed is None:
             seeds = self._int_seeds(self.base_seed) if not self._started else C.next_seeds(self.sim)
-        elif isinstance(seed, int | np.integer) and not isinstance(seed, bool):
-            seeds = self._int_seeds(C.check_seed(seed))
-        else:
+        elif isinstance(seed, Sequence | np.ndarray) and not isinstance(seed, str | bytes):
             seq = list(np.asarray(seed).ravel()) if isinstance(seed, np.ndarray) else list(seed)
             if len(seq) != B or (isinstance(seed, np.ndarray) and seed.ndim != 1):
                 raise ValueError(f"reset(seed=...) needs an int or one seed per env ({B}), got {len(seq)} seeds")
             seeds = np.array([C.check_seed(s, f"seed[{i}]") for i, s in enumerate(seq)], dtype=np.uint64)
+        else:  # an int, or anything else, refused with the message of a bad seed
+            seeds = self._int_seeds(C.check_seed(seed))
         self.sim.reset(seeds)
         self._started = True
         return self._obs(), self.sim.info()
@@ -131,7 +133,7 @@ class VectorEnv(GymVectorEnv):
         finished envs reset themselves (see the class docstring for ``info``)."""
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        res = self.sim.step(np.asarray(actions), auto_reset=True)
+        res = self.sim.step(actions, auto_reset=True)
         info = self.sim.info()
         ended = res.final_index
         mask = np.zeros(self.num_envs, dtype=np.bool_)
