@@ -184,6 +184,24 @@ def test_comments_and_blank_lines_are_ignored() -> None:
     assert city.shape == (5, 5)
 
 
+@pytest.mark.parametrize("sep", ["\x85", "\u2028", "\u2029", "\x0b", "\x0c", "\x1c", "\x1d", "\x1e"], ids=ascii)
+def test_only_newlines_end_map_lines(tmp_path, sep: str) -> None:
+    """``str.splitlines`` also broke lines at NEL, the Unicode line and paragraph separators and
+    the ASCII separators: a comment holding one added a row (the default map read as 26 x 25)."""
+    default = load_map("default")
+    text = default.path.read_text(encoding="utf-8")
+    edited = tmp_path / "default.txt"
+    edited.write_text(f"; a comment{sep}{'.' * 25}\n" + text, encoding="utf-8", newline="")
+    city = load_map(edited)
+    assert city.shape == (25, 25) and np.array_equal(city.terrain, default.terrain)
+    crlf = tmp_path / "crlf.txt"
+    crlf.write_bytes(edited.read_bytes().replace(b"\n", b"\r\n"))
+    assert np.array_equal(load_map(crlf).terrain, default.terrain)
+    with pytest.raises(MapError, match=r"unknown map character") as info:
+        parse_map(GOOD.replace(".....", f"..{sep}..", 1))  # inside a row it is a character, not a line end
+    assert (info.value.line, info.value.col) == (1, 3)
+
+
 @pytest.mark.parametrize(
     ("text", "line", "col", "words"),
     [

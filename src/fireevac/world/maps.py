@@ -67,11 +67,15 @@ def resolve_map_path(name_or_path: str | Path) -> Path:
 
 
 def parse_map(text: str, path: str | Path = "<string>", name: str | None = None) -> CityMap:
-    """Parse map text; every problem raises :class:`MapError` with line and column."""
+    """Parse map text; every problem raises :class:`MapError` with line and column.
+
+    Lines end at ``"\n"`` (or ``"\r\n"``) only: no other character (NEL, the Unicode line and
+    paragraph separators, form feed), which ``str.splitlines`` would break at, ends a line, so a
+    comment holding one stays a comment and a row holding one is refused at its column."""
     rows: list[list[int]] = []
     width = None
     first_line = None
-    for lineno, raw in enumerate(text.splitlines(), start=1):
+    for lineno, raw in enumerate(text.split("\n"), start=1):
         line = raw.rstrip("\r")
         if line.strip() == "" or line.startswith(";"):
             continue
