@@ -65,3 +65,77 @@ def test_plot_runs_command(tmp_path: Path, capsys) -> None:
     with pytest.raises(ConfigError, match="no 'eval/win_rate' values"):
         load_run(empty)
     assert cli.main(["plot-runs", str(runs[0]), "--out", str(tmp_path / "x.gif")]) == 2
+
+
+def _bomb(levels: int) -> str:
+    """A YAML alias bomb: ``levels`` lists of ten references to the one below (10**levels leaves)."""
+    lines = ['a0: &a0 ["x"]']
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, levels + 1)]
+    return "\n".join(lines) + f"\nname: *a{levels}\n"
+
+
+@pytest.mark.parametrize(
+    ("name", "content", "problem"),
+    [
+        ("scalars.csv", b"frames,wall_time,tag,value\n0,1,eval/win_rate,0.5\n\xff\xfe\n", "not UTF-8 text"),
+        ("scalars.csv", b"frames,wall_time,tag,value\n0,1,note," + b"x" * 131_073 + b"\n", "unreadable CSV"),
+        ("scalars.csv.gz", gzip.compress(b"frames,wall_time,tag,value\n\xe9\n"), "not UTF-8 text"),
+        ("scalars.csv.gz", b"frames,wall_time,tag,value\n", "not a gzip file"),
+        ("scalars.csv.gz", gzip.compress(b"frames,wall_time,tag,value\n" * 100)[:-12], "not a gzip file"),
+        ("config.yaml", "name: caf\xe9\n".encode("latin-1"), "not UTF-8 text"),
+        ("config.yaml", b"- name\n- scratch\n", "a list, not a mapping of settings"),
+        ("config.yaml", b"[" * 100_000, "nested too deeply"),
+        ("config.yaml", b"name: [scratch, warm]\n", "setting 'name' is a list, not one value to group by"),
+        ("config.yaml", _bomb(6).encode(), "setting 'name' is a list, not one value to group by"),
+    ],
+    ids=[
+        "csv-latin1",
+        "csv-long-field",
+        "gz-latin1",
+        "gz-not-gzip",
+        "gz-truncated",
+        "yaml-latin1",
+        "yaml-list",
+        "yaml-deep",
+        "yaml-group-list",
+        "yaml-alias-bomb",
+    ],  # fmt: skip
+)
+def test_unreadable_run_files_are_errors_naming_the_file(
+    tmp_path: Path, capsys, name: str, content: bytes, problem: str
+) -> None:
+    run = _run(tmp_path, "scratch", 1, [(0, 0, 0.1), (50, 5, 0.2)])
+    if name.endswith(".gz"):
+        (run / "scalars.csv").unlink()
+    (run / name).write_bytes(content)
+    out = tmp_path / "curves.png"
+    assert cli.main(["plot-runs", str(run), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"fireevac: error: {run / name}: ") and problem in err, err
+    assert not out.exists()
+
+
+def test_plot_runs_replaces_its_figure_atomically(tmp_path: Path, capsys, monkeypatch) -> None:
+    """A full disk left a torn 4,096-byte figure in place of the old one; now the old one stays,
+    the message names the figure, and no temporary file is left behind."""
+    import errno
+    import io
+    import os
+
+    run = _run(tmp_path, "scratch", 1, [(0, 0, 0.1), (50, 5, 0.2)])
+    out = tmp_path / "curves.png"
+    out.write_bytes(b"the old figure")
+
+    class FullDisk(io.FileIO):
+        def write(self, data) -> int:
+            super().write(bytes(data)[:4096])
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with monkeypatch.context() as m:
+        m.setattr(os, "fdopen", lambda fd, *args, **kwargs: FullDisk(fd, "wb"))
+        assert cli.main(["plot-runs", str(run), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"fireevac: error: {out}: No space left on device\n"
+    assert out.read_bytes() == b"the old figure"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["curves.png", run.name]
+    assert cli.main(["plot-runs", str(run), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

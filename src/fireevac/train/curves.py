@@ -18,6 +18,7 @@ import csv
 import gzip
 import io
 import warnings
+import zlib
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from fireevac.atomic import atomic_write
 from fireevac.cliutil import check_output_path
 from fireevac.config import ConfigError
 
@@ -43,18 +45,76 @@ class RunCurve:
     values: np.ndarray
 
 
+MAX_FILE_BYTES = 1 << 30
+"""Largest ``scalars.csv`` (after unpacking) or ``config.yaml`` read, bytes."""
+
+
+def _read_text(path: Path, packed: bool = False) -> str:
+    """The UTF-8 text of ``path`` (gzip-unpacked with ``packed``), at most :data:`MAX_FILE_BYTES`;
+    every problem is a ``ConfigError`` naming the file."""
+    try:
+        if packed:
+            with gzip.open(path, "rb") as f:
+                data = f.read(MAX_FILE_BYTES + 1)
+        else:
+            with path.open("rb") as f:
+                data = f.read(MAX_FILE_BYTES + 1)
+    except (gzip.BadGzipFile, EOFError, zlib.error) as e:
+        raise ConfigError(f"{path}: not a gzip file, or a truncated one ({e})") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_FILE_BYTES >> 20} MiB; is this a run folder's file?")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason})") from None
+
+
 def _read_scalars(run: Path) -> list[dict[str, str]]:
     plain, packed = run / "scalars.csv", run / "scalars.csv.gz"
     if plain.is_file():
-        text = plain.read_text(encoding="utf-8")
+        path, text = plain, _read_text(plain)
     elif packed.is_file():
-        text = gzip.decompress(packed.read_bytes()).decode("utf-8")
+        path, text = packed, _read_text(packed, packed=True)
     else:
         raise ConfigError(f"{run}: not a training run folder (no scalars.csv or scalars.csv.gz)")
-    rows = list(csv.DictReader(io.StringIO(text)))
+    reader = csv.DictReader(io.StringIO(text))
+    try:
+        rows = list(reader)
+    except csv.Error as e:  # a field past csv.field_size_limit(), a stray quote
+        raise ConfigError(f"{path}: unreadable CSV (line {reader.line_num}: {e})") from None
     if rows and not {"frames", "wall_time", "tag", "value"} <= set(rows[0]):
-        raise ConfigError(f"{run}: scalars.csv lacks the columns frames, wall_time, tag, value")
+        raise ConfigError(f"{path}: lacks the columns frames, wall_time, tag, value")
     return rows
+
+
+def _read_config(run: Path) -> dict:
+    """The run's ``config.yaml`` as a mapping ({} without one)."""
+    path = run / "config.yaml"
+    if not path.is_file():
+        return {}
+    text = _read_text(path)
+    try:
+        config = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid YAML (nested too deeply)") from None
+    if config is None:
+        return {}
+    if not isinstance(config, dict):
+        raise ConfigError(f"{path}: a {type(config).__name__}, not a mapping of settings (key: value lines)")
+    return config
+
+
+def _group_name(run: Path, config: dict, group_by: str) -> str:
+    """The value of setting ``group_by`` as a group name (the run folder's name before ``__`` without it)."""
+    if group_by not in config:
+        return run.name.split("__")[0]
+    value = config[group_by]
+    if value is not None and not isinstance(value, str | int | float | bool):  # str() of an alias bomb is gigabytes
+        raise ConfigError(f"{run / 'config.yaml'}: setting {group_by!r} is a {type(value).__name__}, "
+                          f"not one value to group by (choose another --group-by)")  # fmt: skip
+    return str(value)
 
 
 def load_run(run: str | Path, metric: str = METRIC, group_by: str = "name") -> RunCurve:
@@ -63,13 +123,7 @@ def load_run(run: str | Path, metric: str = METRIC, group_by: str = "name") -> R
     if not run.is_dir():
         raise ConfigError(f"{run}: no such run folder")
     rows = _read_scalars(run)
-    config: dict = {}
-    if (run / "config.yaml").is_file():
-        try:
-            config = yaml.safe_load((run / "config.yaml").read_text(encoding="utf-8")) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{run / 'config.yaml'}: not valid YAML ({e})") from None
-    group = str(config.get(group_by, run.name.split("__")[0]))
+    group = _group_name(run, _read_config(run), group_by)
     try:
         times = [float(r["wall_time"]) for r in rows]
         warm = sum(float(r["value"]) for r in rows if r["tag"] == "imitation/wall_time")
@@ -133,10 +187,13 @@ def plot_runs(curves: list[RunCurve], out: str | Path, metric: str = METRIC, tar
     axes[0].set_ylabel(f"{metric} (mean ± se across runs)")
     axes[0].legend(fontsize=8, loc="lower right")
     fig.tight_layout()
-    out = Path(out)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    image = io.BytesIO()
+    try:
+        fig.savefig(image, format=Path(out).suffix.lstrip(".").lower() or "png")
+    finally:
+        plt.close(fig)
+    # written whole or not at all: a full disk leaves the previous figure, and the message names the file
+    return atomic_write(out, lambda f: f.write(image.getbuffer()))
 
 
 def add_plot_runs_arguments(p: argparse.ArgumentParser) -> None:
