@@ -21,7 +21,7 @@ FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCh
 LINE_BREAKERS = ["\n", "\r", "\r\n", "\x0b", "\x0c", "\x1c", "\x1d", "\x1e", "\x85", "\u2028", "\u2029"]
 """Every character ``str.splitlines`` breaks lines at; only ``\\n`` (after an optional ``\\r``) ends a map line."""
 
-BREAKERS = st.sampled_from([c for c in LINE_BREAKERS if len(c) == 1])
+BREAKERS = st.sampled_from([c for c in LINE_BREAKERS if len(c) == 1 and c != "\n"])
 PIECES = st.sampled_from([*TERRAIN_CHARS, *LINE_BREAKERS, ";", " ", "\t", "x", "\x00", "é", ".....", "\n.....\n"])
 """Pieces of text that make the reader's branches likely: cells, line ends, comments, blanks, strangers."""
 
