@@ -86,7 +86,7 @@ def _bomb(levels: int) -> str:
         ("config.yaml", b"- name\n- scratch\n", "a list, not a mapping of settings"),
         ("config.yaml", b"[" * 100_000, "nested too deeply"),
         ("config.yaml", b"name: [scratch, warm]\n", "setting 'name' is a list, not one value to group by"),
-        ("config.yaml", _bomb(6).encode(), "setting 'name' is a list, not one value to group by"),
+        ("config.yaml", _bomb(6).encode(), "its aliases expand to more than"),
     ],
     ids=[
         "csv-latin1",

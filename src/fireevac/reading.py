@@ -10,8 +10,10 @@ accepts).
 
 from __future__ import annotations
 
+import gzip
 import json
 import sys
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -26,19 +28,23 @@ class ReadError(ValueError):
     """A file that cannot be read as what it should be; the message names the file."""
 
 
-def read_text(path: str | Path, what: str, max_bytes: int = MAX_FILE_BYTES) -> str:
-    """The UTF-8 text of ``path`` (``what`` names it in messages: "replay", "map", ...)."""
+def read_text(path: str | Path, what: str, max_bytes: int = MAX_FILE_BYTES, packed: bool = False) -> str:
+    """The UTF-8 text of ``path`` (``what`` names it in messages: "replay", "map", ...), gzip-unpacked
+    with ``packed``; at most ``max_bytes`` (unpacked) are read."""
     p = Path(path)
-    try:
-        size = p.stat().st_size
-    except FileNotFoundError:
-        raise ReadError(f"{p}: no such {what} file") from None
     if p.is_dir():
         raise ReadError(f"{p}: is a folder, not a {what} file")
-    if size > max_bytes:
-        raise ReadError(f"{p}: {size} bytes, larger than a {what} file may be ({max_bytes} bytes)")
     try:
-        return p.read_bytes().decode("utf-8")
+        with gzip.open(p, "rb") if packed else p.open("rb") as f:
+            data = f.read(max_bytes + 1)
+    except FileNotFoundError:
+        raise ReadError(f"{p}: no such {what} file") from None
+    except (gzip.BadGzipFile, EOFError, zlib.error) as exc:
+        raise ReadError(f"{p}: not a gzip file, or a truncated one ({exc})") from None
+    if len(data) > max_bytes:
+        raise ReadError(f"{p}: larger than a {what} file may be ({max_bytes} bytes)")
+    try:
+        return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ReadError(f"{p}: not a {what} file (not UTF-8 text: byte {exc.start})") from None
 

@@ -35,6 +35,7 @@ from fireevac.cliutil import (
 )
 from fireevac.config import ConfigError, SimConfig, build_config
 from fireevac.policies.registry import PolicyError, add_policy_argument
+from fireevac.reading import ReadError
 from fireevac.settings import parse_assignments
 from fireevac.world.maps import MapError
 
@@ -44,7 +45,7 @@ EXIT_INTERRUPTED = 130
 """Exit code after Ctrl-C (128 + SIGINT)."""
 
 
-USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, MapError, ConfigError, PolicyError)
+USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, MapError, ConfigError, PolicyError, ReadError)
 """Exceptions :func:`main` reports as user mistakes (message, no traceback, exit 2)."""
 
 

@@ -1,4 +1,4 @@
-"""Learning curves of training runs: ``fireevac plot-runs RUN_DIR... --out curves.png`` (issue 10, point 3).
+"""Learning curves of training runs: ``fireevac plot-runs RUN_DIR... --out curves.png``.
 
 Reads each run folder's ``scalars.csv`` (or ``scalars.csv.gz``, as ``records/runs/`` keeps them) and
 ``config.yaml``, groups the runs (by default by the run's ``name`` setting: the seeds of one recipe
@@ -15,20 +15,18 @@ from __future__ import annotations
 
 import argparse
 import csv
-import gzip
 import io
 import warnings
-import zlib
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from fireevac.atomic import atomic_write
 from fireevac.cliutil import check_output_path
 from fireevac.config import ConfigError
+from fireevac.reading import read_text, read_yaml
 
 METRIC = "eval/win_rate"
 """The scalar the curves show by default."""
@@ -45,36 +43,12 @@ class RunCurve:
     values: np.ndarray
 
 
-MAX_FILE_BYTES = 1 << 30
-"""Largest ``scalars.csv`` (after unpacking) or ``config.yaml`` read, bytes."""
-
-
-def _read_text(path: Path, packed: bool = False) -> str:
-    """The UTF-8 text of ``path`` (gzip-unpacked with ``packed``), at most :data:`MAX_FILE_BYTES`;
-    every problem is a ``ConfigError`` naming the file."""
-    try:
-        if packed:
-            with gzip.open(path, "rb") as f:
-                data = f.read(MAX_FILE_BYTES + 1)
-        else:
-            with path.open("rb") as f:
-                data = f.read(MAX_FILE_BYTES + 1)
-    except (gzip.BadGzipFile, EOFError, zlib.error) as e:
-        raise ConfigError(f"{path}: not a gzip file, or a truncated one ({e})") from None
-    if len(data) > MAX_FILE_BYTES:
-        raise ConfigError(f"{path}: larger than {MAX_FILE_BYTES >> 20} MiB; is this a run folder's file?")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason})") from None
-
-
 def _read_scalars(run: Path) -> list[dict[str, str]]:
     plain, packed = run / "scalars.csv", run / "scalars.csv.gz"
     if plain.is_file():
-        path, text = plain, _read_text(plain)
+        path, text = plain, read_text(plain, "training scalars")
     elif packed.is_file():
-        path, text = packed, _read_text(packed, packed=True)
+        path, text = packed, read_text(packed, "training scalars", packed=True)
     else:
         raise ConfigError(f"{run}: not a training run folder (no scalars.csv or scalars.csv.gz)")
     reader = csv.DictReader(io.StringIO(text))
@@ -92,13 +66,7 @@ def _read_config(run: Path) -> dict:
     path = run / "config.yaml"
     if not path.is_file():
         return {}
-    text = _read_text(path)
-    try:
-        config = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from None
-    except RecursionError:
-        raise ConfigError(f"{path}: not valid YAML (nested too deeply)") from None
+    config = read_yaml(path, "run configuration")
     if config is None:
         return {}
     if not isinstance(config, dict):
