@@ -104,21 +104,21 @@ def test_yaml_alias_bombs_are_refused_before_they_expand(tmp_path):
     assert len(BILLION_LAUGHS) < 1000
     path = tmp_path / "bomb.yaml"
     path.write_text(BILLION_LAUGHS)
-    with pytest.raises(ReadError, match=r"bomb\.yaml: not a sweep file \(its aliases expand to more than"):
+    with pytest.raises(ReadError, match=r"bomb\.yaml: its aliases expand to more than"):
         read_yaml(path, "sweep")
     shared = "base: &b {lr: 0.001, seed: 1}\nruns: [*b, *b, *b]\n"  # ordinary anchors still work
-    assert parse_yaml(shared, "x", "sweep")["runs"][2] == {"lr": 0.001, "seed": 1}
+    assert parse_yaml(shared, "x")["runs"][2] == {"lr": 0.001, "seed": 1}
 
 
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
-        ("lr: [1", "invalid YAML at line 1"),
-        ("!!python/object/apply:os.system ['true']", "invalid YAML at line 1"),
-        ("a: b: c", "invalid YAML at line 1, column 5"),
+        ("lr: [1", "not valid YAML (line 1): expected ',' or ']'"),
+        ("!!python/object/apply:os.system ['true']", "could not determine a constructor"),
+        ("a: b: c", "not valid YAML (line 1): mapping values are not allowed here"),
     ],
 )
 def test_bad_yaml_is_an_error_naming_the_source(text, needle):
     with pytest.raises(ReadError, match=re.escape(needle)) as err:
-        parse_yaml(text, "--set lr", "setting")
-    assert str(err.value).startswith("--set lr: not a setting")
+        parse_yaml(text, "--set lr")
+    assert str(err.value).startswith("--set lr: ")

@@ -64,11 +64,11 @@ declare_ranges(Outer, {"steps": Range(1, 100, integer=True), "scale": Range(0, 1
 declare_ranges(Inner, {"speed": Range(1, 9, integer=True), "radius": Range(0, 5)})
 
 
-def test_settings_imports_nothing_else_of_the_package():
+def test_settings_imports_only_the_guarded_readers_of_the_package():
     tree = ast.parse(Path(settings.__file__).read_text())
     names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
-    assert names and not [m for m in names if m.split(".")[0] == "fireevac"]
+    assert names and [m for m in names if m.split(".")[0] == "fireevac"] == ["fireevac.reading"]
 
 
 def test_dotted_keys_reach_sections_and_mappings():
@@ -149,7 +149,7 @@ def test_assignments_read_yaml_values_and_a_later_one_wins():
 
 
 def test_a_yaml_file_error_names_the_file_and_line():
-    with pytest.raises(ConfigError, match=r"^sweep file 's.yaml' is not valid YAML \(line \d+\): expected ','"):
+    with pytest.raises(ConfigError, match=r"^sweep file 's.yaml': not valid YAML \(line \d+\): expected ','"):
         read_yaml("a: 1\nb: [1\n", "sweep file 's.yaml'")
 
 

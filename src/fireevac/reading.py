@@ -90,27 +90,34 @@ def _expanded_size(value: Any, limit: int) -> int:
     return count
 
 
-def parse_yaml(text: str, source: str, what: str, max_values: int = MAX_YAML_VALUES) -> Any:
+def parse_yaml(text: str, source: str, max_values: int = MAX_YAML_VALUES) -> Any:
     """``text`` as YAML with the safe loader (a Python tag such as ``!!python/object`` is refused,
-    never run), refusing documents that expand past ``max_values`` values through aliases;
-    ``source`` names the file (or the command-line value) in messages."""
+    never run), refusing documents that expand past ``max_values`` values through aliases.
+    ``source`` names the text in messages (a file, ``sweep file 's.yaml'``, a ``--set`` value); the
+    :class:`ReadError` raised has the bare ``problem`` too."""
     import yaml
 
     try:
         data = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
-        raise ReadError(f"{source}: not a {what} (invalid YAML{where}: {exc.problem or exc.context})") from None
     except yaml.YAMLError as exc:
-        raise ReadError(f"{source}: not a {what} (invalid YAML: {exc})") from None
+        mark = getattr(exc, "problem_mark", None)
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise _yaml_error(f"{source}: not valid YAML{where}: {problem}", problem) from None
     except RecursionError:
-        raise ReadError(f"{source}: not a {what} (YAML nested too deeply)") from None
+        raise _yaml_error(f"{source}: not valid YAML (nested too deeply)", "nested too deeply") from None
     if _expanded_size(data, max_values) > max_values:
-        raise ReadError(f"{source}: not a {what} (its aliases expand to more than {max_values} values)")
+        problem = f"its aliases expand to more than {max_values} values"
+        raise _yaml_error(f"{source}: {problem}", problem)
     return data
+
+
+def _yaml_error(message: str, problem: str) -> ReadError:
+    err = ReadError(message)
+    err.problem = problem
+    return err
 
 
 def read_yaml(path: str | Path, what: str, max_bytes: int = MAX_FILE_BYTES) -> Any:
     """The YAML document in ``path``, through :func:`read_text` and :func:`parse_yaml`."""
-    return parse_yaml(read_text(path, what, max_bytes), str(path), f"{what} file")
+    return parse_yaml(read_text(path, what, max_bytes), str(path))

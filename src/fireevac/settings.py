@@ -16,8 +16,8 @@ giving one goes through this module:
 * :func:`check_numbers` refuses numbers outside the :class:`Range` declared for their field with
   :func:`declare_ranges`.
 
-A mistake is a :class:`ConfigError` whose message starts with the key.  The module imports nothing
-else of the package, so every folder may use it.
+A mistake is a :class:`ConfigError` whose message starts with the key.  The module imports only
+the guarded readers (:mod:`fireevac.reading`) of the package, so every folder may use it.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from dataclasses import dataclass, fields
 from functools import cache
 from typing import Any
 
-import yaml
+from fireevac.reading import ReadError, parse_yaml
 
 
 class ConfigError(ValueError):
@@ -237,10 +237,9 @@ def parse_value(key: str, raw: str) -> Any:
     if not raw.strip():
         return None
     try:
-        return yaml.safe_load(raw)
-    except yaml.YAMLError as exc:
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{key}: cannot read {raw!r} as a YAML value ({problem})", key) from None
+        return parse_yaml(raw, key)
+    except ReadError as exc:
+        raise ConfigError(f"{key}: cannot read {raw!r} as a YAML value ({exc.problem})", key) from None
 
 
 def parse_assignments(items: Sequence[str] | None, option: str = "--set") -> dict[str, Any]:
@@ -441,12 +440,10 @@ def from_mapping(cls: type, items: Mapping[str, Any], text: bool = True, what: s
 
 
 def read_yaml(text: str, source: str) -> Any:
-    """The YAML document ``text``; a :class:`ConfigError` naming ``source`` (a file) and the line if
+    """The YAML document ``text`` through the guarded reader (:func:`fireevac.reading.parse_yaml`: no
+    Python tags, no alias bombs); a :class:`ConfigError` naming ``source`` (a file) and the line if
     it is not valid YAML."""
     try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{source} is not valid YAML{where}: {problem}") from None
+        return parse_yaml(text, source)
+    except ReadError as exc:
+        raise ConfigError(str(exc)) from None

@@ -38,8 +38,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
+from fireevac.reading import ReadError, parse_yaml, read_yaml
 from fireevac.settings import ConfigError, Range, check_numbers, declare_ranges
 from fireevac.world.maps import MAX_SIZE, MIN_SIZE, CityMap, MapError, parse_map
 from fireevac.world.scenario import (
@@ -268,11 +268,11 @@ class TagTable:
         """Read a tag table file; an unreadable or malformed one is a ConfigError naming it."""
         p = Path(path)
         try:
-            data = yaml.safe_load(p.read_text(encoding="utf-8"))
+            data = read_yaml(p, "tag table")
         except OSError as exc:
             raise ConfigError(f"cannot read the tag table {str(p)!r}: {exc.strerror}") from None
-        except (yaml.YAMLError, UnicodeDecodeError) as exc:
-            raise ConfigError(f"the tag table {str(p)!r} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        except ReadError as exc:
+            raise ConfigError(f"the tag table {exc}") from None
         return cls.from_dict(data, str(p))
 
     def keys(self) -> set[str]:
@@ -303,7 +303,7 @@ def default_tags_text() -> str:
 
 def default_tag_table() -> TagTable:
     """The shipped tag table (``fireevac/data/osm_tags.yaml``)."""
-    return TagTable.from_dict(yaml.safe_load(default_tags_text()), DEFAULT_TAGS)
+    return TagTable.from_dict(parse_yaml(default_tags_text(), DEFAULT_TAGS), DEFAULT_TAGS)
 
 
 # ----------------------------------------------------------------------------
