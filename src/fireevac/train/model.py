@@ -244,7 +244,7 @@ class RecurrentCore(nn.Module):
         h, c = h * keep, c * keep
         hs, cs = [], []
         for layer in range(self.num_layers):
-            # one cell step with the LSTM's own weights: about 2.5x faster than nn.LSTM on a 1-step sequence
+            # one cell step with the LSTM's own weights: cheaper than nn.LSTM on a 1-step sequence (docs/training.md)
             weights = [getattr(self.lstm, f"{w}_l{layer}") for w in ("weight_ih", "weight_hh", "bias_ih", "bias_hh")]
             x, c_l = torch.lstm_cell(x, (h[:, layer], c[:, layer]), *weights)
             hs.append(x)
