@@ -27,6 +27,12 @@ Usage::
     python benchmarks/bench_train.py                   # this tree, the baseline and SB3, 2 rounds
     python benchmarks/bench_train.py --baseline none --sb3 none --iterations 10 --set num_envs=32 --json
     python benchmarks/bench_train.py --baseline e2235b8 --sb3 none   # against the Numba LSTM recurrence
+    python benchmarks/bench_train.py --recipe fast --baseline none --sb3 none   # a recipe's settings
+
+With ``--recipe NAME`` the iterations run that recipe's batch and network settings (its settings become
+``--set`` items, so a baseline commit that predates the recipes runs the same ones), and the summary adds,
+from the committed run records of that recipe (``records/runs/*/config.yaml`` with ``recipe: NAME``), the
+median wall-clock seconds to a validation win rate of 70 % and of 80 %.
 """
 
 from __future__ import annotations
@@ -53,6 +59,12 @@ DEFAULT_ROUNDS = 2
 SB3_ITERATIONS = 2
 """Timed 1024-frame iterations of SB3's RecurrentPPO (after a warm-up one; it is slow)."""
 HERE = Path(__file__).resolve().parent
+RECORDS = HERE.parent / "records" / "runs"
+"""The committed run records the time-to-competence figures are read from."""
+THRESHOLDS = (0.7, 0.8)
+"""Validation win rates whose first wall-clock time ``--recipe`` reports (median over the records)."""
+BENCH_SKIPS = ("recipe", "time_budget_s", "total_frames", "eval_interval", "eval_episodes", "checkpoint_interval")
+"""Recipe settings that do not change an iteration (or that an older commit does not know): not passed on."""
 
 
 def _loadavg() -> float | None:
@@ -121,6 +133,35 @@ def bench_sb3(iterations: int = SB3_ITERATIONS, num_envs: int = 64, frames_per_b
         "seconds": seconds,
         "frames_per_s": iterations * frames_per_batch / seconds,
     }
+
+
+def recipe_overrides(name: str) -> list[str]:
+    """The ``--set`` items of recipe ``name``'s settings that shape an iteration."""
+    from fireevac.train.recipes import recipe_settings
+
+    return [f"{k}={v}" for k, v in recipe_settings(name).items() if k not in BENCH_SKIPS]
+
+
+def time_to_competence(name: str, records: Path = RECORDS) -> dict[str, Any]:
+    """From the committed records of recipe ``name``: each run's seconds to every :data:`THRESHOLDS` win
+    rate (None where it never got there) and their medians over the runs that did."""
+    import statistics
+
+    import yaml
+
+    from fireevac.train.curves import load_run, seconds_to
+
+    runs: dict[str, dict[str, float | None]] = {}
+    for config in sorted(records.glob("*/config.yaml")):
+        if (yaml.safe_load(config.read_text()) or {}).get("recipe") != name:
+            continue
+        curve = load_run(config.parent)
+        runs[config.parent.name] = {f"{t:.0%}": seconds_to(curve, t) for t in THRESHOLDS}
+    medians = {}
+    for t in THRESHOLDS:
+        hits = [r[f"{t:.0%}"] for r in runs.values() if r[f"{t:.0%}"] is not None]
+        medians[f"{t:.0%}"] = statistics.median(hits) if hits else None
+    return {"runs": runs, "median_s": medians}
 
 
 def _subprocess_json(cmd: list[str], src: Path | None = None) -> dict[str, Any]:
@@ -197,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
         help="compare with SB3-contrib's RecurrentPPO on JointEnv (needs the [bench] extra)",
     )
     p.add_argument("--rounds", type=int, default=DEFAULT_ROUNDS, help="alternating rounds of the comparison")
+    p.add_argument("--recipe", metavar="NAME",
+                   help="run a shipped recipe's settings (fireevac train --recipe) and report its records' "
+                        "median seconds to 70 %% and 80 %% validation wins")  # fmt: skip
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--_worker", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--_sb3-worker", dest="sb3_worker", action="store_true", help=argparse.SUPPRESS)
@@ -204,6 +248,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.sb3_worker:
         print(json.dumps(bench_sb3()))
         return 0
+    try:
+        if args.recipe:
+            args.overrides = recipe_overrides(args.recipe) + args.overrides
+    except KeyError as e:
+        print(f"bench_train: error: {e.args[0]}", file=sys.stderr)
+        return 2
     try:
         cfg = TrainConfig(progress=False, eval_interval=0, checkpoint_interval=0).with_overrides(args.overrides)
     except ConfigError as e:
@@ -238,6 +288,9 @@ def main(argv: list[str] | None = None) -> int:
             sb3 = False
     if baseline or sb3:
         res["comparison"] = compare(args.iterations, args.rounds, baseline, sb3, args.overrides)
+    if args.recipe:
+        res["recipe"] = args.recipe
+        res["time_to_competence"] = time_to_competence(args.recipe)
     res.update({
         "loadavg_before": load0,
         "loadavg_after": _loadavg(),
@@ -271,6 +324,11 @@ def print_summary(cfg: Any, res: dict[str, Any], baseline: str | None) -> None:
         if "sb3" in med:
             print(f"    SB3-contrib RecurrentPPO on JointEnv {med['sb3']:8.0f} frames/s  (this tree: "
                   f"{cmp_['ratio_to_sb3']:.1f}x)")  # fmt: skip
+    if "time_to_competence" in res:
+        ttc = res["time_to_competence"]
+        med = ", ".join(f"{k}: {'never' if v is None else f'{v:.0f} s'}" for k, v in ttc["median_s"].items())
+        print(f"  recipe {res['recipe']}, {len(ttc['runs'])} committed runs, median seconds to a validation win "
+              f"rate of {med}")  # fmt: skip
     load = f"{res['loadavg_before']} -> {res['loadavg_after']}"
     print(f"  load average {load} on {res['cpu_count']} CPUs (shared machine)")
 

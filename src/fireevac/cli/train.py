@@ -1,6 +1,6 @@
 """``fireevac train``: the command-line entry of recurrent PPO training.
 
-``fireevac train [--config FILE] [--set key=value ...] [--resume RUN_DIR]``
+``fireevac train [--recipe NAME] [--config FILE] [--set key=value ...] [--resume RUN_DIR]``
 creates ``runs/<name>__<seed>__<time>/`` with the resolved ``config.yaml``,
 TensorBoard scalars, ``scalars.csv`` (frames, wall time, tag, value),
 periodic Env-I evaluations and ``checkpoints/``.  ``--resume`` continues a
@@ -66,9 +66,18 @@ def settings_help() -> str:
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``fireevac train`` to ``parser`` (and list every setting in its help)."""
+    from fireevac.train.recipes import RECIPES, recipes_help
+
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = settings_help()
-    parser.add_argument("--config", metavar="FILE", help="YAML file of training settings (see TrainConfig)")
+    parser.epilog = recipes_help() + "\n\n" + settings_help()
+    parser.add_argument(
+        "--recipe",
+        choices=list(RECIPES),
+        help="start from a shipped recipe's settings (listed below; --config and --set override them)",
+    )
+    parser.add_argument(
+        "--config", metavar="FILE", help="YAML file of training settings (see TrainConfig), applied after --recipe"
+    )
     parser.add_argument(
         "--set",
         dest="overrides",
@@ -114,12 +123,15 @@ def run_train(args: argparse.Namespace) -> int:
     from fireevac.train.checkpoint import latest_checkpoint
     from fireevac.train.config import TrainConfig
     from fireevac.train.ppo import new_run_dir, resume, train, with_init_model
+    from fireevac.train.recipes import recipe_settings
 
     run_dir = None
     try:
         if args.resume:
-            if args.config or getattr(args, "init", None):
-                raise ConfigError("--resume continues a run with its own config; do not pass --config or --init")
+            if args.config or getattr(args, "init", None) or getattr(args, "recipe", None):
+                raise ConfigError(
+                    "--resume continues a run with its own config; do not pass --recipe, --config or --init"
+                )
             settings = parse_assignments(args.overrides)
             if set(settings) - {"total_frames"}:
                 raise ConfigError(f"--resume only accepts --set total_frames=N, got --set {', '.join(settings)}")
@@ -128,7 +140,11 @@ def run_train(args: argparse.Namespace) -> int:
             check_run_dir(run_dir, create=False)
             run_dir, final = resume(run_dir, total_frames=total)
         else:
-            cfg = TrainConfig.from_yaml(args.config) if args.config else TrainConfig()
+            cfg = TrainConfig()
+            if getattr(args, "recipe", None):
+                cfg = cfg.with_overrides(recipe_settings(args.recipe))
+            if args.config:
+                cfg = TrainConfig.from_yaml(args.config, base=cfg)
             cfg = cfg.with_overrides(args.overrides)
             if getattr(args, "init", None):
                 cfg = with_init_model(dataclasses.replace(cfg, init_checkpoint=str(args.init)))
@@ -154,6 +170,8 @@ def run_train(args: argparse.Namespace) -> int:
         msg += f", rescued share {final['rescued_share']:.3f}"
     if cap is not None:
         msg += f", capture time {cap:.1f} steps"
+    if final.get("elapsed_s") is not None:
+        msg += f"\ntrained {int(final['frames'])} frames in {final['elapsed_s']:.0f} s"
     if "policy_frames" in final:
         metric = "win_rate" if "policy_win_rate" in final else "rescued_share"
         msg += (

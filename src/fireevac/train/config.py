@@ -37,6 +37,7 @@ from fireevac.settings import (
     read_yaml,
 )
 from fireevac.train.model import ActorCritic, ModelConfig
+from fireevac.train.recipes import RECIPES
 from fireevac.train.team_model import ARCHITECTURES
 
 WARM_STARTS = ("imitation", "none")
@@ -151,6 +152,17 @@ class TrainConfig:
     total_frames: int = 500_000
     """PPO environment steps to train for (one frame = one step of one environment; the imitation
     warm start's frames come on top)."""
+    time_budget_s: float | None = None
+    """Wall-clock seconds the run may take, from building its trainer to its final evaluation, the
+    warm start and the periodic validations included: training stops before a batch that would leave
+    too little time for that batch and the final evaluation (each estimated from the longest one so
+    far), and the run's policy is its best validation checkpoint as always.  The schedules (the noise
+    anneal, a linear learning rate) then run on the larger of the frame and the time fraction.  None:
+    no budget, train for ``total_frames`` (which also ends a run with a budget)."""
+    recipe: str | None = None
+    """The shipped recipe the run started from (``fireevac train --recipe NAME``,
+    :data:`fireevac.train.recipes.RECIPES`), recorded for its readers; None: none.  Setting it changes
+    nothing else: ``--recipe`` applies the recipe's settings."""
     num_envs: int = 64
     """Environments simulated together (one batched ``Sim``); must divide frames_per_batch.  With 64, a
     batch is 16 steps of each env: TorchRL's per-step overhead is shared by twice as many frames as
@@ -317,6 +329,11 @@ class TrainConfig:
         ):
             _need(value in choices, key, f"{key} must be one of {', '.join(choices)}, got {value!r}")
         _need(
+            self.recipe is None or self.recipe in RECIPES,
+            "recipe",
+            f"recipe must be one of {', '.join(RECIPES)} or null, got {self.recipe!r}",
+        )
+        _need(
             self.noise_anneal_to <= self.noise_anneal_from,
             "noise_anneal_to",
             f"noise_anneal_to ({self.noise_anneal_to}) must be <= noise_anneal_from ({self.noise_anneal_from})",
@@ -425,8 +442,9 @@ class TrainConfig:
         return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, **legacy)) if legacy else cfg
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> TrainConfig:
-        """Load a YAML file of (possibly partial) settings."""
+    def from_yaml(cls, path: str | Path, base: TrainConfig | None = None) -> TrainConfig:
+        """Load a YAML file of (possibly partial) settings, applied to ``base`` (a recipe's config; the
+        defaults if None)."""
         path = Path(path)
         try:
             text = path.read_text()
@@ -435,7 +453,7 @@ class TrainConfig:
         data = read_yaml(text, f"training config {path}") or {}
         if not isinstance(data, dict):
             raise ConfigError(f"training config {path} must hold a mapping of settings, got {type(data).__name__}")
-        return cls.from_dict(data)
+        return (base if base is not None else cls()).with_overrides(data)
 
     def to_yaml(self) -> str:
         """The resolved config as YAML."""
@@ -520,6 +538,7 @@ declare_ranges(
         "noise_anneal_from": Range(0, 100, lo_open=True),
         "noise_anneal_to": Range(0, 100, lo_open=True),
         "warm_start_lr": Range(0, 1, lo_open=True, optional=True),
+        "time_budget_s": Range(0, MAX_FRAMES, lo_open=True, optional=True),
         "eval_interval": Range(0, MAX_FRAMES, integer=True),
         "eval_episodes": Range(1, MAX_STEPS, integer=True),
         "eval_seed": Range(0, MAX_SEED, integer=True),

@@ -4,8 +4,9 @@ Reads each run folder's ``scalars.csv`` (or ``scalars.csv.gz``, as ``records/run
 ``config.yaml``, groups the runs (by default by the run's ``name`` setting: the seeds of one recipe
 form a group) and draws the evaluation win rate (``eval/win_rate``, deterministic Env-I episodes on
 the validation seeds) as mean ± standard error across the runs of each group, against frames and
-against wall-clock time.  Wall-clock time counts from the start of the run: a warm start's own
-duration (``imitation/wall_time``) is added before its first PPO frame.
+against wall-clock time.  Wall-clock time counts from the start of the run: from the run's own clock
+where it logged one (``charts/elapsed_s``), else from its first logged value, with a warm start's own
+duration (``imitation/wall_time``) added before its first PPO frame.
 
 Runs of a group are put on a common axis by carrying each run's last value forward (a step
 function) and dropping it beyond its last evaluation; the standard error needs two runs or more.
@@ -30,6 +31,9 @@ from fireevac.reading import read_text, read_yaml
 
 METRIC = "eval/win_rate"
 """The scalar the curves show by default."""
+ELAPSED = "charts/elapsed_s"
+"""The scalar of a run's own seconds since it started (its trainer's clock, a time budget's): where a run
+logged it, its wall-clock axis starts at the run's start rather than at its first logged value."""
 
 
 @dataclass
@@ -96,6 +100,7 @@ def load_run(run: str | Path, metric: str = METRIC, group_by: str = "name") -> R
         times = [float(r["wall_time"]) for r in rows]
         warm = sum(float(r["value"]) for r in rows if r["tag"] == "imitation/wall_time")
         picked = [(int(r["frames"]), float(r["wall_time"]), float(r["value"])) for r in rows if r["tag"] == metric]
+        clock = [float(r["wall_time"]) - float(r["value"]) for r in rows if r["tag"] == ELAPSED]
     except (TypeError, ValueError) as e:
         raise ConfigError(f"{run}: unreadable scalars.csv ({e})") from None
     if not picked:
@@ -104,9 +109,17 @@ def load_run(run: str | Path, metric: str = METRIC, group_by: str = "name") -> R
     by_frames = {f: (w, v) for f, w, v in picked}
     frames = np.array(sorted(by_frames), dtype=np.int64)
     start = min(times) - warm
+    if clock:  # the run logged its own elapsed seconds: its start, trainer setup and first batch included
+        start = min(clock)
     wall = np.array([by_frames[f][0] - start for f in frames])
     values = np.array([by_frames[f][1] for f in frames])
     return RunCurve(run, group, frames, wall, values)
+
+
+def seconds_to(curve: RunCurve, threshold: float) -> float | None:
+    """The wall-clock seconds at which ``curve`` first reached ``threshold`` (None if it never did)."""
+    hit = np.flatnonzero(curve.values >= threshold)
+    return float(curve.wall[hit[0]]) if hit.size else None
 
 
 def group_stats(curves: list[RunCurve], axis: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -136,8 +136,14 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
 class Trainer:
     """One training run: environment, model, PPO blocks, logs, checkpoints."""
 
+    clock = staticmethod(time.perf_counter)
+    """The clock of the time budget and of its estimates (seconds)."""
+
     def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: dict[str, Any] | None = None):
         self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.clock_start = self.clock()  # the time budget counts from here (plus a resumed run's past)
+        self.elapsed_before = float(resume.get("elapsed_s", 0.0)) if resume else 0.0
+        self.longest = {"iteration": 0.0, "evaluation": 0.0}  # seconds, the budget's estimates
         configure_threads(cfg.torch_threads, cfg.sim_threads)
         self.frames = int(resume["frames"]) if resume else 0
         self.iteration = int(resume.get("iteration", 0)) if resume else 0
@@ -217,6 +223,7 @@ class Trainer:
             "last_eval": dict(self.last_eval),
             "best": dict(self.best),
             "imitation": dict(self.warm_start_metrics),
+            "elapsed_s": self.elapsed(),
         }
         path = atomic_torch_save(ckpt, self.run_dir / "checkpoints" / f"ckpt_{self.frames:010d}.pt")
         prune_checkpoints(self.run_dir, self.cfg.keep_checkpoints)
@@ -230,6 +237,7 @@ class Trainer:
         evaluation is reported on stderr and training goes on."""
         if path is None:
             path = self.checkpoint()
+        start = self.clock()
         try:
             res = self.validation.evaluate(self.model)
         except Exception as e:
@@ -237,6 +245,7 @@ class Trainer:
                 raise
             print(f"fireevac train: warning: evaluation at {self.frames} frames failed: {e!r}", file=sys.stderr)
             return {}
+        self.longest["evaluation"] = max(self.longest["evaluation"], self.clock() - start)
         for k, v in res.items():
             if k != "episodes":
                 self.log(f"eval/{k}", v)
@@ -282,10 +291,23 @@ class Trainer:
         self.needs_warm_start = False
         return self.warm_start_metrics
 
+    # -- the time budget -------------------------------------------------------
+    def elapsed(self) -> float:
+        """Wall-clock seconds of the run so far (a resumed run's earlier sessions included)."""
+        return self.elapsed_before + self.clock() - self.clock_start
+
+    def budget_spent(self) -> bool:
+        """Whether the time budget leaves too little time for one more batch and the final evaluation,
+        each estimated by the longest one so far (``TrainConfig.time_budget_s``; False without one)."""
+        budget = self.cfg.time_budget_s
+        if budget is None:
+            return False
+        return self.elapsed() + self.longest["iteration"] + self.longest["evaluation"] > budget
+
     # -- one PPO iteration --------------------------------------------------
     def _lr(self) -> float:
         if self.cfg.lr_schedule == "linear":
-            return self.cfg.ppo_lr * max(0.0, 1.0 - self.frames / self.cfg.total_frames)
+            return self.cfg.ppo_lr * max(0.0, 1.0 - schedule_progress(self.cfg, self.frames, self.elapsed()))
         return self.cfg.ppo_lr
 
     def iterate(self) -> tuple[EpisodeStats, dict[str, float]]:
@@ -293,7 +315,7 @@ class Trainer:
         cfg, model = self.cfg, self.model
         if torch.get_num_threads() != usable_threads(cfg.torch_threads):
             torch.set_num_threads(usable_threads(cfg.torch_threads))
-        cap = noise_cap(cfg, self.frames)
+        cap = noise_cap(cfg, self.frames, self.elapsed())
         if cap is not None:  # the same cap for the collection and the update of this batch; checkpoints record it
             model.set_scale_max(cap)
             self.cfg = cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, scale_max=cap))
@@ -376,15 +398,19 @@ class Trainer:
         if cfg.progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=cfg.total_frames, initial=self.frames, unit="frames", dynamic_ncols=True)
+            if cfg.time_budget_s is None:
+                bar = tqdm(total=cfg.total_frames, initial=self.frames, unit="frames", dynamic_ncols=True)
+            else:  # the budget ends the run: the bar counts its seconds
+                bar = tqdm(total=round(cfg.time_budget_s), unit="s", dynamic_ncols=True, bar_format=BUDGET_BAR)
         next_eval = _next_multiple(self.frames, cfg.eval_interval)
         next_ckpt = _next_multiple(self.frames, cfg.checkpoint_interval)
         t0, f0 = time.perf_counter(), self.frames
         try:
-            while self.frames < cfg.total_frames:
-                iter_start = time.perf_counter()
+            while self.frames < cfg.total_frames and not self.budget_spent():
+                iter_start = self.clock()
                 stats, losses = self.iterate()
-                dt = time.perf_counter() - iter_start
+                dt = self.clock() - iter_start
+                self.longest["iteration"] = max(self.longest["iteration"], dt)
                 # ---- log ------------------------------------------------------------
                 summ = stats.summary()
                 for k, v in summ.items():
@@ -393,6 +419,7 @@ class Trainer:
                     self.log(f"losses/{k}", v)
                 self.log("charts/SPS", cfg.frames_per_batch / dt)
                 self.log("charts/learning_rate", self.optim.param_groups[0]["lr"])
+                self.log("charts/elapsed_s", self.elapsed())
                 if "win_rate" in summ:
                     self.recent_win = (self.recent_win + [summ["win_rate"]])[-20:]
                 # ---- checkpoint and evaluate ----------------------------------------
@@ -406,13 +433,17 @@ class Trainer:
                 self._csv.flush()
                 if bar is not None:
                     sps = (self.frames - f0) / max(time.perf_counter() - t0, 1e-9)
-                    post = {"SPS": f"{sps:.0f}"}
+                    post = {"frames": self.frames, "SPS": f"{sps:.0f}"} if cfg.time_budget_s else {"SPS": f"{sps:.0f}"}
                     if self.recent_win:
                         post["win"] = f"{np.mean(self.recent_win):.2f}"
                     if "win_rate" in self.last_eval:
                         post["eval_win"] = f"{self.last_eval['win_rate']:.2f}"
                     bar.set_postfix(post, refresh=False)
-                    bar.update(cfg.frames_per_batch)
+                    bar.update(cfg.frames_per_batch if cfg.time_budget_s is None else
+                               min(round(self.elapsed()), bar.total) - bar.n)  # fmt: skip
+            if self.frames < cfg.total_frames and cfg.progress:
+                print(f"\nfireevac train: the time budget of {cfg.time_budget_s:g} s ends training after "
+                      f"{self.frames} frames ({self.elapsed():.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
             path = self.checkpoint()
             final = self.evaluate(path)
             path = self.checkpoint()  # records the final evaluation
@@ -421,6 +452,7 @@ class Trainer:
                 metric = self.selection_metric
                 self.best = {metric: float(final.get(metric, float("nan"))), "frames": float(self.frames)}
             final = {**final, **{f"policy_{k}": v for k, v in self.best.items()}}
+            final["frames"], final["elapsed_s"] = float(self.frames), self.elapsed()
         finally:
             if bar is not None:
                 bar.close()
@@ -452,16 +484,37 @@ LOSS_LOGS = (
 ``losses/<name>``."""
 
 
-def noise_cap(cfg: TrainConfig, frames: int) -> float | None:
-    """The noise anneal's cap on the pre-tanh action scale for the batch that starts at ``frames``
-    (``TrainConfig.noise_anneal_start``): None before the anneal (or without one), then geometric from
-    ``noise_anneal_from`` to ``noise_anneal_to`` at ``total_frames``."""
+BUDGET_BAR = "{l_bar}{bar}| {n_fmt}/{total_fmt} s [{elapsed}<{remaining}{postfix}]"
+"""The progress bar of a run with a time budget (its seconds, not its frames)."""
+
+
+def schedule_progress(cfg: TrainConfig, frames: int, elapsed_s: float = 0.0) -> float:
+    """How far the run is, in [0, 1], for its schedules: the frame fraction, or with a time budget the
+    larger of it and the time fraction ``elapsed_s / time_budget_s``."""
+    p = frames / cfg.total_frames
+    if cfg.time_budget_s is not None:
+        p = max(p, elapsed_s / cfg.time_budget_s)
+    return min(1.0, p)
+
+
+def noise_cap(cfg: TrainConfig, frames: int, elapsed_s: float = 0.0) -> float | None:
+    """The noise anneal's cap on the pre-tanh action scale for the batch that starts at ``frames``,
+    ``elapsed_s`` into the run (``TrainConfig.noise_anneal_start``): None before the anneal (or without
+    one), then geometric from ``noise_anneal_from`` to ``noise_anneal_to`` at the end of the run
+    (``total_frames``, or the time budget's end if that comes first: :func:`schedule_progress`)."""
     if cfg.noise_anneal_start is None:
         return None
-    start = cfg.noise_anneal_start * cfg.total_frames
-    if frames < start:
-        return None
-    p = min(1.0, (frames - start) / max(cfg.total_frames - start, 1.0))
+    s = cfg.noise_anneal_start
+    if cfg.time_budget_s is None:  # by frames alone
+        start = s * cfg.total_frames
+        if frames < start:
+            return None
+        p = min(1.0, (frames - start) / max(cfg.total_frames - start, 1.0))
+    else:
+        done = schedule_progress(cfg, frames, elapsed_s)
+        if done < s:
+            return None
+        p = min(1.0, (done - s) / max(1.0 - s, 1e-9))
     return cfg.noise_anneal_from * (cfg.noise_anneal_to / cfg.noise_anneal_from) ** p
 
 
