@@ -63,7 +63,9 @@ RECORDS = HERE.parent / "records" / "runs"
 """The committed run records the time-to-competence figures are read from."""
 THRESHOLDS = (0.7, 0.8)
 """Validation win rates whose first wall-clock time ``--recipe`` reports (median over the records)."""
-BENCH_SKIPS = ("recipe", "time_budget_s", "total_frames", "eval_interval", "eval_episodes", "checkpoint_interval")
+BENCH_SKIPS = (
+    "name", "recipe", "time_budget_s", "total_frames", "eval_interval", "eval_episodes", "checkpoint_interval",
+)  # fmt: skip
 """Recipe settings that do not change an iteration (or that an older commit does not know): not passed on."""
 
 

@@ -49,3 +49,30 @@ def test_a_bad_setting_is_an_error_message_not_a_traceback(bench, capsys):
     assert bench.main(["--baseline", "none", "--sb3", "none", "--set", "init_scale=0.3"]) == 2
     err = capsys.readouterr().err
     assert "bench_train: error:" in err and "init_scale" in err and "Traceback" not in err
+
+
+def test_a_recipe_runs_its_settings_and_reads_its_records_time_to_competence(bench, tmp_path, capsys):
+    """``--recipe`` times the recipe's batch settings (the command line's ``--set`` still wins) and reports,
+    per committed run of that recipe, the first wall-clock second at 70 % and 80 % validation wins."""
+    sets = bench.recipe_overrides("fast")
+    assert "frames_per_batch=4096" in sets and not any(s.startswith(("time_budget_s", "recipe")) for s in sets)
+    assert bench.main(["--recipe", "fast", "--iterations", "1", "--baseline", "none", "--sb3", "none", "--json",
+                       *TINY, "--set", "seq_len=16", "--set", "model.memory=false"]) == 0  # fmt: skip
+    res = json.loads(capsys.readouterr().out)
+    assert res["frames_per_batch"] == 128 and res["num_epochs"] == 1 and res["recipe"] == "fast"
+    for name, seed, curve in (("a", 1, [0.5, 0.75, 0.85]), ("b", 2, [0.72, 0.6, 0.79]), ("c", 3, [0.5, 0.6])):
+        run = tmp_path / name
+        run.mkdir()
+        (run / "config.yaml").write_text(f"name: fast\nrecipe: fast\nseed: {seed}\n")
+        rows = ["frames,wall_time,tag,value", "4096,1000.0,charts/elapsed_s,10.0"]
+        rows += [f"{4096 * (i + 1)},{1000 + 100 * (i + 1)},eval/win_rate,{v}" for i, v in enumerate(curve)]
+        (run / "scalars.csv").write_text("\n".join(rows) + "\n")
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "config.yaml").write_text("name: paper\nrecipe: paper\n")
+    ttc = bench.time_to_competence("fast", tmp_path)
+    # each run started 10 s before its first logged row (its own clock): 990.0
+    assert ttc["runs"]["a"] == {"70%": 210.0, "80%": 310.0}
+    assert ttc["runs"]["b"] == {"70%": 110.0, "80%": None} and ttc["runs"]["c"] == {"70%": None, "80%": None}
+    assert ttc["median_s"] == {"70%": 160.0, "80%": 310.0}
+    assert bench.main(["--recipe", "turbo", "--baseline", "none", "--sb3", "none"]) == 2
+    assert "unknown recipe 'turbo'" in capsys.readouterr().err

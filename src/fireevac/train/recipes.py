@@ -31,6 +31,7 @@ PAPER = Recipe(
     summary="the paper's PPO hyperparameters from random weights, with the observation memory and the "
     "noise anneal (how --policy ppo-scratch was trained): 3 M frames",
     settings={
+        "name": "paper",
         "warm_start": "none",
         "model.memory": True,
         "model.init_scale": 0.3,
@@ -49,6 +50,7 @@ FAST = Recipe(
     summary="from random weights to a working team in a 600 s wall-clock budget: 4096-frame batches of 64 "
     "environments, 4 epochs of 2 sub-batches, the observation memory and the noise anneal",
     settings={
+        "name": "fast",
         "warm_start": "none",
         "model.memory": True,
         "model.init_scale": 0.3,
