@@ -30,6 +30,7 @@ LAYERS = [
     "render",
     "envs",
     "eval",
+    "verify",
     "train",
     "distributed",
     "cli",

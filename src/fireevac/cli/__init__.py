@@ -335,6 +335,18 @@ register_command(
     "against team size into --out.",
 )
 register_command(
+    "verify",
+    "run the evacuation model's verification tests (ISO 20414, NIST TN 1822, RiMEA) and report pass or fail",
+    "fireevac.cli.verify:add_verify_arguments",
+    "fireevac.cli.verify:run_verify",
+    description="Run every test of ISO 20414:2020, NIST TN 1822 and RiMEA's test cases that applies to this model "
+    "(free walking, a corner, route choice and exit allocation, dynamic exit availability, fire-people "
+    "interaction, herding, a parameter study, determinism, translation and mirror invariance), each on a "
+    "purpose-built map, and print one line per test; --out writes results.json, report.md (with the clauses that "
+    "do not apply and why) and the figures. Exit status: 0 if every test passed, 1 if one failed, 2 on a user "
+    "mistake. Details: docs/verification.md.",
+)
+register_command(
     "train",
     "train the rescuer team with recurrent PPO (TorchRL, the paper's hyperparameters); a run folder under runs/",
     "fireevac.cli.train:add_train_arguments",
