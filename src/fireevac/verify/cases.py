@@ -443,24 +443,44 @@ def plot_tornado(m: dict, path) -> None:
     import matplotlib.pyplot as plt
 
     names = list(m["parameters"])
+
+    def span(n: str, key: str) -> tuple[float, float]:
+        p, base = m["parameters"][n], m["baseline"][key]
+        return p["at_low"][key] - base, p["at_high"][key] - base
+
+    # one order for both panels (the largest swing of the panic ratio on top): the rows share their labels
+    order = sorted(names, key=lambda n: sum(abs(v) for v in span(n, "panic_ratio")))
+    y = np.arange(len(order))
     fig, axes = plt.subplots(1, 2, figsize=(10, 0.45 * len(names) + 1.5), sharey=True)
     for ax, key, label in ((axes[0], "panic_ratio", "panic ratio"), (axes[1], "panic_casualty", "casualty share")):
-        base = m["baseline"][key]
-        spans = {
-            n: (m["parameters"][n]["at_low"][key] - base, m["parameters"][n]["at_high"][key] - base) for n in names
-        }
-        order = sorted(names, key=lambda n: abs(spans[n][0]) + abs(spans[n][1]))
-        y = np.arange(len(order))
-        ax.barh(y, [spans[n][0] for n in order], color="tab:blue", label="low value")
-        ax.barh(y, [spans[n][1] for n in order], color="tab:red", alpha=0.7, label="high value")
+        ax.barh(y - 0.2, [span(n, key)[0] for n in order], height=0.4, color="tab:blue", label="low value")
+        ax.barh(y + 0.2, [span(n, key)[1] for n in order], height=0.4, color="tab:red", label="high value")
         ax.axvline(0, color="k", lw=0.8)
-        ax.set_yticks(y, order)
-        ax.set_xlabel(f"change of the {label} (baseline {base:.3f})")
+        ax.set_xlabel(f"change of the {label} (baseline {m['baseline'][key]:.3f})")
+    axes[0].set_yticks(y, order)
     axes[0].legend(loc="lower right", fontsize=8)
     fig.suptitle(f"Parameter study, Env-I, {m['episodes']} episodes per value")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def study_table(m: dict) -> str:
+    """The parameter study as a Markdown table: each parameter's values and the outputs there."""
+
+    def f(x) -> str:
+        return "-" if x is None else f"{x:.3f}"
+
+    b = m["baseline"]
+    lines = [f"{m['episodes']} Env-I episodes per value on the same seeds; baseline (the defaults): panic ratio "
+             f"{f(b['panic_ratio'])}, panicking casualty share {f(b['panic_casualty'])}. Figure: parameter_study.png.",
+             "", "| parameter | low | high | panic ratio at low | at high | casualty share at low | at high |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, p in m["parameters"].items():
+        lo, hi = p["at_low"], p["at_high"]
+        lines.append(f"| {name} | {p['low']:.3g} | {p['high']:.3g} | {f(lo['panic_ratio'])} | {f(hi['panic_ratio'])} "
+                     f"| {f(lo['panic_casualty'])} | {f(hi['panic_casualty'])} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
 
 
 register(VerifyTest(
@@ -470,7 +490,7 @@ register(VerifyTest(
     "defaults, on the same seeds (common random numbers); the tornado figure parameter_study.png",
     "every panic ratio is defined (both conditions reach safety in some episode) and more freezing "
     "(freeze_max high) gives a larger panic ratio than less (freeze_max low)",
-    measure_parameter_study, judge_parameter_study, (4200, 840),
+    measure_parameter_study, judge_parameter_study, (4200, 840), study_table,
 ))  # fmt: skip
 
 

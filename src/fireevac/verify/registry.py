@@ -55,6 +55,8 @@ class VerifyTest:
     """The criterion: pass (True) or fail for a measurement."""
     episodes: tuple[int, int] = (0, 0)
     """Episodes it runs (full, quick), for the progress bar."""
+    details: Callable[[dict], str] | None = None
+    """A Markdown section of the report drawn from the measurement (e.g. a table), if any."""
 
 
 @dataclass(frozen=True)

@@ -64,6 +64,10 @@ def markdown(results: dict, figures: list[str]) -> str:
         lines.append("| " + " | ".join(str(c).replace("|", "/") for c in cells) + " |")
     lines += ["", "## What each test runs", ""]
     lines += [f"- **{r['id']}**: {r['checks']}." for r in rows]
+    for r in rows:
+        test = next((t for t in TESTS if t.id == r["id"]), None)
+        if test is not None and test.details is not None:
+            lines += ["", f"## {r['id']}: {r['title']}", "", test.details(r["measured"]).rstrip()]
     lines += ["", "## Not applicable", "", "| clause | what | why not |", "|---|---|---|"]
     lines += [f"| {n['clause']} | {n['what']} | {n['reason']} |" for n in results["not_applicable"]]
     if figures:
