@@ -275,6 +275,12 @@ def city_trace(ctx: Context, cond: str) -> Trace:
     return _CITY_TRACES[key]
 
 
+def in_hazard_zone(burning: np.ndarray, H: int, W: int, r: int, c: int, radius: float = 2.0) -> bool:
+    """Is (r, c) within Euclidean ``radius`` of a cell of ``burning`` (``(H * W,)``)?  The spec's hazard zone."""
+    rows, cols = np.divmod(np.flatnonzero(burning), W)
+    return bool(((rows - r) ** 2 + (cols - c) ** 2 <= radius * radius + 1e-9).any())
+
+
 def measure_casualty_zone(ctx: Context) -> dict:
     out = {}
     for cond in ("rational", "panic"):
@@ -285,10 +291,13 @@ def measure_casualty_zone(ctx: Context) -> dict:
         burning_here = tr.burning[np.arange(E)[:, None, None], np.arange(T1)[None, :, None], cell]
         first = dead & ~np.concatenate([np.zeros((E, 1, N), bool), dead[:, :-1]], axis=1)
         alive = ~dead & (tr.mode != SAFE)
+        events = np.argwhere(first)
+        zone_before = [in_hazard_zone(tr.burning[e, k - 1], tr.H, tr.W, *tr.pos[e, k, n]) for e, k, n in events]
         cas = tr.casualty
         out[cond] = {
             "casualties": int(cas.sum()),
             "died_on_burning_cell_share": float(burning_here[first].mean()) if first.any() else None,
+            "death_cell_in_hazard_zone_before_share": float(np.mean(zone_before)) if zone_before else None,
             "casualties_with_hazard_time_share": float((tr.hazard_time[cas] > 0).mean()) if cas.any() else None,
             "living_on_burning_cell": int((alive & burning_here).sum()),
         }  # fmt: skip
@@ -298,7 +307,7 @@ def measure_casualty_zone(ctx: Context) -> dict:
 def judge_casualty_zone(m: dict) -> bool:
     return all(
         c["casualties"] > 0 and c["died_on_burning_cell_share"] == 1.0
-        and c["casualties_with_hazard_time_share"] == 1.0 and c["living_on_burning_cell"] == 0
+        and c["death_cell_in_hazard_zone_before_share"] == 1.0 and c["living_on_burning_cell"] == 0
         for c in (m["rational"], m["panic"])
     )  # fmt: skip
 
@@ -325,8 +334,10 @@ register(VerifyTest(
     "ISO-5.4-casualty", "ISO 20414:2020 5.4 (fire-people interaction); NIST TN 1822 Verif.2.6 (in part)",
     "casualties only in the hazard zone",
     "Env-I episodes on the default city (spreading fire), rational and panicking",
-    "every casualty died on a cell that was burning, after time in the hazard zone; no living evacuee ever "
-    "stands on a burning cell; there are casualties to check",
+    "every casualty died on a burning cell that, the step before, lay in the hazard zone (within 2 cells of "
+    "the fire); no living evacuee ever stands on a burning cell; there are casualties to check (the recorded "
+    "hazard time is reported beside: it counts the steps a living evacuee ends in the zone, so one that walks "
+    "in and dies in the same step has none)",
     measure_casualty_zone, judge_casualty_zone, (600, 200),
 ))  # fmt: skip
 register(VerifyTest(
