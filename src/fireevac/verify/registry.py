@@ -91,8 +91,8 @@ def run_test(test: VerifyTest, ctx: Context) -> dict:
 
 
 _NO_CAPACITY = (
-    "agents occupy no space: a cell holds any number of evacuees and nobody blocks anybody (spec sections 3 "
-    "and 7), so flow through a door or corridor is never limited and density has no effect on speed; cell "
+    "agents occupy no space: a cell holds any number of evacuees and nobody blocks anybody (the model's rule, "
+    "docs/model.md), so flow through a door or corridor is never limited and density has no effect on speed; cell "
     "capacity is not part of the model this round"
 )
 
