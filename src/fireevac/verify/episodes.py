@@ -16,12 +16,13 @@ from pathlib import Path
 import numpy as np
 
 from fireevac.config import SimConfig
+from fireevac.core.outcome import MODE_NAMES
 from fireevac.core.sim import Sim
 from fireevac.eval.runner import condition_config
 from fireevac.policies.registry import make_policy
 from fireevac.rollout import Step, rollout
-from fireevac.world.maps import CityMap, load_map
-from fireevac.world.scenario import Scenario, load_scenario
+from fireevac.world.maps import CityMap
+from fireevac.world.scenario import Scenario, resolve
 
 HORIZON = 200
 """Steps an episode may run (the evaluation horizon, spec section 6)."""
@@ -33,18 +34,9 @@ def data_path(name: str) -> Path:
 
 
 @cache
-def _shipped(name: str) -> tuple[CityMap, Scenario]:
-    city = load_map(data_path(name))
-    return city, load_scenario(data_path(name).with_suffix(".scenario.json"), city)
-
-
 def shipped(name: str) -> tuple[CityMap, Scenario]:
-    """The verification map ``name`` and its scenario; ``"default"`` is the package's default city."""
-    if name == "default":
-        city = load_map("default")
-        return city, load_scenario(Path(str(resources.files("fireevac") / "data" / "maps" /
-                                                "default.scenario.json")), city)  # fmt: skip
-    return _shipped(name)
+    """The verification map ``name`` and its scenario, validated; ``"default"`` is the package's default city."""
+    return resolve("default" if name == "default" else data_path(name))
 
 
 @dataclass
@@ -76,8 +68,6 @@ class Trace:
     @property
     def casualty(self) -> np.ndarray:
         """``(E, N)``: died in the fire."""
-        from fireevac.core.outcome import MODE_NAMES
-
         return self.mode[:, -1] == MODE_NAMES.index("casualty")
 
     @property

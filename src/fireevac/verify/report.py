@@ -83,6 +83,9 @@ def write_report(out: str | Path, results: dict, ctx: Context, error=None) -> li
     from fireevac.eval.tables import write_text
 
     figures = sorted(ctx.figures)
+    unknown = sorted(set(figures) - set(FIGURES))
+    if unknown:
+        raise ValueError(f"figure {unknown[0]!r} is not one of verify's figures ({', '.join(FIGURES)})")
     with staged_folder(out, OUT_FILES, command="verify", error=error or OutFolderError) as stage:
         stage.put(RESULTS, lambda p: write_text(p, json.dumps(results, indent=1) + "\n"))
         stage.put(REPORT, lambda p: write_text(p, markdown(results, figures)))
