@@ -23,8 +23,7 @@ def add_verify_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--quick",
         action="store_true",
-        help="fewer episodes per test (the default test run's suite, under a minute on one core); the criteria "
-        "are the same",
+        help="fewer episodes per test (the suite of the default test run); the criteria are the same",
     )
     parser.add_argument(
         "--only",

@@ -412,6 +412,9 @@ STUDY: dict[str, tuple[float, float]] = {
 """Each evacuee parameter's low and high value of the parameter study (the rest at their defaults)."""
 RATIONAL_PARAMS = ("view_radius", "max_turn")
 """The studied parameters the rational evacuee depends on (the others act through panic only)."""
+STUDY_RUNS = 2 + 2 * (len(STUDY) + len(RATIONAL_PARAMS))
+"""Conditions the study runs on its seeds: the baseline's two, each value's panic run and, for
+:data:`RATIONAL_PARAMS`, its rational run."""
 
 
 def measure_parameter_study(ctx: Context) -> dict:
@@ -501,7 +504,7 @@ register(VerifyTest(
     "defaults, on the same seeds (common random numbers); the tornado figure parameter_study.png",
     "every panic ratio is defined (both conditions reach safety in some episode) and more freezing "
     "(freeze_max high) gives a larger panic ratio than less (freeze_max low)",
-    measure_parameter_study, judge_parameter_study, (4200, 840), study_table,
+    measure_parameter_study, judge_parameter_study, (200 * STUDY_RUNS, 40 * STUDY_RUNS), study_table,
 ))  # fmt: skip
 
 
