@@ -21,9 +21,15 @@ met were guided by nobody); with one LLR and one evacuee nothing changes, and th
 are those recorded before.
 
 The rollouts: ``VectorEnv`` with B = 8, 300 steps of seeded random actions with
-auto-reset, on the default map, on two generated maps and with a crowd
+same-step auto-reset, on the default map, on two generated maps and with a crowd
 (three evacuees, a second LLR); and one Table I cell
 (Env-I, r = 5, 20 episodes) of the scripted team and of the shipped policy.
+
+The rollouts hash ``info`` in the layout it had when they were recorded (:func:`_recorded_layout`):
+``final_obs`` and ``final_info`` on every step, without per-key masks, and ``episode_seed`` as
+uint64.  ``VectorEnv`` now follows Gymnasium's conventions (those keys only on steps where an
+episode ended, masks inside ``final_info``, ``episode_seed`` read as int64); the layout changed,
+not a number the simulator computes, and mapping it back keeps the recorded digests.
 """
 
 from __future__ import annotations
@@ -95,20 +101,37 @@ def rollout_digest(name: str) -> str:
     """SHA-256 over a 300-step B = 8 random-action rollout with auto-reset on map ``name``."""
     # beyond the paper's team: three evacuees (herd neighbours) and a second LLR
     crowd = {"n_evacuees": 3, "rescuers": ("hlr", "llr", "llr")} if name.startswith("crowd") else {}
-    env = VectorEnv(B, map=_map(name), seed=17, **crowd, **V1)
+    env = VectorEnv(B, map=_map(name), seed=17, autoreset_mode="SameStep", **crowd, **V1)
     rng = np.random.default_rng(23)
     low, high = env.single_action_space.low, env.single_action_space.high
     h = hashlib.sha256()
     obs, info = env.reset()
     _update(h, "reset.obs", obs)
-    _update(h, "reset.info", _v1_info(info))
+    _update(h, "reset.info", _v1_info(_recorded_layout(info, final=False)))
     for t in range(STEPS):
         actions = rng.uniform(low, high, size=(B, len(low))).astype(np.float32)
         obs, reward, terminated, truncated, info = env.step(actions)
         for key, value in (("obs", obs), ("reward", reward), ("terminated", terminated), ("truncated", truncated)):
             _update(h, f"{t}.{key}", value)
-        _update(h, f"{t}.info", _v1_info(info))
+        _update(h, f"{t}.info", _v1_info(_recorded_layout(info)))
     return h.hexdigest()
+
+
+def _recorded_layout(info: dict, final: bool = True) -> dict:
+    """``info`` of a same-step ``VectorEnv`` in the layout the digests were recorded with: the
+    uint64 ``episode_seed``, and (with ``final``) ``final_obs``, ``final_info`` and their masks
+    on every step, ``final_info`` without its per-key masks."""
+    out = {k: v for k, v in info.items() if k not in ("final_obs", "_final_obs", "final_info", "_final_info")}
+    out["episode_seed"] = info["episode_seed"].view(np.uint64)
+    if not final:
+        return out
+    mask = info.get("_final_obs", np.zeros(B, dtype=np.bool_))
+    final_info = info.get("final_info", {k: np.zeros_like(v) for k, v in out.items()})
+    final_info = {k: v for k, v in final_info.items() if not k.startswith("_")}
+    final_info["episode_seed"] = final_info["episode_seed"].view(np.uint64)
+    final_obs = info.get("final_obs", np.full(B, None, dtype=object))
+    out.update({"final_obs": final_obs, "_final_obs": mask, "final_info": final_info, "_final_info": mask.copy()})
+    return out
 
 
 def _v1_info(info: dict) -> dict:

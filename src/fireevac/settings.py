@@ -48,7 +48,13 @@ class ConfigError(ValueError):
         message that starts with its key gets the prefix (once: a key under ``prefix`` already keeps it)."""
         if self.key is None or self.key.startswith(prefix) or not str(self).startswith(self.key):
             return self
-        return ConfigError(prefix + str(self), prefix + self.key)
+        return type(self)(prefix + str(self), prefix + self.key)
+
+
+class UnknownKeyError(ConfigError, TypeError):
+    """A key that names no setting.  Also a ``TypeError``, as Python's own error for an unexpected
+    keyword argument is: callers that retry a call without an optional keyword on ``TypeError``
+    (TorchRL's ``GymEnv`` passes ``frameskip=``) work with the environments' keyword settings."""
 
 
 # ----------------------------------------------------------------------------
@@ -206,7 +212,7 @@ def unknown_key(key: str, valid: Iterable[str], what: str = "setting", listing: 
     if dotted != key and close == [dotted]:
         hint += " (keys are spelt with dots)"
     every = f" (valid keys: {', '.join(valid)})" if listing else ""
-    return ConfigError(f"unknown {what} {key!r}{hint}{every}", key)
+    return UnknownKeyError(f"unknown {what} {key!r}{hint}{every}", key)
 
 
 @cache

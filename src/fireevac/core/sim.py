@@ -28,18 +28,23 @@ from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario, resolve
 
 SEED_LIMIT = 2**64
-"""Episode seeds are integers in ``[0, SEED_LIMIT)``."""
+"""Episode seeds are the 64-bit words ``[0, SEED_LIMIT)``."""
+SEED_MIN = -(2**63)
+"""The smallest seed accepted: a seed in ``[SEED_MIN, 0)`` is the int64 reading of the same 64 bits as
+``seed + 2**64`` (what ``info["episode_seed"]`` shows for seeds at or above ``2**63``), and names the
+same episode."""
 
 
 def check_seed(seed: object, what: str = "seed") -> int:
-    """An episode seed as a Python int, refusing anything but an integer in ``[0, 2**64)``."""
+    """An episode seed as a Python int in ``[0, 2**64)``, from an integer in ``[-2**63, 2**64)``: a
+    negative one is read as int64 (``-1`` is ``2**64 - 1``); anything else is refused."""
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
         shown = seed.item() if isinstance(seed, np.generic) else seed  # 1.5, not np.float64(1.5)
-        raise ValueError(f"{what} must be a non-negative integer, got {shown!r} ({type(seed).__name__})")
+        raise ValueError(f"{what} must be an integer, got {shown!r} ({type(seed).__name__})")
     s = int(seed)
-    if not 0 <= s < SEED_LIMIT:
-        raise ValueError(f"{what} must lie in [0, 2**64), got {s}")
-    return s
+    if not SEED_MIN <= s < SEED_LIMIT:
+        raise ValueError(f"{what} must lie in [-2**63, 2**64), got {s}")
+    return s % SEED_LIMIT
 
 
 def non_real_kind(a: np.ndarray) -> str | None:
@@ -183,7 +188,8 @@ class Sim:
 
     def reset(self, seeds: np.ndarray | int | None = None, index: np.ndarray | None = None) -> None:
         """Start new episodes.  ``seeds``: one seed per env in ``index`` (all
-        envs by default), integers in [0, 2**64); an int ``s`` gives the j-th env
+        envs by default), integers in [0, 2**64) (or their int64 reading, in [-2**63, 0): see
+        :func:`check_seed`); an int ``s`` gives the j-th env
         reset the seed ``s + j`` (modulo 2**64).  ``index``: distinct env indices in
         [0, num_envs).  Bad arguments raise ``ValueError`` before any env changes."""
         idx = self._env_index(index, "index", distinct=True)
@@ -245,10 +251,8 @@ class Sim:
         if seeds.shape != (n,):
             raise ValueError(f"need one seed per environment reset ({n}), got {seeds.shape}")
         if n and seeds.dtype.kind not in "iu":
-            raise ValueError(f"seeds must be non-negative integers, got dtype {seeds.dtype}")
-        if n and seeds.dtype.kind == "i" and seeds.min() < 0:
-            raise ValueError(f"seeds must lie in [0, 2**64), got {seeds.min()}")
-        return seeds.astype(np.uint64)
+            raise ValueError(f"seeds must be integers, got dtype {seeds.dtype}")
+        return seeds.astype(np.uint64)  # a signed seed is read as int64 (check_seed): the same 64 bits
 
     def _reset(self, seeds: np.ndarray, idx: np.ndarray) -> None:
         s = self.state
@@ -331,7 +335,7 @@ class Sim:
         s = self.state
         return {
             "t": s.t[i].copy(),
-            "episode_seed": s.episode_seed[i].copy(),
+            "episode_seed": s.episode_seed[i].view(np.int64).copy(),  # int64 reading (check_seed)
             "outcome": s.outcome[i].copy(),
             "evacuee_pos": s.evac_pos[i].copy(),
             "evacuee_heading": s.evac_heading[i].copy(),

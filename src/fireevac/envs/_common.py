@@ -31,13 +31,15 @@ def make_sim(
     config: dict[str, Any],
 ) -> Sim:
     """The core for an interface; ``config`` keys go through ``SimConfig.from_kwargs``
-    (unknown keys raise ``ConfigError``)."""
+    (unknown keys raise ``ConfigError``, also a ``TypeError`` as for any unexpected keyword)."""
     return Sim(num_envs, map=map, scenario=scenario, config=SimConfig.from_kwargs(**config))
 
 
-def next_seeds(sim: Sim) -> np.ndarray:
-    """Seeds that continue each environment's chain of episodes (the core's auto-reset rule)."""
-    return next_episode_seed(sim.state.episode_seed.copy())
+def next_seeds(sim: Sim, index: np.ndarray | None = None) -> np.ndarray:
+    """Seeds that continue the chain of episodes of envs ``index`` (all by default; the core's
+    auto-reset rule)."""
+    seeds = sim.state.episode_seed
+    return next_episode_seed(seeds.copy() if index is None else seeds[index])
 
 
 def check_render_mode(render_mode: str | None) -> str | None:
@@ -62,16 +64,18 @@ def single_obs(sim: Sim) -> dict[str, np.ndarray]:
     return {"vector": sim.obs_vector[0].copy(), "grid": sim.obs_grid[0].copy()}
 
 
-def single_info(sim: Sim) -> dict[str, Any]:
-    """Hidden truth of env 0 for evaluation: ``Sim.info`` without the batch axis,
-    per-environment scalars as Python numbers, plus ``outcome_name`` and ``mode_name``."""
+def single_info(sim: Sim, names: bool = False) -> dict[str, Any]:
+    """Hidden truth of env 0 for evaluation: ``Sim.info`` without the batch axis, per-environment
+    scalars as Python numbers (``episode_seed`` an int64 value); with ``names``, also
+    ``outcome_name`` (str) and ``mode_name`` (tuple of str), the names of the codes."""
     raw = sim.info(np.array([0]))
     info: dict[str, Any] = {}
     for key, value in raw.items():
         v = value[0]
         info[key] = v.item() if np.ndim(v) == 0 else v
-    info["outcome_name"] = OUTCOME_NAMES[info["outcome"]]
-    info["mode_name"] = tuple(MODE_NAMES[int(m)] for m in info["mode"])
+    if names:
+        info["outcome_name"] = OUTCOME_NAMES[info["outcome"]]
+        info["mode_name"] = tuple(MODE_NAMES[int(m)] for m in info["mode"])
     return info
 
 

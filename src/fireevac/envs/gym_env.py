@@ -35,9 +35,11 @@ class JointEnv(gym.Env):
     actions are physical); wrap with ``gymnasium.wrappers.RescaleAction(env, -1.0, 1.0)``
     for libraries that expect that.
 
-    Reward, termination, truncation and ``info`` (the hidden truth, with
-    ``outcome_name``): as for ``parallel_env``.  Seeding: ``reset(seed=s)`` runs
-    the episode of seed ``s``; ``reset()`` afterwards continues the chain of
+    Reward, termination, truncation and ``info`` (the hidden truth, numbers and arrays only;
+    with ``info_names=True`` also ``outcome_name`` and ``mode_name``): as for ``parallel_env``.
+    Seeding: ``reset(seed=s)`` runs the episode of seed ``s`` (an integer in ``[-2**63, 2**64)``;
+    ``info["episode_seed"]`` shows it as int64, and ``reset(seed=info["episode_seed"])`` runs that
+    episode again); ``reset()`` afterwards continues the chain of
     episode seeds as ``VectorEnv``'s auto-reset does; a first ``reset()``
     without a seed draws one from ``self.np_random``.
     """
@@ -49,9 +51,12 @@ class JointEnv(gym.Env):
         map: str | Path | CityMap = "default",
         scenario: str | Path | Scenario = "default",
         render_mode: str | None = None,
+        info_names: bool = False,
         **config: Any,
     ):
         self.render_mode = C.check_render_mode(render_mode)
+        self.info_names = bool(info_names)
+        """Whether ``info`` also holds ``outcome_name`` and ``mode_name`` (strings)."""
         self.sim: Sim = C.make_sim(1, map, scenario, config)
         self.observation_space = observation_space(self.sim)
         self.action_space = joint_action_space(self.sim)
@@ -75,7 +80,7 @@ class JointEnv(gym.Env):
             seeds = self.np_random.integers(0, 2**63, size=1, dtype=np.int64).astype(np.uint64)
         self.sim.reset(seeds)
         self._started, self._done = True, False
-        return C.single_obs(self.sim), C.single_info(self.sim)
+        return C.single_obs(self.sim), C.single_info(self.sim, self.info_names)
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         """Advance the team one step with the joint action ``(D,)``."""
@@ -85,7 +90,7 @@ class JointEnv(gym.Env):
         res = self.sim.step(a[None, :], auto_reset=False)
         term, trunc = bool(res.terminated[0]), bool(res.truncated[0])
         self._done = term or trunc
-        return C.single_obs(self.sim), float(res.reward[0]), term, trunc, C.single_info(self.sim)
+        return C.single_obs(self.sim), float(res.reward[0]), term, trunc, C.single_info(self.sim, self.info_names)
 
     def render(self) -> np.ndarray | None:
         """RGB frame (uint8, H' x W' x 3) for ``render_mode="rgb_array"``, else None."""

@@ -45,13 +45,14 @@ class FireEvacParallelEnv(ParallelEnv):
     all agents at once (interception, safety, casualty: terminated; T_max:
     truncated), after which ``agents`` is empty until ``reset``.
 
-    Info (every agent, copies): the hidden truth for evaluation, ``Sim.info``
-    without the batch axis: ``evacuee_pos`` (N, 2), ``evacuee_heading``,
-    ``panic``, ``mode`` (and ``mode_name``), ``intercepted``, ``capture_step``,
+    Info (every agent, copies; numbers and arrays only): the hidden truth for evaluation,
+    ``Sim.info`` without the batch axis: ``evacuee_pos`` (N, 2), ``evacuee_heading``,
+    ``panic``, ``mode`` (codes of ``MODE_NAMES``), ``intercepted``, ``capture_step``,
     ``safe_step``, ``first_seen`` (-1: never), ``in_view``, ``fov_steps``,
     ``hazard_time``, ``safe_zone``, ``fire_origin``, ``burning_cells``,
-    ``rescuer_pos``, ``rescuer_heading``, ``t``, ``episode_seed``,
-    ``outcome`` (code) and ``outcome_name``.
+    ``rescuer_pos``, ``rescuer_heading``, ``t``, ``episode_seed`` (int64) and
+    ``outcome`` (code of ``OUTCOME_NAMES``); with ``info_names=True`` also the names
+    ``outcome_name`` (str) and ``mode_name`` (tuple of str).
 
     Global state (``state()``, ``state_space``; PettingZoo's hook for centralized training with
     decentralized execution): a float32 vector of the hidden truth, the same for the whole team:
@@ -62,7 +63,8 @@ class FireEvacParallelEnv(ParallelEnv):
     the policy must not (spec section 5: the evacuees and the unseen fire are hidden).
 
     Seeding: ``reset(seed=s)`` runs the episode of seed ``s`` (the same as env
-    0 of ``VectorEnv(1)`` reset with ``s``); ``reset()`` afterwards continues
+    0 of ``VectorEnv(1)`` reset with ``s``; an integer in ``[-2**63, 2**64)``, so
+    ``reset(seed=info["episode_seed"])`` runs an episode again); ``reset()`` afterwards continues
     the chain of episode seeds as ``VectorEnv``'s auto-reset does; the very
     first ``reset()`` without a seed draws a fresh one.
     """
@@ -79,9 +81,12 @@ class FireEvacParallelEnv(ParallelEnv):
         map: str | Path | CityMap = "default",
         scenario: str | Path | Scenario = "default",
         render_mode: str | None = None,
+        info_names: bool = False,
         **config: Any,
     ):
         self.render_mode = C.check_render_mode(render_mode)
+        self.info_names = bool(info_names)
+        """Whether ``info`` also holds ``outcome_name`` and ``mode_name`` (strings)."""
         self.sim: Sim = C.make_sim(1, map, scenario, config)
         if self.sim.M == 0:
             raise ConfigError("parallel_env needs at least one rescuer (config rescuers is empty)")
@@ -172,7 +177,7 @@ class FireEvacParallelEnv(ParallelEnv):
         return {a: C.single_obs(self.sim) for a in self.possible_agents}
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        info = C.single_info(self.sim)
+        info = C.single_info(self.sim, self.info_names)
         return {a: C.copy_info(info) for a in self.possible_agents}
 
     def state(self) -> np.ndarray:
@@ -195,8 +200,10 @@ def parallel_env(
     map: str | Path | CityMap = "default",
     scenario: str | Path | Scenario = "default",
     render_mode: str | None = None,
+    info_names: bool = False,
     **config: Any,
 ) -> FireEvacParallelEnv:
-    """The rescuer team as a PettingZoo ``ParallelEnv`` (spec section 5); ``**config``
-    overrides ``SimConfig`` fields (unknown keys raise ``fireevac.ConfigError``)."""
-    return FireEvacParallelEnv(map=map, scenario=scenario, render_mode=render_mode, **config)
+    """The rescuer team as a PettingZoo ``ParallelEnv`` (spec section 5); ``info_names`` adds the
+    names of the codes to ``info``; ``**config`` overrides ``SimConfig`` fields (unknown keys raise
+    ``fireevac.ConfigError``, also a ``TypeError``)."""
+    return FireEvacParallelEnv(map=map, scenario=scenario, render_mode=render_mode, info_names=info_names, **config)
