@@ -230,7 +230,7 @@ def test_whole_episodes_are_fixed_by_the_seed_with_a_team() -> None:
         obs, rew, term, trunc, info = venv.step(joint)
         assert rew[0] == step[2] and term[0] == step[3] and trunc[0] == step[4]
         if term[0] or trunc[0]:
-            np.testing.assert_array_equal(info["final_obs"][0]["vector"], step[0])
+            np.testing.assert_array_equal(obs["vector"][0], step[0])  # next-step auto-reset: the final one
             break
         np.testing.assert_array_equal(obs["vector"][0], step[0])
         np.testing.assert_array_equal(venv.state()[0], step[1])

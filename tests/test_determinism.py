@@ -91,19 +91,20 @@ def test_twin_vector_envs_with_autoresets() -> None:
         a = rng.uniform(envs[0].sim.action_low, envs[0].sim.action_high, size=(4, 5))
         res = [env.step(a.copy()) for env in envs]
         assert_same(res[0], res[1], f"step {t}")
-        ends += int(res[0][4]["_final_obs"].sum())
+        ends += int((res[0][2] | res[0][3]).sum())
     assert ends >= 4
 
 
 # ----------------------------------------------------------------------------
 # batch size does not matter
 # ----------------------------------------------------------------------------
-def test_batch_of_8_equals_8_single_envs() -> None:
+@pytest.mark.parametrize("mode", ["NextStep", "SameStep"])
+def test_batch_of_8_equals_8_single_envs(mode: str) -> None:
     """Env i of ``VectorEnv(8, seed=S)`` runs exactly as ``VectorEnv(1)`` reset with
     seed ``S + i``, over 160 steps with many auto-resets, given the same actions."""
     B, S, T = 8, 100, 160
-    batch = VectorEnv(B, seed=S)
-    singles = [VectorEnv(1) for _ in range(B)]
+    batch = VectorEnv(B, seed=S, autoreset_mode=mode)
+    singles = [VectorEnv(1, autoreset_mode=mode) for _ in range(B)]
     obs, info = batch.reset()
     rngs = [np.random.default_rng(1000 + i) for i in range(B)]
     for i, env in enumerate(singles):
@@ -115,7 +116,7 @@ def test_batch_of_8_equals_8_single_envs() -> None:
     for t in range(T):
         acts = np.stack([r.uniform(low - 1.0, high + 1.0) for r in rngs])  # some out of range: clipped
         obs, rew, term, trunc, info = batch.step(acts)
-        ends += info["_final_obs"]
+        ends += term | trunc
         for i, env in enumerate(singles):
             o, r, te, tr, inf = env.step(acts[i : i + 1].copy())
             w = f"step {t} env {i}"
@@ -123,12 +124,16 @@ def test_batch_of_8_equals_8_single_envs() -> None:
             assert_same(rew[i : i + 1], r, f"{w} reward")
             assert_same(term[i : i + 1], te, f"{w} terminated")
             assert_same(trunc[i : i + 1], tr, f"{w} truncated")
-            for k in ("_final_obs", "_final_info", "final_obs"):
-                assert_same(info[k][i : i + 1], inf[k], f"{w} {k}")
-            assert_same({k: v[i : i + 1] for k, v in info["final_info"].items()}, inf["final_info"], f"{w} final")
-            rest = {k: v[i : i + 1] for k, v in info.items() if k not in ("final_obs", "_final_obs", "final_info")}
-            rest.pop("_final_info")
-            assert_same(rest, {k: v for k, v in inf.items() if k in rest}, f"{w} info")
+            if "final_obs" in inf:  # same-step auto-reset, on a step where env i's episode ended
+                for k in ("_final_obs", "_final_info", "final_obs"):
+                    assert_same(info[k][i : i + 1], inf[k], f"{w} {k}")
+                final = {k: v[i : i + 1] for k, v in info["final_info"].items()}
+                assert_same(final, inf["final_info"], f"{w} final")
+            else:
+                assert "final_obs" not in info or not info["_final_obs"][i]
+            finals = ("final_obs", "_final_obs", "final_info", "_final_info")
+            rest = {k: v[i : i + 1] for k, v in info.items() if k not in finals}
+            assert_same(rest, {k: v for k, v in inf.items() if k not in finals}, f"{w} info")
     assert (ends >= 2).all(), f"every env should auto-reset at least twice in {T} steps, got {ends}"
 
 
@@ -140,7 +145,7 @@ def test_interfaces_agree_over_several_episodes() -> None:
     for the same seed and actions, including the unseeded resets that follow
     (JointEnv/parallel_env) and auto-reset (VectorEnv)."""
     seed = 21
-    par, joint, vec = parallel_env(), JointEnv(), VectorEnv(1, seed=seed)
+    par, joint, vec = parallel_env(), JointEnv(), VectorEnv(1, seed=seed, autoreset_mode="SameStep")
     po, pi = par.reset(seed=seed)
     jo, ji = joint.reset(seed=seed)
     vo, vi = vec.reset()

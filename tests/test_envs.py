@@ -21,8 +21,8 @@ NORMALISED_ACTION_HINT = "symmetric and normalized space"
 """Gymnasium's advice to normalise Box actions: the spec (section 4) fixes physical units."""
 
 INFO_KEYS = {
-    "evacuee_pos", "panic", "mode", "mode_name", "intercepted", "first_seen", "in_view",
-    "hazard_time", "outcome", "outcome_name", "t", "episode_seed", "safe_zone", "rescuer_pos",
+    "evacuee_pos", "panic", "mode", "intercepted", "first_seen", "in_view",
+    "hazard_time", "outcome", "t", "episode_seed", "safe_zone", "rescuer_pos",
 }  # fmt: skip
 
 
@@ -150,9 +150,7 @@ def test_observations_inside_spaces_over_many_random_steps() -> None:
         obs, reward, term, trunc, info = env.step(_random_joint(rng, env.sim.action_low, env.sim.action_high, (16, 5)))
         assert obs in env.observation_space
         assert np.isfinite(obs["vector"]).all() and np.isfinite(reward).all()
-        for b in np.flatnonzero(info["_final_obs"]):
-            assert info["final_obs"][b] in env.single_observation_space
-            n_final += 1
+        n_final += int((term | trunc).sum())  # next-step auto-reset: obs holds the final observations
     assert n_final >= 16
 
 
@@ -212,15 +210,19 @@ def test_single_env_obs_and_infos_are_copies() -> None:
 # behaviour of the views
 # ----------------------------------------------------------------------------
 def test_vector_same_step_autoreset_and_final_info() -> None:
-    env = VectorEnv(4, seed=0, max_steps=9)
+    env = VectorEnv(4, seed=0, max_steps=9, autoreset_mode="SameStep")
     obs, info = env.reset()
     assert info["t"].tolist() == [0, 0, 0, 0]
     ends = 0
     for _ in range(29):
         obs, _, term, trunc, info = env.step(np.zeros((4, 5)))
+        if not (term | trunc).any():  # the final entries only on steps where an episode ended
+            assert not {"final_obs", "_final_obs", "final_info", "_final_info"} & set(info)
+            continue
         mask = info["_final_obs"]
         np.testing.assert_array_equal(mask, term | trunc)
         np.testing.assert_array_equal(info["_final_info"], mask)
+        np.testing.assert_array_equal(info["final_info"]["_outcome"], mask)
         for b in range(4):
             if mask[b]:
                 ends += 1
@@ -244,11 +246,12 @@ def test_vector_reset_seeds() -> None:
     _, info = env.reset(seed=7)
     assert info["episode_seed"].tolist() == [7, 8, 9]
     _, info = env.reset(seed=[5, 123, 2**63])
-    assert info["episode_seed"].tolist() == [5, 123, 2**63]
+    assert info["episode_seed"].dtype == np.int64  # seeds at or above 2**63 read as int64
+    assert info["episode_seed"].tolist() == [5, 123, -(2**63)]
     _, again = env.reset()  # continues each env's chain of episodes
-    assert again["episode_seed"].tolist() != [5, 123, 2**63]
+    assert again["episode_seed"].tolist() != [5, 123, -(2**63)]
     _, twin = VectorEnv(3).reset(seed=np.array([5, 123, 2**63], dtype=np.uint64))
-    assert twin["episode_seed"].tolist() == [5, 123, 2**63]
+    assert twin["episode_seed"].tolist() == [5, 123, -(2**63)]
 
 
 def test_config_passes_through() -> None:
@@ -261,7 +264,7 @@ def test_config_passes_through() -> None:
         steps += 1
     assert steps <= 7
     if trunc["hlr"]:
-        assert steps == 7 and infos["llr"]["outcome_name"] == "truncated"
+        assert steps == 7 and infos["llr"]["outcome"] == OUTCOME_NAMES.index("truncated")
     j = JointEnv(fire__p_fire=0.5, llr={"speed": 1})
     assert j.sim.config.fire.p_fire == 0.5 and j.sim.config.llr.speed == 1
     v = VectorEnv(2, evacuee__panic_enabled=False)
@@ -269,7 +272,7 @@ def test_config_passes_through() -> None:
 
 
 def test_parallel_episode_end_and_infos() -> None:
-    env = parallel_env()
+    env = parallel_env(info_names=True)
     rng = np.random.default_rng(4)
     for seed in range(3):
         env.reset(seed=seed)
@@ -432,17 +435,17 @@ def test_unknown_configuration_keys_are_refused() -> None:
 
 
 def test_bad_seeds_and_call_order_are_refused() -> None:
-    with pytest.raises(ValueError, match="seed must be a non-negative integer, got 1.5"):
+    with pytest.raises(ValueError, match="seed must be an integer, got 1.5"):
         VectorEnv(2, seed=1.5)
     v = VectorEnv(2)
     with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
         v.step(np.zeros((2, 5)))
     with pytest.raises(ValueError, match=r"one seed per env \(2\), got 3 seeds"):
         v.reset(seed=[1, 2, 3])
-    with pytest.raises(ValueError, match=r"seed\[1\] must lie in \[0, 2\*\*64\), got -4"):
-        v.reset(seed=[1, -4])
+    with pytest.raises(ValueError, match=r"seed\[1\] must lie in \[-2\*\*63, 2\*\*64\), got -9223372036854775809"):
+        v.reset(seed=[1, -(2**63) - 1])
     with pytest.raises(ValueError, match="seed must lie in"):
-        parallel_env().reset(seed=-1)
+        parallel_env().reset(seed=2**64)
     j = JointEnv()
     with pytest.raises(RuntimeError, match=r"call reset\(\) before step\(\)"):
         j.step(np.zeros(5))
@@ -468,14 +471,14 @@ def test_non_integer_seeds_are_refused_with_the_seed_message() -> None:
     """``VectorEnv.reset(seed=1.5)`` raised ``TypeError: 'float' object is not iterable``."""
     v = VectorEnv(2)
     for seed, shown in ((1.5, "1.5"), ("7", "'7'"), (True, "True"), (np.float64(2.0), r"2.0 \(float64\)")):
-        with pytest.raises(ValueError, match=f"seed must be a non-negative integer, got {shown}"):
+        with pytest.raises(ValueError, match=f"seed must be an integer, got {shown}"):
             v.reset(seed=seed)
-    with pytest.raises(ValueError, match=r"seed\[0\] must be a non-negative integer, got 1.5"):
+    with pytest.raises(ValueError, match=r"seed\[0\] must be an integer, got 1.5"):
         v.reset(seed=np.array([1.5, 2.0]))
     v.reset(seed=np.array(3))  # a 0-d integer array is an int seed
     assert list(v.sim.state.episode_seed) == [3, 4]
     for env in (JointEnv(), parallel_env()):
-        with pytest.raises(ValueError, match="seed must be a non-negative integer, got 1.5"):
+        with pytest.raises(ValueError, match="seed must be an integer, got 1.5"):
             env.reset(seed=1.5)
 
 

@@ -66,14 +66,13 @@ def test_bad_reset_indices_are_refused_before_any_env_changes(sim: Sim, index: o
 @pytest.mark.parametrize(
     ("seeds", "message"),
     [
-        (1.5, r"seeds must be a non-negative integer, got 1.5 \(float\)"),
-        (-1, r"seeds must lie in \[0, 2\*\*64\), got -1"),
-        (2**64, r"seeds must lie in \[0, 2\*\*64\), got 18446744073709551616"),
-        ("12", r"seeds must be a non-negative integer, got '12'"),
-        (True, r"seeds must be a non-negative integer, got True \(bool\)"),
-        (np.array([np.nan, 1.0, 2.0, 3.0]), r"seeds must be non-negative integers, got dtype float64"),
-        (np.array([0, 1, -2, 3]), r"seeds must lie in \[0, 2\*\*64\), got -2"),
-        ([0, 1, 2, 3.0], r"seeds\[3\] must be a non-negative integer, got 3.0"),
+        (1.5, r"seeds must be an integer, got 1.5 \(float\)"),
+        (-(2**63) - 1, r"seeds must lie in \[-2\*\*63, 2\*\*64\), got -9223372036854775809"),
+        (2**64, r"seeds must lie in \[-2\*\*63, 2\*\*64\), got 18446744073709551616"),
+        ("12", r"seeds must be an integer, got '12'"),
+        (True, r"seeds must be an integer, got True \(bool\)"),
+        (np.array([np.nan, 1.0, 2.0, 3.0]), r"seeds must be integers, got dtype float64"),
+        ([0, 1, 2, 3.0], r"seeds\[3\] must be an integer, got 3.0"),
         (np.zeros(3, dtype=np.uint64), r"need one seed per environment reset \(4\), got \(3,\)"),
     ],
 )
