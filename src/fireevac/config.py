@@ -26,6 +26,7 @@ from fireevac.settings import (  # noqa: F401 (the settings machinery, also impo
     MAX_WEIGHT,
     ConfigError,
     Range,
+    UnknownKeyError,
     allowed_range,
     apply,
     check_numbers,
@@ -269,10 +270,16 @@ class SimConfig:
         Accepted keys: a top-level field (``max_steps=50``), a section given as a dict or
         dataclass (``fire={"p_fire": 0.2}``), or ``section__field`` (``fire__p_fire=0.2``), the
         keyword spelling of the key ``fire.p_fire`` (:mod:`fireevac.settings`).  Unknown keys
-        raise :class:`ConfigError` with the closest valid one.
+        raise :class:`ConfigError` with the closest valid one; it is also a ``TypeError`` whose message
+        starts as Python's own for an unexpected keyword (``unexpected keyword argument 'frameskip'``),
+        which callers that retry without an optional keyword look for.
         """
         items = {keyword_key(k): v for k, v in kwargs.items()}
-        return apply(base if base is not None else cls(), items, text=False, what="configuration key", listing=True)
+        try:
+            return apply(base if base is not None else cls(), items, text=False, what="configuration key", listing=True)
+        except UnknownKeyError as e:
+            word = e.key.replace(".", "__") if e.key else "?"
+            raise UnknownKeyError(f"unexpected keyword argument {word!r}: {e}", e.key) from None
 
 
 def build_config(settings: Mapping[str, Any], base: SimConfig | None = None) -> SimConfig:

@@ -181,7 +181,7 @@ class TorchEnv(_SimEnvBase):
         super().__init__(sim, seed, device)
         B = sim.num_envs
         C, H, W = sim.grid_channels, sim.H, sim.W
-        V, D, N = sim.vector_size, sim.action_size, sim.N
+        V, D = sim.vector_size, sim.action_size
         self.observation_spec = Composite(
             observation=Composite(
                 vector=Unbounded(shape=(B, V), dtype=torch.float32, device=device),
