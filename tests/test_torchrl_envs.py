@@ -129,3 +129,22 @@ def test_multi_agent_env_feeds_multi_agent_mlp_and_clip_ppo_loss() -> None:
     total.backward()
     grads = [p.grad for p in loss.parameters() if p.requires_grad and p.grad is not None]
     assert grads and all(torch.isfinite(g).all() for g in grads) and any(g.abs().sum() > 0 for g in grads)
+
+
+def test_pettingzoo_env_runs_under_torchrl_pettingzoo_wrapper() -> None:
+    """The info of every agent converts to tensors: numbers only, episode seeds within int64."""
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+    pz = fireevac.parallel_env(max_steps=6)
+    env = PettingZooWrapper(pz, return_state=True, categorical_actions=False)
+    check_env_specs(env)
+    env.set_seed(0)
+    seeds = set()
+    td = env.reset()
+    for _ in range(30):  # five episodes, their seeds chained from the first
+        td = env.rand_step(td)
+        seeds.add(int(pz.sim.state.episode_seed[0]))
+        td = env.step_mdp(td)
+        if td["done"].any():
+            td = env.reset()
+    assert len(seeds) >= 4 and max(seeds) >= 2**63  # a seed past int64 as uint64 passed through
