@@ -1,0 +1,37 @@
+"""The scripts in examples/ run as their docstrings say, for a few thousand steps, and write
+their summaries."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(script: str, out: Path, *args: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(ROOT / "src") + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    cmd = [sys.executable, str(ROOT / "examples" / script), "--out", str(out), *args]
+    run = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    return json.loads((out / "summary.json").read_text())
+
+
+def test_sb3_ppo_example_trains_and_logs_episodes(tmp_path: Path) -> None:
+    pytest.importorskip("stable_baselines3")
+    summary = _run("sb3_ppo.py", tmp_path, "--total-steps", "1024", "--n-steps", "256")
+    assert summary["steps"] >= 1024 and summary["episodes"] >= 1
+    assert (tmp_path / "model.zip").is_file() and 0.0 <= summary["intercepted_share"] <= 1.0
+
+
+def test_cleanrl_style_ppo_example_trains_and_logs_episodes(tmp_path: Path) -> None:
+    pytest.importorskip("torch")
+    summary = _run("cleanrl_ppo.py", tmp_path, "--total-steps", "4096", "--num-envs", "16", "--num-steps", "128")
+    assert summary["steps"] == 4096 and summary["episodes"] >= 16
+    lines = (tmp_path / "episodes.csv").read_text().splitlines()
+    assert lines[0] == "step,return,length" and len(lines) == summary["episodes"] + 1
