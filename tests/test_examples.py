@@ -35,3 +35,10 @@ def test_cleanrl_style_ppo_example_trains_and_logs_episodes(tmp_path: Path) -> N
     assert summary["steps"] == 4096 and summary["episodes"] >= 16
     lines = (tmp_path / "episodes.csv").read_text().splitlines()
     assert lines[0] == "step,return,length" and len(lines) == summary["episodes"] + 1
+
+
+def test_torchrl_mappo_example_trains_both_groups(tmp_path: Path) -> None:
+    pytest.importorskip("torchrl")
+    summary = _run("torchrl_mappo.py", tmp_path, "--total-steps", "2048", "--num-envs", "8", "--num-steps", "128")
+    assert summary["steps"] == 2048 and summary["episodes"] >= 8
+    assert 0.0 <= summary["intercepted_share"] <= 1.0
