@@ -166,3 +166,13 @@ def test_constructor_arguments_are_checked() -> None:
     with pytest.raises(TypeError, match=r"config must be a SimConfig \(SimConfig.from_kwargs\(...\)\), got dict"):
         Sim(2, config={"max_steps": 5})
     assert Sim(1, config=SimConfig.from_kwargs(max_steps=5)).config.max_steps == 5
+
+
+def test_negative_seeds_are_the_int64_reading_of_the_same_seed() -> None:
+    a, b = Sim(3), Sim(3)
+    a.reset([2**64 - 1, 2**63, 5])
+    b.reset(np.array([-1, -(2**63), 5], dtype=np.int64))
+    assert np.array_equal(a.state.episode_seed, b.state.episode_seed) and np.array_equal(a.obs_grid, b.obs_grid)
+    assert a.info()["episode_seed"].tolist() == [-1, -(2**63), 5]
+    b.reset(-2)  # an int: env j gets -2 + j, modulo 2**64
+    assert list(b.state.episode_seed) == [2**64 - 2, 2**64 - 1, 0]
