@@ -66,14 +66,13 @@ def test_bad_reset_indices_are_refused_before_any_env_changes(sim: Sim, index: o
 @pytest.mark.parametrize(
     ("seeds", "message"),
     [
-        (1.5, r"seeds must be a non-negative integer, got 1.5 \(float\)"),
-        (-1, r"seeds must lie in \[0, 2\*\*64\), got -1"),
-        (2**64, r"seeds must lie in \[0, 2\*\*64\), got 18446744073709551616"),
-        ("12", r"seeds must be a non-negative integer, got '12'"),
-        (True, r"seeds must be a non-negative integer, got True \(bool\)"),
-        (np.array([np.nan, 1.0, 2.0, 3.0]), r"seeds must be non-negative integers, got dtype float64"),
-        (np.array([0, 1, -2, 3]), r"seeds must lie in \[0, 2\*\*64\), got -2"),
-        ([0, 1, 2, 3.0], r"seeds\[3\] must be a non-negative integer, got 3.0"),
+        (1.5, r"seeds must be an integer, got 1.5 \(float\)"),
+        (-(2**63) - 1, r"seeds must lie in \[-2\*\*63, 2\*\*64\), got -9223372036854775809"),
+        (2**64, r"seeds must lie in \[-2\*\*63, 2\*\*64\), got 18446744073709551616"),
+        ("12", r"seeds must be an integer, got '12'"),
+        (True, r"seeds must be an integer, got True \(bool\)"),
+        (np.array([np.nan, 1.0, 2.0, 3.0]), r"seeds must be integers, got dtype float64"),
+        ([0, 1, 2, 3.0], r"seeds\[3\] must be an integer, got 3.0"),
         (np.zeros(3, dtype=np.uint64), r"need one seed per environment reset \(4\), got \(3,\)"),
     ],
 )
@@ -167,3 +166,13 @@ def test_constructor_arguments_are_checked() -> None:
     with pytest.raises(TypeError, match=r"config must be a SimConfig \(SimConfig.from_kwargs\(...\)\), got dict"):
         Sim(2, config={"max_steps": 5})
     assert Sim(1, config=SimConfig.from_kwargs(max_steps=5)).config.max_steps == 5
+
+
+def test_negative_seeds_are_the_int64_reading_of_the_same_seed() -> None:
+    a, b = Sim(3), Sim(3)
+    a.reset([2**64 - 1, 2**63, 5])
+    b.reset(np.array([-1, -(2**63), 5], dtype=np.int64))
+    assert np.array_equal(a.state.episode_seed, b.state.episode_seed) and np.array_equal(a.obs_grid, b.obs_grid)
+    assert a.info()["episode_seed"].tolist() == [-1, -(2**63), 5]
+    b.reset(-2)  # an int: env j gets -2 + j, modulo 2**64
+    assert list(b.state.episode_seed) == [2**64 - 2, 2**64 - 1, 0]
