@@ -65,6 +65,9 @@ BREAK = {
     "ISO-5.4-casualty": lambda m: m["panic"].update(death_cell_in_hazard_zone_before_share=0.97),
     "ISO-5.4-avoid": lambda m: m["rational"].update(moves_into_burning=1),
     "NIST-3.2": lambda m: m.update(reduction=0.1),
+    "RiMEA-12": lambda m: m["panic"]["16"].update(peak_flow=2),
+    "NIST-5.2": lambda m: m["rational"]["1"].update(peak_flow=m["door_width"] + 1),
+    "RiMEA-9": lambda m: m["panic"]["1"]["evacuation_time"].update(mean=m["panic"]["2"]["evacuation_time"]["mean"]),
     "RiMEA-8": lambda m: m["parameters"]["freeze_max"]["at_high"].update(
         panic_ratio=m["parameters"]["freeze_max"]["at_low"]["panic_ratio"] - 0.01
     ),

@@ -195,13 +195,19 @@ class CrowdConfig:
     radius: float | None = None
     """Clustered crowd: each evacuee starts on a cell drawn uniformly among the evacuee-accessible
     cells within this Euclidean distance of the centre (0: all on the centre), with replacement
-    (several may share a cell: agents never block one another).  None: the scenario's
+    (several may share a cell, even with a ``cell_capacity``).  None: the scenario's
     ``crowd.radius`` if its file gives one, else :data:`CROWD_RADIUS`."""
     safe_zones: tuple[tuple[int, int], ...] = ()
     """Clustered crowd: the set of safe-zone cells ``((row, col), ...)``; each evacuee heads for
     the one with the shortest route from its start (the fire origin burning; ties: the first).
     Empty: the scenario's ``crowd.safe_zones`` if its file gives them, else the distinct safe
     zones of the scenario's pairs."""
+    cell_capacity: int = 0
+    """Evacuees a cell may hold (0: any number, the paper's model, where agents never block one
+    another).  With a capacity, an evacuee whose step would enter a cell that already holds
+    ``cell_capacity`` living evacuees not yet safe waits on its cell instead; evacuees move in
+    index order within a step, so an earlier one's move is seen by a later one.  A beyond-paper
+    extension for the congestion tests (docs/model.md, "Cell capacity")."""
 
     def __post_init__(self) -> None:
         if isinstance(self.centre, list):
@@ -346,6 +352,7 @@ declare_ranges(
         "centre": Range(0, 511, integer=True),  # a cell of the largest map (512 x 512, spec section 1)
         "radius": Range(0, MAX_DISTANCE, optional=True),
         "safe_zones": Range(0, 511, integer=True),
+        "cell_capacity": Range(0, 64, integer=True),  # 64: the most evacuees an episode has (n_evacuees)
     },
 )
 declare_ranges(

@@ -398,7 +398,8 @@ def plan_paths(b, actions, S, P, T, paths, lengths, targets):
 @njit(cache=True)
 def move_evacuees(S, P, T, w, b):
     """Every evacuee of env b moves one cell or stays (spec section 3).  They
-    update synchronously: neighbours are read from a snapshot.  Each draws
+    update synchronously: neighbours are read from a snapshot (only a cell
+    capacity's occupancy is read live, in index order: :func:`cell_full`).  Each draws
     the same three normals (and, with panic-driven freezing on, one uniform)
     every step whatever its mode, so that the streams stay aligned across
     conditions (common random numbers)."""
@@ -669,8 +670,11 @@ def apply_evacuee_move(S, P, T, w, b, e, k, mode):
     """Evacuee e steps in direction k (or stays, k = -1); a guided evacuee's
     escort moves with it; it is safe on its safe zone, and a self-evacuating
     evacuee that steps within capture range of a free LLR is intercepted by it
-    (the first in team order; a busy LLR intercepts nobody)."""
+    (the first in team order; a busy LLR intercepts nobody).  With a cell capacity, a step into a
+    full cell (:func:`cell_full`) is not taken: the evacuee waits."""
     r, c = S.evac_pos[b, e, 0], S.evac_pos[b, e, 1]
+    if k >= 0 and P.cell_capacity > 0 and cell_full(S, b, e, r + DR[k], c + DC[k], P.cell_capacity):
+        k = -1
     if k >= 0:
         r, c = r + DR[k], c + DC[k]
         S.evac_pos[b, e, 0] = r
@@ -695,6 +699,20 @@ def apply_evacuee_move(S, P, T, w, b, e, k, mode):
             ):
                 intercept(S, b, e, m, S.t[b] + 1)
                 break
+
+
+@njit(cache=True)
+def cell_full(S, b, e, r, c, capacity):
+    """Whether cell (r, c) of env b already holds ``capacity`` evacuees other than e that are still
+    in the world (neither safe nor dead), at their positions now: the evacuees before e in index
+    order have taken this step's move, the later ones have not yet."""
+    held = 0
+    for o in range(S.evac_pos.shape[1]):
+        if o != e and S.evac_pos[b, o, 0] == r and S.evac_pos[b, o, 1] == c:
+            mode = S.mode[b, o]
+            if mode != SAFE and mode != CASUALTY:
+                held += 1
+    return held >= capacity
 
 
 @njit(cache=True)

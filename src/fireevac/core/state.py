@@ -183,6 +183,7 @@ def _param_values(cfg: SimConfig, H: int, W: int) -> dict[str, float | int | boo
         max_steps=int(cfg.max_steps),
         stop_on_capture=bool(cfg.stop_on_capture),
         crowd_clustered=bool(cfg.crowd.start == "clustered"),
+        cell_capacity=int(cfg.crowd.cell_capacity),
     )
 
 

@@ -396,6 +396,154 @@ register(VerifyTest(
 
 
 # ----------------------------------------------------------------------------
+# congestion (a cell capacity on: crowd.cell_capacity, an extension beyond the paper's model)
+# ----------------------------------------------------------------------------
+def door_flow(tr: Trace, door: list[tuple[int, int]]) -> np.ndarray:
+    """``(E, T)``: evacuees that enter one of the ``door`` cells in each step (from a cell outside it)."""
+    inside = np.zeros(tr.pos.shape[:-1], bool)
+    for r, c in door:
+        inside |= (tr.pos[..., 0] == r) & (tr.pos[..., 1] == c)
+    return (inside[:, 1:] & ~inside[:, :-1]).sum(axis=-1)
+
+
+def _congested(tr: Trace, door: list[tuple[int, int]]) -> dict:
+    """A congestion run's numbers: the peak door flow of a step, the mean over the steps until the last
+    episode ended, the share safe and the step the last evacuee reached safety (episodes where all did)."""
+    flow = door_flow(tr, door)
+    everyone = tr.safe.all(axis=1)
+    busy = flow[:, : max(1, int(tr.steps.max()))]
+    return {"peak_flow": int(flow.max()), "mean_flow": float(busy.mean()), "safe_share": float(tr.safe.mean()),
+            "evacuation_time": _stat(tr.safe_step.max(axis=1)[everyone])}  # fmt: skip
+
+
+def _increasing(times: list) -> bool:
+    """Every mean time is defined and each is larger than the one before."""
+    return all(t is not None for t in times) and all(times[i] < times[i + 1] for i in range(len(times) - 1))
+
+
+CROWD = {"crowd__start": "clustered", **NO_FIRE}
+"""The congestion tests' crowd: clustered, the fire out of sight."""
+BOTTLENECK_SIZES = (8, 16, 32)
+"""Crowd sizes of the bottleneck test."""
+
+
+def measure_bottleneck(ctx: Context) -> dict:
+    city, scn = shipped("bottleneck")
+    E = ctx.episodes(100, 10)
+    door = [(5, 10)]
+    out = {}
+    for cond in ("rational", "panic"):
+        out[cond] = {}
+        for n in BOTTLENECK_SIZES:
+            tr = run_trace(cond, city, scn, range(E), progress=ctx.tick, n_evacuees=n, crowd__cell_capacity=1,
+                           **CROWD)  # fmt: skip
+            out[cond][str(n)] = _congested(tr, door)
+    n = BOTTLENECK_SIZES[-1]
+    tr = run_trace("rational", city, scn, range(E), progress=ctx.tick, n_evacuees=n, **CROWD)
+    out["without_capacity"] = {str(n): _congested(tr, door)}
+    return out
+
+
+def judge_bottleneck(m: dict) -> bool:
+    r = m["rational"]
+    times = [r[str(n)]["evacuation_time"]["mean"] for n in BOTTLENECK_SIZES]
+    return (all(m[c][str(n)]["peak_flow"] <= 1 for c in ("rational", "panic") for n in BOTTLENECK_SIZES)
+            and all(r[str(n)]["safe_share"] == 1.0 for n in BOTTLENECK_SIZES)
+            and _increasing(times))  # fmt: skip
+
+
+register(VerifyTest(
+    "RiMEA-12", "RiMEA 4.0 Annex 1 test 12; NIST TN 1822 Verif.5.1 (congestion); ISO 20414:2020 5.2 (flow)",
+    "bottleneck: a door one cell wide, with cell capacity 1",
+    f"crowds of {', '.join(map(str, BOTTLENECK_SIZES))} evacuees start clustered in a room 9 x 9 whose only exit is "
+    "a door one cell wide (data/verify/bottleneck.txt), with crowd.cell_capacity = 1 (the model's extension; the "
+    "paper's model has no capacity: the largest crowd is also run without it, for comparison)",
+    "with capacity 1 at most one evacuee enters the door per step, in both conditions; every rational evacuee "
+    "reaches safety and the mean evacuation time (the last evacuee safe) grows with the crowd's size",
+    measure_bottleneck, judge_bottleneck, (700, 70),
+))  # fmt: skip
+
+
+MAX_FLOW_CAPACITIES = (1, 2)
+"""Cell capacities of the maximum-flow test."""
+WIDE_DOOR = [(4, 10), (5, 10), (6, 10)]
+"""The door cells of ``data/verify/wide_door.txt``."""
+
+
+def measure_max_flow(ctx: Context) -> dict:
+    city, scn = shipped("wide_door")
+    E = ctx.episodes(100, 10)
+    out = {"door_width": len(WIDE_DOOR)}
+    for cond in ("rational", "panic"):
+        out[cond] = {}
+        for cap in MAX_FLOW_CAPACITIES:
+            tr = run_trace(cond, city, scn, range(E), progress=ctx.tick, n_evacuees=48, crowd__cell_capacity=cap,
+                           **CROWD)  # fmt: skip
+            out[cond][str(cap)] = _congested(tr, WIDE_DOOR)
+    tr = run_trace("rational", city, scn, range(E), progress=ctx.tick, n_evacuees=48, **CROWD)
+    out["without_capacity"] = _congested(tr, WIDE_DOOR)
+    return out
+
+
+def judge_max_flow(m: dict) -> bool:
+    w = m["door_width"]
+    return (all(m[c][str(k)]["peak_flow"] <= k * w for c in ("rational", "panic") for k in MAX_FLOW_CAPACITIES)
+            and all(m["rational"][str(k)]["peak_flow"] > k for k in MAX_FLOW_CAPACITIES)
+            and all(m["rational"][str(k)]["safe_share"] == 1.0 for k in MAX_FLOW_CAPACITIES))  # fmt: skip
+
+
+register(VerifyTest(
+    "NIST-5.2", "NIST TN 1822 Verif.5.2 (maximum flow rates); ISO 20414:2020 5.2 (flow)",
+    "maximum flow through a door three cells wide, with cell capacity 1 and 2",
+    "48 evacuees start clustered in a room 9 x 9 with a door three cells wide and a safe zone behind each of its "
+    f"cells (data/verify/wide_door.txt), with crowd.cell_capacity = {' and '.join(map(str, MAX_FLOW_CAPACITIES))} "
+    "(the model's extension); once more without capacity, for comparison",
+    "the flow through the door (evacuees entering its cells in a step) is at most capacity x door width in "
+    "every step, in both conditions; the rational crowd uses more than one cell's worth of the width (its peak "
+    "flow exceeds the capacity) and all of it reaches safety",
+    measure_max_flow, judge_max_flow, (500, 50),
+))  # fmt: skip
+
+
+LARGE_ROOM_EXITS = {"4": (0, 1, 2, 3), "2": (0, 2), "1": (0,)}
+"""The large room's open exits (indices of its scenario's safe zones: west, north, east, south)."""
+
+
+def measure_large_room(ctx: Context) -> dict:
+    city, scn = shipped("large_room")
+    E = ctx.episodes(100, 10)
+    zones = [tuple(int(v) for v in z) for z in scn.crowd.safe_zones]
+    doors = [(12, 2), (2, 13), (13, 23), (23, 12)]
+    out = {}
+    for cond in ("rational", "panic"):
+        out[cond] = {}
+        for name, open_ in LARGE_ROOM_EXITS.items():
+            tr = run_trace(cond, city, scn, range(E), progress=ctx.tick, n_evacuees=64, crowd__cell_capacity=1,
+                           crowd__safe_zones=tuple(zones[i] for i in open_), **CROWD)  # fmt: skip
+            out[cond][name] = _congested(tr, [doors[i] for i in open_])
+    return out
+
+
+def judge_large_room(m: dict) -> bool:
+    def grows(cond: str) -> bool:
+        return _increasing([m[cond][name]["evacuation_time"]["mean"] for name in LARGE_ROOM_EXITS])
+
+    return all(m["rational"][n]["safe_share"] == 1.0 for n in LARGE_ROOM_EXITS) and grows("rational") and grows("panic")
+
+
+register(VerifyTest(
+    "RiMEA-9", "RiMEA 4.0 Annex 1 test 9 (large room); NIST TN 1822 Verif.5.1 (congestion)",
+    "a large room emptied through 4, 2 and 1 open exits, with cell capacity 1",
+    "64 evacuees start clustered in the middle of a room 20 x 20 with a door one cell wide in each wall and a safe "
+    "zone behind each (data/verify/large_room.txt); the open exits are the safe zones the crowd is given "
+    "(crowd.safe_zones: all four, west and east, west), with crowd.cell_capacity = 1 (the model's extension)",
+    "every rational evacuee reaches safety with each set of exits, and the mean evacuation time (the last "
+    "evacuee safe, over the episodes where all are) grows as exits close, 4 < 2 < 1, in both conditions",
+    measure_large_room, judge_large_room, (600, 60),
+))  # fmt: skip
+
+
+# ----------------------------------------------------------------------------
 # parameter study
 # ----------------------------------------------------------------------------
 STUDY: dict[str, tuple[float, float]] = {

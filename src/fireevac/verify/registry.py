@@ -90,10 +90,10 @@ def run_test(test: VerifyTest, ctx: Context) -> dict:
     }  # fmt: skip
 
 
-_NO_CAPACITY = (
-    "agents occupy no space: a cell holds any number of evacuees and nobody blocks anybody (the model's rule, "
-    "docs/model.md), so flow through a door or corridor is never limited and density has no effect on speed; cell "
-    "capacity is not part of the model this round"
+_WAITS = (
+    "in the paper's model agents occupy no space; with a cell capacity (crowd.cell_capacity, the tests RiMEA-9, "
+    "RiMEA-12 and NIST-5.2) an evacuee whose next cell is full waits, and its route stays the shortest to its safe "
+    "zone whatever the crowd"
 )
 
 NOT_APPLICABLE: list[NotApplicable] = [
@@ -111,18 +111,21 @@ NOT_APPLICABLE: list[NotApplicable] = [
                   "dose: an evacuee dies only when its own cell ignites (checked by ISO-5.4-casualty); the time "
                   "in the hazard zone is recorded, not integrated into a dose"),
     NotApplicable("NIST Verif.2.7", "elevator usage", "no elevators"),
-    NotApplicable("NIST Verif.2.8", "horizontal counter-flows", _NO_CAPACITY),
+    NotApplicable("NIST Verif.2.8", "horizontal counter-flows", _WAITS + ": it never sidesteps or swaps "
+                  "places, so two opposing streams in a corridor jam where they meet; the model has no counter-flow "
+                  "behaviour to measure"),
     NotApplicable("NIST Verif.2.9", "group behaviours", "no groups or families; the herd (social influence) is "
                   "tested by NIST-3.2"),
     NotApplicable("NIST Verif.2.10", "people with reduced mobility", "one walking speed for everyone"),
     NotApplicable("NIST Verif.3.3", "affiliation (familiar routes)", "every evacuee knows the whole map; only "
                   "its knowledge of the fire is partial"),
-    NotApplicable("NIST Verif.5.1, RiMEA 9, RiMEA 12", "congestion, a large room's exits, bottleneck",
-                  _NO_CAPACITY),
-    NotApplicable("NIST Verif.5.2, RiMEA 4", "maximum flow rates, fundamental diagram", _NO_CAPACITY),
+    NotApplicable("RiMEA 4", "fundamental diagram (speed against density)", "an evacuee's speed does not "
+                  "depend on density: it steps one cell or, with a cell capacity, waits at a full cell; the "
+                  "capacity bounds a door's flow (NIST-5.2) but gives no speed-density relation to compare with "
+                  "a fundamental diagram"),
     NotApplicable("RiMEA 14", "route choice between a short congested and a long free route",
-                  "without congestion the two routes differ only in length: the evacuee always takes the "
-                  "shortest (checked by RiMEA-10 and NIST-4.1); " + _NO_CAPACITY),
+                  _WAITS + ": it takes the shortest route (checked by RiMEA-10 and NIST-4.1) and never weighs a "
+                  "congested route against a longer free one"),
     NotApplicable("RiMEA 1 (metric travel time)", "walking speed of 1.33 m/s over 40 m", "the grid has no metric "
                   "scale of time: RiMEA-1 checks the model's own speed, one cell per step"),
 ]  # fmt: skip
