@@ -341,7 +341,8 @@ register_command(
     "fireevac.cli.verify:run_verify",
     description="Run every test of ISO 20414:2020, NIST TN 1822 and RiMEA's test cases that applies to this model "
     "(free walking, a corner, route choice and exit allocation, dynamic exit availability, fire-people "
-    "interaction, herding, a parameter study, determinism, translation and mirror invariance), each on a "
+    "interaction, herding, a bottleneck, maximum flow and a large room with a cell capacity, a parameter study, "
+    "determinism, translation and mirror invariance), each on a "
     "purpose-built map, and print one line per test; --out writes results.json, report.md (with the clauses that "
     "do not apply and why) and the figures. Exit status: 0 if every test passed, 1 if one failed, 2 on a user "
     "mistake. Details: docs/verification.md.",

@@ -421,6 +421,28 @@ def _increasing(times: list) -> bool:
     return all(t is not None for t in times) and all(times[i] < times[i + 1] for i in range(len(times) - 1))
 
 
+def congestion_table(setting: str):
+    """A congestion test's details: a Markdown table of every run (condition, ``setting``) with its peak and
+    mean door flow per step, the share safe and the mean evacuation time."""
+
+    def table(m: dict) -> str:
+        lines = [f"| condition | {setting} | peak flow / step | mean flow / step | safe share | evacuation time |",
+                 "|---|---|---|---|---|---|"]  # fmt: skip
+        for cond in ("rational", "panic", "without_capacity"):
+            runs = m.get(cond, {})
+            if cond == "without_capacity" and "peak_flow" in runs:
+                runs = {"-": runs}
+            for key, r in runs.items():
+                t = r["evacuation_time"]
+                time = "-" if t["mean"] is None else f"{t['mean']:.1f} ± {t['se']:.2g} (n = {t['n']})"
+                name = "rational, no capacity" if cond == "without_capacity" else cond
+                lines.append(f"| {name} | {key} | {r['peak_flow']} | {r['mean_flow']:.2f} | {r['safe_share']:.3g} "
+                             f"| {time} |")  # fmt: skip
+        return "\n".join(lines) + "\n"
+
+    return table
+
+
 CROWD = {"crowd__start": "clustered", **NO_FIRE}
 """The congestion tests' crowd: clustered, the fire out of sight."""
 BOTTLENECK_SIZES = (8, 16, 32)
@@ -460,7 +482,7 @@ register(VerifyTest(
     "paper's model has no capacity: the largest crowd is also run without it, for comparison)",
     "with capacity 1 at most one evacuee enters the door per step, in both conditions; every rational evacuee "
     "reaches safety and the mean evacuation time (the last evacuee safe) grows with the crowd's size",
-    measure_bottleneck, judge_bottleneck, (700, 70),
+    measure_bottleneck, judge_bottleneck, (700, 70), congestion_table("evacuees"),
 ))  # fmt: skip
 
 
@@ -501,7 +523,7 @@ register(VerifyTest(
     "the flow through the door (evacuees entering its cells in a step) is at most capacity x door width in "
     "every step, in both conditions; the rational crowd uses more than one cell's worth of the width (its peak "
     "flow exceeds the capacity) and all of it reaches safety",
-    measure_max_flow, judge_max_flow, (500, 50),
+    measure_max_flow, judge_max_flow, (500, 50), congestion_table("cell capacity"),
 ))  # fmt: skip
 
 
@@ -539,7 +561,7 @@ register(VerifyTest(
     "(crowd.safe_zones: all four, west and east, west), with crowd.cell_capacity = 1 (the model's extension)",
     "every rational evacuee reaches safety with each set of exits, and the mean evacuation time (the last "
     "evacuee safe, over the episodes where all are) grows as exits close, 4 < 2 < 1, in both conditions",
-    measure_large_room, judge_large_room, (600, 60),
+    measure_large_room, judge_large_room, (600, 60), congestion_table("open exits"),
 ))  # fmt: skip
 
 
