@@ -82,3 +82,15 @@ def test_the_default_capacity_is_off_and_a_negative_one_is_refused():
     assert SimConfig().crowd.cell_capacity == 0
     with pytest.raises(ValueError, match="cell_capacity"):
         SimConfig.from_kwargs(crowd__cell_capacity=-1)
+
+
+def test_evacuees_take_a_contested_cell_in_index_order():
+    city, scn = shipped("bottleneck")
+    tr = run_trace("rational", city, scn, range(2), n_evacuees=3, crowd__cell_capacity=1, crowd__centre=(5, 5),
+                   crowd__radius=0.0, **CROWD)  # fmt: skip
+    # all three start on one cell: evacuee 0 moves first, each later one a step after the one before it
+    assert (tr.pos[:, 0] == (5, 5)).all()
+    left = (tr.pos[:, :, :, 1] != 5).argmax(axis=1)
+    assert (left == [1, 2, 3]).all()
+    first = tr.safe_step[:, 0]
+    assert (tr.safe_step == first[:, None] + np.arange(3)).all()
