@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -402,11 +403,28 @@ def error(message: str) -> int:
     return EXIT_USAGE
 
 
+_NEGATIVE_LIST = re.compile(r"-\d*\.?\d+(?:[eE][-+]?\d+)?(?:,\s*[-+]?\d*\.?\d+(?:[eE][-+]?\d+)?)+")
+"""A comma-separated list of numbers whose first is negative (``--bbox -0.2,51.4,-0.1,51.5``)."""
+
+
+def join_negative_lists(argv: Sequence[str]) -> list[str]:
+    """``argv`` with each ``--option VALUE`` whose value is a list of numbers starting with a minus
+    written ``--option=VALUE``: argparse takes such a value for an option and stops with "expected
+    one argument" (a box west of Greenwich), while ``--bbox=...`` is read as meant."""
+    out: list[str] = []
+    for tok in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and _NEGATIVE_LIST.fullmatch(tok):
+            out[-1] = f"{out[-1]}={tok}"
+        else:
+            out.append(tok)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``fireevac`` console script; returns the exit code."""
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
+        args = parser.parse_args(join_negative_lists(sys.argv[1:] if argv is None else argv))
     except SystemExit as exc:  # --help, --version and argparse's own usage errors
         return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     cmd: Command | None = getattr(args, "_command", None)

@@ -31,7 +31,8 @@ import os
 import re
 import sys
 import tempfile
-from collections.abc import Callable, Mapping
+import unicodedata
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -399,13 +400,12 @@ def plan_grid(bbox: BBox, cell_size: float, pyproj: Any) -> Grid:
     if not (MIN_SIZE <= H <= MAX_SIZE and MIN_SIZE <= W <= MAX_SIZE):
         longest, shortest = max(width_m, height_m), min(width_m, height_m)
         lo, hi = longest / (MAX_SIZE + 0.49), shortest / (MIN_SIZE - 0.5)
-        fix = (f"use a cell size from {lo:.3g} to {hi:.3g} m" if lo <= hi
+        fix = (f"use a cell size from {lo:.3g} to {hi:.3g} m, or change --bbox" if lo <= hi
                else "no cell size fits this box's shape: change --bbox")  # fmt: skip
         what = "too large" if max(H, W) > MAX_SIZE else "too small"
         raise OSMError(
             f"at a cell size of {cell_size:g} m the bbox ({width_m:.0f} m x {height_m:.0f} m) makes a {H}x{W} map, "
-            f"{what}: maps from {MIN_SIZE}x{MIN_SIZE} to {MAX_SIZE}x{MAX_SIZE} cells are accepted; {fix} "
-            "or change --bbox"
+            f"{what}: maps from {MIN_SIZE}x{MIN_SIZE} to {MAX_SIZE}x{MAX_SIZE} cells are accepted; {fix}"
         )
     return Grid(H, W, float(cell_size), lon0, lat0)
 
@@ -434,8 +434,8 @@ class Extract:
     """Whether ``extent`` came from the file's header."""
     objects: int = 0
     """Nodes, ways, relations and assembled areas read."""
-    skipped: int = 0
-    """Matched objects whose geometry could not be built (nodes missing from a clipped extract)."""
+    skipped: dict[str, int] = field(default_factory=dict)
+    """Tagged objects left out, by reason (:data:`MISSING_NODES`, :data:`OFF_THE_GLOBE`)."""
     buildings: int = 0
     """Objects tagged ``building`` (not ``no``) inside the box."""
     timestamp: str | None = None
@@ -444,11 +444,49 @@ class Extract:
     """Matched objects per rule index."""
 
 
+MISSING_NODES = "nodes of it are missing from the extract (clipped at its edge)"
+"""Why a tagged object is skipped: a way (or area) whose nodes a clipped extract lacks."""
+OFF_THE_GLOBE = "it has a node off the globe (latitude beyond -90..90 or longitude beyond -180..180)"
+"""Why a tagged object is skipped: it is, or holds, a node with a location no map can hold."""
+_UNDEFINED = 2**31 - 1
+"""osmium's coordinate of a location that is not set (a node missing from the extract)."""
+
+
 def _format_error(path: Path, exc: Exception) -> OSMError:
     text = str(exc)
     if "Could not detect file format" in text:
         return OSMError("cannot tell the file's format from its name: name it .osm (XML) or .osm.pbf (PBF)", path)
+    if "coordinate" in text:  # osmium's XML parser stops at a number it cannot read as one
+        return OSMError(f"not a readable OSM file ({text}; a coordinate is a decimal number of degrees, "
+                        "longitudes -180..180, latitudes -90..90)", path)  # fmt: skip
     return OSMError(f"not a readable OSM file ({text})", path)
+
+
+def _why_unbuilt(obj: Any) -> str:
+    """Why the geometry of ``obj`` cannot be built: :data:`OFF_THE_GLOBE` if it is, or holds, a node
+    whose location is set but invalid, else :data:`MISSING_NODES`."""
+    locations = [obj.location] if obj.is_node() else [n.location for n in getattr(obj, "nodes", ())]
+    for loc in locations:
+        if not loc.valid() and (loc.x, loc.y) != (_UNDEFINED, _UNDEFINED):
+            return OFF_THE_GLOBE
+    return MISSING_NODES
+
+
+def _lost_area(way: Any, tags: Mapping[str, str], area_rules: list[tuple[int, TagRule]]) -> bool:
+    """Is ``way`` a closed way that an area rule (or the building count) would take, whose area osmium
+    cannot assemble because a node of it has no valid location?"""
+    if not way.is_closed() or all(n.location.valid() for n in way.nodes):
+        return False
+    return tags.get("building", "no") != "no" or any(r.matches(tags) for _, r in area_rules)
+
+
+def _objects(path: Path, osmium: Any) -> Iterator[Any]:
+    """The objects of ``path`` with their areas; what osmium cannot read (a broken file, a coordinate
+    that is no number, a tag longer than OSM allows) is an :class:`OSMError` naming the file."""
+    try:
+        yield from osmium.FileProcessor(str(path)).with_areas()
+    except (RuntimeError, ValueError, osmium.InvalidLocationError) as exc:
+        raise _format_error(path, exc) from None
 
 
 def _near(obj: Any, bbox: BBox | None) -> bool:
@@ -499,7 +537,7 @@ def read_extract(path: Path, table: TagTable, bbox: BBox | None, progress: bool 
     bar = tqdm(desc=f"reading {path.name}", unit=" objects", unit_scale=True, leave=False, file=sys.stderr,
                disable=True if progress is False else None, mininterval=0.5)  # fmt: skip
     try:
-        for obj in osmium.FileProcessor(str(path)).with_areas():
+        for obj in _objects(path, osmium):
             out.objects += 1
             if out.objects % 4096 == 0:
                 bar.update(4096)
@@ -523,6 +561,8 @@ def read_extract(path: Path, table: TagTable, bbox: BBox | None, progress: bool 
             assembly = tags.get("emergency") == "assembly_point" and kind != "line"
             building = kind == "area" and tags.get("building", "no") != "no"
             if not rules and not assembly and not building:
+                if kind == "line" and _lost_area(obj, tags, by_geometry["area"]) and _near(obj, bbox):
+                    _skip(out, _why_unbuilt(obj))  # osmium makes no area of it: it comes no more
                 continue
             try:
                 if kind == "point":
@@ -533,7 +573,7 @@ def read_extract(path: Path, table: TagTable, bbox: BBox | None, progress: bool 
                     geom = shapely.from_wkb(wkb.create_multipolygon(obj))
             except (RuntimeError, osmium.InvalidLocationError, shapely.errors.GEOSException):
                 if _near(obj, bbox):
-                    out.skipped += 1  # a way (or area) whose nodes the extract lacks, in the box
+                    _skip(out, _why_unbuilt(obj))
                 continue
             if bbox is not None:
                 x0, y0, x1, y1 = geom.bounds
@@ -548,13 +588,15 @@ def read_extract(path: Path, table: TagTable, bbox: BBox | None, progress: bool 
                 out.features.append(_Feature(i, seq, geom, r.object_width(tags)))
                 out.counts[i] = out.counts.get(i, 0) + 1
                 seq += 1
-    except RuntimeError as exc:
-        raise _format_error(path, exc) from None
     finally:
         bar.close()
     if out.extent is None and lon_min <= lon_max:
         out.extent = BBox(lon_min, lat_min, lon_max, lat_max) if lon_min < lon_max and lat_min < lat_max else None
     return out
+
+
+def _skip(out: Extract, why: str) -> None:
+    out.skipped[why] = out.skipped.get(why, 0) + 1
 
 
 # ----------------------------------------------------------------------------
@@ -661,6 +703,8 @@ class ImportResult:
     """Everything that could not be placed or drawn as asked, one line each (also in the map file)."""
     stats: dict[str, Any]
     """Counts: objects read, drawn per rule, terrain shares, assembly points, unreachable cells."""
+    skipped: dict[str, int] = field(default_factory=dict)
+    """Tagged objects left out, by reason (also among the notes)."""
 
     def terrain_shares(self) -> dict[str, float]:
         """Share of the map's cells of each terrain, by label (open, Type I, ...)."""
@@ -696,6 +740,8 @@ def import_osm(
     require_osm()
     cfg = config or OSMImportConfig()
     p = Path(path)
+    if name is not None:
+        check_map_name(name)
     if not p.is_file():
         raise OSMError("no such file" if not p.exists() else "not a file", p)
     size = _checked_cell_size(cell_size, cfg)
@@ -714,8 +760,7 @@ def import_osm(
         raise OSMError(f"the extract has no buildings (building=*) inside bbox {box}: fire origins are placed in "
                        "buildings", p)  # fmt: skip
     terrain, drawn, tr = rasterise(ex, table, grid, cfg, progress)
-    if ex.skipped:
-        notes.append(f"{ex.skipped} tagged objects were skipped: their nodes are missing from the extract")
+    notes += skipped_notes(ex.skipped)
     stem = name or re.sub(r"(\.osm)?(\.pbf|\.xml|\.osm)$", "", p.name) or "osm"
     if not (terrain == OPEN).any():
         raise OSMError("the map has no open cell: every cell is covered by a rule of the tag table", p)
@@ -729,7 +774,7 @@ def import_osm(
         "objects": ex.objects,
         "features": len(ex.features),
         "buildings": ex.buildings,
-        "skipped": ex.skipped,
+        "skipped": sum(ex.skipped.values()),
         "assembly_points": len(ex.assembly_points),
         "assembly_points_in_map": len(safe),
         "drawn": {
@@ -745,7 +790,23 @@ def import_osm(
         "timestamp": ex.timestamp,
         "sha256": _sha256(p),
     }
-    return ImportResult(city, scenario, grid, box, p, table, notes, stats)
+    return ImportResult(city, scenario, grid, box, p, table, notes, stats, dict(ex.skipped))
+
+
+def check_map_name(name: str) -> str:
+    """``name``, or an :class:`OSMError` if it cannot stand in a map file's header line: empty, or
+    holding a line break or another control character."""
+    bad = sorted({ch for ch in name if unicodedata.category(ch) in ("Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp")})
+    if not name.strip() or bad:
+        what = "is empty" if not bad else "holds " + ", ".join(f"U+{ord(ch):04X}" for ch in bad)
+        raise OSMError(f"map name {name!r} {what}: it goes into the map file's first line, so it must be one line "
+                       "of printable text")  # fmt: skip
+    return name
+
+
+def skipped_notes(skipped: Mapping[str, int]) -> list[str]:
+    """One note per reason objects were skipped for, with their count."""
+    return [f"{n} tagged object{'s were' if n != 1 else ' was'} skipped: {why}" for why, n in skipped.items()]
 
 
 def _checked_cell_size(cell_size: float | None, cfg: OSMImportConfig) -> float:
@@ -909,6 +970,8 @@ def run_import_osm(args: argparse.Namespace, report: Callable[[str], None] = pri
         raise UsageError(f"output path {str(scn_out)!r} is a directory")
     if out.resolve() == source.resolve():
         raise UsageError(f"--out {str(out)!r} is the input file")
+    if args.name is not None:
+        check_map_name(args.name)
     bbox = BBox.parse(args.bbox) if args.bbox is not None else None
     res = import_osm(source, bbox, args.cell_size, args.tags, name=args.name or out.stem,
                      progress=False if args.no_progress else None)  # fmt: skip
@@ -923,6 +986,10 @@ def run_import_osm(args: argparse.Namespace, report: Callable[[str], None] = pri
     safe = res.stats["safe_zones"]
     report(f"scenario {scn_out}: {len(s.fire_origins)} fire origins in buildings near the centre, {len(s.pairs)} "
            f"start/safe pairs (safe zones: {safe}), rescuers at {s.rescuer_starts}")  # fmt: skip
+    skipped = skipped_notes(res.skipped)
+    for n in skipped:  # input left out: on stderr too, where a script's log keeps it
+        print(f"fireevac import-osm: warning: {n}", file=sys.stderr)
     for n in res.notes:
-        report(f"note: {n}")
+        if n not in skipped:
+            report(f"note: {n}")
     return 0
