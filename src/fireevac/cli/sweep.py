@@ -40,11 +40,12 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from fireevac.distributed.cluster import cluster_cpus, ray_session, require_ray
-    from fireevac.distributed.sweep import default_out_dir, load_sweep, run_sweep
+    from fireevac.distributed.sweep import default_out_dir, load_sweep, prepare_out, run_sweep
 
     require_ray("fireevac sweep")
     out = Path(args.out) if args.out else default_out_dir(args.sweep)
-    sweep = load_sweep(args.sweep)
+    sweep = load_sweep(args.sweep, progress=False if args.no_progress else None)
+    prepare_out(out)  # an output folder that cannot be the sweep's is refused before Ray starts
     cfg = RayConfig(address=args.address, num_cpus=args.num_cpus, cpus_per_task=sweep.ray.cpus_per_task,
                     max_retries=sweep.ray.max_retries)  # fmt: skip
     bar = None

@@ -26,7 +26,8 @@ of each group: a policy in one environment at one radius, or one training settin
 evaluation cells, every episode's record in ``episodes.csv``.
 
 Mistakes in the file are :class:`~fireevac.cliutil.UsageError` s naming the key (exit 2), found
-before Ray starts.
+before Ray starts: among them a grid that lists a value twice (two runs that would be one) and a
+grid of more than :data:`MAX_SWEEP_CELLS` cells.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import os
 import re
 import shutil
 import socket
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -78,6 +80,13 @@ RESULT_COLUMNS = (
 """Columns of ``results.csv`` (rates in percent, as in Table I; blank where a kind has no such value)."""
 FORMAT = "fireevac-sweep-cell"
 """``format`` of a saved cell result."""
+MAX_SWEEP_CELLS = 10_000
+"""The most cells (training runs and evaluation cells, seeds counted) a sweep file may make.  A grid
+is a product, so a few keys of ten values reach millions of cells, each of which takes some
+milliseconds to validate and a task to run; such a file is refused before any cell is built, with
+its count.  Larger studies are several sweeps (each with its own output folder)."""
+PROGRESS_CELLS = 200
+"""Building more cells than this shows a progress bar (on stderr, when it is a terminal)."""
 
 
 class SweepError(UsageError):
@@ -164,11 +173,42 @@ def _seeds(value: Any, path: Path, key: str) -> list[int]:
     return seeds
 
 
+def _check_count(counts: list[tuple[str, int]], path: Path, key: str) -> int:
+    """The product of ``counts`` ((what, how many) per axis), or a :class:`SweepError` naming ``key``
+    and the count when it is past :data:`MAX_SWEEP_CELLS`."""
+    n = math.prod(c for _, c in counts)
+    if n > MAX_SWEEP_CELLS:
+        shown = " x ".join(f"{c} {what}" for what, c in counts)
+        raise SweepError(f"{_where(path, key)}: the grid makes {n:,} cells ({shown}), more than the "
+                         f"{MAX_SWEEP_CELLS:,} a sweep may hold: split it into smaller sweeps")  # fmt: skip
+    return n
+
+
+def _no_repeats(values: list, path: Path, key: str) -> None:
+    """A :class:`SweepError` naming ``key`` and the value if a grid lists a value twice (the two
+    runs would be one)."""
+    shown = [_show(v) for v in values]
+    for i, v in enumerate(shown):
+        if v in shown[:i]:
+            raise SweepError(f"{_where(path, key)}: the value {v} is listed twice ({_show(values)}); each value "
+                             "makes its own runs, so give it once")  # fmt: skip
+
+
+def _bar(total: int, what: str, progress: bool | None) -> Any:
+    """A progress bar (stderr) for building ``total`` cells: off for a few cells or ``progress`` False,
+    with None only when stderr is a terminal."""
+    from tqdm import tqdm
+
+    off = progress is False or total <= PROGRESS_CELLS
+    return tqdm(total=total, desc=f"building {what} cells", unit=" cells", leave=False, file=sys.stderr,
+                disable=True if off else None if progress is None else False, mininterval=0.5)  # fmt: skip
+
+
 def _show(value: Any) -> str:
     return yaml.safe_dump(value, default_flow_style=True, width=1 << 20).strip().removesuffix("...").strip()
 
 
-def _train_cells(section: dict, path: Path) -> list[Cell]:
+def _train_cells(section: dict, path: Path, progress: bool | None = False) -> list[Cell]:
     from fireevac.train.config import TrainConfig
 
     section = _mapping(section, path, "train", TRAIN_KEYS)
@@ -187,49 +227,75 @@ def _train_cells(section: dict, path: Path) -> list[Cell]:
     except ConfigError as exc:
         raise SweepError(f"{_where(path, 'train.settings')}: {exc}") from None
     axes = [(k, _list(v, path, f"train.grid.{k}")) for k, v in grid.items()]
-    cells = []
-    for combo in itertools.product(*(vals for _, vals in axes)):
-        chosen = dict(zip((k for k, _ in axes), combo, strict=True))
-        group = ", ".join(f"{k}={_show(v)}" for k, v in chosen.items()) or "settings"
-        try:
-            d = base.with_overrides(chosen).to_dict()
-        except ConfigError as exc:
-            raise SweepError(f"{_where(path, 'train.grid')}: run {group}: {exc} (see fireevac train --help)") from None
-        threads = {k: d[k] for k in ("torch_threads", "sim_threads")}
-        for seed in seeds:
-            cfg_d = {**d, "seed": seed, "progress": False}
-            try:
-                cfg = TrainConfig.from_dict(cfg_d)
-            except ConfigError as exc:
-                raise SweepError(f"{_where(path, 'train')}: run {group}, seed {seed}: {exc}") from None
-            cfg_d = cfg.to_dict()
-            digest = _digest({"kind": "train", "config": cfg_d})
-            cid = f"train__{_slug(group)}__seed={seed}__{digest}"
-            explicit = {k: v for k, v in threads.items() if k in settings or k in grid}
-            cells.append(Cell("train", f"train {group} seed={seed}", cid, group, seed, "train_cell_task",
-                              (cfg_d, explicit), {}))  # fmt: skip
+    for k, vals in axes:
+        _no_repeats(vals, path, f"train.grid.{k}")
+    total = _check_count([*((f"{k} values", len(v)) for k, v in axes), ("seeds", len(seeds))], path, "train.grid")
+    cells: list[Cell] = []
+    with _bar(total, "training", progress) as bar:
+        for combo in itertools.product(*(vals for _, vals in axes)):
+            cells += _train_group(dict(zip((k for k, _ in axes), combo, strict=True)), base, settings, grid, seeds,
+                                  path)  # fmt: skip
+            bar.update(len(seeds))
+    first: dict[str, str] = {}
+    for c in cells:  # values that differ as written but not as settings (1 and 1.0) make one run twice
+        digest = c.id.rsplit("__", 1)[-1]
+        if digest in first:
+            raise SweepError(f"{_where(path, 'train.grid')}: runs {first[digest]!r} and {c.name!r} are the same "
+                             "run (their settings are equal): give each value once")  # fmt: skip
+        first[digest] = c.name
     return cells
 
 
-def _eval_cells(section: dict, path: Path) -> list[Cell]:
+def _train_group(chosen: dict, base: Any, settings: dict, grid: dict, seeds: list[int], path: Path) -> list[Cell]:
+    """The cells (one per seed) of the training runs with the grid's values ``chosen``."""
+    from fireevac.train.config import TrainConfig
+
+    cells = []
+    group = ", ".join(f"{k}={_show(v)}" for k, v in chosen.items()) or "settings"
+    try:
+        d = base.with_overrides(chosen).to_dict()
+    except ConfigError as exc:
+        raise SweepError(f"{_where(path, 'train.grid')}: run {group}: {exc} (see fireevac train --help)") from None
+    threads = {k: d[k] for k in ("torch_threads", "sim_threads")}
+    for seed in seeds:
+        cfg_d = {**d, "seed": seed, "progress": False}
+        try:
+            cfg = TrainConfig.from_dict(cfg_d)
+        except ConfigError as exc:
+            raise SweepError(f"{_where(path, 'train')}: run {group}, seed {seed}: {exc}") from None
+        cfg_d = cfg.to_dict()
+        digest = _digest({"kind": "train", "config": cfg_d})
+        cid = f"train__{_slug(group)}__seed={seed}__{digest}"
+        explicit = {k: v for k, v in threads.items() if k in settings or k in grid}
+        cells.append(Cell("train", f"train {group} seed={seed}", cid, group, seed, "train_cell_task",
+                          (cfg_d, explicit), {}))  # fmt: skip
+    return cells
+
+
+def _eval_cells(section: dict, path: Path, progress: bool | None = False) -> list[Cell]:
     from fireevac.eval.scenarios import EvalError, check_radius, env_radius, format_radius, parse_env, radius_value
     from fireevac.policies.registry import POLICY_NAMES, SHIPPED_POLICIES
 
     section = _mapping(section, path, "evaluate", EVAL_KEYS)
+    axes = {"policies": None, "envs": ["I"], "radii": [5], "seeds": [0]}
+    raw = {k: _list(section.get(k, default), path, f"evaluate.{k}") for k, default in axes.items()}
+    total = _check_count([(k, len(v)) for k, v in raw.items()], path, "evaluate")  # before a policy loads
     policies, labels = _eval_policies(section, path)
     try:
-        envs = [parse_env(str(e)) for e in _list(section.get("envs", ["I"]), path, "evaluate.envs")]
-        radii = [check_radius(r) for r in _list(section.get("radii", [5]), path, "evaluate.radii")]
+        envs = [parse_env(str(e)) for e in raw["envs"]]
+        radii = [check_radius(r) for r in raw["radii"]]
     except EvalError as exc:
         raise SweepError(f"{_where(path, 'evaluate')}: {exc}") from None
-    seeds = _seeds(section.get("seeds", [0]), path, "evaluate.seeds")
+    seeds = _seeds(raw["seeds"], path, "evaluate.seeds")
     ec = _eval_config(section, path, seeds)
     base, map_, scenario = _eval_world(section, path)
     cells, seen = [], set()
+    bar = _bar(total, "evaluation", progress)
     for policy, label in zip(policies, labels, strict=True):
         spec = portable_path(policy)
         for env in envs:
             for radius in radii:
+                bar.update(len(seeds))
                 r = env_radius(env, radius)
                 if (label, env, r) in seen:
                     continue  # Env-I has no radius: one cell whatever the radii
@@ -248,6 +314,7 @@ def _eval_cells(section: dict, path: Path) -> list[Cell]:
                     meta = {"policy": label, "env": env, "radius": format_radius(r), "episodes": ec.episodes}
                     cells.append(Cell("eval", f"eval {group} seed={seed}", cid, group, seed, "eval_cell_task",
                                       (spec, env, r, ecs, base, map_, scenario), meta))  # fmt: skip
+    bar.close()
     return cells
 
 
@@ -326,8 +393,9 @@ def _file_digest(spec: str) -> str:
     return f"{st.st_size}-{st.st_mtime_ns}"
 
 
-def load_sweep(path: str | Path) -> Sweep:
-    """Read and validate a sweep file (see the module docstring); raises :class:`SweepError`."""
+def load_sweep(path: str | Path, progress: bool | None = False) -> Sweep:
+    """Read and validate a sweep file (see the module docstring); raises :class:`SweepError`.
+    ``progress``: a progress bar while many cells are built (None: when stderr is a terminal)."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -349,9 +417,10 @@ def load_sweep(path: str | Path) -> Sweep:
         raise SweepError(f"{_where(path, 'ray')}: {exc}") from None
     cells: list[Cell] = []
     if data.get("train"):
-        cells += _train_cells(data["train"], path)
+        cells += _train_cells(data["train"], path, progress)
     if data.get("evaluate"):
-        cells += _eval_cells(data["evaluate"], path)
+        cells += _eval_cells(data["evaluate"], path, progress)
+    _check_count([("training runs and evaluation cells", len(cells))], path, "train and evaluate")
     name = data.get("name") or path.stem
     return Sweep(path, str(name), cells, ray_cfg, text)
 
