@@ -141,7 +141,8 @@ def run_train(args: argparse.Namespace) -> int:
     except (UsageError, ConfigError, CheckpointError, ValueError) as e:
         return _error(str(e))
     except OSError as e:  # a write that failed mid-run: a full disk, a folder made read-only
-        return _error(f"{e.filename}: {e.strerror}" if e.filename else str(e.strerror or e))
+        where = e.filename or (f"a file of the run folder {run_dir}" if run_dir is not None else None)
+        return _error(f"{where}: {e.strerror or e}" if where else str(e.strerror or e))
     except KeyboardInterrupt:
         last = latest_checkpoint(run_dir) if run_dir is not None else None
         hint = f"; continue from {last.name} with: fireevac train --resume {run_dir}" if last else ""

@@ -21,6 +21,7 @@ import torch
 import yaml
 
 from fireevac.config import SimConfig, build_config
+from fireevac.reading import ReadError, read_text
 from fireevac.settings import (
     MAX_SEED,
     MAX_STEPS,
@@ -429,7 +430,9 @@ class TrainConfig:
         """Load a YAML file of (possibly partial) settings."""
         path = Path(path)
         try:
-            text = path.read_text()
+            text = read_text(path, "training config")  # size and UTF-8 checked, errors naming the file
+        except ReadError as e:
+            raise ConfigError(str(e)) from None
         except OSError as e:
             raise ConfigError(f"cannot read training config {path}: {e.strerror or e}") from None
         data = read_yaml(text, f"training config {path}") or {}

@@ -35,6 +35,7 @@ from tensordict import TensorDictBase
 from torchrl.objectives.value.functional import generalized_advantage_estimate
 
 from fireevac._version import __version__
+from fireevac.atomic import atomic_write
 from fireevac.config import SimConfig
 from fireevac.envs.torchrl_env import FireEvacTorchEnv
 from fireevac.train.checkpoint import (
@@ -63,6 +64,7 @@ from fireevac.train.model import (
     STATE_H,
     ActorCritic,
 )
+from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
 from fireevac.train.team_model import with_resolved_architecture
 
 
@@ -136,8 +138,11 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
 class Trainer:
     """One training run: environment, model, PPO blocks, logs, checkpoints."""
 
-    def __init__(self, cfg: TrainConfig, run_dir: str | Path, resume: dict[str, Any] | None = None):
+    def __init__(
+        self, cfg: TrainConfig, run_dir: str | Path, resume: dict[str, Any] | None = None, lock: RunLock | None = None
+    ):
         self.cfg, self.run_dir = cfg, Path(run_dir)
+        self.lock = lock or lock_run_folder(self.run_dir)  # one run at a time in a folder, until close()
         configure_threads(cfg.torch_threads, cfg.sim_threads)
         self.frames = int(resume["frames"]) if resume else 0
         self.iteration = int(resume.get("iteration", 0)) if resume else 0
@@ -173,11 +178,9 @@ class Trainer:
         self.rows = cfg.frames_per_batch // L
         self.sub_rows = cfg.sub_batch_size // L
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        (self.run_dir / "config.yaml").write_text(cfg.to_yaml())
-        from torch.utils.tensorboard import SummaryWriter
-
+        atomic_write(self.run_dir / "config.yaml", lambda f: f.write(cfg.to_yaml().encode()))
         # on resume, TensorBoard hides the events logged past the checkpoint (they are logged again)
-        self.writer = SummaryWriter(str(self.run_dir), purge_step=self.frames + 1 if resume else None)
+        self.writer = EventLog(self.run_dir, purge_step=self.frames + 1 if resume else None)
         self._csv_path = self.run_dir / "scalars.csv"
         new_csv = not self._csv_path.exists()
         self._csv = open(self._csv_path, "a", newline="")  # noqa: SIM115 - closed in close()
@@ -428,12 +431,15 @@ class Trainer:
         return final
 
     def close(self) -> None:
-        """Flush and close the logs, release the collector."""
-        self.collector.shutdown()
-        self.writer.flush()
-        self.writer.close()
-        if not self._csv.closed:
-            self._csv.close()
+        """Flush and close the logs, release the collector and the run folder."""
+        try:
+            self.collector.shutdown()
+            self.writer.flush()
+            self.writer.close()
+            if not self._csv.closed:
+                self._csv.close()
+        finally:
+            self.lock.release()
 
 
 LOSS_LOGS = (
@@ -491,11 +497,12 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None) -> tuple[Path, di
 def resume(run_dir: str | Path, total_frames: int | None = None) -> tuple[Path, dict[str, float]]:
     """Continue ``run_dir`` from its newest checkpoint to the same total (or ``total_frames``)."""
     run_dir = Path(run_dir)
+    lock = lock_run_folder(run_dir)  # before a file of the folder changes
     ckpt = prepare_resume(run_dir)  # the newest intact checkpoint; litter and later scalar rows removed
     cfg = TrainConfig.from_checkpoint_config(ckpt["config"])
     if total_frames is not None:
         cfg = dataclasses.replace(cfg, total_frames=int(total_frames))
-    trainer = Trainer(cfg, run_dir, resume=ckpt)
+    trainer = Trainer(cfg, run_dir, resume=ckpt, lock=lock)
     return run_dir, trainer.train()
 
 
