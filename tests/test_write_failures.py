@@ -100,3 +100,66 @@ def test_kill_9_during_reproduce_never_leaves_a_torn_file(tmp_path) -> None:
                 _complete(p)
             except Exception as exc:  # noqa: BLE001 - any failure to read it whole
                 pytest.fail(f"{p} is torn after kill -9: {exc!r}")
+
+
+def _tiny_run(tmp_path: Path) -> Path:
+    from test_run_folder import _train_argv
+
+    run = tmp_path / "run"
+    assert cli.main(_train_argv("total_frames=256") + ["--run-dir", str(run)]) == 0
+    return run
+
+
+def test_resume_on_a_full_disk_names_the_events_file_and_leaves_no_empty_one(tmp_path, capsys, monkeypatch) -> None:
+    """TensorBoard writes in a thread of its own: a full disk there is one error naming the events
+    file, with no thread traceback, and the events file the failed opening made is removed."""
+    from tensorboard.summary.writer.record_writer import RecordWriter
+
+    run = _tiny_run(tmp_path)
+    before = sorted(run.glob("events.out.tfevents.*"))
+    capsys.readouterr()
+
+    def full(self, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))  # a real full disk names no file
+
+    monkeypatch.setattr(RecordWriter, "write", full)
+    rc = cli.main(["train", "--resume", str(run), "--set", "total_frames=512"])
+    err = capsys.readouterr().err
+    assert_user_error(rc, err, str(run / "events.out.tfevents."), "No space left on device")
+    assert "Exception in thread" not in err
+    assert sorted(run.glob("events.out.tfevents.*")) == before
+    assert all(p.stat().st_size > 0 for p in before)
+
+
+def test_a_new_run_on_a_full_disk_leaves_no_empty_config(tmp_path, capsys, monkeypatch) -> None:
+    """``config.yaml`` is written atomically: a failed write names it and leaves nothing under its name."""
+    from test_run_folder import _train_argv
+
+    import fireevac.atomic
+
+    real = os.replace
+
+    def replace(src, dst):
+        if Path(dst).name == "config.yaml":
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(src, dst)
+
+    monkeypatch.setattr(fireevac.atomic.os, "replace", replace)
+    run = tmp_path / "run"
+    rc = cli.main(_train_argv("total_frames=256") + ["--run-dir", str(run)])
+    assert_user_error(rc, capsys.readouterr().err, str(run / "config.yaml"), "No space left on device")
+    assert not (run / "config.yaml").exists() and not list(run.glob(".config.yaml.*"))
+
+
+def test_a_full_disk_naming_no_file_names_the_run_folder(tmp_path, capsys, monkeypatch) -> None:
+    from fireevac.train.ppo import Trainer
+
+    def full(self):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(Trainer, "iterate", full)
+    from test_run_folder import _train_argv
+
+    run = tmp_path / "run"
+    rc = cli.main(_train_argv("total_frames=256") + ["--run-dir", str(run)])
+    assert_user_error(rc, capsys.readouterr().err, f"a file of the run folder {run}: No space left on device")
