@@ -323,7 +323,7 @@ def test_malformed_scenario_json_is_a_map_error(tmp_path, text: str, words: str)
 def test_scenario_file_not_utf8_is_a_map_error(tmp_path, capsys) -> None:
     path = tmp_path / "latin.scenario.json"
     path.write_bytes(b'{"fire_origins": [[6, 6]], "pairs": "\xff\xfe"}')
-    with pytest.raises(MapError, match=r"latin\.scenario\.json: not UTF-8 text"):
+    with pytest.raises(MapError, match=r"latin\.scenario\.json: not a scenario file \(not UTF-8 text"):
         read_scenario(path)
     rc = cli.main(["simulate", "--policy", "random", "--scenario", str(path), "--out", str(tmp_path / "x.gif")])
     assert_user_error(rc, capsys.readouterr().err, "latin.scenario.json", "not UTF-8")

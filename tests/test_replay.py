@@ -325,3 +325,9 @@ def test_embedded_text_cannot_close_the_script_element():
     page = render_html('{"x": "</script><script>alert(1)</script>"}')
     body = page.split('id="replay-data">')[1]
     assert body.index("</script>") > body.index("\\u003c/script>")
+
+
+def test_replay_command_names_a_folder_as_one(tmp_path, capsys):
+    assert cli.main(["replay", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("fireevac: error: ") and "is a folder, not a replay file" in err, err

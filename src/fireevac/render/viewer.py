@@ -174,6 +174,8 @@ def run_replay(args: argparse.Namespace) -> int:
     from fireevac.cliutil import UsageError, check_output_path
 
     src = Path(args.replay)
+    if src.is_dir():
+        raise UsageError(f"{str(src)!r} is a folder, not a replay file: give one of its replays (a .json file)")
     if not src.is_file():
         raise UsageError(f"no such replay file: {str(src)!r}")
     out = check_output_path(args.out if args.out is not None else src.with_suffix(".html"), ".html")

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fireevac.reading import ReadError, parse_json, read_text
 from fireevac.settings import ConfigError, Range, check_numbers, declare_ranges
 from fireevac.world.grid import distance_field
 from fireevac.world.maps import CityMap, MapError, load_map
@@ -460,14 +461,13 @@ def _short(value, limit: int = 80) -> str:
 
 
 def parse_scenario(text: str, path: str | Path = "<string>") -> Scenario:
-    """Parse scenario JSON; structural problems raise :class:`MapError` (so do integers beyond the
-    core's range and nesting deeper than Python's JSON parser follows)."""
+    """Parse scenario JSON; structural problems raise :class:`MapError` naming ``path`` (so do
+    integers beyond the core's range and what the guarded JSON reader refuses: nesting too deep,
+    integers of thousands of digits, ``NaN``)."""
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise MapError(f"invalid JSON: {exc.msg}", path, exc.lineno, exc.colno) from None
-    except RecursionError:
-        raise MapError("invalid scenario: JSON nested too deeply (a scenario is three levels deep)", path) from None
+        data = parse_json(text, str(path), "scenario")
+    except ReadError as exc:  # its message names the file
+        raise MapError(str(exc)) from None
     if not isinstance(data, dict):
         raise MapError("a scenario file holds a JSON object", path)
     unknown = set(data) - {"fire_origins", "pairs", "rescuer_starts", "crowd", "map"}
@@ -599,9 +599,9 @@ def read_scenario(path: str | Path) -> Scenario:
     """Read and parse a scenario file (not yet validated against a map)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise MapError(f"not UTF-8 text ({exc.reason})", p) from None
+        text = read_text(p, "scenario").removeprefix("\ufeff")  # a byte-order mark is no part of the JSON
+    except ReadError as exc:
+        raise MapError(str(exc)) from None
     except OSError as exc:
         raise MapError(f"cannot read scenario: {exc.strerror}", p) from None
     return parse_scenario(text, p)
