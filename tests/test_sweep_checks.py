@@ -132,3 +132,13 @@ def test_ray_is_shut_down_when_the_sweep_fails(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(sweep_mod, "run_sweep", fail)
     _refused(tmp_path, capsys, EVAL, "a cell's folder cannot be written")
     assert shut == [True]
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [("?\n", "top level"), ("train: {settings: {1: 2}, seeds: [1]}\n", "train.settings"),
+     ("train: {grid: {null: [1]}, seeds: [1]}\n", "train.grid"), ("evaluate: {true: 1}\n", "evaluate")],
+)  # fmt: skip
+def test_a_key_that_is_not_text_is_refused_naming_where(tmp_path, text, key):
+    with pytest.raises(SweepError, match=f"s.yaml', {key}: keys are setting names"):
+        load_sweep(_sweep(tmp_path, text))

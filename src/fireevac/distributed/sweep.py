@@ -145,10 +145,19 @@ def _mapping(value: Any, path: Path, key: str, allowed: tuple[str, ...]) -> dict
         return {}
     if not isinstance(value, dict):
         raise SweepError(f"{_where(path, key)}: expected a mapping with keys {', '.join(allowed)}, got {value!r}")
+    _string_keys(value, path, key)
     unknown = [k for k in value if k not in allowed]
     if unknown:
         raise SweepError(f"{_where(path, key)}: {unknown_key(unknown[0], allowed, 'key', listing=True)}")
     return value
+
+
+def _string_keys(value: dict, path: Path, key: str) -> None:
+    """A :class:`SweepError` naming ``key`` if a key of the mapping ``value`` is not a string (YAML
+    reads ``?``, ``1:`` or ``null:`` as keys of other types)."""
+    for k in value:
+        if not isinstance(k, str):
+            raise SweepError(f"{_where(path, key)}: keys are setting names (text), got {k!r}")
 
 
 def _list(value: Any, path: Path, key: str, *, required: bool = True) -> list:
@@ -218,6 +227,8 @@ def _train_cells(section: dict, path: Path, progress: bool | None = False) -> li
     grid = section.get("grid") or {}
     if not isinstance(grid, dict):
         raise SweepError(f"{_where(path, 'train.grid')}: expected a mapping of setting: [values], got {grid!r}")
+    _string_keys(settings, path, "train.settings")
+    _string_keys(grid, path, "train.grid")
     for key in ("seed", "run_dir"):
         if key in settings or key in grid:
             raise SweepError(f"{_where(path, 'train')}: {key!r} is set by the sweep (the seeds: train.seeds)")
