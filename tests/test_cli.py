@@ -103,7 +103,7 @@ def test_malformed_map_prints_file_line_column_without_traceback(tmp_path, capsy
         (["--set", "fire.p_fire=["], ["cannot read '['"]),
         (["--set", "rescuers=[hlr,ufo]"], ["rescuers must be 'hlr' or 'llr'"]),
         (["--map", "no/such/map.txt"], ["no such map file"]),
-        (["--scenario", "missing.scenario.json"], ["missing.scenario.json", "cannot read scenario"]),
+        (["--scenario", "missing.scenario.json"], ["missing.scenario.json", "no such scenario file"]),
         (["--out", "no/such/dir/e.gif"], ["directory", "does not exist"]),
         (["--out", "episode.mp4"], ["must end in .gif"]),
     ],
