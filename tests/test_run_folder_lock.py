@@ -63,3 +63,12 @@ def test_the_lock_holds_across_processes_and_dies_with_its_holder(tmp_path) -> N
     with lock_run_folder(run) as lock:  # the dead holder's lock file is stale
         assert lock.held
     assert not lock.held
+
+
+def test_a_resume_of_a_missing_folder_creates_nothing(tmp_path) -> None:
+    from fireevac.cliutil import UsageError
+    from fireevac.train.ppo import resume
+
+    with pytest.raises(UsageError, match="no run folder"):
+        resume(tmp_path / "missing")
+    assert not (tmp_path / "missing").exists()

@@ -497,7 +497,7 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None) -> tuple[Path, di
 def resume(run_dir: str | Path, total_frames: int | None = None) -> tuple[Path, dict[str, float]]:
     """Continue ``run_dir`` from its newest checkpoint to the same total (or ``total_frames``)."""
     run_dir = Path(run_dir)
-    lock = lock_run_folder(run_dir)  # before a file of the folder changes
+    lock = lock_run_folder(run_dir, create=False)  # before a file of the folder changes
     ckpt = prepare_resume(run_dir)  # the newest intact checkpoint; litter and later scalar rows removed
     cfg = TrainConfig.from_checkpoint_config(ckpt["config"])
     if total_frames is not None:

@@ -79,11 +79,13 @@ def holder_text() -> str:
     return f"pid {os.getpid()} on {socket.gethostname()}, started {now}\n"
 
 
-def lock_run_folder(run_dir: str | Path) -> RunLock:
-    """Take the run folder ``run_dir`` (created if missing) for this process: a :class:`RunLock`, or
+def lock_run_folder(run_dir: str | Path, create: bool = True) -> RunLock:
+    """Take the run folder ``run_dir`` for this process: a :class:`RunLock`, or
     :class:`RunFolderLocked` naming the run that holds it.  A stale lock file (its holder dead) is
-    taken over."""
+    taken over.  ``create``: make a missing folder (a new run), else refuse it (a resume)."""
     run_dir = Path(run_dir)
+    if not create and not run_dir.is_dir():
+        raise UsageError(f"no run folder {run_dir} to resume")
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(run_dir / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666)
