@@ -68,3 +68,33 @@ def test_ppo_scratch_wins_env_i_as_the_paper_target():
     cell = evaluate_cell("ppo-scratch", "I", 5.0, eval_config=ec, base=SimConfig())
     win = cell.summary["win_rate"].mean
     assert win >= 0.71, f"ppo-scratch wins {win:.3f} of 200 Env-I episodes"
+
+
+FAST_BUDGET_S = 600.0
+"""The fast recipe's wall-clock budget: the shipped fast policy may not have trained longer."""
+
+
+@pytest.fixture(scope="module")
+def fast() -> dict:
+    return load_checkpoint(shipped_policy_path("ppo-fast"))
+
+
+def test_ppo_fast_is_the_fast_recipe_from_random_weights_within_its_budget(fast):
+    """``--policy ppo-fast``: the fast recipe from random weights (no warm start, no imitation metrics),
+    a budget of at most 600 s and at most 600 s of training up to this checkpoint, and a record beside it."""
+    made = TrainConfig.from_dict(fast["config"])
+    assert made.recipe == "fast" and made.warm_start == "none" and made.init_checkpoint is None
+    assert not fast["imitation"], "ppo-fast's checkpoint holds imitation metrics"
+    assert made.time_budget_s is not None and made.time_budget_s <= FAST_BUDGET_S
+    assert 0 < fast["elapsed_s"] <= FAST_BUDGET_S, f"ppo-fast trained for {fast['elapsed_s']:.0f} s"
+    assert fast["frames"] > 0 and "optimizer" not in fast
+    record = shipped_policy_path("ppo-fast").with_suffix(".md").read_text()
+    assert "--recipe fast" in record and "Table I" in record
+
+
+def test_ppo_fast_wins_three_quarters_of_env_i():
+    """At least 75 % of the 200 deterministic Env-I test episodes (seeds 0..199)."""
+    ec = EvalConfig(episodes=200, seed=0, batch_size=100)
+    cell = evaluate_cell("ppo-fast", "I", 5.0, eval_config=ec, base=SimConfig())
+    win = cell.summary["win_rate"].mean
+    assert win >= 0.75, f"ppo-fast wins {win:.3f} of 200 Env-I episodes"

@@ -187,10 +187,3 @@ def _error(message: str) -> int:
     """Report a user-facing error the way every ``fireevac`` command does (exit status 2)."""
     print(f"fireevac: error: {message}", file=sys.stderr)
     return 2
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Stand-alone entry (``python -m fireevac.train``) until ``fireevac train`` is wired into the CLI."""
-    parser = argparse.ArgumentParser(prog="fireevac train", description="Train the rescuer team with recurrent PPO.")
-    add_train_arguments(parser)
-    return run_train(parser.parse_args(argv))

@@ -1,10 +1,10 @@
 """The one policy registry: rescuer policies chosen by a string.
 
 ``make_policy(spec, sim)`` builds a :class:`~fireevac.policies.base.TeamPolicy`
-for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy), ``"ppo-scratch"`` (the shipped
-from-scratch one), ``"scripted"`` (the belief-driven scripted team), ``"random"`` (uniform
-actions), ``"none"`` (no rescuers at all; the Sim must be built with ``rescuers=()``), or a PATH to a
-checkpoint file or folder.
+for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy), ``"ppo-scratch"`` and ``"ppo-fast"``
+(the shipped from-scratch ones of the paper's and the fast recipe), ``"scripted"`` (the belief-driven
+scripted team), ``"random"`` (uniform actions), ``"none"`` (no rescuers at all; the Sim must be built
+with ``rescuers=()``), or a PATH to a checkpoint file or folder.
 
 Checkpoints are read by *checkpoint formats* (:class:`CheckpointFormat`), one per file suffix (or
 :data:`DIRECTORY` for folders).  This module imports nothing of the trainer: a package declares its
@@ -35,13 +35,19 @@ POLICY_NAMES: dict[str, str] = {
     "trained": "the shipped recurrent policy (src/fireevac/data/policies/trained.md says how it was made)",
     "ppo-scratch": "the shipped policy of the paper's PPO from random weights, no warm start "
     "(src/fireevac/data/policies/ppo-scratch.md)",
+    "ppo-fast": "the shipped policy of the fast recipe: PPO from random weights in a 600 s budget "
+    "(src/fireevac/data/policies/ppo-fast.md)",
 }
 """Policies selectable by name, with a help line each."""
 
 SHIPPED_POLICY = "data/policies/trained.pt"
 """Path, inside the ``fireevac`` package, of the shipped trained policy (what ``"trained"`` loads)."""
 
-SHIPPED_POLICIES: dict[str, str] = {"trained": SHIPPED_POLICY, "ppo-scratch": "data/policies/ppo-scratch.pt"}
+SHIPPED_POLICIES: dict[str, str] = {
+    "trained": SHIPPED_POLICY,
+    "ppo-scratch": "data/policies/ppo-scratch.pt",
+    "ppo-fast": "data/policies/ppo-fast.pt",
+}
 """The policies shipped inside the package, by name: path inside ``fireevac`` (each has a ``.md`` record
 beside it)."""
 
