@@ -31,8 +31,8 @@ Usage::
 
 With ``--recipe NAME`` the iterations run that recipe's batch and network settings (its settings become
 ``--set`` items, so a baseline commit that predates the recipes runs the same ones), and the summary adds,
-from the committed run records of that recipe (``records/runs/*/config.yaml`` with ``recipe: NAME``), the
-median wall-clock seconds to a validation win rate of 70 % and of 80 %.
+from the committed run records of that recipe (``records/runs/*/config.yaml`` holding its resolved settings, but
+for the name, seed and display), the median wall-clock seconds to a validation win rate of 70 % and of 80 %.
 """
 
 from __future__ import annotations
@@ -155,7 +155,7 @@ def time_to_competence(name: str, records: Path = RECORDS) -> dict[str, Any]:
 
     runs: dict[str, dict[str, float | None]] = {}
     for config in sorted(records.glob("*/config.yaml")):
-        if (yaml.safe_load(config.read_text()) or {}).get("recipe") != name:
+        if not _ran_recipe(yaml.safe_load(config.read_text()) or {}, name):
             continue
         curve = load_run(config.parent)
         runs[config.parent.name] = {f"{t:.0%}": seconds_to(curve, t) for t in THRESHOLDS}
@@ -164,6 +164,36 @@ def time_to_competence(name: str, records: Path = RECORDS) -> dict[str, Any]:
         hits = [r[f"{t:.0%}"] for r in runs.values() if r[f"{t:.0%}"] is not None]
         medians[f"{t:.0%}"] = statistics.median(hits) if hits else None
     return {"runs": runs, "median_s": medians}
+
+
+RUN_LOCAL = ("name", "seed", "runs_dir", "progress", "recipe")
+"""Settings that name, seed or display a run without making it another recipe's (``recipe`` included: runs made
+before the recipes existed were given the same settings by ``--set``)."""
+
+
+def _ran_recipe(config: dict[str, Any], name: str) -> bool:
+    """Whether a run's config is recipe ``name``'s resolved config (the defaults and the recipe) but for
+    :data:`RUN_LOCAL`: a run of the recipe with anything else changed is another recipe's.  Other settings than
+    the recipe's own that a run's config lacks (written before they existed) are not compared."""
+    from fireevac.train.config import TrainConfig
+    from fireevac.train.recipes import recipe_settings
+
+    want = _flat(TrainConfig().with_overrides(recipe_settings(name)).to_dict())
+    got = _flat(config)
+    if any(k not in got for k in recipe_settings(name) if k not in RUN_LOCAL):
+        return False  # not even the recipe's own settings recorded
+    compared = (k for k in want if k in got and k.split(".")[0] not in RUN_LOCAL and want[k] != "auto")
+    return all(got[k] == want[k] for k in compared)  # a run records what "auto" resolved to
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and v and k != "sim":
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = list(v) if isinstance(v, tuple) else v
+    return out
 
 
 def _subprocess_json(cmd: list[str], src: Path | None = None) -> dict[str, Any]:

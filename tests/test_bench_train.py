@@ -8,6 +8,10 @@ import math
 from pathlib import Path
 
 import pytest
+import yaml
+
+from fireevac.train.config import TrainConfig
+from fireevac.train.recipes import recipe_settings
 
 BENCH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_train.py"
 TINY = ["--set", "num_envs=8", "--set", "frames_per_batch=128", "--set", "sub_batch_size=64", "--set", "num_epochs=1"]
@@ -60,15 +64,21 @@ def test_a_recipe_runs_its_settings_and_reads_its_records_time_to_competence(ben
                        *TINY, "--set", "seq_len=16", "--set", "model.memory=false"]) == 0  # fmt: skip
     res = json.loads(capsys.readouterr().out)
     assert res["frames_per_batch"] == 128 and res["num_epochs"] == 1 and res["recipe"] == "fast"
+    fast_config = TrainConfig().with_overrides(recipe_settings("fast")).to_dict()
     for name, seed, curve in (("a", 1, [0.5, 0.75, 0.85]), ("b", 2, [0.72, 0.6, 0.79]), ("c", 3, [0.5, 0.6])):
         run = tmp_path / name
         run.mkdir()
-        (run / "config.yaml").write_text(f"name: fast\nrecipe: fast\nseed: {seed}\n")
+        (run / "config.yaml").write_text(yaml.safe_dump({**fast_config, "seed": seed}))
         rows = ["frames,wall_time,tag,value", "4096,1000.0,charts/elapsed_s,10.0"]
         rows += [f"{4096 * (i + 1)},{1000 + 100 * (i + 1)},eval/win_rate,{v}" for i, v in enumerate(curve)]
         (run / "scalars.csv").write_text("\n".join(rows) + "\n")
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "config.yaml").write_text("name: paper\nrecipe: paper\n")
+    (tmp_path / "changed").mkdir()  # the recipe with a setting changed: another recipe's run
+    (tmp_path / "changed" / "config.yaml").write_text(
+        yaml.safe_dump({**fast_config, "model": {**fast_config["model"], "scale_max": 0.3}})
+    )
+    (tmp_path / "changed" / "scalars.csv").write_text("frames,wall_time,tag,value\n4096,1.0,eval/win_rate,0.9\n")
     ttc = bench.time_to_competence("fast", tmp_path)
     # each run started 10 s before its first logged row (its own clock): 990.0
     assert ttc["runs"]["a"] == {"70%": 210.0, "80%": 310.0}
