@@ -62,12 +62,14 @@ def test_ppo_scratch_is_the_papers_ppo_from_random_weights(scratch):
     assert "warm_start=none" in record and "Table I" in record
 
 
-def test_ppo_scratch_wins_env_i_as_the_paper_target():
-    """At least the paper's 71 % over the 200 deterministic Env-I test episodes (seeds 0..199)."""
+@pytest.mark.parametrize("name, floor", [("ppo-scratch", 0.71), ("ppo-fast", 0.75)])
+def test_a_from_scratch_policy_wins_its_share_of_env_i(name, floor):
+    """Over the 200 deterministic Env-I test episodes (seeds 0..199): ``ppo-scratch`` at least the
+    paper's 71 %, ``ppo-fast`` at least 75 %."""
     ec = EvalConfig(episodes=200, seed=0, batch_size=100)
-    cell = evaluate_cell("ppo-scratch", "I", 5.0, eval_config=ec, base=SimConfig())
+    cell = evaluate_cell(name, "I", 5.0, eval_config=ec, base=SimConfig())
     win = cell.summary["win_rate"].mean
-    assert win >= 0.71, f"ppo-scratch wins {win:.3f} of 200 Env-I episodes"
+    assert win >= floor, f"{name} wins {win:.3f} of 200 Env-I episodes"
 
 
 FAST_BUDGET_S = 600.0
@@ -90,11 +92,3 @@ def test_ppo_fast_is_the_fast_recipe_from_random_weights_within_its_budget(fast)
     assert fast["frames"] > 0 and "optimizer" not in fast
     record = shipped_policy_path("ppo-fast").with_suffix(".md").read_text()
     assert "--recipe fast" in record and "Table I" in record
-
-
-def test_ppo_fast_wins_three_quarters_of_env_i():
-    """At least 75 % of the 200 deterministic Env-I test episodes (seeds 0..199)."""
-    ec = EvalConfig(episodes=200, seed=0, batch_size=100)
-    cell = evaluate_cell("ppo-fast", "I", 5.0, eval_config=ec, base=SimConfig())
-    win = cell.summary["win_rate"].mean
-    assert win >= 0.75, f"ppo-fast wins {win:.3f} of 200 Env-I episodes"

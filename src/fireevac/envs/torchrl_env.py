@@ -74,11 +74,30 @@ class _SimEnvBase(EnvBase):
     """What both TorchRL views share: the core, the generator of episode seeds, partial resets,
     the episode returns and the hidden-truth ``("info", ...)`` entries."""
 
-    def __init__(self, sim: Sim, seed: int | None, device: str | torch.device):
+    def __init__(
+        self,
+        num_envs: int = 16,
+        map: str | Path | CityMap = "default",
+        scenario: str | Path | Scenario = "default",
+        config: SimConfig | None = None,
+        *,
+        sim: Sim | None = None,
+        seed: int | None = None,
+        device: str | torch.device = "cpu",
+        **settings: Any,
+    ):
+        if sim is not None and (settings or config is not None):
+            raise TypeError("give either a ready sim or the settings of one (config, keyword settings), not both")
+        sim = sim if sim is not None else _make_sim(num_envs, map, scenario, config, settings)
         super().__init__(device=device, batch_size=torch.Size([sim.num_envs]))
         self.sim = sim
         self._rng = np.random.default_rng(seed)
         self._ep_return = np.zeros(sim.num_envs, dtype=np.float64)
+        self._make_specs()
+
+    def _make_specs(self) -> None:
+        """Declare the view's specs (and whatever else it derives from ``self.sim``)."""
+        raise NotImplementedError
 
     def _info_spec(self) -> Composite:
         B, N, device = self.sim.num_envs, self.sim.N, self.device
@@ -163,22 +182,8 @@ class TorchEnv(_SimEnvBase):
     that draws one episode seed per env reset; ``device`` of the tensors.
     """
 
-    def __init__(
-        self,
-        num_envs: int = 16,
-        map: str | Path | CityMap = "default",
-        scenario: str | Path | Scenario = "default",
-        config: SimConfig | None = None,
-        *,
-        sim: Sim | None = None,
-        seed: int | None = None,
-        device: str | torch.device = "cpu",
-        **settings: Any,
-    ):
-        if sim is not None and (settings or config is not None):
-            raise TypeError("give either a ready sim or the settings of one (config, keyword settings), not both")
-        sim = sim if sim is not None else _make_sim(num_envs, map, scenario, config, settings)
-        super().__init__(sim, seed, device)
+    def _make_specs(self) -> None:
+        sim, device = self.sim, self.device
         B = sim.num_envs
         C, H, W = sim.grid_channels, sim.H, sim.W
         V, D = sim.vector_size, sim.action_size
@@ -244,22 +249,8 @@ class TorchMultiAgentEnv(_SimEnvBase):
     the kind in team order).
     """
 
-    def __init__(
-        self,
-        num_envs: int = 16,
-        map: str | Path | CityMap = "default",
-        scenario: str | Path | Scenario = "default",
-        config: SimConfig | None = None,
-        *,
-        sim: Sim | None = None,
-        seed: int | None = None,
-        device: str | torch.device = "cpu",
-        **settings: Any,
-    ):
-        if sim is not None and (settings or config is not None):
-            raise TypeError("give either a ready sim or the settings of one (config, keyword settings), not both")
-        sim = sim if sim is not None else _make_sim(num_envs, map, scenario, config, settings)
-        super().__init__(sim, seed, device)
+    def _make_specs(self) -> None:
+        sim, device = self.sim, self.device
         kinds = list(sim.config.rescuers)
         if not kinds:
             raise TypeError("TorchMultiAgentEnv needs at least one rescuer (config rescuers is empty)")
