@@ -126,3 +126,24 @@ def test_resume_without_an_intact_checkpoint_says_why(tmp_path, capsys) -> None:
     (run / "checkpoints" / "ckpt_0000000256.pt").write_text("junk")
     rc = cli.main(["train", "--resume", str(run)])
     assert_user_error(rc, capsys.readouterr().err, "no intact checkpoint", "ckpt_0000000512.pt", "ckpt_0000000256.pt")
+
+
+def test_an_events_file_opened_in_the_same_second_as_an_existing_one_sorts_after_it(tmp_path) -> None:
+    """TensorBoard reads events files in name order, and a resume's purge of the rows logged past
+    the checkpoint works only when the new file is read last: a file opened in the second of an
+    existing one (whose writer counter sorts later) is reopened until its name sorts after."""
+    import socket
+    import time
+
+    from fireevac.train.run_folder import EventLog
+
+    now = int(time.time())
+    # the same second (or the next), the same host and process, a counter that sorts after any
+    existing = tmp_path / f"events.out.tfevents.{now + 1:010d}.{socket.gethostname()}.{os.getpid()}.zz"
+    existing.write_bytes(b"")
+    log = EventLog(tmp_path, purge_step=5)
+    try:
+        assert log.path.name > existing.name
+        assert sorted(p.name for p in tmp_path.iterdir()) == [existing.name, log.path.name]
+    finally:
+        log.close()

@@ -18,6 +18,12 @@ The TensorBoard events file (:class:`EventLog`) is written by a background threa
 ``OSError`` naming no file, and a log that failed as it opened would leave a 0-byte events file.
 :class:`EventLog` raises the error once, in the run, naming the events file, and removes the file a
 failed opening left.
+
+TensorBoard reads a folder's events files in the order of their names (which begin with the second
+the file was opened); on a resume, the events logged past the checkpoint are hidden only when the
+new file is read after the old ones.  A file opened in the same second as an existing one can sort
+before it (its writer's counter passes from 9 to 10), so :class:`EventLog` then reopens the log a
+second later.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import datetime as _dt
 import os
 import socket
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -112,6 +119,9 @@ def lock_run_folder(run_dir: str | Path, create: bool = True) -> RunLock:
 
 EVENTS_GLOB = "events.out.tfevents.*"
 """The names of TensorBoard's events files in a run folder."""
+_REOPEN_TRIES = 3
+"""How often :class:`EventLog` opens its file anew (a second apart) to sort after the existing
+ones; a file whose name sorts later still (a clock set back) is left as it is."""
 
 
 def _named(exc: OSError, path: Path) -> OSError:
@@ -147,15 +157,23 @@ class EventLog:
         before = set(run_dir.glob(EVENTS_GLOB))
         self.path = run_dir / EVENTS_GLOB
         """The events file (its pattern until it is open)."""
-        try:
-            self.writer = SummaryWriter(str(run_dir), purge_step=purge_step)
-        except OSError as exc:
-            new = sorted(set(run_dir.glob(EVENTS_GLOB)) - before)
-            for p in new:
-                p.unlink(missing_ok=True)
-            raise _named(exc, new[0] if new else self.path) from exc
-        name = getattr(getattr(self.writer.file_writer, "event_writer", None), "_file_name", None)
-        self.path = Path(name) if name else self.path
+        last = max((p.name for p in before), default="")
+        for attempt in range(_REOPEN_TRIES):
+            try:
+                self.writer = SummaryWriter(str(run_dir), purge_step=purge_step)
+            except OSError as exc:
+                new = sorted(set(run_dir.glob(EVENTS_GLOB)) - before)
+                for p in new:
+                    p.unlink(missing_ok=True)
+                raise _named(exc, new[0] if new else self.path) from exc
+            name = getattr(getattr(self.writer.file_writer, "event_writer", None), "_file_name", None)
+            self.path = Path(name) if name else self.path
+            if not name or self.path.name > last or attempt == _REOPEN_TRIES - 1:
+                break
+            # read before an older file: TensorBoard would show the hidden events again
+            self.writer.close()
+            self.path.unlink(missing_ok=True)
+            time.sleep(1.0 - time.time() % 1.0 + 0.01)
 
     def add_scalar(self, tag: str, value: float, step: int) -> None:
         """Log one scalar."""
