@@ -166,34 +166,13 @@ def time_to_competence(name: str, records: Path = RECORDS) -> dict[str, Any]:
     return {"runs": runs, "median_s": medians}
 
 
-RUN_LOCAL = ("name", "seed", "runs_dir", "progress", "recipe")
-"""Settings that name, seed or display a run without making it another recipe's (``recipe`` included: runs made
-before the recipes existed were given the same settings by ``--set``)."""
-
-
 def _ran_recipe(config: dict[str, Any], name: str) -> bool:
-    """Whether a run's config is recipe ``name``'s resolved config (the defaults and the recipe) but for
-    :data:`RUN_LOCAL`: a run of the recipe with anything else changed is another recipe's.  Other settings than
-    the recipe's own that a run's config lacks (written before they existed) are not compared."""
-    from fireevac.train.config import TrainConfig
-    from fireevac.train.recipes import recipe_settings
+    """Whether a run's config is recipe ``name``'s resolved config but for the settings that only name,
+    seed or display a run (``recipes.recipe_differences``): a run of the recipe with anything else changed
+    is another recipe's."""
+    from fireevac.train.recipes import recipe_differences
 
-    want = _flat(TrainConfig().with_overrides(recipe_settings(name)).to_dict())
-    got = _flat(config)
-    if any(k not in got for k in recipe_settings(name) if k not in RUN_LOCAL):
-        return False  # not even the recipe's own settings recorded
-    compared = (k for k in want if k in got and k.split(".")[0] not in RUN_LOCAL and want[k] != "auto")
-    return all(got[k] == want[k] for k in compared)  # a run records what "auto" resolved to
-
-
-def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict) and v and k != "sim":
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = list(v) if isinstance(v, tuple) else v
-    return out
+    return not recipe_differences(config, name)
 
 
 def _subprocess_json(cmd: list[str], src: Path | None = None) -> dict[str, Any]:

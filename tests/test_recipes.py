@@ -12,7 +12,7 @@ from fireevac.cli.train import add_train_arguments, run_train
 from fireevac.train.checkpoint import load_checkpoint
 from fireevac.train.config import TrainConfig
 from fireevac.train.ppo import Trainer, noise_cap, resume, schedule_progress
-from fireevac.train.recipes import RECIPES, recipe_settings
+from fireevac.train.recipes import RECIPES, recipe_differences, recipe_settings
 from tests.user_error import assert_user_error
 
 TINY = dict(
@@ -34,6 +34,18 @@ def test_a_recipe_sets_its_settings_and_records_its_name(capsys):
             section, _, field = key.rpartition(".")
             assert (cfg[section][field] if section else cfg[key]) == value, key
     assert _printed_config(capsys)["recipe"] is None
+
+
+def test_a_run_differs_from_its_recipe_in_exactly_the_settings_it_changed(capsys):
+    """``recipe_differences`` finds nothing in a run of the recipe (named and seeded as it likes), and names
+    each other setting with the run's and the recipe's value, a recipe's own setting the run lacks too."""
+    same = _printed_config(capsys, "--recipe", "fast", "--set", "seed=7", "--set", "name=mine")
+    assert recipe_differences(same, "fast") == {}
+    changed = _printed_config(capsys, "--recipe", "fast", "--set", "lr=0.0003", "--set", "num_epochs=3")
+    assert recipe_differences(changed, "fast") == {"lr": (0.0003, 0.001), "num_epochs": (3, 4)}
+    del same["time_budget_s"]
+    assert recipe_differences(same, "fast") == {"time_budget_s": (None, 600)}
+    assert "lr" in recipe_differences(_printed_config(capsys, "--recipe", "paper"), "fast")
 
 
 def test_config_and_set_override_a_recipe(capsys, tmp_path):

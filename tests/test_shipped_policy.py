@@ -92,3 +92,26 @@ def test_ppo_fast_is_the_fast_recipe_from_random_weights_within_its_budget(fast)
     assert fast["frames"] > 0 and "optimizer" not in fast
     record = shipped_policy_path("ppo-fast").with_suffix(".md").read_text()
     assert "--recipe fast" in record and "Table I" in record
+
+
+def test_ppo_fast_record_states_every_setting_in_which_its_run_left_the_fast_recipe():
+    """The command in ``ppo-fast.md`` reproduces the run: each setting of the run's committed config that
+    differs from the fast recipe's (``recipe_differences``) appears in it as ``--set key=value``."""
+    import re
+    from pathlib import Path
+
+    import yaml
+
+    from fireevac.train.recipes import recipe_differences
+
+    record = shipped_policy_path("ppo-fast").with_suffix(".md").read_text()
+    run = re.search(r"record `(records/runs/[^`]+)`", record)
+    assert run, "ppo-fast.md names no run record"
+    config_path = Path(__file__).resolve().parents[1] / run.group(1) / "config.yaml"
+    if not config_path.exists():
+        pytest.skip(f"{run.group(1)} is not in this checkout (an installed package, not a clone)")
+    config = yaml.safe_load(config_path.read_text())
+    command = next(line for line in record.splitlines() if line.startswith("fireevac train --recipe fast"))
+    stated = {k: yaml.safe_load(v) for k, v in re.findall(r"--set (\S+?)=(\S+)", command)}
+    for key, (ran, _) in recipe_differences(config, "fast").items():
+        assert key in stated and stated[key] == ran, f"the command lacks --set {key}={ran}: {command}"
