@@ -76,11 +76,12 @@ FALLBACK_POLICY = "scripted"
 @dataclass(frozen=True)
 class CheckpointFormat:
     """A checkpoint format: the suffixes it reads (``".pt"``, or :data:`DIRECTORY` for folders), how it
-    builds a policy from a file, and, if it can tell, the (H, W) of the maps a file was made for."""
+    builds a policy from a file, and, if it can tell, the (H, W) of the maps a file was made for (None: a
+    policy that acts on maps of any size)."""
 
     suffixes: tuple[str, ...]
     load: CheckpointLoader
-    map_shape: Callable[[Path], tuple[int, int]] | None = None
+    map_shape: Callable[[Path], tuple[int, int] | None] | None = None
 
 
 _LOADERS: dict[str, CheckpointLoader] = {}
@@ -217,7 +218,7 @@ def resolve_policy(spec: str, map: object) -> tuple[str, str | None]:
     except (ValueError, OSError):
         return str(spec), None  # the registry's own message says what is wrong with it
     city = map if isinstance(map, CityMap) else load_map(map)  # type: ignore[arg-type]
-    if trained == city.shape:
+    if trained is None or trained == city.shape:  # None: the policy acts on maps of any size
         return str(spec), None
     note = (f"the shipped trained policy acts on {trained[0]}x{trained[1]} maps (the map it was trained on), not "
             f"on the {city.shape[0]}x{city.shape[1]} map {city.name}: running the {FALLBACK_POLICY} team instead "

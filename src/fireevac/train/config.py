@@ -361,15 +361,16 @@ class TrainConfig:
     def _check_sections(self) -> None:
         """The part of :meth:`validate` that concerns the sections: the memory input and its team, the
         imitation section's shared keys and the ``sim`` section."""
-        if self.model.memory and self.model.architecture != "joint":
+        if self.model.memory and self.model.architecture not in ("joint", "generalist"):
             from fireevac.train.team_model import resolve_architecture
 
             sim = self.sim_config()
             _need(
                 resolve_architecture(self.model.architecture, sim.rescuers, sim.n_evacuees) == "joint",
                 "model.memory",
-                "model.memory is an input of the joint network only, which serves the default team (1 HLR, 1 LLR, "
-                "1 evacuee); set model.memory=false for this team",
+                "model.memory is an input of the joint and the generalist network only (the joint one serves the "
+                "default team: 1 HLR, 1 LLR, 1 evacuee); set model.memory=false or model.architecture=generalist "
+                "for this team",
             )
         _need(
             not (self.model.memory and self.warm_start == "imitation"),
@@ -569,6 +570,10 @@ declare_ranges(
         "init_scale": Range(0.01, 100, lo_open=True),
         "memory_horizon": Range(0, MAX_FRAMES, lo_open=True),
         "memory_spread": Range(0, 100),
+        "crop_size": Range(1, 1025, integer=True),
+        "global_pool": Range(1, 256, integer=True),
+        "offset_scale": Range(0, 10**6, lo_open=True),
+        "attention_heads": Range(1, MAX_WIDTH, integer=True),
     },
 )
 declare_ranges(

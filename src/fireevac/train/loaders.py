@@ -27,12 +27,16 @@ def load_trained_policy(path: Path, sim: Sim, seed: int = 0) -> TeamPolicy:
     return load_policy(path, sim, deterministic=True)
 
 
-def checkpoint_map_shape(path: Path) -> tuple[int, int]:
-    """(H, W) of the maps a checkpoint file or run folder was made for (its grid observation's);
-    a file that is not a checkpoint raises ``CheckpointError`` (a ``ValueError``)."""
+def checkpoint_map_shape(path: Path) -> tuple[int, int] | None:
+    """(H, W) of the maps a checkpoint file or run folder was made for (its grid observation's), None for
+    a generalist's (``model.architecture = "generalist"``), which acts on any map; a file that is not a
+    checkpoint raises ``CheckpointError`` (a ``ValueError``)."""
     from fireevac.train.checkpoint import load_checkpoint
 
-    grid = load_checkpoint(path)["shapes"]["grid"]
+    ckpt = load_checkpoint(path)
+    if (ckpt["config"].get("model") or {}).get("architecture") == "generalist":
+        return None
+    grid = ckpt["shapes"]["grid"]
     return int(grid[-2]), int(grid[-1])
 
 

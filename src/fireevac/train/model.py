@@ -127,9 +127,23 @@ class ModelConfig:
     architecture: str = "auto"
     """"joint": this module's ``ActorCritic``, one head over the whole joint action (the paper's network);
     "team": ``fireevac.train.team_model.TeamActorCritic``, a head shared by the rescuers of one kind over a
-    permutation-equivariant encoding of the rescuers and the sighted evacuees (any team); "auto": "joint"
-    for the default team (1 HLR + 1 LLR, 1 evacuee), "team" for any other.  A run records the resolved
-    value; checkpoints written before it existed load as "joint"."""
+    permutation-equivariant encoding of the rescuers and the sighted evacuees (any team); "generalist":
+    ``fireevac.train.generalist_model.GeneralistActorCritic``, whose weights depend on neither the map's
+    size nor the team's nor the crowd's (egocentric crops, a pooled global map, sets of rescuers and
+    evacuee tracks); "auto": "joint" for the default team (1 HLR + 1 LLR, 1 evacuee), "team" for any
+    other.  A run records the resolved value; checkpoints written before it existed load as "joint"."""
+    crop_size: int = 11
+    """Side, in cells, of the square egocentric crop of the grid around each rescuer that the generalist
+    network reads (odd; cells off the map read as outside).  Only ``architecture = "generalist"``."""
+    global_pool: int = 8
+    """Side of the coarse global map the generalist network pools the whole grid to (average and maximum
+    pooling), whatever the map's size.  Only ``architecture = "generalist"``."""
+    offset_scale: float = 16.0
+    """Cells per unit of the generalist network's rescuer-evacuee and rescuer-team offsets: a fixed
+    scale, so that a distance means the same on every map.  Only ``architecture = "generalist"``."""
+    attention_heads: int = 4
+    """Heads of the generalist network's self-attention over the rescuer tokens (a divisor of
+    ``vector_hidden``).  Only ``architecture = "generalist"``."""
 
 
 class GridVectorEncoder(nn.Module):

@@ -48,6 +48,41 @@ def model_from_checkpoint(ckpt: dict) -> ActorCritic:
     return model
 
 
+def model_for_sim(ckpt: dict, sim: Sim) -> ActorCritic:
+    """The network of a loaded checkpoint for ``sim``.  A generalist's (``model.architecture =
+    "generalist"``) is built for ``sim``'s team, crowd and map and given the checkpoint's weights, which fit
+    any: ``sim`` may differ from the training's simulation, but for its rescuer kinds, each of which the
+    policy must have been trained with, at the same action radius.  Any other network is the checkpoint's
+    own (:func:`model_from_checkpoint`), which ``TrainedTeam`` checks against ``sim``."""
+    cfg = TrainConfig.from_checkpoint_config(ckpt["config"])
+    if cfg.model.architecture != "generalist":
+        check_shapes(ckpt, shapes_of(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_size))
+        return model_from_checkpoint(ckpt)
+    where = ckpt.get("path", "")
+    try:
+        trained = Layout.from_config(cfg.sim_config())
+    except ValueError as e:
+        raise CheckpointError(f"checkpoint {where} does not fit its own config: {e}") from None
+    radius = {k: trained.action_radius(m) for m, k in enumerate(trained.rescuers)}
+    for m, k in enumerate(sim.layout.rescuers):
+        if k not in radius:
+            raise CheckpointError(
+                f"policy {where} was trained with no {k.upper()} ({','.join(trained.rescuers)}), but this "
+                f"simulation has {','.join(sim.layout.rescuers)}"
+            )
+        if not np.isclose(radius[k], sim.layout.action_radius(m)):
+            raise CheckpointError(
+                f"policy {where} was trained with the {k.upper()} action radius {radius[k]}, this simulation "
+                f"has {sim.layout.action_radius(m)}"
+            )
+    try:
+        model = build_actor_critic(sim.layout, (sim.H, sim.W), cfg.model)
+        model.load_state_dict(ckpt["model"])
+    except (ValueError, RuntimeError) as e:
+        raise CheckpointError(f"checkpoint {where} does not fit its own model config: {e}") from None
+    return model
+
+
 class TrainedTeam:
     """The learned centralized policy acting for a batch of environments."""
 
@@ -81,10 +116,8 @@ class TrainedTeam:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, sim: Sim, deterministic: bool = True) -> TrainedTeam:
-        """Load a checkpoint file (or a run folder's newest checkpoint) for ``sim``."""
-        ckpt = load_checkpoint(path)
-        check_shapes(ckpt, shapes_of(sim.vector_size, (sim.grid_channels, sim.H, sim.W), sim.action_size))
-        return cls(model_from_checkpoint(ckpt), sim, deterministic=deterministic)
+        """Load a checkpoint file (or a run folder's newest checkpoint) for ``sim`` (:func:`model_for_sim`)."""
+        return cls(model_for_sim(load_checkpoint(path), sim), sim, deterministic=deterministic)
 
     def reset(self) -> None:
         """Forget every env's history."""
@@ -156,5 +189,6 @@ __all__ = [
     "export_policy",
     "shipped_policy_path",
     "load_policy",
+    "model_for_sim",
     "model_from_checkpoint",
 ]

@@ -163,7 +163,8 @@ class Trainer:
         self.env = make_env(cfg, sim_config, seed=run_seed)
         self.model = make_model(cfg, self.env)
         if init is not None:
-            check_shapes(init, shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size))
+            if cfg.model.architecture != "generalist":  # the generalist's weights fit every map, team and crowd
+                check_shapes(init, shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size))
             self.model.load_state_dict(init["model"])
         self.shapes = shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size)
         self.loss_settings = LossSettings.from_config(cfg)

@@ -65,7 +65,7 @@ from fireevac.train.model import (
     initial_scale_bias,
 )
 
-ARCHITECTURES = ("auto", "joint", "team")
+ARCHITECTURES = ("auto", "joint", "team", "generalist")
 """Values of ``ModelConfig.architecture``."""
 DEFAULT_TEAM = (("hlr", "llr"), 1)
 """The paper's team (rescuer kinds, number of evacuees), for which "auto" is "joint"."""
@@ -73,7 +73,8 @@ DEFAULT_TEAM = (("hlr", "llr"), 1)
 
 def resolve_architecture(architecture: str, rescuers: tuple[str, ...] | list[str], n_evacuees: int) -> str:
     """The network a ``model.architecture`` setting builds for a team: "auto" is "joint" for the default
-    team (1 HLR + 1 LLR, 1 evacuee) and "team" for any other; "joint" and "team" are themselves."""
+    team (1 HLR + 1 LLR, 1 evacuee) and "team" for any other; "joint", "team" and "generalist" are
+    themselves."""
     if architecture not in ARCHITECTURES:
         raise ValueError(f"model.architecture must be one of {', '.join(ARCHITECTURES)}, got {architecture!r}")
     if architecture != "auto":
@@ -96,7 +97,27 @@ def build_actor_critic(layout: Layout, grid_size: tuple[int, int], cfg: ModelCon
     cfg = dataclasses.replace(cfg, architecture=arch)
     if cfg.architecture == "joint":
         return ActorCritic(layout, grid_size, cfg)
+    if cfg.architecture == "generalist":
+        from fireevac.train.generalist_model import GeneralistActorCritic
+
+        return GeneralistActorCritic(layout, grid_size, cfg)
     return TeamActorCritic(layout, grid_size, cfg)
+
+
+def rescuer_action_gather(rescuers: tuple[str, ...], action_size: int) -> torch.Tensor:
+    """Indices that take, from a joint action with a zero appended (index ``action_size``), each rescuer's
+    ``(r, theta, psi)`` (:data:`RESCUER_ACTION`; the pad where its kind has no such component), flattened
+    rescuer by rescuer."""
+    joint = {}
+    o = 0
+    for m, k in enumerate(rescuers):
+        for c in ACTION_COMPONENTS[k]:
+            joint[(m, RESCUER_ACTION.index(c))] = o
+            o += 1
+    if o != action_size:
+        raise ValueError(f"rescuers {tuple(rescuers)} have {o} action numbers, the bounds {action_size}")
+    slots = [(m, q) for m in range(len(rescuers)) for q in range(len(RESCUER_ACTION))]
+    return torch.tensor([joint.get(slot, action_size) for slot in slots])
 
 
 class TeamEncoder(nn.Module):
@@ -136,17 +157,7 @@ class TeamEncoder(nn.Module):
         )  # [M, kinds]
         self.action_size = action_size if cfg.previous_action else 0
         if self.action_size:
-            # rescuer m's (r, theta, psi) of the previous joint action; index action_size reads a zero pad
-            joint = {}
-            o = 0
-            for m, k in enumerate(rescuers):
-                for c in ACTION_COMPONENTS[k]:
-                    joint[(m, RESCUER_ACTION.index(c))] = o
-                    o += 1
-            if o != action_size:
-                raise ValueError(f"rescuers {tuple(rescuers)} have {o} action numbers, the bounds {action_size}")
-            gather = [joint.get((m, q), action_size) for m in range(M) for q in range(len(RESCUER_ACTION))]
-            self.register_buffer("prev_gather", torch.tensor(gather))
+            self.register_buffer("prev_gather", rescuer_action_gather(rescuers, action_size))
         r_in = layout.rescuer_stride + len(RESCUER_KINDS) + (len(RESCUER_ACTION) if self.action_size else 0)
         e_in = layout.evacuee_stride
         d = self.token_size = cfg.vector_hidden
@@ -237,13 +248,22 @@ class TeamActorHead(nn.Module):
     """Per rescuer, the head of its kind over ``[its token, the trunk's global part]``; returns the raw
     ``[loc | scale]`` of the D joint action numbers in the layout's order (the joint head's output)."""
 
-    def __init__(self, global_size: int, token_size: int, rescuers: tuple[str, ...], hidden: int, gain: float):
+    def __init__(
+        self, global_size: int, token_size: int, rescuers: tuple[str, ...], hidden: int, gain: float,
+        every_kind: bool = False,
+    ):  # fmt: skip
+        """``every_kind``: a head for every kind of :data:`RESCUER_KINDS`, not only the team's, and the
+        team's index buffers left out of the ``state_dict`` (weights that fit every team)."""
         super().__init__()
         self.global_size, self.token_size, self.M = global_size, token_size, len(rescuers)
         self.kinds = [k for k in RESCUER_KINDS if k in rescuers]
         self.heads = nn.ModuleDict(
-            {k: _head(token_size + global_size, hidden, 2 * len(ACTION_COMPONENTS[k]), gain) for k in self.kinds}
+            {
+                k: _head(token_size + global_size, hidden, 2 * len(ACTION_COMPONENTS[k]), gain)
+                for k in (RESCUER_KINDS if every_kind else self.kinds)
+            }
         )
+        persistent = not every_kind
         starts, o = [], 0
         for k in rescuers:
             starts.append(o)
@@ -251,9 +271,9 @@ class TeamActorHead(nn.Module):
         grouped = []  # joint index of each number in the heads' order (kind by kind, rescuer by rescuer)
         for k in self.kinds:
             members = [m for m, kind in enumerate(rescuers) if kind == k]
-            self.register_buffer(f"members_{k}", torch.tensor(members))
+            self.register_buffer(f"members_{k}", torch.tensor(members), persistent=persistent)
             grouped += [starts[m] + i for m in members for i in range(len(ACTION_COMPONENTS[k]))]
-        self.register_buffer("order", torch.argsort(torch.tensor(grouped)))  # heads' order -> joint order
+        self.register_buffer("order", torch.argsort(torch.tensor(grouped)), persistent=persistent)  # -> joint order
 
     def forward(self, embed: torch.Tensor) -> torch.Tensor:
         glob = embed[..., : self.global_size]
@@ -283,17 +303,26 @@ class TeamActorCritic(ActorCritic):
     """The team's recurrent actor-critic for any team (see the module docstring); ``ActorCritic``'s
     interface and methods (``act``, ``evaluate``, ``initial_state``), its own trunk and heads."""
 
+    architecture = "team"
+    """The ``model.architecture`` value of this class."""
+    every_kind = False
+    """A head for every rescuer kind and no team-specific entry in the ``state_dict`` (the generalist's)."""
+
     def __init__(self, layout: Layout, grid_size: tuple[int, int], cfg: ModelConfig | None = None):
         nn.Module.__init__(self)
         cfg = cfg or ModelConfig()
-        if cfg.memory:
-            raise ValueError("model.memory is an input of the joint network only (model.architecture=joint)")
-        self.cfg = cfg = dataclasses.replace(cfg, architecture="team")
+        if cfg.memory and self.architecture == "team":
+            raise ValueError(
+                "model.memory is an input of the joint and the generalist network only (model.architecture)"
+            )
+        self.cfg = cfg = dataclasses.replace(cfg, architecture=self.architecture)
         self.rescuers = rescuers = layout.rescuers
         low, high = self._set_shapes(layout, grid_size)
-        self.trunk = TeamTrunk(layout, self.grid_size, cfg, low, high)
+        self.trunk = self._make_trunk(layout, cfg, low, high)
         G = self.trunk.global_size
-        self.actor_head = TeamActorHead(G, self.trunk.token_size, rescuers, cfg.head_hidden, gain=0.01)
+        self.actor_head = TeamActorHead(
+            G, self.trunk.token_size, rescuers, cfg.head_hidden, gain=0.01, every_kind=self.every_kind
+        )
         with torch.no_grad():
             for k in self.actor_head.kinds:
                 n = len(ACTION_COMPONENTS[k])
@@ -307,6 +336,10 @@ class TeamActorCritic(ActorCritic):
                     bias[:n] = cfg.loc_bound * torch.atanh(-mid / cfg.loc_bound)
         self.critic_head = nn.Sequential(_Leading(G), *_head(G, cfg.head_hidden, 1, gain=1.0))
         self._wire(cfg)
+
+    def _make_trunk(self, layout: Layout, cfg: ModelConfig, low: torch.Tensor, high: torch.Tensor) -> TeamTrunk:
+        """The trunk of this network (the set encoder's and the LSTM)."""
+        return TeamTrunk(layout, self.grid_size, cfg, low, high)
 
 
 __all__ = [
