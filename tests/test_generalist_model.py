@@ -13,13 +13,17 @@ from fireevac.config import SimConfig
 from fireevac.core.layout import Layout
 from fireevac.core.sim import Sim
 from fireevac.policies.registry import make_policy
+from fireevac.settings import ConfigError
 from fireevac.train.checkpoint import CheckpointError, load_checkpoint
+from fireevac.train.config import TrainConfig
 from fireevac.train.generalist_model import GeneralistActorCritic
 from fireevac.train.loaders import checkpoint_map_shape
 from fireevac.train.memory import memory_vector_size
 from fireevac.train.model import ModelConfig
 from fireevac.train.policy import model_for_sim
+from fireevac.train.ppo import Trainer
 from fireevac.train.team_model import build_actor_critic
+from fireevac.train.worlds import tie_weights
 from fireevac.world.generate import random_city
 from fireevac.world.maps import CityMap
 
@@ -256,3 +260,60 @@ def test_a_generalist_refuses_a_rescuer_it_was_not_trained_with(trained):
     wide = Sim(1, map=sim.city, config=SimConfig.from_kwargs(llr__action_radius=4.0))
     with pytest.raises(CheckpointError, match="action radius"):
         model_for_sim(load_checkpoint(trained), wide)
+
+
+def test_a_world_network_shares_the_run_networks_weights():
+    torch.manual_seed(7)
+    model = _build(("hlr", "llr"), 1, 20, memory=True)
+    view = tie_weights(_build(("hlr", "llr", "llr"), 4, 40, memory=True), model)
+    for (name, p), q in zip(model.named_parameters(), view.parameters(), strict=True):
+        assert p is q, name
+    sim = _sim(40, ("hlr", "llr", "llr"), 4, B=2)
+    v, g = torch.from_numpy(sim.obs_vector.copy()), torch.from_numpy(sim.obs_grid.copy())
+    first = torch.ones(2, dtype=torch.bool)
+    mem = view.make_memory().update(v, g, first)
+    h, c = view.initial_state(2)
+    before = view.act(v, g, first, h, c, None, deterministic=True, memory=mem)[2]
+    with torch.no_grad():  # a change of the run's weights is a change of the world's network
+        model.critic_head[-1].bias += 1.0
+    after = view.act(v, g, first, h, c, None, deterministic=True, memory=mem)[2]
+    torch.testing.assert_close(after, before + 1.0)
+    # the LSTM's sequence path (nn.LSTM's own list of its weights) reads the shared tensors too
+    seq = view.evaluate(v[:, None], g[:, None], first[:, None], h, c, None, memory=(mem[0][:, None], mem[1][:, None]))
+    torch.testing.assert_close(seq[2][:, 0], after, atol=1e-5, rtol=1e-5)
+
+
+def test_worlds_need_the_generalist_and_well_formed_entries():
+    with pytest.raises(ConfigError, match="^worlds .*generalist"):
+        TrainConfig().with_overrides(["worlds=[{num_envs: 2}]"])
+    base = ["model.architecture=generalist", "warm_start=none"]
+    with pytest.raises(ConfigError, match="^worlds: a world is a mapping"):
+        TrainConfig().with_overrides([*base, "worlds=[{maps: default}]"])
+    with pytest.raises(ConfigError, match="num_envs"):
+        TrainConfig().with_overrides([*base, "worlds=[{num_envs: 0}]"])
+    with pytest.raises(ConfigError):
+        TrainConfig().with_overrides([*base, "worlds=[{sim: {n_evacuee: 2}}]"])
+    cfg = TrainConfig().with_overrides([*base, "worlds=[{map: helsinki, sim: {n_evacuees: 3}}]"])
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_a_run_mixes_worlds_of_other_maps_teams_and_crowds_in_every_batch(tmp_path):
+    city = tmp_path / "city20.txt"
+    city.write_text(random_city(20, 20, seed=5).to_text())
+    wide = tmp_path / "city33.txt"
+    wide.write_text(random_city(33, 33, seed=8).to_text())
+    worlds = (
+        f"worlds=[{{map: {wide}, num_envs: 4, sim: {{rescuers: [hlr, llr, llr], n_evacuees: 4}}}}, {{num_envs: 2}}]"
+    )
+    cfg = TrainConfig().with_overrides(
+        [*TINY, "model.architecture=generalist", "model.memory=true", f"map={city}", "total_frames=512", "num_epochs=2",
+         worlds]
+    )  # fmt: skip
+    trainer = Trainer(cfg, tmp_path / "run")
+    assert [w.env.sim.H for w in trainer.worlds] == [33, 20] and trainer.batch_frames == 256 + 128 + 64
+    start = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    final = trainer.train()
+    assert final["frames"] == 2 * 448  # two batches of all three worlds
+    moved = [k for k, v in trainer.model.state_dict().items() if not torch.equal(v, start[k])]
+    assert any(k.startswith("trunk.encoder.crop_cnn") for k in moved)
+    assert load_checkpoint(tmp_path / "run" / "policy.pt")["config"]["worlds"] == cfg.worlds

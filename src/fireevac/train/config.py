@@ -174,6 +174,14 @@ class TrainConfig:
     """Scenario name or path: fire origins and start/safe pairs (spec section 6; training uses Env-I)."""
     sim: dict[str, Any] = field(default_factory=dict)
     """Overrides of the simulation config, as for ``SimConfig.from_kwargs`` (e.g. ``{"max_steps": 100}``)."""
+    worlds: list[dict[str, Any]] = field(default_factory=list)
+    """More worlds to train on, mixed into every batch (``fireevac.train.worlds``; only with
+    ``model.architecture = "generalist"``, whose weights fit every world): each a mapping of ``map`` (a
+    name or path; default the run's), ``num_envs`` (default the run's) and ``sim`` (overrides on top of
+    the run's ``sim``, e.g. ``{"rescuers": ["hlr", "llr", "llr"], "n_evacuees": 4}``).  A world collects
+    ``num_envs * frames_per_batch / num_envs`` frames per batch and every gradient step takes the same
+    share of each world's time slices.  The run's own ``map`` and ``sim`` are the first world, the only
+    one evaluated.  Empty: one world."""
     frames_per_batch: int = 1024
     """Frames collected per PPO iteration (paper: 1024)."""
     sub_batch_size: int = 256
@@ -372,6 +380,20 @@ class TrainConfig:
                 "default team: 1 HLR, 1 LLR, 1 evacuee); set model.memory=false or model.architecture=generalist "
                 "for this team",
             )
+        if self.worlds:
+            _need(
+                isinstance(self.worlds, list) and self.model.architecture == "generalist" and self.collector == "local",
+                "worlds",
+                "worlds (a training distribution of several worlds) needs a list, model.architecture=generalist (the "
+                "network whose weights fit every world) and collector=local",
+            )
+            from fireevac.train.worlds import world_settings
+
+            for entry in self.worlds:
+                try:
+                    world_settings(self, entry)
+                except ValueError as e:
+                    raise ConfigError(f"worlds: {e}", "worlds") from None
         _need(
             not (self.model.memory and self.warm_start == "imitation"),
             "model.memory",

@@ -66,6 +66,7 @@ from fireevac.train.model import (
 )
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
 from fireevac.train.team_model import with_resolved_architecture
+from fireevac.train.worlds import World, make_worlds, merge_stats
 
 
 # ----------------------------------------------------------------------------
@@ -180,6 +181,9 @@ class Trainer:
             self.collector = collector_plugin(cfg.collector)(cfg, sim_config, self.model, seed=run_seed)
         else:
             self.collector = RolloutCollector(self.env, self.model, cfg.frames_per_batch)
+        # more worlds of the training distribution (TrainConfig.worlds), each collected on its own
+        self.worlds = make_worlds(cfg, self.model, run_seed) if cfg.worlds else []
+        self.batch_frames = cfg.frames_per_batch + sum(w.frames_per_batch for w in self.worlds)
         L = cfg.seq_len or cfg.rollout_len
         self.seq_len = L
         self.rows = cfg.frames_per_batch // L
@@ -322,13 +326,18 @@ class Trainer:
         cap = noise_cap(cfg, self.frames, self.elapsed())
         if cap is not None:  # the same cap for the collection and the update of this batch; checkpoints record it
             model.set_scale_max(cap)
+            for w in self.worlds:
+                w.model.set_scale_max(cap)
             self.cfg = cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, scale_max=cap))
         # ---- collect --------------------------------------------------------
         batch, stats = self.collector.collect()
         b = batch_tensors(batch)
         observed = b["vector"]
         b = model.prepare_inputs(b)  # the encoder's inputs, built once, not in each of the update's passes
-        self.frames += cfg.frames_per_batch
+        extra = [self._collect_world(w) for w in self.worlds]
+        if extra:
+            stats = merge_stats([stats, *(e["stats"] for e in extra)])
+        self.frames += self.batch_frames
         for g in self.optim.param_groups:
             g["lr"] = self._lr()
         T, L, R = cfg.rollout_len, self.seq_len, self.rows
@@ -350,14 +359,22 @@ class Trainer:
                 value = compute_values(model, b)
             adv, target = advantages(cfg, b, value)
             rows["advantage"], rows["value_target"] = as_rows(adv), as_rows(target)
+            for w, e in zip(self.worlds, extra, strict=True):
+                self._world_advantages(w, e, recompute=cfg.recompute_advantage and epoch > 0)
             # ---- update ---------------------------------------------------------
             order = torch.randperm(R)
-            for i in range(R // self.sub_rows):
+            chunks = R // self.sub_rows
+            for e in extra:
+                e["order"] = torch.randperm(e["R"])
+            for i in range(chunks):
                 idx = order[i * self.sub_rows : (i + 1) * self.sub_rows]
                 out = ppo_loss(model, {k: v[idx] for k, v in rows.items()}, self.loss_settings)
                 loss = out["loss_objective"] + out["loss_critic"]
                 if "loss_entropy" in out:
                     loss = loss + out["loss_entropy"]
+                if extra:  # every world's share of this step, weighted by its time slices
+                    loss, kl = self._world_losses(extra, i, chunks, loss, out["kl"])
+                    out = {**out, "kl": kl}
                 self.optim.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.max_grad_norm is not None:
@@ -384,6 +401,46 @@ class Trainer:
         if cap is not None:
             losses["scale_max"] = cap
         return stats, losses
+
+    # -- the other worlds of the distribution ----------------------------------
+    def _collect_world(self, w: World) -> dict[str, Any]:
+        """One batch of world ``w``: its tensors, time slices (as ``iterate``'s), values and episodes."""
+        batch, stats = w.collector.collect()
+        b = w.model.prepare_inputs(batch_tensors(batch))
+        L = self.seq_len
+        R = w.frames_per_batch // L
+
+        def as_rows(x: torch.Tensor) -> torch.Tensor:
+            return x[:, : self.cfg.rollout_len].reshape(R, L, *x.shape[2:])
+
+        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid")
+        rows = {k: as_rows(b[k]) for k in keys if k in b}
+        rows["h0"], rows["c0"] = as_rows(b["h"])[:, 0], as_rows(b["c"])[:, 0]
+        return {"b": b, "rows": rows, "R": R, "value": b["value"], "stats": stats, "as_rows": as_rows}
+
+    def _world_advantages(self, w: World, e: dict[str, Any], recompute: bool) -> None:
+        if recompute:
+            e["value"] = compute_values(w.model, e["b"])
+        adv, target = advantages(self.cfg, e["b"], e["value"])
+        e["rows"]["advantage"], e["rows"]["value_target"] = e["as_rows"](adv), e["as_rows"](target)
+
+    def _world_losses(
+        self, extra: list[dict[str, Any]], i: int, chunks: int, loss: torch.Tensor, kl: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The step's loss over the run's world (``loss``, of ``sub_rows`` time slices) and step ``i`` of
+        ``chunks`` of every other world, each the mean over its slices, weighted by their counts; and the
+        largest KL of them (the early stop's)."""
+        total, rows = loss * self.sub_rows, self.sub_rows
+        for w, e in zip(self.worlds, extra, strict=True):
+            n = max(1, e["R"] // chunks)
+            idx = e["order"][(i * n) % e["R"] :][:n]
+            out = ppo_loss(w.model, {k: v[idx] for k, v in e["rows"].items()}, self.loss_settings)
+            part = out["loss_objective"] + out["loss_critic"]
+            if "loss_entropy" in out:
+                part = part + out["loss_entropy"]
+            total, rows = total + part * len(idx), rows + len(idx)
+            kl = torch.maximum(kl, out["kl"].detach())
+        return total / rows, kl
 
     # -- the loop -----------------------------------------------------------
     def train(self) -> dict[str, float]:
@@ -421,7 +478,7 @@ class Trainer:
                     self.log(f"charts/{k}", v)
                 for k, v in losses.items():
                     self.log(f"losses/{k}", v)
-                self.log("charts/SPS", cfg.frames_per_batch / dt)
+                self.log("charts/SPS", self.batch_frames / dt)
                 self.log("charts/learning_rate", self.optim.param_groups[0]["lr"])
                 self.log("charts/elapsed_s", self.elapsed())
                 if "win_rate" in summ:
@@ -443,7 +500,7 @@ class Trainer:
                     if "win_rate" in self.last_eval:
                         post["eval_win"] = f"{self.last_eval['win_rate']:.2f}"
                     bar.set_postfix(post, refresh=False)
-                    bar.update(cfg.frames_per_batch if cfg.time_budget_s is None else
+                    bar.update(self.batch_frames if cfg.time_budget_s is None else
                                min(round(self.elapsed()), bar.total) - bar.n)  # fmt: skip
             if self.frames < cfg.total_frames and cfg.progress:
                 print(f"\nfireevac train: the time budget of {cfg.time_budget_s:g} s ends training after "
