@@ -77,7 +77,9 @@ class ModelConfig:
     """Feed the 4 static terrain channels (Types I..IV) to the CNN.  On one map they are the same in
     every observation, so they carry no information and only cost compute; off by default."""
     cnn_channels: tuple[int, ...] = (8,)
-    """Output channels of each convolution over the grid."""
+    """Output channels of each convolution over the grid (the generalist network: the widths of its 3x3
+    stride-2 convolutions of the crops and of the pooled global map, which ignore the kernels and strides
+    below)."""
     cnn_kernels: tuple[int, ...] = (5,)
     """Kernel size of each convolution."""
     cnn_strides: tuple[int, ...] = (5,)
