@@ -20,9 +20,9 @@ from fireevac.train.generalist_model import GeneralistActorCritic
 from fireevac.train.loaders import checkpoint_map_shape
 from fireevac.train.memory import memory_vector_size
 from fireevac.train.model import ModelConfig
+from fireevac.train.networks import build_actor_critic
 from fireevac.train.policy import model_for_sim
 from fireevac.train.ppo import Trainer
-from fireevac.train.team_model import build_actor_critic
 from fireevac.train.worlds import tie_weights
 from fireevac.world.generate import random_city
 from fireevac.world.maps import CityMap

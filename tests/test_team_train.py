@@ -13,7 +13,8 @@ from fireevac.core.sim import Sim
 from fireevac.train.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint
 from fireevac.train.config import TrainConfig
 from fireevac.train.model import ActorCritic, ModelConfig
-from fireevac.train.team_model import TeamActorCritic, build_actor_critic, resolve_architecture
+from fireevac.train.networks import build_actor_critic, resolve_architecture
+from fireevac.train.team_model import TeamActorCritic
 
 TEAM = ("hlr", "llr", "llr")
 N_EVAC = 4

@@ -38,8 +38,8 @@ from fireevac.settings import (
     read_yaml,
 )
 from fireevac.train.model import ActorCritic, ModelConfig
+from fireevac.train.networks import ARCHITECTURES
 from fireevac.train.recipes import RECIPES
-from fireevac.train.team_model import ARCHITECTURES
 
 WARM_STARTS = ("imitation", "none")
 """Values of ``TrainConfig.warm_start``."""
@@ -370,7 +370,7 @@ class TrainConfig:
         """The part of :meth:`validate` that concerns the sections: the memory input and its team, the
         imitation section's shared keys and the ``sim`` section."""
         if self.model.memory and self.model.architecture not in ("joint", "generalist"):
-            from fireevac.train.team_model import resolve_architecture
+            from fireevac.train.networks import resolve_architecture
 
             sim = self.sim_config()
             _need(

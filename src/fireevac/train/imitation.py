@@ -550,7 +550,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     configure_threads(cfg.torch_threads, tcfg.sim_threads)
     torch.manual_seed(tcfg.seed)
-    from fireevac.train.team_model import build_actor_critic, with_resolved_architecture
+    from fireevac.train.networks import build_actor_critic, with_resolved_architecture
 
     sim_config = tcfg.sim_config()  # the job's simulation, built once
     tcfg = with_resolved_architecture(tcfg, sim_config)  # the checkpoint records the network it holds

@@ -25,7 +25,7 @@ from fireevac.policies.registry import SHIPPED_POLICY, shipped_policy_path
 from fireevac.train.checkpoint import CheckpointError, atomic_torch_save, check_shapes, load_checkpoint, shapes_of
 from fireevac.train.config import TrainConfig
 from fireevac.train.model import ActorCritic, ModelConfig
-from fireevac.train.team_model import build_actor_critic
+from fireevac.train.networks import build_actor_critic
 
 
 def model_from_checkpoint(ckpt: dict) -> ActorCritic:

@@ -64,8 +64,8 @@ from fireevac.train.model import (
     STATE_H,
     ActorCritic,
 )
+from fireevac.train.networks import with_resolved_architecture
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
-from fireevac.train.team_model import with_resolved_architecture
 from fireevac.train.worlds import World, make_worlds, merge_stats
 
 
@@ -80,8 +80,8 @@ def make_env(cfg: TrainConfig, sim_config: SimConfig, seed: int | None = None) -
 
 def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
     """The actor-critic sized for ``env``'s observations and actions (``model.architecture``'s network for
-    the env's team: ``ActorCritic`` or ``fireevac.train.team_model.TeamActorCritic``)."""
-    from fireevac.train.team_model import build_actor_critic
+    the env's team, ``fireevac.train.networks.build_actor_critic``)."""
+    from fireevac.train.networks import build_actor_critic
 
     return build_actor_critic(env.sim.layout, (env.sim.H, env.sim.W), cfg.model)
 

@@ -65,44 +65,6 @@ from fireevac.train.model import (
     initial_scale_bias,
 )
 
-ARCHITECTURES = ("auto", "joint", "team", "generalist")
-"""Values of ``ModelConfig.architecture``."""
-DEFAULT_TEAM = (("hlr", "llr"), 1)
-"""The paper's team (rescuer kinds, number of evacuees), for which "auto" is "joint"."""
-
-
-def resolve_architecture(architecture: str, rescuers: tuple[str, ...] | list[str], n_evacuees: int) -> str:
-    """The network a ``model.architecture`` setting builds for a team: "auto" is "joint" for the default
-    team (1 HLR + 1 LLR, 1 evacuee) and "team" for any other; "joint", "team" and "generalist" are
-    themselves."""
-    if architecture not in ARCHITECTURES:
-        raise ValueError(f"model.architecture must be one of {', '.join(ARCHITECTURES)}, got {architecture!r}")
-    if architecture != "auto":
-        return architecture
-    return "joint" if (tuple(rescuers), int(n_evacuees)) == DEFAULT_TEAM else "team"
-
-
-def with_resolved_architecture(cfg, sim):
-    """A ``TrainConfig`` with ``model.architecture`` resolved for the team of ``sim`` (its ``SimConfig``,
-    ``cfg.sim_config()``): "auto" becomes "joint" or "team", as a run records it in ``config.yaml`` and its
-    checkpoints."""
-    arch = resolve_architecture(cfg.model.architecture, sim.rescuers, sim.n_evacuees)
-    return dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, architecture=arch))
-
-
-def build_actor_critic(layout: Layout, grid_size: tuple[int, int], cfg: ModelConfig) -> ActorCritic:
-    """The network ``cfg.architecture`` names for the team and observation of ``layout`` (the simulator's,
-    ``Sim.layout``) on a map of ``grid_size`` (H, W) cells; its ``cfg`` holds the resolved architecture."""
-    arch = resolve_architecture(cfg.architecture, layout.rescuers, layout.n_evacuees)
-    cfg = dataclasses.replace(cfg, architecture=arch)
-    if cfg.architecture == "joint":
-        return ActorCritic(layout, grid_size, cfg)
-    if cfg.architecture == "generalist":
-        from fireevac.train.generalist_model import GeneralistActorCritic
-
-        return GeneralistActorCritic(layout, grid_size, cfg)
-    return TeamActorCritic(layout, grid_size, cfg)
-
 
 def rescuer_action_gather(rescuers: tuple[str, ...], action_size: int) -> torch.Tensor:
     """Indices that take, from a joint action with a zero appended (index ``action_size``), each rescuer's
@@ -343,11 +305,9 @@ class TeamActorCritic(ActorCritic):
 
 
 __all__ = [
-    "ARCHITECTURES",
     "TeamActorCritic",
     "TeamActorHead",
     "TeamEncoder",
     "TeamTrunk",
-    "build_actor_critic",
-    "resolve_architecture",
+    "rescuer_action_gather",
 ]

@@ -71,7 +71,7 @@ class World:
 def make_worlds(cfg: Any, model: ActorCritic, run_seed: int) -> list[World]:
     """The worlds of ``cfg.worlds`` (a ``TrainConfig``) beyond the run's own, each with a network that
     shares ``model``'s weights and a collector of ``cfg.rollout_len`` steps of its environments."""
-    from fireevac.train.team_model import build_actor_critic
+    from fireevac.train.networks import build_actor_critic
 
     worlds = []
     for k, entry in enumerate(cfg.worlds, start=1):
