@@ -179,9 +179,9 @@ class TrainConfig:
     ``model.architecture = "generalist"``, whose weights fit every world): each a mapping of ``map`` (a
     name or path; default the run's), ``num_envs`` (default the run's) and ``sim`` (overrides on top of
     the run's ``sim``, e.g. ``{"rescuers": ["hlr", "llr", "llr"], "n_evacuees": 4}``).  A world collects
-    ``num_envs * frames_per_batch / num_envs`` frames per batch and every gradient step takes the same
-    share of each world's time slices.  The run's own ``map`` and ``sim`` are the first world, the only
-    one evaluated.  Empty: one world."""
+    its ``num_envs`` times the run's rollout length (``frames_per_batch / num_envs`` steps) frames per
+    batch, and every gradient step takes the same share of each world's time slices.  The run's own
+    ``map`` and ``sim`` are the first world, the only one evaluated.  Empty: one world."""
     frames_per_batch: int = 1024
     """Frames collected per PPO iteration (paper: 1024)."""
     sub_batch_size: int = 256
