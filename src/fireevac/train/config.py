@@ -38,8 +38,8 @@ from fireevac.settings import (
     read_yaml,
 )
 from fireevac.train.model import ActorCritic, ModelConfig
+from fireevac.train.networks import ARCHITECTURES
 from fireevac.train.recipes import RECIPES
-from fireevac.train.team_model import ARCHITECTURES
 
 WARM_STARTS = ("imitation", "none")
 """Values of ``TrainConfig.warm_start``."""
@@ -174,6 +174,14 @@ class TrainConfig:
     """Scenario name or path: fire origins and start/safe pairs (spec section 6; training uses Env-I)."""
     sim: dict[str, Any] = field(default_factory=dict)
     """Overrides of the simulation config, as for ``SimConfig.from_kwargs`` (e.g. ``{"max_steps": 100}``)."""
+    worlds: list[dict[str, Any]] = field(default_factory=list)
+    """More worlds to train on, mixed into every batch (``fireevac.train.worlds``; only with
+    ``model.architecture = "generalist"``, whose weights fit every world): each a mapping of ``map`` (a
+    name or path; default the run's), ``num_envs`` (default the run's) and ``sim`` (overrides on top of
+    the run's ``sim``, e.g. ``{"rescuers": ["hlr", "llr", "llr"], "n_evacuees": 4}``).  A world collects
+    its ``num_envs`` times the run's rollout length (``frames_per_batch / num_envs`` steps) frames per
+    batch, and every gradient step takes the same share of each world's time slices.  The run's own
+    ``map`` and ``sim`` are the first world, the only one evaluated.  Empty: one world."""
     frames_per_batch: int = 1024
     """Frames collected per PPO iteration (paper: 1024)."""
     sub_batch_size: int = 256
@@ -361,16 +369,31 @@ class TrainConfig:
     def _check_sections(self) -> None:
         """The part of :meth:`validate` that concerns the sections: the memory input and its team, the
         imitation section's shared keys and the ``sim`` section."""
-        if self.model.memory and self.model.architecture != "joint":
-            from fireevac.train.team_model import resolve_architecture
+        if self.model.memory and self.model.architecture not in ("joint", "generalist"):
+            from fireevac.train.networks import resolve_architecture
 
             sim = self.sim_config()
             _need(
                 resolve_architecture(self.model.architecture, sim.rescuers, sim.n_evacuees) == "joint",
                 "model.memory",
-                "model.memory is an input of the joint network only, which serves the default team (1 HLR, 1 LLR, "
-                "1 evacuee); set model.memory=false for this team",
+                "model.memory is an input of the joint and the generalist network only (the joint one serves the "
+                "default team: 1 HLR, 1 LLR, 1 evacuee); set model.memory=false or model.architecture=generalist "
+                "for this team",
             )
+        if self.worlds:
+            _need(
+                isinstance(self.worlds, list) and self.model.architecture == "generalist" and self.collector == "local",
+                "worlds",
+                "worlds (a training distribution of several worlds) needs a list, model.architecture=generalist (the "
+                "network whose weights fit every world) and collector=local",
+            )
+            from fireevac.train.worlds import world_settings
+
+            for entry in self.worlds:
+                try:
+                    world_settings(self, entry)
+                except ValueError as e:
+                    raise ConfigError(f"worlds: {e}", "worlds") from None
         _need(
             not (self.model.memory and self.warm_start == "imitation"),
             "model.memory",
@@ -569,6 +592,10 @@ declare_ranges(
         "init_scale": Range(0.01, 100, lo_open=True),
         "memory_horizon": Range(0, MAX_FRAMES, lo_open=True),
         "memory_spread": Range(0, 100),
+        "crop_size": Range(1, 1025, integer=True),
+        "global_pool": Range(1, 256, integer=True),
+        "offset_scale": Range(0, 10**6, lo_open=True),
+        "attention_heads": Range(1, MAX_WIDTH, integer=True),
     },
 )
 declare_ranges(
