@@ -168,9 +168,9 @@ def time_to_competence(name: str, records: Path = RECORDS) -> dict[str, Any]:
 
 def _ran_recipe(config: dict[str, Any], name: str) -> bool:
     """Whether a run's config is recipe ``name``'s resolved config but for the settings that only name,
-    seed or display a run (``recipes.recipe_differences``): a run of the recipe with anything else changed
+    seed or display a run (``fireevac.train.config.recipe_differences``): a run of the recipe with anything else changed
     is another recipe's."""
-    from fireevac.train.recipes import recipe_differences
+    from fireevac.train.config import recipe_differences
 
     return not recipe_differences(config, name)
 

@@ -10,9 +10,9 @@ import yaml
 from fireevac.cli import main
 from fireevac.cli.train import add_train_arguments, run_train
 from fireevac.train.checkpoint import load_checkpoint
-from fireevac.train.config import TrainConfig
+from fireevac.train.config import TrainConfig, recipe_differences
 from fireevac.train.ppo import Trainer, noise_cap, resume, schedule_progress
-from fireevac.train.recipes import RECIPES, recipe_differences, recipe_settings
+from fireevac.train.recipes import RECIPES, recipe_settings
 from tests.user_error import assert_user_error
 
 TINY = dict(

@@ -102,7 +102,7 @@ def test_ppo_fast_record_states_every_setting_in_which_its_run_left_the_fast_rec
 
     import yaml
 
-    from fireevac.train.recipes import recipe_differences
+    from fireevac.train.config import recipe_differences
 
     record = shipped_policy_path("ppo-fast").with_suffix(".md").read_text()
     run = re.search(r"record `(records/runs/[^`]+)`", record)

@@ -90,36 +90,3 @@ def recipes_help() -> str:
         sets = " ".join(f"{k}={v}" for k, v in r.settings.items())
         lines.append(textwrap.fill(sets, 100, initial_indent="      ", subsequent_indent="      "))
     return "\n".join(lines)
-
-
-RUN_LOCAL = ("name", "seed", "runs_dir", "progress", "recipe")
-"""Settings that name, seed or display a run without making it another recipe's (``recipe`` included: runs
-made before the recipes existed were given the same settings by ``--set``)."""
-
-
-def recipe_differences(config: Mapping[str, Any], name: str) -> dict[str, tuple[Any, Any]]:
-    """The dotted settings in which a run's ``config`` (its ``config.yaml`` as a dict) differs from recipe
-    ``name``'s resolved config (the defaults and the recipe), as ``{key: (run's, recipe's)}``, but for
-    :data:`RUN_LOCAL`; empty for a run of exactly the recipe.  A recipe's own setting that the config lacks
-    differs (its value ``None``); other settings a config lacks (written before they existed) and settings
-    the recipe leaves at "auto" (a run records what it resolved to) are not compared."""
-    from fireevac.train.config import TrainConfig
-
-    own = recipe_settings(name)
-    want = _flat(TrainConfig().with_overrides(own).to_dict())
-    got = _flat(config)
-    out = {k: (None, want.get(k, v)) for k, v in own.items() if k not in RUN_LOCAL and k not in got}
-    for k in want:
-        if k in got and k.split(".")[0] not in RUN_LOCAL and want[k] != "auto" and got[k] != want[k]:
-            out[k] = (got[k], want[k])
-    return out
-
-
-def _flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, Mapping) and v and k != "sim":
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = list(v) if isinstance(v, tuple) else v
-    return out
