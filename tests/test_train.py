@@ -285,6 +285,9 @@ def test_config_overrides_yaml_and_errors(tmp_path):
     assert TrainConfig(gamma=0.9).imitation_config().gamma == 0.9
     with pytest.raises(ConfigError, match="imitation.gamma follows"):
         TrainConfig().with_overrides(["imitation.gamma=0.9"])
+    with pytest.raises(ConfigError, match="imitation.verbose follows the training config's progress"):
+        TrainConfig().with_overrides(["imitation.verbose=true"])  # a setting that exists, named so
+    assert TrainConfig(progress=True).imitation_config().verbose
     with pytest.raises(ConfigError, match="imitation.dagger_round"):
         TrainConfig().with_overrides(["imitation.dagger_round=4"])
     with pytest.raises(ConfigError, match="warm_start must be"):

@@ -53,6 +53,8 @@ TEAM_KEYS = ("rescuers", "n_evacuees")
 --set n_evacuees=4``, as in every command)."""
 IMITATION_SHARED = ("seed", "gamma", "reward_scale", "map", "scenario", "torch_threads", "verbose")
 """Fields of the imitation section taken from the training config (see ``TrainConfig.imitation_config``)."""
+_SHARED_AS = {"verbose": "progress"}
+"""The training setting a shared imitation setting follows where the names differ."""
 
 
 @dataclass
@@ -404,7 +406,7 @@ class TrainConfig:
             _need(
                 getattr(self.imitation, name) == getattr(plain, name),
                 f"imitation.{name}",
-                f"imitation.{name} follows the training config's {name}; set that instead",
+                f"imitation.{name} follows the training config's {_SHARED_AS.get(name, name)}; set that instead",
             )
         _need(isinstance(self.sim, dict), "sim", f"sim must be a mapping of simulation settings, got {self.sim!r}")
         try:
@@ -427,7 +429,7 @@ class TrainConfig:
     def imitation_config(self) -> ImitationConfig:
         """The warm start's settings, with the shared ones (``IMITATION_SHARED``) taken from this config;
         ``verbose`` follows ``progress``."""
-        shared = {name: getattr(self, "progress" if name == "verbose" else name) for name in IMITATION_SHARED}
+        shared = {name: getattr(self, _SHARED_AS.get(name, name)) for name in IMITATION_SHARED}
         return dataclasses.replace(self.imitation, **shared)
 
     @property
