@@ -170,6 +170,91 @@ class RewardConfig:
     """Scale of the shaped terms; None means 1 / LLR speed."""
 
 
+@dataclass(frozen=True)
+class SensingConfig:
+    """Imperfect sensing (spec section 9, v3): per rescuer and step, what its camera reports of the
+    evacuees.  The defaults are the paper's perfect sensing (every evacuee in view is reported, at
+    its true cell, and nothing else).  The reward, the interception and the evaluation clocks
+    (first seen, time in view) stay physical: they do not depend on detection (docs/sensing.md)."""
+
+    p_detect: float = 1.0
+    """Probability that a rescuer detects an evacuee in its field of view on a cell it can see into."""
+    smoke_factor: float = 1.0
+    """Within ``smoke_radius`` cells of a burning cell the detection probability is multiplied by this."""
+    smoke_radius: float = 1.0
+    """Euclidean distance, cells, from a burning cell within which smoke lowers detection."""
+    p_false_alarm: float = 0.0
+    """Probability, per rescuer and step, of one false detection at a uniformly drawn cell of its
+    field of view that it can see into and that holds no evacuee; it looks exactly like a true one."""
+    position_noise: float = 0.0
+    """Standard deviation, cells, of the Gaussian noise on a detected evacuee's reported row and
+    column (rounded, clamped to the map, then moved to the nearest cell an evacuee may occupy)."""
+
+    @property
+    def perfect(self) -> bool:
+        """Whether the cameras are the perfect world's (``smoke_radius`` alone changes nothing)."""
+        return self.p_detect == 1 and self.smoke_factor == 1 and self.p_false_alarm == 0 and self.position_noise == 0
+
+
+EXECUTION_MODES = ("centralized", "decentralized")
+"""How the team's policy runs (:attr:`CommsConfig.execution`)."""
+
+
+@dataclass(frozen=True)
+class CommsConfig:
+    """Imperfect communication between the rescuers (spec section 9, v3).
+
+    Each rescuer sends every step one message (its position and heading, its field of view, the fire
+    it has seen and its detections) to each teammate over a directed link.  Each link is a
+    Gilbert-Elliott channel with a good and a bad state: it switches good to bad with ``p_good_bad``
+    and bad to good with ``p_bad_good`` each step, and loses a message with ``loss_good`` in the good
+    state and ``loss_bad`` in the bad one; a delivered message arrives ``delay`` steps late.
+
+    Mean loss: the channel is bad a share ``p_good_bad / (p_good_bad + p_bad_good)`` of the time
+    (its stationary distribution, which the first state of an episode is drawn from), so the mean
+    share of lost messages is
+
+        loss_good * p_bad_good / (p_good_bad + p_bad_good) + loss_bad * p_good_bad / (p_good_bad + p_bad_good)
+
+    which is ``loss_bad * p_good_bad / (p_good_bad + p_bad_good)`` for ``loss_good = 0``; the mean
+    length of a bad burst is ``1 / p_bad_good`` steps.  For example ``p_good_bad = 0.1``,
+    ``p_bad_good = 0.4``, ``loss_bad = 1`` loses 20 % of the messages in bursts of 2.5 steps on
+    average.  The defaults are the paper's perfect links."""
+
+    p_good_bad: float = 0.0
+    """Probability per step that a link in the good state switches to the bad state."""
+    p_bad_good: float = 1.0
+    """Probability per step that a link in the bad state switches back to the good state."""
+    loss_good: float = 0.0
+    """Probability that a message sent in the good state is lost."""
+    loss_bad: float = 1.0
+    """Probability that a message sent in the bad state is lost."""
+    delay: int = 0
+    """Steps a delivered message (and a command) takes to arrive."""
+    execution: str = "centralized"
+    """``"centralized"``: the controller node computes the joint action from its own view and sends
+    every other rescuer its part over the same lossy links (a rescuer whose command is lost repeats
+    its last one); ``"decentralized"``: the team policy runs once per rescuer on that rescuer's own
+    view and each rescuer applies its own part."""
+    controller: int | None = None
+    """Team index of the node that runs the centralized policy, whose view the joint interfaces
+    (Gymnasium, TorchRL, the evaluation) give; None: the team's first HLR (rescuer 0 if it has none)."""
+
+    @property
+    def perfect(self) -> bool:
+        """Whether every link setting is the perfect world's default (``execution`` and ``controller``
+        are not link settings).  A channel set to never lose a message is not ``perfect`` in this
+        sense: it runs the per-rescuer views, which then equal the shared observation."""
+        return (self.p_good_bad, self.p_bad_good, self.loss_good, self.loss_bad, self.delay) == (0.0, 1.0, 0.0, 1.0, 0)
+
+    @property
+    def mean_loss(self) -> float:
+        """The mean share of lost messages (class docstring)."""
+        switch = self.p_good_bad + self.p_bad_good
+        bad = self.p_good_bad / switch if switch > 0 else 0.0
+        return self.loss_good * (1.0 - bad) + self.loss_bad * bad
+
+
 CROWD_STARTS = ("pairs", "clustered")
 """The ways a crowd of evacuees may start (:attr:`CrowdConfig.start`)."""
 CROWD_RADIUS = 3.0
@@ -256,6 +341,10 @@ class SimConfig:
     """Where the evacuees start (each its own pair, or a clustered crowd)."""
     terrain: TerrainTable = field(default_factory=TerrainTable)
     """Accessibility and viewability per terrain and agent kind (spec section 1)."""
+    sensing: SensingConfig = field(default_factory=SensingConfig)
+    """What the rescuers' cameras report (spec section 9, v3; perfect by default)."""
+    comms: CommsConfig = field(default_factory=CommsConfig)
+    """The links between the rescuers and how the team's policy runs (spec section 9, v3; perfect by default)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.rescuers, str):  # "hlr,llr,llr", as --set rescuers=hlr,llr,llr gives it
@@ -331,6 +420,17 @@ def _validate(cfg: SimConfig) -> None:
         all(isinstance(z, tuple) and len(z) == 2 for z in cr.safe_zones),
         "crowd.safe_zones",
         f"crowd.safe_zones must be a list of (row, col) cells, e.g. [[0, 24], [24, 0]], got {cr.safe_zones!r}",
+    )
+    need(
+        cfg.comms.execution in EXECUTION_MODES,
+        "comms.execution",
+        f"comms.execution must be one of {', '.join(EXECUTION_MODES)}, got {cfg.comms.execution!r}",
+    )
+    need(
+        cfg.comms.controller is None or cfg.comms.controller < len(cfg.rescuers),
+        "comms.controller",
+        f"comms.controller must be the index of a rescuer of the team (0..{len(cfg.rescuers) - 1}) or None, "
+        f"got {cfg.comms.controller!r}",
     )
     need(
         len(cfg.fire.flammability) == 5,
@@ -419,5 +519,26 @@ declare_ranges(
     {
         **{name: Range(-MAX_WEIGHT, MAX_WEIGHT) for name in ("c0", "c1", "c2", "c3", "c_capture")},
         "alpha": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
+    },
+)
+declare_ranges(
+    SensingConfig,
+    {
+        "p_detect": Range(0, 1),
+        "smoke_factor": Range(0, 1),
+        "smoke_radius": Range(0, MAX_DISTANCE),
+        "p_false_alarm": Range(0, 1),
+        "position_noise": Range(0, MAX_DISTANCE),
+    },
+)
+declare_ranges(
+    CommsConfig,
+    {
+        "p_good_bad": Range(0, 1),
+        "p_bad_good": Range(0, 1),
+        "loss_good": Range(0, 1),
+        "loss_bad": Range(0, 1),
+        "delay": Range(0, MAX_STEPS, integer=True),
+        "controller": Range(0, 15, integer=True, optional=True),
     },
 )

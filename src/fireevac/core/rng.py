@@ -1,8 +1,10 @@
 """Random streams of the core: SplitMix64, one state word per environment and stream.
 
 An episode's seed is hashed with a stream id into the seed of each stream
-(fire, evacuee, scenario, next episode), so every stream of an episode depends
-on its seed alone and streams never share draws.
+(fire, evacuee, scenario, next episode; the sensing and the communication links
+of spec section 9), so every stream of an episode depends on its seed alone and
+streams never share draws: a run with imperfect sensing or links shares the
+fire, the evacuees and the scenario with the perfect run of the same seed.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ _M1 = np.uint64(0xBF58476D1CE4E5B9)
 _M2 = np.uint64(0x94D049BB133111EB)
 _S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
 STREAM_FIRE, STREAM_EVACUEE, STREAM_SCENARIO, STREAM_NEXT = 1, 2, 3, 4
+STREAM_SENSING, STREAM_COMMS = 5, 6
 
 
 @njit(cache=True, inline="always")
@@ -61,3 +64,22 @@ def next_episode_seed(seeds):
     for j in range(seeds.shape[0]):
         out[j] = derive_seed(seeds[j], STREAM_NEXT)
     return out
+
+
+@njit(cache=True)
+def derive_seeds(seeds, stream):
+    """:func:`derive_seed` of every seed of ``seeds`` (uint64) for one stream."""
+    out = np.empty_like(seeds)
+    for j in range(seeds.shape[0]):
+        out[j] = derive_seed(seeds[j], stream)
+    return out
+
+
+@njit(cache=True)
+def uniform_block(rng, idx, out):
+    """Fill row ``j`` of ``out`` (``(len(idx), k)`` float64) with the next ``k`` uniforms in [0, 1)
+    of stream word ``rng[idx[j]]``."""
+    for j in range(idx.shape[0]):
+        b = idx[j]
+        for q in range(out.shape[1]):
+            out[j, q] = rand_u01(rng, b)

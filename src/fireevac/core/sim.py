@@ -19,6 +19,7 @@ import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core import kernels as K
+from fireevac.core.comms import TeamChannel, channels_active, controller_index
 from fireevac.core.fire import FireModel, make_fire_model
 from fireevac.core.layout import STATE_EVACUEE_FIELDS, Layout, StateLayout
 from fireevac.core.outcome import MODE_NAMES
@@ -131,6 +132,12 @@ class Sim:
         # end of layout
         self._serial = cfg.parallel_min_batch > B
         self._actions = np.zeros((B, M, 3), dtype=np.float64)
+        self.controller = controller_index(cfg) if M else 0
+        """Team index of the node whose view the joint observation is (``comms.controller``)."""
+        self.channel: TeamChannel | None = (
+            TeamChannel(cfg, self.tables, layout.obs, B, H, W) if M and channels_active(cfg) else None
+        )
+        """The imperfect sensing and links (``core/comms.py``), None in the perfect world."""
 
     # ------------------------------------------------------------------
     _VIEWS = ("_chunk_states", "_chunk_params", "_chunk_tables")
@@ -261,6 +268,8 @@ class Sim:
         s.terminated[idx] = False
         s.truncated[idx] = False
         self._write_obs(idx)
+        if self.channel is not None:
+            self.channel.reset(s, seeds, idx, self.obs_vector, self.obs_grid)
 
     def _write_obs(self, idx: np.ndarray) -> None:
         horizon = float(self.config.obs_time_horizon or self.config.max_steps)
@@ -287,6 +296,8 @@ class Sim:
         a = self.split_joint(a) if a.ndim == 2 else self._check_actions(a)
         s = self.state
         running = ~s.done
+        if self.channel is not None:  # the commands that reach the rescuers (centralized execution)
+            a = self.channel.commands(s, a)
         K.step_kernel(0, a, self._chunk_states, self._chunk_params, self._chunk_tables)  # the agents move
         self.fire_model.spread(s.burning, running, s.rng_fire)
         K.step_kernel(1, a, self._chunk_states, self._chunk_params, self._chunk_tables)  # casualties ... the end
@@ -294,6 +305,8 @@ class Sim:
         s.terminated[~running] = False
         s.truncated[~running] = False
         self._write_obs(np.flatnonzero(running))
+        if self.channel is not None:
+            self.channel.observe(s, np.flatnonzero(running), self.obs_vector, self.obs_grid)
         ended = np.flatnonzero(running & s.done)
         res = StepResult(s.reward.copy(), s.terminated.copy(), s.truncated.copy(), ended)
         res.final_info = self._info(ended)
@@ -327,6 +340,41 @@ class Sim:
         return a
 
     # ------------------------------------------------------------------
+    @property
+    def views_differ(self) -> bool:
+        """Whether the links may give the rescuers different views (``comms`` not the perfect
+        world's): the views then carry the age of teammate data (:meth:`rescuer_view`)."""
+        return self.channel is not None and not self.config.comms.perfect
+
+    def rescuer_view(self, m: int, index: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Copies of rescuer ``m``'s view in envs ``index`` (all by default): ``vector`` and
+        ``grid`` laid out as the joint observation (its own data fresh, each teammate's as last
+        received; spec section 9), and, when :attr:`views_differ`, ``age`` ``(len, M)`` float32,
+        ``min(1, age / horizon)`` of each rescuer's data (0 for its own; the horizon of the
+        observed time).  In the perfect world every view is the joint observation."""
+        if isinstance(m, bool) or not isinstance(m, int | np.integer) or not 0 <= m < self.M:
+            raise ValueError(f"rescuer index must be an integer in [0, {self.M}), got {m!r}")
+        i = slice(None) if index is None else self._env_index(index, "index")
+        ch = self.channel
+        if ch is None:
+            return {"vector": self.obs_vector[i].copy(), "grid": self.obs_grid[i].copy()}
+        out = {"vector": ch.view_vector[i, m].copy(), "grid": ch.view_grid[i, m].copy()}
+        if self.views_differ:
+            out["age"] = self.age_feature(ch.view_age[i, m])
+        return out
+
+    def age_feature(self, age: np.ndarray) -> np.ndarray:
+        """Ages in steps as the observation holds them, ``min(1, age / horizon)`` float32."""
+        horizon = float(self.config.obs_time_horizon or self.config.max_steps)
+        return np.minimum(1.0, age / horizon).astype(np.float32)
+
+    def channel_stats(self, index: np.ndarray | None = None) -> dict[str, np.ndarray] | None:
+        """The current episodes' link and sensing counts (``TeamChannel.episode_stats``), None in
+        the perfect world."""
+        if self.channel is None:
+            return None
+        return self.channel.episode_stats(slice(None) if index is None else self._env_index(index, "index"))
+
     def info(self, index: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Hidden truth for evaluation (copies), for envs ``index`` (all by default)."""
         return self._info(slice(None) if index is None else self._env_index(index, "index"))

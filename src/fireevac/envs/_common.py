@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from gymnasium import logger
+from gymnasium import logger, spaces
 
 from fireevac.config import SimConfig
 from fireevac.core.outcome import MODE_NAMES, OUTCOME_NAMES
@@ -60,8 +60,31 @@ def render(sim: Sim, render_mode: str | None, b: int = 0) -> np.ndarray | None:
 
 
 def single_obs(sim: Sim) -> dict[str, np.ndarray]:
-    """Copy of the observation of env 0 (the core overwrites its buffers every step)."""
-    return {"vector": sim.obs_vector[0].copy(), "grid": sim.obs_grid[0].copy()}
+    """Copy of the joint observation of env 0 (the core overwrites its buffers every step): the
+    controller node's view (spec section 9), with its ``age`` entry when the links degrade."""
+    obs = {"vector": sim.obs_vector[0].copy(), "grid": sim.obs_grid[0].copy()}
+    if sim.views_differ:
+        obs["age"] = sim.age_feature(sim.channel.view_age[0, sim.controller])
+    return obs
+
+
+def rescuer_obs(sim: Sim, m: int) -> dict[str, np.ndarray]:
+    """Copy of rescuer ``m``'s own view in env 0 (``Sim.rescuer_view``): the joint observation in
+    the perfect world."""
+    return {k: v[0] for k, v in sim.rescuer_view(m, np.array([0])).items()}
+
+
+def view_space(sim: Sim) -> spaces.Dict:
+    """Observation space of one view: ``Dict(vector, grid)`` of ``fireevac.envs.spaces``, with an
+    ``age`` ``Box(0, 1, (M,))`` entry when the links degrade (``Sim.views_differ``): the age of each
+    rescuer's data in the view, ``min(1, steps / horizon)``.  The vector and grid are laid out the
+    same in every configuration, so a policy trained in the perfect world reads a degraded view."""
+    from fireevac.envs.spaces import observation_space
+
+    space = observation_space(sim)
+    if sim.views_differ:
+        space = spaces.Dict({**space.spaces, "age": spaces.Box(0.0, 1.0, shape=(sim.M,), dtype=np.float32)})
+    return space
 
 
 def single_info(sim: Sim, names: bool = False) -> dict[str, Any]:

@@ -14,7 +14,7 @@ import numpy as np
 
 from fireevac.core.sim import Sim
 from fireevac.envs import _common as C
-from fireevac.envs.spaces import action_component_names, joint_action_space, observation_space
+from fireevac.envs.spaces import action_component_names, joint_action_space
 from fireevac.world.maps import CityMap
 from fireevac.world.scenario import Scenario
 
@@ -26,7 +26,9 @@ class JointEnv(gym.Env):
     """The whole rescuer team as one Gymnasium agent (spec sections 4 and 5).
 
     Observation: ``Dict({"vector", "grid"})``, the team's shared observation
-    (see ``fireevac.envs.spaces``); always a copy.
+    (see ``fireevac.envs.spaces``); always a copy.  With imperfect links (``comms__*``, spec
+    section 9) it is the view of the node that runs the centralized policy (``comms__controller``,
+    default the HLR), with an ``age`` entry: the age of each rescuer's data in that view.
 
     Action: the joint vector in physical units, every rescuer's action in the
     order of ``config.rescuers`` (default D = 5: HLR r, theta; LLR r, theta, psi).
@@ -58,7 +60,7 @@ class JointEnv(gym.Env):
         self.info_names = bool(info_names)
         """Whether ``info`` also holds ``outcome_name`` and ``mode_name`` (strings)."""
         self.sim: Sim = C.make_sim(1, map, scenario, config)
-        self.observation_space = observation_space(self.sim)
+        self.observation_space = C.view_space(self.sim)
         self.action_space = joint_action_space(self.sim)
         self._names = action_component_names(self.sim)
         self._started = False

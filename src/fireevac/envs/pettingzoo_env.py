@@ -16,7 +16,6 @@ from fireevac.envs.spaces import (
     ACTION_COMPONENTS,
     action_slices,
     agent_names,
-    observation_space,
     rescuer_action_space,
     state_space,
 )
@@ -34,7 +33,10 @@ class FireEvacParallelEnv(ParallelEnv):
     :class:`fireevac.envs.JointEnv` concatenates them in this order.
 
     Observation: the same ``Dict({"vector", "grid"})`` for every agent (each
-    agent gets its own copy); see ``fireevac.envs.spaces``.
+    agent gets its own copy); see ``fireevac.envs.spaces``.  With imperfect sensing or links
+    (``sensing__*``, ``comms__*``, spec section 9) each agent gets its own view: its own data
+    fresh, its teammates' as last received, and, when the links degrade, an ``age`` entry (the
+    age of each rescuer's data, ``min(1, steps / horizon)``).
 
     Action: per agent a ``Box`` in physical units, HLR ``(r, theta)``, LLR
     ``(r, theta, psi)`` with ``r`` in [0, R] and angles in [-pi, pi].
@@ -95,7 +97,7 @@ class FireEvacParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._kinds = dict(zip(self.possible_agents, kinds, strict=True))
         self._slices = dict(zip(self.possible_agents, action_slices(self.sim), strict=True))
-        self._obs_spaces = {a: observation_space(self.sim) for a in self.possible_agents}
+        self._obs_spaces = {a: C.view_space(self.sim) for a in self.possible_agents}
         self._act_spaces = {a: rescuer_action_space(self.sim, m) for m, a in enumerate(self.possible_agents)}
         self.observation_spaces = self._obs_spaces
         self.action_spaces = self._act_spaces
@@ -174,7 +176,7 @@ class FireEvacParallelEnv(ParallelEnv):
         )
 
     def _observations(self) -> dict[str, dict[str, np.ndarray]]:
-        return {a: C.single_obs(self.sim) for a in self.possible_agents}
+        return {a: C.rescuer_obs(self.sim, m) for m, a in enumerate(self.possible_agents)}
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         info = C.single_info(self.sim, self.info_names)
