@@ -138,14 +138,6 @@ class TeamChannel:
         self.last_ok = np.ones((B, M, M), dtype=np.bool_)
         self.last_cmd_ok = np.ones((B, M), dtype=np.bool_)
         self._nearest = None
-        offs = []
-        rad = float(cfg.sensing.smoke_radius)
-        R_ = int(math.floor(rad))
-        for dr in range(-R_, R_ + 1):
-            for dc in range(-R_, R_ + 1):
-                if dr * dr + dc * dc <= rad * rad + 1e-9:
-                    offs.append((dr, dc))
-        self._smoke_offsets = np.array(offs, dtype=np.int64).reshape(-1, 2)
         kinds, terrain = tables.kinds, tables.terrain.ravel()
         self._sees = tables.sees_into[kinds][:, terrain] if M else np.zeros((0, cells), dtype=np.bool_)  # (M, cells)
 
@@ -319,15 +311,13 @@ class TeamChannel:
         return det
 
     def _smoky(self, burning: np.ndarray, pos: np.ndarray) -> np.ndarray:
-        """Whether a burning cell lies within ``smoke_radius`` of each evacuee, ``(n, N)``."""
-        H, W = self.H, self.W
+        """Whether a burning cell lies within ``smoke_radius`` (Euclidean) of each evacuee, ``(n, N)``."""
+        rows, cols = np.divmod(np.arange(self.H * self.W), self.W)
+        r2 = float(self.sensing.smoke_radius) ** 2 + 1e-9
         out = np.zeros(pos.shape[:2], dtype=np.bool_)
-        rows = np.arange(burning.shape[0])[:, None]
-        for dr, dc in self._smoke_offsets:
-            r, c = pos[..., 0] + dr, pos[..., 1] + dc
-            inside = (r >= 0) & (r < H) & (c >= 0) & (c < W)
-            flat = np.where(inside, r * W + c, 0)
-            out |= inside & burning[rows, flat]
+        for j in range(pos.shape[1]):  # one evacuee at a time: (n, cells) distances
+            d2 = (rows - pos[:, j, :1]) ** 2 + (cols - pos[:, j, 1:]) ** 2
+            out[:, j] = (burning & (d2 <= r2)).any(axis=1)
         return out
 
     def _nearest_evacuee_cells(self) -> np.ndarray:
@@ -341,7 +331,7 @@ class TeamChannel:
         count: bool,
     ) -> None:  # fmt: skip
         """Add each rescuer's false report (module docstring, step 1) to ``det`` in place."""
-        n, M, W = len(idx), self.M, self.W
+        n, W = len(idx), self.W
         occupied = np.zeros((n, self.H * W), dtype=np.bool_)
         pos = S.evac_pos[idx]
         np.put_along_axis(occupied, pos[..., 0] * W + pos[..., 1], True, axis=1)
@@ -402,7 +392,8 @@ class TeamChannel:
         any), ``commands_lost`` and ``false_reports``."""
         with np.errstate(invalid="ignore", divide="ignore"):
             rate = np.where(self.sent[index] > 0, self.delivered[index] / np.maximum(self.sent[index], 1), np.nan)
-            age = np.where(self.age_count[index] > 0, self.age_sum[index] / np.maximum(self.age_count[index], 1), np.nan)
+            count = self.age_count[index]
+            age = np.where(count > 0, self.age_sum[index] / np.maximum(count, 1), np.nan)
         return {
             "delivery_rate": rate,
             "mean_teammate_age": age,

@@ -1,0 +1,198 @@
+"""Imperfect sensing and communication in the core (spec section 9): the perfect world is today's,
+every degradation does what the spec says, and a degraded run shares the perfect run's world."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fireevac.config import SimConfig
+from fireevac.core.layout import EVACUEE_FIELDS
+from fireevac.core.sim import Sim
+
+PERFECT = {
+    "sensing__p_detect": 1.0, "sensing__smoke_factor": 1.0, "sensing__smoke_radius": 1.0,
+    "sensing__p_false_alarm": 0.0, "sensing__position_noise": 0.0, "comms__p_good_bad": 0.0,
+    "comms__p_bad_good": 1.0, "comms__loss_good": 0.0, "comms__loss_bad": 1.0, "comms__delay": 0,
+    "comms__execution": "centralized",
+}  # fmt: skip
+LOSSLESS = {"comms__p_good_bad": 0.5, "comms__p_bad_good": 0.5, "comms__loss_bad": 0.0}
+"""Links that switch state but never lose a message: the per-rescuer views are built, and must equal."""
+
+
+def _sim(B: int = 16, **kw) -> Sim:
+    return Sim(B, config=SimConfig.from_kwargs(**kw))
+
+
+def _run(sim: Sim, steps: int, seed: int = 3, action_seed: int = 0, record=None) -> list[dict[str, np.ndarray]]:
+    """Step ``sim`` with random actions of its own generator; the observation and truth of each step."""
+    rng = np.random.default_rng(action_seed)
+    sim.reset(seed)
+    out = []
+    for _ in range(steps):
+        a = rng.uniform(sim.action_low, sim.action_high, size=(sim.num_envs, len(sim.action_low)))
+        sim.step(a, auto_reset=False)
+        snap = {
+            "vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy(), "evac_pos": sim.state.evac_pos.copy(),
+            "burning": sim.state.burning.copy(), "in_view": sim.state.in_view.copy(),
+            "resc_pos": sim.state.resc_pos.copy(), "done": sim.state.done.copy(),
+        }  # fmt: skip
+        if record is not None:
+            snap.update(record(sim))
+        out.append(snap)
+    return out
+
+
+def _live(run: list[dict[str, np.ndarray]]) -> np.ndarray:
+    """``(T, B)``: whether each env was still running at each step (frozen afterwards)."""
+    done = np.array([r["done"] for r in run])
+    return np.concatenate([np.ones_like(done[:1]), ~done[:-1]])
+
+
+def _same(a: list[dict[str, np.ndarray]], b: list[dict[str, np.ndarray]], keys=None) -> None:
+    for x, y in zip(a, b, strict=True):
+        for k in keys or x:
+            np.testing.assert_array_equal(x[k], y[k], err_msg=k)
+
+
+def test_explicit_perfect_values_run_as_the_defaults() -> None:
+    default, explicit = _sim(), _sim(**PERFECT)
+    assert explicit.channel is None
+    _same(_run(default, 40), _run(explicit, 40))
+
+
+def test_lossless_links_give_every_rescuer_the_shared_observation() -> None:
+    """With links that deliver everything on time, every view is today's observation and the run is today's."""
+    sim = _sim(rescuers=("hlr", "llr", "llr"), n_evacuees=2, **LOSSLESS)
+    assert sim.channel is not None
+
+    def views(s: Sim) -> dict[str, np.ndarray]:
+        return {"views_v": s.channel.view_vector.copy(), "views_g": s.channel.view_grid.copy()}
+
+    got = _run(sim, 40, record=views)
+    want = _run(_sim(rescuers=("hlr", "llr", "llr"), n_evacuees=2), 40)
+    _same(got, want, keys=("vector", "grid", "evac_pos", "burning", "resc_pos"))
+    for g in got:
+        for m in range(3):
+            np.testing.assert_array_equal(g["views_v"][:, m], g["vector"])
+            np.testing.assert_array_equal(g["views_g"][:, m], g["grid"])
+
+
+def test_degraded_run_shares_fire_evacuees_and_scenario_with_the_perfect_run() -> None:
+    """Rescuers that stay put (r = 0): nothing the team does differs, so the world must not."""
+    field = {"sensing__p_detect": 0.5, "sensing__p_false_alarm": 0.2, "sensing__position_noise": 1.0,
+             "comms__p_good_bad": 0.3, "comms__p_bad_good": 0.3, "comms__delay": 2}  # fmt: skip
+    results = []
+    for kw in ({}, field):
+        sim = _sim(**kw)
+        sim.reset(11)
+        start = sim.info()
+        steps = []
+        for _ in range(30):
+            sim.step(np.zeros((sim.num_envs, len(sim.action_low))), auto_reset=False)
+            steps.append((sim.state.burning.copy(), sim.state.evac_pos.copy(), sim.state.resc_pos.copy()))
+        results.append((start, steps))
+    (s0, a), (s1, b) = results
+    for k in ("evacuee_pos", "safe_zone", "fire_origin"):
+        np.testing.assert_array_equal(s0[k], s1[k], err_msg=k)
+    for x, y in zip(a, b, strict=True):
+        for u, v in zip(x, y, strict=True):
+            np.testing.assert_array_equal(u, v)
+
+
+def _solo_reports(steps: int = 100, B: int = 128, **kw) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A lone HLR (its view is its own reports): per env and step the true in-view flag, the reported
+    flag, the reported and the true evacuee cells."""
+    sim = _sim(B, rescuers=("hlr",), hlr__fov_radius=8, **kw)
+    L = sim.layout.obs
+    H, W = sim.city.shape
+    e = L.evacuee_block.start
+    vis = EVACUEE_FIELDS.index("visible")
+
+    def grab(s: Sim) -> dict[str, np.ndarray]:
+        v = s.obs_vector
+        return {"reported": v[:, e + vis] > 0, "rc": np.rint(v[:, e + 1 : e + 3] * [H - 1, W - 1]).astype(int)}
+
+    run = _run(sim, steps, seed=5, record=grab)
+    live = _live(run)  # steps after an episode ended hold its frozen last observation
+    truth = np.array([r["in_view"][:, 0] for r in run])[live]
+    reported = np.array([r["reported"] for r in run])[live]
+    rc = np.array([r["rc"] for r in run])[live]
+    pos = np.array([r["evac_pos"][:, 0] for r in run])[live]
+    return truth, reported, rc, pos
+
+
+def test_missed_detections_at_about_one_minus_p_detect() -> None:
+    truth, reported, rc, pos = _solo_reports(sensing__p_detect=0.6)
+    assert truth.sum() > 500
+    rate = reported[truth].mean()
+    assert 0.55 < rate < 0.65, rate
+    np.testing.assert_array_equal(rc[truth & reported], pos[truth & reported])  # no noise: the true cell
+    assert not reported[~truth].any()  # no false alarms
+
+
+def test_perfect_detection_reports_every_evacuee_in_view() -> None:
+    truth, reported, _, _ = _solo_reports(comms__p_good_bad=0.5, comms__loss_bad=0.0)
+    np.testing.assert_array_equal(truth, reported)
+
+
+def test_false_alarms_appear_at_about_their_rate_where_no_evacuee_is() -> None:
+    truth, reported, rc, pos = _solo_reports(sensing__p_false_alarm=0.2)
+    assert (~truth).sum() > 1000
+    rate = reported[~truth].mean()
+    assert 0.16 < rate < 0.24, rate  # a field of view with no free viewable cell draws none
+    false = ~truth & reported
+    assert (rc[false] != pos[false]).any(axis=1).all()  # never at the evacuee's cell
+
+
+def test_position_noise_spreads_reports_by_about_its_standard_deviation() -> None:
+    truth, reported, rc, pos = _solo_reports(sensing__position_noise=1.0)
+    err = (rc - pos)[truth]
+    assert len(err) > 500
+    rms = np.sqrt((err.astype(float) ** 2).mean())
+    assert 0.7 < rms < 1.4, rms  # rounding and moving to a cell an evacuee may occupy blur it
+    assert (err != 0).any(axis=1).mean() > 0.4
+
+
+def test_gilbert_elliott_loss_matches_its_stationary_mean_and_comes_in_bursts() -> None:
+    kw = {"comms__p_good_bad": 0.1, "comms__p_bad_good": 0.4, "comms__loss_bad": 1.0, "max_steps": 200}
+    sim = _sim(64, **kw)
+    assert sim.config.comms.mean_loss == pytest.approx(0.2)
+    run = _run(sim, 200, record=lambda s: {"ok": s.channel.last_ok[:, 0, 1].copy()})
+    ok = np.array([r["ok"] for r in run])  # (T, B): the HLR's message to the LLR
+    live = _live(run)
+    lost = ~ok[live]
+    assert 0.17 < lost.mean() < 0.23, lost.mean()
+    # bursts: a lost message is followed by another with probability 1 - p_bad_good = 0.6, not 0.2
+    both = live[1:] & live[:-1]
+    follow = (~ok[1:] & ~ok[:-1] & both).sum() / (~ok[:-1] & both).sum()
+    assert 0.5 < follow < 0.7, follow
+    stats = sim.channel_stats()
+    assert 0.77 < np.nanmean(stats["delivery_rate"]) < 0.83
+
+
+def test_delay_shifts_teammate_data_by_that_many_steps() -> None:
+    k = 2
+
+    def views(s: Sim) -> dict[str, np.ndarray]:
+        return {"views_v": s.channel.view_vector.copy(), "age": s.channel.view_age.copy(), "t": s.state.t.copy()}
+
+    sim = _sim(8, comms__delay=k, max_steps=30)
+    run = _run(sim, 30, record=views)
+    blk = sim.layout.obs.rescuer_block
+    llr = slice(blk.start + 4, blk.start + 8)
+    for t in range(k + 1, 30):
+        running = run[t]["t"] == t + 1  # not ended yet
+        got = run[t]["views_v"][running, 0, llr]  # the HLR's view of the LLR at step t + 1
+        sent = run[t - k]["views_v"][running, 1, llr]  # what the LLR knew of itself k steps earlier
+        np.testing.assert_array_equal(got, sent)
+        assert (run[t]["age"][running, 0, 1] == k).all()
+        assert (run[t]["age"][running, 0, 0] == 0).all()
+
+
+def test_smoke_hides_evacuees_near_fire() -> None:
+    truth_clear, rep_clear, _, _ = _solo_reports(sensing__smoke_factor=1.0)
+    truth, reported, _, _ = _solo_reports(sensing__smoke_factor=0.0, sensing__smoke_radius=200.0)
+    np.testing.assert_array_equal(truth, truth_clear)
+    assert rep_clear[truth_clear].all()
+    assert not reported.any()  # the fire burns from the first step: everything is in its smoke
