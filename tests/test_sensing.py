@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from user_error import assert_user_error
 
+from fireevac.cli import main
 from fireevac.config import SimConfig
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
@@ -196,3 +198,27 @@ def test_smoke_hides_evacuees_near_fire() -> None:
     np.testing.assert_array_equal(truth, truth_clear)
     assert rep_clear[truth_clear].all()
     assert not reported.any()  # the fire burns from the first step: everything is in its smoke
+
+
+# ----------------------------------------------------------------------------
+# bad values, refused up front
+# ----------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("setting", "needle"),
+    [
+        ("sensing.p_detect=1.5", "sensing.p_detect must be a finite number in [0, 1]"),
+        ("sensing.p_false_alarm=-0.1", "sensing.p_false_alarm must be a finite number in [0, 1]"),
+        ("sensing.smoke_factor=2", "sensing.smoke_factor must be a finite number in [0, 1]"),
+        ("comms.loss_bad=1.01", "comms.loss_bad must be a finite number in [0, 1]"),
+        ("comms.p_good_bad=-1", "comms.p_good_bad must be a finite number in [0, 1]"),
+        ("comms.delay=-1", "comms.delay must be an integer >= 0"),
+        ("comms.delay=1.5", "comms.delay must be an integer"),
+        ("sensing.position_noise=-0.5", "sensing.position_noise must be a finite number"),
+        ("comms.execution=anarchic", "comms.execution must be one of centralized, decentralized, got 'anarchic'"),
+        ("comms.controller=5", "comms.controller must be the index of a rescuer of the team (0..1)"),
+    ],
+)
+@pytest.mark.parametrize("command", ["evaluate", "simulate"])
+def test_bad_sensing_and_comms_values_are_refused_with_exit_2(command: str, setting: str, needle: str, capsys) -> None:
+    assert main([command, "--policy", "random", "--set", setting]) == 2
+    assert_user_error(2, capsys.readouterr().err, needle)
