@@ -3,14 +3,18 @@ every degradation does what the spec says, and a degraded run shares the perfect
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
+from pettingzoo.test import parallel_api_test
 from user_error import assert_user_error
 
 from fireevac.cli import main
 from fireevac.config import SimConfig
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
+from fireevac.envs import JointEnv, parallel_env
 
 PERFECT = {
     "sensing__p_detect": 1.0, "sensing__smoke_factor": 1.0, "sensing__smoke_radius": 1.0,
@@ -222,3 +226,69 @@ def test_smoke_hides_evacuees_near_fire() -> None:
 def test_bad_sensing_and_comms_values_are_refused_with_exit_2(command: str, setting: str, needle: str, capsys) -> None:
     assert main([command, "--policy", "random", "--set", setting]) == 2
     assert_user_error(2, capsys.readouterr().err, needle)
+
+
+# ----------------------------------------------------------------------------
+# views in the interfaces
+# ----------------------------------------------------------------------------
+FIELD = {"sensing__p_detect": 0.7, "sensing__p_false_alarm": 0.1, "sensing__position_noise": 0.5,
+         "comms__p_good_bad": 0.2, "comms__p_bad_good": 0.4, "comms__delay": 1}  # fmt: skip
+"""Every degradation at once."""
+
+
+@pytest.mark.parametrize("config", [FIELD, {**FIELD, "rescuers": ("hlr", "llr", "llr"), "n_evacuees": 2}])
+def test_parallel_api_passes_with_degraded_sensing_and_links(config: dict) -> None:
+    env = parallel_env(**config)
+    with warnings.catch_warnings(record=True) as record:
+        warnings.simplefilter("always")
+        parallel_api_test(env, num_cycles=60)
+    assert [str(w.message) for w in record] == []
+
+
+def test_each_agent_gets_its_own_view_with_the_age_of_teammate_data() -> None:
+    env = parallel_env(**FIELD)
+    obs, _ = env.reset(seed=2)
+    assert set(obs["hlr"]) == {"vector", "grid", "age"}
+    differ = False
+    for _ in range(30):
+        if not env.agents:
+            break
+        obs, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
+        if not env.agents:
+            break
+        for m, a in enumerate(env.possible_agents):
+            assert obs[a]["age"][m] == 0  # its own data is fresh
+            assert env.observation_space(a).contains(obs[a])
+        differ |= not np.array_equal(obs["hlr"]["vector"], obs["llr"]["vector"])
+    assert differ
+
+
+def test_under_perfect_links_every_agent_view_is_the_joint_observation() -> None:
+    """Default spaces and keys are kept: no age entry where the links are perfect."""
+    pz, joint = parallel_env(), JointEnv()
+    assert set(pz.observation_space("hlr").spaces) == {"vector", "grid"}
+    o, _ = pz.reset(seed=4)
+    j, _ = joint.reset(seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        for a in pz.possible_agents:
+            assert set(o[a]) == {"vector", "grid"}
+            np.testing.assert_array_equal(o[a]["vector"], j["vector"])
+            np.testing.assert_array_equal(o[a]["grid"], j["grid"])
+        acts = {a: rng.uniform(pz.action_space(a).low, pz.action_space(a).high) for a in pz.possible_agents}
+        o, *_ = pz.step(acts)
+        j, *_ = joint.step(np.concatenate([acts[a] for a in pz.possible_agents]))
+        if not pz.agents:
+            break
+
+
+def test_joint_view_is_the_controller_nodes_view() -> None:
+    for controller in (None, 1):
+        kw = {**FIELD} if controller is None else {**FIELD, "comms__controller": controller}
+        env = JointEnv(**kw)
+        obs, _ = env.reset(seed=1)
+        for _ in range(10):
+            obs, *_ = env.step(env.action_space.sample())
+        m = 0 if controller is None else controller  # the HLR is rescuer 0
+        np.testing.assert_array_equal(obs["vector"], env.sim.channel.view_vector[0, m])
+        assert obs["age"][m] == 0 and env.observation_space.contains(obs)

@@ -12,7 +12,8 @@ on the envs flagged in ``"_reset"``.
 
 Keys (spec section 5, the POMDP seen by the rescuer team):
 
-- ``("observation", "vector")`` float32 ``[B, 4M+5N+1]``;
+- ``("observation", "vector")`` float32 ``[B, 4M+5N+1]`` (with imperfect sensing or links,
+  spec section 9, the view of the node that runs the centralized policy, ``comms.controller``);
 - ``("observation", "grid")`` uint8 ``[B, 4+M+1, H, W]``: the core's 0/1
   masks as they are (a quarter of the memory of floats in a collected batch;
   the network converts them);
@@ -33,7 +34,9 @@ Keys of :class:`TorchMultiAgentEnv`: one group per rescuer kind of the team, ``"
 team order:
 
 - ``(group, "observation", "vector")`` float32 ``[B, n, V]`` and ``(group, "observation",
-  "grid")`` uint8 ``[B, n, C, H, W]``: the team's shared observation, repeated per agent;
+  "grid")`` uint8 ``[B, n, C, H, W]``: the team's shared observation, repeated per agent (with
+  imperfect sensing or links, spec section 9, each agent's own view; the TorchRL views carry
+  no age entry: the ages are in ``Sim.channel.view_age``);
 - ``(group, "action")`` float32 ``[B, n, 2]`` (HLR ``r, theta``) or ``[B, n, 3]`` (LLR
   ``r, theta, psi``), physical units;
 - ``("next", group, "reward")`` float32 ``[B, n, 1]``: the team reward, the same for each agent;
@@ -307,12 +310,19 @@ class TorchMultiAgentEnv(_SimEnvBase):
             "is_init": torch.from_numpy(is_init.reshape(B, 1)),
             "info": TensorDict(self.info_tensors(), batch_size=[B]),
         }
+        ch = self.sim.channel
         for g, ms in self._members.items():
             n = len(ms)
-            per_agent = {
-                "vector": vector.unsqueeze(1).expand(B, n, *vector.shape[1:]).clone(),
-                "grid": grid.unsqueeze(1).expand(B, n, *grid.shape[1:]).clone(),
-            }
+            if ch is not None:  # each rescuer's own view (spec section 9)
+                per_agent = {
+                    "vector": torch.from_numpy(ch.view_vector[:, ms].copy()),
+                    "grid": torch.from_numpy(ch.view_grid[:, ms].copy()),
+                }
+            else:
+                per_agent = {
+                    "vector": vector.unsqueeze(1).expand(B, n, *vector.shape[1:]).clone(),
+                    "grid": grid.unsqueeze(1).expand(B, n, *grid.shape[1:]).clone(),
+                }
             out[g] = TensorDict({"observation": TensorDict(per_agent, batch_size=[B, n])}, batch_size=[B, n])
         return TensorDict(out, batch_size=[B], device=self.device)
 
