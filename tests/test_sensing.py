@@ -15,6 +15,9 @@ from fireevac.config import SimConfig
 from fireevac.core.layout import EVACUEE_FIELDS
 from fireevac.core.sim import Sim
 from fireevac.envs import JointEnv, parallel_env
+from fireevac.policies.base import DecentralizedTeam
+from fireevac.policies.registry import make_policy
+from fireevac.rollout import rollout
 
 PERFECT = {
     "sensing__p_detect": 1.0, "sensing__smoke_factor": 1.0, "sensing__smoke_radius": 1.0,
@@ -292,3 +295,63 @@ def test_joint_view_is_the_controller_nodes_view() -> None:
         m = 0 if controller is None else controller  # the HLR is rescuer 0
         np.testing.assert_array_equal(obs["vector"], env.sim.channel.view_vector[0, m])
         assert obs["age"][m] == 0 and env.observation_space.contains(obs)
+
+
+# ----------------------------------------------------------------------------
+# execution
+# ----------------------------------------------------------------------------
+def test_centralized_rescuer_whose_commands_are_all_lost_repeats_its_last_one() -> None:
+    """Links always bad and losing everything: the LLR never hears the HLR, so it keeps its start
+    command (stay, keep heading) while the HLR, the controller, acts at once."""
+    sim = _sim(8, comms__p_good_bad=1.0, comms__p_bad_good=0.0)
+    run = _run(sim, 15)
+    first = _sim(8)
+    first.reset(3)
+    for r in run:
+        np.testing.assert_array_equal(r["resc_pos"][:, 1], first.state.resc_pos[:, 1])
+    assert any((r["resc_pos"][:, 0] != first.state.resc_pos[:, 0]).any() for r in run)
+    assert (sim.channel_stats()["commands_lost"] > 0).all()
+
+
+def test_centralized_commands_arrive_delay_steps_late() -> None:
+    """Delay 1, nothing lost: the LLR carries out at step t the command of step t - 1 (at the first
+    step: stay, keep its heading); the HLR, the controller, its own at once."""
+    sim = _sim(4, comms__delay=1)
+    rng = np.random.default_rng(1)
+    acts = rng.uniform(sim.action_low, sim.action_high, size=(12, 4, len(sim.action_low)))
+    sim.reset(7)
+    heading = sim.state.resc_heading[:, 1].copy()
+    for t in range(12):
+        running = ~sim.state.done
+        sim.step(acts[t], auto_reset=False)
+        applied = sim.channel.last_cmd[running]
+        stay = np.stack([0 * heading, 0 * heading, heading], axis=1)
+        want = sim.split_joint(acts[t - 1])[:, 1] if t else stay
+        np.testing.assert_allclose(applied[:, 1], want[running])
+        np.testing.assert_allclose(applied[:, 0], sim.split_joint(acts[t])[running, 0])
+
+
+@pytest.mark.parametrize("team", [("hlr", "llr"), ("hlr", "llr", "llr")])
+def test_decentralized_scripted_team_under_perfect_links_acts_as_centralized(team: tuple) -> None:
+    results = []
+    for execution in ("centralized", "decentralized"):
+        sim = _sim(6, rescuers=team, comms__execution=execution)
+        policy = make_policy("scripted", sim)
+        assert isinstance(policy, DecentralizedTeam) == (execution == "decentralized")
+        sim.reset(9)
+        rollout(sim, policy, max_steps=40)
+        results.append((sim.state.resc_pos.copy(), sim.info()["outcome"]))
+    np.testing.assert_array_equal(results[0][0], results[1][0])
+    np.testing.assert_array_equal(results[0][1], results[1][1])
+
+
+@pytest.mark.parametrize(("policy", "team"), [("scripted", ("hlr", "llr", "llr")), ("trained", ("hlr", "llr"))])
+@pytest.mark.parametrize("execution", ["centralized", "decentralized"])
+def test_every_execution_mode_runs_degraded(policy: str, team: tuple, execution: str) -> None:
+    sim = _sim(4, rescuers=team, comms__execution=execution, **FIELD)
+    team_policy = make_policy(policy, sim)
+    sim.reset(1)
+    steps = rollout(sim, team_policy, max_steps=30)
+    assert steps == 30 or sim.state.done.all()
+    stats = sim.channel_stats()
+    assert ((stats["delivery_rate"] > 0) & (stats["delivery_rate"] < 1)).any()

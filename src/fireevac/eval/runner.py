@@ -46,7 +46,7 @@ from fireevac.eval.scenarios import (
     radius_value,
     scenario_config,
 )
-from fireevac.policies.base import TeamPolicy
+from fireevac.policies.base import TeamPolicy, for_execution
 from fireevac.policies.registry import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
 from fireevac.rollout import Step, rollout
 from fireevac.settings import MAX_DISTANCE, MAX_SEED, MAX_STEPS, Range, check_numbers, declare_ranges
@@ -245,7 +245,10 @@ def run_condition(
         B = hi - lo
         if sim is None or sim.num_envs != B:
             sim = Sim(B, map=map, scenario=scenario, config=config)
-            team = policy(sim) if callable(policy) else make_policy(policy, sim, seed=policy_seed)
+            if callable(policy):
+                team = for_execution(sim, lambda s=sim: policy(s))
+            else:
+                team = make_policy(policy, sim, seed=policy_seed)
         _run_batch(sim, team, seeds[lo:hi], out, lo, progress=progress, record_seeds=record_seeds,
                    record_meta=record_meta)  # fmt: skip
     return out

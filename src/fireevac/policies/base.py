@@ -16,6 +16,7 @@ probabilities over the cells).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -59,3 +60,48 @@ class NoRescuers:
 
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
         return np.zeros((obs["vector"].shape[0], 0), dtype=np.float32)
+
+
+class DecentralizedTeam:
+    """Decentralized execution (``comms.execution = "decentralized"``, spec section 9): one copy of
+    the team policy per rescuer, each acting on that rescuer's own view (``Sim.rescuer_view``: its
+    own data fresh, its teammates' as last received, with their age) and contributing only its own
+    rescuer's part of the joint action.  Each copy keeps its own memory (a scripted belief, a
+    recurrent state), as a policy running on that rescuer would.  The ``obs`` handed to :meth:`act`
+    (the controller's view) is not read.  Under perfect links every view is the shared observation,
+    so a deterministic policy acts as it does centralized."""
+
+    def __init__(self, sim: Sim, members: list[TeamPolicy]):
+        if len(members) != sim.M:
+            raise ValueError(f"decentralized execution needs one policy per rescuer ({sim.M}), got {len(members)}")
+        self.sim, self.members = sim, list(members)
+        self.name = getattr(self.members[0], "name", "team")
+        self._slices = sim.layout.action_slices
+
+    def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
+        """Every rescuer's part, from its own copy of the policy on its own view."""
+        out = None
+        for m, team in enumerate(self.members):
+            a = np.asarray(team.act(self.sim.rescuer_view(m), first))
+            if out is None:
+                out = np.array(a, copy=True)
+            out[:, self._slices[m]] = a[:, self._slices[m]]
+        return out
+
+    def replay_extras(self, b: int) -> dict:
+        """The controller node's copy's extras (the replay's belief), each rescuer's under ``"members"``."""
+        own = [getattr(t, "replay_extras", lambda _b: {})(b) for t in self.members]
+        return {**own[self.sim.controller], "members": own}
+
+    def __getattr__(self, name: str):
+        if name == "members":  # not set yet (a copy being built): no recursion
+            raise AttributeError(name)
+        return getattr(self.members[0], name)
+
+
+def for_execution(sim: Sim, build: Callable[[], TeamPolicy]) -> TeamPolicy:
+    """The team ``build()`` makes, run as ``sim.config.comms.execution`` says: one policy acting on
+    the controller node's view (centralized), or a :class:`DecentralizedTeam` of ``sim.M`` copies."""
+    if sim.config.comms.execution == "decentralized" and sim.M > 1:
+        return DecentralizedTeam(sim, [build() for _ in range(sim.M)])
+    return build()

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from fireevac.core.sim import Sim
-from fireevac.policies.base import NoRescuers, RandomTeam, TeamPolicy
+from fireevac.policies.base import NoRescuers, RandomTeam, TeamPolicy, for_execution
 from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam
 
 POLICY_NAMES: dict[str, str] = {
@@ -175,8 +175,14 @@ def check_policy(spec: str) -> None:
 
 
 def make_policy(spec: str, sim: Sim, seed: int = 0) -> TeamPolicy:
-    """Build the policy ``spec`` for ``sim``; ``seed`` seeds a policy's own randomness."""
+    """Build the policy ``spec`` for ``sim``; ``seed`` seeds a policy's own randomness.  With
+    ``comms.execution = "decentralized"`` it is one copy per rescuer, each on its own view
+    (:func:`~fireevac.policies.base.for_execution`)."""
     check_policy(spec)
+    return for_execution(sim, lambda: _build_policy(spec, sim, seed))
+
+
+def _build_policy(spec: str, sim: Sim, seed: int) -> TeamPolicy:
     if spec == "none":
         return NoRescuers(sim)
     if sim.M == 0:
