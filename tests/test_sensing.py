@@ -3,6 +3,7 @@ every degradation does what the spec says, and a degraded run shares the perfect
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
@@ -355,3 +356,18 @@ def test_every_execution_mode_runs_degraded(policy: str, team: tuple, execution:
     assert steps == 30 or sim.state.done.all()
     stats = sim.channel_stats()
     assert ((stats["delivery_rate"] > 0) & (stats["delivery_rate"] < 1)).any()
+
+
+# ----------------------------------------------------------------------------
+# reported
+# ----------------------------------------------------------------------------
+def test_evaluate_json_adds_delivery_rate_and_teammate_age_only_when_degraded(capsys) -> None:
+    args = ["evaluate", "--policy", "scripted", "--episodes", "3", "--json", "--no-progress", "--set", "max_steps=30"]
+    assert main(args) == 0
+    plain = json.loads(capsys.readouterr().out)
+    assert "delivery_rate" not in plain and "mean_teammate_age" not in plain
+    lossy = ["comms.p_good_bad=0.25", "comms.p_bad_good=0.25", "comms.delay=1"]  # half the messages lost
+    assert main([*args, *lossy]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert 0.2 < obj["delivery_rate"]["mean"] < 0.8 and obj["delivery_rate"]["n"] == 3
+    assert obj["mean_teammate_age"]["mean"] > 1  # at least the delay

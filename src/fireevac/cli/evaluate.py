@@ -258,7 +258,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             lines.append(f"wrote {path} (replay of {steps} steps)")
     if args.json:
         obj = json_summary(s, policy=args.policy, env=args.env, radius=radius, episodes=args.episodes, seed=args.seed,
-                           crowd=cell.crowd)  # fmt: skip
+                           crowd=cell.crowd, links=cell.links)  # fmt: skip
         print(json.dumps(obj, indent=2, allow_nan=False))
         for line in lines:
             print(line, file=sys.stderr)
@@ -269,6 +269,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
     )
     print(table1_row_text(cell))
     print(summary_text(s, cell.horizon))
+    if cell.links:
+        lk = cell.links
+        print(f"links: delivery rate {_st(lk['delivery_rate'], 100, ' %')}, mean age of teammate data "
+              f"{_st(lk['mean_teammate_age'], unit=' steps')}, commands lost per episode {_st(lk['commands_lost'])}, "
+              f"false detections per episode {_st(lk['false_reports'])}")  # fmt: skip
     for line in lines:
         print(line)
     return 0

@@ -333,6 +333,21 @@ JSON_EXTRAS = ("panic_ratio_median", "percent_improvement_median")
 """Plain numbers of ``evaluate --json`` after the metrics (medians; null where undefined)."""
 
 
+LINK_METRICS = ("delivery_rate", "mean_teammate_age")
+"""The link metrics of ``evaluate --json`` with imperfect sensing or links (spec section 9)."""
+LINK_FIELDS = (*LINK_METRICS, "commands_lost", "false_reports")
+"""The per-episode link counts the runner keeps (``ConditionResult.links``)."""
+
+
+def link_summary(rescue: ConditionResult) -> dict[str, Stat]:
+    """The rescue condition's :data:`LINK_FIELDS` as mean +- se over its episodes: the share of
+    teammate messages delivered, the mean age in steps of teammate data in the views, the
+    commands lost and the false detections per episode; empty in the perfect world."""
+    if not rescue.links:
+        return {}
+    return {k: mean_se(None if np.isnan(v) else float(v) for v in rescue.links[k]) for k in LINK_FIELDS}
+
+
 def json_summary(
     summary: dict[str, Any],
     *,
@@ -342,12 +357,14 @@ def json_summary(
     episodes: int,
     seed: int,
     crowd: dict[str, Any] | None = None,
+    links: dict[str, Stat] | None = None,
 ) -> dict:
     """The ``evaluate --json`` object: exactly policy, env, radius (a number or ``"all"``),
     episodes, seed, every metric of :data:`STAT_METRICS` as ``{"mean", "se", "n"}``, then
     :data:`JSON_EXTRAS`; with ``crowd`` (:func:`crowd_summary`), then each of :data:`CROWD_METRICS`
     as ``{"mean", "se", "n"}``, ``evacuees`` (N) and ``time_to_safety`` (a list of N
-    ``{"mean", "se", "n"}``, one per evacuee)."""
+    ``{"mean", "se", "n"}``, one per evacuee); with ``links`` (:func:`link_summary`, imperfect
+    sensing or links), then each of :data:`LINK_FIELDS` as ``{"mean", "se", "n"}``."""
     obj: dict[str, Any] = {"policy": policy, "env": env, "radius": radius_value(check_radius(radius)),
                            "episodes": episodes, "seed": seed}  # fmt: skip
     for m in STAT_METRICS:
@@ -359,6 +376,8 @@ def json_summary(
             obj[m] = crowd[m].to_dict()
         obj["evacuees"] = crowd["evacuees"]
         obj["time_to_safety"] = [st.to_dict() for st in crowd["time_to_safety"]]
+    for k, st in (links or {}).items():
+        obj[k] = st.to_dict()
     return obj
 
 

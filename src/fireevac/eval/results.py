@@ -45,6 +45,10 @@ class ConditionResult:
     """Every evacuee's results (the fields above are evacuee 0's): ``capture_step``,
     ``safe_step``, ``mode``, ``first_seen``, ``hazard_time`` (E, N), ``start`` and ``safe_zone``
     (E, N, 2) cells, ``in_view`` (E, T + 1, N); empty where the runner did not record them."""
+    links: dict[str, np.ndarray] = field(default_factory=dict)
+    """With imperfect sensing or links (spec section 9), per episode: ``delivery_rate`` (teammate
+    messages delivered / sent) and ``mean_teammate_age`` (steps, the mean age of teammate data in
+    the views), ``commands_lost`` and ``false_reports``; empty in the perfect world."""
 
     def __len__(self) -> int:
         return len(self.seeds)
@@ -77,6 +81,9 @@ class CellResult:
     summary: dict = field(default_factory=dict)
     crowd: dict = field(default_factory=dict)
     """The crowd metrics of the rescue condition, any N (:func:`fireevac.eval.metrics.crowd_summary`)."""
+    links: dict = field(default_factory=dict)
+    """The rescue condition's link metrics (:func:`fireevac.eval.metrics.link_summary`); empty in
+    the perfect world."""
 
     @property
     def pair_radius(self) -> float:

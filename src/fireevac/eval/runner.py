@@ -33,7 +33,16 @@ import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core.sim import Sim
-from fireevac.eval.metrics import Stat, crowd_summary, episode_records, fate, panic_statistics, summarize
+from fireevac.eval.metrics import (
+    LINK_FIELDS,
+    Stat,
+    crowd_summary,
+    episode_records,
+    fate,
+    link_summary,
+    panic_statistics,
+    summarize,
+)
 from fireevac.eval.results import CellResult, ConditionResult
 from fireevac.eval.scenarios import (
     RADIUS_ALL,
@@ -178,6 +187,12 @@ def _run_batch(
             progress(len(step.result.final_index))
 
     k = rollout(sim, acting, on_step=record)
+    stats = sim.channel_stats()
+    if stats is not None:
+        for name in LINK_FIELDS:
+            if name not in out.links:
+                out.links[name] = np.full(len(out), np.nan)
+            out.links[name][lo:hi] = stats[name]
     out.replays.update({seed: rec.to_dict() for seed, rec in recorders.items()})
     pos[:, k + 1 :] = pos[:, k : k + 1]
     if progress is not None and not s.done.all():
@@ -327,6 +342,7 @@ def evaluate_cell(
         cell.summary = summarize(cell.records)
     if "rescue" in results:
         cell.crowd = crowd_summary(results["rescue"], t_max=t_max)
+        cell.links = link_summary(results["rescue"])
     return cell
 
 
