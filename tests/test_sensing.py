@@ -371,3 +371,59 @@ def test_evaluate_json_adds_delivery_rate_and_teammate_age_only_when_degraded(ca
     obj = json.loads(capsys.readouterr().out)
     assert 0.2 < obj["delivery_rate"]["mean"] < 0.8 and obj["delivery_rate"]["n"] == 3
     assert obj["mean_teammate_age"]["mean"] > 1  # at least the delay
+
+
+# ----------------------------------------------------------------------------
+# the scripted team copes
+# ----------------------------------------------------------------------------
+def _belief_steps(cope: bool, **kw) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per step of a scripted episode batch: the cells the observation's fields of view can detect in,
+    the reported flag of the evacuee, and the belief after the team's update, per env."""
+    from fireevac.policies.scripted import ScriptedConfig, ScriptedTeam
+
+    sim = _sim(6, **kw)
+    team = ScriptedTeam(sim, ScriptedConfig(cope=cope))
+    L = sim.layout.obs
+    out = []
+
+    def on_step(step) -> None:
+        fov = team._looked(step.obs["grid"])
+        seen = step.obs["vector"][:, L.evacuee_block.start] > 0
+        belief = np.stack([team.replay_extras(b)["belief"] for b in range(sim.num_envs)])
+        out.append((fov, seen, belief, step.running))
+
+    sim.reset(21)
+    rollout(sim, team, max_steps=25, on_step=on_step)
+    return out
+
+
+def test_coping_team_keeps_belief_on_an_empty_view_when_detection_can_miss() -> None:
+    kept = {}
+    for cope in (False, True):
+        mass = np.array([
+            belief[b][fov[b]].sum()
+            for fov, seen, belief, running in _belief_steps(cope, sensing__p_detect=0.5)
+            for b in np.flatnonzero(~seen & running)
+        ])  # fmt: skip
+        kept[cope] = (mass > 0.05).mean()  # steps that keep some belief on the cells just looked at
+    assert kept[False] < 0.1 < 0.5 < kept[True], kept  # v2 zeroes it (but where its belief ran empty)
+
+
+def test_coping_team_does_not_take_a_report_for_certain_when_false_alarms_happen() -> None:
+    for cope in (False, True):
+        top = [belief[b].max() for _, seen, belief, running in _belief_steps(cope, sensing__p_false_alarm=0.2)
+               for b in np.flatnonzero(seen & running)]  # fmt: skip
+        assert len(top) > 5
+        if cope:
+            assert max(top) < 0.95  # some belief stays off the reported cell
+        else:
+            assert min(top) > 0.99  # everyone to the reported cell
+
+
+def test_scripted_team_copes_only_where_sensing_or_links_are_imperfect() -> None:
+    from fireevac.policies.scripted import ScriptedTeam
+
+    assert not ScriptedTeam(_sim(1)).cope
+    assert not ScriptedTeam(_sim(1, **PERFECT)).cope
+    assert ScriptedTeam(_sim(1, sensing__p_detect=0.9)).cope
+    assert ScriptedTeam(_sim(1, comms__delay=1)).cope

@@ -221,6 +221,16 @@ class ScriptedConfig:
     strike_slack: float = 1e-6
     """The LLR goes straight for the evacuee's cell when its path there is at
     most speed * sqrt(2) + slack long (reachable this step)."""
+    cope: bool | None = None
+    """Whether the belief treats reports as evidence, not truth (imperfect sensing or links, spec
+    section 9): an empty view lowers the belief there by ``1 - p_detect`` instead of zeroing it, a
+    report moves only the share of particles that it is true (``p_detect / (p_detect +
+    p_false_alarm)``) to its cell, spread by the position noise, and a report repeated unchanged
+    (possibly stale teammate data) moves half of that.  None: when the simulation's sensing or
+    links are not the perfect world's (the perfect world keeps the v2 team exactly)."""
+    stale_share: float = 0.5
+    """With ``cope``, the share of a fresh report's particle move that a report repeated unchanged
+    from the step before gets."""
 
     def __post_init__(self) -> None:
         check_numbers(self, sep=".")  # the ranges declared below the class
@@ -248,6 +258,7 @@ declare_ranges(
         "lookahead": Range(0, 1000, integer=True),
         "lookahead_particles": Range(1, 65536, integer=True),
         "strike_slack": Range(0, MAX_DISTANCE),
+        "stale_share": Range(0, 1),
     },
 )
 
@@ -483,6 +494,10 @@ class ScriptedTeam:
         self._heap_vals = np.zeros(8 * n + 8, dtype=np.int64)
         # the core's line-of-sight table (vision.los_table) for the LLR's camera
         self._sight = los_table(scfg.llr.fov_radius, (H, W))
+        sens = scfg.sensing
+        self.cope = not (sens.perfect and scfg.comms.perfect) if self.cfg.cope is None else bool(self.cfg.cope)
+        """Whether the belief copes with imperfect sensing and links (``ScriptedConfig.cope``)."""
+        self.sensing = sens
         self._build_evacuee_model()
         self._build_llr_tables(sim)
         self._alloc(self.B)
@@ -603,6 +618,7 @@ class ScriptedTeam:
         self.escort = np.full((B, len(self.llr_ids)), -1, dtype=np.int64)
         self.last_goals = np.zeros((B, len(self.kinds)), dtype=np.int64)
         self.last_llr_mode = np.zeros((B, len(self.llr_ids)), dtype=np.int8)
+        self.last_report = np.zeros((T, len(EVACUEE_FIELDS)), dtype=np.float32)
 
     def reset(self, index: np.ndarray | None = None) -> None:
         """Forget everything for envs ``index`` (all by default); the next
@@ -611,6 +627,7 @@ class ScriptedTeam:
         tr = slice(None) if index is None else self._tracks(np.atleast_1d(np.asarray(index)))
         self.t[tr] = 0
         self.possible[tr] = False
+        self.last_report[tr] = 0.0
         self.hlr_target[i] = -1
         self.llr_target[i] = -1
         self.rescued[i] = False
@@ -729,25 +746,10 @@ class ScriptedTeam:
         # correct: what the rescuers saw this step
         looked = self._per_track(self._looked(grid))
         seen, evac_cell = self._sighting(vec)
-        self.possible &= self.acc_evac[None, :] & ~fire & ~looked
-        s = np.flatnonzero(seen)
-        if len(s):
-            self.possible[s] = False
-            self.possible[s, evac_cell[s]] = True
-        w = self.possible[allb[:, None], self.p_cell].astype(np.float64)
-        if len(s):
-            # a sighting: everyone to the evacuee's cell, safe zones weighted by heading
-            self.p_cell[s] = evac_cell[s, None]
-            ev = self.evacuee_field
-            head = np.arctan2(vec[:, ev["sin"]].reshape(-1)[s], vec[:, ev["cos"]].reshape(-1)[s])
-            ang = np.arctan2(
-                self.vopt_y[self.p_goal[s], evac_cell[s, None]], self.vopt_x[self.p_goal[s], evac_cell[s, None]]
-            )
-            moving = (
-                self.vopt_x[self.p_goal[s], evac_cell[s, None]] ** 2
-                + self.vopt_y[self.p_goal[s], evac_cell[s, None]] ** 2
-            ) > 0
-            w[s] = np.where(moving, np.exp(self.cfg.heading_sharpness * (np.cos(head[:, None] - ang) - 1.0)), 1.0)
+        if self.cope:
+            w = self._weigh_reports(vec, looked, fire, fire_env, seen, evac_cell)
+        else:
+            w = self._weigh_sightings(vec, looked, fire, seen, evac_cell)
         # resample (systematic), with a few particles redrawn over the possible set
         tot = w.sum(1)
         lost = tot <= 0
@@ -772,6 +774,89 @@ class ScriptedTeam:
             self.p_goal[rows, slots] = self._sample_goals(cells, ur[:, :nre])
             self.p_herd[rows, slots] = (ur[:, nre : 2 * nre] * 2.0 - 1.0) * math.pi
             self.p_panic[rows, slots] = self.p_panic[rj].mean(1, keepdims=True)
+
+    def _weigh_sightings(self, vec, looked, fire, seen, evac_cell) -> np.ndarray:
+        """The perfect world's correction: the evacuee is nowhere in view unless seen, and exactly
+        where it is seen.  Returns each particle's weight ``(T, P)``."""
+        allb = np.arange(self.T)
+        self.possible &= self.acc_evac[None, :] & ~fire & ~looked
+        s = np.flatnonzero(seen)
+        if len(s):
+            self.possible[s] = False
+            self.possible[s, evac_cell[s]] = True
+        w = self.possible[allb[:, None], self.p_cell].astype(np.float64)
+        if len(s):
+            # a sighting: everyone to the evacuee's cell, safe zones weighted by heading
+            self.p_cell[s] = evac_cell[s, None]
+            ev = self.evacuee_field
+            head = np.arctan2(vec[:, ev["sin"]].reshape(-1)[s], vec[:, ev["cos"]].reshape(-1)[s])
+            ang = np.arctan2(
+                self.vopt_y[self.p_goal[s], evac_cell[s, None]], self.vopt_x[self.p_goal[s], evac_cell[s, None]]
+            )
+            moving = (
+                self.vopt_x[self.p_goal[s], evac_cell[s, None]] ** 2
+                + self.vopt_y[self.p_goal[s], evac_cell[s, None]] ** 2
+            ) > 0
+            w[s] = np.where(moving, np.exp(self.cfg.heading_sharpness * (np.cos(head[:, None] - ang) - 1.0)), 1.0)
+        return w
+
+    def _heading_weights(self, vec, s, cells) -> np.ndarray:
+        """Goal weights of the particles of tracks ``s`` at ``cells`` from the reported heading."""
+        ev = self.evacuee_field
+        head = np.arctan2(vec[:, ev["sin"]].reshape(-1)[s], vec[:, ev["cos"]].reshape(-1)[s])
+        vx, vy = self.vopt_x[self.p_goal[s], cells], self.vopt_y[self.p_goal[s], cells]
+        moving = vx**2 + vy**2 > 0
+        return np.where(
+            moving, np.exp(self.cfg.heading_sharpness * (np.cos(head[:, None] - np.arctan2(vy, vx)) - 1.0)), 1.0
+        )
+
+    def _weigh_reports(self, vec, looked, fire, fire_env, seen, evac_cell) -> np.ndarray:
+        """The correction under imperfect sensing and links (``ScriptedConfig.cope``): a view
+        without a report lowers the belief there by the miss probability, a report moves the share
+        of particles that it is true to its cell (spread by the position noise), less for a report
+        repeated unchanged.  Returns each particle's weight ``(T, P)``."""
+        T, P, H, W = self.T, self.P, self.H, self.W
+        sc, allb = self.sensing, np.arange(T)
+        self.possible &= self.acc_evac[None, :] & ~fire
+        p_cell = np.full((T, self.n), sc.p_detect, dtype=np.float64)
+        if sc.smoke_factor != 1.0:
+            k = int(math.ceil(sc.smoke_radius))
+            smoky = _box_sum(fire_env.reshape(-1, H, W).astype(np.float64), k).reshape(-1, self.n) > 0
+            p_cell = np.where(self._per_track(smoky), p_cell * sc.smoke_factor, p_cell)
+        miss = np.where(looked, 1.0 - p_cell, 1.0)
+        w = self.possible[allb[:, None], self.p_cell] * np.take_along_axis(miss, self.p_cell, axis=1)
+        record = np.zeros((T, len(EVACUEE_FIELDS)), dtype=np.float32)
+        for j, f in enumerate(EVACUEE_FIELDS):
+            record[:, j] = vec[:, self.evacuee_field[f]].reshape(-1)
+        repeated = seen & (record == self.last_report).all(axis=1)
+        self.last_report[:] = np.where(seen[:, None], record, 0.0)
+        s = np.flatnonzero(seen)
+        if len(s) == 0:
+            return w
+        q = sc.p_detect / (sc.p_detect + sc.p_false_alarm) if sc.p_detect + sc.p_false_alarm > 0 else 1.0
+        q = np.where(repeated[s], q * self.cfg.stale_share, q)
+        u = self._uniform(s, 41, 3 * P)
+        jump = u[:, :P] < q[:, None]
+        cells = np.broadcast_to(evac_cell[s, None], (len(s), P))
+        if sc.position_noise > 0:
+            z = np.sqrt(-2.0 * np.log(1.0 - u[:, P : 2 * P])) * sc.position_noise
+            ang = 2.0 * math.pi * u[:, 2 * P :]
+            r = np.clip(np.rint(self.rows[cells] + z * np.cos(ang)), 0, H - 1).astype(np.int64)
+            c = np.clip(np.rint(self.cols[cells] + z * np.sin(ang)), 0, W - 1).astype(np.int64)
+            cand = r * W + c
+            cells = np.where(self.acc_evac[cand], cand, cells)
+        self.p_cell[s] = np.where(jump, cells, self.p_cell[s])
+        self.possible[s[:, None], cells] = True
+        hw = self._heading_weights(vec, s, self.p_cell[s])
+        ws = w[s]
+        # the jumped share keeps its mass q, the rest 1 - q: each part normalised to its mean
+        mj = np.where(jump, hw, 0.0)
+        mo = np.where(jump, 0.0, ws)
+        nj, no = mj.sum(1, keepdims=True), mo.sum(1, keepdims=True)
+        w[s] = np.where(nj > 0, mj / np.maximum(nj, 1e-300), 0.0) * jump.sum(1, keepdims=True) + np.where(
+            no > 0, mo / np.maximum(no, 1e-300), 0.0
+        ) * (~jump).sum(1, keepdims=True)
+        return w
 
     def _belief(self, cells: np.ndarray) -> np.ndarray:
         """(k, n) share of particles per cell, for k rows of particles."""
