@@ -427,3 +427,36 @@ def test_scripted_team_copes_only_where_sensing_or_links_are_imperfect() -> None
     assert not ScriptedTeam(_sim(1, **PERFECT)).cope
     assert ScriptedTeam(_sim(1, sensing__p_detect=0.9)).cope
     assert ScriptedTeam(_sim(1, comms__delay=1)).cope
+
+
+# ----------------------------------------------------------------------------
+# the robustness study
+# ----------------------------------------------------------------------------
+def test_robustness_study_writes_a_row_per_policy_and_setting(tmp_path, capsys) -> None:
+    from fireevac.eval.robustness import CSV_COLUMNS, SETTINGS
+
+    out = tmp_path / "study"
+    args = ["robustness-study", "--out", str(out), "--episodes", "2", "--policies", "scripted", "--no-progress"]
+    assert main(args) == 0
+    text = capsys.readouterr().out
+    assert "| scripted | loss 30 % |" in text and "| scripted | field |" in text
+    lines = (out / "robustness_study.csv").read_text().splitlines()
+    assert lines[0] == ",".join(CSV_COLUMNS)
+    assert len(lines) == 1 + len(SETTINGS)
+    assert (out / "robustness_study.png").stat().st_size > 1000
+    assert (out / "robustness_study.md").read_text().startswith("Robustness study: Env-I, 2 episodes")
+
+
+def test_robustness_study_loss_levels_have_their_mean_loss() -> None:
+    from fireevac.eval.robustness import SETTINGS
+
+    losses = {label: SimConfig.from_kwargs(**{k.replace(".", "__"): v for k, v in kw.items()}).comms.mean_loss
+              for _, label, kw in SETTINGS}  # fmt: skip
+    assert losses["perfect"] == 0.0
+    for pct in (10, 30, 50):
+        assert losses[f"loss {pct} %"] == pytest.approx(pct / 100)
+
+
+def test_robustness_study_refuses_an_unknown_policy_with_exit_2(tmp_path, capsys) -> None:
+    assert main(["robustness-study", "--out", str(tmp_path / "s"), "--policies", "scripted,nonsense"]) == 2
+    assert_user_error(2, capsys.readouterr().err, "nonsense")

@@ -336,6 +336,16 @@ register_command(
     "against team size into --out.",
 )
 register_command(
+    "robustness-study",
+    "win rate, capture time and rescued share of the rescuer teams under imperfect sensing and links",
+    "fireevac.eval.robustness:add_robustness_study_arguments",
+    "fireevac.eval.robustness:run_robustness_study",
+    description="Run the rescue condition for each policy under the perfect world, each degradation of sensing "
+    "and communication alone (missed detections, false alarms, bursty link loss, delay, position noise) and a "
+    "combined field setting, on the same seeds, and write a table (CSV, Markdown) and a figure of the win rate "
+    "with standard errors into --out.",
+)
+register_command(
     "verify",
     "run the evacuation model's verification tests (ISO 20414, NIST TN 1822, RiMEA) and report pass or fail",
     "fireevac.cli.verify:add_verify_arguments",
