@@ -460,3 +460,26 @@ def test_robustness_study_loss_levels_have_their_mean_loss() -> None:
 def test_robustness_study_refuses_an_unknown_policy_with_exit_2(tmp_path, capsys) -> None:
     assert main(["robustness-study", "--out", str(tmp_path / "s"), "--policies", "scripted,nonsense"]) == 2
     assert_user_error(2, capsys.readouterr().err, "nonsense")
+
+
+# ----------------------------------------------------------------------------
+# replays
+# ----------------------------------------------------------------------------
+def test_replay_records_each_rescuers_view_and_the_lost_messages(tmp_path, capsys) -> None:
+    from fireevac.render.replay import load_replay
+
+    lossy = ["comms.p_good_bad=0.3", "comms.p_bad_good=0.3", "comms.delay=1", "sensing.p_false_alarm=0.2"]
+    for name, extra in (("perfect", []), ("lossy", lossy)):
+        args = ["simulate", "--policy", "scripted", "--no-progress", "--out", str(tmp_path / f"{name}.gif"),
+                "--record", str(tmp_path / f"{name}.json")]  # fmt: skip
+        assert main([*args, "--set", "max_steps=30", *extra]) == 0
+        assert main(["replay", str(tmp_path / f"{name}.json"), "--out", str(tmp_path / f"{name}.html")]) == 0
+    capsys.readouterr()
+    assert all("view" not in r for f in load_replay(tmp_path / "perfect.json")["frames"] for r in f["rescuers"])
+    frames = load_replay(tmp_path / "lossy.json")["frames"]
+    views = [r["view"] for f in frames for r in f["rescuers"]]
+    assert len(views) == 2 * len(frames)
+    assert any(v["lost_to"] for v in views) and any(v["command_lost"] for v in views)
+    assert any(max(v["age"]) >= 1 for v in views)
+    assert frames[3]["rescuers"][0]["view"]["age"][0] == 0  # its own data is fresh
+    assert "message lost to" in (tmp_path / "lossy.html").read_text()

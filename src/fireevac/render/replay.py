@@ -264,10 +264,38 @@ class ReplayRecorder:
             ],
             "policy": None,
         }
+        if sim.channel is not None:
+            for m, view in enumerate(self._views()):
+                frame["rescuers"][m]["view"] = view
         self._burning, self._seen = burning.copy(), seen.copy()
         self.frames.append(frame)
         if s.done[b]:
             self.done = True
+
+    def _views(self) -> list[dict[str, Any]]:
+        """Each rescuer's view with imperfect sensing or links (spec section 9): the evacuee cells
+        it holds as reported (None where none), the age of each rescuer's data in it (steps), the
+        teammates its message of this step was lost to, and whether its command was lost."""
+        sim, b, ch = self.sim, self.b, self.sim.channel
+        L, H, W = sim.layout.obs, sim.H, sim.W
+        out = []
+        for m in range(sim.M):
+            vec = ch.view_vector[b, m]
+            reported = []
+            for e in range(sim.N):
+                i = L.evacuee_offset(e)
+                if vec[i] > 0:
+                    r, c = round(float(vec[i + 1]) * (H - 1)), round(float(vec[i + 2]) * (W - 1))
+                    reported.append(int(r * W + c))
+                else:
+                    reported.append(None)
+            out.append({
+                "reported": reported,
+                "age": [int(a) for a in ch.view_age[b, m]],
+                "lost_to": [int(u) for u in np.flatnonzero(~ch.last_ok[b, m])],
+                "command_lost": not bool(ch.last_cmd_ok[b, m]),
+            })  # fmt: skip
+        return out
 
     def _encode_extras(self, extras: dict[str, Any]) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -408,7 +436,16 @@ REPLAY_SCHEMA: dict[str, Any] = _obj(
                                 "escort": _int(-1, "last_evacuee"),
                                 "path": _list(_CELL_INDEX, null=True),
                                 "target": _int(0, "last_cell", null=True),
-                            }
+                                "view": _obj(
+                                    {
+                                        "reported": _list(_int(0, "last_cell", null=True), "evacuees"),
+                                        "age": _list(_int(0), "rescuers"),
+                                        "lost_to": _list(_int(0, "last_rescuer")),
+                                        "command_lost": _BOOL,
+                                    }
+                                ),
+                            },
+                            optional=["view"],
                         ),
                         "rescuers",
                     ),
@@ -467,7 +504,7 @@ def _bounds(data: dict[str, Any]) -> dict[str, int]:
     M = len(data["rescuers"]) if isinstance(data.get("rescuers"), list) else 0
     N = len(data["evacuees"]) if isinstance(data.get("evacuees"), list) else 0
     return {"height": H, "last_row": H - 1, "last_col": W - 1, "cells": H * W, "last_cell": H * W - 1,
-            "rescuers": M, "evacuees": N, "last_evacuee": N - 1}  # fmt: skip
+            "rescuers": M, "evacuees": N, "last_evacuee": N - 1, "last_rescuer": M - 1}  # fmt: skip
 
 
 def _check_value(spec: dict[str, Any], value: Any, bounds: dict[str, int], where: str) -> None:
