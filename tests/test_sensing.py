@@ -483,3 +483,16 @@ def test_replay_records_each_rescuers_view_and_the_lost_messages(tmp_path, capsy
     assert any(max(v["age"]) >= 1 for v in views)
     assert frames[3]["rescuers"][0]["view"]["age"][0] == 0  # its own data is fresh
     assert "message lost to" in (tmp_path / "lossy.html").read_text()
+
+
+def test_torchrl_multi_agent_view_gives_each_rescuer_its_own_view() -> None:
+    from fireevac.envs.torchrl_env import TorchMultiAgentEnv
+
+    env = TorchMultiAgentEnv(num_envs=3, seed=0, **FIELD)
+    td = env.reset()
+    for _ in range(6):
+        td = env.rand_step(td)
+        td = td["next"]
+    ch = env.sim.channel
+    np.testing.assert_array_equal(td["hlr", "observation", "vector"][:, 0].numpy(), ch.view_vector[:, 0])
+    np.testing.assert_array_equal(td["llr", "observation", "vector"][:, 0].numpy(), ch.view_vector[:, 1])

@@ -89,9 +89,9 @@ class DecentralizedTeam:
         return out
 
     def replay_extras(self, b: int) -> dict:
-        """The controller node's copy's extras (the replay's belief), each rescuer's under ``"members"``."""
-        own = [getattr(t, "replay_extras", lambda _b: {})(b) for t in self.members]
-        return {**own[self.sim.controller], "members": own}
+        """The extras of the controller node's copy (the replay's belief is that rescuer's)."""
+        extras_of = getattr(self.members[self.sim.controller], "replay_extras", None)
+        return extras_of(b) if callable(extras_of) else {}
 
     def __getattr__(self, name: str):
         if name == "members":  # not set yet (a copy being built): no recursion
