@@ -224,7 +224,7 @@ def plot_study(rows: list[dict[str, Any]], path: Path, config: RobustnessStudyCo
 
     settings = list(dict.fromkeys(r["setting"] for r in rows))
     policies = list(dict.fromkeys(r["policy"] for r in rows))
-    fig = Figure(figsize=(max(8.0, 0.75 * len(settings) * max(1, len(policies)) / 2 + 4), 4.6))
+    fig = Figure(figsize=(min(16.0, max(8.0, 0.2 * len(settings) * len(policies) + 2.0)), 4.6))
     ax = fig.subplots()
     width = 0.8 / max(1, len(policies))
     x = np.arange(len(settings))
