@@ -45,8 +45,12 @@ class Step:
 
 
 def observation(sim: Sim) -> dict[str, np.ndarray]:
-    """Copies of the shared observation of every env (what a policy is given)."""
-    return {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
+    """Copies of the shared observation of every env (what a policy is given): with imperfect
+    links, the controller node's view with its ``age`` entry (``Sim.rescuer_view``)."""
+    obs = {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
+    if sim.views_differ:
+        obs["age"] = sim.age_feature(sim.channel.view_age[:, sim.controller])
+    return obs
 
 
 def rollout(

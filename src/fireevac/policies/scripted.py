@@ -225,12 +225,12 @@ class ScriptedConfig:
     """Whether the belief treats reports as evidence, not truth (imperfect sensing or links, spec
     section 9): an empty view lowers the belief there by ``1 - p_detect`` instead of zeroing it, a
     report moves only the share of particles that it is true (``p_detect / (p_detect +
-    p_false_alarm)``) to its cell, spread by the position noise, and a report repeated unchanged
-    (possibly stale teammate data) moves half of that.  None: when the simulation's sensing or
+    p_false_alarm)``) to its cell, spread by the position noise, and a report outside every field
+    of view whose data is fresh in the view (a teammate's, as old as its data) moves
+    ``stale_share`` of that.  None: when the simulation's sensing or
     links are not the perfect world's (the perfect world keeps the v2 team exactly)."""
     stale_share: float = 0.5
-    """With ``cope``, the share of a fresh report's particle move that a report repeated unchanged
-    from the step before gets."""
+    """With ``cope``, the share of a fresh report's particle move that a stale report gets."""
 
     def __post_init__(self) -> None:
         check_numbers(self, sep=".")  # the ranges declared below the class
@@ -515,6 +515,7 @@ class ScriptedTeam:
         self.fire_channel = obs.fire_channel
         self.fov_channels_hlr = [obs.fov_channel(m) for m in self.hlr_ids]
         self.fov_channels_llr = [obs.fov_channel(m) for m in self.llr_ids]
+        self.fov_channel = [obs.fov_channel(m) for m in range(len(kinds))]
         self.rescuer_rows = [obs.rescuer_index(m, "row") for m in range(len(kinds))]
         self.rescuer_cols = [obs.rescuer_index(m, "col") for m in range(len(kinds))]
         self.evacuee_field = {f: np.array([obs.evacuee_index(e, f) for e in range(N)]) for f in EVACUEE_FIELDS}
@@ -618,7 +619,6 @@ class ScriptedTeam:
         self.escort = np.full((B, len(self.llr_ids)), -1, dtype=np.int64)
         self.last_goals = np.zeros((B, len(self.kinds)), dtype=np.int64)
         self.last_llr_mode = np.zeros((B, len(self.llr_ids)), dtype=np.int8)
-        self.last_report = np.zeros((T, len(EVACUEE_FIELDS)), dtype=np.float32)
 
     def reset(self, index: np.ndarray | None = None) -> None:
         """Forget everything for envs ``index`` (all by default); the next
@@ -627,7 +627,6 @@ class ScriptedTeam:
         tr = slice(None) if index is None else self._tracks(np.atleast_1d(np.asarray(index)))
         self.t[tr] = 0
         self.possible[tr] = False
-        self.last_report[tr] = 0.0
         self.hlr_target[i] = -1
         self.llr_target[i] = -1
         self.rescued[i] = False
@@ -721,7 +720,9 @@ class ScriptedTeam:
             looked |= grid[:, ch].reshape(B, n).astype(np.bool_) & self.view_llr
         return looked
 
-    def _update_belief(self, vec: np.ndarray, grid: np.ndarray, first: np.ndarray) -> None:
+    def _update_belief(
+        self, vec: np.ndarray, grid: np.ndarray, first: np.ndarray, age: np.ndarray | None = None
+    ) -> None:
         B, n, P, H, W = self.B, self.n, self.P, self.H, self.W
         T = self.T
         allb = np.arange(T)
@@ -747,7 +748,8 @@ class ScriptedTeam:
         looked = self._per_track(self._looked(grid))
         seen, evac_cell = self._sighting(vec)
         if self.cope:
-            w = self._weigh_reports(vec, looked, fire, fire_env, seen, evac_cell)
+            stale = self._stale_reports(grid, age, seen, evac_cell)
+            w = self._weigh_reports(vec, looked, fire, fire_env, seen, evac_cell, stale)
         else:
             w = self._weigh_sightings(vec, looked, fire, seen, evac_cell)
         # resample (systematic), with a few particles redrawn over the possible set
@@ -810,11 +812,25 @@ class ScriptedTeam:
             moving, np.exp(self.cfg.heading_sharpness * (np.cos(head[:, None] - np.arctan2(vy, vx)) - 1.0)), 1.0
         )
 
-    def _weigh_reports(self, vec, looked, fire, fire_env, seen, evac_cell) -> np.ndarray:
+    def _stale_reports(self, grid, age, seen, evac_cell) -> np.ndarray:
+        """(T,) whether each track's report lies outside every field of view whose data is fresh
+        (age 0) in this view: a teammate's report, as old as its data; none without ``age``."""
+        if age is None:
+            return np.zeros_like(seen)
+        B, n = grid.shape[0], self.n
+        fresh = np.zeros((B, n), dtype=np.bool_)
+        for m, kind in enumerate(self.kinds):
+            see = self.view_hlr if kind == "hlr" else self.view_llr
+            own = grid[:, self.fov_channel[m]].reshape(B, n).astype(np.bool_) & see
+            fresh |= own & (age[:, m] <= 0)[:, None]
+        fresh = self._per_track(fresh)
+        return seen & ~fresh[np.arange(len(seen)), np.where(seen, evac_cell, 0)]
+
+    def _weigh_reports(self, vec, looked, fire, fire_env, seen, evac_cell, stale) -> np.ndarray:
         """The correction under imperfect sensing and links (``ScriptedConfig.cope``): a view
         without a report lowers the belief there by the miss probability, a report moves the share
-        of particles that it is true to its cell (spread by the position noise), less for a report
-        repeated unchanged.  Returns each particle's weight ``(T, P)``."""
+        of particles that it is true to its cell (spread by the position noise), less for a
+        ``stale`` one.  Returns each particle's weight ``(T, P)``."""
         T, P, H, W = self.T, self.P, self.H, self.W
         sc, allb = self.sensing, np.arange(T)
         self.possible &= self.acc_evac[None, :] & ~fire
@@ -825,16 +841,11 @@ class ScriptedTeam:
             p_cell = np.where(self._per_track(smoky), p_cell * sc.smoke_factor, p_cell)
         miss = np.where(looked, 1.0 - p_cell, 1.0)
         w = self.possible[allb[:, None], self.p_cell] * np.take_along_axis(miss, self.p_cell, axis=1)
-        record = np.zeros((T, len(EVACUEE_FIELDS)), dtype=np.float32)
-        for j, f in enumerate(EVACUEE_FIELDS):
-            record[:, j] = vec[:, self.evacuee_field[f]].reshape(-1)
-        repeated = seen & (record == self.last_report).all(axis=1)
-        self.last_report[:] = np.where(seen[:, None], record, 0.0)
         s = np.flatnonzero(seen)
         if len(s) == 0:
             return w
         q = sc.p_detect / (sc.p_detect + sc.p_false_alarm) if sc.p_detect + sc.p_false_alarm > 0 else 1.0
-        q = np.where(repeated[s], q * self.cfg.stale_share, q)
+        q = np.where(stale[s], q * self.cfg.stale_share, q)
         u = self._uniform(s, 41, 3 * P)
         jump = u[:, :P] < q[:, None]
         cells = np.broadcast_to(evac_cell[s, None], (len(s), P))
@@ -881,7 +892,8 @@ class ScriptedTeam:
             self.reset(f)
             self.key[self._tracks(f)] = self._track_keys(self._episode_key(vec[f], grid[f]))
         self.t[~self._per_track(first)] += 1
-        self._update_belief(vec, grid, first)
+        age = obs.get("age") if self.cope else None
+        self._update_belief(vec, grid, first, None if age is None else np.asarray(age))
         allb = np.arange(B)
         resc_rows, resc_cols = vec[:, self.rescuer_rows], vec[:, self.rescuer_cols]
         pos = (np.rint(resc_rows * (H - 1)) * W + np.rint(resc_cols * (W - 1))).astype(np.int64)  # (B, M)
