@@ -33,7 +33,16 @@ import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core.sim import Sim
-from fireevac.eval.metrics import Stat, crowd_summary, episode_records, fate, panic_statistics, summarize
+from fireevac.eval.metrics import (
+    LINK_FIELDS,
+    Stat,
+    crowd_summary,
+    episode_records,
+    fate,
+    link_summary,
+    panic_statistics,
+    summarize,
+)
 from fireevac.eval.results import CellResult, ConditionResult
 from fireevac.eval.scenarios import (
     RADIUS_ALL,
@@ -46,7 +55,7 @@ from fireevac.eval.scenarios import (
     radius_value,
     scenario_config,
 )
-from fireevac.policies.base import TeamPolicy
+from fireevac.policies.base import TeamPolicy, for_execution
 from fireevac.policies.registry import POLICY_NAMES, check_policy, make_policy, needs_rescuers, policy_label
 from fireevac.rollout import Step, rollout
 from fireevac.settings import MAX_DISTANCE, MAX_SEED, MAX_STEPS, Range, check_numbers, declare_ranges
@@ -178,6 +187,12 @@ def _run_batch(
             progress(len(step.result.final_index))
 
     k = rollout(sim, acting, on_step=record)
+    stats = sim.channel_stats()
+    if stats is not None:
+        for name in LINK_FIELDS:
+            if name not in out.links:
+                out.links[name] = np.full(len(out), np.nan)
+            out.links[name][lo:hi] = stats[name]
     out.replays.update({seed: rec.to_dict() for seed, rec in recorders.items()})
     pos[:, k + 1 :] = pos[:, k : k + 1]
     if progress is not None and not s.done.all():
@@ -245,7 +260,10 @@ def run_condition(
         B = hi - lo
         if sim is None or sim.num_envs != B:
             sim = Sim(B, map=map, scenario=scenario, config=config)
-            team = policy(sim) if callable(policy) else make_policy(policy, sim, seed=policy_seed)
+            if callable(policy):
+                team = for_execution(sim, lambda s=sim: policy(s))
+            else:
+                team = make_policy(policy, sim, seed=policy_seed)
         _run_batch(sim, team, seeds[lo:hi], out, lo, progress=progress, record_seeds=record_seeds,
                    record_meta=record_meta)  # fmt: skip
     return out
@@ -324,6 +342,7 @@ def evaluate_cell(
         cell.summary = summarize(cell.records)
     if "rescue" in results:
         cell.crowd = crowd_summary(results["rescue"], t_max=t_max)
+        cell.links = link_summary(results["rescue"])
     return cell
 
 
