@@ -336,6 +336,18 @@ register_command(
     "against team size into --out.",
 )
 register_command(
+    "generalist-study",
+    "a learned policy (default: the shipped generalist) beside the scripted team and random actions on every world",
+    "fireevac.cli.generalist_study:add_generalist_study_arguments",
+    "fireevac.cli.generalist_study:run_generalist_study",
+    description="Run the rescue condition with --policy (the shipped generalist unless a name or checkpoint is "
+    "given), the scripted team and random actions on the same evaluation seeds in every row: the default map in "
+    "Env-I..IV at r = 5, five generated cities of 20 to 64 cells held out of training, the Helsinki district, and "
+    "crowds of 4 evacuees (1 HLR + 2 LLRs) and 16 (1 HLR + 4 LLRs); write the win rates (rescued shares for "
+    "crowds) as CSV, Markdown (with the learned policy minus the scripted team) and a bar figure into --out. "
+    "Details: docs/evaluation.md.",
+)
+register_command(
     "verify",
     "run the evacuation model's verification tests (ISO 20414, NIST TN 1822, RiMEA) and report pass or fail",
     "fireevac.cli.verify:add_verify_arguments",

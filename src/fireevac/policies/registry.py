@@ -2,7 +2,8 @@
 
 ``make_policy(spec, sim)`` builds a :class:`~fireevac.policies.base.TeamPolicy`
 for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy), ``"ppo-scratch"`` and ``"ppo-fast"``
-(the shipped from-scratch ones of the paper's and the fast recipe), ``"scripted"`` (the belief-driven
+(the shipped from-scratch ones of the paper's and the fast recipe), ``"generalist"`` (the shipped network of
+any map, team and crowd, once there is one), ``"scripted"`` (the belief-driven
 scripted team), ``"random"`` (uniform actions), ``"none"`` (no rescuers at all; the Sim must be built
 with ``rescuers=()``), or a PATH to a checkpoint file or folder.
 
@@ -37,6 +38,8 @@ POLICY_NAMES: dict[str, str] = {
     "(src/fireevac/data/policies/ppo-scratch.md)",
     "ppo-fast": "the shipped policy of the fast recipe: PPO from random weights in a 600 s budget "
     "(src/fireevac/data/policies/ppo-fast.md)",
+    "generalist": "the shipped generalist, one network for any map, team and crowd "
+    "(src/fireevac/data/policies/generalist.md; not shipped yet)",
 }
 """Policies selectable by name, with a help line each."""
 
@@ -47,6 +50,7 @@ SHIPPED_POLICIES: dict[str, str] = {
     "trained": SHIPPED_POLICY,
     "ppo-scratch": "data/policies/ppo-scratch.pt",
     "ppo-fast": "data/policies/ppo-fast.pt",
+    "generalist": "data/policies/generalist.pt",
 }
 """The policies shipped inside the package, by name: path inside ``fireevac`` (each has a ``.md`` record
 beside it)."""

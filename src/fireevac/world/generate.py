@@ -236,3 +236,45 @@ def _scenario_ok(city: CityMap) -> bool:
     except MapError:
         return False
     return True
+
+
+# ----------------------------------------------------------------------------
+# the held-out evaluation cities
+# ----------------------------------------------------------------------------
+HELD_OUT_CITIES: tuple[tuple[int, int, int], ...] = (
+    (20, 20, 9_000_020),
+    (28, 28, 9_000_028),
+    (36, 36, 9_000_036),
+    (48, 48, 9_000_048),
+    (64, 64, 9_000_064),
+)
+"""``(height, width, seed)`` of the generated cities (:func:`random_city` with the default
+:class:`CityGenConfig`) that evaluation keeps for itself: the generalist study
+(:mod:`fireevac.eval.generalist_study`) measures on them and training refuses them
+(:func:`is_held_out`), so its maps stay disjoint from every training map."""
+
+
+def held_out_city(height: int, width: int, seed: int) -> CityMap:
+    """One of the :data:`HELD_OUT_CITIES`, generated (the same map on every call)."""
+    if (height, width, seed) not in HELD_OUT_CITIES:
+        raise ValueError(f"({height}, {width}, {seed}) is not one of the held-out cities {HELD_OUT_CITIES}")
+    return _held_out(height, width, seed)
+
+
+_HELD_OUT_CACHE: dict[tuple[int, int, int], CityMap] = {}
+
+
+def _held_out(height: int, width: int, seed: int) -> CityMap:
+    key = (height, width, seed)
+    if key not in _HELD_OUT_CACHE:
+        _HELD_OUT_CACHE[key] = random_city(height, width, seed=seed)
+    return _HELD_OUT_CACHE[key]
+
+
+def is_held_out(city: CityMap) -> bool:
+    """Whether ``city``'s terrain is one of the :data:`HELD_OUT_CITIES` (however it was named or stored:
+    a map file written from one counts), i.e. a map that training must not use."""
+    H, W = city.shape
+    return any(
+        (h, w) == (H, W) and np.array_equal(_held_out(h, w, s).terrain, city.terrain) for h, w, s in HELD_OUT_CITIES
+    )

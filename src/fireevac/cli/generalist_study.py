@@ -1,0 +1,115 @@
+"""``fireevac generalist-study``: the generalist (or any policy) beside the scripted team and random
+actions on every row of :mod:`fireevac.eval.generalist_study`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from fireevac.cliutil import UsageError, non_negative_int, positive_int
+from fireevac.eval.generalist_study import (
+    BASELINES,
+    ROW_NAMES,
+    STUDY_ARTEFACTS,
+    GeneralistStudyConfig,
+    generalist_study,
+    markdown_table,
+    select_rows,
+)
+
+_DEFAULTS = GeneralistStudyConfig()
+
+
+def _names(values: list[str] | None) -> list[str] | None:
+    """Repeated options of comma lists, flattened (None: not given)."""
+    if values is None:
+        return None
+    return [v.strip() for item in values for v in item.split(",") if v.strip()]
+
+
+def add_generalist_study_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``fireevac generalist-study``."""
+    d = _DEFAULTS
+    parser.add_argument(
+        "--out",
+        default="generalist_study",
+        metavar="DIR",
+        help=f"directory for {', '.join(STUDY_ARTEFACTS.values())}, replaced whole at the end; it must be "
+        "missing, empty or an earlier generalist study's output (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--policy",
+        action="append",
+        default=None,
+        metavar="NAME|PATH[,...]",
+        help="the learned policy (or policies) to compare: a policy name (generalist, trained, ppo-fast, ...) or "
+        f"a training checkpoint or run folder; repeatable or a comma list; {' and '.join(BASELINES)} always run "
+        "beside it (default: generalist, the shipped one)",
+    )
+    parser.add_argument(
+        "--rows",
+        action="append",
+        default=None,
+        metavar="ROW[,...]",
+        help=f"the study rows to run, repeatable or a comma list, of: {', '.join(ROW_NAMES)} (default: all)",
+    )
+    parser.add_argument("--episodes", type=positive_int, default=d.episodes, metavar="E",
+                        help="episodes per row and policy (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--seed", type=non_negative_int, default=d.seed, metavar="S",
+                        help="first evaluation seed; every row runs seeds S..S+E-1 (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--batch-size", type=positive_int, default=d.batch_size, metavar="B",
+                        help="episodes simulated at once (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _check_policies(specs: list[str]) -> tuple[str, ...]:
+    """The policies to compare, each refused (UsageError) unless it can be loaded."""
+    from fireevac.policies.registry import PolicyError, check_policy, shipped_policy_path
+
+    if not specs:
+        raise UsageError("--policy needs at least one policy name or checkpoint path")
+    for spec in specs:
+        if spec == "generalist" and not shipped_policy_path("generalist").is_file():
+            raise UsageError(
+                f"the generalist policy is not shipped yet (no {shipped_policy_path('generalist')}): give a trained "
+                "generalist's checkpoint with --policy PATH (train one with fireevac train --set "
+                "model.architecture=generalist)"
+            )
+        try:
+            check_policy(spec)
+        except PolicyError as exc:
+            raise UsageError(str(exc)) from None
+    return tuple(dict.fromkeys(specs))
+
+
+def run_generalist_study(args: argparse.Namespace) -> int:
+    """``fireevac generalist-study``: the table and the figure, then where they went."""
+    from tqdm import tqdm
+
+    from fireevac.config import ConfigError
+    from fireevac.eval.scenarios import EvalError
+    from fireevac.policies.registry import PolicyError
+
+    try:
+        rows = select_rows(_names(args.rows))
+    except ValueError as exc:
+        raise UsageError(f"{exc}: --rows takes a comma list of {', '.join(ROW_NAMES)}") from None
+    policies = _check_policies(_names(args.policy) or ["generalist"])
+    try:
+        config = GeneralistStudyConfig(episodes=args.episodes, seed=args.seed, batch_size=args.batch_size)
+    except (ConfigError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    runs = len(set(policies) | set(BASELINES))
+    bar = tqdm(total=len(rows) * runs * config.episodes, desc="generalist study", unit="episode", file=sys.stderr,
+               disable=True if args.no_progress else None, leave=False, dynamic_ncols=True)  # fmt: skip
+    try:
+        res = generalist_study(args.out, config, policies, rows, progress=bar.update)
+    except (EvalError, PolicyError) as exc:
+        raise UsageError(str(exc)) from None
+    finally:
+        bar.close()
+    print(markdown_table(res.rows, config), end="")
+    for path in res.files.values():
+        print(f"wrote {path}")
+    print(f"generalist study: {len(res.rows)} rows in {res.wall_s:.0f} s")
+    return 0
