@@ -124,6 +124,7 @@ def run_train(args: argparse.Namespace) -> int:
     from fireevac.train.config import TrainConfig
     from fireevac.train.ppo import new_run_dir, resume, train, with_init_model
     from fireevac.train.recipes import recipe_settings
+    from fireevac.train.worlds import refuse_held_out_maps
 
     run_dir = None
     try:
@@ -151,6 +152,7 @@ def run_train(args: argparse.Namespace) -> int:
             if args.print_config:
                 print(cfg.to_yaml(), end="")
                 return 0
+            refuse_held_out_maps(cfg)  # before the run folder is made (the trainer checks again)
             run_dir = Path(args.run_dir) if args.run_dir else new_run_dir(cfg)
             check_run_dir(run_dir, create=True)
             run_dir, final = train(cfg, run_dir)

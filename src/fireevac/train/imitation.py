@@ -45,6 +45,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -384,23 +385,38 @@ def fit(
     cfg: ImitationConfig,
     epochs: int,
     gen: torch.Generator,
+    worlds: Sequence[tuple[ActorCritic, Demonstrations]] = (),
 ) -> dict[str, float]:
-    """Adam on the imitation losses for ``epochs`` passes over ``demos``; returns the last epoch's means."""
+    """Adam on the imitation losses for ``epochs`` passes over ``demos``; returns the last epoch's means.
+
+    ``worlds``: further (network, demonstrations) pairs of other maps, teams or crowds, whose networks
+    share ``model``'s weights (:func:`fireevac.train.worlds.tie_weights`).  Their observations do not
+    stack, so every gradient step sums the losses of one minibatch of each world (each world cut into as
+    many minibatches as the run's, so an epoch is a pass over every world), weighted by its real steps."""
     model.train()
     optim = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    n_batches = len(demos.batches(cfg.batch_frames, torch.Generator().manual_seed(0)))
+    sets = [(model, demos, cfg.batch_frames)]
+    for view, d in worlds:  # the same number of minibatches in every world
+        sets.append((view, d, max(1, round(cfg.batch_frames * d.frames / max(demos.frames, 1)))))
+    for view, _, _ in sets:
+        view.train()
+    n_batches = max(len(d.batches(bf, torch.Generator().manual_seed(0))) for _, d, bf in sets)
     total_steps = max(1, epochs * n_batches)
     step = 0
     last: dict[str, float] = {}
     for epoch in range(epochs):
         sums: dict[str, float] = {}
         count = 0
-        for eps in demos.batches(cfg.batch_frames, gen):
+        groups = [d.batches(bf, gen) for _, d, bf in sets]
+        for i in range(max(len(g) for g in groups)):
             frac = step / total_steps
             lr = cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * frac))
             for g in optim.param_groups:
                 g["lr"] = lr
-            out = imitation_losses(model, demos.padded(eps), cfg)
+            if not worlds:
+                out = imitation_losses(model, demos.padded(groups[0][i]), cfg)
+            else:
+                out = _world_losses(sets, groups, i, cfg)
             optim.zero_grad(set_to_none=True)
             out["loss"].backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.max_grad_norm)
@@ -417,6 +433,20 @@ def fit(
     return last
 
 
+def _world_losses(
+    sets: list[tuple[ActorCritic, Demonstrations, int]], groups: list[list[torch.Tensor]], i: int, cfg: ImitationConfig
+) -> dict[str, torch.Tensor]:
+    """The losses of minibatch ``i`` of every world that has one, weighted by their real steps."""
+    parts = [(view, d, g[i]) for (view, d, _), g in zip(sets, groups, strict=True) if i < len(g)]
+    weights = [float(d.length[eps].sum()) for _, d, eps in parts]
+    total = sum(weights)
+    out: dict[str, torch.Tensor] = {}
+    for (view, d, eps), w in zip(parts, weights, strict=True):
+        for k, v in imitation_losses(view, d.padded(eps), cfg).items():
+            out[k] = out[k] + v * (w / total) if k in out else v * (w / total)
+    return out
+
+
 def _fmt(d: dict[str, Any]) -> str:
     return " ".join(f"{k}={float(v):.4f}" for k, v in d.items())
 
@@ -424,7 +454,71 @@ def _fmt(d: dict[str, Any]) -> str:
 # ----------------------------------------------------------------------------
 # the warm start
 # ----------------------------------------------------------------------------
-def warm_start(model: ActorCritic, sim_config: SimConfig, cfg: ImitationConfig | None = None) -> dict[str, float]:
+@dataclass(frozen=True)
+class ImitationWorld:
+    """One more world of the warm start (an entry of ``TrainConfig.worlds``): its map, simulation and
+    share of the frames."""
+
+    map: str
+    """Map name or path."""
+    sim_config: SimConfig
+    """Its simulation (team, crowd, ...)."""
+    share: float
+    """Its frames (and environments) per frame of the run's world: its ``num_envs`` over the run's, as in PPO."""
+    scenario: str = "default"
+    """Scenario name or path."""
+
+
+WORLD_SEED_STRIDE = 104_729_000
+"""World k's demonstration episodes are seeded from the run's collection seeds plus ``k`` times this:
+a stream of their own, far from the run's world's seeds and from the evaluation's."""
+
+
+def imitation_worlds(tcfg: TrainConfig) -> list[ImitationWorld]:
+    """The warm start's further worlds: ``tcfg.worlds`` (the same as PPO's), each with its share of the
+    frames, its ``num_envs`` over the run's (equal unless its ``num_envs`` says otherwise)."""
+    from fireevac.train.worlds import world_settings
+
+    out = []
+    for entry in tcfg.worlds:
+        map_, num_envs, sim_config = world_settings(tcfg, entry)
+        out.append(ImitationWorld(map_, sim_config, num_envs / tcfg.num_envs, tcfg.scenario))
+    return out
+
+
+def _world_views(model: ActorCritic, worlds: Sequence[ImitationWorld]) -> list[ActorCritic]:
+    """A network per world, built for its team and map, sharing every weight of ``model``; refuses a
+    network whose weights do not fit every world (only the generalist's do)."""
+    from fireevac.train.generalist_model import GeneralistActorCritic
+    from fireevac.train.networks import build_actor_critic
+    from fireevac.train.worlds import tie_weights
+
+    if worlds and not isinstance(model, GeneralistActorCritic):
+        raise ConfigError(
+            "the imitation warm start over several worlds (worlds) needs model.architecture=generalist, the network "
+            "whose weights fit every map, team and crowd",
+            "model.architecture",
+        )
+    views = []
+    for w in worlds:
+        sim = Sim(1, map=w.map, scenario=w.scenario, config=w.sim_config)
+        view = build_actor_critic(sim.layout, (sim.H, sim.W), dataclasses.replace(model.cfg))
+        views.append(tie_weights(view, model))
+    return views
+
+
+def _scaled(frames: int, num_envs: int, share: float) -> tuple[int, int]:
+    """A world's (frames, environments): the run's times its share, at least one step of one environment."""
+    envs = max(1, round(num_envs * share))
+    return max(envs, round(frames * share)), envs
+
+
+def warm_start(
+    model: ActorCritic,
+    sim_config: SimConfig,
+    cfg: ImitationConfig | None = None,
+    worlds: Sequence[ImitationWorld] = (),
+) -> dict[str, float]:
     """Fit ``model`` (in place) to the scripted team on ``sim_config``'s distribution; returns metrics.
 
     Collects ``cfg.frames`` scripted frames, fits ``cfg.epochs`` epochs, then runs
@@ -432,8 +526,16 @@ def warm_start(model: ActorCritic, sim_config: SimConfig, cfg: ImitationConfig |
     ``scripted_win_rate`` (of the scripted-driven episodes), ``dagger_win_rate`` (network-driven
     episodes of the last round, when any), the losses on all the data before (``initial_*``) and
     after the fit (``loss``, ``nll``, ``mse``, ``critic``, ``scale``: the mean Normal scale), the
-    last epoch's running means (``train_*``), ``collect_time`` and ``wall_time`` (seconds)."""
+    last epoch's running means (``train_*``), ``collect_time`` and ``wall_time`` (seconds).
+
+    ``worlds`` (:func:`imitation_worlds`): more maps, teams and crowds, each collecting its share of
+    the frames and of the environments of every collection (first fit and DAgger rounds) with its own
+    seeds (:data:`WORLD_SEED_STRIDE`), driven in the DAgger rounds by a network built for it that shares
+    ``model``'s weights; every gradient step sums a minibatch of each world (:func:`fit`).  Only the
+    generalist fits every world (others: :class:`~fireevac.config.ConfigError`).  The win rates and
+    episodes then pool the worlds.  No worlds: the warm start of one map, as it always was."""
     cfg = cfg or ImitationConfig()
+    views = _world_views(model, worlds)
     t0 = time.perf_counter()
     threads = torch.get_num_threads()
     torch.set_num_threads(usable_threads(cfg.torch_threads))
@@ -441,38 +543,72 @@ def warm_start(model: ActorCritic, sim_config: SimConfig, cfg: ImitationConfig |
         gen = torch.Generator().manual_seed(cfg.seed)
         base = cfg.seed_offset + cfg.seed * cfg.num_envs * 1000
         kw = {"map": cfg.map, "scenario": cfg.scenario}
+
+        def collect_worlds(frames: int, seed: int, **driving: Any) -> list[Trajectories]:
+            out = []
+            for k, (w, view) in enumerate(zip(worlds, views, strict=True), start=1):
+                f, n = _scaled(frames, cfg.num_envs, w.share)
+                if driving:
+                    driving["driver"] = view
+                out.append(collect(w.sim_config, f, n, seed + k * WORLD_SEED_STRIDE, map=w.map, scenario=w.scenario,
+                                   **driving))  # fmt: skip
+            return out
+
         if cfg.verbose:
             print(f"imitation: recording {cfg.frames} frames of the scripted team", file=sys.stderr, flush=True)
         traj = collect(sim_config, cfg.frames, cfg.num_envs, base, **kw)
-        metrics: dict[str, float] = {"scripted_win_rate": float(np.mean(traj.won)) if traj.won else float("nan")}
+        more = collect_worlds(cfg.frames, base)
+        won = traj.won + [v for t in more for v in t.won]
+        metrics: dict[str, float] = {"scripted_win_rate": float(np.mean(won)) if won else float("nan")}
         demos = Demonstrations.from_trajectories(traj, cfg.gamma, cfg.reward_scale)
-        frames = traj.frames
-        del traj
+        extra = [Demonstrations.from_trajectories(t, cfg.gamma, cfg.reward_scale) for t in more]
+        frames = traj.frames + sum(t.frames for t in more)
+        del traj, more
         metrics["collect_time"] = time.perf_counter() - t0
-        before = evaluate_losses(model, demos, cfg)
+        before = _losses(model, demos, views, extra, cfg)
         metrics.update({f"initial_{k}": v for k, v in before.items()})
-        last = fit(model, demos, cfg, cfg.epochs, gen)
+        last = fit(model, demos, cfg, cfg.epochs, gen, list(zip(views, extra, strict=True)))
         for r in range(cfg.dagger_rounds):
-            traj = collect(
-                sim_config, cfg.dagger_frames, cfg.num_envs, base + (r + 1) * cfg.num_envs * 100, **kw,
-                driver=model, beta=cfg.dagger_beta, deterministic=cfg.dagger_deterministic,
-            )  # fmt: skip
-            metrics["dagger_win_rate"] = float(np.mean(traj.won)) if traj.won else float("nan")
+            seed = base + (r + 1) * cfg.num_envs * 100
+            driving = {"beta": cfg.dagger_beta, "deterministic": cfg.dagger_deterministic}
+            traj = collect(sim_config, cfg.dagger_frames, cfg.num_envs, seed, **kw, driver=model, **driving)
+            more = collect_worlds(cfg.dagger_frames, seed, driver=None, **driving)
+            won = traj.won + [v for t in more for v in t.won]
+            metrics["dagger_win_rate"] = float(np.mean(won)) if won else float("nan")
             if cfg.verbose:
                 print(f"imitation: dagger round {r + 1}/{cfg.dagger_rounds}: network-driven win rate "
                       f"{metrics['dagger_win_rate']:.3f}", file=sys.stderr, flush=True)  # fmt: skip
-            frames += traj.frames
+            frames += traj.frames + sum(t.frames for t in more)
             demos = demos.concat(Demonstrations.from_trajectories(traj, cfg.gamma, cfg.reward_scale))
-            del traj
-            last = fit(model, demos, cfg, cfg.dagger_epochs, gen)
+            extra = [e.concat(Demonstrations.from_trajectories(t, cfg.gamma, cfg.reward_scale))
+                     for e, t in zip(extra, more, strict=True)]  # fmt: skip
+            del traj, more
+            last = fit(model, demos, cfg, cfg.dagger_epochs, gen, list(zip(views, extra, strict=True)))
         metrics.update({f"train_{k}": v for k, v in last.items()})
-        metrics.update(evaluate_losses(model, demos, cfg))
+        metrics.update(_losses(model, demos, views, extra, cfg))
         model.eval()
-        metrics.update(frames=float(frames), episodes=float(demos.length.numel()))
+        episodes = demos.length.numel() + sum(e.length.numel() for e in extra)
+        metrics.update(frames=float(frames), episodes=float(episodes))
         metrics["wall_time"] = time.perf_counter() - t0
         return metrics
     finally:
         torch.set_num_threads(threads)
+
+
+def _losses(
+    model: ActorCritic,
+    demos: Demonstrations,
+    views: Sequence[ActorCritic],
+    extra: Sequence[Demonstrations],
+    cfg: ImitationConfig,
+) -> dict[str, float]:
+    """:func:`evaluate_losses` over the run's world and every further one, frame-weighted."""
+    out = evaluate_losses(model, demos, cfg)
+    if not extra:
+        return out
+    parts = [(out, demos.frames)] + [(evaluate_losses(v, e, cfg), e.frames) for v, e in zip(views, extra, strict=True)]
+    total = sum(n for _, n in parts)
+    return {k: sum(p[k] * n for p, n in parts) / total for k in out}
 
 
 def save_checkpoint(
@@ -526,6 +662,8 @@ def parse_sets(items: list[str]) -> tuple[dict[str, Any], dict[str, Any]]:
 
 def main(argv: list[str] | None = None) -> int:
     """Collect, fit, write the checkpoint, evaluate it on Env-I; prints a JSON summary."""
+    from fireevac.train.worlds import refuse_held_out_maps
+
     p = argparse.ArgumentParser(prog="python -m fireevac.train.imitation", description=__doc__.split("\n")[0])
     p.add_argument("--out", required=True, help="checkpoint file to write")
     p.add_argument("--config", help="YAML training config (model sizes, sim overrides, map, scenario)")
@@ -545,6 +683,7 @@ def main(argv: list[str] | None = None) -> int:
             torch_threads=tcfg.torch_threads, verbose=True,
         )  # fmt: skip
         cfg = defaults.with_overrides(mine)
+        refuse_held_out_maps(tcfg)
     except ConfigError as e:
         print(f"python -m fireevac.train.imitation: error: {e}", file=sys.stderr)
         return 2
@@ -556,7 +695,7 @@ def main(argv: list[str] | None = None) -> int:
     tcfg = with_resolved_architecture(tcfg, sim_config)  # the checkpoint records the network it holds
     sim = Sim(1, tcfg.map, tcfg.scenario, sim_config)
     model = build_actor_critic(sim.layout, (sim.H, sim.W), tcfg.model)
-    metrics = warm_start(model, sim_config, cfg)
+    metrics = warm_start(model, sim_config, cfg, imitation_worlds(tcfg))
     path = save_checkpoint(model, tcfg, args.out, metrics)
     summary: dict[str, Any] = {"checkpoint": str(path), "imitation": dataclasses.asdict(cfg), **metrics}
     if args.eval_episodes > 0:

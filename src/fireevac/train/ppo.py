@@ -66,7 +66,7 @@ from fireevac.train.model import (
 )
 from fireevac.train.networks import with_resolved_architecture
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
-from fireevac.train.worlds import World, make_worlds, merge_stats
+from fireevac.train.worlds import World, make_worlds, merge_stats, refuse_held_out_maps
 
 
 # ----------------------------------------------------------------------------
@@ -145,6 +145,7 @@ class Trainer:
     def __init__(
         self, cfg: TrainConfig, run_dir: str | Path, resume: dict[str, Any] | None = None, lock: RunLock | None = None
     ):
+        refuse_held_out_maps(cfg)  # evaluation's held-out cities are no training maps
         self.cfg, self.run_dir = cfg, Path(run_dir)
         self.clock_start = self.clock()  # the time budget counts from here (plus a resumed run's past)
         self.elapsed_before = float(resume.get("elapsed_s", 0.0)) if resume else 0.0
@@ -284,14 +285,14 @@ class Trainer:
 
     # -- the imitation warm start ---------------------------------------------
     def warm_up(self) -> dict[str, float]:
-        """Fit the network to the scripted team (``fireevac.train.imitation.warm_start``) and log its
-        metrics under ``imitation/``."""
-        from fireevac.train.imitation import warm_start
+        """Fit the network to the scripted team (``fireevac.train.imitation.warm_start``) on the run's world and
+        each of ``worlds``, and log its metrics under ``imitation/``."""
+        from fireevac.train.imitation import imitation_worlds, warm_start
 
         if self.cfg.progress:
             print("fireevac train: imitation warm start (behaviour cloning + DAgger from the scripted team)",
                   file=sys.stderr, flush=True)  # fmt: skip
-        metrics = warm_start(self.model, self.sim_config, self.cfg.imitation_config())
+        metrics = warm_start(self.model, self.sim_config, self.cfg.imitation_config(), imitation_worlds(self.cfg))
         self.model.train()
         self.warm_start_metrics = {k: float(v) for k, v in metrics.items()}
         for k, v in self.warm_start_metrics.items():

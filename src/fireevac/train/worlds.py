@@ -40,6 +40,23 @@ def world_settings(cfg: Any, entry: dict[str, Any]) -> tuple[str, int, SimConfig
     return str(entry.get("map", cfg.map)), num_envs, build_config({**cfg.sim, **sim})
 
 
+def refuse_held_out_maps(cfg: Any) -> None:
+    """Raise :class:`~fireevac.config.ConfigError` if the run's map or a world's (``cfg``, a
+    ``TrainConfig``) is one of the generated cities evaluation keeps for itself
+    (:data:`fireevac.world.generate.HELD_OUT_CITIES`): training on them would void the generalist study."""
+    from fireevac.config import ConfigError
+    from fireevac.world.generate import HELD_OUT_CITIES, is_held_out
+    from fireevac.world.maps import load_map
+
+    for key, map_ in [("map", cfg.map), *(("worlds", world_settings(cfg, e)[0]) for e in cfg.worlds)]:
+        if is_held_out(load_map(map_)):
+            raise ConfigError(
+                f"{key}: the map {map_} is one of the generated cities held out for evaluation (random_city with the "
+                f"sizes and seeds {HELD_OUT_CITIES}, fireevac.world.generate.HELD_OUT_CITIES): train on other maps",
+                key,
+            )
+
+
 def tie_weights(view: ActorCritic, model: ActorCritic) -> ActorCritic:
     """Make every parameter of ``view`` the very tensor of ``model`` at the same name (the two networks
     must have the same ``state_dict`` entries, as two generalists do), so that a gradient through either
@@ -96,4 +113,4 @@ def merge_stats(stats: list[EpisodeStats]) -> EpisodeStats:
     return out
 
 
-__all__ = ["WORLD_KEYS", "World", "make_worlds", "merge_stats", "tie_weights", "world_settings"]
+__all__ = ["WORLD_KEYS", "World", "make_worlds", "merge_stats", "refuse_held_out_maps", "tie_weights", "world_settings"]
