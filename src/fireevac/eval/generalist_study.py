@@ -254,7 +254,8 @@ def markdown_table(rows: list[dict[str, Any]], config: GeneralistStudyConfig) ->
     ]  # fmt: skip
     for name in names:
         first = next(r for r in rows if r["row"] == name)
-        team = first["rescuers"].replace("hlr", "HLR").replace("llr", "LLR")
+        members = first["rescuers"].split("+")
+        team = f"{members.count('hlr')} HLR + {members.count('llr')} LLR"
         where = f"{first['map']} ({first['height']}x{first['width']})"
         if first["map"] == "default":
             where = f"default, Env-{first['env']}" + (f" r={first['radius']:g}" if first["env"] != "I" else "")
