@@ -105,3 +105,13 @@ def test_training_refuses_a_held_out_evaluation_city(where, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "held out for evaluation" in err and "Traceback" not in err
     assert not (tmp_path / "run").exists()
+
+
+def test_the_imitation_command_refuses_a_held_out_evaluation_city(tmp_path, capsys):
+    from fireevac.train.imitation import main as imitation_main
+
+    path = tmp_path / "city.txt"
+    path.write_text(held_out_city(*HELD_OUT_CITIES[0]).to_text())
+    assert imitation_main(["--out", str(tmp_path / "x.pt"), "--set", f"train.map={path}"]) == 2
+    assert "held out for evaluation" in capsys.readouterr().err
+    assert not (tmp_path / "x.pt").exists()
