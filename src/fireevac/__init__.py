@@ -1,7 +1,8 @@
 """fireevac: UAV-assisted fire evacuation in a partially observable city.
 
 The TorchRL environments ``TorchEnv`` and ``TorchMultiAgentEnv`` import torch, so they are
-loaded on first use (``fireevac.TorchEnv``); ``import fireevac`` does not import torch.
+loaded on first use (``fireevac.TorchEnv``); ``import fireevac`` does not import torch, and the
+environments, the scripted team and the simulator run without it (torch comes with the ``[train]`` extra).
 """
 
 from typing import Any
@@ -37,5 +38,15 @@ def __getattr__(name: str) -> Any:
     if name in _LAZY:
         import importlib
 
-        return getattr(importlib.import_module(_LAZY[name]), name)
+        try:
+            module = importlib.import_module(_LAZY[name])
+        except ModuleNotFoundError as exc:
+            if exc.name is None or exc.name.partition(".")[0] not in ("torch", "torchrl", "tensordict"):
+                raise
+            raise ModuleNotFoundError(
+                f"fireevac.{name} needs {exc.name}, which fireevac's base install leaves out: "
+                "pip install 'fireevac[train]' (torch, TorchRL, TensorDict)",
+                name=exc.name,
+            ) from exc
+        return getattr(module, name)
     raise AttributeError(f"module 'fireevac' has no attribute {name!r}")

@@ -35,7 +35,7 @@ from fireevac.cliutil import (
     positive_int,
 )
 from fireevac.config import ConfigError, SimConfig, build_config
-from fireevac.policies.registry import PolicyError, add_policy_argument
+from fireevac.policies.registry import PolicyError, add_policy_argument, policy_label
 from fireevac.reading import ReadError
 from fireevac.settings import parse_assignments
 from fireevac.world.maps import MapError
@@ -48,6 +48,28 @@ EXIT_INTERRUPTED = 130
 
 USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, MapError, ConfigError, PolicyError, ReadError)
 """Exceptions :func:`main` reports as user mistakes (message, no traceback, exit 2)."""
+
+TRAIN_EXTRA = ("torch", "torchrl", "tensordict", "tensorboard")
+"""The packages of the ``[train]`` extra: the trainer and the learned policies need them; the environments,
+the scripted team, ``simulate``, ``evaluate`` and ``demo`` run without them."""
+TRAIN_EXTRA_INSTALL = "pip install 'fireevac[train]'"
+"""How to install the ``[train]`` extra."""
+
+
+def train_extra_missing() -> str | None:
+    """The first package of :data:`TRAIN_EXTRA` that the trainer imports and cannot be imported, or None."""
+    for name in TRAIN_EXTRA[:3]:  # TensorBoard is imported only by a training run's writer
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            return name
+    return None
+
+
+def train_extra_note(missing: str) -> str:
+    """What to say when :data:`TRAIN_EXTRA`'s package ``missing`` is not installed."""
+    return (f"{missing} is not installed: training and the learned policies need the training extra "
+            f"(torch, TorchRL, TensorDict, TensorBoard): {TRAIN_EXTRA_INSTALL}")  # fmt: skip
 
 
 # ----------------------------------------------------------------------------
@@ -186,8 +208,22 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
     if args.until_safe:
         overrides = {**overrides, **until_safe_overrides(overrides)}
     cfg = build_config(expand_all_radii(overrides, args.map))  # pair_radius=all, fire_radius=all: the whole map
-    from fireevac.policies.registry import needs_rescuers, resolve_policy
+    from fireevac.policies.registry import (
+        FALLBACK_POLICY,
+        POLICY_NAMES,
+        SHIPPED_POLICIES,
+        DefaultPolicy,
+        needs_rescuers,
+        resolve_policy,
+    )
 
+    learned = args.policy not in POLICY_NAMES or args.policy in SHIPPED_POLICIES
+    if learned and (label == "demo" or isinstance(args.policy, DefaultPolicy)):
+        missing = train_extra_missing()
+        if missing:  # the showcase runs without the training extra: the scripted team instead
+            print(f"fireevac: note: {train_extra_note(missing)}; running the {FALLBACK_POLICY} team instead of "
+                  f"{policy_label(args.policy)}", file=sys.stderr)  # fmt: skip
+            args.policy = FALLBACK_POLICY
     args.policy, note = resolve_policy(args.policy, args.map)
     if note:
         print(f"fireevac: note: {note}", file=sys.stderr)
@@ -211,8 +247,6 @@ def _run_simulation(args: argparse.Namespace, overrides: dict[str, Any], label: 
         f"fireevac {label}: {args.policy} team, map {sim.city.name} ({sim.H}x{sim.W}), "
         f"scenario {sim.scenario.name}, seed {args.seed}"
     )
-    from fireevac.policies.registry import policy_label
-
     meta = {"command": label, "policy": policy_label(args.policy), "until_safe": bool(args.until_safe)}
     ep = run_episode(sim, policy, args.seed, record=True, render_config=render_cfg, progress=progress,
                      replay=record is not None, replay_meta=meta)  # fmt: skip
@@ -448,6 +482,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(_resolve(cmd.run)(args) or 0)
     except USER_ERRORS as exc:
         return error(str(exc))
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").partition(".")[0] not in TRAIN_EXTRA:
+            raise
+        return error(f"fireevac {cmd.name}: {train_extra_note(exc.name.partition('.')[0])}")
     except FileNotFoundError as exc:
         return error(f"no such file: {exc.filename or exc}")
     except OSError as exc:  # a write that failed: a full or read-only disk

@@ -18,7 +18,6 @@ from pathlib import Path
 
 from fireevac.cliutil import UsageError
 from fireevac.config import ConfigError
-from fireevac.train.checkpoint import CheckpointError
 
 
 def field_docs(cls: type) -> dict[str, str]:
@@ -66,10 +65,12 @@ def settings_help() -> str:
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``fireevac train`` to ``parser`` (and list every setting in its help)."""
+    from fireevac.cli import train_extra_missing, train_extra_note
     from fireevac.train.recipes import RECIPES, recipes_help
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
-    parser.epilog = recipes_help() + "\n\n" + settings_help()
+    missing = train_extra_missing()  # the settings' list reads the trainer's classes, which import torch
+    parser.epilog = recipes_help() + "\n\n" + (train_extra_note(missing) if missing else settings_help())
     parser.add_argument(
         "--recipe",
         choices=list(RECIPES),
@@ -120,7 +121,7 @@ def run_train(args: argparse.Namespace) -> int:
     """Run ``fireevac train``; returns the exit status: 2 (``fireevac: error: ...``) on a bad config,
     checkpoint or run folder, or a failed write (a full disk), 130 when interrupted."""
     from fireevac.settings import parse_assignments
-    from fireevac.train.checkpoint import latest_checkpoint
+    from fireevac.train.checkpoint import CheckpointError, latest_checkpoint
     from fireevac.train.config import TrainConfig
     from fireevac.train.ppo import new_run_dir, resume, train, with_init_model
     from fireevac.train.recipes import recipe_settings
