@@ -42,3 +42,11 @@ def test_torchrl_mappo_example_trains_both_groups(tmp_path: Path) -> None:
     summary = _run("torchrl_mappo.py", tmp_path, "--total-steps", "2048", "--num-envs", "8", "--num-steps", "128")
     assert summary["steps"] == 2048 and summary["episodes"] >= 8
     assert 0.0 <= summary["intercepted_share"] <= 1.0
+
+
+def test_skrl_mappo_example_trains_on_the_pettingzoo_env(tmp_path: Path) -> None:
+    pytest.importorskip("skrl")
+    summary = _run("skrl_mappo.py", tmp_path, "--total-steps", "2048", "--rollouts", "256")
+    assert summary["steps"] == 2048 and summary["episodes"] >= 8
+    assert 0.0 <= summary["intercepted_share"] <= 1.0
+    assert any((tmp_path / "skrl").rglob("events.out.tfevents.*"))  # skrl's own TensorBoard log
