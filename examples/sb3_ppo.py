@@ -37,7 +37,8 @@ def main(argv: list[str] | None = None) -> dict:
     args.out.mkdir(parents=True, exist_ok=True)
 
     env = gym.make("fireevac/Joint-v0")
-    env = Monitor(RescaleAction(env, -1.0, 1.0), str(args.out / "monitor"), info_keywords=("outcome",))
+    env = RescaleAction(env, np.float32(-1), np.float32(1))  # float32 bounds: the action box's own dtype
+    env = Monitor(env, str(args.out / "monitor"), info_keywords=("outcome",))
     model = PPO("MultiInputPolicy", env, n_steps=args.n_steps, batch_size=64, seed=args.seed, verbose=0)
     model.learn(total_timesteps=args.total_steps)
     model.save(args.out / "model.zip")
