@@ -10,6 +10,7 @@ import this module, so no subcommand imports the entry point back.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 from pathlib import Path
 
@@ -108,3 +109,26 @@ def add_set_argument(p: argparse.ArgumentParser, extra_help: str = "") -> None:
         metavar="KEY=VALUE",
         help=SET_HELP + extra_help,
     )
+
+
+TRAIN_EXTRA = ("torch", "torchrl", "tensordict", "tensorboard")
+"""The packages of the ``[train]`` extra: the trainer and the learned policies need them; the environments,
+the scripted team, ``simulate``, ``evaluate`` and ``demo`` run without them."""
+TRAIN_EXTRA_INSTALL = "pip install 'fireevac[train]'"
+"""How to install the ``[train]`` extra."""
+
+
+def train_extra_missing() -> str | None:
+    """The first package of :data:`TRAIN_EXTRA` that the trainer imports and cannot be imported, or None."""
+    for name in TRAIN_EXTRA[:3]:  # TensorBoard is imported only by a training run's writer
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            return name
+    return None
+
+
+def train_extra_note(missing: str) -> str:
+    """What to say when :data:`TRAIN_EXTRA`'s package ``missing`` is not installed."""
+    return (f"{missing} is not installed: training and the learned policies need the training extra "
+            f"(torch, TorchRL, TensorDict, TensorBoard): {TRAIN_EXTRA_INSTALL}")  # fmt: skip

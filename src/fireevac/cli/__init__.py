@@ -26,6 +26,7 @@ from typing import Any
 
 from fireevac._version import __version__
 from fireevac.cliutil import (
+    TRAIN_EXTRA,
     UsageError,
     add_set_argument,
     add_world_arguments,
@@ -33,6 +34,8 @@ from fireevac.cliutil import (
     non_negative_int,
     positive_float,
     positive_int,
+    train_extra_missing,
+    train_extra_note,
 )
 from fireevac.config import ConfigError, SimConfig, build_config
 from fireevac.policies.registry import PolicyError, add_policy_argument, policy_label
@@ -48,28 +51,6 @@ EXIT_INTERRUPTED = 130
 
 USER_ERRORS: tuple[type[BaseException], ...] = (UsageError, MapError, ConfigError, PolicyError, ReadError)
 """Exceptions :func:`main` reports as user mistakes (message, no traceback, exit 2)."""
-
-TRAIN_EXTRA = ("torch", "torchrl", "tensordict", "tensorboard")
-"""The packages of the ``[train]`` extra: the trainer and the learned policies need them; the environments,
-the scripted team, ``simulate``, ``evaluate`` and ``demo`` run without them."""
-TRAIN_EXTRA_INSTALL = "pip install 'fireevac[train]'"
-"""How to install the ``[train]`` extra."""
-
-
-def train_extra_missing() -> str | None:
-    """The first package of :data:`TRAIN_EXTRA` that the trainer imports and cannot be imported, or None."""
-    for name in TRAIN_EXTRA[:3]:  # TensorBoard is imported only by a training run's writer
-        try:
-            importlib.import_module(name)
-        except ImportError:
-            return name
-    return None
-
-
-def train_extra_note(missing: str) -> str:
-    """What to say when :data:`TRAIN_EXTRA`'s package ``missing`` is not installed."""
-    return (f"{missing} is not installed: training and the learned policies need the training extra "
-            f"(torch, TorchRL, TensorDict, TensorBoard): {TRAIN_EXTRA_INSTALL}")  # fmt: skip
 
 
 # ----------------------------------------------------------------------------

@@ -16,7 +16,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from fireevac.cliutil import UsageError
+from fireevac.cliutil import UsageError, train_extra_missing, train_extra_note
 from fireevac.config import ConfigError
 
 
@@ -65,7 +65,6 @@ def settings_help() -> str:
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the options of ``fireevac train`` to ``parser`` (and list every setting in its help)."""
-    from fireevac.cli import train_extra_missing, train_extra_note
     from fireevac.train.recipes import RECIPES, recipes_help
 
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
