@@ -38,14 +38,16 @@ def __getattr__(name: str) -> Any:
     if name in _LAZY:
         import importlib
 
+        from fireevac.cliutil import TRAIN_EXTRA, TRAIN_EXTRA_INSTALL
+
         try:
             module = importlib.import_module(_LAZY[name])
         except ModuleNotFoundError as exc:
-            if exc.name is None or exc.name.partition(".")[0] not in ("torch", "torchrl", "tensordict"):
+            if exc.name is None or exc.name.partition(".")[0] not in TRAIN_EXTRA:
                 raise
             raise ModuleNotFoundError(
                 f"fireevac.{name} needs {exc.name}, which fireevac's base install leaves out: "
-                "pip install 'fireevac[train]' (torch, TorchRL, TensorDict)",
+                f"{TRAIN_EXTRA_INSTALL} (torch, TorchRL, TensorDict)",
                 name=exc.name,
             ) from exc
         return getattr(module, name)
