@@ -6,13 +6,18 @@ The structure of CleanRL's ``ppo_continuous_action.py``: Gymnasium's vector wrap
 vector env (``FlattenObservation``, ``RecordEpisodeStatistics``, ``ClipAction`` on an action
 rescaled to [-1, 1]), a rollout buffer of ``num_steps`` x ``num_envs``, GAE and the clipped
 objective, logging ``info["episode"]`` where ``info["_episode"]`` is set.  Writes
-``episodes.csv`` (step, return, length of every finished episode) and ``summary.json`` to ``--out``.
+``episodes.csv`` (step, return, length and interception of every finished episode) and
+``summary.json`` to ``--out``.  ``--time-budget`` stops collecting after that many seconds;
+``--eval-episodes N`` then plays the deterministic policy (the Gaussian's mean) and uniformly
+random actions on the same N episode seeds of the training distribution (Env-I) and adds both
+win rates (interceptions) to the summary.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +27,9 @@ from torch import nn
 from torch.distributions import Normal
 
 import fireevac
+from fireevac.core.outcome import OUTCOME_NAMES
+
+INTERCEPTED = OUTCOME_NAMES.index("intercepted")
 
 
 def make_envs(num_envs: int, seed: int):
@@ -30,6 +38,19 @@ def make_envs(num_envs: int, seed: int):
     envs = vw.RecordEpisodeStatistics(envs)
     envs = vw.RescaleAction(envs, -1.0, 1.0)
     return vw.ClipAction(envs)
+
+
+def win_rate(envs, policy, episodes: int, seed: int) -> float:
+    """Share of the first episodes of ``episodes`` envs (seeds ``seed``, ``seed + 1``, ...) that
+    end in an interception, each env acting by ``policy(obs) -> actions`` until its episode ends."""
+    obs, _ = envs.reset(seed=seed)
+    ended, won = np.zeros(episodes, dtype=bool), np.zeros(episodes, dtype=bool)
+    while not ended.all():
+        obs, _, term, trunc, infos = envs.step(policy(obs))
+        new = (term | trunc) & ~ended
+        won[new] = infos["outcome"][new] == INTERCEPTED
+        ended |= new
+    return float(won.mean())
 
 
 def layer(n_in: int, n_out: int, std: float = np.sqrt(2)) -> nn.Linear:
@@ -69,6 +90,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--num-steps", type=int, default=128, help="rollout length per env")
     p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--time-budget", type=float, default=None, help="seconds after which no new rollout starts")
+    p.add_argument("--eval-episodes", type=int, default=0, help="Env-I episodes for the final win rates")
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     gamma, lam, clip, epochs, minibatches, ent_coef, vf_coef = 0.99, 0.95, 0.2, 4, 4, 0.0, 0.5
@@ -86,8 +109,10 @@ def main(argv: list[str] | None = None) -> dict:
     episodes = []
     obs, _ = envs.reset(seed=a.seed)
     next_obs, next_done = torch.as_tensor(obs, dtype=torch.float32), torch.zeros(N)
-    step = 0
+    step, start = 0, time.monotonic()
     for _ in range(max(1, a.total_steps // (N * T))):
+        if a.time_budget is not None and step and time.monotonic() - start > a.time_budget:
+            break
         for t in range(T):
             step += N
             obs_b[t], done_b[t] = next_obs, next_done
@@ -100,7 +125,8 @@ def main(argv: list[str] | None = None) -> dict:
             next_done = torch.as_tensor(np.logical_or(term, trunc), dtype=torch.float32)
             if "episode" in infos:
                 for i in np.flatnonzero(infos["_episode"]):
-                    episodes.append((step, float(infos["episode"]["r"][i]), int(infos["episode"]["l"][i])))
+                    won = int(infos["outcome"][i] == INTERCEPTED)
+                    episodes.append((step, float(infos["episode"]["r"][i]), int(infos["episode"]["l"][i]), won))
         with torch.no_grad():  # GAE; with next-step auto-reset the step after an end is not part of an episode
             next_value = agent.value(next_obs).flatten()
             adv = torch.zeros(T, N)
@@ -131,15 +157,26 @@ def main(argv: list[str] | None = None) -> dict:
                 opt.step()
 
     with (a.out / "episodes.csv").open("w") as f:
-        f.write("step,return,length\n")
-        f.writelines(f"{s},{r},{n}\n" for s, r, n in episodes)
-    returns = [r for _, r, _ in episodes]
+        f.write("step,return,length,intercepted\n")
+        f.writelines(f"{s},{r},{n},{w}\n" for s, r, n, w in episodes)
+    returns = [e[1] for e in episodes]
     summary = {
         "library": "cleanrl-style",
         "steps": step,
+        "seconds": round(time.monotonic() - start, 1),
         "episodes": len(episodes),
         "mean_return_last_20": float(np.mean(returns[-20:])) if returns else None,
+        "intercepted_share": float(np.mean([e[3] for e in episodes])) if episodes else None,
     }
+    if a.eval_episodes:
+        rng = np.random.default_rng(a.seed)
+        evals = make_envs(a.eval_episodes, 0)
+        with torch.no_grad():
+            mean = lambda o: agent.actor_mean(torch.as_tensor(o, dtype=torch.float32)).numpy()  # noqa: E731
+            summary["eval_win_rate"] = win_rate(evals, mean, a.eval_episodes, seed=0)
+        uniform = lambda o: rng.uniform(-1.0, 1.0, (len(o), n_act)).astype(np.float32)  # noqa: E731
+        summary["eval_random_win_rate"] = win_rate(evals, uniform, a.eval_episodes, seed=0)
+        summary["eval_episodes"] = a.eval_episodes
     (a.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(json.dumps(summary))
     return summary
