@@ -36,7 +36,7 @@ def make_envs(num_envs: int, seed: int):
     envs = fireevac.VectorEnv(num_envs, seed=seed)  # next-step auto-reset, as Gymnasium's default
     envs = vw.FlattenObservation(envs)
     envs = vw.RecordEpisodeStatistics(envs)
-    envs = vw.RescaleAction(envs, -1.0, 1.0)
+    envs = vw.RescaleAction(envs, np.float32(-1), np.float32(1))
     return vw.ClipAction(envs)
 
 

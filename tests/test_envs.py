@@ -56,6 +56,15 @@ def test_parallel_seed_test() -> None:
     parallel_seed_test(parallel_env, num_cycles=100)
 
 
+@pytest.mark.filterwarnings("ignore:We recommend agents to be named")  # the spec's names (docs/interfaces.md)
+@pytest.mark.filterwarnings("ignore:Agents have different action space sizes")  # HLR 2 numbers, LLR 3
+def test_the_aec_form_passes_pettingzoo_api_test() -> None:
+    from pettingzoo.test import api_test
+    from pettingzoo.utils.conversions import parallel_to_aec
+
+    api_test(parallel_to_aec(parallel_env(max_steps=30)), num_cycles=60)
+
+
 def test_check_env_through_registry() -> None:
     """``check_env`` on the registered env (so it also renders every declared
     mode); the only warning allowed is the advice to normalise actions."""
