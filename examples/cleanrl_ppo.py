@@ -20,6 +20,7 @@ import json
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium.wrappers import vector as vw
@@ -32,9 +33,14 @@ from fireevac.core.outcome import OUTCOME_NAMES
 INTERCEPTED = OUTCOME_NAMES.index("intercepted")
 
 
-def make_envs(num_envs: int, seed: int):
+def make_envs(num_envs: int, seed: int, obs: str = "all"):
     envs = fireevac.VectorEnv(num_envs, seed=seed)  # next-step auto-reset, as Gymnasium's default
-    envs = vw.FlattenObservation(envs)
+    if obs == "vector":  # the observation vector alone: a much smaller network input than the grid's
+        space = envs.single_observation_space["vector"]
+        envs = vw.TransformObservation(envs, lambda o: o["vector"], gym.vector.utils.batch_space(space, num_envs))
+        envs.single_observation_space = space
+    else:
+        envs = vw.FlattenObservation(envs)
     envs = vw.RecordEpisodeStatistics(envs)
     envs = vw.RescaleAction(envs, np.float32(-1), np.float32(1))
     return vw.ClipAction(envs)
@@ -90,6 +96,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--num-steps", type=int, default=128, help="rollout length per env")
     p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument(
+        "--obs", choices=["all", "vector"], default="all", help="the policy's input: vector and grid, or the vector"
+    )
     p.add_argument("--time-budget", type=float, default=None, help="seconds after which no new rollout starts")
     p.add_argument("--eval-episodes", type=int, default=0, help="Env-I episodes for the final win rates")
     a = p.parse_args(argv)
@@ -97,7 +106,7 @@ def main(argv: list[str] | None = None) -> dict:
     gamma, lam, clip, epochs, minibatches, ent_coef, vf_coef = 0.99, 0.95, 0.2, 4, 4, 0.0, 0.5
     torch.manual_seed(a.seed)
 
-    envs = make_envs(a.num_envs, a.seed)
+    envs = make_envs(a.num_envs, a.seed, a.obs)
     n_obs, n_act = envs.single_observation_space.shape[0], envs.single_action_space.shape[0]
     agent = Agent(n_obs, n_act)
     opt = torch.optim.Adam(agent.parameters(), lr=a.lr, eps=1e-5)
@@ -170,7 +179,7 @@ def main(argv: list[str] | None = None) -> dict:
     }
     if a.eval_episodes:
         rng = np.random.default_rng(a.seed)
-        evals = make_envs(a.eval_episodes, 0)
+        evals = make_envs(a.eval_episodes, 0, a.obs)
         with torch.no_grad():
             mean = lambda o: agent.actor_mean(torch.as_tensor(o, dtype=torch.float32)).numpy()  # noqa: E731
             summary["eval_win_rate"] = win_rate(evals, mean, a.eval_episodes, seed=0)
