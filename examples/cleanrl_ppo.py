@@ -4,7 +4,8 @@
 
 The structure of CleanRL's ``ppo_continuous_action.py``: Gymnasium's vector wrappers around a
 vector env (``FlattenObservation``, ``RecordEpisodeStatistics``, ``ClipAction`` on an action
-rescaled to [-1, 1]), a rollout buffer of ``num_steps`` x ``num_envs``, GAE and the clipped
+rescaled to [-1, 1]; ``--obs vector``: the observation vector alone instead of the flattened
+vector and grid), a rollout buffer of ``num_steps`` x ``num_envs``, GAE and the clipped
 objective, logging ``info["episode"]`` where ``info["_episode"]`` is set.  Writes
 ``episodes.csv`` (step, return, length and interception of every finished episode) and
 ``summary.json`` to ``--out``.  ``--time-budget`` stops collecting after that many seconds;
