@@ -112,3 +112,16 @@ def test_commands_that_need_torch_name_the_extra(tmp_path: Path, args: tuple[str
     run = _fireevac(tmp_path, *args)
     assert_user_error(run.returncode, run.stderr, f"fireevac {args[0]}: torch is not installed", EXTRA)
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_base_install_requires_no_torch_and_dev_pulls_the_training_extra() -> None:
+    import re
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    name = lambda req: re.split(r"[<>=!~\[; ]", req, maxsplit=1)[0].lower()  # noqa: E731
+    assert not {name(r) for r in project["dependencies"]} & set(BLOCKED)
+    extras = project["optional-dependencies"]
+    assert {name(r) for r in extras["train"]} == set(BLOCKED)
+    assert "fireevac[train]" in extras["dev"]
+    assert "torch>=2.4,<2.14" in extras["train"]
