@@ -283,9 +283,10 @@ def test_a_world_network_shares_the_run_networks_weights():
     torch.testing.assert_close(seq[2][:, 0], after, atol=1e-5, rtol=1e-5)
 
 
-def test_worlds_need_the_generalist_and_well_formed_entries():
-    with pytest.raises(ConfigError, match="^worlds .*generalist"):
-        TrainConfig().with_overrides(["worlds=[{num_envs: 2}]"])
+def test_worlds_of_other_maps_teams_or_crowds_need_the_generalist_and_well_formed_entries():
+    for other in ("{map: helsinki}", "{sim: {n_evacuees: 2}}", "{sim: {rescuers: [hlr, llr, llr]}}"):
+        with pytest.raises(ConfigError, match="^worlds: a world of another map, team or crowd .*generalist"):
+            TrainConfig().with_overrides([f"worlds=[{other}]"])
     base = ["model.architecture=generalist", "warm_start=none"]
     with pytest.raises(ConfigError, match="^worlds: a world is a mapping"):
         TrainConfig().with_overrides([*base, "worlds=[{maps: default}]"])
@@ -317,3 +318,15 @@ def test_a_run_mixes_worlds_of_other_maps_teams_and_crowds_in_every_batch(tmp_pa
     moved = [k for k, v in trainer.model.state_dict().items() if not torch.equal(v, start[k])]
     assert any(k.startswith("trunk.encoder.crop_cnn") for k in moved)
     assert load_checkpoint(tmp_path / "run" / "policy.pt")["config"]["worlds"] == cfg.worlds
+
+
+def test_a_joint_run_mixes_worlds_that_differ_only_in_sensing_and_links(tmp_path):
+    """The paper's joint network fits one map and team, so its worlds may differ in everything else: here
+    one with missed detections and one with delayed links, each collected into every batch."""
+    worlds = "worlds=[{num_envs: 4, sim: {sensing.p_detect: 0.5}}, {num_envs: 2, sim: {comms: {delay: 2}}}]"
+    cfg = TrainConfig().with_overrides([*TINY, "total_frames=256", worlds])
+    trainer = Trainer(cfg, tmp_path / "run")
+    assert [w.env.sim.config.sensing.p_detect for w in trainer.worlds] == [0.5, 1.0]
+    assert [w.env.sim.config.comms.delay for w in trainer.worlds] == [0, 2]
+    assert trainer.batch_frames == 256 + 128 + 64
+    assert trainer.train()["frames"] == 448

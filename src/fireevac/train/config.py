@@ -177,8 +177,10 @@ class TrainConfig:
     sim: dict[str, Any] = field(default_factory=dict)
     """Overrides of the simulation config, as for ``SimConfig.from_kwargs`` (e.g. ``{"max_steps": 100}``)."""
     worlds: list[dict[str, Any]] = field(default_factory=list)
-    """More worlds to train on, mixed into every batch (``fireevac.train.worlds``; only with
-    ``model.architecture = "generalist"``, whose weights fit every world): each a mapping of ``map`` (a
+    """More worlds to train on, mixed into every batch (``fireevac.train.worlds``; of other maps, teams
+    or crowds than the run's only with ``model.architecture = "generalist"``, whose weights fit every
+    world; the other networks take worlds that differ in other settings, e.g. ``sensing`` and ``comms``):
+    each a mapping of ``map`` (a
     name or path; default the run's), ``num_envs`` (default the run's) and ``sim`` (overrides on top of
     the run's ``sim``, e.g. ``{"rescuers": ["hlr", "llr", "llr"], "n_evacuees": 4}``).  A world collects
     its ``num_envs`` times the run's rollout length (``frames_per_batch / num_envs`` steps) frames per
@@ -384,18 +386,25 @@ class TrainConfig:
             )
         if self.worlds:
             _need(
-                isinstance(self.worlds, list) and self.model.architecture == "generalist" and self.collector == "local",
+                isinstance(self.worlds, list) and self.collector == "local",
                 "worlds",
-                "worlds (a training distribution of several worlds) needs a list, model.architecture=generalist (the "
-                "network whose weights fit every world) and collector=local",
+                "worlds (a training distribution of several worlds) needs a list and collector=local",
             )
             from fireevac.train.worlds import world_settings
 
+            run_team = (self.map, *_team(build_config(self.sim)))
             for entry in self.worlds:
                 try:
-                    world_settings(self, entry)
+                    map_, _, world_sim = world_settings(self, entry)
                 except ValueError as e:
                     raise ConfigError(f"worlds: {e}", "worlds") from None
+                _need(
+                    self.model.architecture == "generalist" or (map_, *_team(world_sim)) == run_team,
+                    "worlds",
+                    f"worlds: a world of another map, team or crowd than the run's ({entry!r}) needs "
+                    "model.architecture=generalist, the network whose weights fit every world; the others fit one "
+                    "map and team (their worlds may differ in other settings, e.g. sensing and comms)",
+                )
         _need(
             not (self.model.memory and self.warm_start == "imitation"),
             "model.memory",
@@ -699,3 +708,8 @@ def _flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[f"{prefix}{k}"] = list(v) if isinstance(v, tuple) else v
     return out
+
+
+def _team(sim: SimConfig) -> tuple[tuple[str, ...], int]:
+    """The rescuer kinds and the number of evacuees of ``sim``: what sizes a network's weights."""
+    return tuple(sim.rescuers), int(sim.n_evacuees)
