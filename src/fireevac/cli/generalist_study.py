@@ -4,7 +4,6 @@ actions on every row of :mod:`fireevac.eval.generalist_study`."""
 from __future__ import annotations
 
 import argparse
-import sys
 
 from fireevac.cliutil import UsageError, non_negative_int, positive_int
 from fireevac.eval.generalist_study import (
@@ -84,11 +83,8 @@ def _check_policies(specs: list[str]) -> tuple[str, ...]:
 
 def run_generalist_study(args: argparse.Namespace) -> int:
     """``fireevac generalist-study``: the table and the figure, then where they went."""
-    from tqdm import tqdm
-
     from fireevac.config import ConfigError
-    from fireevac.eval.scenarios import EvalError
-    from fireevac.policies.registry import PolicyError
+    from fireevac.eval.study import run_study_command
 
     try:
         rows = select_rows(_names(args.rows))
@@ -100,16 +96,10 @@ def run_generalist_study(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     runs = len(set(policies) | set(BASELINES))
-    bar = tqdm(total=len(rows) * runs * config.episodes, desc="generalist study", unit="episode", file=sys.stderr,
-               disable=True if args.no_progress else None, leave=False, dynamic_ncols=True)  # fmt: skip
-    try:
-        res = generalist_study(args.out, config, policies, rows, progress=bar.update)
-    except (EvalError, PolicyError) as exc:
-        raise UsageError(str(exc)) from None
-    finally:
-        bar.close()
-    print(markdown_table(res.rows, config), end="")
-    for path in res.files.values():
-        print(f"wrote {path}")
-    print(f"generalist study: {len(res.rows)} rows in {res.wall_s:.0f} s")
-    return 0
+    return run_study_command(
+        "generalist study",
+        len(rows) * runs * config.episodes,
+        args.no_progress,
+        lambda progress: generalist_study(args.out, config, policies, rows, progress=progress),
+        lambda rows: markdown_table(rows, config),
+    )

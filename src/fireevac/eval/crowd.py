@@ -20,17 +20,17 @@ The folder is replaced whole or not at all (:func:`fireevac.atomic.staged_folder
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fireevac.atomic import prepare_out_folder, staged_folder
-from fireevac.config import MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
+from fireevac.config import Range, SimConfig, check_numbers, declare_ranges
+from fireevac.eval.study import STUDY_RANGES, StudyResult
 
 CROWD_ARTEFACTS = {"csv": "crowd_study.csv", "markdown": "crowd_study.md", "figure": "crowd_study.png"}
 """File names written into the output folder, by artefact."""
@@ -82,30 +82,17 @@ class CrowdStudyConfig:
 declare_ranges(
     CrowdStudyConfig,
     {
+        **STUDY_RANGES,
         "crowds": Range(1, 64, integer=True),
         "llr_counts": Range(1, 16, integer=True),
         "hlrs": Range(0, 16, integer=True),
-        "episodes": Range(1, MAX_STEPS, integer=True),
-        "seed": Range(0, MAX_SEED, integer=True),
-        "batch_size": Range(1, 65536, integer=True),
-        "horizon": Range(1, MAX_STEPS, integer=True),
-        "policy_seed": Range(0, MAX_SEED, integer=True),
         "radius": Range(0, 1000),
-        "dpi": Range(10, 1200, integer=True),
     },
 )
 
 
-@dataclass
-class CrowdStudyResult:
-    """What :func:`crowd_study` measured and wrote."""
-
-    rows: list[dict[str, Any]]
-    """One per (policy, N, team) in the order of the table; team size 0 is the no-rescuer baseline."""
-    files: dict[str, Path] = field(default_factory=dict)
-    """The files written, by artefact (:data:`CROWD_ARTEFACTS`)."""
-    wall_s: float = 0.0
-    """Seconds the study took."""
+CrowdStudyResult = StudyResult
+"""What the study measured and wrote (:class:`fireevac.eval.study.StudyResult`)."""
 
 
 def team(config: CrowdStudyConfig, llrs: int) -> tuple[str, ...]:
@@ -317,11 +304,9 @@ def add_crowd_study_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_crowd_study(args: argparse.Namespace) -> int:
     """``fireevac crowd-study``: the table and the figure, then where they went."""
-    from tqdm import tqdm
-
     from fireevac.cliutil import UsageError
     from fireevac.config import ConfigError
-    from fireevac.eval.scenarios import EvalError
+    from fireevac.eval.study import run_study_command
     from fireevac.policies.registry import PolicyError, check_policy
     from fireevac.world.scenario import resolve
 
@@ -339,16 +324,9 @@ def run_crowd_study(args: argparse.Namespace) -> int:
         policies += (args.trained,)
     resolve(args.map, args.scenario)  # a bad map or scenario fails here, before any simulation
     total = len(config.crowds) * config.episodes * (1 + len(policies) * len(config.llr_counts))
-    bar = tqdm(total=total, desc="crowd study", unit="episode", file=sys.stderr,
-               disable=True if args.no_progress else None, leave=False, dynamic_ncols=True)  # fmt: skip
-    try:
-        res = crowd_study(args.out, config, policies, map=args.map, scenario=args.scenario, progress=bar.update)
-    except (EvalError, PolicyError) as exc:
-        raise UsageError(str(exc)) from None
-    finally:
-        bar.close()
-    print(markdown_table(res.rows, config), end="")
-    for path in res.files.values():
-        print(f"wrote {path}")
-    print(f"crowd study: {len(res.rows)} rows in {res.wall_s:.0f} s")
-    return 0
+    return run_study_command(
+        "crowd study", total, args.no_progress,
+        lambda progress: crowd_study(args.out, config, policies, map=args.map, scenario=args.scenario,
+                                     progress=progress),
+        lambda rows: markdown_table(rows, config),
+    )  # fmt: skip

@@ -24,12 +24,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from fireevac.atomic import prepare_out_folder, staged_folder
-from fireevac.config import MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
+from fireevac.config import SimConfig, check_numbers, declare_ranges
+from fireevac.eval.study import STUDY_RANGES, StudyResult
 from fireevac.world.generate import HELD_OUT_CITIES
 
 STUDY_ARTEFACTS = {"csv": "generalist_study.csv", "markdown": "generalist_study.md", "figure": "generalist_study.png"}
@@ -117,29 +118,11 @@ class GeneralistStudyConfig:
         check_numbers(self, sep=".")  # the ranges declared below the class
 
 
-declare_ranges(
-    GeneralistStudyConfig,
-    {
-        "episodes": Range(1, MAX_STEPS, integer=True),
-        "seed": Range(0, MAX_SEED, integer=True),
-        "batch_size": Range(1, 65536, integer=True),
-        "horizon": Range(1, MAX_STEPS, integer=True),
-        "policy_seed": Range(0, MAX_SEED, integer=True),
-        "dpi": Range(10, 1200, integer=True),
-    },
-)
+declare_ranges(GeneralistStudyConfig, STUDY_RANGES)
 
 
-@dataclass
-class GeneralistStudyResult:
-    """What :func:`generalist_study` measured and wrote."""
-
-    rows: list[dict[str, Any]]
-    """One per (study row, policy), in table order (:data:`CSV_COLUMNS`)."""
-    files: dict[str, Path] = field(default_factory=dict)
-    """The files written, by artefact (:data:`STUDY_ARTEFACTS`)."""
-    wall_s: float = 0.0
-    """Seconds the study took."""
+GeneralistStudyResult = StudyResult
+"""What the study measured and wrote (:class:`fireevac.eval.study.StudyResult`)."""
 
 
 def select_rows(names: Sequence[str] | None) -> tuple[StudyRow, ...]:

@@ -24,15 +24,15 @@ The folder is replaced whole or not at all (:func:`fireevac.atomic.staged_folder
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from fireevac.atomic import prepare_out_folder, staged_folder
-from fireevac.config import MAX_SEED, MAX_STEPS, Range, SimConfig, check_numbers, declare_ranges
+from fireevac.config import Range, SimConfig, check_numbers, declare_ranges
+from fireevac.eval.study import STUDY_RANGES, StudyResult
 
 ROBUSTNESS_ARTEFACTS = {"csv": "robustness_study.csv", "markdown": "robustness_study.md",
                         "figure": "robustness_study.png"}  # fmt: skip
@@ -107,27 +107,14 @@ class RobustnessStudyConfig:
 declare_ranges(
     RobustnessStudyConfig,
     {
-        "episodes": Range(1, MAX_STEPS, integer=True),
-        "seed": Range(0, MAX_SEED, integer=True),
-        "batch_size": Range(1, 65536, integer=True),
-        "horizon": Range(1, MAX_STEPS, integer=True),
-        "policy_seed": Range(0, MAX_SEED, integer=True),
+        **STUDY_RANGES,
         "radius": Range(0, 1000),
-        "dpi": Range(10, 1200, integer=True),
     },
 )
 
 
-@dataclass
-class RobustnessStudyResult:
-    """What :func:`robustness_study` measured and wrote."""
-
-    rows: list[dict[str, Any]]
-    """One per (policy, setting) in the order of the table."""
-    files: dict[str, Path] = field(default_factory=dict)
-    """The files written, by artefact (:data:`ROBUSTNESS_ARTEFACTS`)."""
-    wall_s: float = 0.0
-    """Seconds the study took."""
+RobustnessStudyResult = StudyResult
+"""What the study measured and wrote (:class:`fireevac.eval.study.StudyResult`)."""
 
 
 def _policy(name: str) -> Any:
@@ -318,11 +305,9 @@ def add_robustness_study_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_robustness_study(args: argparse.Namespace) -> int:
     """``fireevac robustness-study``: the table and the figure, then where they went."""
-    from tqdm import tqdm
-
     from fireevac.cliutil import UsageError
     from fireevac.config import ConfigError
-    from fireevac.eval.scenarios import EvalError
+    from fireevac.eval.study import run_study_command
     from fireevac.policies.registry import PolicyError, check_policy
     from fireevac.world.scenario import resolve
 
@@ -339,17 +324,9 @@ def run_robustness_study(args: argparse.Namespace) -> int:
                 raise UsageError(str(exc)) from None
     resolve(args.map, args.scenario)  # a bad map or scenario fails here, before any simulation
     total = len(args.policies) * len(SETTINGS) * config.episodes
-    bar = tqdm(total=total, desc="robustness study", unit="episode", file=sys.stderr,
-               disable=True if args.no_progress else None, leave=False, dynamic_ncols=True)  # fmt: skip
-    try:
-        res = robustness_study(args.out, config, tuple(args.policies), map=args.map, scenario=args.scenario,
-                               progress=bar.update)  # fmt: skip
-    except (EvalError, PolicyError) as exc:
-        raise UsageError(str(exc)) from None
-    finally:
-        bar.close()
-    print(markdown_table(res.rows, config), end="")
-    for path in res.files.values():
-        print(f"wrote {path}")
-    print(f"robustness study: {len(res.rows)} rows in {res.wall_s:.0f} s")
-    return 0
+    return run_study_command(
+        "robustness study", total, args.no_progress,
+        lambda progress: robustness_study(args.out, config, tuple(args.policies), map=args.map,
+                                          scenario=args.scenario, progress=progress),
+        lambda rows: markdown_table(rows, config),
+    )  # fmt: skip
