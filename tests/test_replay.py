@@ -222,6 +222,22 @@ def test_check_replay_refuses_what_it_cannot_read(tmp_path):
         load_replay(tmp_path / "broken.json")
 
 
+def test_a_field_this_version_does_not_read_is_kept_if_json_can_carry_it():
+    """Fields outside the schema are allowed (a later version's), but not a NaN or an infinity in them,
+    which the page's strict JSON could not be given."""
+    from fireevac.render.replay import replay_json
+
+    _, rep = _episode("random", seed=0, max_steps=5)
+    later = {**rep, "notes": {"by": "a later fireevac", "scores": [1.5, 2]}}
+    assert json.loads(replay_json(check_replay(later)))["notes"]["scores"] == [1.5, 2]
+    for bad in (float("inf"), float("nan"), [0.0, {"deep": -float("inf")}]):
+        with pytest.raises(ReplayError, match="not a finite number"):
+            check_replay({**rep, "": bad})
+    frame = {**rep["frames"][0], "extra": float("nan")}
+    with pytest.raises(ReplayError, match=r"frames\[0\]\.extra = nan is not a finite number"):
+        check_replay({**rep, "frames": [frame]})
+
+
 def test_replay_and_viewer_configs_refuse_bad_values():
     with pytest.raises(ValueError, match="belief_levels"):
         ReplayConfig(belief_levels=0)

@@ -514,6 +514,7 @@ def _check_value(spec: dict[str, Any], value: Any, bounds: dict[str, int], where
         _need(spec["null"], f"malformed replay: {where} is missing (null)")
         return
     if kind == "any":
+        _check_finite(value, where)
         return
     if kind in ("int", "num"):
         ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
@@ -542,6 +543,22 @@ def _check_value(spec: dict[str, Any], value: Any, bounds: dict[str, int], where
             _need(key in value or key in spec["optional"], f"malformed replay: {name} is missing")
             if key in value:
                 _check_value(sub, value[key], bounds, name)
+        for key in value.keys() - spec["fields"].keys():  # fields this version does not read
+            _check_finite(value[key], f"{where}.{key}" if where else str(key))
+
+
+def _check_finite(value: Any, where: str) -> None:
+    """Raise :class:`ReplayError` if ``value`` (a field the schema does not describe) holds a number JSON
+    cannot carry (NaN, an infinity): the page is given the replay as strict JSON."""
+    stack = [(value, where)]
+    while stack:
+        v, at = stack.pop()
+        if isinstance(v, float):
+            _need(math.isfinite(v), f"malformed replay: {at} = {v} is not a finite number")
+        elif isinstance(v, dict):
+            stack.extend((item, f"{at}.{k}") for k, item in v.items())
+        elif isinstance(v, list):
+            stack.extend((item, f"{at}[{i}]") for i, item in enumerate(v))
 
 
 def _check_list(spec: dict[str, Any], value: Any, bounds: dict[str, int], where: str) -> None:
