@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from fireevac.cliutil import UsageError, non_negative_int, positive_int
+from fireevac.cliutil import UsageError
 from fireevac.eval.generalist_study import (
     BASELINES,
     ROW_NAMES,
@@ -15,6 +15,7 @@ from fireevac.eval.generalist_study import (
     markdown_table,
     select_rows,
 )
+from fireevac.eval.study import add_study_run_arguments
 
 _DEFAULTS = GeneralistStudyConfig()
 
@@ -52,13 +53,7 @@ def add_generalist_study_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="ROW[,...]",
         help=f"the study rows to run, repeatable or a comma list, of: {', '.join(ROW_NAMES)} (default: all)",
     )
-    parser.add_argument("--episodes", type=positive_int, default=d.episodes, metavar="E",
-                        help="episodes per row and policy (default: %(default)s)")  # fmt: skip
-    parser.add_argument("--seed", type=non_negative_int, default=d.seed, metavar="S",
-                        help="first evaluation seed; every row runs seeds S..S+E-1 (default: %(default)s)")  # fmt: skip
-    parser.add_argument("--batch-size", type=positive_int, default=d.batch_size, metavar="B",
-                        help="episodes simulated at once (default: %(default)s)")  # fmt: skip
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_study_run_arguments(parser, d, "row and policy")
 
 
 def _check_policies(specs: list[str]) -> tuple[str, ...]:

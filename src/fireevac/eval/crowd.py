@@ -30,7 +30,7 @@ import numpy as np
 
 from fireevac.atomic import prepare_out_folder, staged_folder
 from fireevac.config import Range, SimConfig, check_numbers, declare_ranges
-from fireevac.eval.study import STUDY_RANGES, StudyResult
+from fireevac.eval.study import STUDY_RANGES, StudyResult, add_study_run_arguments
 
 CROWD_ARTEFACTS = {"csv": "crowd_study.csv", "markdown": "crowd_study.md", "figure": "crowd_study.png"}
 """File names written into the output folder, by artefact."""
@@ -269,7 +269,7 @@ def _int_list(text: str) -> tuple[int, ...]:
 
 def add_crowd_study_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fireevac crowd-study``."""
-    from fireevac.cliutil import add_world_arguments, non_negative_int, positive_int
+    from fireevac.cliutil import add_world_arguments
 
     d = _DEFAULTS
     parser.add_argument(
@@ -286,12 +286,6 @@ def add_crowd_study_arguments(parser: argparse.ArgumentParser) -> None:
         help="also run this trained policy (a training checkpoint or run folder) with every team it can act for "
         "(default: the scripted team only)",
     )
-    parser.add_argument("--episodes", type=positive_int, default=d.episodes, metavar="E",
-                        help="episodes per crowd size and team (default: %(default)s)")  # fmt: skip
-    parser.add_argument("--seed", type=non_negative_int, default=d.seed, metavar="S",
-                        help="first episode seed; every row runs seeds S..S+E-1 (default: %(default)s)")  # fmt: skip
-    parser.add_argument("--batch-size", type=positive_int, default=d.batch_size, metavar="B",
-                        help="episodes simulated at once (default: %(default)s)")  # fmt: skip
     parser.add_argument("--crowds", type=_int_list, default=d.crowds, metavar="N[,N...]",
                         help="crowd sizes, evacuees per episode, 1..64 (default: "
                         f"{','.join(map(str, d.crowds))})")  # fmt: skip
@@ -299,7 +293,7 @@ def add_crowd_study_arguments(parser: argparse.ArgumentParser) -> None:
                         help="LLR counts of the teams, each with one HLR (default: "
                         f"{','.join(map(str, d.llr_counts))})")  # fmt: skip
     add_world_arguments(parser)
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_study_run_arguments(parser, d, "crowd size and team")
 
 
 def run_crowd_study(args: argparse.Namespace) -> int:

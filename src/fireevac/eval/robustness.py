@@ -32,7 +32,7 @@ from typing import Any
 
 from fireevac.atomic import prepare_out_folder, staged_folder
 from fireevac.config import Range, SimConfig, check_numbers, declare_ranges
-from fireevac.eval.study import STUDY_RANGES, StudyResult
+from fireevac.eval.study import STUDY_RANGES, StudyResult, add_study_run_arguments
 
 ROBUSTNESS_ARTEFACTS = {"csv": "robustness_study.csv", "markdown": "robustness_study.md",
                         "figure": "robustness_study.png"}  # fmt: skip
@@ -277,7 +277,7 @@ def _policy_list(text: str) -> tuple[str, ...]:
 
 def add_robustness_study_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``fireevac robustness-study``."""
-    from fireevac.cliutil import add_world_arguments, non_negative_int, positive_int
+    from fireevac.cliutil import add_world_arguments
 
     d = _DEFAULTS
     parser.add_argument(
@@ -291,16 +291,10 @@ def add_robustness_study_arguments(parser: argparse.ArgumentParser) -> None:
                         help="policies to run: scripted (copes), scripted-v2 (the perfect world's scripted team), "
                         "trained, ppo-scratch, ppo-fast or checkpoint paths (default: "
                         f"{','.join(POLICIES)})")  # fmt: skip
-    parser.add_argument("--episodes", type=positive_int, default=d.episodes, metavar="E",
-                        help="episodes per policy and setting (default: %(default)s)")  # fmt: skip
-    parser.add_argument("--seed", type=non_negative_int, default=d.seed, metavar="S",
-                        help="first episode seed; every row runs seeds S..S+E-1 (default: %(default)s)")  # fmt: skip
-    parser.add_argument("--batch-size", type=positive_int, default=d.batch_size, metavar="B",
-                        help="episodes simulated at once (default: %(default)s)")  # fmt: skip
     parser.add_argument("--env", choices=("I", "II", "III", "IV"), default=d.env,
                         help="evaluation environment (default: %(default)s)")  # fmt: skip
     add_world_arguments(parser)
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    add_study_run_arguments(parser, d, "policy and setting")
 
 
 def run_robustness_study(args: argparse.Namespace) -> int:

@@ -3,6 +3,7 @@ ranges of their common settings, their result, and the command-line run of one w
 
 from __future__ import annotations
 
+import argparse
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,6 +33,20 @@ class StudyResult:
     """The files written, by artefact (the study's ``*_ARTEFACTS``)."""
     wall_s: float = 0.0
     """Seconds the study took."""
+
+
+def add_study_run_arguments(parser: argparse.ArgumentParser, defaults: Any, per: str) -> None:
+    """The options every study takes for its episodes: ``--episodes`` (``per`` says per what), ``--seed``,
+    ``--batch-size`` (defaults from the study's config ``defaults``) and ``--no-progress``."""
+    from fireevac.cliutil import non_negative_int, positive_int
+
+    parser.add_argument("--episodes", type=positive_int, default=defaults.episodes, metavar="E",
+                        help=f"episodes per {per} (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--seed", type=non_negative_int, default=defaults.seed, metavar="S",
+                        help="first episode seed; every row runs seeds S..S+E-1 (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--batch-size", type=positive_int, default=defaults.batch_size, metavar="B",
+                        help="episodes simulated at once (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
 def run_study_command(
