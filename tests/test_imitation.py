@@ -159,6 +159,22 @@ def test_command_line_writes_a_checkpoint(tmp_path, capsys):
     assert ckpt["config"]["model"]["lstm_hidden"] == 16
 
 
+def test_command_line_continues_from_an_init_checkpoint(tmp_path, capsys):
+    first, second = tmp_path / "first.pt", tmp_path / "second.pt"
+    common = ["--eval-episodes", "0", "--set", "frames=256", "--set", "num_envs=16", "--set", "dagger_rounds=0",
+              "--set", "epochs=1", "--set", "verbose=false"]  # fmt: skip
+    assert main(["--out", str(first), *common, "--set", "model.lstm_hidden=16"]) == 0
+    fitted = json.loads(capsys.readouterr().out)
+    assert main(["--out", str(second), *common, "--set", f"train.init_checkpoint={first}"]) == 0
+    continued = json.loads(capsys.readouterr().out)
+    # the same seeds record the same demonstrations: the continued fit starts where the first ended
+    assert continued["initial_loss"] == pytest.approx(fitted["loss"], rel=1e-5)
+    assert continued["initial_loss"] < fitted["initial_loss"]
+    assert load_checkpoint(second)["config"]["model"]["lstm_hidden"] == 16
+    assert main(["--out", str(second), *common, "--set", f"train.init_checkpoint={tmp_path / 'none.pt'}"]) == 2
+    assert "none.pt" in capsys.readouterr().err
+
+
 def test_bad_settings_are_refused():
     with pytest.raises(ConfigError, match="unknown imitation setting"):
         ImitationConfig().with_overrides({"epoch": 3})
@@ -169,3 +185,4 @@ def test_bad_settings_are_refused():
         {"model.lstm_hidden": 8, "seed": 3},
     )
     assert main(["--out", "x.pt", "--set", "nope=1"]) == 2
+    assert main(["--out", "x.pt", "--set", "map=no-such-map.txt"]) == 2

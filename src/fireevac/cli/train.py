@@ -121,8 +121,8 @@ def run_train(args: argparse.Namespace) -> int:
     checkpoint or run folder, or a failed write (a full disk), 130 when interrupted."""
     from fireevac.settings import parse_assignments
     from fireevac.train.checkpoint import CheckpointError, latest_checkpoint
-    from fireevac.train.config import TrainConfig
-    from fireevac.train.ppo import new_run_dir, resume, train, with_init_model
+    from fireevac.train.config import TrainConfig, with_init_model
+    from fireevac.train.ppo import new_run_dir, resume, train
     from fireevac.train.recipes import recipe_settings
     from fireevac.train.worlds import refuse_held_out_maps
 

@@ -713,3 +713,13 @@ def _flat(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def _team(sim: SimConfig) -> tuple[tuple[str, ...], int]:
     """The rescuer kinds and the number of evacuees of ``sim``: what sizes a network's weights."""
     return tuple(sim.rescuers), int(sim.n_evacuees)
+
+
+def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> TrainConfig:
+    """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given)."""
+    if not cfg.init_checkpoint:
+        return cfg
+    from fireevac.train.checkpoint import load_checkpoint
+
+    init = init if init is not None else load_checkpoint(cfg.init_checkpoint)
+    return dataclasses.replace(cfg, model=TrainConfig.from_checkpoint_config(init["config"]).model)

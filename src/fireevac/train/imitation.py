@@ -32,7 +32,9 @@ The result is written in the trainer's checkpoint format
 
 It is the first stage of ``fireevac train`` (``TrainConfig.warm_start``);
 ``python -m fireevac.train.imitation --out PATH [--set key=value ...]`` runs
-it alone: collects, fits, writes the checkpoint and evaluates it on Env-I.
+it alone: collects, fits, writes the checkpoint and evaluates it on Env-I
+(``--set train.init_checkpoint=PATH`` starts the fit from that checkpoint's
+weights and model sizes instead of random ones).
 What it costs and how well the warm-started network does: docs/training.md,
 "Imitation warm start" and "The shipped policy".
 """
@@ -65,6 +67,7 @@ from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save,
 from fireevac.train.config import ImitationConfig, TrainConfig, configure_threads, make_optimizer, usable_threads
 from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, ActorCritic
 from fireevac.train.policy import TrainedTeam
+from fireevac.world.maps import MapError, load_map
 
 
 # ----------------------------------------------------------------------------
@@ -683,18 +686,32 @@ def main(argv: list[str] | None = None) -> int:
             torch_threads=tcfg.torch_threads, verbose=True,
         )  # fmt: skip
         cfg = defaults.with_overrides(mine)
+        load_map(cfg.map)  # a missing or broken map file: refused before any work
         refuse_held_out_maps(tcfg)
-    except ConfigError as e:
+    except (ConfigError, MapError) as e:
         print(f"python -m fireevac.train.imitation: error: {e}", file=sys.stderr)
         return 2
     configure_threads(cfg.torch_threads, tcfg.sim_threads)
     torch.manual_seed(tcfg.seed)
+    from fireevac.train.checkpoint import CheckpointError, load_checkpoint
+    from fireevac.train.config import with_init_model
     from fireevac.train.networks import build_actor_critic, with_resolved_architecture
+
+    init = None
+    if tcfg.init_checkpoint:  # continue the fit from trained weights (DAgger on new worlds, say)
+        try:
+            init = load_checkpoint(tcfg.init_checkpoint)
+        except CheckpointError as e:
+            print(f"python -m fireevac.train.imitation: error: {e}", file=sys.stderr)
+            return 2
+        tcfg = with_init_model(tcfg, init)
 
     sim_config = tcfg.sim_config()  # the job's simulation, built once
     tcfg = with_resolved_architecture(tcfg, sim_config)  # the checkpoint records the network it holds
     sim = Sim(1, tcfg.map, tcfg.scenario, sim_config)
     model = build_actor_critic(sim.layout, (sim.H, sim.W), tcfg.model)
+    if init is not None:
+        model.load_state_dict(init["model"])
     metrics = warm_start(model, sim_config, cfg, imitation_worlds(tcfg))
     path = save_checkpoint(model, tcfg, args.out, metrics)
     summary: dict[str, Any] = {"checkpoint": str(path), "imitation": dataclasses.asdict(cfg), **metrics}

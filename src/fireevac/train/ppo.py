@@ -50,7 +50,7 @@ from fireevac.train.checkpoint import (
     shapes_of,
 )
 from fireevac.train.collector import EpisodeStats, RolloutCollector, collector_plugin
-from fireevac.train.config import TrainConfig, configure_threads, make_optimizer, usable_threads
+from fireevac.train.config import TrainConfig, configure_threads, make_optimizer, usable_threads, with_init_model
 from fireevac.train.diagnostics import rescuer_motion
 from fireevac.train.evaluation import Validation
 from fireevac.train.loss import LossSettings, memory_of, ppo_loss
@@ -126,14 +126,6 @@ def advantages(cfg: TrainConfig, b: dict[str, torch.Tensor], value: torch.Tensor
         cfg.gamma, cfg.gae_lambda, value[:, :-1], next_value, b["reward"][:, :-1] * cfg.reward_scale, done,
         b["terminated"][:, :-1],
     )  # fmt: skip
-
-
-def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> TrainConfig:
-    """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given)."""
-    if not cfg.init_checkpoint:
-        return cfg
-    init = init if init is not None else load_checkpoint(cfg.init_checkpoint)
-    return dataclasses.replace(cfg, model=TrainConfig.from_checkpoint_config(init["config"]).model)
 
 
 class Trainer:
