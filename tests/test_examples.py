@@ -29,14 +29,13 @@ def test_sb3_ppo_example_trains_and_logs_episodes(tmp_path: Path) -> None:
     assert (tmp_path / "model.zip").is_file() and 0.0 <= summary["intercepted_share"] <= 1.0
 
 
-@pytest.mark.parametrize("obs", ["all", "vector"])
-def test_cleanrl_style_ppo_example_trains_and_logs_episodes(tmp_path: Path, obs: str) -> None:
+def test_cleanrl_style_ppo_example_trains_and_logs_episodes(tmp_path: Path) -> None:
     pytest.importorskip("torch")
     summary = _run("cleanrl_ppo.py", tmp_path, "--total-steps", "4096", "--num-envs", "16", "--num-steps", "128",
-                   "--eval-episodes", "8", "--obs", obs)  # fmt: skip
+                   "--eval-episodes", "8")  # fmt: skip
     assert summary["steps"] == 4096 and summary["episodes"] >= 16
     lines = (tmp_path / "episodes.csv").read_text().splitlines()
-    assert lines[0] == "step,return,length,intercepted" and len(lines) == summary["episodes"] + 1
+    assert lines[0] == "step,seconds,return,length,intercepted" and len(lines) == summary["episodes"] + 1
     assert summary["eval_episodes"] == 8
     assert 0.0 <= summary["eval_win_rate"] <= 1.0 and 0.0 <= summary["eval_random_win_rate"] <= 1.0
 
