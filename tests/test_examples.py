@@ -53,3 +53,11 @@ def test_skrl_mappo_example_trains_on_the_pettingzoo_env(tmp_path: Path) -> None
     assert summary["steps"] == 2048 and summary["episodes"] >= 8
     assert 0.0 <= summary["intercepted_share"] <= 1.0
     assert any((tmp_path / "skrl").rglob("events.out.tfevents.*"))  # skrl's own TensorBoard log
+
+
+def test_tianshou_ppo_example_trains_on_the_flattened_gymnasium_env(tmp_path: Path) -> None:
+    pytest.importorskip("tianshou")
+    args = ("--total-steps", "2048", "--num-envs", "4", "--steps-per-collect", "512")
+    summary = _run("tianshou_ppo.py", tmp_path, *args)
+    assert summary["steps"] >= 2048 and summary["episodes"] >= 8
+    assert 0.0 <= summary["intercepted_share"] <= 1.0
