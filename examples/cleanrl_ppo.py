@@ -10,7 +10,7 @@ actor-critic with a shared trunk: a small convolution over the grid (CleanRL's A
 scaled down) and an MLP over the vector.
 
 What makes it learn within minutes, beyond plain CleanRL (each computed here, from the
-observations only; docs/interfaces.md, "Learning"):
+observations only; docs/interfaces.md, "Library by library"):
 
 - a **search memory** (``SearchMemory``): where the evacuee was last seen and how many steps ago
   (a grid channel and, per rescuer, its offset and bearing), and how long ago every cell was last
