@@ -48,9 +48,18 @@ def observation(sim: Sim) -> dict[str, np.ndarray]:
     """Copies of the shared observation of every env (what a policy is given): with imperfect
     links, the controller node's view with its ``age`` entry (``Sim.rescuer_view``)."""
     obs = {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
-    if sim.views_differ:
-        obs["age"] = sim.age_feature(sim.channel.view_age[:, sim.controller])
+    age = observed_age(sim)
+    if age is not None:
+        obs["age"] = age
     return obs
+
+
+def observed_age(sim: Sim) -> np.ndarray | None:
+    """The ``age`` entry of :func:`observation` (the ages of teammate data in the controller node's view),
+    None in a world whose links give every rescuer the same view."""
+    if not sim.views_differ:
+        return None
+    return sim.age_feature(sim.channel.view_age[:, sim.controller])
 
 
 def rollout(

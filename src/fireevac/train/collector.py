@@ -12,7 +12,8 @@ Each environment carries its LSTM state and previous action from step to
 step; ``is_init`` (True on the first observation of an episode) makes the
 policy restart from zeros, and finished environments are reset at once with
 a fresh seed.  Stored at every step: the observation, ``is_init``, the state
-and previous action the policy read, the action, its log-probability and the
+and previous action the policy read (and the observation memory's features and
+the scripted team's proposal when the network reads them), the action, its log-probability and the
 critic's value, the reward and the end flags.
 
 One batch is returned as a TensorDict of shape ``[B, T + 1]``: the T
@@ -31,7 +32,9 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from fireevac.envs.torchrl_env import FireEvacTorchEnv
+from fireevac.rollout import observed_age
 from fireevac.train.model import (
+    HINT,
     MEMORY_GRID,
     MEMORY_VECTOR,
     OBS_GRID,
@@ -96,6 +99,12 @@ class RolloutCollector:
         self._prev = torch.zeros(B, model.action_size)
         self._memory = model.make_memory()
         self._mem = self._memory.update(self._vector, self._grid, self._is_init) if self._memory is not None else None
+        self._hinter = model.make_hint(env.sim)  # the scripted team's proposal, with model.scripted_hint
+        self._hint = self._propose() if self._hinter is not None else None
+
+    def _propose(self) -> torch.Tensor:
+        """The scripted proposal for the current observation (once per observation: its belief moves on)."""
+        return self._hinter.update(self._vector, self._grid, self._is_init, observed_age(self.env.sim))
 
     @torch.no_grad()
     def collect(self) -> tuple[TensorDictBase, EpisodeStats]:
@@ -116,14 +125,19 @@ class RolloutCollector:
         if mem is not None:
             mem_vector = torch.empty(B, T + 1, *mem[0].shape[1:])
             mem_grid = torch.empty(B, T + 1, *mem[1].shape[1:])
+        hint = self._hint
+        if hint is not None:
+            hints = torch.empty(B, T + 1, model.action_size)
         stats = EpisodeStats()
         for t in range(T + 1):
             vector[:, t], grid[:, t], is_init[:, t, 0] = self._vector, self._grid, self._is_init
             h[:, t], c[:, t], prev[:, t] = self._h, self._c, self._prev
             if mem is not None:
                 mem_vector[:, t], mem_grid[:, t] = mem
+            if hint is not None:
+                hints[:, t] = hint
             a, lp, v, h1, c1 = model.act(
-                self._vector, self._grid, self._is_init, self._h, self._c, self._prev, memory=mem
+                self._vector, self._grid, self._is_init, self._h, self._c, self._prev, memory=mem, hint=hint
             )
             value[:, t] = v
             if t == T:
@@ -144,6 +158,8 @@ class RolloutCollector:
             self._h, self._c, self._prev = h1, c1, a
             if self._memory is not None:
                 mem = self._mem = self._memory.update(self._vector, self._grid, self._is_init)
+            if hint is not None:
+                hint = self._hint = self._propose()
         valid = torch.ones(B, T + 1, 1, dtype=torch.bool)
         valid[:, T] = False
         batch = TensorDict(
@@ -157,6 +173,8 @@ class RolloutCollector:
         if mem is not None:
             batch.set(MEMORY_VECTOR, mem_vector)
             batch.set(MEMORY_GRID, mem_grid)
+        if hint is not None:
+            batch.set(HINT, hints)
         return batch, stats
 
     def shutdown(self) -> None:

@@ -371,8 +371,8 @@ class TrainConfig:
         self._check_sections()
 
     def _check_sections(self) -> None:
-        """The part of :meth:`validate` that concerns the sections: the memory input and its team, the
-        imitation section's shared keys and the ``sim`` section."""
+        """The part of :meth:`validate` that concerns the sections: the memory input and its team, the scripted
+        hint and its network, the imitation section's shared keys and the ``sim`` section."""
         if self.model.memory and self.model.architecture not in ("joint", "generalist"):
             from fireevac.train.networks import resolve_architecture
 
@@ -384,6 +384,12 @@ class TrainConfig:
                 "default team: 1 HLR, 1 LLR, 1 evacuee); set model.memory=false or model.architecture=generalist "
                 "for this team",
             )
+        _need(
+            not self.model.scripted_hint or self.model.architecture == "generalist",
+            "model.scripted_hint",
+            "model.scripted_hint (the scripted team's proposal as an input and the origin of a residual policy) is "
+            "an input of the generalist network only; set model.architecture=generalist",
+        )
         if self.worlds:
             _need(
                 isinstance(self.worlds, list) and self.collector == "local",
@@ -607,6 +613,7 @@ declare_ranges(
         "global_pool": Range(1, 256, integer=True),
         "offset_scale": Range(0, 10**6, lo_open=True),
         "attention_heads": Range(1, MAX_WIDTH, integer=True),
+        "hint_eps": Range(0, 0.5, lo_open=True, hi_open=True),
     },
 )
 declare_ranges(

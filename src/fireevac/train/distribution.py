@@ -45,7 +45,13 @@ class SquashedNormal:
     """The bounded action distribution of ``ActorCritic`` (see the module docstring)."""
 
     def __init__(
-        self, low: torch.Tensor, high: torch.Tensor, upscale: float, scale_min: float, scale_max: float | None = None
+        self,
+        low: torch.Tensor,
+        high: torch.Tensor,
+        upscale: float,
+        scale_min: float,
+        scale_max: float | None = None,
+        hint_eps: float = 1e-3,
     ):
         self.mid = (high + low) / 2
         self.half = (high - low) / 2
@@ -54,15 +60,30 @@ class SquashedNormal:
         self.upscale = float(upscale)
         self.scale_min = float(scale_min)
         self.scale_max = None if scale_max is None else float(scale_max)
+        self.hint_eps = float(hint_eps)
 
-    def params(self, head_out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(loc, scale)`` of the pre-tanh Normal from the actor head's output."""
+    def params(self, head_out: torch.Tensor, hint: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(loc, scale)`` of the pre-tanh Normal from the actor head's output.  With ``hint`` (a proposed
+        joint action in physical units, ``ModelConfig.scripted_hint``) the location is a residual over it:
+        ``origin(hint) + upscale * tanh(raw_loc / upscale)``."""
         raw_loc, raw_scale = head_out.chunk(2, -1)
         scale = (F.softplus(raw_scale + _SCALE_BIAS) + _SCALE_FLOOR).clamp_min(self.scale_min)
         if self.scale_max is not None:
             scale = scale.clamp_max(self.scale_max)
+        if hint is not None:
+            return self.origin(hint.reshape(raw_loc.shape)) + (raw_loc / self.upscale).tanh() * self.upscale, scale
         loc = (raw_loc / self.upscale).tanh() * self.upscale + self.half + self.low
         return loc, scale
+
+    def rescale(self, action: torch.Tensor) -> torch.Tensor:
+        """Actions in physical units rescaled to [-1, 1] by the bounds (as the network reads them)."""
+        return ((action - self.mid) / self.half).clamp(-1.0, 1.0)
+
+    def origin(self, hint: torch.Tensor) -> torch.Tensor:
+        """The pre-image of a proposed action (physical units): ``atanh`` of it rescaled to [-1, 1] and
+        clamped to [-1 + hint_eps, 1 - hint_eps] (a bound has no finite pre-image)."""
+        lim = 1.0 - self.hint_eps
+        return self.rescale(hint).clamp(-lim, lim).atanh()
 
     def _score(self, u: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """``log p`` of the action whose pre-image is ``u`` (summed over the action numbers)."""
@@ -86,9 +107,18 @@ class SquashedNormal:
         u = torch.normal(loc, scale, generator=generator)
         return self.squash(u), self._score(u, loc, scale)
 
-    def deterministic(self, loc: torch.Tensor) -> torch.Tensor:
-        """The deterministic action: the squashed location."""
-        return self.squash(loc)
+    def deterministic(self, loc: torch.Tensor, hint: torch.Tensor | None = None) -> torch.Tensor:
+        """The deterministic action: the squashed location.  With ``hint`` (the residual policy's proposal,
+        physical units) it is the proposal moved by what the residual moves the squashed location,
+        ``hint + squash(loc) - squash(origin(hint))``, within the bounds: the squashed location to within
+        ``hint_eps`` of the range (the clamp before the atanh), and a zero residual gives the proposal to
+        the last bit (the rounding of ``tanh(atanh(.))`` would otherwise move a rescuer by a millionth of a
+        cell, which a field-of-view edge can turn into another observation)."""
+        if hint is None:
+            return self.squash(loc)
+        hint = hint.reshape(loc.shape)
+        return torch.minimum(torch.maximum(hint + (self.squash(loc) - self.squash(self.origin(hint))), self.low),
+                             self.mid + self.half)  # fmt: skip
 
     def entropy(self, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """One-draw estimate ``-log p(a)``, ``a`` reparameterised (``ClipPPOLoss``'s estimate of a

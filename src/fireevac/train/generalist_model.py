@@ -15,7 +15,8 @@ not depend on H, W, M or N:
   ``global_pool`` cells whatever the map's size, then the same kind of convolutions and a linear layer
   (``cnn_out`` wide);
 - **one token per rescuer**: an MLP of its kind (one-hot), heading, position scaled to [0, 1], offset
-  from the team's centroid (cells / ``offset_scale``) and its part of the previous action, with its
+  from the team's centroid (cells / ``offset_scale``), its part of the previous action and, with
+  ``model.scripted_hint``, its part of the scripted team's proposal for this step, with its
   crop's embedding and the mean and the maximum, over the evacuee tracks, of an MLP of the pair (its
   row, the track, the track's offset from it in cells / ``offset_scale``, its distance and bearing);
   then one self-attention layer over the tokens (``attention_heads``), with a residual;
@@ -30,6 +31,12 @@ the pooled tracks and the shares of the crowd in view and seen.  As in the team 
 by the rescuers of one kind (one per kind of :data:`~fireevac.core.layout.RESCUER_KINDS`, whatever kinds
 the team has) reads a rescuer's token and the global part (LSTM output and, with ``skip_connection``,
 the encoder output) and gives its ``loc, scale``; the critic reads the global part.
+
+With ``model.scripted_hint`` the policy is a residual over the scripted team (``fireevac.train.hint``):
+each action number's pre-tanh location is ``atanh`` of the proposal (clamped ``hint_eps`` inside
+[-1, 1]) plus the squashed head output, and the location rows of every head's last layer start at zero,
+so the untrained network's deterministic action is the scripted team's.  The proposal is computed from
+the observations only (the scripted team's particle filter run on what the team saw).
 
 So permuting the rescuers of one kind permutes their actions and leaves the value unchanged, permuting
 the evacuees changes nothing, and the ``state_dict`` holds no entry whose shape depends on the world: a
@@ -48,6 +55,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from fireevac.core.layout import (
+    ACTION_COMPONENTS,
     EVACUEE_FIELDS,
     RESCUER_ACTION,
     RESCUER_FIELDS,
@@ -59,6 +67,7 @@ from fireevac.core.layout import (
 from fireevac.train.memory import EVACUEE_MEMORY_FIELDS, MEMORY_CHANNELS, memory_vector_size
 from fireevac.train.model import (
     EMBED,
+    HINT,
     MEMORY_GRID,
     MEMORY_VECTOR,
     OBS_GRID,
@@ -128,7 +137,11 @@ class GeneralistEncoder(nn.Module):
         self.action_size = action_size if cfg.previous_action else 0
         if self.action_size:
             self.register_buffer("prev_gather", rescuer_action_gather(team.rescuers, action_size), persistent=False)
+        self.hint_size = action_size if cfg.scripted_hint else 0
+        if self.hint_size:
+            self.register_buffer("hint_gather", rescuer_action_gather(team.rescuers, action_size), persistent=False)
         r_in = len(RESCUER_KINDS) + 2 + 2 + 2 + (len(RESCUER_ACTION) if self.action_size else 0)
+        r_in += len(RESCUER_ACTION) if self.hint_size else 0
         self.rescuer_fc = nn.Sequential(nn.Linear(r_in, d), nn.ReLU())
         self.pair_fc = nn.Sequential(nn.Linear(r_in + TRACK_SIZE + PAIR_SIZE, d), nn.ReLU())
         self.token_fc = nn.Sequential(nn.Linear(4 * d, d), nn.ReLU())
@@ -148,10 +161,12 @@ class GeneralistEncoder(nn.Module):
         grid: torch.Tensor,
         prev: torch.Tensor | None = None,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        hint: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Encode a step (or ``[N, T]`` steps) of observations on a map of any size; ``prev`` is the previous
         joint action rescaled to [-1, 1], ``memory`` the observation memory's ``(vector, grid)`` features
-        (needed with ``model.memory``)."""
+        (needed with ``model.memory``), ``hint`` the scripted team's proposal rescaled to [-1, 1] (needed
+        with ``model.scripted_hint``)."""
         lead = vector.shape[:-1]
         M, N, layout = self.M, self.N, self.layout
         g = grid.reshape(-1, *grid.shape[-3:])  # uint8 [n, C, H, W]
@@ -198,6 +213,11 @@ class GeneralistEncoder(nn.Module):
         if self.action_size:
             p = torch.cat([prev.reshape(n, self.action_size), v.new_zeros(n, 1)], -1)
             rows_in.append(p[:, self.prev_gather].reshape(n, M, len(RESCUER_ACTION)))
+        if self.hint_size:
+            if hint is None:
+                raise ValueError("this network reads the scripted team's proposal (model.scripted_hint): pass it")
+            q = torch.cat([hint.reshape(n, self.hint_size), v.new_zeros(n, 1)], -1)
+            rows_in.append(q[:, self.hint_gather].reshape(n, M, len(RESCUER_ACTION)))
         r = torch.cat(rows_in, -1)  # [n, M, r_in]
         # the evacuee tracks
         evac = v[:, layout.evacuee_block].reshape(n, N, layout.evacuee_stride)
@@ -246,6 +266,9 @@ class GeneralistTrunk(TeamTrunk):
         if self.encoder.action_size:  # the team's bounds: not part of the weights
             self.register_buffer("prev_mid", (high + low) / 2, persistent=False)
             self.register_buffer("prev_half", (high - low) / 2, persistent=False)
+        if self.encoder.hint_size:  # rescales the scripted proposal as the previous action
+            self.register_buffer("hint_mid", (high + low) / 2, persistent=False)
+            self.register_buffer("hint_half", (high - low) / 2, persistent=False)
         self.core = RecurrentCore(self.encoder.out_size, cfg.lstm_hidden, cfg.lstm_layers)
         self.skip = cfg.skip_connection
         self.global_size = cfg.lstm_hidden + (self.encoder.out_size if self.skip else 0)
@@ -254,19 +277,27 @@ class GeneralistTrunk(TeamTrunk):
         self.in_keys = [OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION]
         if self.encoder.memory_vector:
             self.in_keys += [MEMORY_VECTOR, MEMORY_GRID]
+        if self.encoder.hint_size:
+            self.in_keys += [HINT]
         self.out_keys = [EMBED, ("next", STATE_H), ("next", STATE_C)]
 
-    def embed_step(self, vector, grid, is_init, h, c, prev, memory=None):
+    def embed_step(self, vector, grid, is_init, h, c, prev, memory=None, hint=None):
         """One step of B environments: ``(embed, h1, c1)`` (see ``RecurrentTrunk.embed_step``)."""
-        x, tokens = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory)
+        x, tokens = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory, self._hint(hint))
         y, h1, c1 = self.core.step(x, is_init, h, c)
         return self._embed(y, x, tokens), h1, c1
 
-    def embed_sequence(self, vector, grid, is_init, h0, c0, prev, memory=None):
+    def embed_sequence(self, vector, grid, is_init, h0, c0, prev, memory=None, hint=None):
         """``embed [N, T, E]`` of N sequences of T steps (see ``RecurrentTrunk.embed_sequence``)."""
-        x, tokens = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory)
+        x, tokens = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory, self._hint(hint))
         y = self.core.sequence(x, is_init, h0, c0)
         return self._embed(y, x, tokens)
+
+    def _hint(self, hint: torch.Tensor | None) -> torch.Tensor | None:
+        """The scripted proposal (physical units) rescaled to [-1, 1] by the bounds; None passes through."""
+        if hint is None or not self.encoder.hint_size:
+            return None
+        return ((hint - self.hint_mid) / self.hint_half).clamp(-1.0, 1.0)
 
 
 class GeneralistActorCritic(TeamActorCritic):
@@ -277,6 +308,15 @@ class GeneralistActorCritic(TeamActorCritic):
 
     architecture = "generalist"
     every_kind = True
+
+    def __init__(self, layout: Layout, grid_size: tuple[int, int], cfg: ModelConfig | None = None):
+        super().__init__(layout, grid_size, cfg)
+        if self.cfg.scripted_hint:  # the residual starts at zero: the deterministic policy is the scripted team
+            with torch.no_grad():
+                for k, head in self.actor_head.heads.items():
+                    n = len(ACTION_COMPONENTS[k])
+                    head[-1].weight[:n].zero_()
+                    head[-1].bias[:n].zero_()
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         """``nn.Module.load_state_dict``, but the action bounds stay this network's (its simulation's): a

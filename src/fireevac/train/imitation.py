@@ -65,7 +65,8 @@ from fireevac.rollout import Step, rollout
 from fireevac.settings import parse_assignments
 from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
 from fireevac.train.config import ImitationConfig, TrainConfig, configure_threads, make_optimizer, usable_threads
-from fireevac.train.model import OBS_GRID, OBS_VECTOR, PREV_ACTION, ActorCritic
+from fireevac.train.hint import ScriptedHint
+from fireevac.train.model import HINT, OBS_GRID, OBS_VECTOR, PREV_ACTION, ActorCritic
 from fireevac.train.policy import TrainedTeam
 from fireevac.world.maps import MapError, load_map
 
@@ -99,6 +100,9 @@ class Trajectories:
     """The episode ended with this step, bool ``[B, T]``."""
     won: list[bool]
     """Per finished episode: the evacuee was intercepted (hidden truth, for logging only)."""
+    hint: np.ndarray | None = None
+    """The scripted team's proposal the network reads (``model.scripted_hint``; None without), physical units,
+    float32 ``[B, T, D]``: the label itself (the proposal's scripted team labels the steps)."""
 
     @property
     def frames(self) -> int:
@@ -117,16 +121,20 @@ def collect(
     driver: ActorCritic | None = None,
     beta: float = 1.0,
     deterministic: bool = False,
+    hint: bool = False,
 ) -> Trajectories:
     """Run ``frames // num_envs`` auto-resetting steps of ``num_envs`` envs and record the scripted labels.
 
     The scripted team acts on every observation; the environments are driven by its actions, or
     (``driver`` given) by the network's (deterministic or sampled), except where a per-step draw
     below ``beta`` keeps the scripted action.  Episode seeds are ``seed, seed + 1, ...`` for the
-    first episodes, then the core's successors of each finished one."""
+    first episodes, then the core's successors of each finished one.  ``hint``: also record the
+    scripted proposal a network with ``model.scripted_hint`` reads, which is the label itself (the
+    proposal's scripted team labels the steps: one scripted team, one act per step)."""
     B, T = num_envs, max(1, frames // num_envs)
     sim = Sim(B, map=map, scenario=scenario, config=sim_config)
-    team = ScriptedTeam(sim)
+    hinter = ScriptedHint(sim) if hint else None
+    team = hinter.team if hinter is not None else ScriptedTeam(sim)
     learner = TrainedTeam(driver, sim, deterministic=deterministic, seed=seed) if driver is not None else None
     labelled = LabelledDriver(team, learner, beta, np.random.default_rng(seed))
     sim.reset(int(seed))
@@ -141,6 +149,7 @@ def collect(
         reward=np.zeros((B, T), np.float32),
         done=np.zeros((B, T), np.bool_),
         won=[],
+        hint=np.zeros((B, T, sim.action_size), np.float32) if hint else None,
     )
 
     def record(step: Step) -> None:
@@ -149,6 +158,8 @@ def collect(
         out.grid[:, t] = step.obs["grid"][:, TERRAIN_CHANNELS:]
         out.is_init[:, t] = step.first
         out.action[:, t] = labelled.label
+        if hinter is not None:
+            out.hint[:, t] = labelled.label
         if t + 1 < T:
             ended = step.result.terminated | step.result.truncated
             out.prev_action[:, t + 1] = np.where(ended[:, None], 0.0, step.actions)
@@ -213,6 +224,8 @@ class Demonstrations:
     """Steps of each episode, int64 ``[E]``."""
     complete: torch.Tensor
     """The episode ended inside the data (its returns are exact), bool ``[E]``."""
+    hint: torch.Tensor | None = None
+    """The recorded scripted proposals (``Trajectories.hint``), float32 ``[F, D]``; None without."""
 
     @property
     def frames(self) -> int:
@@ -249,6 +262,7 @@ class Demonstrations:
             start=torch.from_numpy(flat_start.astype(np.int64)),
             length=torch.from_numpy(length.astype(np.int64)),
             complete=torch.from_numpy(complete.astype(np.bool_)),
+            hint=None if traj.hint is None else torch.from_numpy(traj.hint.reshape(F, -1).copy()),
         )
 
     def concat(self, other: Demonstrations) -> Demonstrations:
@@ -265,6 +279,7 @@ class Demonstrations:
             start=torch.cat([self.start, other.start + self.frames]),
             length=torch.cat([self.length, other.length]),
             complete=torch.cat([self.complete, other.complete]),
+            hint=None if self.hint is None else torch.cat([self.hint, other.hint]),
         )
 
     def batches(self, batch_frames: int, gen: torch.Generator) -> list[torch.Tensor]:
@@ -300,8 +315,10 @@ class Demonstrations:
         grid = torch.cat([terrain, g], 2)
         is_init = torch.zeros(n, L, 1, dtype=torch.bool)
         is_init[:, 0] = True
+        extra = {} if self.hint is None else {HINT: self.hint[idx]}
         return TensorDict(
             {
+                **extra,
                 OBS_VECTOR: self.vector[idx],
                 OBS_GRID: grid,
                 "is_init": is_init,
@@ -343,7 +360,8 @@ def logprob_targets(
 
 def imitation_losses(model: ActorCritic, batch: TensorDict, cfg: ImitationConfig) -> dict[str, torch.Tensor]:
     """Masked actor and critic losses of one padded ``[n, L]`` minibatch (see module docstring)."""
-    td = batch.select(OBS_VECTOR, OBS_GRID, "is_init", PREV_ACTION)
+    hint = [HINT] if batch.get(HINT, None) is not None else []  # the scripted proposal (model.scripted_hint)
+    td = batch.select(OBS_VECTOR, OBS_GRID, "is_init", PREV_ACTION, *hint)
     dist = model.actor.get_dist(td)
     low, high = model.action_low, model.action_high
     span = high - low
@@ -545,7 +563,7 @@ def warm_start(
     try:
         gen = torch.Generator().manual_seed(cfg.seed)
         base = cfg.seed_offset + cfg.seed * cfg.num_envs * 1000
-        kw = {"map": cfg.map, "scenario": cfg.scenario}
+        kw = {"map": cfg.map, "scenario": cfg.scenario, "hint": model.reads_hint}
 
         def collect_worlds(frames: int, seed: int, **driving: Any) -> list[Trajectories]:
             out = []
@@ -554,7 +572,7 @@ def warm_start(
                 if driving:
                     driving["driver"] = view
                 out.append(collect(w.sim_config, f, n, seed + k * WORLD_SEED_STRIDE, map=w.map, scenario=w.scenario,
-                                   **driving))  # fmt: skip
+                                   hint=model.reads_hint, **driving))  # fmt: skip
             return out
 
         if cfg.verbose:

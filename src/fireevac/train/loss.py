@@ -28,13 +28,14 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from fireevac.train.model import ActorCritic
+from fireevac.train.model import HINT, ActorCritic
 
 SUB_BATCH_KEYS = (
     "vector", "grid", "is_init", "h0", "c0", "prev_action", "action", "log_prob", "advantage", "value_target",
 )  # fmt: skip
 """What a sub-batch holds: ``[N, T, ...]`` tensors, but the states ``h0, c0 [N, layers, hidden]`` before
-each row's first step; with the observation memory also ``mem_vector``, ``mem_grid``."""
+each row's first step; with the observation memory also ``mem_vector``, ``mem_grid``; with the scripted hint
+``scripted_hint`` (the stored proposal, re-read, never recomputed)."""
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ def ppo_loss(model: ActorCritic, sub: dict[str, torch.Tensor], s: LossSettings) 
         adv = (adv - adv.mean()) / adv.std().clamp_min(torch.finfo(torch.float32).resolution)
     loc, scale, value = model.evaluate(
         sub["vector"], sub["grid"], sub["is_init"], sub["h0"], sub["c0"], sub.get("prev_action"),
-        memory=memory_of(sub),
+        memory=memory_of(sub), hint=sub.get(HINT),
     )  # fmt: skip
     log_prob = model.dist.log_prob(sub["action"], loc, scale)
     log_weight = (log_prob - sub["log_prob"]).unsqueeze(-1)

@@ -56,6 +56,10 @@ travels like the LSTM state: the collector and ``TrainedTeam`` feed the last act
 trunk zeroes it where ``is_init`` (and when the key is absent)."""
 MEMORY_VECTOR, MEMORY_GRID = "memory_vector", "memory_grid"
 """Keys of the observation memory's features (``fireevac.train.memory``; only with ``ModelConfig.memory``)."""
+HINT = "scripted_hint"
+"""Key of the scripted team's proposal for the step (physical units, ``[B, D]``; only with
+``ModelConfig.scripted_hint``, ``fireevac.train.hint``): the network rescales it to [-1, 1] by the bounds, as
+the previous action."""
 EMBED = "embed"
 """Key of the trunk output (LSTM output, and the encoder output with the skip connection) that the
 actor and critic heads share."""
@@ -146,6 +150,19 @@ class ModelConfig:
     attention_heads: int = 4
     """Heads of the generalist network's self-attention over the rescuer tokens (a divisor of
     ``vector_hidden``).  Only ``architecture = "generalist"``."""
+    scripted_hint: bool = False
+    """A residual policy over the scripted team (``fireevac.train.hint``): each step a ``ScriptedTeam`` run
+    on the same observations and ``first`` flags proposes a joint action, which every rescuer's token reads
+    (its part, rescaled to [-1, 1] by the bounds) and which is the origin of the pre-tanh location: ``loc =
+    atanh(clamp(proposal, hint_eps)) + loc_bound * tanh(head / loc_bound)``, the head's location outputs
+    starting at zero; the deterministic action is the proposal moved by what the residual moves the squashed
+    location (``SquashedNormal.deterministic``), so the untrained deterministic policy is the scripted team,
+    action for action.  The scripted team reads the observations only, so its proposal is a belief a
+    deployed team has, not hidden state.  Off by default; only ``architecture = "generalist"``.  Checkpoints
+    written before it existed load with False."""
+    hint_eps: float = 1e-3
+    """The scripted proposal is clamped to [-1 + hint_eps, 1 - hint_eps] before its atanh (an action on a
+    bound, as the HLR's full-radius flight, has an infinite pre-image)."""
 
 
 class GridVectorEncoder(nn.Module):
@@ -343,13 +360,14 @@ class RecurrentTrunk(TensorDictModuleBase):
         memory = None
         if self.encoder.memory_vector:
             memory = (tensordict.get(MEMORY_VECTOR), tensordict.get(MEMORY_GRID))
+        hint = tensordict.get(HINT) if getattr(self.encoder, "hint_size", 0) else None
         if bd == 1:
-            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev, memory)
+            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev, memory, hint)
             tensordict.set(EMBED, embed)
             tensordict.set(("next", STATE_H), h1)
             tensordict.set(("next", STATE_C), c1)
         elif bd == 2:
-            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev, memory))
+            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev, memory, hint))
         else:
             raise ValueError(f"the trunk takes a [B] step or [N, T] sequences, got batch size {tuple(lead)}")
         return tensordict
@@ -363,10 +381,12 @@ class RecurrentTrunk(TensorDictModuleBase):
         c: torch.Tensor,
         prev: torch.Tensor | None,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        hint: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of B environments: ``(embed, h1, c1)`` from the observation, ``is_init [B]``, the
         state ``[B, layers, hidden]``, the previous action in physical units (None: zeros) and the
-        observation memory's features (with ``ModelConfig.memory``)."""
+        observation memory's features (with ``ModelConfig.memory``); this network reads no ``hint``
+        (``ModelConfig.scripted_hint`` is the generalist's)."""
         x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory)
         y, h1, c1 = self.core.step(x, is_init, h, c)
         return (torch.cat([y, x], -1) if self.skip else y), h1, c1
@@ -380,6 +400,7 @@ class RecurrentTrunk(TensorDictModuleBase):
         c0: torch.Tensor,
         prev: torch.Tensor | None,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        hint: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``embed [N, T, E]`` of N sequences of T steps (``is_init [N, T]``; ``h0, c0 [N, layers, hidden]``
         the state before each row's first step; ``vector`` and ``grid`` may be the encoder's inputs,
@@ -400,6 +421,20 @@ class RecurrentTrunk(TensorDictModuleBase):
             return vector.new_zeros(shape)
         keep = ~is_init.reshape(*vector.shape[:-1], 1)
         return ((prev.reshape(shape) - self.prev_mid) / self.prev_half) * keep
+
+
+class _HintParams(nn.Module):
+    """``(embed, hint) -> (loc, scale)`` of the residual policy (``ModelConfig.scripted_hint``): the lean
+    path's ``SquashedNormal.params`` over the actor head, for the TorchRL actor (whose ``TanhNormal`` then
+    adds no shift of its own)."""
+
+    def __init__(self, model: ActorCritic):
+        super().__init__()
+        self._model = [model]  # not a submodule: the head's weights are the model's own
+
+    def forward(self, embed: torch.Tensor, hint: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        model = self._model[0]
+        return model.dist.params(model.actor_head(embed), hint)
 
 
 class ScaleCap(nn.Module):
@@ -473,11 +508,18 @@ class ActorCritic(nn.Module):
         actor head, Tanh-Normal rescaled to the action bounds) and ``critic``; and the plain-tensor
         distribution ``dist`` of the lean path."""
         self.scale_cap = ScaleCap(cfg.scale_max)
-        params = TensorDictModule(
-            nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min), self.scale_cap),
-            in_keys=[EMBED],
-            out_keys=["loc", "scale"],
+        self.dist = SquashedNormal(
+            self.action_low, self.action_high, cfg.loc_bound, cfg.scale_min, cfg.scale_max, cfg.hint_eps
         )
+        hint = self.reads_hint
+        if hint:  # the residual over the proposal: the lean path's numbers, then TanhNormal without its shift
+            params = TensorDictModule(_HintParams(self), in_keys=[EMBED, HINT], out_keys=["loc", "scale"])
+        else:
+            params = TensorDictModule(
+                nn.Sequential(self.actor_head, NormalParamExtractor(scale_lb=cfg.scale_min), self.scale_cap),
+                in_keys=[EMBED],
+                out_keys=["loc", "scale"],
+            )
         dist = ProbabilisticTensorDictModule(
             in_keys=["loc", "scale"],
             out_keys=["action"],
@@ -485,7 +527,7 @@ class ActorCritic(nn.Module):
             distribution_kwargs={
                 "low": self.action_low,
                 "high": self.action_high,
-                "tanh_loc": True,
+                "tanh_loc": not hint,
                 "upscale": cfg.loc_bound,
             },
             return_log_prob=True,
@@ -494,7 +536,6 @@ class ActorCritic(nn.Module):
         )
         self.actor = ProbabilisticTensorDictSequential(self.trunk, params, dist)
         self.critic = TensorDictModule(self.critic_head, in_keys=[EMBED], out_keys=["state_value"])
-        self.dist = SquashedNormal(self.action_low, self.action_high, cfg.loc_bound, cfg.scale_min, cfg.scale_max)
 
     def set_scale_max(self, scale_max: float | None) -> None:
         """Cap the pre-tanh scale of every action at ``scale_max`` (None: no cap) in both forms of the
@@ -516,13 +557,15 @@ class ActorCritic(nn.Module):
         prev: torch.Tensor | None,
         deterministic: bool = False,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        hint: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of B environments without TensorDicts (the collector's fast path; the same numbers as
-        ``actor`` then ``critic``): ``(action, log_prob, value [B, 1], h1, c1)``."""
-        embed, h1, c1 = self.trunk.embed_step(vector, grid, is_init, h, c, prev, memory)
-        loc, scale = self.dist.params(self.actor_head(embed))
+        ``actor`` then ``critic``): ``(action, log_prob, value [B, 1], h1, c1)``; ``hint`` is the scripted
+        proposal of the step (``ModelConfig.scripted_hint``, :meth:`make_hint`)."""
+        embed, h1, c1 = self.trunk.embed_step(vector, grid, is_init, h, c, prev, memory, hint)
+        loc, scale = self.dist.params(self.actor_head(embed), hint)
         if deterministic:
-            action = self.dist.deterministic(loc)
+            action = self.dist.deterministic(loc, hint)
             log_prob = self.dist.log_prob(action, loc, scale)
         else:
             action, log_prob = self.dist.sample(loc, scale)
@@ -538,15 +581,16 @@ class ActorCritic(nn.Module):
         prev: torch.Tensor | None,
         value_only: bool = False,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        hint: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
         """N sequences of T steps (see ``RecurrentTrunk.embed_sequence``): ``(loc, scale, value [N, T, 1])``
         of the pre-tanh Normal and the critic, one trunk pass for both (``(None, None, value)`` with
-        ``value_only``)."""
-        embed = self.trunk.embed_sequence(vector, grid, is_init, h0, c0, prev, memory)
+        ``value_only``); ``hint`` as in :meth:`act`."""
+        embed = self.trunk.embed_sequence(vector, grid, is_init, h0, c0, prev, memory, hint)
         value = self.critic_head(embed)
         if value_only:
             return None, None, value
-        loc, scale = self.dist.params(self.actor_head(embed))
+        loc, scale = self.dist.params(self.actor_head(embed), hint)
         return loc, scale, value
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
@@ -572,6 +616,21 @@ class ActorCritic(nn.Module):
     def uses_memory(self) -> bool:
         """Whether the network reads the observation memory's features."""
         return bool(self.trunk.encoder.memory_vector)
+
+    @property
+    def reads_hint(self) -> bool:
+        """Whether the network reads the scripted team's proposal (``ModelConfig.scripted_hint``)."""
+        return bool(getattr(self.trunk.encoder, "hint_size", 0))
+
+    def make_hint(self, sim):
+        """A fresh :class:`fireevac.train.hint.ScriptedHint` for ``sim``'s environments (a ``Sim``: the
+        scripted team reads its map, configuration and bounds, never its state), the source of this
+        network's ``hint`` input; None without ``ModelConfig.scripted_hint``."""
+        if not self.reads_hint:
+            return None
+        from fireevac.train.hint import ScriptedHint
+
+        return ScriptedHint(sim)
 
     def make_memory(self) -> ObservationMemory | None:
         """A fresh :class:`fireevac.train.memory.ObservationMemory` for this network's input (None without

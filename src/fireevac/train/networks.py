@@ -42,6 +42,8 @@ def build_actor_critic(layout: Layout, grid_size: tuple[int, int], cfg: ModelCon
     ``Sim.layout``) on a map of ``grid_size`` (H, W) cells; its ``cfg`` holds the resolved architecture."""
     arch = resolve_architecture(cfg.architecture, layout.rescuers, layout.n_evacuees)
     cfg = dataclasses.replace(cfg, architecture=arch)
+    if cfg.scripted_hint and arch != "generalist":
+        raise ValueError(f"model.scripted_hint is an input of the generalist network only, not of {arch!r}")
     if cfg.architecture == "joint":
         return ActorCritic(layout, grid_size, cfg)
     if cfg.architecture == "generalist":

@@ -111,6 +111,7 @@ class TrainedTeam:
         self._h, self._c = model.initial_state(sim.num_envs)
         self._prev = torch.zeros(sim.num_envs, model.action_size)
         self._memory = model.make_memory()
+        self._hint = model.make_hint(sim)  # the scripted team's proposal (model.scripted_hint), else None
         self._value: torch.Tensor | None = None
         self._gen = torch.Generator().manual_seed(seed) if seed is not None else None
 
@@ -126,6 +127,8 @@ class TrainedTeam:
         self._prev.zero_()
         if self._memory is not None:
             self._memory.reset(self.num_envs)
+        if self._hint is not None:
+            self._hint.reset(self.num_envs)
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray], first: np.ndarray) -> np.ndarray:
@@ -138,12 +141,15 @@ class TrainedTeam:
             raise ValueError(f"this policy was built for {self._h.shape[0]} environments, got observations for {B}")
         first_t = torch.as_tensor(np.asarray(first, dtype=np.bool_).reshape(B))
         memory = self._memory.update(vector, grid, first_t) if self._memory is not None else None
+        hint = None
+        if self._hint is not None:
+            hint = self._hint.update(obs["vector"], obs["grid"], first_t.numpy(), obs.get("age"))
         if self.deterministic or self._gen is None:
-            action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory)
+            action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory, hint)
         else:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self._gen)))
-                action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory)
+                action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory, hint)
         self._prev = action
         return np.clip(action.numpy().astype(np.float32), self.model.action_low.numpy(), self.model.action_high.numpy())
 
@@ -153,9 +159,10 @@ class TrainedTeam:
         grid: torch.Tensor,
         first: torch.Tensor,
         memory: tuple[torch.Tensor, torch.Tensor] | None,
+        hint: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of the network from the carried state: ``ActorCritic.act``'s outputs."""
-        return self.model.act(vector, grid, first, self._h, self._c, self._prev, self.deterministic, memory)
+        return self.model.act(vector, grid, first, self._h, self._c, self._prev, self.deterministic, memory, hint)
 
     def replay_extras(self, b: int) -> dict:
         """The critic's estimate of the state value of env ``b`` at the last :meth:`act` (for

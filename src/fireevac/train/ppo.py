@@ -55,6 +55,7 @@ from fireevac.train.diagnostics import rescuer_motion
 from fireevac.train.evaluation import Validation
 from fireevac.train.loss import LossSettings, memory_of, ppo_loss
 from fireevac.train.model import (
+    HINT,
     MEMORY_GRID,
     MEMORY_VECTOR,
     OBS_GRID,
@@ -89,10 +90,13 @@ def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
 def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     """The ``[B, T + 1]`` tensors of a collected batch under the names of :data:`fireevac.train.loss.SUB_BATCH_KEYS`
     (the per-step LSTM states ``h``, ``c``; the rewards, flags and collection values beside them; the
-    observation memory's ``mem_vector``, ``mem_grid`` when the network reads them)."""
+    observation memory's ``mem_vector``, ``mem_grid`` and the scripted proposal ``scripted_hint`` when the
+    network reads them)."""
     memory = {}
     if MEMORY_VECTOR in batch:
         memory = {"mem_vector": batch.get(MEMORY_VECTOR), "mem_grid": batch.get(MEMORY_GRID)}
+    if HINT in batch:
+        memory[HINT] = batch.get(HINT)
     return memory | {
         "vector": batch.get(OBS_VECTOR), "grid": batch.get(OBS_GRID), "is_init": batch.get("is_init").squeeze(-1),
         "h": batch.get(STATE_H), "c": batch.get(STATE_C), "prev_action": batch.get(PREV_ACTION),
@@ -114,6 +118,7 @@ def compute_values(model: ActorCritic, b: dict[str, torch.Tensor]) -> torch.Tens
         b.get("prev_action"),
         value_only=True,
         memory=memory_of(b),
+        hint=b.get(HINT),
     )[2]
 
 
@@ -339,7 +344,7 @@ class Trainer:
             return x[:, :T].reshape(R, L, *x.shape[2:])
 
         # the time slices of the batch, made once; each row starts from the state stored at its first step
-        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid")
+        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid", HINT)
         rows = {k: as_rows(b[k]) for k in keys if k in b}
         rows["h0"], rows["c0"] = as_rows(b["h"])[:, 0], as_rows(b["c"])[:, 0]
         sums: dict[str, torch.Tensor] = {}
@@ -406,7 +411,7 @@ class Trainer:
         def as_rows(x: torch.Tensor) -> torch.Tensor:
             return x[:, : self.cfg.rollout_len].reshape(R, L, *x.shape[2:])
 
-        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid")
+        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid", HINT)
         rows = {k: as_rows(b[k]) for k in keys if k in b}
         rows["h0"], rows["c0"] = as_rows(b["h"])[:, 0], as_rows(b["c"])[:, 0]
         return {"b": b, "rows": rows, "R": R, "value": b["value"], "stats": stats, "as_rows": as_rows}

@@ -191,16 +191,16 @@ class TeamTrunk(RecurrentTrunk):
     def _embed(self, y: torch.Tensor, x: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
         return torch.cat([y, x, tokens.flatten(-2)] if self.skip else [y, tokens.flatten(-2)], -1)
 
-    def embed_step(self, vector, grid, is_init, h, c, prev, memory=None):
+    def embed_step(self, vector, grid, is_init, h, c, prev, memory=None, hint=None):
         """One step of B environments: ``(embed, h1, c1)`` (see ``RecurrentTrunk.embed_step``; no
-        observation memory)."""
+        observation memory, no scripted hint)."""
         x, tokens = self.encoder(vector, grid, self._previous_action(prev, is_init, vector))
         y, h1, c1 = self.core.step(x, is_init, h, c)
         return self._embed(y, x, tokens), h1, c1
 
-    def embed_sequence(self, vector, grid, is_init, h0, c0, prev, memory=None):
+    def embed_sequence(self, vector, grid, is_init, h0, c0, prev, memory=None, hint=None):
         """``embed [N, T, E]`` of N sequences of T steps (see ``RecurrentTrunk.embed_sequence``; no
-        observation memory)."""
+        observation memory, no scripted hint)."""
         x, tokens = self.encoder(vector, grid, self._previous_action(prev, is_init, vector))
         y = self.core.sequence(x, is_init, h0, c0)
         return self._embed(y, x, tokens)
