@@ -12,6 +12,9 @@ This module fits the :class:`~fireevac.train.model.ActorCritic` to it:
    With DAgger rounds (``dagger_rounds > 0``) the current network drives the
    environments instead (the scripted team still labels every step: it reads
    only the observations and ``first`` flags, so it can follow any driver).
+   For a network with ``model.scripted_hint`` the label is also its input, the
+   scripted proposal (``fireevac.train.hint``): one scripted team labels the
+   steps and its label is recorded as the hint.
 2. **Cut into episodes.** Each row is split at its episode starts, so every
    training sequence starts at an ``is_init`` step and the LSTM starts it from
    zeros, exactly as in acting; minibatches are episodes of similar length

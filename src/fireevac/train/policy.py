@@ -4,9 +4,13 @@
 it where ``first`` is True (the pre-step done flag, style guide "Recurrent
 PPO").  Deterministic mode, the default for evaluation and the demo, takes
 the Tanh-Normal's deterministic point: ``tanh`` of the Normal's mean,
-rescaled to the action bounds.  Each step is ``ActorCritic.act``, the step
-the training collector takes.  It reads only the observations, the action
-bounds and the shapes of the simulation, never ``sim.state``.
+rescaled to the action bounds (for a residual network over the scripted
+team, ``model.scripted_hint``, the proposal moved by the residual).  Each step
+is ``ActorCritic.act``, the step the training collector takes, on the
+observation memory and the scripted proposal the network reads, computed here
+as in the collector.  It reads only the observations, the action
+bounds and the shapes of the simulation (and, for the scripted proposal, the
+map and configuration the scripted team reads), never ``sim.state``.
 
 The policy registry loads checkpoints with this module through
 :mod:`fireevac.train.loaders` (``make_policy("trained" | PATH, sim)``).
