@@ -255,6 +255,75 @@ class CommsConfig:
         return self.loss_good * (1.0 - bad) + self.loss_bad * bad
 
 
+RANDOMIZED_SENSING = ("p_detect", "smoke_factor", "p_false_alarm", "position_noise")
+"""The :class:`SensingConfig` fields that :class:`RandomizeConfig` may draw per episode."""
+RANDOMIZED_COMMS = ("p_good_bad", "p_bad_good", "loss_good", "loss_bad", "delay")
+"""The :class:`CommsConfig` fields that :class:`RandomizeConfig` may draw per episode."""
+
+
+@dataclass(frozen=True)
+class RandomizeConfig:
+    """Per-episode randomisation of the section 9 settings (domain randomisation, for training teams
+    that cope with imperfect sensing and links; docs/model.md, section 10, "Settings drawn per episode").
+
+    Each field names a setting of ``sensing`` or ``comms`` and holds either nothing (the default:
+    every episode uses the fixed setting) or a range ``(lo, hi)``: at each reset every env of a batch
+    draws its own value for its episode, uniformly in ``[lo, hi]`` (``delay``: a uniform integer in
+    ``lo..hi``), from a stream of its own seeded from the episode seed (``STREAM_RANDOMIZE`` of
+    :mod:`fireevac.core.rng`).  The draws of an episode are a fixed count whatever the ranges (one
+    uniform per field and one for ``perfect_share``), so the fire, the evacuees, the scenario and
+    the sensing and link draws are those of the run without randomisation on the same seed.  With
+    every field empty (the default) nothing is drawn and the simulator is the one of the fixed
+    settings, bit for bit."""
+
+    p_detect: tuple[float, ...] = ()
+    """Range of ``sensing.p_detect`` per episode (empty: the fixed setting)."""
+    smoke_factor: tuple[float, ...] = ()
+    """Range of ``sensing.smoke_factor`` per episode (empty: the fixed setting)."""
+    p_false_alarm: tuple[float, ...] = ()
+    """Range of ``sensing.p_false_alarm`` per episode (empty: the fixed setting)."""
+    position_noise: tuple[float, ...] = ()
+    """Range, cells, of ``sensing.position_noise`` per episode (empty: the fixed setting)."""
+    p_good_bad: tuple[float, ...] = ()
+    """Range of ``comms.p_good_bad`` per episode (empty: the fixed setting)."""
+    p_bad_good: tuple[float, ...] = ()
+    """Range of ``comms.p_bad_good`` per episode (empty: the fixed setting)."""
+    loss_good: tuple[float, ...] = ()
+    """Range of ``comms.loss_good`` per episode (empty: the fixed setting)."""
+    loss_bad: tuple[float, ...] = ()
+    """Range of ``comms.loss_bad`` per episode (empty: the fixed setting)."""
+    delay: tuple[int, ...] = ()
+    """Range, steps, of ``comms.delay`` per episode, both ends included (empty: the fixed setting)."""
+    perfect_share: float = 0.0
+    """Share of the episodes that keep the fixed settings (``sensing`` and ``comms`` as configured,
+    the perfect world's by default) instead of drawing; only with at least one range."""
+
+    def __post_init__(self) -> None:
+        for name in (*RANDOMIZED_SENSING, *RANDOMIZED_COMMS):
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+
+    def ranges(self) -> dict[str, tuple]:
+        """The fields given a range, by name."""
+        return {k: getattr(self, k) for k in (*RANDOMIZED_SENSING, *RANDOMIZED_COMMS) if getattr(self, k)}
+
+    @property
+    def active(self) -> bool:
+        """Whether any setting is drawn per episode."""
+        return bool(self.ranges())
+
+    @property
+    def sensing(self) -> bool:
+        """Whether a sensing setting is drawn per episode."""
+        return any(getattr(self, k) for k in RANDOMIZED_SENSING)
+
+    @property
+    def comms(self) -> bool:
+        """Whether a link setting is drawn per episode."""
+        return any(getattr(self, k) for k in RANDOMIZED_COMMS)
+
+
 CROWD_STARTS = ("pairs", "clustered")
 """The ways a crowd of evacuees may start (:attr:`CrowdConfig.start`)."""
 CROWD_RADIUS = 3.0
@@ -345,6 +414,8 @@ class SimConfig:
     """What the rescuers' cameras report (spec section 9, v3; perfect by default)."""
     comms: CommsConfig = field(default_factory=CommsConfig)
     """The links between the rescuers and how the team's policy runs (spec section 9, v3; perfect by default)."""
+    randomize: RandomizeConfig = field(default_factory=RandomizeConfig)
+    """Ranges of the ``sensing`` and ``comms`` settings drawn per episode (none by default)."""
 
     def __post_init__(self) -> None:
         if isinstance(self.rescuers, str):  # "hlr,llr,llr", as --set rescuers=hlr,llr,llr gives it
@@ -432,6 +503,12 @@ def _validate(cfg: SimConfig) -> None:
         f"comms.controller must be the index of a rescuer of the team (0..{len(cfg.rescuers) - 1}) or None, "
         f"got {cfg.comms.controller!r}",
     )
+    for name, span in cfg.randomize.ranges().items():
+        need(
+            len(span) == 2 and span[0] <= span[1],
+            f"randomize.{name}",
+            f"randomize.{name} must be empty or a range lo,hi with lo <= hi (e.g. randomize.{name}=0,1), got {span!r}",
+        )
     need(
         len(cfg.fire.flammability) == 5,
         "fire.flammability",
@@ -531,14 +608,19 @@ declare_ranges(
         "position_noise": Range(0, MAX_DISTANCE),
     },
 )
+_COMMS_RANGES = {
+    "p_good_bad": Range(0, 1),
+    "p_bad_good": Range(0, 1),
+    "loss_good": Range(0, 1),
+    "loss_bad": Range(0, 1),
+    "delay": Range(0, MAX_STEPS, integer=True),
+}
+declare_ranges(CommsConfig, {**_COMMS_RANGES, "controller": Range(0, 15, integer=True, optional=True)})
 declare_ranges(
-    CommsConfig,
+    RandomizeConfig,
     {
-        "p_good_bad": Range(0, 1),
-        "p_bad_good": Range(0, 1),
-        "loss_good": Range(0, 1),
-        "loss_bad": Range(0, 1),
-        "delay": Range(0, MAX_STEPS, integer=True),
-        "controller": Range(0, 15, integer=True, optional=True),
+        **{k: allowed_range(SensingConfig, k) for k in RANDOMIZED_SENSING},
+        **_COMMS_RANGES,
+        "perfect_share": Range(0, 1),
     },
 )

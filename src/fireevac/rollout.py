@@ -49,7 +49,7 @@ def observation(sim: Sim) -> dict[str, np.ndarray]:
     links, the controller node's view with its ``age`` entry (``Sim.rescuer_view``)."""
     obs = {"vector": sim.obs_vector.copy(), "grid": sim.obs_grid.copy()}
     if sim.views_differ:
-        obs["age"] = sim.age_feature(sim.channel.view_age[:, sim.controller])
+        obs["age"] = sim.controller_age()
     return obs
 
 

@@ -36,6 +36,13 @@ step and ``2 M^2`` at the start), whatever the settings.  So the fire, the evacu
 scenario are those of the perfect run of the same seed, and two degraded runs share their
 sensing and link draws (common random numbers across degradation levels).  The perfect world
 does not build a ``TeamChannel`` and draws nothing.
+
+Settings drawn per episode (``config.randomize``, :class:`fireevac.config.RandomizeConfig`): the
+channel holds every setting of sensing and links per env (arrays of shape ``(B,)``); at each reset
+an env whose settings are randomised draws its episode's values from a third stream of its own
+(``STREAM_RANDOMIZE``, seeded from the episode seed; ``len(RANDOMIZED_SENSING) +
+len(RANDOMIZED_COMMS) + 1`` uniforms per reset, whatever the ranges).  The rings of delayed
+messages and commands hold ``max delay + 1`` steps and each env reads its own ``delay`` back.
 """
 
 from __future__ import annotations
@@ -44,10 +51,10 @@ import math
 
 import numpy as np
 
-from fireevac.config import SimConfig
+from fireevac.config import RANDOMIZED_COMMS, RANDOMIZED_SENSING, SimConfig
 from fireevac.core.layout import EVACUEE_FIELDS, RESCUER_FIELDS, ObservationLayout
 from fireevac.core.outcome import GUIDED, SELF
-from fireevac.core.rng import STREAM_COMMS, STREAM_SENSING, derive_seeds, uniform_block
+from fireevac.core.rng import STREAM_COMMS, STREAM_RANDOMIZE, STREAM_SENSING, derive_seeds, uniform_block
 from fireevac.core.state import State, Tables
 
 _NEVER = np.int64(2**62)
@@ -55,8 +62,15 @@ _NEVER = np.int64(2**62)
 
 
 def channels_active(cfg: SimConfig) -> bool:
-    """Whether ``cfg`` degrades sensing or the links, so that the core builds per-rescuer views."""
-    return not (cfg.sensing.perfect and cfg.comms.perfect)
+    """Whether ``cfg`` degrades sensing or the links (or draws their settings per episode), so that
+    the core builds per-rescuer views."""
+    return not (cfg.sensing.perfect and cfg.comms.perfect) or cfg.randomize.active
+
+
+def links_differ(cfg: SimConfig) -> bool:
+    """Whether ``cfg``'s links may give the rescuers different views: link settings other than the
+    perfect world's, or drawn per episode."""
+    return not cfg.comms.perfect or cfg.randomize.comms
 
 
 def controller_index(cfg: SimConfig) -> int:
@@ -100,8 +114,18 @@ class TeamChannel:
         self.controller = controller_index(cfg)
         self.centralized = cfg.comms.execution == "centralized"
         cells = H * W
-        self.D = D = int(cfg.comms.delay)
-        R = D + 1
+        rnd = cfg.randomize
+        # every setting of sensing and links, per env (drawn at each reset when ``cfg.randomize`` says so)
+        self.settings: dict[str, np.ndarray] = {}
+        for name in RANDOMIZED_SENSING:
+            self.settings[name] = np.full(B, float(getattr(cfg.sensing, name)), dtype=np.float64)
+        for name in RANDOMIZED_COMMS:
+            dtype = np.int64 if name == "delay" else np.float64
+            self.settings[name] = np.full(B, getattr(cfg.comms, name), dtype=dtype)
+        self.delay = self.settings["delay"]
+        self.D = D = int(max(cfg.comms.delay, *(rnd.delay or (0,))))
+        """The longest delay of any episode: the rings hold ``D + 1`` steps."""
+        self.R = R = D + 1
         self.row_scale, self.col_scale = 1.0 / max(H - 1, 1), 1.0 / max(W - 1, 1)
         self.rng_sense = np.zeros(B, dtype=np.uint64)
         self.rng_comms = np.zeros(B, dtype=np.uint64)
@@ -142,12 +166,35 @@ class TeamChannel:
         self._sees = tables.sees_into[kinds][:, terrain] if M else np.zeros((0, cells), dtype=np.bool_)  # (M, cells)
 
     # ------------------------------------------------------------------
-    @property
-    def stationary_bad(self) -> float:
-        """Share of the time a link spends in the bad state."""
-        c = self.comms
-        switch = c.p_good_bad + c.p_bad_good
-        return c.p_good_bad / switch if switch > 0 else 0.0
+    def stationary_bad(self, idx: np.ndarray) -> np.ndarray:
+        """Share of the time a link of each env ``idx`` spends in the bad state, ``(n,)``."""
+        gb, bg = self.settings["p_good_bad"][idx], self.settings["p_bad_good"][idx]
+        switch = gb + bg
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(switch > 0, gb / np.where(switch > 0, switch, 1.0), 0.0)
+
+    def _draw_settings(self, seeds: np.ndarray, idx: np.ndarray) -> None:
+        """The sensing and link settings of the new episodes of envs ``idx`` (module docstring)."""
+        rnd = self.cfg.randomize
+        if not rnd.active:
+            return
+        names = (*RANDOMIZED_SENSING, *RANDOMIZED_COMMS)
+        rng = derive_seeds(seeds, STREAM_RANDOMIZE)
+        u = np.empty((len(idx), len(names) + 1), dtype=np.float64)
+        uniform_block(rng, np.arange(len(idx)), u)
+        keep = u[:, -1] < rnd.perfect_share
+        for j, name in enumerate(names):
+            span = getattr(rnd, name)
+            if not span:
+                continue
+            lo, hi = span
+            if name == "delay":
+                value = np.minimum(lo + (u[:, j] * (hi - lo + 1)).astype(np.int64), hi)
+                fixed = self.cfg.comms.delay
+            else:
+                value = lo + u[:, j] * (hi - lo)
+                fixed = getattr(self.cfg.sensing if name in RANDOMIZED_SENSING else self.cfg.comms, name)
+            self.settings[name][idx] = np.where(keep, fixed, value)
 
     def reset(self, S: State, seeds: np.ndarray, idx: np.ndarray, obs_vector: np.ndarray, obs_grid: np.ndarray) -> None:
         """New episodes in envs ``idx`` with episode ``seeds``: seed the streams, draw the links'
@@ -155,15 +202,16 @@ class TeamChannel:
         if len(idx) == 0:
             return
         seeds = np.ascontiguousarray(seeds, dtype=np.uint64)
+        self._draw_settings(seeds, idx)
         self.rng_sense[idx] = derive_seeds(seeds, STREAM_SENSING)
         self.rng_comms[idx] = derive_seeds(seeds, STREAM_COMMS)
         M = self.M
         u = np.empty((len(idx), 2 * M * M), dtype=np.float64)
         uniform_block(self.rng_comms, idx, u)
         u = u.reshape(len(idx), 2, M, M)
-        bad = u[:, 0] < self.stationary_bad
+        bad = u[:, 0] < self.stationary_bad(idx)[:, None, None]
         self.link_bad[idx] = bad
-        self.cmd_ok_next[idx] = self._command_delivered(bad, u[:, 1])
+        self.cmd_ok_next[idx] = self._command_delivered(idx, bad, u[:, 1])
         self.t[idx] = 0
         self.own_fire[idx] = False
         self.last_cmd[idx] = 0.0
@@ -186,7 +234,8 @@ class TeamChannel:
         those due now and write the views (the controller's into ``obs_vector``/``obs_grid``)."""
         if len(idx) == 0:
             return
-        n, M, D = len(idx), self.M, self.D
+        n, M, R = len(idx), self.M, self.R
+        D = self.delay[idx]
         t = S.t[idx].astype(np.int64)
         self.t[idx] = t
         rec, fov, det = self._produce(S, idx, obs_vector, count=True)
@@ -194,27 +243,27 @@ class TeamChannel:
         u = np.empty((n, 3 * M * M), dtype=np.float64)
         uniform_block(self.rng_comms, idx, u)
         u = u.reshape(n, 3, M, M)
-        c = self.comms
+        c = {k: v[idx][:, None, None] for k, v in self.settings.items()}
         was_bad = self.link_bad[idx]
-        bad = np.where(was_bad, u[:, 0] >= c.p_bad_good, u[:, 0] < c.p_good_bad)
+        bad = np.where(was_bad, u[:, 0] >= c["p_bad_good"], u[:, 0] < c["p_good_bad"])
         self.link_bad[idx] = bad
-        ok = u[:, 1] >= np.where(bad, c.loss_bad, c.loss_good)
+        ok = u[:, 1] >= np.where(bad, c["loss_bad"], c["loss_good"])
         eye = np.eye(M, dtype=np.bool_)
         ok |= eye
         self.last_ok[idx] = ok
-        self.cmd_ok_next[idx] = self._command_delivered(bad, u[:, 2])
+        self.cmd_ok_next[idx] = self._command_delivered(idx, bad, u[:, 2])
         off = ~eye
         self.sent[idx] += M * (M - 1)
         self.delivered[idx] += (ok & off).sum(axis=(1, 2))
         # this step's messages wait in the ring; those produced D steps ago arrive now
-        slot = t % (D + 1)
+        slot = t % R
         self.ring_rec[idx, slot] = rec
         self.ring_fov[idx, slot] = fov
         self.ring_fire[idx, slot] = self.own_fire[idx]
         self.ring_det[idx, slot] = det
         self.ring_ok[idx, slot] = ok
         produced = t - D
-        due = (t - D) % (D + 1)
+        due = (t - D) % R
         arrive = self.ring_ok[idx, due].transpose(0, 2, 1) & (produced >= 1)[:, None, None]  # [receiver, sender]
         sel = (slice(None), None)  # broadcast the senders' data over the receivers
         self.recv_rec[idx] = np.where(arrive[..., None], self.ring_rec[idx, due][sel], self.recv_rec[idx])
@@ -227,11 +276,13 @@ class TeamChannel:
         self.age_sum[idx] += (age * off).sum(axis=(1, 2))
         self.age_count[idx] += M * (M - 1)
 
-    def _command_delivered(self, bad: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Whether the controller's next command reaches each rescuer, ``(n, M)``: its link to it in
-        state ``bad`` and the loss uniforms ``u`` ``(n, M, M)``; the controller's own always does."""
-        c, k = self.comms, self.controller
-        ok = u[:, k] >= np.where(bad[:, k], c.loss_bad, c.loss_good)
+    def _command_delivered(self, idx: np.ndarray, bad: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Whether the controller's next command reaches each rescuer of envs ``idx``, ``(n, M)``: its
+        link to it in state ``bad`` and the loss uniforms ``u`` ``(n, M, M)``; the controller's own
+        always does."""
+        k = self.controller
+        loss_bad, loss_good = self.settings["loss_bad"][idx][:, None], self.settings["loss_good"][idx][:, None]
+        ok = u[:, k] >= np.where(bad[:, k], loss_bad, loss_good)
         ok[:, k] = True
         return ok
 
@@ -243,12 +294,13 @@ class TeamChannel:
         running = np.flatnonzero(~S.done)
         if len(running) == 0:
             return actions
-        D, k = self.D, self.controller
+        R, k = self.R, self.controller
+        D = self.delay[running]
         t = S.t[running]
-        slot = t % (D + 1)
+        slot = t % R
         self.cmd_ring[running, slot] = actions[running]
         self.cmd_ok_ring[running, slot] = self.cmd_ok_next[running]
-        due = (t - D) % (D + 1)
+        due = (t - D) % R
         arrived = self.cmd_ok_ring[running, due] & (t >= D)[:, None]
         out = actions.copy()
         applied = np.where(arrived[..., None], self.cmd_ring[running, due], self.last_cmd[running])
@@ -280,7 +332,7 @@ class TeamChannel:
         """The evacuee reports of every rescuer, ``(n, M, N, 5)`` float32 records as the observation
         holds them (module docstring, step 1)."""
         L, M, N, H, W = self.layout, self.M, self.N, self.H, self.W
-        sc = self.sensing
+        sc = {k: self.settings[k][idx] for k in RANDOMIZED_SENSING}
         n = len(idx)
         u = np.empty((n, M * (3 * N + 3)), dtype=np.float64)
         uniform_block(self.rng_sense, idx, u)
@@ -292,21 +344,24 @@ class TeamChannel:
         in_fov = np.take_along_axis(fov, np.broadcast_to(cell[:, None, :], (n, M, N)), axis=2)
         sees = self._sees[:, cell].transpose(1, 0, 2)  # (n, M, N)
         visible = in_fov & sees & alive[:, None, :]
-        p = np.full((n, N), sc.p_detect, dtype=np.float64)
-        if sc.smoke_factor != 1.0:
-            p = np.where(self._smoky(S.burning[idx], pos), p * sc.smoke_factor, p)
+        p = np.broadcast_to(sc["p_detect"][:, None], (n, N))
+        if (sc["smoke_factor"] != 1.0).any():
+            p = np.where(self._smoky(S.burning[idx], pos), p * sc["smoke_factor"][:, None], p)
         detected = visible & (u[..., :N] < p[:, None, :])
         det = np.where(detected[..., None], truth[:, None], np.float32(0.0)).astype(np.float32)
-        if sc.position_noise > 0:
+        noise = sc["position_noise"]
+        if (noise > 0).any():
+            sd = noise[:, None, None]
             rad = np.sqrt(-2.0 * np.log(1.0 - u[..., N : 2 * N]))
             ang = 2.0 * math.pi * u[..., 2 * N : 3 * N]
-            r = np.clip(np.rint(pos[:, None, :, 0] + sc.position_noise * rad * np.cos(ang)), 0, H - 1).astype(np.int64)
-            c = np.clip(np.rint(pos[:, None, :, 1] + sc.position_noise * rad * np.sin(ang)), 0, W - 1).astype(np.int64)
+            r = np.clip(np.rint(pos[:, None, :, 0] + sd * rad * np.cos(ang)), 0, H - 1).astype(np.int64)
+            c = np.clip(np.rint(pos[:, None, :, 1] + sd * rad * np.sin(ang)), 0, W - 1).astype(np.int64)
             near = self._nearest_evacuee_cells()[r * W + c]
             rr, cc = np.divmod(near, W)
-            det[..., 1] = np.where(detected, (rr * self.row_scale).astype(np.float32), det[..., 1])
-            det[..., 2] = np.where(detected, (cc * self.col_scale).astype(np.float32), det[..., 2])
-        if sc.p_false_alarm > 0:
+            moved = detected & (sd > 0)  # an episode without noise keeps the true records
+            det[..., 1] = np.where(moved, (rr * self.row_scale).astype(np.float32), det[..., 1])
+            det[..., 2] = np.where(moved, (cc * self.col_scale).astype(np.float32), det[..., 2])
+        if (sc["p_false_alarm"] > 0).any():
             self._false_alarms(S, idx, fov, detected, det, u[..., 3 * N :], count)
         return det
 
@@ -340,7 +395,7 @@ class TeamChannel:
         k = np.minimum((u[..., 1] * n_cand).astype(np.int64), np.maximum(n_cand - 1, 0))
         cell = np.argmax(np.cumsum(cand, axis=2) > k[..., None], axis=2)
         free = ~detected
-        alarm = (u[..., 0] < self.sensing.p_false_alarm) & (n_cand > 0) & free.any(axis=2)
+        alarm = (u[..., 0] < self.settings["p_false_alarm"][idx][:, None]) & (n_cand > 0) & free.any(axis=2)
         slot = np.argmax(free, axis=2)
         heading = (2.0 * u[..., 2] - 1.0) * math.pi
         rr, cc = np.divmod(cell, W)

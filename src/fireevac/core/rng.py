@@ -2,8 +2,8 @@
 
 An episode's seed is hashed with a stream id into the seed of each stream
 (fire, evacuee, scenario, next episode; the sensing and the communication links
-of spec section 9), so every stream of an episode depends on its seed alone and
-streams never share draws: a run with imperfect sensing or links shares the
+of spec section 9, and the per-episode draw of their settings), so every stream
+of an episode depends on its seed alone and streams never share draws: a run with imperfect sensing or links shares the
 fire, the evacuees and the scenario with the perfect run of the same seed.
 """
 
@@ -20,6 +20,7 @@ _M2 = np.uint64(0x94D049BB133111EB)
 _S30, _S27, _S31, _S11 = np.uint64(30), np.uint64(27), np.uint64(31), np.uint64(11)
 STREAM_FIRE, STREAM_EVACUEE, STREAM_SCENARIO, STREAM_NEXT = 1, 2, 3, 4
 STREAM_SENSING, STREAM_COMMS = 5, 6
+STREAM_RANDOMIZE = 7
 
 
 @njit(cache=True, inline="always")

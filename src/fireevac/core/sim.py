@@ -19,7 +19,7 @@ import numpy as np
 
 from fireevac.config import SimConfig
 from fireevac.core import kernels as K
-from fireevac.core.comms import TeamChannel, channels_active, controller_index
+from fireevac.core.comms import TeamChannel, channels_active, controller_index, links_differ
 from fireevac.core.fire import FireModel, make_fire_model
 from fireevac.core.layout import STATE_EVACUEE_FIELDS, Layout, StateLayout
 from fireevac.core.outcome import MODE_NAMES
@@ -343,8 +343,16 @@ class Sim:
     @property
     def views_differ(self) -> bool:
         """Whether the links may give the rescuers different views (``comms`` not the perfect
-        world's): the views then carry the age of teammate data (:meth:`rescuer_view`)."""
-        return self.channel is not None and not self.config.comms.perfect
+        world's, or drawn per episode): the views then carry the age of teammate data
+        (:meth:`rescuer_view`)."""
+        return self.channel is not None and links_differ(self.config)
+
+    def controller_age(self) -> np.ndarray:
+        """The ``age`` entry of the controller node's view in every env, ``(B, M)`` float32
+        (:meth:`age_feature`); zeros where the views cannot differ (every teammate's data is fresh)."""
+        if not self.views_differ:
+            return np.zeros((self.num_envs, self.M), dtype=np.float32)
+        return self.age_feature(self.channel.view_age[:, self.controller])
 
     def rescuer_view(self, m: int, index: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """Copies of rescuer ``m``'s view in envs ``index`` (all by default): ``vector`` and

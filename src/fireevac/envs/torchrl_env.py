@@ -117,6 +117,11 @@ class _SimEnvBase(EnvBase):
         """The current observation ``(vector [B, V] float32, grid [B, C, H, W] uint8)``, copied."""
         return torch.from_numpy(self.sim.obs_vector.copy()), torch.from_numpy(self.sim.obs_grid.copy())
 
+    def age_tensor(self) -> torch.Tensor:
+        """The age of the teammates' data in the controller node's view, float32 ``[B, M]``
+        (``Sim.controller_age``; zeros where the views cannot differ)."""
+        return torch.from_numpy(self.sim.controller_age())
+
     def info_tensors(self) -> dict[str, torch.Tensor]:
         """The hidden truth of ``("info", ...)`` (see the module docstring), copied."""
         s, B = self.sim.state, self.sim.num_envs

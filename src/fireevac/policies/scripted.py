@@ -228,7 +228,7 @@ class ScriptedConfig:
     p_false_alarm)``) to its cell, spread by the position noise, and a report outside every field
     of view whose data is fresh in the view (a teammate's, as old as its data) moves
     ``stale_share`` of that.  None: when the simulation's sensing or
-    links are not the perfect world's (the perfect world keeps the v2 team exactly)."""
+    links are not the perfect world's or drawn per episode (the perfect world keeps the v2 team exactly)."""
     stale_share: float = 0.5
     """With ``cope``, the share of a fresh report's particle move that a stale report gets."""
 
@@ -495,7 +495,8 @@ class ScriptedTeam:
         # the core's line-of-sight table (vision.los_table) for the LLR's camera
         self._sight = los_table(scfg.llr.fov_radius, (H, W))
         sens = scfg.sensing
-        self.cope = not (sens.perfect and scfg.comms.perfect) if self.cfg.cope is None else bool(self.cfg.cope)
+        degraded = not (sens.perfect and scfg.comms.perfect) or scfg.randomize.active
+        self.cope = degraded if self.cfg.cope is None else bool(self.cfg.cope)
         """Whether the belief copes with imperfect sensing and links (``ScriptedConfig.cope``)."""
         self.sensing = sens
         self._build_evacuee_model()

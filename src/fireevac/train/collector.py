@@ -34,6 +34,7 @@ from fireevac.envs.torchrl_env import FireEvacTorchEnv
 from fireevac.train.model import (
     MEMORY_GRID,
     MEMORY_VECTOR,
+    OBS_AGE,
     OBS_GRID,
     OBS_VECTOR,
     PREV_ACTION,
@@ -96,6 +97,7 @@ class RolloutCollector:
         self._prev = torch.zeros(B, model.action_size)
         self._memory = model.make_memory()
         self._mem = self._memory.update(self._vector, self._grid, self._is_init) if self._memory is not None else None
+        self._age = env.age_tensor() if model.uses_age else None
 
     @torch.no_grad()
     def collect(self) -> tuple[TensorDictBase, EpisodeStats]:
@@ -113,6 +115,7 @@ class RolloutCollector:
         flags = {k: torch.zeros(B, T + 1, 1, dtype=torch.bool) for k in ("done", "terminated", "truncated")}
         reward = torch.zeros(B, T + 1, 1)
         mem = self._mem
+        age = torch.empty(B, T + 1, *self._age.shape[1:]) if self._age is not None else None
         if mem is not None:
             mem_vector = torch.empty(B, T + 1, *mem[0].shape[1:])
             mem_grid = torch.empty(B, T + 1, *mem[1].shape[1:])
@@ -122,8 +125,10 @@ class RolloutCollector:
             h[:, t], c[:, t], prev[:, t] = self._h, self._c, self._prev
             if mem is not None:
                 mem_vector[:, t], mem_grid[:, t] = mem
+            if age is not None:
+                age[:, t] = self._age
             a, lp, v, h1, c1 = model.act(
-                self._vector, self._grid, self._is_init, self._h, self._c, self._prev, memory=mem
+                self._vector, self._grid, self._is_init, self._h, self._c, self._prev, memory=mem, age=self._age
             )
             value[:, t] = v
             if t == T:
@@ -141,6 +146,8 @@ class RolloutCollector:
             else:
                 self._is_init = torch.zeros(B, dtype=torch.bool)
             self._vector, self._grid = env.observation_tensors()
+            if age is not None:
+                self._age = env.age_tensor()
             self._h, self._c, self._prev = h1, c1, a
             if self._memory is not None:
                 mem = self._mem = self._memory.update(self._vector, self._grid, self._is_init)
@@ -157,6 +164,8 @@ class RolloutCollector:
         if mem is not None:
             batch.set(MEMORY_VECTOR, mem_vector)
             batch.set(MEMORY_GRID, mem_grid)
+        if age is not None:
+            batch.set(OBS_AGE, age)
         return batch, stats
 
     def shutdown(self) -> None:

@@ -384,6 +384,17 @@ class TrainConfig:
                 "default team: 1 HLR, 1 LLR, 1 evacuee); set model.memory=false or model.architecture=generalist "
                 "for this team",
             )
+        if self.model.teammate_age:
+            from fireevac.train.networks import resolve_architecture
+
+            sim = self.sim_config()
+            _need(
+                resolve_architecture(self.model.architecture, sim.rescuers, sim.n_evacuees) == "joint"
+                and self.collector == "local",
+                "model.teammate_age",
+                "model.teammate_age is an input of the joint network only (the default team: 1 HLR, 1 LLR, "
+                "1 evacuee), collected by collector=local; set model.teammate_age=false",
+            )
         if self.worlds:
             _need(
                 isinstance(self.worlds, list) and self.collector == "local",

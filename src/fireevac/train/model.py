@@ -54,6 +54,9 @@ PREV_ACTION = "prev_action"
 """Key of the previous joint action ``a_{t-1}`` (physical units, ``[B, D]``; spec section 8, v2).  It
 travels like the LSTM state: the collector and ``TrainedTeam`` feed the last action taken, and the
 trunk zeroes it where ``is_init`` (and when the key is absent)."""
+OBS_AGE = ("observation", "age")
+"""Key of the age of the teammates' data in the controller's view (``Sim.controller_age``: ``min(1, age /
+horizon)`` per rescuer, ``[B, M]``; only with ``ModelConfig.teammate_age``)."""
 MEMORY_VECTOR, MEMORY_GRID = "memory_vector", "memory_grid"
 """Keys of the observation memory's features (``fireevac.train.memory``; only with ``ModelConfig.memory``)."""
 EMBED = "embed"
@@ -121,6 +124,12 @@ class ModelConfig:
     ago every cell was last in a field of view, computed from the observations only) to the encoder's
     input: 2 grid channels and a vector.  Off by default (the paper's input); docs/training.md, "From
     scratch"."""
+    teammate_age: bool = False
+    """Feed the vector MLP the age of each teammate's data in the view the policy acts on (spec section
+    9: ``Sim.controller_age``, ``min(1, age / horizon)`` per rescuer, 0 for fresh data and in the perfect
+    world), so that it can tell stale teammate data from fresh.  Off by default (shipped checkpoints,
+    written before it existed, load with it off and act as they did); only the joint network
+    (``architecture = "joint"``)."""
     memory_horizon: float = 50.0
     """Steps after which the memory's staleness of an unviewed cell, and the time since a sighting, saturate at 1."""
     memory_spread: float = 0.5
@@ -178,6 +187,8 @@ class GridVectorEncoder(nn.Module):
         self.action_size = action_size if cfg.previous_action else 0
         n_vec = vector_size + (self.relative.size if self.relative is not None else 0) + self.action_size
         n_vec += self.memory_vector
+        self.age_size = layout.n_rescuers if cfg.teammate_age else 0
+        n_vec += self.age_size
         self.vec_fc = nn.Sequential(nn.Linear(n_vec, cfg.vector_hidden), nn.ReLU())
         self.out_size = cfg.cnn_out + cfg.vector_hidden
         self.cnn_channels = n_in
@@ -196,10 +207,15 @@ class GridVectorEncoder(nn.Module):
         return g
 
     def vector_input(
-        self, vector: torch.Tensor, prev: torch.Tensor | None = None, memory_vector: torch.Tensor | None = None
+        self,
+        vector: torch.Tensor,
+        prev: torch.Tensor | None = None,
+        memory_vector: torch.Tensor | None = None,
+        age: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """What the vector MLP reads, ``[..., vector_in]``: the observation vector, its relative features,
-        the previous action (``prev``, rescaled to [-1, 1]) and the observation memory's vector, side by
+        the previous action (``prev``, rescaled to [-1, 1]), the observation memory's vector and the age
+        of the teammates' data (``age [..., M]``, with ``ModelConfig.teammate_age``; None: all fresh), side by
         side.  ``forward`` takes this in place of the vector (as ``cnn_input`` for the grid): the PPO
         update builds it once per batch instead of in every pass.  The two forms cannot be confused: a
         raw vector is shorter unless the encoder adds nothing to it, and then they are the same numbers."""
@@ -214,6 +230,8 @@ class GridVectorEncoder(nn.Module):
             if memory_vector is None:
                 raise ValueError("this network reads the observation memory (model.memory): pass its features")
             parts.append(memory_vector.reshape(-1, self.memory_vector))
+        if self.age_size:
+            parts.append(v.new_zeros(v.shape[0], self.age_size) if age is None else age.reshape(-1, self.age_size))
         return torch.cat(parts, -1).reshape(*lead, self.vector_in)
 
     def takes_as_is(self, vector: torch.Tensor) -> bool:
@@ -226,10 +244,12 @@ class GridVectorEncoder(nn.Module):
         grid: torch.Tensor,
         prev: torch.Tensor | None = None,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        age: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Encode a step (or ``[N, T]`` steps); ``prev`` is the previous action rescaled to [-1, 1], ``memory``
         the ``(vector, grid)`` features of :class:`fireevac.train.memory.ObservationMemory` (needed when
-        ``ModelConfig.memory`` is on and the inputs are raw).  ``grid`` may be :meth:`cnn_input` and
+        ``ModelConfig.memory`` is on and the inputs are raw), ``age`` the teammates' data age (with
+        ``ModelConfig.teammate_age``; None: fresh).  ``grid`` may be :meth:`cnn_input` and
         ``vector`` :meth:`vector_input` of the raw observation; then ``prev`` and ``memory`` are not read."""
         lead = vector.shape[:-1]
         if grid.is_floating_point() and grid.shape[-3] == self.cnn_channels:
@@ -239,7 +259,7 @@ class GridVectorEncoder(nn.Module):
             g = g.reshape(-1, self.cnn_channels, *grid.shape[-2:])
         g = self.cnn(g)
         g = self.grid_fc(g)
-        v = vector if self.takes_as_is(vector) else self.vector_input(vector, prev, memory[0] if memory else None)
+        v = vector if self.takes_as_is(vector) else self.vector_input(vector, prev, memory[0] if memory else None, age)
         v = self.vec_fc(v.reshape(-1, self.vector_in))
         return torch.cat([g, v], -1).reshape(*lead, self.out_size)
 
@@ -321,6 +341,8 @@ class RecurrentTrunk(TensorDictModuleBase):
         self.in_keys = [OBS_VECTOR, OBS_GRID, "is_init", STATE_H, STATE_C, PREV_ACTION]
         if self.encoder.memory_vector:
             self.in_keys += [MEMORY_VECTOR, MEMORY_GRID]
+        if self.encoder.age_size:
+            self.in_keys.append(OBS_AGE)
         self.out_keys = [EMBED, ("next", STATE_H), ("next", STATE_C)]
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
@@ -343,13 +365,14 @@ class RecurrentTrunk(TensorDictModuleBase):
         memory = None
         if self.encoder.memory_vector:
             memory = (tensordict.get(MEMORY_VECTOR), tensordict.get(MEMORY_GRID))
+        age = tensordict.get(OBS_AGE, None) if self.encoder.age_size else None
         if bd == 1:
-            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev, memory)
+            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev, memory, age)
             tensordict.set(EMBED, embed)
             tensordict.set(("next", STATE_H), h1)
             tensordict.set(("next", STATE_C), c1)
         elif bd == 2:
-            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev, memory))
+            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev, memory, age))
         else:
             raise ValueError(f"the trunk takes a [B] step or [N, T] sequences, got batch size {tuple(lead)}")
         return tensordict
@@ -363,11 +386,13 @@ class RecurrentTrunk(TensorDictModuleBase):
         c: torch.Tensor,
         prev: torch.Tensor | None,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        age: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of B environments: ``(embed, h1, c1)`` from the observation, ``is_init [B]``, the
-        state ``[B, layers, hidden]``, the previous action in physical units (None: zeros) and the
-        observation memory's features (with ``ModelConfig.memory``)."""
-        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory)
+        state ``[B, layers, hidden]``, the previous action in physical units (None: zeros), the
+        observation memory's features (with ``ModelConfig.memory``) and the teammates' data age
+        ``[B, M]`` (with ``ModelConfig.teammate_age``; None: fresh)."""
+        x = self.encoder(vector, grid, self._previous_action(prev, is_init, vector), memory, age)
         y, h1, c1 = self.core.step(x, is_init, h, c)
         return (torch.cat([y, x], -1) if self.skip else y), h1, c1
 
@@ -380,12 +405,13 @@ class RecurrentTrunk(TensorDictModuleBase):
         c0: torch.Tensor,
         prev: torch.Tensor | None,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        age: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """``embed [N, T, E]`` of N sequences of T steps (``is_init [N, T]``; ``h0, c0 [N, layers, hidden]``
         the state before each row's first step; ``vector`` and ``grid`` may be the encoder's inputs,
         ``ActorCritic.prepare_inputs``)."""
         prev = None if self.encoder.takes_as_is(vector) else self._previous_action(prev, is_init, vector)
-        x = self.encoder(vector, grid, prev, memory)
+        x = self.encoder(vector, grid, prev, memory, age)
         y = self.core.sequence(x, is_init, h0, c0)
         return torch.cat([y, x], -1) if self.skip else y
 
@@ -516,10 +542,13 @@ class ActorCritic(nn.Module):
         prev: torch.Tensor | None,
         deterministic: bool = False,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        age: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of B environments without TensorDicts (the collector's fast path; the same numbers as
-        ``actor`` then ``critic``): ``(action, log_prob, value [B, 1], h1, c1)``."""
-        embed, h1, c1 = self.trunk.embed_step(vector, grid, is_init, h, c, prev, memory)
+        ``actor`` then ``critic``): ``(action, log_prob, value [B, 1], h1, c1)``.  ``age``: the teammates'
+        data age ``[B, M]``, read only with ``ModelConfig.teammate_age``."""
+        extra = {"age": age} if self.uses_age else {}
+        embed, h1, c1 = self.trunk.embed_step(vector, grid, is_init, h, c, prev, memory, **extra)
         loc, scale = self.dist.params(self.actor_head(embed))
         if deterministic:
             action = self.dist.deterministic(loc)
@@ -538,11 +567,13 @@ class ActorCritic(nn.Module):
         prev: torch.Tensor | None,
         value_only: bool = False,
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
+        age: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
         """N sequences of T steps (see ``RecurrentTrunk.embed_sequence``): ``(loc, scale, value [N, T, 1])``
         of the pre-tanh Normal and the critic, one trunk pass for both (``(None, None, value)`` with
         ``value_only``)."""
-        embed = self.trunk.embed_sequence(vector, grid, is_init, h0, c0, prev, memory)
+        extra = {"age": age} if self.uses_age else {}
+        embed = self.trunk.embed_sequence(vector, grid, is_init, h0, c0, prev, memory, **extra)
         value = self.critic_head(embed)
         if value_only:
             return None, None, value
@@ -557,16 +588,22 @@ class ActorCritic(nn.Module):
         """A batch (``[N, T]`` tensors under the names of ``fireevac.train.loss.SUB_BATCH_KEYS``) with
         ``grid`` and ``vector`` replaced by the encoder's inputs (``GridVectorEncoder.cnn_input`` and
         ``vector_input``), which :meth:`evaluate` takes in their place: the PPO update builds them once
-        per batch, not in each of its passes.  The previous actions and the memory features they hold
-        are dropped.  A network whose encoder has no such form (the team network's) gets ``b`` as is."""
+        per batch, not in each of its passes.  The previous actions, the memory features and the teammates'
+        data age (``age``) they hold are dropped.  A network whose encoder has no such form (the team
+        network's) gets ``b`` as is."""
         enc = self.trunk.encoder
         if not isinstance(enc, GridVectorEncoder):
             return b
-        out = {k: v for k, v in b.items() if k not in ("mem_vector", "mem_grid", "prev_action")}
+        out = {k: v for k, v in b.items() if k not in ("mem_vector", "mem_grid", "prev_action", "age")}
         out["grid"] = enc.cnn_input(b["grid"], b.get("mem_grid"))
         prev = self.trunk._previous_action(b.get("prev_action"), b["is_init"], b["vector"])
-        out["vector"] = enc.vector_input(b["vector"], prev, b.get("mem_vector"))
+        out["vector"] = enc.vector_input(b["vector"], prev, b.get("mem_vector"), b.get("age"))
         return out
+
+    @property
+    def uses_age(self) -> bool:
+        """Whether the network reads the age of the teammates' data (``ModelConfig.teammate_age``)."""
+        return bool(getattr(self.trunk.encoder, "age_size", 0))
 
     @property
     def uses_memory(self) -> bool:

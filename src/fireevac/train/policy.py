@@ -138,12 +138,15 @@ class TrainedTeam:
             raise ValueError(f"this policy was built for {self._h.shape[0]} environments, got observations for {B}")
         first_t = torch.as_tensor(np.asarray(first, dtype=np.bool_).reshape(B))
         memory = self._memory.update(vector, grid, first_t) if self._memory is not None else None
+        age = None
+        if self.model.uses_age and "age" in obs:  # no age entry: every teammate's data is fresh
+            age = torch.as_tensor(np.asarray(obs["age"], dtype=np.float32)).reshape(B, -1)
         if self.deterministic or self._gen is None:
-            action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory)
+            action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory, age)
         else:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(int(torch.randint(0, 2**62, (1,), generator=self._gen)))
-                action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory)
+                action, _, self._value, self._h, self._c = self._step(vector, grid, first_t, memory, age)
         self._prev = action
         return np.clip(action.numpy().astype(np.float32), self.model.action_low.numpy(), self.model.action_high.numpy())
 
@@ -153,9 +156,10 @@ class TrainedTeam:
         grid: torch.Tensor,
         first: torch.Tensor,
         memory: tuple[torch.Tensor, torch.Tensor] | None,
+        age: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of the network from the carried state: ``ActorCritic.act``'s outputs."""
-        return self.model.act(vector, grid, first, self._h, self._c, self._prev, self.deterministic, memory)
+        return self.model.act(vector, grid, first, self._h, self._c, self._prev, self.deterministic, memory, age)
 
     def replay_extras(self, b: int) -> dict:
         """The critic's estimate of the state value of env ``b`` at the last :meth:`act` (for

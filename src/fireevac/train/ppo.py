@@ -57,6 +57,7 @@ from fireevac.train.loss import LossSettings, memory_of, ppo_loss
 from fireevac.train.model import (
     MEMORY_GRID,
     MEMORY_VECTOR,
+    OBS_AGE,
     OBS_GRID,
     OBS_VECTOR,
     PREV_ACTION,
@@ -89,10 +90,12 @@ def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
 def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     """The ``[B, T + 1]`` tensors of a collected batch under the names of :data:`fireevac.train.loss.SUB_BATCH_KEYS`
     (the per-step LSTM states ``h``, ``c``; the rewards, flags and collection values beside them; the
-    observation memory's ``mem_vector``, ``mem_grid`` when the network reads them)."""
+    observation memory's ``mem_vector``, ``mem_grid`` and the teammates' data ``age`` when the network reads them)."""
     memory = {}
     if MEMORY_VECTOR in batch:
         memory = {"mem_vector": batch.get(MEMORY_VECTOR), "mem_grid": batch.get(MEMORY_GRID)}
+    if OBS_AGE in batch.keys(include_nested=True):
+        memory["age"] = batch.get(OBS_AGE)
     return memory | {
         "vector": batch.get(OBS_VECTOR), "grid": batch.get(OBS_GRID), "is_init": batch.get("is_init").squeeze(-1),
         "h": batch.get(STATE_H), "c": batch.get(STATE_C), "prev_action": batch.get(PREV_ACTION),
