@@ -283,3 +283,22 @@ def test_training_runs_with_randomised_settings_and_the_age_input(tmp_path) -> N
 def test_age_input_is_refused_for_other_networks_with_exit_2(capsys) -> None:
     rc = main(["train", "--set", "model.teammate_age=true", "--set", "sim.rescuers=hlr,llr,llr", "--print-config"])
     assert_user_error(rc, capsys.readouterr().err, "model.teammate_age is an input of the joint network only")
+
+
+def test_age_input_added_to_a_checkpoint_without_it_starts_at_zero_weights() -> None:
+    """Fine-tuning with the age input from a network without it: the new input's weights are zero,
+    so the network acts as the one it starts from, whatever the age; a state that fits is kept as is."""
+    from fireevac.train.model import fit_age_input
+
+    sim = _sim(2, comms__delay=2)
+    sim.reset(np.array([1, 2], dtype=np.uint64))
+    obs = observation(sim)
+    old = _age_model(sim, False)
+    new = ActorCritic(sim.layout, (sim.H, sim.W), ModelConfig(teammate_age=True))
+    new.load_state_dict(fit_age_input(old.state_dict(), new))
+    first = np.ones(2, bool)
+    stale = {**obs, "age": np.ones((2, 2), np.float32)}
+    want, got = TrainedTeam(old, sim).act(obs, first), TrainedTeam(new, sim).act(stale, first)
+    np.testing.assert_allclose(got, want, atol=1e-5)  # one more (zero) column in the matrix product: roundoff
+    same = old.state_dict()
+    assert fit_age_input(same, old) is same

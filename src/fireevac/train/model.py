@@ -264,6 +264,21 @@ class GridVectorEncoder(nn.Module):
         return torch.cat([g, v], -1).reshape(*lead, self.out_size)
 
 
+def fit_age_input(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
+    """The weights ``state`` of a joint network without the teammate-age input, for ``model``, which has it
+    (``ModelConfig.teammate_age``): the vector MLP's first layer gets zero weights for the age inputs (the
+    last of its inputs), so that the network acts as the one it starts from until training moves them.  Any
+    other ``state`` is returned as is."""
+    enc = getattr(getattr(model, "trunk", None), "encoder", None)
+    if not isinstance(enc, GridVectorEncoder) or not enc.age_size:
+        return state
+    out = dict(state)
+    for key, w in state.items():  # the same layer under each module path that holds it (trunk, actor, ...)
+        if key.endswith("encoder.vec_fc.0.weight") and w.shape[1] == enc.vector_in - enc.age_size:
+            out[key] = torch.cat([w, w.new_zeros(w.shape[0], enc.age_size)], 1)
+    return out
+
+
 class RecurrentCore(nn.Module):
     """An LSTM that restarts from zeros wherever ``is_init`` is set."""
 

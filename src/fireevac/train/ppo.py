@@ -64,6 +64,7 @@ from fireevac.train.model import (
     STATE_C,
     STATE_H,
     ActorCritic,
+    fit_age_input,
 )
 from fireevac.train.networks import with_resolved_architecture
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
@@ -132,11 +133,15 @@ def advantages(cfg: TrainConfig, b: dict[str, torch.Tensor], value: torch.Tensor
 
 
 def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> TrainConfig:
-    """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given)."""
+    """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given); ``model.teammate_age``
+    set in ``cfg`` stays on over a checkpoint without it (its weights start at zero: :func:`fit_age_input`)."""
     if not cfg.init_checkpoint:
         return cfg
     init = init if init is not None else load_checkpoint(cfg.init_checkpoint)
-    return dataclasses.replace(cfg, model=TrainConfig.from_checkpoint_config(init["config"]).model)
+    model = TrainConfig.from_checkpoint_config(init["config"]).model
+    if cfg.model.teammate_age and not model.teammate_age:
+        model = dataclasses.replace(model, teammate_age=True)
+    return dataclasses.replace(cfg, model=model)
 
 
 class Trainer:
@@ -170,7 +175,7 @@ class Trainer:
         if init is not None:
             if cfg.model.architecture != "generalist":  # the generalist's weights fit every map, team and crowd
                 check_shapes(init, shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size))
-            self.model.load_state_dict(init["model"])
+            self.model.load_state_dict(fit_age_input(init["model"], self.model))
         self.shapes = shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size)
         self.loss_settings = LossSettings.from_config(cfg)
         self.params = [p for p in self.model.parameters() if p.requires_grad]
