@@ -380,14 +380,15 @@ class RecurrentTrunk(TensorDictModuleBase):
         memory = None
         if self.encoder.memory_vector:
             memory = (tensordict.get(MEMORY_VECTOR), tensordict.get(MEMORY_GRID))
-        age = tensordict.get(OBS_AGE, None) if self.encoder.age_size else None
+        # the age only for an encoder that reads it (the team and generalist trunks inherit this forward)
+        extra = {"age": tensordict.get(OBS_AGE, None)} if getattr(self.encoder, "age_size", 0) else {}
         if bd == 1:
-            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev, memory, age)
+            embed, h1, c1 = self.embed_step(vector, grid, is_init, h, c, prev, memory, **extra)
             tensordict.set(EMBED, embed)
             tensordict.set(("next", STATE_H), h1)
             tensordict.set(("next", STATE_C), c1)
         elif bd == 2:
-            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev, memory, age))
+            tensordict.set(EMBED, self.embed_sequence(vector, grid, is_init, h[:, 0], c[:, 0], prev, memory, **extra))
         else:
             raise ValueError(f"the trunk takes a [B] step or [N, T] sequences, got batch size {tuple(lead)}")
         return tensordict
