@@ -57,9 +57,7 @@ def observation(sim: Sim) -> dict[str, np.ndarray]:
 def observed_age(sim: Sim) -> np.ndarray | None:
     """The ``age`` entry of :func:`observation` (the ages of teammate data in the controller node's view),
     None in a world whose links give every rescuer the same view."""
-    if not sim.views_differ:
-        return None
-    return sim.age_feature(sim.channel.view_age[:, sim.controller])
+    return sim.controller_age() if sim.views_differ else None
 
 
 def rollout(

@@ -37,6 +37,7 @@ from fireevac.train.model import (
     HINT,
     MEMORY_GRID,
     MEMORY_VECTOR,
+    OBS_AGE,
     OBS_GRID,
     OBS_VECTOR,
     PREV_ACTION,
@@ -99,6 +100,7 @@ class RolloutCollector:
         self._prev = torch.zeros(B, model.action_size)
         self._memory = model.make_memory()
         self._mem = self._memory.update(self._vector, self._grid, self._is_init) if self._memory is not None else None
+        self._age = env.age_tensor() if model.uses_age else None
         self._hinter = model.make_hint(env.sim)  # the scripted team's proposal, with model.scripted_hint
         self._hint = self._propose() if self._hinter is not None else None
 
@@ -122,6 +124,7 @@ class RolloutCollector:
         flags = {k: torch.zeros(B, T + 1, 1, dtype=torch.bool) for k in ("done", "terminated", "truncated")}
         reward = torch.zeros(B, T + 1, 1)
         mem = self._mem
+        age = torch.empty(B, T + 1, *self._age.shape[1:]) if self._age is not None else None
         if mem is not None:
             mem_vector = torch.empty(B, T + 1, *mem[0].shape[1:])
             mem_grid = torch.empty(B, T + 1, *mem[1].shape[1:])
@@ -136,8 +139,18 @@ class RolloutCollector:
                 mem_vector[:, t], mem_grid[:, t] = mem
             if hint is not None:
                 hints[:, t] = hint
+            if age is not None:
+                age[:, t] = self._age
             a, lp, v, h1, c1 = model.act(
-                self._vector, self._grid, self._is_init, self._h, self._c, self._prev, memory=mem, hint=hint
+                self._vector,
+                self._grid,
+                self._is_init,
+                self._h,
+                self._c,
+                self._prev,
+                memory=mem,
+                hint=hint,
+                age=self._age,
             )
             value[:, t] = v
             if t == T:
@@ -155,6 +168,8 @@ class RolloutCollector:
             else:
                 self._is_init = torch.zeros(B, dtype=torch.bool)
             self._vector, self._grid = env.observation_tensors()
+            if age is not None:
+                self._age = env.age_tensor()
             self._h, self._c, self._prev = h1, c1, a
             if self._memory is not None:
                 mem = self._mem = self._memory.update(self._vector, self._grid, self._is_init)
@@ -175,6 +190,8 @@ class RolloutCollector:
             batch.set(MEMORY_GRID, mem_grid)
         if hint is not None:
             batch.set(HINT, hints)
+        if age is not None:
+            batch.set(OBS_AGE, age)
         return batch, stats
 
     def shutdown(self) -> None:

@@ -390,6 +390,17 @@ class TrainConfig:
             "model.scripted_hint (the scripted team's proposal as an input and the origin of a residual policy) is "
             "an input of the generalist network only; set model.architecture=generalist",
         )
+        if self.model.teammate_age:
+            from fireevac.train.networks import resolve_architecture
+
+            sim = self.sim_config()
+            _need(
+                resolve_architecture(self.model.architecture, sim.rescuers, sim.n_evacuees) == "joint"
+                and self.collector == "local",
+                "model.teammate_age",
+                "model.teammate_age is an input of the joint network only (the default team: 1 HLR, 1 LLR, "
+                "1 evacuee), collected by collector=local; set model.teammate_age=false",
+            )
         if self.worlds:
             _need(
                 isinstance(self.worlds, list) and self.collector == "local",
@@ -723,10 +734,15 @@ def _team(sim: SimConfig) -> tuple[tuple[str, ...], int]:
 
 
 def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> TrainConfig:
-    """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given)."""
+    """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given); ``model.teammate_age``
+    set in ``cfg`` stays on over a checkpoint without it (its weights start at zero:
+    :func:`fireevac.train.model.fit_age_input`)."""
     if not cfg.init_checkpoint:
         return cfg
     from fireevac.train.checkpoint import load_checkpoint
 
     init = init if init is not None else load_checkpoint(cfg.init_checkpoint)
-    return dataclasses.replace(cfg, model=TrainConfig.from_checkpoint_config(init["config"]).model)
+    model = TrainConfig.from_checkpoint_config(init["config"]).model
+    if cfg.model.teammate_age and not model.teammate_age:
+        model = dataclasses.replace(model, teammate_age=True)
+    return dataclasses.replace(cfg, model=model)

@@ -58,12 +58,14 @@ from fireevac.train.model import (
     HINT,
     MEMORY_GRID,
     MEMORY_VECTOR,
+    OBS_AGE,
     OBS_GRID,
     OBS_VECTOR,
     PREV_ACTION,
     STATE_C,
     STATE_H,
     ActorCritic,
+    fit_age_input,
 )
 from fireevac.train.networks import with_resolved_architecture
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
@@ -90,13 +92,15 @@ def make_model(cfg: TrainConfig, env: FireEvacTorchEnv) -> ActorCritic:
 def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     """The ``[B, T + 1]`` tensors of a collected batch under the names of :data:`fireevac.train.loss.SUB_BATCH_KEYS`
     (the per-step LSTM states ``h``, ``c``; the rewards, flags and collection values beside them; the
-    observation memory's ``mem_vector``, ``mem_grid`` and the scripted proposal ``scripted_hint`` when the
-    network reads them)."""
+    observation memory's ``mem_vector``, ``mem_grid``, the scripted proposal ``scripted_hint`` and the
+    teammates' data ``age`` when the network reads them)."""
     memory = {}
     if MEMORY_VECTOR in batch:
         memory = {"mem_vector": batch.get(MEMORY_VECTOR), "mem_grid": batch.get(MEMORY_GRID)}
     if HINT in batch:
         memory[HINT] = batch.get(HINT)
+    if OBS_AGE in batch.keys(include_nested=True):
+        memory["age"] = batch.get(OBS_AGE)
     return memory | {
         "vector": batch.get(OBS_VECTOR), "grid": batch.get(OBS_GRID), "is_init": batch.get("is_init").squeeze(-1),
         "h": batch.get(STATE_H), "c": batch.get(STATE_C), "prev_action": batch.get(PREV_ACTION),
@@ -164,7 +168,7 @@ class Trainer:
         if init is not None:
             if cfg.model.architecture != "generalist":  # the generalist's weights fit every map, team and crowd
                 check_shapes(init, shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size))
-            self.model.load_state_dict(init["model"])
+            self.model.load_state_dict(fit_age_input(init["model"], self.model))
         self.shapes = shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size)
         self.loss_settings = LossSettings.from_config(cfg)
         self.params = [p for p in self.model.parameters() if p.requires_grad]
