@@ -175,7 +175,7 @@ class SensingConfig:
     """Imperfect sensing (spec section 9, v3): per rescuer and step, what its camera reports of the
     evacuees.  The defaults are the paper's perfect sensing (every evacuee in view is reported, at
     its true cell, and nothing else).  The reward, the interception and the evaluation clocks
-    (first seen, time in view) stay physical: they do not depend on detection (docs/sensing.md)."""
+    (first seen, time in view) stay physical: they do not depend on detection (docs/model.md, section 10)."""
 
     p_detect: float = 1.0
     """Probability that a rescuer detects an evacuee in its field of view on a cell it can see into."""

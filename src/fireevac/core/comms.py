@@ -149,7 +149,7 @@ class TeamChannel:
         self.view_vector = np.zeros((B, M, layout.vector_size), dtype=np.float32)
         self.view_grid = np.zeros((B, M, layout.grid_channels, H, W), dtype=np.uint8)
         self.view_age = np.zeros((B, M, M), dtype=np.int64)
-        # the episode's counts for the evaluation (docs/sensing.md): messages between teammates
+        # the episode's counts for the evaluation (docs/model.md, section 10): messages between teammates
         # sent and delivered, the ages of teammate data summed over steps, commands sent and lost
         self.sent = np.zeros(B, dtype=np.int64)
         self.delivered = np.zeros(B, dtype=np.int64)

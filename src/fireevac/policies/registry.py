@@ -3,7 +3,7 @@
 ``make_policy(spec, sim)`` builds a :class:`~fireevac.policies.base.TeamPolicy`
 for a batched ``Sim``: ``"trained"`` (the shipped recurrent policy), ``"ppo-scratch"`` and ``"ppo-fast"``
 (the shipped from-scratch ones of the paper's and the fast recipe), ``"generalist"`` (the shipped network of
-any map, team and crowd, once there is one), ``"scripted"`` (the belief-driven
+any map, team and crowd), ``"scripted"`` (the belief-driven
 scripted team), ``"random"`` (uniform actions), ``"none"`` (no rescuers at all; the Sim must be built
 with ``rescuers=()``), or a PATH to a checkpoint file or folder.
 
@@ -38,8 +38,8 @@ POLICY_NAMES: dict[str, str] = {
     "(src/fireevac/data/policies/ppo-scratch.md)",
     "ppo-fast": "the shipped policy of the fast recipe: PPO from random weights in a 600 s budget "
     "(src/fireevac/data/policies/ppo-fast.md)",
-    "generalist": "the shipped generalist, one network for any map, team and crowd "
-    "(src/fireevac/data/policies/generalist.md; not shipped yet)",
+    "generalist": "the shipped generalist, one network for any map, team and crowd: a residual policy over "
+    "the scripted team's proposal (src/fireevac/data/policies/generalist.md)",
 }
 """Policies selectable by name, with a help line each."""
 
