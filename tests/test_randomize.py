@@ -8,6 +8,7 @@ import argparse
 import numpy as np
 import pytest
 import torch
+from same_world import assert_same_world
 from user_error import assert_user_error
 
 from fireevac.cli import main
@@ -129,22 +130,7 @@ def test_an_episode_with_drawn_settings_runs_as_one_with_those_settings_fixed() 
 
 def test_randomised_run_shares_fire_evacuees_and_scenario_with_the_perfect_run() -> None:
     """Rescuers that stay put: the world of a randomised run is the perfect run's of the same seed."""
-    out = []
-    for kw in ({}, RANDOM):
-        sim = _sim(16, **kw)
-        sim.reset(11)
-        start = sim.info()
-        steps = []
-        for _ in range(30):
-            sim.step(np.zeros((sim.num_envs, sim.action_size)), auto_reset=False)
-            steps.append((sim.state.burning.copy(), sim.state.evac_pos.copy(), sim.state.resc_pos.copy()))
-        out.append((start, steps))
-    (s0, a), (s1, b) = out
-    for k in ("evacuee_pos", "safe_zone", "fire_origin"):
-        np.testing.assert_array_equal(s0[k], s1[k], err_msg=k)
-    for x, y in zip(a, b, strict=True):
-        for u, v in zip(x, y, strict=True):
-            np.testing.assert_array_equal(u, v)
+    assert_same_world([{}, RANDOM])
 
 
 def test_randomisation_is_off_by_default_and_the_perfect_share_keeps_the_fixed_settings() -> None:

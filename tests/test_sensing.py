@@ -9,6 +9,7 @@ import warnings
 import numpy as np
 import pytest
 from pettingzoo.test import parallel_api_test
+from same_world import assert_same_world
 from user_error import assert_user_error
 
 from fireevac.cli import main
@@ -92,22 +93,7 @@ def test_degraded_run_shares_fire_evacuees_and_scenario_with_the_perfect_run() -
     """Rescuers that stay put (r = 0): nothing the team does differs, so the world must not."""
     field = {"sensing__p_detect": 0.5, "sensing__p_false_alarm": 0.2, "sensing__position_noise": 1.0,
              "comms__p_good_bad": 0.3, "comms__p_bad_good": 0.3, "comms__delay": 2}  # fmt: skip
-    results = []
-    for kw in ({}, field):
-        sim = _sim(**kw)
-        sim.reset(11)
-        start = sim.info()
-        steps = []
-        for _ in range(30):
-            sim.step(np.zeros((sim.num_envs, len(sim.action_low))), auto_reset=False)
-            steps.append((sim.state.burning.copy(), sim.state.evac_pos.copy(), sim.state.resc_pos.copy()))
-        results.append((start, steps))
-    (s0, a), (s1, b) = results
-    for k in ("evacuee_pos", "safe_zone", "fire_origin"):
-        np.testing.assert_array_equal(s0[k], s1[k], err_msg=k)
-    for x, y in zip(a, b, strict=True):
-        for u, v in zip(x, y, strict=True):
-            np.testing.assert_array_equal(u, v)
+    assert_same_world([{}, field])
 
 
 def _solo_reports(steps: int = 100, B: int = 128, **kw) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
