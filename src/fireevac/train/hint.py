@@ -32,8 +32,6 @@ class ScriptedHint:
     def __init__(self, sim: Sim, config: ScriptedConfig | None = None):
         self.team = ScriptedTeam(sim, config)
         self.num_envs = sim.num_envs
-        self.action: np.ndarray | None = None
-        """The last proposal, physical units, float32 ``[B, D]`` (None before the first update)."""
 
     def reset(self, batch: int | None = None) -> None:
         """Forget every environment's history (the next update treats every observation as a start only
@@ -41,7 +39,6 @@ class ScriptedHint:
         if batch is not None and batch != self.num_envs:
             raise ValueError(f"the scripted hint was built for {self.num_envs} environments, got {batch}")
         self.team.reset()
-        self.action = None
 
     def update(
         self,
@@ -57,8 +54,8 @@ class ScriptedHint:
         obs = {"vector": np.asarray(vector, dtype=np.float32), "grid": np.asarray(grid)}
         if age is not None:
             obs["age"] = np.asarray(age)
-        self.action = np.asarray(self.team.act(obs, np.asarray(is_init, dtype=np.bool_).reshape(-1)), np.float32)
-        return torch.from_numpy(self.action.copy())
+        action = self.team.act(obs, np.asarray(is_init, dtype=np.bool_).reshape(-1))
+        return torch.from_numpy(np.array(action, dtype=np.float32))  # a copy: the team may reuse its buffer
 
 
 __all__ = ["ScriptedHint"]

@@ -68,7 +68,6 @@ from fireevac.rollout import Step, rollout
 from fireevac.settings import parse_assignments
 from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
 from fireevac.train.config import ImitationConfig, TrainConfig, configure_threads, make_optimizer, usable_threads
-from fireevac.train.hint import ScriptedHint
 from fireevac.train.model import HINT, OBS_GRID, OBS_VECTOR, PREV_ACTION, ActorCritic
 from fireevac.train.policy import TrainedTeam
 from fireevac.world.maps import MapError, load_map
@@ -103,14 +102,19 @@ class Trajectories:
     """The episode ended with this step, bool ``[B, T]``."""
     won: list[bool]
     """Per finished episode: the evacuee was intercepted (hidden truth, for logging only)."""
-    hint: np.ndarray | None = None
-    """The scripted team's proposal the network reads (``model.scripted_hint``; None without), physical units,
-    float32 ``[B, T, D]``: the label itself (the proposal's scripted team labels the steps)."""
+    hinted: bool = False
+    """Recorded for a network with ``model.scripted_hint``: its input, the scripted proposal, is the label."""
 
     @property
     def frames(self) -> int:
         """Number of recorded steps."""
         return int(self.is_init.size)
+
+    @property
+    def hint(self) -> np.ndarray | None:
+        """The scripted proposal the network reads (physical units, float32 ``[B, T, D]``; None unless
+        ``hinted``): the label itself, since the proposal's scripted team labels the steps."""
+        return self.action if self.hinted else None
 
 
 def collect(
@@ -136,8 +140,7 @@ def collect(
     proposal's scripted team labels the steps: one scripted team, one act per step)."""
     B, T = num_envs, max(1, frames // num_envs)
     sim = Sim(B, map=map, scenario=scenario, config=sim_config)
-    hinter = ScriptedHint(sim) if hint else None
-    team = hinter.team if hinter is not None else ScriptedTeam(sim)
+    team = ScriptedTeam(sim)
     learner = TrainedTeam(driver, sim, deterministic=deterministic, seed=seed) if driver is not None else None
     labelled = LabelledDriver(team, learner, beta, np.random.default_rng(seed))
     sim.reset(int(seed))
@@ -152,7 +155,7 @@ def collect(
         reward=np.zeros((B, T), np.float32),
         done=np.zeros((B, T), np.bool_),
         won=[],
-        hint=np.zeros((B, T, sim.action_size), np.float32) if hint else None,
+        hinted=hint,
     )
 
     def record(step: Step) -> None:
@@ -161,8 +164,6 @@ def collect(
         out.grid[:, t] = step.obs["grid"][:, TERRAIN_CHANNELS:]
         out.is_init[:, t] = step.first
         out.action[:, t] = labelled.label
-        if hinter is not None:
-            out.hint[:, t] = labelled.label
         if t + 1 < T:
             ended = step.result.terminated | step.result.truncated
             out.prev_action[:, t + 1] = np.where(ended[:, None], 0.0, step.actions)
@@ -227,13 +228,18 @@ class Demonstrations:
     """Steps of each episode, int64 ``[E]``."""
     complete: torch.Tensor
     """The episode ended inside the data (its returns are exact), bool ``[E]``."""
-    hint: torch.Tensor | None = None
-    """The recorded scripted proposals (``Trajectories.hint``), float32 ``[F, D]``; None without."""
+    hinted: bool = False
+    """The network reads the scripted proposal, which is the label (``Trajectories.hinted``)."""
 
     @property
     def frames(self) -> int:
         """Number of steps."""
         return int(self.vector.shape[0])
+
+    @property
+    def hint(self) -> torch.Tensor | None:
+        """The scripted proposals the network reads, float32 ``[F, D]`` (the labels); None unless ``hinted``."""
+        return self.action if self.hinted else None
 
     @classmethod
     def from_trajectories(cls, traj: Trajectories, gamma: float, reward_scale: float) -> Demonstrations:
@@ -265,13 +271,15 @@ class Demonstrations:
             start=torch.from_numpy(flat_start.astype(np.int64)),
             length=torch.from_numpy(length.astype(np.int64)),
             complete=torch.from_numpy(complete.astype(np.bool_)),
-            hint=None if traj.hint is None else torch.from_numpy(traj.hint.reshape(F, -1).copy()),
+            hinted=traj.hinted,
         )
 
     def concat(self, other: Demonstrations) -> Demonstrations:
         """Both sets of episodes in one (the DAgger aggregate)."""
         if not torch.equal(self.terrain, other.terrain):
             raise ValueError("demonstrations of different maps cannot be joined")
+        if self.hinted != other.hinted:
+            raise ValueError("demonstrations with and without the scripted proposal cannot be joined")
         return Demonstrations(
             vector=torch.cat([self.vector, other.vector]),
             grid=torch.cat([self.grid, other.grid]),
@@ -282,7 +290,7 @@ class Demonstrations:
             start=torch.cat([self.start, other.start + self.frames]),
             length=torch.cat([self.length, other.length]),
             complete=torch.cat([self.complete, other.complete]),
-            hint=None if self.hint is None else torch.cat([self.hint, other.hint]),
+            hinted=self.hinted,
         )
 
     def batches(self, batch_frames: int, gen: torch.Generator) -> list[torch.Tensor]:
