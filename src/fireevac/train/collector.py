@@ -13,7 +13,8 @@ step; ``is_init`` (True on the first observation of an episode) makes the
 policy restart from zeros, and finished environments are reset at once with
 a fresh seed.  Stored at every step: the observation, ``is_init``, the state
 and previous action the policy read (and the observation memory's features and
-the scripted team's proposal when the network reads them), the action, its log-probability and the
+the scripted team's proposal when the network reads them, and the privileged critic's summary of the true
+state when its critic does), the action, its log-probability and the
 critic's value, the reward and the end flags.
 
 One batch is returned as a TensorDict of shape ``[B, T + 1]``: the T
@@ -33,7 +34,9 @@ from tensordict import TensorDict, TensorDictBase
 
 from fireevac.envs.torchrl_env import FireEvacTorchEnv
 from fireevac.rollout import observed_age
+from fireevac.train.critic_state import critic_state
 from fireevac.train.model import (
+    CRITIC_STATE,
     HINT,
     MEMORY_GRID,
     MEMORY_VECTOR,
@@ -103,6 +106,11 @@ class RolloutCollector:
         self._age = env.age_tensor() if model.uses_age else None
         self._hinter = model.make_hint(env.sim)  # the scripted team's proposal, with model.scripted_hint
         self._hint = self._propose() if self._hinter is not None else None
+        self._truth = self._summarise() if model.reads_critic_state else None
+
+    def _summarise(self) -> torch.Tensor:
+        """The privileged critic's summary of the true state now (``fireevac.train.critic_state``)."""
+        return torch.from_numpy(critic_state(self.env.sim, self.model.cfg.offset_scale))
 
     def _propose(self) -> torch.Tensor:
         """The scripted proposal for the current observation (once per observation: its belief moves on)."""
@@ -131,6 +139,9 @@ class RolloutCollector:
         hint = self._hint
         if hint is not None:
             hints = torch.empty(B, T + 1, model.action_size)
+        truth = self._truth
+        if truth is not None:
+            truths = torch.empty(B, T + 1, truth.shape[-1])
         stats = EpisodeStats()
         for t in range(T + 1):
             vector[:, t], grid[:, t], is_init[:, t, 0] = self._vector, self._grid, self._is_init
@@ -141,6 +152,8 @@ class RolloutCollector:
                 hints[:, t] = hint
             if age is not None:
                 age[:, t] = self._age
+            if truth is not None:
+                truths[:, t] = truth
             a, lp, v, h1, c1 = model.act(
                 self._vector,
                 self._grid,
@@ -151,6 +164,7 @@ class RolloutCollector:
                 memory=mem,
                 hint=hint,
                 age=self._age,
+                critic_state=truth,
             )
             value[:, t] = v
             if t == T:
@@ -175,6 +189,8 @@ class RolloutCollector:
                 mem = self._mem = self._memory.update(self._vector, self._grid, self._is_init)
             if hint is not None:
                 hint = self._hint = self._propose()
+            if truth is not None:
+                truth = self._truth = self._summarise()
         valid = torch.ones(B, T + 1, 1, dtype=torch.bool)
         valid[:, T] = False
         batch = TensorDict(
@@ -192,6 +208,8 @@ class RolloutCollector:
             batch.set(HINT, hints)
         if age is not None:
             batch.set(OBS_AGE, age)
+        if truth is not None:
+            batch.set(CRITIC_STATE, truths)
         return batch, stats
 
     def shutdown(self) -> None:

@@ -256,6 +256,11 @@ class TrainConfig:
     """Adam learning rate of PPO after a warm start (imitation or ``init_checkpoint``); None uses
     ``lr``.  With the paper's 3e-4, PPO undid the warm start (Env-I 0.77 at the start, 0.68 after 150k
     frames; 0.80 at 5e-5, docs/training.md)."""
+    critic_warmup_frames: int = 0
+    """Frames, from the run's start, during which PPO trains the critic head alone: the loss is the critic's,
+    and the trunk and the actor head keep their weights, so that a policy that is already good (a warm start,
+    ``init_checkpoint``, the scripted hint) is not moved by the advantages of a critic still at random
+    weights.  0: none (the paper's PPO)."""
     init_checkpoint: str | None = None
     """Start from the network weights of this checkpoint (e.g. one written by
     ``python -m fireevac.train.imitation``) with a fresh optimizer and frame count; its model sizes are
@@ -389,6 +394,12 @@ class TrainConfig:
             "model.scripted_hint",
             "model.scripted_hint (the scripted team's proposal as an input and the origin of a residual policy) is "
             "an input of the generalist network only; set model.architecture=generalist",
+        )
+        _need(
+            not self.model.privileged_critic or self.model.architecture == "generalist",
+            "model.privileged_critic",
+            "model.privileged_critic (a critic that also reads a summary of the true state) is part of the "
+            "generalist network only; set model.architecture=generalist",
         )
         if self.model.teammate_age:
             from fireevac.train.networks import resolve_architecture
@@ -592,6 +603,7 @@ declare_ranges(
         "noise_anneal_from": Range(0, 100, lo_open=True),
         "noise_anneal_to": Range(0, 100, lo_open=True),
         "warm_start_lr": Range(0, 1, lo_open=True, optional=True),
+        "critic_warmup_frames": Range(0, MAX_FRAMES, integer=True),
         "time_budget_s": Range(0, MAX_FRAMES, lo_open=True, optional=True),
         "eval_interval": Range(0, MAX_FRAMES, integer=True),
         "eval_episodes": Range(1, MAX_STEPS, integer=True),
@@ -736,7 +748,8 @@ def _team(sim: SimConfig) -> tuple[tuple[str, ...], int]:
 def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> TrainConfig:
     """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given); ``model.teammate_age``
     set in ``cfg`` stays on over a checkpoint without it (its weights start at zero:
-    :func:`fireevac.train.model.fit_age_input`)."""
+    :func:`fireevac.train.model.fit_age_input`), and so does ``model.privileged_critic`` (its critic head
+    starts fresh: :func:`fireevac.train.model.fit_critic_input`)."""
     if not cfg.init_checkpoint:
         return cfg
     from fireevac.train.checkpoint import load_checkpoint
@@ -745,4 +758,6 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
     model = TrainConfig.from_checkpoint_config(init["config"]).model
     if cfg.model.teammate_age and not model.teammate_age:
         model = dataclasses.replace(model, teammate_age=True)
+    if cfg.model.privileged_critic and not model.privileged_critic:
+        model = dataclasses.replace(model, privileged_critic=True)  # a fresh critic head (fit_critic_input)
     return dataclasses.replace(cfg, model=model)

@@ -30,7 +30,9 @@ The LSTM's input is the global map's embedding and an MLP of the time, the token
 the pooled tracks and the shares of the crowd in view and seen.  As in the team network, a head shared
 by the rescuers of one kind (one per kind of :data:`~fireevac.core.layout.RESCUER_KINDS`, whatever kinds
 the team has) reads a rescuer's token and the global part (LSTM output and, with ``skip_connection``,
-the encoder output) and gives its ``loc, scale``; the critic reads the global part.
+the encoder output) and gives its ``loc, scale``; the critic reads the global part (with
+``model.privileged_critic``, also a fixed-size summary of the true state, ``fireevac.train.critic_state``:
+a training-only input, never the actor's).
 
 With ``model.scripted_hint`` the policy is a residual over the scripted team (``fireevac.train.hint``):
 each action number's pre-tanh location is ``atanh`` of the proposal (clamped ``hint_eps`` inside
@@ -51,7 +53,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from tensordict.nn import TensorDictModuleBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
 from fireevac.core.layout import (
@@ -64,8 +66,10 @@ from fireevac.core.layout import (
     Layout,
     record_slice,
 )
+from fireevac.train.critic_state import CRITIC_STATE_SIZE
 from fireevac.train.memory import EVACUEE_MEMORY_FIELDS, MEMORY_CHANNELS, memory_vector_size
 from fireevac.train.model import (
+    CRITIC_STATE,
     EMBED,
     HINT,
     MEMORY_GRID,
@@ -77,6 +81,7 @@ from fireevac.train.model import (
     STATE_H,
     ModelConfig,
     RecurrentCore,
+    _head,
 )
 from fireevac.train.team_model import TeamActorCritic, TeamTrunk, rescuer_action_gather
 
@@ -300,6 +305,23 @@ class GeneralistTrunk(TeamTrunk):
         return ((hint - self.hint_mid) / self.hint_half).clamp(-1.0, 1.0)
 
 
+class PrivilegedCriticHead(nn.Module):
+    """The critic of ``model.privileged_critic``: the head over ``[the trunk's global part (the first
+    ``global_size`` numbers of the embedding), an MLP of the true-state summary]``
+    (``fireevac.train.critic_state``)."""
+
+    reads_critic_state = True
+
+    def __init__(self, global_size: int, hidden: int):
+        super().__init__()
+        self.global_size = global_size
+        self.state_fc = nn.Sequential(nn.Linear(CRITIC_STATE_SIZE, hidden), nn.ReLU())
+        self.head = _head(global_size + hidden, hidden, 1, gain=1.0)
+
+    def forward(self, embed: torch.Tensor, critic_state: torch.Tensor) -> torch.Tensor:
+        return self.head(torch.cat([embed[..., : self.global_size], self.state_fc(critic_state)], -1))
+
+
 class GeneralistActorCritic(TeamActorCritic):
     """The generalist recurrent actor-critic (see the module docstring), built for the team of ``layout``
     on maps of ``grid_size`` (the shapes ``TrainedTeam`` checks and the observation memory's size; the
@@ -317,6 +339,9 @@ class GeneralistActorCritic(TeamActorCritic):
                     n = len(ACTION_COMPONENTS[k])
                     head[-1].weight[:n].zero_()
                     head[-1].bias[:n].zero_()
+        if self.cfg.privileged_critic:
+            self.critic_head = PrivilegedCriticHead(self.trunk.global_size, self.cfg.head_hidden)
+            self.critic = TensorDictModule(self.critic_head, in_keys=[EMBED, CRITIC_STATE], out_keys=["state_value"])
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         """``nn.Module.load_state_dict``, but the action bounds stay this network's (its simulation's): a
@@ -331,4 +356,4 @@ class GeneralistActorCritic(TeamActorCritic):
         return GeneralistTrunk(layout, cfg, low, high)
 
 
-__all__ = ["GeneralistActorCritic", "GeneralistEncoder", "GeneralistTrunk"]
+__all__ = ["GeneralistActorCritic", "GeneralistEncoder", "GeneralistTrunk", "PrivilegedCriticHead"]

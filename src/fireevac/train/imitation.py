@@ -27,7 +27,9 @@ This module fits the :class:`~fireevac.train.model.ActorCritic` to it:
    Tanh-Normal), plus an optional squared error of the deterministic action;
    the critic fits the discounted return (in PPO's ``reward_scale`` units) of
    the scripted episodes with the smooth-L1 loss of PPO, so fine-tuning starts
-   with a sensible value function.
+   with a sensible value function (not the privileged critic,
+   ``model.privileged_critic``: the demonstrations hold no true state, so it
+   starts learning in PPO, ``TrainConfig.critic_warmup_frames``).
 
 The result is written in the trainer's checkpoint format
 (:mod:`fireevac.train.checkpoint`), so ``load_policy(path, sim)``,
@@ -387,10 +389,13 @@ def imitation_losses(model: ActorCritic, batch: TensorDict, cfg: ImitationConfig
     wrapped = (torch.remainder(pred - batch.get("target") + math.pi, 2 * math.pi) - math.pi) / math.pi
     err = torch.where(ang.bool(), wrapped, err)
     mse = ((err**2).sum(-1) * mask).sum() / n_steps
-    value = model.critic_head(td.get("embed")).squeeze(-1)
-    cmask = batch.get("critic_mask").to(value.dtype)
-    critic = (torch.nn.functional.smooth_l1_loss(value, batch.get("ret"), reduction="none") * cmask).sum()
-    critic = critic / cmask.sum().clamp_min(1.0)
+    if model.reads_critic_state:  # the demonstrations hold no true state: the privileged critic learns in PPO
+        critic = mse.new_zeros(())
+    else:
+        value = model.critic_head(td.get("embed")).squeeze(-1)
+        cmask = batch.get("critic_mask").to(value.dtype)
+        critic = (torch.nn.functional.smooth_l1_loss(value, batch.get("ret"), reduction="none") * cmask).sum()
+        critic = critic / cmask.sum().clamp_min(1.0)
     loss = cfg.logprob_coef * nll + cfg.mse_coef * mse + cfg.critic_coef * critic
     scale = (dist.scale * mask.unsqueeze(-1)).sum() / (n_steps * pred.shape[-1])
     return {"loss": loss, "nll": nll, "mse": mse, "critic": critic, "scale": scale.detach()}

@@ -28,14 +28,15 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from fireevac.train.model import HINT, ActorCritic
+from fireevac.train.model import CRITIC_STATE, HINT, ActorCritic
 
 SUB_BATCH_KEYS = (
     "vector", "grid", "is_init", "h0", "c0", "prev_action", "action", "log_prob", "advantage", "value_target",
 )  # fmt: skip
 """What a sub-batch holds: ``[N, T, ...]`` tensors, but the states ``h0, c0 [N, layers, hidden]`` before
 each row's first step; with the observation memory also ``mem_vector``, ``mem_grid``; with the scripted hint
-``scripted_hint`` (the stored proposal, re-read, never recomputed)."""
+``scripted_hint`` (the stored proposal, re-read, never recomputed); with the privileged critic
+``critic_state``."""
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ def ppo_loss(model: ActorCritic, sub: dict[str, torch.Tensor], s: LossSettings) 
         adv = (adv - adv.mean()) / adv.std().clamp_min(torch.finfo(torch.float32).resolution)
     loc, scale, value = model.evaluate(
         sub["vector"], sub["grid"], sub["is_init"], sub["h0"], sub["c0"], sub.get("prev_action"),
-        memory=memory_of(sub), hint=sub.get(HINT),
+        memory=memory_of(sub), hint=sub.get(HINT), critic_state=sub.get(CRITIC_STATE),
     )  # fmt: skip
     log_prob = model.dist.log_prob(sub["action"], loc, scale)
     log_weight = (log_prob - sub["log_prob"]).unsqueeze(-1)

@@ -63,6 +63,10 @@ HINT = "scripted_hint"
 """Key of the scripted team's proposal for the step (physical units, ``[B, D]``; only with
 ``ModelConfig.scripted_hint``, ``fireevac.train.hint``): the network rescales it to [-1, 1] by the bounds, as
 the previous action."""
+CRITIC_STATE = "critic_state"
+"""Key of the privileged critic's summary of the true state (``[B, K]``, ``fireevac.train.critic_state``; only
+with ``ModelConfig.privileged_critic``, and only in training)."""
+
 EMBED = "embed"
 """Key of the trunk output (LSTM output, and the encoder output with the skip connection) that the
 actor and critic heads share."""
@@ -169,6 +173,12 @@ class ModelConfig:
     action for action.  The scripted team reads the observations only, so its proposal is a belief a
     deployed team has, not hidden state.  Off by default; only ``architecture = "generalist"``.  Checkpoints
     written before it existed load with False."""
+    privileged_critic: bool = False
+    """The critic also reads a fixed-size summary of the true state (``fireevac.train.critic_state``: where
+    the evacuees really are, their distances to the rescuers and goals, their panic, the fire around them,
+    the crowd's modes), through an MLP whose output joins the trunk's global part before the critic head.
+    Training only: the actor reads the observations as always, and a network acting without that input
+    (``TrainedTeam``, deployment) gives no value.  Off by default; only ``architecture = "generalist"``."""
     hint_eps: float = 1e-3
     """The scripted proposal is clamped to [-1 + hint_eps, 1 - hint_eps] before its atanh (an action on a
     bound, as the HLR's full-radius flight, has an infinite pre-image)."""
@@ -293,6 +303,25 @@ def fit_age_input(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str,
     for key, w in state.items():  # the same layer under each module path that holds it (trunk, actor, ...)
         if key.endswith("encoder.vec_fc.0.weight") and w.shape[1] == enc.vector_in - enc.age_size:
             out[key] = torch.cat([w, w.new_zeros(w.shape[0], enc.age_size)], 1)
+    return out
+
+
+def fit_critic_input(state: dict[str, torch.Tensor], model: nn.Module) -> dict[str, torch.Tensor]:
+    """The weights ``state`` of a network without the privileged critic, for ``model``, which has it
+    (``ModelConfig.privileged_critic``): every weight is ``state``'s but the critic head's, which keeps
+    ``model``'s own initial weights (a new input: the old head has no place for it).  Any other ``state``
+    is returned as is."""
+    if not getattr(model, "reads_critic_state", False):
+        return state
+    own = model.state_dict()
+    if all(k in state for k in own):
+        return state
+
+    def critic(key: str) -> bool:  # the head, under each module path that holds it
+        return key.startswith(("critic_head.", "critic."))
+
+    out = {k: v for k, v in state.items() if not critic(k)}
+    out.update({k: v for k, v in own.items() if critic(k)})
     return out
 
 
@@ -602,11 +631,13 @@ class ActorCritic(nn.Module):
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
         hint: torch.Tensor | None = None,
         age: torch.Tensor | None = None,
+        critic_state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One step of B environments without TensorDicts (the collector's fast path; the same numbers as
         ``actor`` then ``critic``): ``(action, log_prob, value [B, 1], h1, c1)``; ``hint`` is the scripted
         proposal of the step (``ModelConfig.scripted_hint``, :meth:`make_hint`), ``age`` the teammates'
-        data age ``[B, M]``, read only with ``ModelConfig.teammate_age``."""
+        data age ``[B, M]``, read only with ``ModelConfig.teammate_age``, ``critic_state`` the privileged
+        critic's input (``ModelConfig.privileged_critic``; without it that critic's value is NaN)."""
         extra = {"age": age} if self.uses_age else {}
         embed, h1, c1 = self.trunk.embed_step(vector, grid, is_init, h, c, prev, memory, hint, **extra)
         loc, scale = self.dist.params(self.actor_head(embed), hint)
@@ -615,7 +646,7 @@ class ActorCritic(nn.Module):
             log_prob = self.dist.log_prob(action, loc, scale)
         else:
             action, log_prob = self.dist.sample(loc, scale)
-        return action, log_prob, self.critic_head(embed), h1, c1
+        return action, log_prob, self.value(embed, critic_state), h1, c1
 
     def evaluate(
         self,
@@ -629,17 +660,27 @@ class ActorCritic(nn.Module):
         memory: tuple[torch.Tensor, torch.Tensor] | None = None,
         hint: torch.Tensor | None = None,
         age: torch.Tensor | None = None,
+        critic_state: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
         """N sequences of T steps (see ``RecurrentTrunk.embed_sequence``): ``(loc, scale, value [N, T, 1])``
         of the pre-tanh Normal and the critic, one trunk pass for both (``(None, None, value)`` with
-        ``value_only``); ``hint`` and ``age`` as in :meth:`act`."""
+        ``value_only``); ``hint``, ``age`` and ``critic_state`` as in :meth:`act`."""
         extra = {"age": age} if self.uses_age else {}
         embed = self.trunk.embed_sequence(vector, grid, is_init, h0, c0, prev, memory, hint, **extra)
-        value = self.critic_head(embed)
+        value = self.value(embed, critic_state)
         if value_only:
             return None, None, value
         loc, scale = self.dist.params(self.actor_head(embed), hint)
         return loc, scale, value
+
+    def value(self, embed: torch.Tensor, critic_state: torch.Tensor | None = None) -> torch.Tensor:
+        """The critic's value ``[.., 1]`` of the trunk output ``embed``; the privileged critic
+        (:attr:`reads_critic_state`) also reads ``critic_state`` and gives NaN without it."""
+        if not self.reads_critic_state:
+            return self.critic_head(embed)
+        if critic_state is None:
+            return embed.new_full((*embed.shape[:-1], 1), float("nan"))
+        return self.critic_head(embed, critic_state)
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
         """Zero LSTM state for ``batch`` environments."""
@@ -670,6 +711,11 @@ class ActorCritic(nn.Module):
     def uses_memory(self) -> bool:
         """Whether the network reads the observation memory's features."""
         return bool(self.trunk.encoder.memory_vector)
+
+    @property
+    def reads_critic_state(self) -> bool:
+        """Whether the critic reads the privileged summary of the true state (``ModelConfig.privileged_critic``)."""
+        return bool(getattr(self.critic_head, "reads_critic_state", False))
 
     @property
     def reads_hint(self) -> bool:

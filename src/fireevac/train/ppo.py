@@ -55,6 +55,7 @@ from fireevac.train.diagnostics import rescuer_motion
 from fireevac.train.evaluation import Validation
 from fireevac.train.loss import LossSettings, memory_of, ppo_loss
 from fireevac.train.model import (
+    CRITIC_STATE,
     HINT,
     MEMORY_GRID,
     MEMORY_VECTOR,
@@ -66,6 +67,7 @@ from fireevac.train.model import (
     STATE_H,
     ActorCritic,
     fit_age_input,
+    fit_critic_input,
 )
 from fireevac.train.networks import with_resolved_architecture
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
@@ -93,12 +95,14 @@ def batch_tensors(batch: TensorDictBase) -> dict[str, torch.Tensor]:
     """The ``[B, T + 1]`` tensors of a collected batch under the names of :data:`fireevac.train.loss.SUB_BATCH_KEYS`
     (the per-step LSTM states ``h``, ``c``; the rewards, flags and collection values beside them; the
     observation memory's ``mem_vector``, ``mem_grid``, the scripted proposal ``scripted_hint`` and the
-    teammates' data ``age`` when the network reads them)."""
+    teammates' data ``age`` when the network reads them, and the privileged critic's ``critic_state``)."""
     memory = {}
     if MEMORY_VECTOR in batch:
         memory = {"mem_vector": batch.get(MEMORY_VECTOR), "mem_grid": batch.get(MEMORY_GRID)}
     if HINT in batch:
         memory[HINT] = batch.get(HINT)
+    if CRITIC_STATE in batch:
+        memory[CRITIC_STATE] = batch.get(CRITIC_STATE)
     if OBS_AGE in batch.keys(include_nested=True):
         memory["age"] = batch.get(OBS_AGE)
     return memory | {
@@ -123,6 +127,7 @@ def compute_values(model: ActorCritic, b: dict[str, torch.Tensor]) -> torch.Tens
         value_only=True,
         memory=memory_of(b),
         hint=b.get(HINT),
+        critic_state=b.get(CRITIC_STATE),
     )[2]
 
 
@@ -168,10 +173,12 @@ class Trainer:
         if init is not None:
             if cfg.model.architecture != "generalist":  # the generalist's weights fit every map, team and crowd
                 check_shapes(init, shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size))
-            self.model.load_state_dict(fit_age_input(init["model"], self.model))
+            self.model.load_state_dict(fit_critic_input(fit_age_input(init["model"], self.model), self.model))
         self.shapes = shapes_of(self.model.vector_size, self.model.grid_shape, self.model.action_size)
         self.loss_settings = LossSettings.from_config(cfg)
         self.params = [p for p in self.model.parameters() if p.requires_grad]
+        critic = {id(p) for p in self.model.critic_head.parameters()}
+        self.frozen_in_warmup = [p for p in self.params if id(p) not in critic]  # TrainConfig.critic_warmup_frames
         self.optim = make_optimizer(cfg, self.model)
         if resume:
             check_shapes(resume, self.shapes)
@@ -331,6 +338,7 @@ class Trainer:
             for w in self.worlds:
                 w.model.set_scale_max(cap)
             self.cfg = cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, scale_max=cap))
+        critic_only = self.frames < cfg.critic_warmup_frames  # the critic warm-up: the policy keeps its weights
         # ---- collect --------------------------------------------------------
         batch, stats = self.collector.collect()
         b = batch_tensors(batch)
@@ -348,7 +356,8 @@ class Trainer:
             return x[:, :T].reshape(R, L, *x.shape[2:])
 
         # the time slices of the batch, made once; each row starts from the state stored at its first step
-        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid", HINT)
+        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid", HINT,
+                CRITIC_STATE)  # fmt: skip
         rows = {k: as_rows(b[k]) for k in keys if k in b}
         rows["h0"], rows["c0"] = as_rows(b["h"])[:, 0], as_rows(b["c"])[:, 0]
         sums: dict[str, torch.Tensor] = {}
@@ -371,14 +380,15 @@ class Trainer:
             for i in range(chunks):
                 idx = order[i * self.sub_rows : (i + 1) * self.sub_rows]
                 out = ppo_loss(model, {k: v[idx] for k, v in rows.items()}, self.loss_settings)
-                loss = out["loss_objective"] + out["loss_critic"]
-                if "loss_entropy" in out:
-                    loss = loss + out["loss_entropy"]
+                loss = total_loss(out, critic_only)
                 if extra:  # every world's share of this step, weighted by its time slices
-                    loss, kl = self._world_losses(extra, i, chunks, loss, out["kl"])
+                    loss, kl = self._world_losses(extra, i, chunks, loss, out["kl"], critic_only)
                     out = {**out, "kl": kl}
                 self.optim.zero_grad(set_to_none=True)
                 loss.backward()
+                if critic_only:  # only the critic head moves (Adam skips a parameter without a gradient)
+                    for p in self.frozen_in_warmup:
+                        p.grad = None
                 if cfg.max_grad_norm is not None:
                     out["grad_norm"] = torch.nn.utils.clip_grad_norm_(self.params, cfg.max_grad_norm, foreach=True)
                 self.optim.step()
@@ -400,6 +410,7 @@ class Trainer:
         for name, v in zip(self.env.sim.layout.rescuer_names, moved.tolist(), strict=True):
             losses[f"moved/{name}"] = v
         losses["updates"] = float(n)
+        losses["critic_only"] = float(critic_only)
         if cap is not None:
             losses["scale_max"] = cap
         return stats, losses
@@ -415,7 +426,8 @@ class Trainer:
         def as_rows(x: torch.Tensor) -> torch.Tensor:
             return x[:, : self.cfg.rollout_len].reshape(R, L, *x.shape[2:])
 
-        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid", HINT)
+        keys = ("vector", "grid", "is_init", "prev_action", "action", "log_prob", "mem_vector", "mem_grid", HINT,
+                CRITIC_STATE)  # fmt: skip
         rows = {k: as_rows(b[k]) for k in keys if k in b}
         rows["h0"], rows["c0"] = as_rows(b["h"])[:, 0], as_rows(b["c"])[:, 0]
         return {"b": b, "rows": rows, "R": R, "value": b["value"], "stats": stats, "as_rows": as_rows}
@@ -427,19 +439,23 @@ class Trainer:
         e["rows"]["advantage"], e["rows"]["value_target"] = e["as_rows"](adv), e["as_rows"](target)
 
     def _world_losses(
-        self, extra: list[dict[str, Any]], i: int, chunks: int, loss: torch.Tensor, kl: torch.Tensor
+        self,
+        extra: list[dict[str, Any]],
+        i: int,
+        chunks: int,
+        loss: torch.Tensor,
+        kl: torch.Tensor,
+        critic_only: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The step's loss over the run's world (``loss``, of ``sub_rows`` time slices) and step ``i`` of
-        ``chunks`` of every other world, each the mean over its slices, weighted by their counts; and the
-        largest KL of them (the early stop's)."""
+        ``chunks`` of every other world, each the mean over its slices, weighted by their counts (the critic's
+        alone with ``critic_only``); and the largest KL of them (the early stop's)."""
         total, rows = loss * self.sub_rows, self.sub_rows
         for w, e in zip(self.worlds, extra, strict=True):
             n = max(1, e["R"] // chunks)
             idx = e["order"][(i * n) % e["R"] :][:n]
             out = ppo_loss(w.model, {k: v[idx] for k, v in e["rows"].items()}, self.loss_settings)
-            part = out["loss_objective"] + out["loss_critic"]
-            if "loss_entropy" in out:
-                part = part + out["loss_entropy"]
+            part = total_loss(out, critic_only)
             total, rows = total + part * len(idx), rows + len(idx)
             kl = torch.maximum(kl, out["kl"].detach())
         return total / rows, kl
@@ -532,6 +548,17 @@ class Trainer:
                 self._csv.close()
         finally:
             self.lock.release()
+
+
+def total_loss(out: dict[str, torch.Tensor], critic_only: bool = False) -> torch.Tensor:
+    """The loss PPO minimises from ``ppo_loss``'s terms: objective, critic and entropy (the critic's alone
+    with ``critic_only``, the critic warm-up)."""
+    if critic_only:
+        return out["loss_critic"]
+    loss = out["loss_objective"] + out["loss_critic"]
+    if "loss_entropy" in out:
+        loss = loss + out["loss_entropy"]
+    return loss
 
 
 LOSS_LOGS = (
