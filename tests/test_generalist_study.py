@@ -79,3 +79,25 @@ def test_a_held_out_city_is_recognised_however_it_was_stored(tmp_path):
     assert is_held_out(load_map(path))
     assert not is_held_out(random_city(h, w, seed=s + 1))
     assert not is_held_out(load_map("default"))
+
+
+def test_the_difference_from_the_scripted_team_is_paired_seed_by_seed(tmp_path):
+    """The untrained hint network acts as the scripted team, episode for episode: the paired difference is
+    exactly 0 ± 0, where the unpaired formula would give an se of sqrt(2) times the row's."""
+    from fireevac.eval.generalist_study import BASELINES, GeneralistStudyConfig, difference, run_study, select_rows
+    from fireevac.train.config import TrainConfig
+    from fireevac.train.ppo import Trainer
+
+    cfg = TrainConfig().with_overrides([*TINY, "model.architecture=generalist", "model.scripted_hint=true"])
+    trainer = Trainer(cfg, tmp_path / "run")
+    path = trainer.checkpoint()  # the untrained network
+    trainer.close()
+    rows = run_study(GeneralistStudyConfig(episodes=6, batch_size=6), [str(path)], select_rows(["crowd4"]))
+    by = {r["policy"]: r for r in rows}
+    learned = next(r for p, r in by.items() if p not in BASELINES)
+    assert learned["mean"] == by["scripted"]["mean"] and learned["se"] > 0
+    assert (learned["minus_scripted"], learned["minus_scripted_se"]) == (0.0, 0.0)
+    assert difference(learned, by["scripted"]) == (0.0, 0.0)
+    assert by["random"]["minus_scripted"] is None and by["scripted"]["minus_scripted"] is None
+    unpaired = {k: v for k, v in learned.items() if not k.startswith("minus_")}
+    assert difference(unpaired, by["scripted"])[1] == pytest.approx(2**0.5 * learned["se"])

@@ -11,7 +11,8 @@ metric is :func:`fireevac.eval.metrics.crowd_summary`'s rescued share, the share
 intercepted within the mission: with one evacuee it is the win rate.  ``fireevac generalist-study
 --out DIR`` writes into DIR:
 
-- ``generalist_study.csv``: one row per (study row, policy): the world, the seeds, mean and se;
+- ``generalist_study.csv``: one row per (study row, policy): the world, the seeds, mean and se, and a learned
+  policy's paired difference from the scripted team;
 - ``generalist_study.md``: per row the policies' mean ± se and each learned policy minus the scripted team;
 - ``generalist_study.png``: bars per row, one per policy, standard errors as error bars.
 
@@ -41,12 +42,15 @@ BASELINES = ("scripted", "random")
 
 CSV_COLUMNS = (
     "row", "map", "map_seed", "height", "width", "env", "radius", "rescuers", "evacuees", "metric",
-    "policy", "episodes", "seeds", "mean", "se",
+    "policy", "episodes", "seeds", "mean", "se", "minus_scripted", "minus_scripted_se",
 )  # fmt: skip
 """Columns of ``generalist_study.csv``: the world of the row (``map_seed``: the generator seed of a
 held-out city, empty otherwise), the metric (``win_rate`` with one evacuee, ``rescued_share`` with a
 crowd; both the share intercepted within the mission), the episode seeds (``first..last``), the mean and
-its standard error as fractions (``episodes`` 0 and empty mean: the policy cannot act in this world)."""
+its standard error as fractions (``episodes`` 0 and empty mean: the policy cannot act in this world),
+and for a learned policy its difference from the scripted team, episode by episode on the common seeds,
+with the paired standard error of that mean (the se of the per-seed differences; empty for the
+baselines)."""
 
 
 @dataclass(frozen=True)
@@ -184,21 +188,33 @@ def run_study(
 
     ec = EvalConfig(episodes=config.episodes, seed=config.seed, batch_size=config.batch_size,
                     horizon=config.horizon, policy_seed=config.policy_seed)  # fmt: skip
+    from fireevac.eval.metrics import crowd_shares, mean_se
+
     every = list(dict.fromkeys([*policies, *BASELINES]))
     out = []
     for row in rows:
         world = row.world()
         base = _base_row(row, world, config)
+        done: list[tuple[str, dict[str, Any], Any]] = []  # (policy, table row, per-episode shares)
         for policy in every:
             if not can_act(policy, row, world, config):
-                out.append({**base, "policy": policy_label(policy), "episodes": 0, "mean": None, "se": None})
+                none = {**base, "policy": policy_label(policy), "episodes": 0, "mean": None, "se": None}
+                done.append((policy, none, None))
                 if progress is not None:
                     progress(config.episodes)
                 continue
             cell = evaluate_cell(policy, row.env, row.radius, eval_config=ec, base=sim_config_of(row), map=world,
                                  conditions=("rescue",), progress=progress)  # fmt: skip
             stat = cell.crowd["rescued_share"]
-            out.append({**base, "policy": policy_label(policy), "episodes": stat.n, "mean": stat.mean, "se": stat.se})
+            per_episode = crowd_shares(cell.results["rescue"], t_max=cell.t_max)["rescued_share"]
+            entry = {**base, "policy": policy_label(policy), "episodes": stat.n, "mean": stat.mean, "se": stat.se}
+            done.append((policy, entry, per_episode))
+        scripted = next(x for p, _, x in done if p == "scripted")
+        for policy, entry, x in done:
+            paired = mean_se((x - scripted).tolist()) if policy not in BASELINES and x is not None else None
+            entry["minus_scripted"] = paired.mean if paired else None
+            entry["minus_scripted_se"] = paired.se if paired else None
+            out.append(entry)
     return out
 
 
@@ -209,10 +225,14 @@ def _pct(mean: float | None, se: float | None) -> str:
 
 
 def difference(a: dict[str, Any], b: dict[str, Any]) -> tuple[float | None, float | None]:
-    """``a - b`` of two rows' means and its standard error, ``sqrt(se_a^2 + se_b^2)`` (it ignores the
-    correlation the common seeds bring, which makes the true se of the difference smaller)."""
+    """``a - b`` of two rows' means and its standard error: the paired one of ``a``'s
+    ``minus_scripted`` columns when ``b`` is the scripted team's row and ``a`` has them, else
+    ``sqrt(se_a^2 + se_b^2)`` (which ignores the correlation the common seeds bring)."""
     if a["mean"] is None or b["mean"] is None:
         return None, None
+    if b["policy"] == "scripted" and a.get("minus_scripted") not in (None, ""):
+        se = a.get("minus_scripted_se")
+        return float(a["minus_scripted"]), None if se in (None, "") else float(se)
     se = math.hypot(a["se"] or 0.0, b["se"] or 0.0) if a["se"] is not None or b["se"] is not None else None
     return a["mean"] - b["mean"], se
 
@@ -228,8 +248,8 @@ def markdown_table(rows: list[dict[str, Any]], config: GeneralistStudyConfig) ->
         f"Generalist study: {config.episodes} episodes per row and policy (evaluation seeds {_seeds_text(config)}, "
         f"the same in every row), horizon {config.horizon} steps, the rescue condition. Win rate with one evacuee, "
         "rescued share (intercepted within the mission) with a crowd; mean ± se over episodes (%). Held-out "
-        f"generated cities (random_city, never training maps): {held}. The difference's se ignores the common "
-        "seeds' correlation.",
+        f"generated cities (random_city, never training maps): {held}. The difference from the scripted team is "
+        "paired: mean ± se of the per-seed differences.",
         "",
         "| row | map | team | N | metric | " + " | ".join(policies) + "".join(f" | {p} − scripted" for p in learned)
         + " |",

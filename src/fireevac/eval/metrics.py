@@ -303,6 +303,21 @@ episodes, in the order of ``evaluate --json`` (after :data:`JSON_EXTRAS`, then `
 ``time_to_safety``)."""
 
 
+def crowd_shares(rescue: ConditionResult, *, t_max: int) -> dict[str, np.ndarray]:
+    """Per episode, the shares of :data:`CROWD_METRICS` (arrays over the episodes, in seed order; see
+    :func:`crowd_summary`)."""
+    N = rescue.n_evacuees
+    cap = np.stack([rescue.evacuee("capture_step", e) for e in range(N)], axis=1)
+    safe = np.stack([rescue.evacuee("safe_step", e) for e in range(N)], axis=1)
+    mode = np.stack([rescue.evacuee("mode", e) for e in range(N)], axis=1)
+    # an evacuee's fate as fate() tells it: safe if it got there, else a casualty if it died
+    return {
+        "rescued_share": ((cap >= 1) & (cap <= t_max)).mean(1),
+        "safe_share": (safe > 0).mean(1),
+        "casualty_share": ((safe <= 0) & (mode == CASUALTY)).mean(1),
+    }
+
+
 def crowd_summary(rescue: ConditionResult, *, t_max: int) -> dict[str, Any]:
     """The rescue condition's crowd metrics (spec section 7), for any number N of evacuees.
     Per episode: ``rescued_share``, the share of its N evacuees intercepted within the mission
@@ -314,15 +329,8 @@ def crowd_summary(rescue: ConditionResult, *, t_max: int) -> dict[str, Any]:
     three shares equal ``win_rate``, ``1 - never_safe_rescue / episodes`` and ``rescue_casualty``,
     and ``time_to_safety[0]`` is ``time_to_safety_rescue``."""
     N = rescue.n_evacuees
-    cap = np.stack([rescue.evacuee("capture_step", e) for e in range(N)], axis=1)
+    shares = crowd_shares(rescue, t_max=t_max)
     safe = np.stack([rescue.evacuee("safe_step", e) for e in range(N)], axis=1)
-    mode = np.stack([rescue.evacuee("mode", e) for e in range(N)], axis=1)
-    # an evacuee's fate as fate() tells it: safe if it got there, else a casualty if it died
-    shares = {
-        "rescued_share": ((cap >= 1) & (cap <= t_max)).mean(1),
-        "safe_share": (safe > 0).mean(1),
-        "casualty_share": ((safe <= 0) & (mode == CASUALTY)).mean(1),
-    }
     out: dict[str, Any] = {k: mean_se(v.tolist()) for k, v in shares.items()}
     out["evacuees"] = N
     out["time_to_safety"] = [mean_se(int(t) if t > 0 else None for t in safe[:, e]) for e in range(N)]
