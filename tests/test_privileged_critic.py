@@ -173,3 +173,30 @@ def test_a_privileged_run_deploys_without_the_truth(tmp_path):
     team = TrainedTeam(model_for_sim(ckpt, sim), sim)
     action = team.act({"vector": sim.obs_vector, "grid": sim.obs_grid}, np.ones(3, dtype=bool))
     assert action.shape == (3, sim.action_size) and np.isfinite(action).all()
+
+
+def test_a_run_validates_every_world_and_keeps_the_best_mean(tmp_path, capsys):
+    from fireevac.cli import main
+
+    with pytest.raises(ConfigError, match="^validate_worlds"):
+        TrainConfig().with_overrides([*TINY, "validate_worlds=true"])
+    worlds = "worlds=[{num_envs: 4, sim: {rescuers: [hlr, llr, llr], n_evacuees: 3}}, {num_envs: 4}]"
+    sets = [*TINY, "total_frames=768", "eval_interval=384", "validate_worlds=true", "world_eval_episodes=3", worlds]
+    assert main(["train", "--run-dir", str(tmp_path / "run"), *(f"--set={s}" for s in sets)]) == 0
+    assert "mean score over the worlds" in capsys.readouterr().out
+    rows = {}
+    with open(tmp_path / "run" / "scalars.csv") as f:
+        for line in f.read().splitlines()[1:]:
+            frames, _, tag, value = line.split(",")
+            rows[(int(frames), tag)] = float(value)
+    last = max(f for f, _ in rows)
+    parts = [
+        rows[(last, "eval/win_rate")],
+        rows[(last, "eval/world1/rescued_share")],
+        rows[(last, "eval/world2/win_rate")],
+    ]
+    assert rows[(last, "eval/worlds_score")] == pytest.approx(np.mean(parts), abs=1e-5)
+    scores = [v for (_, tag), v in rows.items() if tag == "eval/worlds_score"]
+    assert len(scores) == 2  # one periodic evaluation and the final one
+    best = load_checkpoint(tmp_path / "run" / "policy.pt")["last_eval"]
+    assert best["worlds_score"] == pytest.approx(max(scores), abs=1e-5)

@@ -176,9 +176,10 @@ def run_train(args: argparse.Namespace) -> int:
     if final.get("elapsed_s") is not None:
         msg += f"\ntrained {int(final['frames'])} frames in {final['elapsed_s']:.0f} s"
     if "policy_frames" in final:
-        metric = "win_rate" if "policy_win_rate" in final else "rescued_share"
+        metric = next(m for m in ("worlds_score", "win_rate", "rescued_share") if f"policy_{m}" in final)
+        what = "mean score over the worlds" if metric == "worlds_score" else f"Env-I {metric.replace('_', ' ')}"
         msg += (
-            f"\npolicy: {run_dir / 'policy.pt'} (Env-I {metric.replace('_', ' ')} {final['policy_' + metric]:.3f} on"
+            f"\npolicy: {run_dir / 'policy.pt'} ({what} {final['policy_' + metric]:.3f} on"
             f" the validation seeds, after {int(final['policy_frames'])} PPO frames)"
         )
     print(msg)

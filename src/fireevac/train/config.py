@@ -276,6 +276,13 @@ class TrainConfig:
     select_best: bool = True
     """The run's policy (``policy.pt``) is its best-evaluated checkpoint (highest Env-I win rate on the
     validation seeds, kept up to date during the run) rather than the last one."""
+    validate_worlds: bool = False
+    """Every evaluation also runs each world of ``worlds`` (``world_eval_episodes`` Env-I episodes from
+    ``eval_seed`` on its map, team and crowd), and ``select_best`` keeps the checkpoint with the highest
+    ``worlds_score``: the mean, over the run's world and every other, of each one's win rate (rescued
+    share with a crowd).  Off: only the run's own world is evaluated, as a run of one world."""
+    world_eval_episodes: int = 50
+    """Episodes per world of an evaluation with ``validate_worlds``."""
     checkpoint_interval: int = 50_000
     """Frames between two checkpoints (0: none but the final one, which is always written)."""
     keep_checkpoints: int = 3
@@ -394,6 +401,12 @@ class TrainConfig:
             "model.scripted_hint",
             "model.scripted_hint (the scripted team's proposal as an input and the origin of a residual policy) is "
             "an input of the generalist network only; set model.architecture=generalist",
+        )
+        _need(
+            not self.validate_worlds or bool(self.worlds),
+            "validate_worlds",
+            "validate_worlds evaluates each world of worlds, and this run has none: set worlds or "
+            "validate_worlds=false",
         )
         _need(
             not self.model.privileged_critic or self.model.architecture == "generalist",
@@ -607,6 +620,7 @@ declare_ranges(
         "time_budget_s": Range(0, MAX_FRAMES, lo_open=True, optional=True),
         "eval_interval": Range(0, MAX_FRAMES, integer=True),
         "eval_episodes": Range(1, MAX_STEPS, integer=True),
+        "world_eval_episodes": Range(1, MAX_STEPS, integer=True),
         "eval_seed": Range(0, MAX_SEED, integer=True),
         "checkpoint_interval": Range(0, MAX_FRAMES, integer=True),
         "keep_checkpoints": Range(1, 10**6, integer=True),

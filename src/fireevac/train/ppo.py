@@ -71,7 +71,7 @@ from fireevac.train.model import (
 )
 from fireevac.train.networks import with_resolved_architecture
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
-from fireevac.train.worlds import World, make_worlds, merge_stats, refuse_held_out_maps
+from fireevac.train.worlds import World, make_worlds, merge_stats, refuse_held_out_maps, world_settings
 
 
 # ----------------------------------------------------------------------------
@@ -208,6 +208,12 @@ class Trainer:
         if new_csv:
             self._csv_writer.writerow(["frames", "wall_time", "tag", "value"])
         self.validation = Validation(sim_config, cfg.map, cfg.scenario, cfg.eval_episodes, cfg.eval_seed)
+        self.world_validations = []  # TrainConfig.validate_worlds: one Validation per other world
+        if cfg.validate_worlds:
+            for w, entry in zip(self.worlds, cfg.worlds, strict=True):
+                map_, _, world_config = world_settings(cfg, entry)
+                val = Validation(world_config, map_, cfg.scenario, cfg.world_eval_episodes, cfg.eval_seed)
+                self.world_validations.append((w, val))
         self.last_eval: dict[str, float] = {}
         self.best: dict[str, float] = dict(resume.get("best", {})) if resume else {}
         self.recent_win: list[float] = []
@@ -262,6 +268,8 @@ class Trainer:
                 raise
             print(f"fireevac train: warning: evaluation at {self.frames} frames failed: {e!r}", file=sys.stderr)
             return {}
+        if self.world_validations:
+            res = {**res, **self._evaluate_worlds(res)}
         self.longest["evaluation"] = max(self.longest["evaluation"], self.clock() - start)
         for k, v in res.items():
             if k != "episodes":
@@ -274,11 +282,27 @@ class Trainer:
             self.export(path)
         return res
 
+    def _evaluate_worlds(self, res: dict[str, Any]) -> dict[str, float]:
+        """``validate_worlds``: each other world's score (``world<k>/<metric>``, k from 1 in the order of
+        ``worlds``) and ``worlds_score``, the mean of those and of the run's own world's score in ``res``."""
+        scores = [res[world_metric(self.sim_config)]]
+        out = {}
+        for k, (w, val) in enumerate(self.world_validations, start=1):
+            metric = world_metric(w.env.sim.config)
+            score = float(val.evaluate(w.model)[metric])
+            out[f"world{k}/{metric}"] = score
+            scores.append(score)
+        out["worlds_score"] = float(np.mean(scores))
+        return out
+
     @property
     def selection_metric(self) -> str:
         """The evaluation metric ``select_best`` maximises: the win rate, or with several evacuees the
-        rescued share (the harness's crowd metric, ``fireevac.train.evaluation.Validation``)."""
-        return "win_rate" if self.sim_config.n_evacuees == 1 else "rescued_share"
+        rescued share (the harness's crowd metric, ``fireevac.train.evaluation.Validation``); with
+        ``validate_worlds`` the mean of those over the worlds, ``worlds_score``."""
+        if self.world_validations:
+            return "worlds_score"
+        return world_metric(self.sim_config)
 
     @property
     def policy_path(self) -> Path:
@@ -548,6 +572,11 @@ class Trainer:
                 self._csv.close()
         finally:
             self.lock.release()
+
+
+def world_metric(sim_config: SimConfig) -> str:
+    """The validation metric of a world: the win rate with one evacuee, else the rescued share."""
+    return "win_rate" if sim_config.n_evacuees == 1 else "rescued_share"
 
 
 def total_loss(out: dict[str, torch.Tensor], critic_only: bool = False) -> torch.Tensor:
