@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from generated_world import city_sim
 
 from fireevac.cli import main
 from fireevac.config import SimConfig
@@ -25,7 +26,6 @@ from fireevac.train.policy import model_for_sim
 from fireevac.train.ppo import Trainer
 from fireevac.train.worlds import tie_weights
 from fireevac.world.generate import random_city
-from fireevac.world.maps import CityMap
 
 TINY = [
     "frames_per_batch=256", "sub_batch_size=128", "num_envs=8", "num_epochs=1", "progress=false",
@@ -47,14 +47,7 @@ def _weights(model) -> dict[str, tuple[int, ...]]:
     return {k: tuple(v.shape) for k, v in model.state_dict().items() if k not in ("action_low", "action_high")}
 
 
-def _sim(size: int, rescuers=("hlr", "llr"), n: int = 1, B: int = 4, seed: int = 3, steps: int = 0) -> Sim:
-    city = CityMap(random_city(size, size, seed=seed).terrain, f"city{size}")
-    sim = Sim(B, map=city, config=SimConfig.from_kwargs(rescuers=tuple(rescuers), n_evacuees=n))
-    sim.reset(np.arange(B, dtype=np.uint64) + 11)
-    rng = np.random.default_rng(0)
-    for _ in range(steps):
-        sim.step(rng.uniform(sim.action_low, sim.action_high, (B, sim.action_size)), auto_reset=True)
-    return sim
+_sim = city_sim
 
 
 @pytest.mark.parametrize("memory", [False, True])

@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from generated_world import city_sim
 
-from fireevac.config import SimConfig
 from fireevac.core.outcome import MODE_NAMES
 from fireevac.core.sim import Sim
 from fireevac.settings import ConfigError
@@ -21,8 +21,6 @@ from fireevac.train.model import CRITIC_STATE, ModelConfig, fit_critic_input
 from fireevac.train.networks import build_actor_critic
 from fireevac.train.policy import TrainedTeam, model_for_sim
 from fireevac.train.ppo import Trainer, batch_tensors, compute_values, make_env
-from fireevac.world.generate import random_city
-from fireevac.world.maps import CityMap
 
 TINY = [
     "frames_per_batch=128", "sub_batch_size=64", "num_envs=4", "num_epochs=1", "progress=false",
@@ -32,13 +30,7 @@ TINY = [
 
 
 def _sim(size: int, rescuers=("hlr", "llr"), n: int = 1, B: int = 3, steps: int = 6) -> Sim:
-    city = CityMap(random_city(size, size, seed=4).terrain, f"city{size}")
-    sim = Sim(B, map=city, config=SimConfig.from_kwargs(rescuers=tuple(rescuers), n_evacuees=n))
-    sim.reset(np.arange(B, dtype=np.uint64) + 21)
-    rng = np.random.default_rng(1)
-    for _ in range(steps):
-        sim.step(rng.uniform(sim.action_low, sim.action_high, (B, sim.action_size)), auto_reset=False)
-    return sim
+    return city_sim(size, rescuers, n, B=B, steps=steps)
 
 
 def _model(sim: Sim, **model):
