@@ -47,10 +47,10 @@ def test_the_shipped_generalist_is_the_size_free_network_and_its_record_states_f
 
 @pytest.mark.parametrize("name", ["env-I", "city28", "crowd4"])
 def test_the_shipped_generalist_scores_what_its_record_says(name):
-    """The study's protocol (100 episodes, seeds 0..99, deterministic): the recorded share within two
+    """The study's protocol (200 episodes, seeds 0..199, deterministic): the recorded share within two
     standard errors (the same machine gives it exactly; another one's floating point may flip an episode)."""
     row = next(r for r in STUDY_ROWS if r.name == name)
-    ec = EvalConfig(episodes=100, seed=0, batch_size=100)
+    ec = EvalConfig(episodes=200, seed=0, batch_size=100)
     cell = evaluate_cell("generalist", row.env, row.radius, eval_config=ec, base=sim_config_of(row), map=row.world(),
                          conditions=("rescue",))  # fmt: skip
     got = cell.crowd["rescued_share"].mean
