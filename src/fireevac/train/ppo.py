@@ -255,21 +255,22 @@ class Trainer:
     # -- evaluation ---------------------------------------------------------
     def evaluate(self, path: Path | None = None, strict: bool = True) -> dict[str, float]:
         """Env-I metrics of the network as it is now, through the evaluation harness
-        (:class:`~fireevac.train.evaluation.Validation`); ``path`` is its checkpoint (written now if None),
-        exported as the run's policy when it is the best so far.  With ``strict=False`` a failing
+        (:class:`~fireevac.train.evaluation.Validation`), and with ``validate_worlds`` every world's score and
+        their mean; ``path`` is its checkpoint (written now if None), exported as the run's policy when it is
+        the best so far.  With ``strict=False`` a failing
         evaluation is reported on stderr and training goes on."""
         if path is None:
             path = self.checkpoint()
         start = self.clock()
         try:
             res = self.validation.evaluate(self.model)
+            if self.world_validations:
+                res = {**res, **self._evaluate_worlds(res)}
         except Exception as e:
             if strict:
                 raise
             print(f"fireevac train: warning: evaluation at {self.frames} frames failed: {e!r}", file=sys.stderr)
             return {}
-        if self.world_validations:
-            res = {**res, **self._evaluate_worlds(res)}
         self.longest["evaluation"] = max(self.longest["evaluation"], self.clock() - start)
         for k, v in res.items():
             if k != "episodes":
