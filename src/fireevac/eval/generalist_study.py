@@ -75,7 +75,9 @@ class StudyRow:
     @property
     def metric(self) -> str:
         """``win_rate`` with one evacuee, ``rescued_share`` with a crowd (the same share)."""
-        return "win_rate" if self.evacuees == 1 else "rescued_share"
+        from fireevac.eval.metrics import share_metric
+
+        return share_metric(self.evacuees)
 
     def world(self) -> Any:
         """The map to simulate: the shipped map's name, or the generated held-out city."""

@@ -303,6 +303,12 @@ episodes, in the order of ``evaluate --json`` (after :data:`JSON_EXTRAS`, then `
 ``time_to_safety``)."""
 
 
+def share_metric(n_evacuees: int) -> str:
+    """The name a world's headline share goes by: ``win_rate`` with one evacuee, ``rescued_share`` with a
+    crowd (the same share, intercepted within the mission, :func:`crowd_shares`)."""
+    return "win_rate" if n_evacuees == 1 else "rescued_share"
+
+
 def crowd_shares(rescue: ConditionResult, *, t_max: int) -> dict[str, np.ndarray]:
     """Per episode, the shares of :data:`CROWD_METRICS` (arrays over the episodes, in seed order; see
     :func:`crowd_summary`)."""

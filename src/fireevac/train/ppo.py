@@ -38,6 +38,7 @@ from fireevac._version import __version__
 from fireevac.atomic import atomic_write
 from fireevac.config import SimConfig
 from fireevac.envs.torchrl_env import FireEvacTorchEnv
+from fireevac.eval.metrics import share_metric
 from fireevac.train.checkpoint import (
     FORMAT,
     FORMAT_VERSION,
@@ -286,10 +287,10 @@ class Trainer:
     def _evaluate_worlds(self, res: dict[str, Any]) -> dict[str, float]:
         """``validate_worlds``: each other world's score (``world<k>/<metric>``, k from 1 in the order of
         ``worlds``) and ``worlds_score``, the mean of those and of the run's own world's score in ``res``."""
-        scores = [res[world_metric(self.sim_config)]]
+        scores = [res[share_metric(self.sim_config.n_evacuees)]]
         out = {}
         for k, (w, val) in enumerate(self.world_validations, start=1):
-            metric = world_metric(w.env.sim.config)
+            metric = share_metric(w.env.sim.config.n_evacuees)
             score = float(val.evaluate(w.model)[metric])
             out[f"world{k}/{metric}"] = score
             scores.append(score)
@@ -303,7 +304,7 @@ class Trainer:
         ``validate_worlds`` the mean of those over the worlds, ``worlds_score``."""
         if self.world_validations:
             return "worlds_score"
-        return world_metric(self.sim_config)
+        return share_metric(self.sim_config.n_evacuees)
 
     @property
     def policy_path(self) -> Path:
@@ -573,11 +574,6 @@ class Trainer:
                 self._csv.close()
         finally:
             self.lock.release()
-
-
-def world_metric(sim_config: SimConfig) -> str:
-    """The validation metric of a world: the win rate with one evacuee, else the rescued share."""
-    return "win_rate" if sim_config.n_evacuees == 1 else "rescued_share"
 
 
 def total_loss(out: dict[str, torch.Tensor], critic_only: bool = False) -> torch.Tensor:
