@@ -11,7 +11,7 @@ import pytest
 
 from fireevac import cli
 from fireevac.config import ConfigError
-from fireevac.train.curves import group_stats, load_run
+from fireevac.train.curves import group_stats, load_run, plot_runs
 
 
 def _run(tmp: Path, name: str, seed: int, evals: list[tuple[int, float, float]], warm: float | None = None,
@@ -65,6 +65,19 @@ def test_plot_runs_command(tmp_path: Path, capsys) -> None:
     with pytest.raises(ConfigError, match="no 'eval/win_rate' values"):
         load_run(empty)
     assert cli.main(["plot-runs", str(runs[0]), "--out", str(tmp_path / "x.gif")]) == 2
+
+
+def test_the_value_axis_claims_a_spread_across_runs_only_where_a_line_has_several(tmp_path: Path, monkeypatch) -> None:
+    from matplotlib.axes import Axes
+
+    labels: list[str] = []
+    original = Axes.set_ylabel
+    monkeypatch.setattr(Axes, "set_ylabel", lambda ax, text, *a, **k: (labels.append(text), original(ax, text))[1])
+    one = load_run(_run(tmp_path, "alone", 1, [(0, 0, 0.1), (50, 5, 0.2)]))
+    pair = [load_run(_run(tmp_path, "pair", s, [(0, 0, 0.1 * s), (50, 5, 0.2 * s)])) for s in (1, 2)]
+    plot_runs([one], tmp_path / "one.png")
+    plot_runs([one, *pair], tmp_path / "three.png")
+    assert [t for t in labels if t] == ["eval/win_rate", "eval/win_rate (mean ± se across runs)"]
 
 
 def _bomb(levels: int) -> str:

@@ -13,9 +13,12 @@ from fireevac.core import outcome
 from fireevac.core.sim import Sim
 from fireevac.eval.metrics import (
     JSON_EXTRAS,
+    LOSS_METRICS,
     STAT_METRICS,
+    crowd_shares,
     episode_records,
     json_summary,
+    loss_shares,
     mean_se,
     ratio_of_means,
     summarize,
@@ -224,6 +227,23 @@ def test_summary_by_hand() -> None:
     assert obj["panic_ratio"] == {"mean": pytest.approx(ratio), "se": pytest.approx(se), "n": 5}
     assert obj["panic_ratio_median"] == pytest.approx(2.0)
     assert json_summary(s, policy="p", env="IV", radius=RADIUS_ALL, episodes=9, seed=0)["radius"] == "all"
+
+
+def test_the_lost_evacuees_are_split_into_unseen_dead_and_safe_first_by_hand() -> None:
+    """The nine hand episodes (1: safe alone, seen at 0; 2: caught and seen only after T_max) and two
+    more lost ones: 9 dies never seen, 10 dies after it was seen at 50."""
+    *_, rescue = _hand_episodes()
+    more = _cond("rescue", [60, 70], [C, C], [-1, -1], [-1, -1], [-1, 50], [3, 4], [(), (50,)])
+    both = ConditionResult(**{k: np.concatenate([getattr(rescue, k), getattr(more, k)])
+                              for k in ("seeds", "steps", "outcome", "mode", "capture_step", "safe_step",
+                                        "first_seen", "hazard_time", "in_view")}, condition="rescue")  # fmt: skip
+    got = loss_shares(both, t_max=T_MAX)
+    assert list(got) == list(LOSS_METRICS)
+    assert got["lost_share"].tolist() == [0, 1, 1, 0, 0, 0, 0, 0, 0, 1, 1]
+    assert got["lost_share"].tolist() == (1 - crowd_shares(both, t_max=T_MAX)["rescued_share"]).tolist()
+    assert got["lost_unseen_share"].tolist() == [0, 0, 1, 0, 0, 0, 0, 0, 0, 1, 0]
+    assert got["lost_died_share"].tolist() == [0, 0, 0, 0, 0, 0, 0, 0, 0, 1, 1]  # 3 and 6 died after a rescue
+    assert got["lost_safe_share"].tolist() == [0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0]  # 0, 4, 5, 8: safe but rescued
 
 
 def test_undefined_metrics_are_null() -> None:

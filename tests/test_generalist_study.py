@@ -46,8 +46,13 @@ def test_the_study_writes_every_artefact_with_the_baselines_in_every_row(general
     city = next(r for r in table if r["row"] == "city20")
     assert (city["height"], city["map_seed"]) == ("20", str(HELD_OUT_CITIES[0][2]))
     assert {r["metric"] for r in table if r["row"] == "crowd4"} == {"rescued_share"}
+    for r in table:  # where the evacuees not rescued went: parts of the lost share, which is 1 - the share
+        lost, unseen, died, safe = (float(r[c]) for c in ("lost", "lost_unseen", "lost_died", "lost_safe"))
+        assert lost == pytest.approx(1 - float(r["mean"])) and max(unseen, died + safe) <= lost + 1e-12
     md = (out / "generalist_study.md").read_text()
     assert "policy − scripted" in md and "| city20 |" in md
+    assert "| row | policy | lost | never seen | died | reached safety first |" in md
+    assert sum(ln.startswith("| crowd4 | ") for ln in md.splitlines()) == 1 + 3  # the result and three loss rows
     assert (out / "generalist_study.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -192,3 +192,20 @@ def test_a_run_validates_every_world_and_keeps_the_best_mean(tmp_path, capsys):
     assert len(scores) == 2  # one periodic evaluation and the final one
     best = load_checkpoint(tmp_path / "run" / "policy.pt")["last_eval"]
     assert best["worlds_score"] == pytest.approx(max(scores), abs=1e-5)
+
+
+def test_a_world_validation_runs_the_rescue_condition_alone_and_scores_the_win_rate(tmp_path):
+    """The validation over other worlds reads one share only: it runs no policy-free condition, and with
+    one evacuee its rescued share is the full validation's win rate on the same episodes."""
+    from fireevac.config import SimConfig
+    from fireevac.train.evaluation import Validation
+
+    trainer = Trainer(TrainConfig().with_overrides(TINY), tmp_path / "run")
+    try:
+        full, alone = Validation(SimConfig(), episodes=6), Validation(SimConfig(), episodes=6, rescue_only=True)
+        got, want = alone.evaluate(trainer.model), full.evaluate(trainer.model)
+    finally:
+        trainer.close()
+    assert alone._baselines is None and full._baselines is not None
+    assert "win_rate" not in got and "percent_improvement" not in got
+    assert got["rescued_share"] == want["win_rate"] == want["rescued_share"]

@@ -11,9 +11,11 @@ metric is :func:`fireevac.eval.metrics.crowd_summary`'s rescued share, the share
 intercepted within the mission: with one evacuee it is the win rate.  ``fireevac generalist-study
 --out DIR`` writes into DIR:
 
-- ``generalist_study.csv``: one row per (study row, policy): the world, the seeds, mean and se, and a learned
-  policy's paired difference from the scripted team;
-- ``generalist_study.md``: per row the policies' mean ± se and each learned policy minus the scripted team;
+- ``generalist_study.csv``: one row per (study row, policy): the world, the seeds, mean and se, a learned
+  policy's paired difference from the scripted team, and where the evacuees not rescued went
+  (never seen, died, reached safety first);
+- ``generalist_study.md``: per row the policies' mean ± se and each learned policy minus the scripted team,
+  then the table of where each policy's evacuees were lost;
 - ``generalist_study.png``: bars per row, one per policy, standard errors as error bars.
 
 A policy that cannot act in a row's world (a checkpoint of one map size on another) is reported there
@@ -31,6 +33,7 @@ from typing import Any
 
 from fireevac.atomic import prepare_out_folder, staged_folder
 from fireevac.config import SimConfig, check_numbers, declare_ranges
+from fireevac.eval.metrics import LOSS_METRICS
 from fireevac.eval.study import STUDY_RANGES, StudyResult
 from fireevac.world.generate import HELD_OUT_CITIES
 
@@ -40,9 +43,13 @@ STUDY_ARTEFACTS = {"csv": "generalist_study.csv", "markdown": "generalist_study.
 BASELINES = ("scripted", "random")
 """The policies every study runs beside the learned ones."""
 
+LOSS_COLUMNS = tuple(m.removesuffix("_share") for m in LOSS_METRICS)
+"""The study's columns of :data:`fireevac.eval.metrics.LOSS_METRICS` (their names less ``_share``)."""
+
 CSV_COLUMNS = (
     "row", "map", "map_seed", "height", "width", "env", "radius", "rescuers", "evacuees", "metric",
     "policy", "episodes", "seeds", "mean", "se", "minus_scripted", "minus_scripted_se",
+    *LOSS_COLUMNS,
 )  # fmt: skip
 """Columns of ``generalist_study.csv``: the world of the row (``map_seed``: the generator seed of a
 held-out city, empty otherwise), the metric (``win_rate`` with one evacuee, ``rescued_share`` with a
@@ -50,7 +57,10 @@ crowd; both the share intercepted within the mission), the episode seeds (``firs
 its standard error as fractions (``episodes`` 0 and empty mean: the policy cannot act in this world),
 and for a learned policy its difference from the scripted team, episode by episode on the common seeds,
 with the paired standard error of that mean (the se of the per-seed differences; empty for the
-baselines)."""
+baselines); then where the evacuees not rescued went, as fractions of all evacuees over the episodes
+(:func:`fireevac.eval.metrics.loss_shares`): ``lost`` (not intercepted within the mission), and of
+those ``lost_unseen`` (never seen by the team within the mission), ``lost_died`` and ``lost_safe``
+(reached safety first)."""
 
 
 @dataclass(frozen=True)
@@ -190,7 +200,7 @@ def run_study(
 
     ec = EvalConfig(episodes=config.episodes, seed=config.seed, batch_size=config.batch_size,
                     horizon=config.horizon, policy_seed=config.policy_seed)  # fmt: skip
-    from fireevac.eval.metrics import crowd_shares, mean_se
+    from fireevac.eval.metrics import crowd_shares, loss_shares, mean_se
 
     every = list(dict.fromkeys([*policies, *BASELINES]))
     out = []
@@ -200,7 +210,8 @@ def run_study(
         done: list[tuple[str, dict[str, Any], Any]] = []  # (policy, table row, per-episode shares)
         for policy in every:
             if not can_act(policy, row, world, config):
-                none = {**base, "policy": policy_label(policy), "episodes": 0, "mean": None, "se": None}
+                none = {**base, "policy": policy_label(policy), "episodes": 0, "mean": None, "se": None,
+                        **dict.fromkeys(LOSS_COLUMNS)}  # fmt: skip
                 done.append((policy, none, None))
                 if progress is not None:
                     progress(config.episodes)
@@ -210,6 +221,8 @@ def run_study(
             stat = cell.crowd["rescued_share"]
             per_episode = crowd_shares(cell.results["rescue"], t_max=cell.t_max)["rescued_share"]
             entry = {**base, "policy": policy_label(policy), "episodes": stat.n, "mean": stat.mean, "se": stat.se}
+            losses = loss_shares(cell.results["rescue"], t_max=cell.t_max)
+            entry.update({c: float(losses[f"{c}_share"].mean()) for c in LOSS_COLUMNS})
             done.append((policy, entry, per_episode))
         scripted = next(x for p, _, x in done if p == "scripted")
         for policy, entry, x in done:
@@ -270,6 +283,26 @@ def markdown_table(rows: list[dict[str, Any]], config: GeneralistStudyConfig) ->
             cells.append("-" if d is None else f"{100 * d:+.1f} ± {100 * (se or 0.0):.1f}")
         lines.append(f"| {name} | {where} | {team} | {first['evacuees']} | {first['metric']} | " + " | ".join(cells)
                      + " |")  # fmt: skip
+    return "\n".join(lines) + "\n" + loss_table(rows)
+
+
+def loss_table(rows: list[dict[str, Any]]) -> str:
+    """Where the evacuees not rescued went, per study row and policy (% of the row's evacuees); empty
+    for rows without the loss columns (a study written before they existed)."""
+    had = [r for r in rows if r.get("lost") not in (None, "")]
+    if not had:
+        return ""
+    lines = [
+        "",
+        "Where the evacuees not rescued went (% of all evacuees of the row's episodes): lost, not intercepted "
+        "within the mission; of those, never seen by the team within the mission (a search failure), died, and "
+        "reached safety before an interception.",
+        "",
+        "| row | policy | lost | never seen | died | reached safety first |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    lines += [f"| {r['row']} | {r['policy']} | " + " | ".join(f"{100 * float(r[c]):.1f}" for c in LOSS_COLUMNS) + " |"
+              for r in had]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 
@@ -344,6 +377,7 @@ __all__ = [
     "GeneralistStudyResult",
     "StudyRow",
     "generalist_study",
+    "loss_table",
     "markdown_table",
     "run_study",
     "select_rows",

@@ -309,18 +309,42 @@ def share_metric(n_evacuees: int) -> str:
     return "win_rate" if n_evacuees == 1 else "rescued_share"
 
 
+def _by_evacuee(rescue: ConditionResult, name: str) -> np.ndarray:
+    """Field ``name`` of every evacuee, (episodes, N)."""
+    return np.stack([rescue.evacuee(name, e) for e in range(rescue.n_evacuees)], axis=1)
+
+
 def crowd_shares(rescue: ConditionResult, *, t_max: int) -> dict[str, np.ndarray]:
     """Per episode, the shares of :data:`CROWD_METRICS` (arrays over the episodes, in seed order; see
     :func:`crowd_summary`)."""
-    N = rescue.n_evacuees
-    cap = np.stack([rescue.evacuee("capture_step", e) for e in range(N)], axis=1)
-    safe = np.stack([rescue.evacuee("safe_step", e) for e in range(N)], axis=1)
-    mode = np.stack([rescue.evacuee("mode", e) for e in range(N)], axis=1)
+    cap, safe, mode = (_by_evacuee(rescue, k) for k in ("capture_step", "safe_step", "mode"))
     # an evacuee's fate as fate() tells it: safe if it got there, else a casualty if it died
     return {
         "rescued_share": ((cap >= 1) & (cap <= t_max)).mean(1),
         "safe_share": (safe > 0).mean(1),
         "casualty_share": ((safe <= 0) & (mode == CASUALTY)).mean(1),
+    }
+
+
+LOSS_METRICS = ("lost_share", "lost_unseen_share", "lost_died_share", "lost_safe_share")
+"""Where the evacuees not rescued went (:func:`loss_shares`)."""
+
+
+def loss_shares(rescue: ConditionResult, *, t_max: int) -> dict[str, np.ndarray]:
+    """Per episode, the shares of its N evacuees that were *lost*, not intercepted within the mission
+    (``lost_share``, one minus ``rescued_share``), and of those: never seen by the team within the
+    mission (``lost_unseen_share``: a search failure), dead without reaching safety
+    (``lost_died_share``) and at safety without an interception in the mission (``lost_safe_share``:
+    it got there first).  The lost evacuees neither dead nor safe were still out at the horizon or
+    caught after the mission.  Arrays over the episodes, in seed order."""
+    cap, safe, mode, seen = (_by_evacuee(rescue, k) for k in ("capture_step", "safe_step", "mode", "first_seen"))
+    lost = ~((cap >= 1) & (cap <= t_max))
+    unseen = (seen < 0) | (seen > t_max)
+    return {
+        "lost_share": lost.mean(1),
+        "lost_unseen_share": (lost & unseen).mean(1),
+        "lost_died_share": (lost & (safe <= 0) & (mode == CASUALTY)).mean(1),
+        "lost_safe_share": (lost & (safe > 0)).mean(1),
     }
 
 
@@ -334,12 +358,11 @@ def crowd_summary(rescue: ConditionResult, *, t_max: int) -> dict[str, Any]:
     reaches safety, over the episodes in which it does; ``evacuees``: N.  With one evacuee the
     three shares equal ``win_rate``, ``1 - never_safe_rescue / episodes`` and ``rescue_casualty``,
     and ``time_to_safety[0]`` is ``time_to_safety_rescue``."""
-    N = rescue.n_evacuees
     shares = crowd_shares(rescue, t_max=t_max)
-    safe = np.stack([rescue.evacuee("safe_step", e) for e in range(N)], axis=1)
+    safe = _by_evacuee(rescue, "safe_step")
     out: dict[str, Any] = {k: mean_se(v.tolist()) for k, v in shares.items()}
-    out["evacuees"] = N
-    out["time_to_safety"] = [mean_se(int(t) if t > 0 else None for t in safe[:, e]) for e in range(N)]
+    out["evacuees"] = rescue.n_evacuees
+    out["time_to_safety"] = [mean_se(int(t) if t > 0 else None for t in safe[:, e]) for e in range(rescue.n_evacuees)]
     return out
 
 

@@ -282,7 +282,8 @@ class TrainConfig:
     ``worlds_score``: the mean, over the run's world and every other, of each one's win rate (rescued
     share with a crowd).  Off: only the run's own world is evaluated, as a run of one world."""
     world_eval_episodes: int = 50
-    """Episodes per world of an evaluation with ``validate_worlds``."""
+    """Episodes per world of an evaluation with ``validate_worlds`` (the rescue condition alone: the other
+    worlds need no policy-free reference runs)."""
     checkpoint_interval: int = 50_000
     """Frames between two checkpoints (0: none but the final one, which is always written)."""
     keep_checkpoints: int = 3

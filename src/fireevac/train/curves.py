@@ -141,6 +141,11 @@ def group_stats(curves: list[RunCurve], axis: str) -> tuple[np.ndarray, np.ndarr
     return xs, mean, se, n
 
 
+def value_label(metric: str, group_sizes: list[int]) -> str:
+    """The value axis's label: ``metric``, with "mean ± se across runs" where a line is several runs'."""
+    return f"{metric} (mean ± se across runs)" if max(group_sizes, default=1) > 1 else metric
+
+
 def plot_runs(curves: list[RunCurve], out: str | Path, metric: str = METRIC, target: float | None = 0.71) -> Path:
     """Draw ``metric`` of ``curves`` grouped (mean ± se) against frames and wall-clock time into ``out``."""
     import matplotlib
@@ -165,7 +170,7 @@ def plot_runs(curves: list[RunCurve], out: str | Path, metric: str = METRIC, tar
         ax.grid(alpha=0.3)
         if target is not None:
             ax.axhline(target, color="grey", ls=":", lw=1)
-    axes[0].set_ylabel(f"{metric} (mean ± se across runs)")
+    axes[0].set_ylabel(value_label(metric, [len(m) for m in groups.values()]))
     axes[0].legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     image = io.BytesIO()

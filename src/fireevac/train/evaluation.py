@@ -21,6 +21,7 @@ from typing import Any
 import torch
 
 from fireevac.config import SimConfig
+from fireevac.eval import metrics
 from fireevac.eval.results import CellResult, ConditionResult
 from fireevac.eval.runner import EvalConfig, evaluate_cell, policy_free_conditions
 from fireevac.train.model import ActorCritic
@@ -30,13 +31,15 @@ LOGGED_METRICS = ("win_rate", "capture_time", "first_seen", "fov_time", "percent
 """Harness metrics logged under ``eval/`` (as mean and standard error)."""
 
 
-CROWD_METRICS = ("rescued_share", "safe_share", "casualty_share")
+CROWD_METRICS = metrics.CROWD_METRICS
 """The harness's crowd metrics (``fireevac.eval.metrics.crowd_summary``) logged under ``eval/`` as well."""
 
 
 class Validation:
     """The evaluation cell of a run (``episodes`` Env-I episodes from ``seed``, on ``map`` and ``scenario``
-    with the simulation config ``base``) and its policy-free conditions, run at the first :meth:`evaluate`."""
+    with the simulation config ``base``) and its policy-free conditions, run at the first :meth:`evaluate`.
+    With ``rescue_only`` it runs the rescue condition alone: its metrics are then the crowd ones (with one
+    evacuee ``rescued_share`` is the win rate), as a run's validation over its other worlds needs."""
 
     def __init__(
         self,
@@ -47,8 +50,10 @@ class Validation:
         seed: int = 1_000_000,
         env: str = "I",
         radius: float = 0.0,
+        rescue_only: bool = False,
     ):
         self.base, self.map, self.scenario, self.env, self.radius = base, map, scenario, env, radius
+        self.rescue_only = rescue_only
         self.eval_config = EvalConfig(episodes=episodes, seed=seed, batch_size=min(episodes, 100))
         self._baselines: dict[str, ConditionResult] | None = None
 
@@ -58,7 +63,9 @@ class Validation:
         count each evacuee as a trial; ``rescued_share`` is the per-episode share).  The network's
         training mode is restored afterwards."""
         where = {"eval_config": self.eval_config, "base": self.base, "map": self.map, "scenario": self.scenario}
-        if self._baselines is None:
+        if self.rescue_only:
+            where["conditions"] = ("rescue",)
+        elif self._baselines is None:
             self._baselines = policy_free_conditions(self.env, self.radius, **where)
         training = model.training
         try:

@@ -213,7 +213,8 @@ class Trainer:
         if cfg.validate_worlds:
             for w, entry in zip(self.worlds, cfg.worlds, strict=True):
                 map_, _, world_config = world_settings(cfg, entry)
-                val = Validation(world_config, map_, cfg.scenario, cfg.world_eval_episodes, cfg.eval_seed)
+                val = Validation(world_config, map_, cfg.scenario, cfg.world_eval_episodes, cfg.eval_seed,
+                                 rescue_only=True)  # fmt: skip
                 self.world_validations.append((w, val))
         self.last_eval: dict[str, float] = {}
         self.best: dict[str, float] = dict(resume.get("best", {})) if resume else {}
@@ -291,7 +292,7 @@ class Trainer:
         out = {}
         for k, (w, val) in enumerate(self.world_validations, start=1):
             metric = share_metric(w.env.sim.config.n_evacuees)
-            score = float(val.evaluate(w.model)[metric])
+            score = float(val.evaluate(w.model)["rescued_share"])  # the win rate with one evacuee
             out[f"world{k}/{metric}"] = score
             scores.append(score)
         out["worlds_score"] = float(np.mean(scores))
