@@ -243,6 +243,13 @@ class TrainConfig:
     reward_scale: float = 0.1
     """Multiplier of the team reward seen by PPO (logged returns stay in the reward's own units): brings
     returns of about -25 to a few units, where the smooth-L1 critic loss is quadratic."""
+    value_norm: bool = False
+    """Value normalisation (beyond the paper; :mod:`fireevac.train.value_norm`): the critic learns each
+    world's returns standardised by that world's running mean and std, and its outputs are mapped back
+    before GAE.  Off: the critic regresses the returns themselves (the paper's PPO)."""
+    value_norm_beta: float = 0.995
+    """With ``value_norm``, the weight per batch of the running moments (debiased: the first batch sets
+    them; about 1 / (1 - beta) batches are averaged)."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """Network sizes."""
     warm_start: str = "imitation"
@@ -612,6 +619,7 @@ declare_ranges(
         "weight_decay": Range(0, 1),
         "max_grad_norm": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
         "reward_scale": Range(0, MAX_WEIGHT, lo_open=True),
+        "value_norm_beta": Range(0, 1, hi_open=True),
         "target_kl": Range(0, MAX_WEIGHT, lo_open=True, optional=True),
         "noise_anneal_start": Range(0, 1, optional=True),
         "noise_anneal_from": Range(0, 100, lo_open=True),

@@ -175,7 +175,8 @@ class TrainedTeam:
     def replay_extras(self, b: int) -> dict:
         """The critic's estimate of the state value of env ``b`` at the last :meth:`act` (for
         replays, :mod:`fireevac.render.replay`), in the units PPO trained it in: discounted
-        returns of the rewards times the training's ``reward_scale``."""
+        returns of the rewards times the training's ``reward_scale`` (with ``value_norm``, those
+        standardised by the training world's moments, :mod:`fireevac.train.value_norm`)."""
         if self._value is None:
             return {}
         return {"value": float(self._value[b, 0])}

@@ -72,6 +72,7 @@ from fireevac.train.model import (
 )
 from fireevac.train.networks import with_resolved_architecture
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
+from fireevac.train.value_norm import value_norms
 from fireevac.train.worlds import World, make_worlds, merge_stats, refuse_held_out_maps, world_settings
 
 
@@ -194,6 +195,10 @@ class Trainer:
         # more worlds of the training distribution (TrainConfig.worlds), each collected on its own
         self.worlds = make_worlds(cfg, self.model, run_seed) if cfg.worlds else []
         self.batch_frames = cfg.frames_per_batch + sum(w.frames_per_batch for w in self.worlds)
+        # TrainConfig.value_norm: one normaliser per world, the run's own first (a resumed run's moments, or
+        # those of an init_checkpoint trained over as many worlds)
+        saved = (resume or init or {}).get("value_norm")
+        self.value_norms = value_norms(1 + len(self.worlds), cfg.value_norm_beta, saved) if cfg.value_norm else []
         L = cfg.seq_len or cfg.rollout_len
         self.seq_len = L
         self.rows = cfg.frames_per_batch // L
@@ -250,6 +255,8 @@ class Trainer:
             "imitation": dict(self.warm_start_metrics),
             "elapsed_s": self.elapsed(),
         }
+        if self.value_norms:
+            ckpt["value_norm"] = [n.state_dict() for n in self.value_norms]
         path = atomic_torch_save(ckpt, self.run_dir / "checkpoints" / f"ckpt_{self.frames:010d}.pt")
         prune_checkpoints(self.run_dir, self.cfg.keep_checkpoints)
         return path
@@ -395,10 +402,10 @@ class Trainer:
             # ---- advantages (GAE over the time dimension of [B, T]) -------------
             if cfg.recompute_advantage and epoch > 0:
                 value = compute_values(model, b)
-            adv, target = advantages(cfg, b, value)
+            adv, target = self._targets(0, b, value, epoch == 0)
             rows["advantage"], rows["value_target"] = as_rows(adv), as_rows(target)
-            for w, e in zip(self.worlds, extra, strict=True):
-                self._world_advantages(w, e, recompute=cfg.recompute_advantage and epoch > 0)
+            for k, (w, e) in enumerate(zip(self.worlds, extra, strict=True), start=1):
+                self._world_advantages(k, w, e, recompute=cfg.recompute_advantage and epoch > 0, first=epoch == 0)
             # ---- update ---------------------------------------------------------
             order = torch.randperm(R)
             chunks = R // self.sub_rows
@@ -438,6 +445,9 @@ class Trainer:
             losses[f"moved/{name}"] = v
         losses["updates"] = float(n)
         losses["critic_only"] = float(critic_only)
+        for k, norm in enumerate(self.value_norms):  # the moments the critic's targets are standardised by
+            tag = "" if k == 0 else f"_world{k}"
+            losses[f"return_mean{tag}"], losses[f"return_std{tag}"] = norm.stats()
         if cap is not None:
             losses["scale_max"] = cap
         return stats, losses
@@ -459,11 +469,26 @@ class Trainer:
         rows["h0"], rows["c0"] = as_rows(b["h"])[:, 0], as_rows(b["c"])[:, 0]
         return {"b": b, "rows": rows, "R": R, "value": b["value"], "stats": stats, "as_rows": as_rows}
 
-    def _world_advantages(self, w: World, e: dict[str, Any], recompute: bool) -> None:
+    def _world_advantages(self, k: int, w: World, e: dict[str, Any], recompute: bool, first: bool) -> None:
         if recompute:
             e["value"] = compute_values(w.model, e["b"])
-        adv, target = advantages(self.cfg, e["b"], e["value"])
+        adv, target = self._targets(k, e["b"], e["value"], first)
         e["rows"]["advantage"], e["rows"]["value_target"] = e["as_rows"](adv), e["as_rows"](target)
+
+    def _targets(
+        self, k: int, b: dict[str, torch.Tensor], value: torch.Tensor, first: bool
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """GAE advantages and the critic's targets of world ``k``'s batch (0: the run's own) from its critic
+        outputs ``value``; with ``value_norm`` the outputs are mapped back to returns first, the world's
+        moments take this batch's returns once (``first``: the batch's first epoch), and the targets are
+        the returns standardised (:mod:`fireevac.train.value_norm`)."""
+        if not self.value_norms:
+            return advantages(self.cfg, b, value)
+        norm = self.value_norms[k]
+        adv, returns = advantages(self.cfg, b, norm.denormalize(value))
+        if first:
+            norm.update(returns)
+        return adv, norm.normalize(returns)
 
     def _world_losses(
         self,
