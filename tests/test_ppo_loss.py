@@ -258,3 +258,42 @@ def test_scale_cap_is_the_same_in_both_forms_of_the_distribution(sim):
     assert torch.equal(again, free)
     with pytest.raises(ValueError, match="scale_max"):
         model.set_scale_max(0.0)
+
+
+def test_the_normal_entropy_rewards_the_scale_alone_where_the_sampled_one_pulls_to_the_middle(sim):
+    """The one-draw estimate of the squashed entropy moves a location toward the middle of its bounds
+    (its tanh Jacobian); the pre-tanh Normal's entropy leaves the location alone (``entropy_estimate``)."""
+    dist = _model(sim).dist
+    D = int(dist.mid.numel())
+    loc = torch.full((4096, D), 1.5, requires_grad=True)  # every number toward its upper bound
+    scale = torch.full((4096, D), 0.3, requires_grad=True)
+    torch.manual_seed(0)
+    dist.entropy(loc, scale).mean().backward()
+    assert (loc.grad < 0).all()  # more entropy: toward the middle
+    loc.grad = scale.grad = None
+    dist.normal_entropy(loc, scale).mean().backward()
+    assert loc.grad is None or torch.count_nonzero(loc.grad) == 0
+    torch.testing.assert_close(scale.grad, torch.full_like(scale, 1 / (0.3 * 4096)))
+
+
+def test_the_loss_rewards_the_chosen_entropy(sim):
+    model = _model(sim)
+    b = _batch(sim, model)
+    sample = ppo_loss(model, b, LossSettings())
+    normal = ppo_loss(model, b, LossSettings(entropy_estimate="normal"))
+    assert torch.equal(sample["loss_objective"], normal["loss_objective"])
+    with torch.no_grad():
+        loc, scale, _ = model.evaluate(b["vector"], b["grid"], b["is_init"], b["h0"], b["c0"], b["prev_action"])
+    torch.testing.assert_close(normal["loss_entropy"], -0.005 * model.dist.normal_entropy(loc, scale).mean())
+    assert not torch.allclose(sample["loss_entropy"], normal["loss_entropy"])
+
+
+def test_an_unknown_entropy_estimate_is_refused_by_name():
+    from fireevac.settings import ConfigError
+    from fireevac.train.config import TrainConfig
+
+    assert LossSettings.from_config(TrainConfig().with_overrides(["entropy_estimate=normal"])).entropy_estimate == (
+        "normal"
+    )
+    with pytest.raises(ConfigError, match="entropy_estimate must be one of sample, normal"):
+        TrainConfig().with_overrides(["entropy_estimate=gaussian"])

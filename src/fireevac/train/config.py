@@ -45,6 +45,8 @@ WARM_STARTS = ("imitation", "none")
 """Values of ``TrainConfig.warm_start``."""
 COLLECTORS = ("local", "ray")
 """Values of ``TrainConfig.collector``."""
+ENTROPY_ESTIMATES = ("sample", "normal")
+"""Values of ``TrainConfig.entropy_estimate``."""
 LEGACY_MODEL_SETTINGS: dict[str, Any] = {"previous_action": False, "architecture": "joint"}
 """Model settings added after checkpoints were first written, with the value that describes a checkpoint
 written before them: no previous-action input (spec v2), the joint network (before ``model.architecture = "team"``)."""
@@ -207,6 +209,12 @@ class TrainConfig:
     """Critic loss: "smooth_l1" (paper), "l2" or "l1"."""
     entropy_coef: float = 0.005
     """Weight of the entropy bonus (paper: 0.005)."""
+    entropy_estimate: str = "sample"
+    """The entropy the bonus rewards: "sample" (the paper's PPO, TorchRL's ``ClipPPOLoss``: the one-draw
+    estimate of the squashed distribution's entropy, whose tanh Jacobian pulls every action's location
+    toward the middle of its bounds) or "normal" (the pre-tanh Normal's entropy, a function of the scale
+    alone: exploration without that pull, for a residual policy whose origin is the scripted team's
+    proposal, ``model.scripted_hint``)."""
     lr: float = 3e-4
     """Adam learning rate (paper: 3e-4)."""
     lr_schedule: str = "constant"
@@ -356,6 +364,7 @@ class TrainConfig:
         for key, value, choices in (
             ("model.architecture", self.model.architecture, ARCHITECTURES),
             ("loss_critic_type", self.loss_critic_type, ("smooth_l1", "l2", "l1")),
+            ("entropy_estimate", self.entropy_estimate, ENTROPY_ESTIMATES),
             ("lr_schedule", self.lr_schedule, ("constant", "linear")),
             ("warm_start", self.warm_start, WARM_STARTS),
             ("collector", self.collector, COLLECTORS),

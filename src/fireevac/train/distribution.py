@@ -120,6 +120,11 @@ class SquashedNormal:
         return torch.minimum(torch.maximum(hint + (self.squash(loc) - self.squash(self.origin(hint))), self.low),
                              self.mid + self.half)  # fmt: skip
 
+    def normal_entropy(self, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+        """The entropy of the pre-tanh Normal (summed over the action numbers): ``log scale + log sqrt(2 pi
+        e)`` per number, the same wherever the location is (``TrainConfig.entropy_estimate`` "normal")."""
+        return (scale.log() + _LOG_SQRT_2PI + 0.5).sum(-1).expand(loc.shape[:-1])
+
     def entropy(self, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """One-draw estimate ``-log p(a)``, ``a`` reparameterised (``ClipPPOLoss``'s estimate of a
         distribution without an analytic entropy; the same random numbers in the same order)."""

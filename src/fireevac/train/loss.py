@@ -9,7 +9,8 @@ pass (``ActorCritic.evaluate``) and :class:`fireevac.train.distribution.Squashed
   unbiased std, floored at 1e-6);
 - ``loss_objective = -mean(min(w A, clip(w, 1 - eps, 1 + eps) A))``,
   ``w = exp(log p - log p_old)``;
-- ``loss_entropy = -entropy_coef * mean(H)``, ``H`` the one-draw estimate;
+- ``loss_entropy = -entropy_coef * mean(H)``, ``H`` the one-draw estimate (with ``entropy_estimate``
+  "normal", the pre-tanh Normal's entropy, which does not depend on the location);
 - ``loss_critic = critic_coef * mean(distance(target, V))`` (smooth-L1, L2 or L1).
 
 ``tests/test_ppo_loss.py`` checks every loss and every parameter gradient
@@ -48,11 +49,13 @@ class LossSettings:
     critic_coef: float = 0.5
     loss_critic_type: str = "smooth_l1"
     normalize_advantage: bool = True
+    entropy_estimate: str = "sample"
 
     @classmethod
     def from_config(cls, cfg) -> LossSettings:
         """The loss settings of a ``TrainConfig``."""
-        return cls(cfg.clip_epsilon, cfg.entropy_coef, cfg.critic_coef, cfg.loss_critic_type, cfg.normalize_advantage)
+        return cls(cfg.clip_epsilon, cfg.entropy_coef, cfg.critic_coef, cfg.loss_critic_type, cfg.normalize_advantage,
+                   cfg.entropy_estimate)  # fmt: skip
 
 
 def memory_of(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -89,12 +92,13 @@ def ppo_loss(model: ActorCritic, sub: dict[str, torch.Tensor], s: LossSettings) 
     clipped = log_weight.clamp(math.log1p(-s.clip_epsilon), math.log1p(s.clip_epsilon))
     gain2 = clipped.exp() * adv
     out = {"loss_objective": -torch.minimum(gain1, gain2).mean()}
+    estimate = model.dist.entropy if s.entropy_estimate == "sample" else model.dist.normal_entropy
     if s.entropy_coef > 0:
-        entropy = model.dist.entropy(loc, scale)
+        entropy = estimate(loc, scale)
         out["loss_entropy"] = (-s.entropy_coef * entropy).mean()
     else:
         with torch.no_grad():
-            entropy = model.dist.entropy(loc, scale)
+            entropy = estimate(loc, scale)
     target = sub["value_target"]
     out["loss_critic"] = (s.critic_coef * distance(target, value, s.loss_critic_type)).mean()
     with torch.no_grad():
