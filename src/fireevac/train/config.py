@@ -209,6 +209,11 @@ class TrainConfig:
     """Critic loss: "smooth_l1" (paper), "l2" or "l1"."""
     entropy_coef: float = 0.005
     """Weight of the entropy bonus (paper: 0.005)."""
+    residual_coef: float = 0.0
+    """Weight of a penalty on the residual policy's moves away from the scripted team's proposal
+    (``model.scripted_hint``): ``residual_coef * mean(sum of (loc - origin(proposal))^2)`` over the
+    action numbers' pre-tanh locations, a Gaussian prior centred on the proposal (as a KL penalty
+    toward a reference policy), so that a correction must earn its advantage.  0: none."""
     entropy_estimate: str = "sample"
     """The entropy the bonus rewards: "sample" (the paper's PPO, TorchRL's ``ClipPPOLoss``: the one-draw
     estimate of the squashed distribution's entropy, whose tanh Jacobian pulls every action's location
@@ -622,6 +627,7 @@ declare_ranges(
         "clip_epsilon": Range(0, 1, lo_open=True),
         "critic_coef": Range(0, MAX_WEIGHT),
         "entropy_coef": Range(0, MAX_WEIGHT),
+        "residual_coef": Range(0, MAX_WEIGHT),
         "lr": Range(0, 1, lo_open=True),
         "adam_betas": Range(0, 1, hi_open=True),
         "adam_eps": Range(0, 1, lo_open=True),

@@ -11,7 +11,10 @@ pass (``ActorCritic.evaluate``) and :class:`fireevac.train.distribution.Squashed
   ``w = exp(log p - log p_old)``;
 - ``loss_entropy = -entropy_coef * mean(H)``, ``H`` the one-draw estimate (with ``entropy_estimate``
   "normal", the pre-tanh Normal's entropy, which does not depend on the location);
-- ``loss_critic = critic_coef * mean(distance(target, V))`` (smooth-L1, L2 or L1).
+- ``loss_critic = critic_coef * mean(distance(target, V))`` (smooth-L1, L2 or L1);
+- with the scripted hint, ``residual``: the mean over steps of the squared distance (summed over the action
+  numbers) of the pre-tanh locations from the proposal's pre-images, and with ``residual_coef`` the
+  penalty ``loss_residual = residual_coef * residual``.
 
 ``tests/test_ppo_loss.py`` checks every loss and every parameter gradient
 against ``ClipPPOLoss`` on a fixed batch (to 1e-5).  The logged statistics
@@ -50,12 +53,13 @@ class LossSettings:
     loss_critic_type: str = "smooth_l1"
     normalize_advantage: bool = True
     entropy_estimate: str = "sample"
+    residual_coef: float = 0.0
 
     @classmethod
     def from_config(cls, cfg) -> LossSettings:
         """The loss settings of a ``TrainConfig``."""
         return cls(cfg.clip_epsilon, cfg.entropy_coef, cfg.critic_coef, cfg.loss_critic_type, cfg.normalize_advantage,
-                   cfg.entropy_estimate)  # fmt: skip
+                   cfg.entropy_estimate, cfg.residual_coef)  # fmt: skip
 
 
 def memory_of(b: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor] | None:
@@ -99,6 +103,12 @@ def ppo_loss(model: ActorCritic, sub: dict[str, torch.Tensor], s: LossSettings) 
     else:
         with torch.no_grad():
             entropy = estimate(loc, scale)
+    hint = sub.get(HINT)
+    if hint is not None:  # the residual policy: how far its locations are from the proposal's pre-images
+        residual = (loc - model.dist.origin(hint.reshape(loc.shape))).square().sum(-1).mean()
+        if s.residual_coef > 0:
+            out["loss_residual"] = s.residual_coef * residual
+        out["residual"] = residual.detach()
     target = sub["value_target"]
     out["loss_critic"] = (s.critic_coef * distance(target, value, s.loss_critic_type)).mean()
     with torch.no_grad():

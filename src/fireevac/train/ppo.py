@@ -603,13 +603,14 @@ class Trainer:
 
 
 def total_loss(out: dict[str, torch.Tensor], critic_only: bool = False) -> torch.Tensor:
-    """The loss PPO minimises from ``ppo_loss``'s terms: objective, critic and entropy (the critic's alone
-    with ``critic_only``, the critic warm-up)."""
+    """The loss PPO minimises from ``ppo_loss``'s terms: objective, critic, entropy and the residual penalty
+    (the critic's alone with ``critic_only``, the critic warm-up)."""
     if critic_only:
         return out["loss_critic"]
     loss = out["loss_objective"] + out["loss_critic"]
-    if "loss_entropy" in out:
-        loss = loss + out["loss_entropy"]
+    for extra in ("loss_entropy", "loss_residual"):
+        if extra in out:
+            loss = loss + out[extra]
     return loss
 
 
@@ -617,6 +618,8 @@ LOSS_LOGS = (
     "loss_objective",
     "loss_critic",
     "loss_entropy",
+    "loss_residual",
+    "residual",
     "entropy",
     "kl_approx",
     "kl",

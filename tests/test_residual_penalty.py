@@ -1,0 +1,57 @@
+"""The residual policy's penalty (TrainConfig.residual_coef): a prior centred on the scripted team's
+proposal, so that PPO's corrections must earn their advantage."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from fireevac.train.config import TrainConfig
+from fireevac.train.loss import LossSettings, ppo_loss
+from fireevac.train.ppo import Trainer, batch_tensors, total_loss
+
+TINY = [
+    "frames_per_batch=128", "sub_batch_size=64", "num_envs=4", "num_epochs=4", "progress=false",
+    "eval_episodes=2", "eval_interval=0", "checkpoint_interval=0", "warm_start=none", "torch_threads=1",
+    "sim_threads=1", "model.architecture=generalist", "model.scripted_hint=true", "lr=3e-3",
+]  # fmt: skip
+
+
+def _last(run, tag: str) -> float:
+    with open(run / "scalars.csv") as f:
+        values = [float(line.split(",")[3]) for line in f.read().splitlines()[1:] if line.split(",")[2] == tag]
+    return values[-1]
+
+
+def test_the_penalty_is_the_squared_distance_from_the_proposal_and_pulls_toward_it(tmp_path):
+    trainer = Trainer(TrainConfig().with_overrides([*TINY, "residual_coef=2.0"]), tmp_path / "run")
+    try:
+        b = trainer.model.prepare_inputs(batch_tensors(trainer.collector.collect()[0]))
+        sub = {k: b[k][:, :16] for k in ("vector", "grid", "is_init", "prev_action", "action", "log_prob",
+                                         "mem_vector", "mem_grid", "scripted_hint") if k in b}  # fmt: skip
+        sub["h0"], sub["c0"] = b["h"][:, 0], b["c"][:, 0]
+        sub["advantage"], sub["value_target"] = torch.zeros(4, 16, 1), torch.zeros(4, 16, 1)
+        out = ppo_loss(trainer.model, sub, LossSettings.from_config(trainer.cfg))
+        assert out["residual"] == 0.0 and out["loss_residual"] == 0.0  # the untrained network is the proposal
+        head = trainer.model.actor_head
+        last = [m for m in head.modules() if isinstance(m, torch.nn.Linear)][-1]
+        with torch.no_grad():
+            last.bias.add_(0.1)  # every location (and scale) moved away from the proposal
+        out = ppo_loss(trainer.model, sub, LossSettings.from_config(trainer.cfg))
+        assert out["residual"] > 0 and out["loss_residual"].item() == pytest.approx(2.0 * float(out["residual"]))
+        parts = ("loss_objective", "loss_critic", "loss_entropy", "loss_residual")
+        assert total_loss(out).item() == pytest.approx(sum(out[k].item() for k in parts))
+        last.bias.grad = None
+        out["loss_residual"].backward()
+        D = trainer.model.action_size
+        assert (last.bias.grad[:D] > 0).any()  # descending it moves the locations back toward the proposal
+    finally:
+        trainer.close()
+
+
+def test_a_penalised_run_stays_nearer_the_proposal(tmp_path):
+    runs = {}
+    for name, extra in (("free", []), ("held", ["residual_coef=50"])):
+        Trainer(TrainConfig().with_overrides([*TINY, "total_frames=512", *extra]), tmp_path / name).train()
+        runs[name] = _last(tmp_path / name, "losses/residual")
+    assert runs["free"] > 0 and runs["held"] < 0.5 * runs["free"], runs
