@@ -5,9 +5,12 @@
   are unreachable, or whose ``r`` is near 0, does not move at all, and nothing it does is
   rewarded;
 - the action distribution's mean pre-tanh scale per action number comes from the loss
-  (``ppo_loss``'s ``action_scale``).
+  (``ppo_loss``'s ``action_scale``);
+- :func:`residual_moves`: how a residual policy (``model.scripted_hint``) moves the scripted team's
+  proposal, per action number.  A mean offset as large as the mean absolute one is the same move in
+  every state: a drift, not a correction that depends on what the team sees.
 
-Both read only what the team observes.
+They read only what the team observes.
 """
 
 from __future__ import annotations
@@ -73,3 +76,48 @@ def first_steps(policy: str, episodes: int = 200, steps: int = 20, seed: int = 1
         row["intercepted"] = float(s.intercepted.any(-1).mean())
         rows.append(row)
     return rows
+
+
+def residual_moves(
+    policy: str, row: str = "env-I", episodes: int = 40, seed: int = 1_000_000
+) -> list[dict[str, float | str]]:
+    """How the residual policy ``policy`` (a checkpoint with ``model.scripted_hint``, or ``generalist``)
+    moves the scripted team's proposal in the world of generalist-study row ``row`` (an Env-I row: the
+    default map, a held-out city, Helsinki or a crowd; validation seeds from ``seed``): per action number
+    (the layout's ``action_names``) the mean and the mean absolute value of its deterministic action minus
+    the proposal (angles wrapped to [-pi, pi)), over the steps of ``episodes`` missions while they run."""
+    import math
+
+    import numpy as np
+
+    from fireevac.core.sim import Sim
+    from fireevac.eval.generalist_study import STUDY_ROWS, sim_config_of
+    from fireevac.policies.registry import make_policy
+
+    chosen = next((r for r in STUDY_ROWS if r.name == row), None)
+    if chosen is None or chosen.env != "I":
+        names = ", ".join(r.name for r in STUDY_ROWS if r.env == "I")
+        raise ValueError(f"residual_moves runs an Env-I study row ({names}), got {row!r}")
+    sim = Sim(episodes, map=chosen.world(), config=sim_config_of(chosen))
+    sim.reset(np.arange(seed, seed + episodes, dtype=np.uint64))
+    team = make_policy(policy, sim)
+    if getattr(team, "last_hint", False) is False:
+        raise ValueError(f"{policy!r} is not a residual policy over the scripted team (model.scripted_hint)")
+    team.reset()
+    names = sim.layout.action_names
+    angle = np.array([n.endswith(("theta", "psi")) for n in names])
+    first = np.ones(episodes, dtype=bool)
+    moves = []
+    for _ in range(sim.config.max_steps):
+        running = ~sim.state.done
+        if not running.any():
+            break
+        action = team.act({"vector": sim.obs_vector, "grid": sim.obs_grid}, first)
+        d = action - team.last_hint.numpy()
+        d[:, angle] = np.remainder(d[:, angle] + math.pi, 2 * math.pi) - math.pi
+        moves.append(d[running])
+        sim.step(action, auto_reset=False)
+        first[:] = False
+    d = np.concatenate(moves)
+    return [{"action": n, "mean": float(d[:, j].mean()), "mean_abs": float(np.abs(d[:, j]).mean())}
+            for j, n in enumerate(names)]  # fmt: skip

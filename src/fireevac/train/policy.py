@@ -117,6 +117,9 @@ class TrainedTeam:
         self._memory = model.make_memory()
         self._hint = model.make_hint(sim)  # the scripted team's proposal (model.scripted_hint), else None
         self._value: torch.Tensor | None = None
+        self.last_hint: torch.Tensor | None = None
+        """The scripted team's proposal ``(B, D)`` (physical units) at the last :meth:`act`, with
+        ``model.scripted_hint``; None otherwise."""
         self._gen = torch.Generator().manual_seed(seed) if seed is not None else None
 
     @classmethod
@@ -148,6 +151,7 @@ class TrainedTeam:
         hint = None
         if self._hint is not None:
             hint = self._hint.update(obs["vector"], obs["grid"], first_t.numpy(), obs.get("age"))
+        self.last_hint = hint
         age = None
         if self.model.uses_age and "age" in obs:  # no age entry: every teammate's data is fresh
             age = torch.as_tensor(np.asarray(obs["age"], dtype=np.float32)).reshape(B, -1)

@@ -1,7 +1,10 @@
-"""The residual policy's penalty (TrainConfig.residual_coef): a prior centred on the scripted team's
-proposal, so that PPO's corrections must earn their advantage."""
+"""The residual policy over the scripted team (model.scripted_hint): its penalty (TrainConfig.residual_coef),
+a prior centred on the proposal so that PPO's corrections must earn their advantage, and the measure of how
+it moves the proposal (diagnostics.residual_moves)."""
 
 from __future__ import annotations
+
+import shutil
 
 import pytest
 import torch
@@ -55,3 +58,31 @@ def test_a_penalised_run_stays_nearer_the_proposal(tmp_path):
         Trainer(TrainConfig().with_overrides([*TINY, "total_frames=512", *extra]), tmp_path / name).train()
         runs[name] = _last(tmp_path / name, "losses/residual")
     assert runs["free"] > 0 and runs["held"] < 0.5 * runs["free"], runs
+
+
+def test_residual_moves_are_zero_for_the_proposal_and_a_constant_for_a_biased_head(tmp_path):
+    from fireevac.train.checkpoint import load_checkpoint
+    from fireevac.train.diagnostics import residual_moves
+
+    trainer = Trainer(TrainConfig().with_overrides(TINY), tmp_path / "run")
+    untrained = shutil.copy(trainer.checkpoint(), tmp_path / "untrained.pt")
+    name, last = [(n, m) for n, m in trainer.model.named_modules() if isinstance(m, torch.nn.Linear)
+                  and n.startswith("actor_head")][-1]  # fmt: skip
+    with torch.no_grad():
+        last.bias[: trainer.model.action_size] += 0.2  # the same push of every location in every state
+    biased = trainer.checkpoint()
+    trainer.close()
+    assert not torch.equal(
+        load_checkpoint(untrained)["model"][f"{name}.bias"], load_checkpoint(biased)["model"][f"{name}.bias"]
+    )
+    zero = residual_moves(str(untrained), "env-I", episodes=4)
+    assert [m["action"] for m in zero] == ["hlr.r", "hlr.theta", "llr.r", "llr.theta", "llr.psi"]
+    assert all(m["mean"] == 0.0 and m["mean_abs"] == 0.0 for m in zero)
+    moved = residual_moves(str(biased), "crowd4", episodes=4)
+    assert len(moved) == 2 + 3 * 2  # one HLR and two LLRs
+    llr = [m for m in moved if m["action"].startswith("llr")]  # the LLRs' head's last layer was pushed
+    assert len(llr) == 6 and all(m["mean"] > 0 and m["mean"] == pytest.approx(m["mean_abs"]) for m in llr)
+    with pytest.raises(ValueError, match="not a residual policy"):
+        residual_moves("scripted", "env-I", episodes=2)
+    with pytest.raises(ValueError, match="Env-I study row"):
+        residual_moves(str(untrained), "env-II", episodes=2)
