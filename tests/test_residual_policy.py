@@ -84,5 +84,10 @@ def test_residual_moves_are_zero_for_the_proposal_and_a_constant_for_a_biased_he
     assert len(llr) == 6 and all(m["mean"] > 0 and m["mean"] == pytest.approx(m["mean_abs"]) for m in llr)
     with pytest.raises(ValueError, match="not a residual policy"):
         residual_moves("scripted", "env-I", episodes=2)
+    plain = Trainer(TrainConfig().with_overrides([*TINY, "model.scripted_hint=false"]), tmp_path / "plain")
+    plain_path = plain.checkpoint()
+    plain.close()
+    with pytest.raises(ValueError, match="not a residual policy"):
+        residual_moves(str(plain_path), "env-I", episodes=2)
     with pytest.raises(ValueError, match="Env-I study row"):
         residual_moves(str(untrained), "env-II", episodes=2)

@@ -101,7 +101,7 @@ def residual_moves(
     sim = Sim(episodes, map=chosen.world(), config=sim_config_of(chosen))
     sim.reset(np.arange(seed, seed + episodes, dtype=np.uint64))
     team = make_policy(policy, sim)
-    if getattr(team, "last_hint", False) is False:
+    if getattr(team, "_hint", None) is None:  # a TrainedTeam of a network without model.scripted_hint, or no network
         raise ValueError(f"{policy!r} is not a residual policy over the scripted team (model.scripted_hint)")
     team.reset()
     names = sim.layout.action_names
