@@ -15,8 +15,9 @@ and one shared critic regressing both in return units spends its capacity and it
 ones.  Standardised, every world's targets are about unit-sized.  The moments are exponential moving
 averages with weight ``beta`` per batch, debiased as Adam's moments are, so the first batch sets them
 and later batches move them slowly.  The critic's outputs are not rescaled when the moments move (no
-PopArt: the critic head is shared by worlds of different moments), so a checkpoint trained without
-normalisation should start with ``critic_warmup_frames``.
+PopArt: the critic head is shared by worlds of different moments), so a run whose critic learned
+returns in their own units (a checkpoint trained without normalisation, or the imitation warm start,
+whose critic fits the returns) should start with ``critic_warmup_frames``.
 """
 
 from __future__ import annotations
