@@ -52,6 +52,13 @@ def test_the_penalty_is_the_squared_distance_from_the_proposal_and_pulls_toward_
         trainer.close()
 
 
+def test_the_penalty_needs_a_residual_policy():
+    from fireevac.settings import ConfigError
+
+    with pytest.raises(ConfigError, match="^residual_coef .*model.scripted_hint=true"):
+        TrainConfig().with_overrides([*TINY, "model.scripted_hint=false", "residual_coef=1"])
+
+
 def test_a_penalised_run_stays_nearer_the_proposal(tmp_path):
     runs = {}
     for name, extra in (("free", []), ("held", ["residual_coef=50"])):

@@ -431,6 +431,12 @@ class TrainConfig:
             "validate_worlds=false",
         )
         _need(
+            self.residual_coef == 0 or self.model.scripted_hint,
+            "residual_coef",
+            "residual_coef penalises a residual over the scripted team's proposal, and this network has none: "
+            "set model.scripted_hint=true (with model.architecture=generalist) or residual_coef=0",
+        )
+        _need(
             not self.model.privileged_critic or self.model.architecture == "generalist",
             "model.privileged_critic",
             "model.privileged_critic (a critic that also reads a summary of the true state) is part of the "
