@@ -86,13 +86,12 @@ def residual_moves(
     default map, a held-out city, Helsinki or a crowd; validation seeds from ``seed``): per action number
     (the layout's ``action_names``) the mean and the mean absolute value of its deterministic action minus
     the proposal (angles wrapped to [-pi, pi)), over the steps of ``episodes`` missions while they run."""
-    import math
-
     import numpy as np
 
     from fireevac.core.sim import Sim
     from fireevac.eval.generalist_study import STUDY_ROWS, sim_config_of
     from fireevac.policies.registry import make_policy
+    from fireevac.train.distribution import angle_difference, angle_dims
 
     chosen = next((r for r in STUDY_ROWS if r.name == row), None)
     if chosen is None or chosen.env != "I":
@@ -105,7 +104,7 @@ def residual_moves(
         raise ValueError(f"{policy!r} is not a residual policy over the scripted team (model.scripted_hint)")
     team.reset()
     names = sim.layout.action_names
-    angle = np.array([n.endswith(("theta", "psi")) for n in names])
+    angle = angle_dims(torch.as_tensor(sim.action_low), torch.as_tensor(sim.action_high))
     first = np.ones(episodes, dtype=bool)
     moves = []
     for _ in range(sim.config.max_steps):
@@ -113,9 +112,8 @@ def residual_moves(
         if not running.any():
             break
         action = team.act({"vector": sim.obs_vector, "grid": sim.obs_grid}, first)
-        d = action - team.last_hint.numpy()
-        d[:, angle] = np.remainder(d[:, angle] + math.pi, 2 * math.pi) - math.pi
-        moves.append(d[running])
+        a, hint = torch.as_tensor(action), team.last_hint
+        moves.append(torch.where(angle, angle_difference(a, hint), a - hint).numpy()[running])
         sim.step(action, auto_reset=False)
         first[:] = False
     d = np.concatenate(moves)

@@ -36,6 +36,18 @@ import torch
 import torch.nn.functional as F
 
 _LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+def angle_dims(low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """Which action numbers are angles (bounds -pi..pi, whose ends are the same heading), as booleans."""
+    return torch.isclose(low, torch.tensor(-math.pi)) & torch.isclose(high, torch.tensor(math.pi))
+
+
+def angle_difference(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``a - b`` for angles: the difference wrapped to [-pi, pi)."""
+    return torch.remainder(a - b + math.pi, 2 * math.pi) - math.pi
+
+
 _TANH_LIM = 1.0 - torch.finfo(torch.float32).resolution
 _SCALE_FLOOR = 0.01
 _SCALE_BIAS = math.log(math.expm1(1.0 - _SCALE_FLOOR))  # softplus^-1(bias - min_val) of biased_softplus_1.0

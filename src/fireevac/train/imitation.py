@@ -70,6 +70,7 @@ from fireevac.rollout import Step, rollout
 from fireevac.settings import parse_assignments
 from fireevac.train.checkpoint import FORMAT, FORMAT_VERSION, atomic_torch_save, shapes_of
 from fireevac.train.config import ImitationConfig, TrainConfig, configure_threads, make_optimizer, usable_threads
+from fireevac.train.distribution import angle_difference, angle_dims
 from fireevac.train.model import HINT, OBS_GRID, OBS_VECTOR, PREV_ACTION, ActorCritic
 from fireevac.train.policy import TrainedTeam
 from fireevac.world.maps import MapError, load_map
@@ -350,8 +351,7 @@ class Demonstrations:
 # ----------------------------------------------------------------------------
 def _angle_dims(model: ActorCritic) -> torch.Tensor:
     """Action numbers that are angles (bounds -pi..pi): their ends are the same heading."""
-    lo, hi = model.action_low, model.action_high
-    return (torch.isclose(lo, torch.tensor(-math.pi)) & torch.isclose(hi, torch.tensor(math.pi))).to(lo.dtype)
+    return angle_dims(model.action_low, model.action_high).to(model.action_low.dtype)
 
 
 def logprob_targets(
@@ -365,8 +365,7 @@ def logprob_targets(
     """Scripted actions as log-probability targets: each angle (``angle`` True) moved by a multiple of
     2 pi to the representative nearest the prediction ``pred``, then every number clamped ``margin``
     of its range inside the bounds (where the Tanh-Normal's log-density is finite)."""
-    diff = torch.remainder(target - pred + math.pi, 2 * math.pi) - math.pi
-    target = torch.where(angle, pred + diff, target)
+    target = torch.where(angle, pred + angle_difference(target, pred), target)
     m = margin * (high - low)
     return torch.minimum(torch.maximum(target, low + m), high - m)
 
@@ -386,7 +385,7 @@ def imitation_losses(model: ActorCritic, batch: TensorDict, cfg: ImitationConfig
     logp = dist.log_prob(target)
     nll = -(logp * mask).sum() / n_steps
     err = (pred - batch.get("target")) / (span / 2)
-    wrapped = (torch.remainder(pred - batch.get("target") + math.pi, 2 * math.pi) - math.pi) / math.pi
+    wrapped = angle_difference(pred, batch.get("target")) / math.pi
     err = torch.where(ang.bool(), wrapped, err)
     mse = ((err**2).sum(-1) * mask).sum() / n_steps
     if model.reads_critic_state:  # the demonstrations hold no true state: the privileged critic learns in PPO
