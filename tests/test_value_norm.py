@@ -37,13 +37,23 @@ def test_the_first_batch_sets_the_moments_and_later_ones_move_them_slowly():
     assert flat.stats() == (pytest.approx(2.0), pytest.approx(MIN_VAR**0.5))  # no division by zero
 
 
-def test_saved_moments_are_restored_only_for_as_many_worlds():
+def test_saved_moments_are_restored_by_world_name():
+    a, b = ValueNorm(0.9, "default:25x25:hlr,llr:1"), ValueNorm(0.9, "helsinki:80x80:hlr,llr:1")
+    a.update(torch.tensor([0.0, 4.0]))
+    b.update(torch.tensor([-10.0, -2.0]))
+    saved = [a.state_dict(), b.state_dict()]
+    restored = value_norms(["helsinki:80x80:hlr,llr:1", "other:16x16:hlr,llr:1", "default:25x25:hlr,llr:1"], 0.5, saved)
+    assert restored[0].stats() == b.stats() and restored[2].stats() == a.stats()  # the worlds in another order
+    assert restored[0].beta == 0.5 and not restored[1].ready  # this run's beta; a new world: fresh moments
+
+
+def test_unnamed_saved_moments_are_restored_only_for_as_many_worlds():
     a = ValueNorm(0.9)
     a.update(torch.tensor([0.0, 4.0]))
-    saved = [a.state_dict(), ValueNorm(0.9).state_dict()]
-    restored = value_norms(2, 0.5, saved)
+    saved = [{k: v for k, v in n.state_dict().items() if k != "world"} for n in (a, ValueNorm(0.9))]
+    restored = value_norms(["w0", "w1"], 0.5, saved)
     assert restored[0].stats() == a.stats() and restored[0].beta == 0.5 and not restored[1].ready
-    assert all(not n.ready for n in value_norms(3, 0.9, saved))  # other worlds: fresh moments
+    assert all(not n.ready for n in value_norms(["w0", "w1", "w2"], 0.9, saved))  # other worlds: fresh moments
 
 
 def test_the_advantages_are_the_returns_and_the_targets_are_standardised(tmp_path):
@@ -73,6 +83,7 @@ def test_a_run_keeps_one_set_of_moments_per_world_and_resumes_them(tmp_path):
     beta = cfg.value_norm_beta
     assert len(saved) == 2 and all(s["debias"] == pytest.approx(1 - beta) for s in saved)
     assert saved[0]["mean"] != saved[1]["mean"]  # one evacuee and a crowd of three earn different returns
+    assert saved[0]["world"].startswith("default:25x25:hlr,llr:1") and saved[1]["world"].endswith(":3")
     with open(run / "scalars.csv") as f:
         tags = {line.split(",")[2] for line in f.read().splitlines()[1:]}
     assert {"losses/return_std", "losses/return_std_world1"} <= tags

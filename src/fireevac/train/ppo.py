@@ -73,7 +73,7 @@ from fireevac.train.model import (
 from fireevac.train.networks import with_resolved_architecture
 from fireevac.train.run_folder import EventLog, RunLock, lock_run_folder
 from fireevac.train.value_norm import value_norms
-from fireevac.train.worlds import World, make_worlds, merge_stats, refuse_held_out_maps, world_settings
+from fireevac.train.worlds import World, make_worlds, merge_stats, refuse_held_out_maps, world_name, world_settings
 
 
 # ----------------------------------------------------------------------------
@@ -196,9 +196,10 @@ class Trainer:
         self.worlds = make_worlds(cfg, self.model, run_seed) if cfg.worlds else []
         self.batch_frames = cfg.frames_per_batch + sum(w.frames_per_batch for w in self.worlds)
         # TrainConfig.value_norm: one normaliser per world, the run's own first (a resumed run's moments, or
-        # those of an init_checkpoint trained over as many worlds)
+        # those an init_checkpoint holds for worlds of the same names)
         saved = (resume or init or {}).get("value_norm")
-        self.value_norms = value_norms(1 + len(self.worlds), cfg.value_norm_beta, saved) if cfg.value_norm else []
+        names = [world_name(cfg.map, self.env), *(w.name for w in self.worlds)]
+        self.value_norms = value_norms(names, cfg.value_norm_beta, saved) if cfg.value_norm else []
         L = cfg.seq_len or cfg.rollout_len
         self.seq_len = L
         self.rows = cfg.frames_per_batch // L

@@ -35,8 +35,9 @@ batch, is not blown up)."""
 class ValueNorm:
     """Running mean and variance of one world's value targets (see the module docstring)."""
 
-    def __init__(self, beta: float) -> None:
+    def __init__(self, beta: float, world: str | None = None) -> None:
         self.beta = float(beta)
+        self.world = world  # the world's name (fireevac.train.worlds.world_name), which checkpoints record
         self.mean = 0.0
         self.mean_sq = 0.0
         self.debias = 0.0
@@ -71,22 +72,33 @@ class ValueNorm:
         mean, std = self.stats()
         return values * std + mean
 
-    def state_dict(self) -> dict[str, float]:
-        """The moments, for a checkpoint."""
-        return {"beta": self.beta, "mean": self.mean, "mean_sq": self.mean_sq, "debias": self.debias}
+    def state_dict(self) -> dict[str, Any]:
+        """The moments and the world's name, for a checkpoint."""
+        return {"beta": self.beta, "mean": self.mean, "mean_sq": self.mean_sq, "debias": self.debias,
+                "world": self.world}  # fmt: skip
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore the moments of :meth:`state_dict` (``beta`` stays this run's)."""
         self.mean, self.mean_sq, self.debias = float(state["mean"]), float(state["mean_sq"]), float(state["debias"])
 
 
-def value_norms(count: int, beta: float, saved: list[dict[str, Any]] | None = None) -> list[ValueNorm]:
-    """``count`` normalisers (one per world, the run's own first), with the moments of ``saved`` (a
-    checkpoint's ``value_norm``) when it has one per world; fresh ones otherwise."""
-    norms = [ValueNorm(beta) for _ in range(count)]
-    if saved is not None and len(saved) == count:
-        for n, s in zip(norms, saved, strict=True):
-            n.load_state_dict(s)
+def value_norms(worlds: list[str], beta: float, saved: list[dict[str, Any]] | None = None) -> list[ValueNorm]:
+    """One normaliser per world of ``worlds`` (their names, the run's own first), each with the moments
+    ``saved`` (a checkpoint's ``value_norm``) holds for a world of that name, fresh ones for the others.  A
+    checkpoint written before the moments were named gives its moments by position, and only when it has
+    one per world."""
+    norms = [ValueNorm(beta, name) for name in worlds]
+    if not saved:
+        return norms
+    if any(s.get("world") is None for s in saved):
+        if len(saved) == len(norms):
+            for n, s in zip(norms, saved, strict=True):
+                n.load_state_dict(s)
+        return norms
+    by_name = {s["world"]: s for s in saved}
+    for n in norms:
+        if n.world in by_name:
+            n.load_state_dict(by_name[n.world])
     return norms
 
 

@@ -85,6 +85,12 @@ class World:
         return self.collector.frames_per_batch
 
 
+def world_name(map_: str, env: FireEvacTorchEnv) -> str:
+    """A world's name: its map, the map's size, its team and its crowd (``"default:25x25:hlr,llr:1"``)."""
+    sim = env.sim
+    return f"{map_}:{sim.H}x{sim.W}:{','.join(sim.layout.rescuers)}:{sim.layout.n_evacuees}"
+
+
 def make_worlds(cfg: Any, model: ActorCritic, run_seed: int) -> list[World]:
     """The worlds of ``cfg.worlds`` (a ``TrainConfig``) beyond the run's own, each with a network that
     shares ``model``'s weights and a collector of ``cfg.rollout_len`` steps of its environments."""
@@ -97,8 +103,7 @@ def make_worlds(cfg: Any, model: ActorCritic, run_seed: int) -> list[World]:
         view = build_actor_critic(env.sim.layout, (env.sim.H, env.sim.W), copy.deepcopy(model.cfg))
         tie_weights(view, model)
         view.train(model.training)
-        name = f"{map_}:{env.sim.H}x{env.sim.W}:{','.join(env.sim.layout.rescuers)}:{sim_config.n_evacuees}"
-        worlds.append(World(name, env, view, RolloutCollector(env, view, num_envs * cfg.rollout_len)))
+        worlds.append(World(world_name(map_, env), env, view, RolloutCollector(env, view, num_envs * cfg.rollout_len)))
     return worlds
 
 
@@ -113,4 +118,7 @@ def merge_stats(stats: list[EpisodeStats]) -> EpisodeStats:
     return out
 
 
-__all__ = ["WORLD_KEYS", "World", "make_worlds", "merge_stats", "refuse_held_out_maps", "tie_weights", "world_settings"]
+__all__ = [
+    "WORLD_KEYS", "World", "make_worlds", "merge_stats", "refuse_held_out_maps", "tie_weights", "world_name",
+    "world_settings",
+]  # fmt: skip
