@@ -4,6 +4,7 @@ it moves the proposal (diagnostics.residual_moves)."""
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import pytest
@@ -98,3 +99,57 @@ def test_residual_moves_are_zero_for_the_proposal_and_a_constant_for_a_biased_he
         residual_moves(str(plain_path), "env-I", episodes=2)
     with pytest.raises(ValueError, match="Env-I study row"):
         residual_moves(str(untrained), "env-II", episodes=2)
+
+
+def test_pinned_numbers_are_the_proposal_and_carry_no_gradient(tmp_path):
+    trainer = Trainer(TrainConfig().with_overrides([*TINY, "model.pinned_actions=[llr.psi]"]), tmp_path / "run")
+    try:
+        model = trainer.model
+        psi = model.layout.action_names.index("llr.psi")
+        assert model.dist.pinned.tolist() == [name == "llr.psi" for name in model.layout.action_names]
+        heads = model.actor_head.heads  # the last layer of each kind's head: [loc | scale] of its components
+        hlr, llr = heads["hlr"][-1], heads["llr"][-1]  # llr: r, theta, psi
+        with torch.no_grad():
+            hlr.bias[:2] += 0.3  # a residual in every number, the pinned one included
+            llr.bias[:3] += 0.3
+        b = model.prepare_inputs(batch_tensors(trainer.collector.collect()[0]))
+        action, hint = b["action"][:, :-1], b["scripted_hint"][:, :-1]  # the tail column holds no action
+        assert torch.equal(action[..., psi], hint[..., psi])  # sampled: the proposal itself
+        assert not torch.equal(action[..., :psi], hint[..., :psi])  # the free numbers moved
+        sub = {k: b[k][:, :16] for k in ("vector", "grid", "is_init", "prev_action", "action", "log_prob",
+                                         "mem_vector", "mem_grid", "scripted_hint") if k in b}  # fmt: skip
+        sub["h0"], sub["c0"] = b["h"][:, 0], b["c"][:, 0]
+        sub["advantage"], sub["value_target"] = torch.randn(4, 16, 1), torch.zeros(4, 16, 1)
+        loc, scale, _ = model.evaluate(sub["vector"], sub["grid"], sub["is_init"], sub["h0"], sub["c0"],
+                                       sub.get("prev_action"), hint=sub["scripted_hint"])  # fmt: skip
+        moved = sub["action"].clone()
+        moved[..., psi] += 0.5
+        assert torch.equal(model.dist.log_prob(moved, loc, scale), model.dist.log_prob(sub["action"], loc, scale))
+        assert torch.equal(model.dist.deterministic(loc, sub["scripted_hint"])[..., psi],
+                           sub["scripted_hint"].reshape(loc.shape)[..., psi])  # fmt: skip
+        settings = LossSettings.from_config(trainer.cfg)
+        out = ppo_loss(model, sub, dataclasses.replace(settings, residual_coef=1.0))
+        total_loss(out).backward()
+        assert llr.bias.grad[2] == 0 and llr.bias.grad[5] == 0  # neither the camera's location nor its scale
+        assert (llr.bias.grad[[0, 1, 3, 4]] != 0).all() and (hlr.bias.grad != 0).all()
+    finally:
+        trainer.close()
+
+
+def test_pinned_actions_need_a_residual_policy_and_known_components():
+    from fireevac.settings import ConfigError
+
+    with pytest.raises(ConfigError, match="^model.pinned_actions .*model.scripted_hint=true"):
+        TrainConfig().with_overrides([*TINY, "model.scripted_hint=false", "model.pinned_actions=[llr.psi]"])
+    with pytest.raises(ConfigError, match="'hlr.psi', which is no action component"):
+        TrainConfig().with_overrides([*TINY, "model.pinned_actions=[hlr.psi]"])
+
+
+def test_pinned_actions_are_the_runs_own_over_an_init_checkpoint(tmp_path):
+    from fireevac.train.config import with_init_model
+
+    trainer = Trainer(TrainConfig().with_overrides(TINY), tmp_path / "run")
+    ckpt = trainer.checkpoint()
+    trainer.close()
+    cfg = TrainConfig().with_overrides([*TINY, f"init_checkpoint={ckpt}", "model.pinned_actions=[llr.psi]"])
+    assert with_init_model(cfg).model.pinned_actions == ("llr.psi",)

@@ -21,6 +21,7 @@ import torch
 import yaml
 
 from fireevac.config import SimConfig, build_config
+from fireevac.core.layout import ACTION_COMPONENTS, RESCUER_KINDS
 from fireevac.reading import ReadError, read_text
 from fireevac.settings import (
     MAX_SEED,
@@ -431,6 +432,20 @@ class TrainConfig:
             "validate_worlds=false",
         )
         _need(
+            not self.model.pinned_actions or self.model.scripted_hint,
+            "model.pinned_actions",
+            "model.pinned_actions holds action numbers at the scripted team's proposal, and this network reads "
+            "none: set model.scripted_hint=true (with model.architecture=generalist) or model.pinned_actions=[]",
+        )
+        known = [f"{kind}.{c}" for kind in RESCUER_KINDS for c in ACTION_COMPONENTS[kind]]
+        unknown = [p for p in self.model.pinned_actions if p not in known]
+        _need(
+            not unknown,
+            "model.pinned_actions",
+            f"model.pinned_actions names {', '.join(map(repr, unknown))}, which is no action component; "
+            f"the components are {', '.join(known)}",
+        )
+        _need(
             self.residual_coef == 0 or self.model.scripted_hint,
             "residual_coef",
             "residual_coef penalises a residual over the scripted team's proposal, and this network has none: "
@@ -793,7 +808,7 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
     """``cfg`` with the model sizes of its ``init_checkpoint`` (loaded unless given); ``model.teammate_age``
     set in ``cfg`` stays on over a checkpoint without it (its weights start at zero:
     :func:`fireevac.train.model.fit_age_input`), and so does ``model.privileged_critic`` (its critic head
-    starts fresh: :func:`fireevac.train.model.fit_critic_input`)."""
+    starts fresh: :func:`fireevac.train.model.fit_critic_input`); ``model.pinned_actions`` is ``cfg``'s."""
     if not cfg.init_checkpoint:
         return cfg
     from fireevac.train.checkpoint import load_checkpoint
@@ -804,4 +819,6 @@ def with_init_model(cfg: TrainConfig, init: dict[str, Any] | None = None) -> Tra
         model = dataclasses.replace(model, teammate_age=True)
     if cfg.model.privileged_critic and not model.privileged_critic:
         model = dataclasses.replace(model, privileged_critic=True)  # a fresh critic head (fit_critic_input)
+    # not a weight: the run's own choice of the numbers PPO may move
+    model = dataclasses.replace(model, pinned_actions=tuple(cfg.model.pinned_actions))
     return dataclasses.replace(cfg, model=model)

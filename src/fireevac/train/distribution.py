@@ -64,6 +64,7 @@ class SquashedNormal:
         scale_min: float,
         scale_max: float | None = None,
         hint_eps: float = 1e-3,
+        pinned: torch.Tensor | None = None,
     ):
         self.mid = (high + low) / 2
         self.half = (high - low) / 2
@@ -73,17 +74,23 @@ class SquashedNormal:
         self.scale_min = float(scale_min)
         self.scale_max = None if scale_max is None else float(scale_max)
         self.hint_eps = float(hint_eps)
+        # the action numbers held at the proposal (ModelConfig.pinned_actions) and 1 / 0 weights of the others
+        self.pinned = None if pinned is None or not bool(pinned.any()) else pinned.to(torch.bool)
+        self.free = None if self.pinned is None else (~self.pinned).to(low.dtype)
 
     def params(self, head_out: torch.Tensor, hint: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(loc, scale)`` of the pre-tanh Normal from the actor head's output.  With ``hint`` (a proposed
         joint action in physical units, ``ModelConfig.scripted_hint``) the location is a residual over it:
-        ``origin(hint) + upscale * tanh(raw_loc / upscale)``."""
+        ``origin(hint) + upscale * tanh(raw_loc / upscale)``, the residual zero in the pinned numbers."""
         raw_loc, raw_scale = head_out.chunk(2, -1)
         scale = (F.softplus(raw_scale + _SCALE_BIAS) + _SCALE_FLOOR).clamp_min(self.scale_min)
         if self.scale_max is not None:
             scale = scale.clamp_max(self.scale_max)
         if hint is not None:
-            return self.origin(hint.reshape(raw_loc.shape)) + (raw_loc / self.upscale).tanh() * self.upscale, scale
+            residual = (raw_loc / self.upscale).tanh() * self.upscale
+            if self.free is not None:
+                residual = residual * self.free
+            return self.origin(hint.reshape(raw_loc.shape)) + residual, scale
         loc = (raw_loc / self.upscale).tanh() * self.upscale + self.half + self.low
         return loc, scale
 
@@ -98,10 +105,15 @@ class SquashedNormal:
         return self.rescale(hint).clamp(-lim, lim).atanh()
 
     def _score(self, u: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-        """``log p`` of the action whose pre-image is ``u`` (summed over the action numbers)."""
+        """``log p`` of the action whose pre-image is ``u`` (summed over the action numbers that are not
+        pinned)."""
         normal = -((u - loc) ** 2) / (2 * scale**2) - scale.log() - _LOG_SQRT_2PI
         ladj = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u)) + self.log_half
-        return (normal - ladj).sum(-1)
+        return self._sum(normal - ladj)
+
+    def _sum(self, terms: torch.Tensor) -> torch.Tensor:
+        """``terms`` summed over the action numbers that are not pinned."""
+        return (terms if self.free is None else terms * self.free).sum(-1)
 
     def log_prob(self, action: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """``log p(action)`` of actions in physical units (the stored, sampled ones)."""
@@ -113,11 +125,21 @@ class SquashedNormal:
         return self.mid + self.half * u.tanh().clamp(-_TANH_LIM, _TANH_LIM)
 
     def sample(
-        self, loc: torch.Tensor, scale: torch.Tensor, generator: torch.Generator | None = None
+        self,
+        loc: torch.Tensor,
+        scale: torch.Tensor,
+        generator: torch.Generator | None = None,
+        hint: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A draw (no gradient) and its log-probability, scored at its exact pre-image."""
+        """A draw (no gradient) and its log-probability, scored at its exact pre-image; the pinned numbers
+        are the proposal ``hint`` (physical units) itself, and score nothing."""
         u = torch.normal(loc, scale, generator=generator)
-        return self.squash(u), self._score(u, loc, scale)
+        action = self.squash(u)
+        if self.pinned is not None:
+            if hint is None:
+                raise ValueError("pinned action numbers are the scripted proposal's, and no proposal was given")
+            action = torch.where(self.pinned, hint.reshape(action.shape), action)
+        return action, self._score(u, loc, scale)
 
     def deterministic(self, loc: torch.Tensor, hint: torch.Tensor | None = None) -> torch.Tensor:
         """The deterministic action: the squashed location.  With ``hint`` (the residual policy's proposal,
@@ -135,7 +157,7 @@ class SquashedNormal:
     def normal_entropy(self, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """The entropy of the pre-tanh Normal (summed over the action numbers): ``log scale + log sqrt(2 pi
         e)`` per number, the same wherever the location is (``TrainConfig.entropy_estimate`` "normal")."""
-        return (scale.log() + _LOG_SQRT_2PI + 0.5).sum(-1).expand(loc.shape[:-1])
+        return self._sum(scale.log() + _LOG_SQRT_2PI + 0.5).expand(loc.shape[:-1])
 
     def entropy(self, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
         """One-draw estimate ``-log p(a)``, ``a`` reparameterised (``ClipPPOLoss``'s estimate of a

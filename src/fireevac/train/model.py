@@ -39,7 +39,7 @@ from tensordict.nn import (
 from torch import nn
 from torchrl.modules import TanhNormal
 
-from fireevac.core.layout import TERRAIN_CHANNELS, Layout, ObservationLayout
+from fireevac.core.layout import ACTION_COMPONENTS, TERRAIN_CHANNELS, Layout, ObservationLayout
 from fireevac.train.distribution import SquashedNormal
 from fireevac.train.features import RelativeFeatures
 from fireevac.train.memory import MEMORY_CHANNELS, ObservationMemory, memory_vector_size
@@ -182,6 +182,13 @@ class ModelConfig:
     hint_eps: float = 1e-3
     """The scripted proposal is clamped to [-1 + hint_eps, 1 - hint_eps] before its atanh (an action on a
     bound, as the HLR's full-radius flight, has an infinite pre-image)."""
+    pinned_actions: tuple[str, ...] = ()
+    """Action components the residual policy (``scripted_hint``) leaves at the scripted proposal, as
+    ``"kind.component"`` (``"llr.psi"``: every LLR's camera angle; the kinds and components of
+    ``fireevac.core.layout.ACTION_COMPONENTS``): their residual is held at zero, the action sampled in
+    training and the deterministic one are the proposal itself, and they add nothing to the
+    log-probability, the entropy or the residual penalty, so PPO moves only the other numbers.  Not a
+    weight: a network trained with any setting loads with any other.  Empty by default."""
 
 
 class GridVectorEncoder(nn.Module):
@@ -495,6 +502,15 @@ class RecurrentTrunk(TensorDictModuleBase):
         return ((prev.reshape(shape) - self.prev_mid) / self.prev_half) * keep
 
 
+def pinned_mask(layout: Layout, pinned: tuple[str, ...] | list[str]) -> torch.Tensor:
+    """Which of ``layout``'s joint action numbers ``ModelConfig.pinned_actions`` holds at the proposal (every
+    rescuer of the named kind, the named component), as booleans."""
+    wanted = set(pinned)
+    return torch.tensor(
+        [f"{kind}.{c}" in wanted for kind in layout.rescuers for c in ACTION_COMPONENTS[kind]], dtype=torch.bool
+    )
+
+
 class _HintParams(nn.Module):
     """``(embed, hint) -> (loc, scale)`` of the residual policy (``ModelConfig.scripted_hint``): the lean
     path's ``SquashedNormal.params`` over the actor head, for the TorchRL actor (whose ``TanhNormal`` then
@@ -581,8 +597,9 @@ class ActorCritic(nn.Module):
         distribution ``dist`` of the lean path."""
         self.scale_cap = ScaleCap(cfg.scale_max)
         self.dist = SquashedNormal(
-            self.action_low, self.action_high, cfg.loc_bound, cfg.scale_min, cfg.scale_max, cfg.hint_eps
-        )
+            self.action_low, self.action_high, cfg.loc_bound, cfg.scale_min, cfg.scale_max, cfg.hint_eps,
+            pinned=pinned_mask(self.layout, cfg.pinned_actions) if cfg.pinned_actions else None,
+        )  # fmt: skip
         hint = self.reads_hint
         if hint:  # the residual over the proposal: the lean path's numbers, then TanhNormal without its shift
             params = TensorDictModule(_HintParams(self), in_keys=[EMBED, HINT], out_keys=["loc", "scale"])
@@ -645,7 +662,7 @@ class ActorCritic(nn.Module):
             action = self.dist.deterministic(loc, hint)
             log_prob = self.dist.log_prob(action, loc, scale)
         else:
-            action, log_prob = self.dist.sample(loc, scale)
+            action, log_prob = self.dist.sample(loc, scale, hint=hint)
         return action, log_prob, self.value(embed, critic_state), h1, c1
 
     def evaluate(
