@@ -187,8 +187,10 @@ class ModelConfig:
     ``"kind.component"`` (``"llr.psi"``: every LLR's camera angle; the kinds and components of
     ``fireevac.core.layout.ACTION_COMPONENTS``): their residual is held at zero, the action sampled in
     training and the deterministic one are the proposal itself, and they add nothing to the
-    log-probability, the entropy or the residual penalty, so PPO moves only the other numbers.  Not a
-    weight: a network trained with any setting loads with any other.  Empty by default."""
+    log-probability, the entropy or the residual penalty, so PPO moves only the other numbers (the lean
+    path of ``fireevac.train.distribution``; the TorchRL form, ``ActorCritic.actor``, which the imitation
+    fit reads, holds their location but not their draw).  Not a weight: a network trained with any
+    setting loads with any other.  Empty by default."""
 
 
 class GridVectorEncoder(nn.Module):
