@@ -47,6 +47,17 @@ def test_saved_moments_are_restored_by_world_name():
     assert restored[0].beta == 0.5 and not restored[1].ready  # this run's beta; a new world: fresh moments
 
 
+def test_worlds_of_one_name_are_restored_by_position_on_resume_and_fresh_otherwise():
+    a, b = ValueNorm(0.9, "default:25x25:hlr,llr:1"), ValueNorm(0.9, "default:25x25:hlr,llr:1")
+    a.update(torch.tensor([0.0, 4.0]))
+    b.update(torch.tensor([-10.0, -2.0]))  # the same map, team and crowd under other settings (a hotter fire)
+    saved = [a.state_dict(), b.state_dict()]
+    same = value_norms(["default:25x25:hlr,llr:1"] * 2, 0.9, saved)
+    assert same[0].stats() == a.stats() and same[1].stats() == b.stats()
+    other = value_norms(["default:25x25:hlr,llr:1", "helsinki:80x80:hlr,llr:1", "x:9x9:hlr,llr:1"], 0.9, saved)
+    assert not any(n.ready for n in other)  # which of the two is meant is unknown: fresh moments
+
+
 def test_unnamed_saved_moments_are_restored_only_for_as_many_worlds():
     a = ValueNorm(0.9)
     a.update(torch.tensor([0.0, 4.0]))

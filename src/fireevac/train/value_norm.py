@@ -84,21 +84,22 @@ class ValueNorm:
 
 def value_norms(worlds: list[str], beta: float, saved: list[dict[str, Any]] | None = None) -> list[ValueNorm]:
     """One normaliser per world of ``worlds`` (their names, the run's own first), each with the moments
-    ``saved`` (a checkpoint's ``value_norm``) holds for a world of that name, fresh ones for the others.  A
-    checkpoint written before the moments were named gives its moments by position, and only when it has
-    one per world."""
+    ``saved`` (a checkpoint's ``value_norm``) holds for it, fresh ones for the others: by position when
+    ``saved`` holds the same worlds in the same order (a resumed run, whose worlds may share a name) or
+    was written before the moments were named and holds one per world; otherwise by name, for the names
+    ``saved`` holds once."""
     norms = [ValueNorm(beta, name) for name in worlds]
     if not saved:
         return norms
-    if any(s.get("world") is None for s in saved):
-        if len(saved) == len(norms):
-            for n, s in zip(norms, saved, strict=True):
-                n.load_state_dict(s)
+    names = [s.get("world") for s in saved]
+    if len(saved) == len(norms) and (names == list(worlds) or None in names):
+        for n, s in zip(norms, saved, strict=True):
+            n.load_state_dict(s)
         return norms
-    by_name = {s["world"]: s for s in saved}
+    once = {name: s for name, s in zip(names, saved, strict=True) if name is not None and names.count(name) == 1}
     for n in norms:
-        if n.world in by_name:
-            n.load_state_dict(by_name[n.world])
+        if n.world in once:
+            n.load_state_dict(once[n.world])
     return norms
 
 
